@@ -1,0 +1,3 @@
+from swishbench.cli import main
+
+main()

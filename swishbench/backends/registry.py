@@ -1,0 +1,68 @@
+"""Backend discovery: built-in backends by module path, plugins by entry point.
+
+Nothing is imported until a backend is asked for; a backend whose framework is missing
+or broken is reported as unavailable with the reason, never as a crash.
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass
+from importlib.metadata import entry_points
+
+from swishbench.errors import SwishbenchError
+
+ENTRY_POINT_GROUP = "swishbench.backends"
+BUILTIN = {
+    "numpy": "swishbench.backends.numpy_backend:NumpyBackend",
+    "numba": "swishbench.backends.numba_backend:NumbaBackend",
+}
+
+
+@dataclass(frozen=True)
+class BackendInfo:
+    name: str
+    target: str
+    available: bool
+    version: str
+    reason: str
+
+
+def _targets() -> dict[str, str]:
+    targets = dict(BUILTIN)
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        targets.setdefault(ep.name, ep.value)
+    return targets
+
+
+def _load(target: str):
+    module, _, attr = target.partition(":")
+    return getattr(importlib.import_module(module), attr)
+
+
+def probe(name: str) -> BackendInfo:
+    targets = _targets()
+    if name not in targets:
+        raise SwishbenchError(f"unknown backend '{name}'; known backends: {', '.join(sorted(targets))}")
+    try:
+        cls = _load(targets[name])
+        version = cls.framework_version()
+    except Exception as e:  # a broken framework may raise anything on import
+        return BackendInfo(name, targets[name], False, "", f"{type(e).__name__}: {e}")
+    return BackendInfo(name, targets[name], True, version, "")
+
+
+def list_backends() -> list[BackendInfo]:
+    return [probe(n) for n in _targets()]
+
+
+def available_backends() -> list[str]:
+    return [b.name for b in list_backends() if b.available]
+
+
+def get_backend(name: str):
+    """An instance of backend ``name``; a clear error if it is unknown or unavailable."""
+    info = probe(name)
+    if not info.available:
+        raise SwishbenchError(f"backend '{name}' is unavailable: {info.reason}")
+    return _load(info.target)()

@@ -1,0 +1,153 @@
+"""The ``swishbench`` command line (typer + rich)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, ProgressColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.table import Table
+from rich.markup import escape
+from rich.text import Text
+
+from swishbench.errors import SwishbenchError
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, help="Swish neural cloth, benchmarked across backends.")
+console = Console(stderr=True)
+out = Console()
+
+
+class RateColumn(ProgressColumn):
+    """Items per second, in the task's own unit."""
+
+    def __init__(self, unit: str):
+        super().__init__()
+        self.unit = unit
+
+    def render(self, task) -> Text:
+        speed = task.finished_speed or task.speed
+        return Text("-" if speed is None else f"{speed:.1f} {self.unit}/s", style="cyan")
+
+
+def progress_bar(unit: str) -> Progress:
+    return Progress(
+        TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn(unit),
+        RateColumn(unit), TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
+        console=console, transient=False,
+    )
+
+
+@app.command()
+def bake(
+    config: Path = typer.Argument(..., help="bake config TOML (or the name of a shipped spec, e.g. quick.toml)"),
+    asset: Optional[list[str]] = typer.Option(None, "--asset", help="bake only these assets (repeatable)"),
+    backend: Optional[str] = typer.Option(None, "--backend", help="solver backend: numpy | numba (default: the config's)"),
+    out_dir: Path = typer.Option(Path("bakes"), "--out", help="directory for <asset>.h5"),
+    resume: bool = typer.Option(False, "--resume", help="continue an interrupted bake from its committed batches"),
+    force: bool = typer.Option(False, "--force", help="discard an existing or interrupted bake and start again"),
+) -> None:
+    """Simulate every pose sample of each asset and write one HDF5 file per asset."""
+    from swishbench.config import load_config, select_assets
+    from swishbench.pipeline.bake import bake_asset
+
+    if backend is not None and backend not in ("numpy", "numba"):
+        raise SwishbenchError(f"--backend: '{backend}' is not a bake backend; choose numpy or numba")
+    cfg = load_config(config)
+    reports = []
+    for name in select_assets(cfg, asset):
+        with progress_bar("poses") as bar:
+            task = bar.add_task(f"bake {name}", total=None)
+
+            def tick(done, total, task=task, bar=bar):
+                bar.update(task, completed=done, total=total)
+
+            reports.append(bake_asset(cfg, name, out_dir, backend=backend, resume=resume, force=force, progress=tick))
+    out.print(bake_table(reports))
+
+
+def bake_table(reports) -> Table:
+    """One column per asset, one row per figure (fits a narrow terminal)."""
+    table = Table(title="Bake report")
+    table.add_column("")
+    for r in reports:
+        table.add_column(r.asset)
+    rows = {
+        "backend": [r.backend for r in reports],
+        "poses": [str(r.poses) + (" (cached)" if r.cached else "") for r in reports],
+        "sim / in-game vertices": [f"{r.sim_vertices} / {r.game_vertices}" for r in reports],
+        "flagged poses": [str(r.flagged["any"]) for r in reports],
+        "  not settled": [str(r.flagged["not_settled"]) for r in reports],
+        "  penetrating": [str(r.flagged["penetrating"]) for r in reports],
+        "  not finite": [str(r.flagged["not_finite"]) for r in reports],
+        "max penetration (mm)": [f"{1e3 * r.max_penetration_m:.3f}" for r in reports],
+        "max residual (m/s)": [f"{r.max_residual_mps:.4f}" for r in reports],
+        "wall time (s)": [f"{r.wall_s:.1f}" for r in reports],
+        "poses/s": ["-" if r.cached else f"{r.poses_per_s:.2f}" for r in reports],
+        "pose x vertex x substep /s": ["-" if r.cached else f"{r.throughput:.3g}" for r in reports],
+        "file": [str(r.path) for r in reports],
+    }
+    for name, values in rows.items():
+        table.add_row(name, *values)
+    return table
+
+
+@app.command()
+def export(
+    bake_file: Path = typer.Argument(..., help="a bake file written by `swishbench bake`"),
+    out_dir: Path = typer.Option(Path("exports"), "--out", help="directory for meshes, PNGs and the preview"),
+    poses: Optional[str] = typer.Option(None, "--poses", help="comma-separated pose indices (default: 4 spread out)"),
+    mesh_format: str = typer.Option("obj", "--format", help="obj | glb | ply"),
+) -> None:
+    """Export posed in-game meshes, normal maps (PNG) and a preview image of a bake."""
+    from swishbench.pipeline.export import export_bake
+
+    indices = None
+    if poses:
+        try:
+            indices = [int(p) for p in poses.split(",")]
+        except ValueError:
+            raise SwishbenchError(f"--poses: expected comma-separated integers, got {poses!r}") from None
+    written = export_bake(bake_file, out_dir, indices, mesh_format)
+    for kind, paths in written.items():
+        for p in paths if isinstance(paths, list) else [paths]:
+            out.print(f"{kind}: {p}")
+
+
+@app.command()
+def backends() -> None:
+    """List the compute backends with their availability."""
+    from swishbench.backends.registry import list_backends
+
+    table = Table(title="Backends")
+    for col in ("name", "version", "available", "reason"):
+        table.add_column(col)
+    for info in list_backends():
+        table.add_row(info.name, info.version, "yes" if info.available else "no", info.reason)
+    out.print(table)
+
+
+def main() -> None:
+    try:
+        app(standalone_mode=False)
+    except SwishbenchError as e:
+        console.print(f"[bold red]error:[/] {escape(str(e))}", highlight=False)
+        sys.exit(2)
+    except KeyboardInterrupt:
+        console.print("interrupted; committed batches are kept (re-run with --resume)")
+        sys.exit(130)
+    except Exception as e:  # click's own usage errors
+        import click
+
+        if isinstance(e, click.exceptions.ClickException):
+            e.show()
+            sys.exit(e.exit_code)
+        if isinstance(e, click.exceptions.Abort):
+            sys.exit(130)
+        raise
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,341 @@
+"""Bake configuration: TOML files validated by pydantic models.
+
+A bake config names the assets to bake (presets from ``bench_configs/assets.toml`` or
+assets defined in the config itself) and the settings of each phase. Every key has a
+unit in its description. Unknown keys, wrong types and out-of-range values are rejected
+with a message naming the file, the key and what is allowed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import tomllib
+from pathlib import Path
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from swishbench.errors import ConfigError
+
+PositiveFloat = Annotated[float, Field(gt=0)]
+NonNegFloat = Annotated[float, Field(ge=0)]
+Vec3 = tuple[float, float, float]
+Range = tuple[float, float]
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+# ----------------------------------------------------------------------------- assets
+class Capsule(Strict):
+    """A capsule collider: segment a-b at rest [m], with an absolute ``radius`` or a
+    ``thickness`` over the body (radius = the body's largest bone radius + thickness)."""
+
+    a: Vec3
+    b: Vec3
+    radius: PositiveFloat | None = None
+    thickness: PositiveFloat | None = None
+
+    @model_validator(mode="after")
+    def _one_radius(self):
+        if (self.radius is None) == (self.thickness is None):
+            raise ValueError("a capsule needs exactly one of 'radius' or 'thickness' [m]")
+        return self
+
+
+class Box(Strict):
+    """A box collider, axis-aligned at rest [m].
+
+    ``mount = "absolute"``: ``center`` is where the box is. ``"back"`` / ``"front"``: the
+    box sits on the body's back (-z) / front (+z) at the height ``center[1]``; ``center[2]``
+    is then the gap between the body surface and the box's inner face.
+    """
+
+    center: Vec3
+    half_extents: tuple[PositiveFloat, PositiveFloat, PositiveFloat]
+    mount: Literal["absolute", "back", "front"] = "absolute"
+
+
+class Body(Strict):
+    """A chain of capsules, one per bone (pelvis, spine_0..spine_3), radii [m]."""
+
+    radii: tuple[PositiveFloat, PositiveFloat, PositiveFloat, PositiveFloat, PositiveFloat]
+
+
+class Equipment(Strict):
+    capsules: list[Capsule] = []
+    boxes: list[Box] = []
+
+
+class Asset(Strict):
+    """A body plus equipment, by name (``[bodies.X]``, ``[equipment.Y]``) or inline."""
+
+    body: str | Body
+    equipment: list[str | Equipment] = []
+    description: str = ""
+
+
+# ----------------------------------------------------------------------------- phases
+class RigConfig(Strict):
+    joint_heights: tuple[float, float, float, float, float] = Field(
+        (1.00, 1.08, 1.16, 1.24, 1.32), description="rest heights of pelvis, spine_0..3 [m]"
+    )
+    top: float = Field(1.45, description="height of the chest top (end of spine_3) [m]")
+    twist_deg: Range | list[Range] = Field((-12.0, 12.0), description="twist limits [deg]")
+    side_deg: Range | list[Range] = Field((-8.0, 8.0), description="side-bend limits [deg]")
+    skin_sharpness: PositiveFloat = 1.0
+
+    @model_validator(mode="after")
+    def _increasing(self):
+        h = list(self.joint_heights) + [self.top]
+        if any(b <= a for a, b in zip(h, h[1:])):
+            raise ValueError("joint_heights and top must increase strictly (pelvis lowest)")
+        for name in ("twist_deg", "side_deg"):
+            v = getattr(self, name)
+            pairs = v if isinstance(v, list) else [v]
+            if isinstance(v, list) and len(v) != 4:
+                raise ValueError(f"{name}: one (min, max) pair or four (one per spine joint)")
+            for lo, hi in pairs:
+                if not (-90.0 <= lo <= hi <= 90.0):
+                    raise ValueError(f"{name}: need -90 <= min <= max <= 90 deg, got ({lo}, {hi})")
+        return self
+
+
+class GarmentConfig(Strict):
+    around: int = Field(40, ge=8, le=512, description="in-game vertices around the tube")
+    rings: int = Field(25, ge=3, le=512, description="in-game vertex rings along the height")
+    bottom: float = Field(0.96, description="height of the hem [m]")
+    top: float = Field(1.30, description="height of the top ring, attached to the chest [m]")
+    ease: NonNegFloat = Field(0.004, description="rest clearance beyond the colliders [m]")
+    subdivisions: int = Field(1, ge=1, le=3, description="sim mesh = in-game mesh subdivided n times")
+    mesh: str = Field("", description="user mesh with UVs (OBJ/GLB/PLY) replacing the tube")
+    attach_band: NonNegFloat = Field(
+        0.0, description="vertices within this distance below the top are attached too [m]"
+    )
+
+    @model_validator(mode="after")
+    def _order(self):
+        if self.top <= self.bottom:
+            raise ValueError("garment.top must be above garment.bottom")
+        return self
+
+
+class SolverConfig(Strict):
+    fps: PositiveFloat = Field(60.0, description="frames per second of the protocol [1/s]")
+    substeps: int = Field(16, ge=1, le=256)
+    iterations: int = Field(1, ge=1, le=64)
+    stretch_compliance: NonNegFloat = Field(1e-7, description="XPBD compliance of edges [m/N]")
+    bend_compliance: NonNegFloat = Field(1e-4, description="XPBD compliance of bending pairs [m/N]")
+    damping: NonNegFloat = Field(2.0, description="velocity damping rate [1/s]")
+    gravity: Vec3 = (0.0, -9.81, 0.0)
+    density: PositiveFloat = Field(0.2, description="areal density of the cloth [kg/m^2]")
+    thickness: PositiveFloat = Field(0.004, description="collision thickness [m]")
+    friction: NonNegFloat = Field(0.4, le=2.0, description="Coulomb friction coefficient")
+
+
+class ProtocolConfig(Strict):
+    transition_frames: int = Field(24, ge=1, le=10000)
+    settle_frames: int = Field(32, ge=0, le=10000)
+    settle_damping: NonNegFloat = Field(
+        30.0, description="damping rate reached at the end of the settle phase, ramped from solver.damping [1/s]"
+    )
+    settle_speed: PositiveFloat = Field(0.05, description="max vertex speed to count as settled [m/s]")
+    penetration_tolerance: PositiveFloat = Field(
+        0.002, description="allowed depth inside a collider's thickness shell [m]"
+    )
+
+
+class PoseConfig(Strict):
+    seed: int = 0
+    animations: int = Field(8, ge=0, description="procedural learning animations")
+    animation_frames: int = Field(32, ge=1, description="samples taken from each animation")
+    sobol: int = Field(256, ge=0, description="quasi-random samples of the limit box")
+    file: str = Field("", description="CSV of joint angles [deg], see README")
+    test_fraction: float = Field(0.1, ge=0.0, lt=1.0)
+
+    @model_validator(mode="after")
+    def _some(self):
+        if self.animations * self.animation_frames + self.sobol == 0 and not self.file:
+            raise ValueError("no poses: set animations, sobol or file")
+        return self
+
+
+class NormalMapConfig(Strict):
+    width: int = Field(64, ge=8, le=4096, description="texels around the tube (u)")
+    height: int = Field(64, ge=8, le=4096, description="texels along the height (v)")
+    fft: Literal["auto", "pyfftw", "numpy"] = "auto"
+
+
+class BakeConfig(Strict):
+    assets: list[str] = Field(min_length=1)
+    backend: Literal["numpy", "numba"] = "numba"
+    batch: int = Field(64, ge=1, le=65536, description="poses per solver launch")
+
+
+class Config(Strict):
+    """A whole bake configuration, as read from one TOML file."""
+
+    bake: BakeConfig
+    rig: RigConfig = RigConfig()
+    garment: GarmentConfig = GarmentConfig()
+    solver: SolverConfig = SolverConfig()
+    protocol: ProtocolConfig = ProtocolConfig()
+    poses: PoseConfig = PoseConfig()
+    normal_map: NormalMapConfig = NormalMapConfig()
+    bodies: dict[str, Body] = {}
+    equipment: dict[str, Equipment] = {}
+    assets: dict[str, Asset] = {}
+
+    def asset_names(self) -> list[str]:
+        return list(self.bake.assets)
+
+    def hash(self) -> str:
+        """Stable hash of everything that determines a bake's bytes."""
+        return hashlib.sha256(self.canonical_json().encode()).hexdigest()[:16]
+
+    def canonical_json(self) -> str:
+        return json.dumps(self.model_dump(mode="json"), sort_keys=True, separators=(",", ":"))
+
+
+# ----------------------------------------------------------------------------- loading
+def presets_dir() -> Path:
+    """The directory of the shipped TOML specs (installed wheel or source checkout)."""
+    here = Path(__file__).resolve().parent
+    for candidate in (here / "bench_configs", here.parent / "bench_configs"):
+        if (candidate / "assets.toml").is_file():
+            return candidate
+    raise ConfigError(f"bench_configs/assets.toml not found beside {here}")
+
+
+def _read_toml(path: Path) -> dict:
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such config file") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: malformed TOML: {e}") from None
+
+
+def _format_validation(path: Path, err: ValidationError, model: type[BaseModel]) -> str:
+    lines = [f"{path}: invalid configuration"]
+    for e in err.errors():
+        key = ".".join(str(p) for p in e["loc"]) or "(top level)"
+        msg = e["msg"]
+        if e["type"] == "extra_forbidden":
+            parent = _submodel(model, e["loc"][:-1])
+            allowed = ", ".join(parent.model_fields) if parent else "see README"
+            msg = f"unknown key; allowed keys here: {allowed}"
+        elif e["type"] == "missing":
+            msg = "required key is missing"
+        else:
+            msg = f"{msg} (got {e.get('input')!r})"
+        lines.append(f"  key '{key}': {msg}")
+    return "\n".join(lines)
+
+
+def _submodel(model: type[BaseModel], loc) -> type[BaseModel] | None:
+    for part in loc:
+        field = model.model_fields.get(str(part)) if isinstance(part, str) else None
+        if field is None or not (isinstance(field.annotation, type) and issubclass(field.annotation, BaseModel)):
+            return None
+        model = field.annotation
+    return model
+
+
+def parse_config(data: dict, source: str | Path = "<config>", base_dir: Path | None = None) -> Config:
+    """Validate a config dict (the TOML's content) merged over the shipped presets.
+
+    Relative paths (``poses.file``, ``garment.mesh``) are taken from ``base_dir``.
+    """
+    presets = _read_toml(presets_dir() / "assets.toml")
+    merged = {k: dict(v) if isinstance(v, dict) else v for k, v in data.items()}
+    if base_dir is not None:
+        for table, key in (("poses", "file"), ("garment", "mesh")):
+            value = merged.get(table, {}).get(key)
+            if isinstance(value, str) and value and not Path(value).is_absolute():
+                merged[table][key] = str((base_dir / value).resolve())
+    for table in ("bodies", "equipment", "assets"):
+        merged[table] = {**presets.get(table, {}), **data.get(table, {})}
+    try:
+        cfg = Config.model_validate(merged)
+    except ValidationError as e:
+        raise ConfigError(_format_validation(Path(source), e, Config)) from None
+    _check_references(cfg, source)
+    return cfg
+
+
+def load_config(path: str | Path) -> Config:
+    """Read and validate a bake config TOML file."""
+    path = Path(path)
+    if not path.exists() and (presets_dir() / path).exists():
+        path = presets_dir() / path  # allow "quick.toml" to mean the shipped spec
+    return parse_config(_read_toml(path), path, base_dir=path.parent)
+
+
+def _check_references(cfg: Config, source) -> None:
+    for name in cfg.bake.assets:
+        if name not in cfg.assets:
+            raise ConfigError(
+                f"{source}: key 'bake.assets': unknown asset '{name}'; "
+                f"known assets: {', '.join(sorted(cfg.assets))}"
+            )
+    for aname, asset in cfg.assets.items():
+        if isinstance(asset.body, str) and asset.body not in cfg.bodies:
+            raise ConfigError(
+                f"{source}: key 'assets.{aname}.body': unknown body '{asset.body}'; "
+                f"known bodies: {', '.join(sorted(cfg.bodies))}"
+            )
+        for item in asset.equipment:
+            if isinstance(item, str) and item not in cfg.equipment:
+                raise ConfigError(
+                    f"{source}: key 'assets.{aname}.equipment': unknown equipment '{item}'; "
+                    f"known equipment: {', '.join(sorted(cfg.equipment))}"
+                )
+
+
+def select_assets(cfg: Config, names: list[str] | None) -> list[str]:
+    """The assets to bake: ``names`` (each must be in the config or presets) or the config's."""
+    if not names:
+        return cfg.asset_names()
+    for n in names:
+        if n not in cfg.assets:
+            raise ConfigError(f"--asset: unknown asset '{n}'; known assets: {', '.join(sorted(cfg.assets))}")
+    return list(names)
+
+
+def resolve_asset(cfg: Config, name: str) -> tuple[Body, list[Equipment]]:
+    asset = cfg.assets[name]
+    body = cfg.bodies[asset.body] if isinstance(asset.body, str) else asset.body
+    equipment = [cfg.equipment[e] if isinstance(e, str) else e for e in asset.equipment]
+    return body, equipment
+
+
+def asset_identity(cfg: Config, name: str) -> tuple[str, str]:
+    """(hash, canonical JSON) of everything that determines one asset's bake bytes.
+
+    The batch size is left out: a pose's result does not depend on its batch.
+    """
+    body, equipment = resolve_asset(cfg, name)
+    payload = cfg.model_dump(mode="json", exclude={"bodies", "equipment", "assets", "bake"})
+    payload["backend"] = cfg.bake.backend
+    payload["asset"] = {
+        "name": name,
+        "body": body.model_dump(mode="json"),
+        "equipment": [e.model_dump(mode="json") for e in equipment],
+    }
+    if cfg.poses.file:
+        payload["pose_file_sha256"] = _file_sha(cfg.poses.file)
+    if cfg.garment.mesh:
+        payload["garment_mesh_sha256"] = _file_sha(cfg.garment.mesh)
+    text = json.dumps(payload, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:16], text
+
+
+def _file_sha(path: str) -> str:
+    try:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read ({e.strerror})") from None

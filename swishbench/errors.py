@@ -1,0 +1,17 @@
+"""User-facing errors: each names the file, key, joint or stage and the valid range."""
+
+
+class SwishbenchError(Exception):
+    """An error caused by bad input or configuration; the CLI prints it without a traceback."""
+
+
+class ConfigError(SwishbenchError):
+    """A configuration file failed validation."""
+
+
+class PoseError(SwishbenchError):
+    """A pose is invalid (outside the joint limits, non-finite, wrong shape)."""
+
+
+class BakeFileError(SwishbenchError):
+    """A bake file is missing, truncated, or of another format version."""

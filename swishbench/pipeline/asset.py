@@ -1,0 +1,102 @@
+"""Everything fixed about one asset's bake: rig, colliders, meshes, cloth model, texel maps."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+from swishbench.config import Config, resolve_asset
+from swishbench.pipeline.cloth import ClothModel, build_cloth_model
+from swishbench.pipeline.colliders import ColliderRig, RestColliders, push_out
+from swishbench.pipeline.garment import GameMesh, SimMesh, build_sim_mesh, load_user_mesh, tube_mesh
+from swishbench.pipeline.normalmap import UVRasterizer
+from swishbench.pipeline.rig import JointLimits, Skeleton, angles_to_quats, skin, skin_weights
+
+
+@dataclass
+class AssetSetup:
+    name: str
+    config: Config
+    skeleton: Skeleton
+    limits: JointLimits
+    colliders: RestColliders
+    collider_rig: ColliderRig
+    game: GameMesh
+    sim: SimMesh
+    model: ClothModel
+    game_weights: np.ndarray  # (N, 5) skin weights of the in-game mesh
+    sim_weights: np.ndarray  # (Nsim, 5)
+
+    @classmethod
+    def build(cls, cfg: Config, name: str) -> "AssetSetup":
+        rig = cfg.rig
+        skeleton = Skeleton(np.asarray(rig.joint_heights, dtype=np.float64), float(rig.top))
+        twist = rig.twist_deg if not isinstance(rig.twist_deg, list) else [list(p) for p in rig.twist_deg]
+        side = rig.side_deg if not isinstance(rig.side_deg, list) else [list(p) for p in rig.side_deg]
+        limits = JointLimits.from_degrees(twist, side)
+        body, equipment = resolve_asset(cfg, name)
+        colliders = RestColliders.build(skeleton, body, equipment)
+        game = load_user_mesh(cfg.garment.mesh) if cfg.garment.mesh else tube_mesh(cfg.garment, colliders)
+        sim = build_sim_mesh(game, cfg.garment)
+        model = build_cloth_model(sim, colliders, cfg.solver)
+        sharp = rig.skin_sharpness
+        return cls(
+            name=name, config=cfg, skeleton=skeleton, limits=limits, colliders=colliders,
+            collider_rig=ColliderRig(colliders, skeleton, sharp), game=game, sim=sim, model=model,
+            game_weights=skin_weights(game.rest[:, 1], skeleton, sharp),
+            sim_weights=skin_weights(sim.rest[:, 1], skeleton, sharp),
+        )
+
+    # ------------------------------------------------------------------ kinematics
+    def transforms(self, angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Skinning transforms (..., 5, 3, 3), (..., 5, 3) of poses (..., 4, 2) [rad]."""
+        return self.skeleton.world_transforms(angles_to_quats(angles))
+
+    def kinematics(self, angles: np.ndarray) -> dict[str, np.ndarray]:
+        """Kinematic state for poses (S, B, 4, 2): pins and posed colliders with leading (S, B)."""
+        lead = angles.shape[:2]
+        R, t = self.transforms(angles.reshape(-1, *angles.shape[2:]))
+        pinned = self.model.pinned
+        pins = skin(self.sim.rest[pinned], self.sim_weights[pinned], R, t)
+        posed = self.collider_rig.pose(R, t)
+        # Skinning can pull the attached ring into a bending body; lift it out first so
+        # the kinematic particles never sit inside a collider.
+        push_out(pins, self.colliders, posed, self.config.solver.thickness)
+        return {
+            "pins": np.ascontiguousarray(pins.reshape(*lead, *pins.shape[1:])),
+            "capsules": np.ascontiguousarray(posed.capsules.reshape(*lead, *posed.capsules.shape[1:])),
+            "box_centers": np.ascontiguousarray(posed.box_centers.reshape(*lead, *posed.box_centers.shape[1:])),
+            "box_rot": np.ascontiguousarray(posed.box_rot.reshape(*lead, *posed.box_rot.shape[1:])),
+        }
+
+    # ------------------------------------------------------------------ normal maps
+    @cached_property
+    def fine_raster(self) -> UVRasterizer:
+        nm = self.config.normal_map
+        return UVRasterizer(self.sim.fine_uv, self.sim.fine_faces, nm.height, nm.width)
+
+    @cached_property
+    def uv_scale(self) -> tuple[np.ndarray, np.ndarray]:
+        """Metres of rest in-game surface per unit of u and of v, per texel (H, W)."""
+        g = self.game
+        p = g.rest[g.faces]
+        uv = g.uv[g.faces]
+        dp = np.stack([p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]], -1)  # (F, 3, 2)
+        duv = np.stack([uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]], -1)  # (F, 2, 2)
+        ok = np.abs(np.linalg.det(duv)) > 1e-14
+        jac = np.zeros((len(g.faces), 3, 2))
+        jac[ok] = dp[ok] @ np.linalg.inv(duv[ok])  # dP/d(u, v)
+        su, sv = np.linalg.norm(jac[..., 0], axis=-1), np.linalg.norm(jac[..., 1], axis=-1)
+        # Per-vertex means of the faces around each vertex, interpolated over the UV layout.
+        counts = np.zeros(len(g.rest))
+        acc = np.zeros((len(g.rest), 2))
+        for k in range(3):
+            np.add.at(acc, g.faces[ok, k], np.stack([su[ok], sv[ok]], -1))
+            np.add.at(counts, g.faces[ok, k], 1.0)
+        per_vertex = acc / np.maximum(counts, 1.0)[:, None]
+        nm = self.config.normal_map
+        raster = UVRasterizer(g.uv, g.faces, nm.height, nm.width)
+        scale = raster.interpolate(per_vertex.T)
+        return np.maximum(scale[0], 1e-6), np.maximum(scale[1], 1e-6)

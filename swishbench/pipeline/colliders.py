@@ -1,0 +1,126 @@
+"""Body and equipment colliders: rest definitions, posing by skinning, signed distance.
+
+A body is a chain of capsules along the spine, one per bone; equipment adds capsules
+(e.g. a flak jacket's thicker chest shell) and boxes (e.g. a back plate). Colliders are
+posed with the same smooth linear-blend skinning as the garment, so cloth and body move
+together: capsule end points are skinned, a box's centre is skinned and its orientation is
+the rotation part (polar decomposition) of the blended skinning matrix at its centre.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from swishbench.config import Body, Equipment
+from swishbench.pipeline.rig import Skeleton, blend_transforms, skin_weights
+
+
+@dataclass(frozen=True)
+class RestColliders:
+    """Colliders at rest [m]: capsules (Cc, 2, 3) + radii (Cc,), boxes centres/half extents (Cb, 3)."""
+
+    capsules: np.ndarray
+    radii: np.ndarray
+    box_centers: np.ndarray
+    box_half: np.ndarray
+
+    @classmethod
+    def build(cls, skeleton: Skeleton, body: Body, equipment: list[Equipment]) -> "RestColliders":
+        h = np.append(skeleton.joint_heights, skeleton.top)
+        caps = [((0.0, h[k], 0.0), (0.0, h[k + 1], 0.0)) for k in range(len(h) - 1)]
+        radii = list(body.radii)
+        boxes, half = [], []
+        def body_radius(y0: float, y1: float) -> float:
+            over = [r for k, r in enumerate(body.radii) if h[k] <= max(y0, y1) and h[k + 1] >= min(y0, y1)]
+            return max(over or body.radii)
+
+        for item in equipment:
+            for c in item.capsules:
+                caps.append((c.a, c.b))
+                radii.append(c.radius if c.radius is not None else body_radius(c.a[1], c.b[1]) + c.thickness)
+            for b in item.boxes:
+                cx, cy, cz = b.center
+                if b.mount != "absolute":
+                    side = -1.0 if b.mount == "back" else 1.0
+                    r = body_radius(cy - b.half_extents[1], cy + b.half_extents[1])
+                    cz = side * (r + cz + b.half_extents[2])
+                boxes.append((cx, cy, cz))
+                half.append(b.half_extents)
+        return cls(
+            capsules=np.asarray(caps, dtype=np.float64).reshape(-1, 2, 3),
+            radii=np.asarray(radii, dtype=np.float64),
+            box_centers=np.asarray(boxes, dtype=np.float64).reshape(-1, 3),
+            box_half=np.asarray(half, dtype=np.float64).reshape(-1, 3),
+        )
+
+    @property
+    def count(self) -> int:
+        return len(self.radii) + len(self.box_half)
+
+
+@dataclass(frozen=True)
+class PosedColliders:
+    """Colliders of a batch of poses: capsules (B, Cc, 2, 3), box centres (B, Cb, 3),
+    box rotations (B, Cb, 3, 3) (columns are the box's axes in world space)."""
+
+    capsules: np.ndarray
+    box_centers: np.ndarray
+    box_rot: np.ndarray
+
+
+class ColliderRig:
+    """Poses a set of rest colliders with the skeleton's skinning transforms."""
+
+    def __init__(self, rest: RestColliders, skeleton: Skeleton, sharpness: float = 1.0):
+        self.rest = rest
+        cap_pts = rest.capsules.reshape(-1, 3)
+        self._cap_w = skin_weights(cap_pts[:, 1], skeleton, sharpness)
+        self._box_w = skin_weights(rest.box_centers[:, 1], skeleton, sharpness)
+
+    def pose(self, R: np.ndarray, t: np.ndarray) -> PosedColliders:
+        """R (B, J, 3, 3), t (B, J, 3): skinning transforms of the joints."""
+        batch = R.shape[0]
+        A, b = blend_transforms(self._cap_w, R, t)
+        caps = np.einsum("bnij,nj->bni", A, self.rest.capsules.reshape(-1, 3)) + b
+        Ab, bb = blend_transforms(self._box_w, R, t)
+        centers = np.einsum("bnij,nj->bni", Ab, self.rest.box_centers) + bb
+        if len(self.rest.box_half):
+            u, _, vt = np.linalg.svd(Ab)  # nearest rotation to the blended matrix
+            rot = u @ vt
+        else:
+            rot = np.zeros((batch, 0, 3, 3))
+        return PosedColliders(caps.reshape(batch, -1, 2, 3), centers, rot)
+
+
+def signed_distance(points: np.ndarray, rest: RestColliders, posed: PosedColliders) -> np.ndarray:
+    """Signed distance (B, N) of points (B, N, 3) to the union of the posed colliders [m]."""
+    best = np.full(points.shape[:2], np.inf)
+    for c in range(len(rest.radii)):
+        a = posed.capsules[:, c, 0][:, None, :]
+        ab = (posed.capsules[:, c, 1] - posed.capsules[:, c, 0])[:, None, :]
+        s = np.clip(np.sum((points - a) * ab, -1) / np.maximum(np.sum(ab * ab, -1), 1e-30), 0.0, 1.0)
+        d = np.linalg.norm(points - (a + s[..., None] * ab), axis=-1) - rest.radii[c]
+        best = np.minimum(best, d)
+    for k in range(len(rest.box_half)):
+        local = np.einsum("bji,bnj->bni", posed.box_rot[:, k], points - posed.box_centers[:, k][:, None])
+        q = np.abs(local) - rest.box_half[k]
+        outside = np.linalg.norm(np.maximum(q, 0.0), axis=-1)
+        inside = np.minimum(np.max(q, axis=-1), 0.0)
+        best = np.minimum(best, outside + inside)
+    return best
+
+
+def push_out(points: np.ndarray, rest: RestColliders, posed: PosedColliders, thickness: float) -> None:
+    """Move points (B, N, 3) in place to at least ``thickness`` off every posed collider."""
+    from swishbench.kernels import xpbd_numpy as k
+
+    free = np.ones(points.shape[:2], dtype=bool)
+    before = points.copy()  # with no friction, the previous positions only feed a no-op
+    for c in range(len(rest.radii)):
+        cap = posed.capsules[:, c]
+        k.collide_capsule(points, before, free, cap, cap, rest.radii[c], thickness, 0.0)
+    for c in range(len(rest.box_half)):
+        ctr, rot = posed.box_centers[:, c], posed.box_rot[:, c]
+        k.collide_box(points, before, free, ctr, rot, ctr, rot, rest.box_half[c], thickness, 0.0)

@@ -1,0 +1,102 @@
+"""Pose samples: procedural learning animations, Sobol samples of the limit box, a user file.
+
+All sources are seeded and deterministic. A pose is (twist, side) per spine joint
+(P, 4, 2) [rad]. The train/test split is drawn once from the seed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy.stats import qmc
+
+from swishbench.config import PoseConfig
+from swishbench.errors import PoseError
+from swishbench.pipeline.rig import DOF_NAMES, N_SPINE, SPINE_JOINTS, JointLimits
+
+SOURCE_ANIMATION, SOURCE_SOBOL, SOURCE_FILE = 0, 1, 2
+FILE_COLUMNS = tuple(f"{j}_{d}_deg" for j in SPINE_JOINTS for d in DOF_NAMES)
+
+
+@dataclass(frozen=True)
+class PoseSet:
+    angles: np.ndarray  # (P, 4, 2) [rad]
+    source: np.ndarray  # (P,) uint8: 0 animation, 1 sobol, 2 file
+    split: np.ndarray  # (P,) uint8: 0 train, 1 test
+
+    def __len__(self) -> int:
+        return len(self.angles)
+
+
+def learning_animations(limits: JointLimits, count: int, frames: int, rng: np.random.Generator) -> np.ndarray:
+    """Smooth random trajectories inside the limits, sampled at ``frames`` instants each.
+
+    Each DOF is a sum of three sinusoids of random frequency (0.2 to 1.5 cycles over the
+    animation) and phase, mapped into its limit interval through tanh, so trajectories are
+    smooth and never leave the limits.
+    """
+    if count == 0:
+        return np.zeros((0, N_SPINE, 2))
+    t = np.linspace(0.0, 1.0, frames)
+    freq = rng.uniform(0.2, 1.5, size=(count, N_SPINE, 2, 3))
+    phase = rng.uniform(0.0, 2 * np.pi, size=(count, N_SPINE, 2, 3))
+    amp = rng.uniform(0.3, 1.0, size=(count, N_SPINE, 2, 3))
+    wave = np.sum(amp[:, None] * np.sin(2 * np.pi * freq[:, None] * t[None, :, None, None, None] + phase[:, None]), -1)
+    unit = np.tanh(1.2 * wave / np.sqrt(3.0))  # in (-1, 1)
+    mid, half = 0.5 * (limits.high + limits.low), 0.5 * (limits.high - limits.low)
+    return (mid + half * unit).reshape(count * frames, N_SPINE, 2)
+
+
+def sobol_samples(limits: JointLimits, count: int, seed: int) -> np.ndarray:
+    if count == 0:
+        return np.zeros((0, N_SPINE, 2))
+    unit = qmc.Sobol(d=N_SPINE * 2, scramble=True, seed=seed).random(count)
+    low, high = limits.low.ravel(), limits.high.ravel()
+    return (low + unit * (high - low)).reshape(count, N_SPINE, 2)
+
+
+def read_pose_file(path: str | Path, limits: JointLimits) -> np.ndarray:
+    """CSV with a header naming the 8 columns ``spine_K_{twist,side}_deg`` (any order)."""
+    path = Path(path)
+    try:
+        with open(path) as f:
+            header = [h.strip() for h in f.readline().split(",")]
+            rows = [line for line in f if line.strip() and not line.lstrip().startswith("#")]
+    except OSError as e:
+        raise PoseError(f"{path}: cannot read pose file ({e.strerror})") from None
+    missing = [c for c in FILE_COLUMNS if c not in header]
+    if missing:
+        raise PoseError(f"{path}: missing columns {missing}; expected {list(FILE_COLUMNS)}")
+    values = np.full((len(rows), len(header)), np.nan)
+    for r, line in enumerate(rows):
+        cells = line.split(",")
+        if len(cells) != len(header):
+            raise PoseError(f"{path}: line {r + 2} has {len(cells)} fields, header has {len(header)}")
+        for c, cell in enumerate(cells):
+            try:
+                values[r, c] = float(cell)
+            except ValueError:
+                raise PoseError(f"{path}: line {r + 2}, column '{header[c]}': not a number: {cell.strip()!r}") from None
+    cols = [header.index(c) for c in FILE_COLUMNS]
+    angles = np.radians(values[:, cols]).reshape(-1, N_SPINE, 2)
+    limits.check(angles, source=str(path))
+    return angles
+
+
+def sample_poses(cfg: PoseConfig, limits: JointLimits) -> PoseSet:
+    rng = np.random.default_rng(cfg.seed)
+    parts = [
+        (learning_animations(limits, cfg.animations, cfg.animation_frames, rng), SOURCE_ANIMATION),
+        (sobol_samples(limits, cfg.sobol, cfg.seed), SOURCE_SOBOL),
+    ]
+    if cfg.file:
+        parts.append((read_pose_file(cfg.file, limits), SOURCE_FILE))
+    angles = np.concatenate([a for a, _ in parts])
+    source = np.concatenate([np.full(len(a), s, dtype=np.uint8) for a, s in parts])
+    limits.check(angles, source="sampled poses")
+    split = np.zeros(len(angles), dtype=np.uint8)
+    n_test = int(round(cfg.test_fraction * len(angles)))
+    split[np.random.default_rng([cfg.seed, 1]).permutation(len(angles))[:n_test]] = 1
+    return PoseSet(angles, source, split)

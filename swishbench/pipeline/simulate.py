@@ -1,0 +1,121 @@
+"""The transition protocol and the targets of one batch of poses.
+
+From the neutral pose, every joint blends to its target over ``transition_frames``
+(smoothstep in time, angles scaled together), then holds for ``settle_frames`` while the
+damping ramps up to ``settle_damping``. The final
+state gives the targets: in-game vertex offsets in the rest frame, a tangent-space normal
+map, the settle residual (max vertex speed) and the penetration depth, with flags.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from swishbench.pipeline.asset import AssetSetup
+from swishbench.pipeline.colliders import signed_distance
+from swishbench.pipeline.garment import vertex_normals
+from swishbench.pipeline.normalmap import tangent_normals
+from swishbench.pipeline.rig import angles_to_quats, unskin
+
+FLAG_NOT_SETTLED = 1
+FLAG_PENETRATING = 2
+FLAG_NOT_FINITE = 4
+
+
+@dataclass
+class BatchResult:
+    rotations: np.ndarray  # (B, 4, 4) float32 quaternions
+    positions: np.ndarray  # (B, Nsim, 3) float32 [m]
+    residual: np.ndarray  # (B,) float32 [m/s]
+    penetration: np.ndarray  # (B,) float32 [m]
+    flags: np.ndarray  # (B,) uint8
+    offsets: np.ndarray  # (B, N, 3) float32 [m]
+    maps: np.ndarray  # (B, H, W, 2) float16
+
+
+def smoothstep(s: np.ndarray) -> np.ndarray:
+    s = np.clip(s, 0.0, 1.0)
+    return s * s * (3.0 - 2.0 * s)
+
+
+def run_protocol(setup: AssetSetup, solver, angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Simulate poses (B, 4, 2) from neutral to target and settle.
+
+    Returns the final positions x (B, Nsim, 3) [m] and the velocity over the last frame
+    (B, Nsim, 3) [m/s]: the displacement of the last frame over its duration, which (unlike
+    the last substep's velocity) does not count contact jitter of a few micrometres as motion.
+    """
+    proto, n_sub = setup.config.protocol, setup.config.solver.substeps
+    batch = len(angles)
+    x = np.repeat(setup.sim.rest[None].astype(np.float64), batch, axis=0)
+    v = np.zeros_like(x)
+    frac = np.arange(n_sub + 1) / n_sub
+    held = None
+    for frame in range(proto.transition_frames + proto.settle_frames):
+        if frame < proto.transition_frames:
+            blend = smoothstep((frame + frac) / proto.transition_frames)  # (S+1,)
+            kin = setup.kinematics(blend[:, None, None, None] * angles[None])
+            damping = setup.config.solver.damping
+        else:
+            if held is None:  # the target pose, constant while settling
+                held = setup.kinematics(np.broadcast_to(angles[None], (n_sub + 1,) + angles.shape))
+            kin = held
+            # Ramp the damping up while settling: it kills slow limit cycles of contact and
+            # bending without moving the equilibrium (damping does no work at rest).
+            ramp = (frame - proto.transition_frames + 1) / proto.settle_frames
+            damping = setup.config.solver.damping + ramp * (proto.settle_damping - setup.config.solver.damping)
+        x_before = x.copy()
+        solver.frame(x, v, kin, damping)
+    return x, (x - x_before) * setup.config.solver.fps
+
+
+def targets(setup: AssetSetup, angles: np.ndarray, x: np.ndarray, v: np.ndarray, fft: str) -> BatchResult:
+    proto = setup.config.protocol
+    R, t = setup.transforms(angles)
+    finite = np.isfinite(x).all(axis=(1, 2)) & np.isfinite(v).all(axis=(1, 2))
+    x = np.where(finite[:, None, None], x, setup.sim.rest)  # keep the math finite; flagged below
+    speed = np.sqrt(np.sum(v * v, axis=-1)).max(axis=1)
+    sd = signed_distance(x, setup.colliders, setup.collider_rig.pose(R, t))
+    penetration = np.maximum(setup.config.solver.thickness - sd, 0.0).max(axis=1)
+    flags = np.zeros(len(angles), dtype=np.uint8)
+    flags[~(speed <= proto.settle_speed)] |= FLAG_NOT_SETTLED
+    flags[penetration > proto.penetration_tolerance] |= FLAG_PENETRATING
+    flags[~finite] |= FLAG_NOT_FINITE
+    game_pos = x[:, setup.sim.game_to_sim]
+    offsets = unskin(game_pos, setup.game_weights, R, t) - setup.game.rest
+    maps = normal_maps(setup, x, game_pos, fft)
+    return BatchResult(
+        rotations=angles_to_quats(angles).astype(np.float32),
+        positions=x.astype(np.float32),
+        residual=np.where(finite, speed, np.inf).astype(np.float32),
+        penetration=penetration.astype(np.float32),
+        flags=flags,
+        offsets=offsets.astype(np.float32),
+        maps=maps.astype(np.float16),
+    )
+
+
+def detail_heights(setup: AssetSetup, x: np.ndarray, game_pos: np.ndarray) -> np.ndarray:
+    """Height [m] of each unwelded fine vertex above the in-game surface, (B, M)."""
+    sim = setup.sim
+    transfer = sim.fine_from_game
+    batch, n_game = game_pos.shape[:2]
+    flat = np.moveaxis(game_pos, 1, 0).reshape(n_game, -1)
+    surface = np.moveaxis((transfer @ flat).reshape(-1, batch, 3), 0, 1)
+    normals = vertex_normals(game_pos, setup.game.faces)
+    n_fine = np.moveaxis((transfer @ np.moveaxis(normals, 1, 0).reshape(n_game, -1)).reshape(-1, batch, 3), 0, 1)
+    n_fine /= np.maximum(np.linalg.norm(n_fine, axis=-1, keepdims=True), 1e-30)
+    return np.sum((x[:, sim.fine_to_sim] - surface) * n_fine, axis=-1)
+
+
+def normal_maps(setup: AssetSetup, x: np.ndarray, game_pos: np.ndarray, fft: str) -> np.ndarray:
+    heights = setup.fine_raster.interpolate(detail_heights(setup, x, game_pos))
+    scale_u, scale_v = setup.uv_scale
+    return tangent_normals(heights, scale_u, scale_v, periodic_u=setup.game.periodic_u, backend=fft)
+
+
+def bake_batch(setup: AssetSetup, solver, angles: np.ndarray) -> BatchResult:
+    x, v = run_protocol(setup, solver, angles)
+    return targets(setup, angles, x, v, setup.config.normal_map.fft)
