@@ -69,10 +69,15 @@ def _check_manifest(parts: Path, manifest: dict, resume: bool) -> None:
             f"or --force to discard it and start again"
         )
     old = json.loads(path.read_text())
-    if old.get("asset_hash") != manifest["asset_hash"] or old.get("batches") != manifest["batches"]:
+    if old.get("asset_hash") != manifest["asset_hash"]:
         raise SwishbenchError(
             f"{parts}: the interrupted bake used another configuration (asset hash "
             f"{old.get('asset_hash')} != {manifest['asset_hash']}); use --force to discard it"
+        )
+    if old.get("batches") != manifest["batches"]:
+        raise SwishbenchError(
+            f"{parts}: the interrupted bake used batches of {old['batches'][0][1]} poses, this one "
+            f"{manifest['batches'][0][1]}; resume with the same bake.batch, or use --force"
         )
 
 
@@ -103,7 +108,7 @@ def bake_asset(cfg: Config, asset: str, out_dir: Path, backend: str | None = Non
     setup = AssetSetup.build(cfg, asset)
     poses = sample_poses(cfg.poses, setup.limits)
     batches = batch_ranges(len(poses), cfg.bake.batch)
-    manifest = {"asset": asset, "asset_hash": asset_hash, "batches": batches}
+    manifest = {"asset": asset, "asset_hash": asset_hash, "batches": [list(b) for b in batches]}
     _check_manifest(parts, manifest, resume)
     parts.mkdir(exist_ok=True)
     (parts / "manifest.json").write_text(json.dumps(manifest))

@@ -50,17 +50,52 @@ def tube_mesh(cfg: GarmentConfig, colliders: RestColliders) -> GameMesh:
     tt, yy = np.meshgrid(theta, heights)  # (nv, nu+1)
     dirs = np.stack([np.sin(tt), np.zeros_like(tt), np.cos(tt)], -1).reshape(-1, 3)
     origins = np.stack([np.zeros_like(yy), yy, np.zeros_like(yy)], -1).reshape(-1, 3)
-    radius = _exit_distance(origins, dirs, colliders) + cfg.ease
+    # Fitted over the colliders; divided by cos(pi/nu) so that the middle of each polygon
+    # edge (and the sim vertex there) also clears them, not only the corners.
+    exit_r = _exit_distance(origins, dirs, colliders).reshape(nv, nu + 1)[:, :nu]
+    # A collider feature between two rays (a box corner) must be cleared too: take the
+    # largest exit distance of each vertex's 3x3 neighbourhood (periodic around the tube).
+    padded = np.pad(np.concatenate([exit_r[:, -1:], exit_r, exit_r[:, :1]], axis=1), ((1, 1), (0, 0)), mode="edge")
+    cover = np.max([padded[i:i + nv, j:j + nu] for i in range(3) for j in range(3)], axis=0)
+    cover = np.concatenate([cover, cover[:, :1]], axis=1).ravel()
+    radius = (cover + cfg.ease) / np.cos(np.pi / nu)
     rest = origins + radius[:, None] * dirs
     rest[:, 1] = yy.ravel()
+    grid = rest.reshape(nv, nu + 1, 3)
+    grid[:, nu] = grid[:, 0]  # the seam column is the same points (sin 2pi is not exactly 0)
     uu, vv = np.meshgrid(np.arange(nu + 1) / nu, np.linspace(0.0, 1.0, nv))
     uv = np.stack([uu, vv], -1).reshape(-1, 2)
     idx = np.arange(nv * (nu + 1)).reshape(nv, nu + 1)
     a, b = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel()
     c, d = idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
     # Counter-clockwise seen from outside, so face normals point away from the body.
-    faces = np.concatenate([np.stack([a, c, b], 1), np.stack([b, c, d], 1)]).astype(np.int32)
+    faces = np.concatenate([np.stack([a, b, c], 1), np.stack([b, d, c], 1)]).astype(np.int32)
+    _inflate_until_clear(rest, faces, dirs, colliders, cfg.ease, seam=(idx[:, nu], idx[:, 0]))
     return GameMesh(rest, faces, uv, periodic_u=True)
+
+
+def _inflate_until_clear(rest, faces, dirs, colliders, ease, seam, rounds=30) -> None:
+    """Push vertices out along ``dirs`` until every point of every face clears the colliders.
+
+    Corner and edge features of colliders (a plate's rim) can sit between the vertices;
+    each face is sampled at 15 barycentric points, and the vertices of a face that comes
+    closer than half the ease are moved out by the shortfall.
+    """
+    k = np.array([(i, j) for i in range(5) for j in range(5 - i)], dtype=np.float64) / 4.0
+    bary = np.stack([1.0 - k.sum(1), k[:, 0], k[:, 1]], 1)  # (15, 3)
+    posed = PosedColliders(colliders.capsules[None], colliders.box_centers[None],
+                           np.broadcast_to(np.eye(3), (1, len(colliders.box_half), 3, 3)))
+    for _ in range(rounds):
+        pts = np.einsum("sk,fkd->fsd", bary, rest[faces])
+        sd = signed_distance(pts.reshape(1, -1, 3), colliders, posed).reshape(len(faces), -1).min(1)
+        short = np.maximum(ease - sd, 0.0)
+        if not (sd < 0.5 * ease).any():
+            return
+        push = np.zeros(len(rest))
+        for col in range(3):
+            np.maximum.at(push, faces[:, col], short)
+        push[seam[0]] = push[seam[1]] = np.maximum(push[seam[0]], push[seam[1]])
+        rest += push[:, None] * dirs
 
 
 def _exit_distance(origins, dirs, colliders: RestColliders, reach=0.8, step=5e-4) -> np.ndarray:
@@ -151,14 +186,21 @@ def build_sim_mesh(game: GameMesh, cfg: GarmentConfig) -> SimMesh:
     )
 
 
-def vertex_normals(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals (..., N, 3) of a triangle mesh, float64."""
+def vertex_normals(positions: np.ndarray, faces: np.ndarray, weld: np.ndarray | None = None) -> np.ndarray:
+    """Area-weighted unit vertex normals (..., N, 3) of a triangle mesh, float64.
+
+    ``weld`` (N,) gives vertices that are one point of the surface (UV-seam duplicates)
+    the same id, so they get the same normal from the faces on both sides of the seam.
+    """
     p0, p1, p2 = (positions[..., faces[:, k], :] for k in range(3))
     face_n = np.cross(p1 - p0, p2 - p0)  # (..., F, 3), length = 2 x area
     n_vert, n_face = positions.shape[-2], len(faces)
+    ids = np.arange(n_vert) if weld is None else np.asarray(weld)
+    n_ids = int(ids.max()) + 1
     incidence = sp.csr_matrix(
-        (np.ones(3 * n_face), (faces.T.ravel(), np.tile(np.arange(n_face), 3))), shape=(n_vert, n_face)
+        (np.ones(3 * n_face), (ids[faces.T.ravel()], np.tile(np.arange(n_face), 3))), shape=(n_ids, n_face)
     )
     flat = np.moveaxis(face_n, -2, 0).reshape(n_face, -1)
-    n = np.moveaxis((incidence @ flat).reshape((n_vert,) + face_n.shape[:-2] + (3,)), 0, -2)
+    n = (incidence @ flat)[ids]
+    n = np.moveaxis(n.reshape((n_vert,) + face_n.shape[:-2] + (3,)), 0, -2)
     return n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-30)

@@ -185,11 +185,11 @@ def skin_weights(heights: np.ndarray, skeleton: Skeleton, sharpness: float = 1.0
     centres = h[:-1] + 0.5 * lengths
     centres[0] = h[1] - 0.5 * lengths[1]  # pelvis "bone" sits just below spine_0
     sigma = np.mean(lengths[1:]) / sharpness
-    d = (np.asarray(heights, dtype=np.float64)[:, None] - centres[None, :]) / sigma
+    # Beyond the first and last bone centres the weights stay those of the centre, so they
+    # are continuous everywhere.
+    y = np.clip(np.asarray(heights, dtype=np.float64), centres[0], centres[-1])
+    d = (y[:, None] - centres[None, :]) / sigma
     w = np.exp(-0.5 * d * d)
-    # Below the pelvis centre, or above the last centre, the nearest bone takes all.
-    w[heights <= centres[0], :] = np.eye(len(h) - 1)[0]
-    w[heights >= centres[-1], :] = np.eye(len(h) - 1)[-1]
     return w / w.sum(axis=1, keepdims=True)
 
 

@@ -104,7 +104,7 @@ def detail_heights(setup: AssetSetup, x: np.ndarray, game_pos: np.ndarray) -> np
     batch, n_game = game_pos.shape[:2]
     flat = np.moveaxis(game_pos, 1, 0).reshape(n_game, -1)
     surface = np.moveaxis((transfer @ flat).reshape(-1, batch, 3), 0, 1)
-    normals = vertex_normals(game_pos, setup.game.faces)
+    normals = vertex_normals(game_pos, setup.game.faces, weld=sim.game_to_sim)
     n_fine = np.moveaxis((transfer @ np.moveaxis(normals, 1, 0).reshape(n_game, -1)).reshape(-1, batch, 3), 0, 1)
     n_fine /= np.maximum(np.linalg.norm(n_fine, axis=-1, keepdims=True), 1e-30)
     return np.sum((x[:, sim.fine_to_sim] - surface) * n_fine, axis=-1)

@@ -1,0 +1,138 @@
+"""The bake end to end: file contract, penetration, determinism, numba vs numpy, targets."""
+
+import filecmp
+
+import h5py
+import numpy as np
+import pytest
+
+from conftest import tiny_config
+from swishbench.backends import get_backend
+from swishbench.errors import BakeFileError
+from swishbench.pipeline.asset import AssetSetup
+from swishbench.pipeline.bake import bake_asset
+from swishbench.pipeline.bakefile import open_bake
+from swishbench.pipeline.colliders import signed_distance
+from swishbench.pipeline.rig import angles_to_quats
+from swishbench.pipeline.simulate import FLAG_PENETRATING, detail_heights, run_protocol, targets
+
+# numba and numpy bakes of the same spec agree per pose to this [m] (see test_solver).
+BAKE_TOL_M = 1e-5
+
+
+def test_file_follows_the_documented_layout(tiny_bake):
+    cfg, path = tiny_bake
+    with open_bake(path) as f:
+        P = f["poses/rotations"].shape[0]
+        N, Nsim = f["game/rest"].shape[0], f["sim/rest"].shape[0]
+        H, W = cfg.normal_map.height, cfg.normal_map.width
+        expected = {
+            "poses/rotations": ((P, 4, 4), np.float32), "poses/split": ((P,), np.uint8),
+            "sim/positions": ((P, Nsim, 3), np.float32), "sim/residual": ((P,), np.float32),
+            "sim/flags": ((P,), np.uint8), "game/rest": ((N, 3), np.float32),
+            "game/faces": ((f["game/faces"].shape[0], 3), np.int32), "game/uv": ((N, 2), np.float32),
+            "game/offsets": ((P, N, 3), np.float32), "normals/maps": ((P, H, W, 2), np.float16),
+        }
+        for name, (shape, dtype) in expected.items():
+            assert f[name].shape == shape and f[name].dtype == dtype, name
+        assert f["sim/positions"].compression == "gzip" and f["sim/positions"].chunks is not None
+        assert f["sim/positions"].attrs["unit"].startswith("m")
+        for key in ("units", "config_json", "asset_hash", "swishbench_version", "solver_json", "format_version"):
+            assert key in f.attrs, key
+        q = f["poses/rotations"][()]
+        np.testing.assert_allclose(np.linalg.norm(q, axis=-1), 1.0, atol=1e-6)
+        np.testing.assert_allclose(q, angles_to_quats(f["poses/angles"][()].astype(np.float64)), atol=1e-6)
+        split = f["poses/split"][()]
+        assert set(np.unique(split)) == {0, 1}
+        maps = f["normals/maps"][()].astype(np.float32)
+        assert np.isfinite(maps).all() and np.abs(maps).max() <= 1.0 and np.abs(maps).max() > 0
+        # Every in-game vertex is a sim vertex.
+        np.testing.assert_array_equal(f["sim/rest"][()][f["game/sim_index"][()]], f["game/rest"][()])
+
+
+def test_no_vertex_inside_a_collider(tmp_path):
+    """Sim and in-game vertices of every pose keep out of the colliders (boxes included)."""
+    for asset in ("default_backplate", "heavy_body"):
+        cfg = tiny_config(bake={"assets": [asset]})
+        path = bake_asset(cfg, asset, tmp_path).path
+        setup = AssetSetup.build(cfg, asset)
+        with open_bake(path) as f:
+            x = f["sim/positions"][()].astype(np.float64)
+            angles = f["poses/angles"][()].astype(np.float64)
+            flags = f["sim/flags"][()]
+        R, t = setup.transforms(angles)
+        sd = signed_distance(x, setup.colliders, setup.collider_rig.pose(R, t))
+        depth = cfg.solver.thickness - sd
+        tol = cfg.protocol.penetration_tolerance
+        assert depth.max() <= tol, f"{asset}: a vertex is {1e3 * depth.max():.2f} mm inside the thickness shell"
+        assert not (flags & FLAG_PENETRATING).any()
+
+
+def test_same_seed_same_bytes_and_batch_invariance(tiny_bake, tmp_path):
+    cfg, path = tiny_bake
+    again = bake_asset(tiny_config(), "default_body", tmp_path / "again").path
+    assert filecmp.cmp(path, again, shallow=False)
+    other_batch = bake_asset(tiny_config(bake={"batch": 3}), "default_body", tmp_path / "b3").path
+    assert filecmp.cmp(path, other_batch, shallow=False), "a pose's result depends on its batch"
+
+
+def test_numba_bake_matches_numpy_reference(tiny_bake, tmp_path):
+    cfg, path = tiny_bake
+    ref = bake_asset(tiny_config(bake={"backend": "numpy"}), "default_body", tmp_path).path
+    with open_bake(path) as fa, open_bake(ref) as fb:
+        assert fb.attrs["backend"] == "numpy" and fa.attrs["backend"] == "numba"
+        a, b = fa["sim/positions"][()], fb["sim/positions"][()]
+        per_pose = np.abs(a.astype(np.float64) - b).max(axis=(1, 2))
+        assert (per_pose <= BAKE_TOL_M).all(), per_pose
+        np.testing.assert_allclose(fa["game/offsets"][()], fb["game/offsets"][()], atol=BAKE_TOL_M)
+
+
+def test_neutral_pose_offsets_are_only_the_rest_sag():
+    cfg = tiny_config(protocol={"settle_frames": 40})
+    setup = AssetSetup.build(cfg, "default_body")
+    solver = get_backend("numba").cloth_solver(setup.model)
+    neutral = np.zeros((1, 4, 2))
+    x, v = run_protocol(setup, solver, neutral)
+    off = targets(setup, neutral, x, v, "numpy").offsets[0]
+    top = setup.game.rest[:, 1] >= setup.game.rest[:, 1].max() - 1e-9
+    assert np.abs(off[top]).max() < 1e-6  # attached ring does not move
+    assert np.abs(off).max() < 0.01  # [m]: sag only
+    assert off[:, 1].mean() < 0.0  # the sag is downward
+    # A twisted pose moves the cloth much more than the sag: offsets are pose-dependent.
+    twisted = np.zeros((1, 4, 2))
+    twisted[0, :, 0] = np.radians(10.0)
+    x2, v2 = run_protocol(setup, solver, twisted)
+    assert np.abs(targets(setup, twisted, x2, v2, "numpy").offsets[0] - off).max() > 2 * np.abs(off).max()
+
+
+def test_detail_heights_recover_a_known_displacement():
+    """Displacing the non-in-game sim particles along the surface normal by h gives height h."""
+    setup = AssetSetup.build(tiny_config(), "default_body")
+    sim = setup.sim
+    rng = np.random.default_rng(5)
+    h = rng.uniform(-2e-3, 2e-3, size=len(sim.rest))
+    h[sim.game_to_sim] = 0.0
+    game = sim.rest[sim.game_to_sim][None]
+    from swishbench.pipeline.garment import vertex_normals
+
+    n_game = vertex_normals(game, setup.game.faces, weld=sim.game_to_sim)[0]
+    n_fine = sim.fine_from_game @ n_game
+    n_fine /= np.linalg.norm(n_fine, axis=1, keepdims=True)
+    x = sim.rest.copy()
+    x[sim.fine_to_sim] += h[sim.fine_to_sim, None] * n_fine
+    got = detail_heights(setup, x[None], game)[0]
+    np.testing.assert_allclose(got, h[sim.fine_to_sim], atol=1e-12)
+
+
+def test_truncated_or_foreign_files_fail_clearly(tiny_bake, tmp_path):
+    _, path = tiny_bake
+    cut = tmp_path / "cut.h5"
+    cut.write_bytes(path.read_bytes()[:5000])
+    with pytest.raises(BakeFileError, match="truncated or corrupt"):
+        open_bake(cut)
+    other = tmp_path / "other.h5"
+    with h5py.File(other, "w") as f:
+        f.attrs["format"] = "swishbench.bake"
+        f.attrs["format_version"] = 99
+    with pytest.raises(BakeFileError, match="version 99"):
+        open_bake(other)
