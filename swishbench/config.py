@@ -168,6 +168,24 @@ class NormalMapConfig(Strict):
     fft: Literal["auto", "pyfftw", "numpy"] = "auto"
 
 
+class LearnConfig(Strict):
+    """The learning phase: PCA, SwishNet, normal-map database, VQ."""
+
+    components: int = Field(32, ge=1, le=4096, description="PCA basis size K")
+    hidden: list[Annotated[int, Field(ge=1, le=8192)]] = Field([128, 128], description="MLP hidden widths")
+    activation: Literal["elu", "relu", "gelu", "tanh", "silu"] = "elu"
+    epochs: int = Field(1500, ge=1, le=100000, description="epoch limit")
+    patience: int = Field(150, ge=1, description="epochs without validation improvement before stopping")
+    learning_rate: PositiveFloat = 3e-3
+    weight_decay: NonNegFloat = 0.0
+    batch: int = Field(64, ge=1)
+    val_fraction: float = Field(0.15, gt=0.0, lt=0.9, description="training poses held out for early stopping")
+    seed: int = 0
+    database_size: int = Field(128, ge=1, le=65536, description="normal maps kept in the database")
+    vq_block: int = Field(4, ge=1, le=64, description="VQ block edge [texels]")
+    vq_codebook: int = Field(512, ge=2, le=65536, description="VQ codebook entries per asset")
+
+
 class BakeConfig(Strict):
     assets: list[str] = Field(min_length=1)
     backend: Literal["numpy", "numba"] = "numba"
@@ -184,6 +202,7 @@ class Config(Strict):
     protocol: ProtocolConfig = ProtocolConfig()
     poses: PoseConfig = PoseConfig()
     normal_map: NormalMapConfig = NormalMapConfig()
+    learn: LearnConfig = LearnConfig()
     bodies: dict[str, Body] = {}
     equipment: dict[str, Equipment] = {}
     assets: dict[str, Asset] = {}
@@ -319,7 +338,7 @@ def asset_identity(cfg: Config, name: str) -> tuple[str, str]:
     The batch size is left out: a pose's result does not depend on its batch.
     """
     body, equipment = resolve_asset(cfg, name)
-    payload = cfg.model_dump(mode="json", exclude={"bodies", "equipment", "assets", "bake"})
+    payload = cfg.model_dump(mode="json", exclude={"bodies", "equipment", "assets", "bake", "learn"})
     payload["backend"] = cfg.bake.backend
     payload["asset"] = {
         "name": name,

@@ -11,7 +11,6 @@ object timestamps are off and every write is deterministic.
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import fields
 from pathlib import Path
 
@@ -20,6 +19,7 @@ import numpy as np
 
 from swishbench import __version__
 from swishbench.errors import BakeFileError
+from swishbench.h5io import commit, dataset, group, open_checked
 from swishbench.pipeline.simulate import BatchResult
 
 FORMAT = "swishbench.bake"
@@ -37,26 +37,6 @@ LAYOUT = {
 }
 
 
-def _dataset(group: h5py.Group, name: str, data=None, shape=None, dtype=None, chunk_rows: int = 0, unit: str = ""):
-    """A dataset without timestamps (so identical content gives identical bytes)."""
-    kwargs = dict(track_times=False)
-    if chunk_rows:
-        kwargs.update(chunks=(chunk_rows,) + tuple(shape[1:]), compression="gzip", compression_opts=4, shuffle=True)
-    ds = group.create_dataset(name, data=data, shape=shape, dtype=dtype, **kwargs)
-    if unit:
-        ds.attrs["unit"] = unit
-    return ds
-
-
-def _group(f: h5py.File, name: str) -> h5py.Group:
-    if name in f:
-        return f[name]
-    gcpl = h5py.h5p.create(h5py.h5p.GROUP_CREATE)
-    gcpl.set_obj_track_times(False)
-    h5py.h5g.create(f.id, name.encode(), gcpl=gcpl)
-    return f[name]
-
-
 # ----------------------------------------------------------------------------- shards
 def shard_path(parts: Path, index: int) -> Path:
     return parts / f"batch_{index:06d}.h5"
@@ -68,11 +48,9 @@ def write_shard(parts: Path, index: int, result: BatchResult) -> None:
     tmp = final.with_suffix(".tmp")
     with h5py.File(tmp, "w", track_order=False) as f:
         for name in SHARD_FIELDS:
-            _dataset(f, name, data=getattr(result, name))
+            dataset(f, name, data=getattr(result, name))
         f.attrs["complete"] = True
-    with open(tmp, "rb") as fh:
-        os.fsync(fh.fileno())
-    os.replace(tmp, final)
+    commit(tmp, final)
 
 
 def read_shard(path: Path) -> BatchResult | None:
@@ -103,38 +81,36 @@ def assemble(final: Path, setup, poses, batches: list[tuple[int, int]], parts: P
     }
     with h5py.File(tmp, "w", track_order=False) as f:
         for g in ("poses", "sim", "game", "normals", "colliders"):
-            _group(f, g)
+            group(f, g)
         out = {}
         for name, (path, unit) in LAYOUT.items():
             shape, dtype = shapes[name]
-            out[name] = _dataset(f, path, shape=shape, dtype=dtype, chunk_rows=min(16, n_pose), unit=unit)
+            out[name] = dataset(f, path, shape=shape, dtype=dtype, chunk_rows=min(16, n_pose), unit=unit)
         for index, (lo, hi) in enumerate(batches):
             shard = read_shard(shard_path(parts, index))
             if shard is None:
                 raise BakeFileError(f"{shard_path(parts, index)}: batch missing while assembling {final}")
             for name in SHARD_FIELDS:
                 out[name][lo:hi] = getattr(shard, name)
-        _dataset(f["poses"], "split", data=poses.split, unit="0 train, 1 test")
-        _dataset(f["poses"], "source", data=poses.source, unit="0 animation, 1 sobol, 2 file")
-        _dataset(f["poses"], "angles", data=poses.angles.astype(np.float32), unit="rad (twist, side) per spine joint")
-        _dataset(f["game"], "rest", data=setup.game.rest.astype(np.float32), unit="m")
-        _dataset(f["game"], "faces", data=setup.game.faces.astype(np.int32))
-        _dataset(f["game"], "uv", data=setup.game.uv.astype(np.float32))
-        _dataset(f["game"], "sim_index", data=setup.sim.game_to_sim.astype(np.int32))
-        _dataset(f["game"], "skin_weights", data=setup.game_weights.astype(np.float32), unit="pelvis, spine_0..3")
-        _dataset(f["sim"], "rest", data=setup.sim.rest.astype(np.float32), unit="m")
-        _dataset(f["sim"], "faces", data=setup.sim.faces.astype(np.int32))
-        _dataset(f["sim"], "pinned", data=setup.sim.pinned.astype(np.uint8))
-        _dataset(f["colliders"], "capsules", data=setup.colliders.capsules, unit="m, rest end points")
-        _dataset(f["colliders"], "capsule_radii", data=setup.colliders.radii, unit="m")
-        _dataset(f["colliders"], "box_centers", data=setup.colliders.box_centers, unit="m, rest")
-        _dataset(f["colliders"], "box_half_extents", data=setup.colliders.box_half, unit="m")
-        _dataset(f["colliders"], "joint_heights", data=setup.skeleton.joint_heights, unit="m, pelvis, spine_0..3")
+        dataset(f["poses"], "split", data=poses.split, unit="0 train, 1 test")
+        dataset(f["poses"], "source", data=poses.source, unit="0 animation, 1 sobol, 2 file")
+        dataset(f["poses"], "angles", data=poses.angles.astype(np.float32), unit="rad (twist, side) per spine joint")
+        dataset(f["game"], "rest", data=setup.game.rest.astype(np.float32), unit="m")
+        dataset(f["game"], "faces", data=setup.game.faces.astype(np.int32))
+        dataset(f["game"], "uv", data=setup.game.uv.astype(np.float32))
+        dataset(f["game"], "sim_index", data=setup.sim.game_to_sim.astype(np.int32))
+        dataset(f["game"], "skin_weights", data=setup.game_weights.astype(np.float32), unit="pelvis, spine_0..3")
+        dataset(f["sim"], "rest", data=setup.sim.rest.astype(np.float32), unit="m")
+        dataset(f["sim"], "faces", data=setup.sim.faces.astype(np.int32))
+        dataset(f["sim"], "pinned", data=setup.sim.pinned.astype(np.uint8))
+        dataset(f["colliders"], "capsules", data=setup.colliders.capsules, unit="m, rest end points")
+        dataset(f["colliders"], "capsule_radii", data=setup.colliders.radii, unit="m")
+        dataset(f["colliders"], "box_centers", data=setup.colliders.box_centers, unit="m, rest")
+        dataset(f["colliders"], "box_half_extents", data=setup.colliders.box_half, unit="m")
+        dataset(f["colliders"], "joint_heights", data=setup.skeleton.joint_heights, unit="m, pelvis, spine_0..3")
         for key, value in attrs.items():
             f.attrs[key] = value
-    with open(tmp, "rb") as fh:
-        os.fsync(fh.fileno())
-    os.replace(tmp, final)
+    commit(tmp, final)
 
 
 def file_attrs(setup, config_json: str, asset_hash: str, backend: str, backend_version: str) -> dict:
@@ -158,18 +134,4 @@ def file_attrs(setup, config_json: str, asset_hash: str, backend: str, backend_v
 
 def open_bake(path: str | Path) -> h5py.File:
     """Open a bake file read-only, checking its format and version."""
-    path = Path(path)
-    if not path.is_file():
-        raise BakeFileError(f"{path}: no such bake file")
-    try:
-        f = h5py.File(path, "r")
-    except OSError as e:
-        raise BakeFileError(f"{path}: not a readable HDF5 file (truncated or corrupt?): {e}") from None
-    if f.attrs.get("format") != FORMAT:
-        f.close()
-        raise BakeFileError(f"{path}: not a swishbench bake file (attribute 'format' != {FORMAT!r})")
-    version = int(f.attrs.get("format_version", -1))
-    if version != FORMAT_VERSION:
-        f.close()
-        raise BakeFileError(f"{path}: bake format version {version}; this swishbench reads version {FORMAT_VERSION}")
-    return f
+    return open_checked(path, FORMAT, FORMAT_VERSION, BakeFileError, "bake")

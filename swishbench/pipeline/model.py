@@ -1,0 +1,146 @@
+"""The model artifact: one HDF5 file per asset holding everything the runtime needs.
+
+Loading needs numpy and h5py only (no torch, no pickle). Layout:
+
+- ``/pca/mean`` (3N,), ``/pca/basis`` (K, 3N) orthonormal rows, ``/pca/explained`` (R,)
+  cumulative explained-variance fraction for K = 1..R [m, flattened x, y, z per vertex]
+- ``/net/weight_k``, ``/net/bias_k`` per layer (out, in), attrs ``activation``, ``layers``
+- ``/features/mean``, ``/std``, ``/min``, ``/max`` (12,): normalisation and clamp range [rad]
+- ``/net/weight_scale`` (): network outputs x scale = PCA weights [m]
+- ``/database/keys`` (m, K) PCA weights, ``/database/pose_index`` (m,) pose in the bake
+- ``/vq/codebook`` (C, b, b, 2) uint8 (RG8), ``/vq/indices`` (m, H/b, W/b) uint8 or uint16
+- ``/mesh/rest`` (N, 3), ``/mesh/faces``, ``/mesh/weld`` (N,), ``/mesh/skin_weights`` (N, 5),
+  ``/mesh/joint_heights`` (5,), attr ``top`` [m]
+- attrs: ``format``, ``format_version``, ``asset``, ``config_hash``, ``learn_json``,
+  ``bake_sha256``, versions, ``units``, ``map_height``, ``map_width``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from swishbench import __version__
+from swishbench.errors import SwishbenchError
+from swishbench.h5io import commit, dataset, open_checked
+from swishbench.pipeline.rig import Skeleton
+
+FORMAT = "swishbench.model"
+FORMAT_VERSION = 1
+
+
+class ModelFileError(SwishbenchError):
+    """A model file is missing, truncated, or of another format version."""
+
+
+@dataclass
+class SwishModel:
+    asset: str
+    pca_mean: np.ndarray
+    pca_basis: np.ndarray
+    pca_explained: np.ndarray
+    net_weights: list[np.ndarray]
+    net_biases: list[np.ndarray]
+    activation: str
+    weight_scale: float
+    feature_mean: np.ndarray
+    feature_std: np.ndarray
+    feature_min: np.ndarray
+    feature_max: np.ndarray
+    db_keys: np.ndarray
+    db_pose_index: np.ndarray
+    vq_codebook: np.ndarray
+    vq_indices: np.ndarray
+    map_shape: tuple[int, int]
+    rest: np.ndarray
+    faces: np.ndarray
+    weld: np.ndarray
+    skin_weights: np.ndarray
+    joint_heights: np.ndarray
+    top: float
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def components(self) -> int:
+        return self.pca_basis.shape[0]
+
+    @property
+    def skeleton(self) -> Skeleton:
+        return Skeleton(self.joint_heights, self.top)
+
+    @property
+    def vq_bytes(self) -> int:
+        """Bytes the compressed database occupies as stored (codebook + indices)."""
+        return int(self.vq_codebook.nbytes + self.vq_indices.nbytes)
+
+
+def file_sha256(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def save_model(model: SwishModel, path: str | Path) -> None:
+    """Write atomically (temporary file, then rename)."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    with h5py.File(tmp, "w") as f:
+        pca, net, feat, db, vq, mesh = (f.create_group(g) for g in ("pca", "net", "features", "database", "vq", "mesh"))
+        dataset(pca, "mean", model.pca_mean, "m")
+        dataset(pca, "basis", model.pca_basis, "orthonormal rows")
+        dataset(pca, "explained", model.pca_explained, "cumulative fraction of offset variance")
+        for k, (W, b) in enumerate(zip(model.net_weights, model.net_biases)):
+            dataset(net, f"weight_{k}", W)
+            dataset(net, f"bias_{k}", b)
+        net.attrs["activation"] = model.activation
+        net.attrs["layers"] = len(model.net_weights)
+        dataset(net, "weight_scale", np.float64(model.weight_scale), "m per network output unit")
+        for name in ("mean", "std", "min", "max"):
+            dataset(feat, name, getattr(model, f"feature_{name}"), "rad (rotation vectors of spine_0..3)")
+        dataset(db, "keys", model.db_keys, "PCA weights")
+        dataset(db, "pose_index", model.db_pose_index)
+        dataset(vq, "codebook", model.vq_codebook, "RG8: value / 127.5 - 1")
+        dataset(vq, "indices", model.vq_indices)
+        dataset(mesh, "rest", model.rest, "m")
+        dataset(mesh, "faces", model.faces)
+        dataset(mesh, "weld", model.weld)
+        dataset(mesh, "skin_weights", model.skin_weights)
+        dataset(mesh, "joint_heights", model.joint_heights, "m")
+        mesh.attrs["top"] = model.top
+        f.attrs.update(
+            format=FORMAT, format_version=FORMAT_VERSION, asset=model.asset, swishbench_version=__version__,
+            units="lengths m, angles rad", map_height=model.map_shape[0], map_width=model.map_shape[1],
+            **{k: (json.dumps(v) if isinstance(v, (dict, list)) else v) for k, v in model.meta.items()},
+        )
+    commit(tmp, path)
+
+
+def load_model(path: str | Path) -> SwishModel:
+    with open_checked(path, FORMAT, FORMAT_VERSION, ModelFileError, "model") as f:
+        try:
+            n_layers = int(f["net"].attrs["layers"])
+            meta_keys = set(f.attrs) - {"format", "format_version", "asset", "map_height", "map_width"}
+            return SwishModel(
+                asset=str(f.attrs["asset"]),
+                pca_mean=f["pca/mean"][()], pca_basis=f["pca/basis"][()], pca_explained=f["pca/explained"][()],
+                net_weights=[f[f"net/weight_{k}"][()] for k in range(n_layers)],
+                net_biases=[f[f"net/bias_{k}"][()] for k in range(n_layers)],
+                activation=str(f["net"].attrs["activation"]), weight_scale=float(f["net/weight_scale"][()]),
+                feature_mean=f["features/mean"][()], feature_std=f["features/std"][()],
+                feature_min=f["features/min"][()], feature_max=f["features/max"][()],
+                db_keys=f["database/keys"][()], db_pose_index=f["database/pose_index"][()],
+                vq_codebook=f["vq/codebook"][()], vq_indices=f["vq/indices"][()],
+                map_shape=(int(f.attrs["map_height"]), int(f.attrs["map_width"])),
+                rest=f["mesh/rest"][()], faces=f["mesh/faces"][()], weld=f["mesh/weld"][()],
+                skin_weights=f["mesh/skin_weights"][()], joint_heights=f["mesh/joint_heights"][()],
+                top=float(f["mesh"].attrs["top"]), meta={k: f.attrs[k] for k in meta_keys},
+            )
+        except (KeyError, OSError) as e:
+            raise ModelFileError(f"{path}: incomplete model file ({e})") from None
