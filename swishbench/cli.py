@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 from typing import Optional
@@ -15,7 +16,7 @@ from rich.text import Text
 
 from swishbench.errors import SwishbenchError
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, help="Swish neural cloth, benchmarked across backends.")
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False, help="Swish neural cloth, benchmarked across backends.")
 console = Console(stderr=True)
 out = Console()
 
@@ -91,6 +92,100 @@ def bake_table(reports) -> Table:
     }
     for name, values in rows.items():
         table.add_row(name, *values)
+    return table
+
+
+@app.command()
+def train(
+    config: Path = typer.Argument(..., help="config TOML (or a shipped spec name); its [learn] table sets the learning"),
+    asset: Optional[list[str]] = typer.Option(None, "--asset", help="train only these assets (repeatable)"),
+    out_dir: Path = typer.Option(Path("bakes"), "--out", help="directory of the bakes; models are written beside them"),
+    json_path: Optional[Path] = typer.Option(None, "--json", help="also write the reports as JSON"),
+) -> None:
+    """Learn PCA, SwishNet, the normal-map database and its VQ for each asset (baking it first if missing)."""
+    from swishbench.config import load_config, select_assets
+    from swishbench.pipeline.train import train_asset
+
+    cfg = load_config(config)
+    reports = []
+    for name in select_assets(cfg, asset):
+        with progress_bar("epochs") as bar:
+            task = bar.add_task(f"train {name}", total=cfg.learn.epochs)
+            bake_task = []
+
+            def on_bake(done, total):
+                if not bake_task:
+                    bake_task.append(bar.add_task(f"bake {name}", total=total))
+                bar.update(bake_task[0], completed=done, total=total)
+
+            def on_epoch(epoch, total, train_loss, val_loss):
+                bar.update(task, completed=epoch, description=f"train {name} (val loss {val_loss:.2e})")
+
+            report = train_asset(cfg, name, out_dir, progress=on_epoch, bake_progress=on_bake)
+            bar.update(task, completed=cfg.learn.epochs, total=cfg.learn.epochs)
+        reports.append(report)
+        out.print(learn_table(report))
+    if json_path:
+        json_path.write_text(json.dumps(reports, indent=2))
+
+
+@app.command("eval")
+def evaluate_cmd(
+    model: Path = typer.Argument(..., help="a model file written by `swishbench train`"),
+    bake_file: Path = typer.Argument(..., help="the bake file to measure against (its test poses)"),
+) -> None:
+    """Accuracy of a model on the test poses of a bake."""
+    from swishbench.pipeline.evaluate import evaluate
+    from swishbench.pipeline.model import load_model
+
+    m = load_model(model)
+    out.print(accuracy_table(m.asset, evaluate(m, bake_file)))
+
+
+def accuracy_table(asset: str, acc: dict) -> Table:
+    table = Table(title=f"Accuracy on held-out poses: {asset}")
+    table.add_column("figure")
+    table.add_column("value", justify="right")
+    table.add_column("goal", justify="right")
+    if not acc.get("test_poses"):
+        table.add_row("test poses", "0", "")
+        return table
+    rows = [
+        ("test poses", f"{acc['test_poses']}", ""),
+        (f"PCA explained variance (K={acc['components']})", f"{100 * acc['explained_variance']:.3f} %", ">= 99.5 %"),
+        ("vertex RMSE, PCA truncation (mm)", f"{acc['pca']['rmse_mm']:.3f}", ""),
+        ("vertex max, PCA truncation (mm)", f"{acc['pca']['max_mm']:.3f}", ""),
+        ("vertex RMSE, SwishNet (mm)", f"{acc['network']['rmse_mm']:.3f}", "<= 2 mm"),
+        ("vertex max, SwishNet (mm)", f"{acc['network']['max_mm']:.3f}", ""),
+        ("normal map, selected DB map, mean (deg)", f"{acc['normal_selected_mean_deg']:.3f}", ""),
+        ("normal map, selected + VQ, mean (deg)", f"{acc['normal_selected_vq_mean_deg']:.3f}", ""),
+        ("normal map, flat map for scale, mean (deg)", f"{acc['normal_flat_mean_deg']:.3f}", ""),
+    ]
+    for r in rows:
+        table.add_row(*r)
+    return table
+
+
+def learn_table(report: dict) -> Table:
+    vq = report["vq"]
+    table = accuracy_table(report["asset"], report["test"])
+    table.title = f"Learning report: {report['asset']} ({report['training_poses']} training poses)"
+    extra = [
+        ("training vertex RMSE, SwishNet (mm)", f"{report['train_rmse_mm']:.3f}", ""),
+        ("validation vertex RMSE, SwishNet (mm)", f"{report['val_rmse_mm']:.3f}", ""),
+        ("epochs (best)", f"{report['epochs']} ({report['best_epoch']})", ""),
+        ("explained variance at K = " + ", ".join(report["explained_variance"]),
+         ", ".join(f"{100 * v:.2f}" for v in report["explained_variance"].values()) + " %", ""),
+        ("normal DB maps / VQ codebook / block", f"{vq['maps']} / {vq['codebook_entries']} / {vq['block']}x{vq['block']}", ""),
+        ("DB bytes: BC5 / RG8 / VQ", f"{vq['bytes_bc5']} / {vq['bytes_rg8']} / {vq['bytes_compressed']}", ""),
+        ("VQ ratio vs BC5 (vs RG8)", f"{vq['ratio_vs_bc5']:.2f}x ({vq['ratio_vs_rg8']:.2f}x)", ">= 5x"),
+        ("VQ angular error mean / max (deg)", f"{vq['mean_angular_error_deg']:.3f} / {vq['max_angular_error_deg']:.2f}", "mean <= 1"),
+        ("VQ PSNR (dB)", f"{vq['psnr_db']:.1f}", ""),
+        ("VQ error energy above 0.25 cycles/texel", f"{100 * vq['error_energy_above_quarter_cycle']:.1f} %", ""),
+        ("wall time (s)", f"{report['wall_s']:.1f}", ""),
+    ]
+    for r in extra:
+        table.add_row(*r)
     return table
 
 

@@ -93,33 +93,41 @@ def save_model(model: SwishModel, path: str | Path) -> None:
     tmp = path.with_name(path.name + ".tmp")
     with h5py.File(tmp, "w") as f:
         pca, net, feat, db, vq, mesh = (f.create_group(g) for g in ("pca", "net", "features", "database", "vq", "mesh"))
-        dataset(pca, "mean", model.pca_mean, "m")
-        dataset(pca, "basis", model.pca_basis, "orthonormal rows")
-        dataset(pca, "explained", model.pca_explained, "cumulative fraction of offset variance")
+        dataset(pca, "mean", model.pca_mean, unit="m")
+        dataset(pca, "basis", model.pca_basis, unit="orthonormal rows")
+        dataset(pca, "explained", model.pca_explained, unit="cumulative fraction of offset variance")
         for k, (W, b) in enumerate(zip(model.net_weights, model.net_biases)):
             dataset(net, f"weight_{k}", W)
             dataset(net, f"bias_{k}", b)
         net.attrs["activation"] = model.activation
         net.attrs["layers"] = len(model.net_weights)
-        dataset(net, "weight_scale", np.float64(model.weight_scale), "m per network output unit")
+        dataset(net, "weight_scale", np.float64(model.weight_scale), unit="m per network output unit")
         for name in ("mean", "std", "min", "max"):
-            dataset(feat, name, getattr(model, f"feature_{name}"), "rad (rotation vectors of spine_0..3)")
-        dataset(db, "keys", model.db_keys, "PCA weights")
+            dataset(feat, name, getattr(model, f"feature_{name}"), unit="rad (rotation vectors of spine_0..3)")
+        dataset(db, "keys", model.db_keys, unit="PCA weights")
         dataset(db, "pose_index", model.db_pose_index)
-        dataset(vq, "codebook", model.vq_codebook, "RG8: value / 127.5 - 1")
+        dataset(vq, "codebook", model.vq_codebook, unit="RG8: value / 127.5 - 1")
         dataset(vq, "indices", model.vq_indices)
-        dataset(mesh, "rest", model.rest, "m")
+        dataset(mesh, "rest", model.rest, unit="m")
         dataset(mesh, "faces", model.faces)
         dataset(mesh, "weld", model.weld)
         dataset(mesh, "skin_weights", model.skin_weights)
-        dataset(mesh, "joint_heights", model.joint_heights, "m")
+        dataset(mesh, "joint_heights", model.joint_heights, unit="m")
         mesh.attrs["top"] = model.top
         f.attrs.update(
             format=FORMAT, format_version=FORMAT_VERSION, asset=model.asset, swishbench_version=__version__,
             units="lengths m, angles rad", map_height=model.map_shape[0], map_width=model.map_shape[1],
-            **{k: (json.dumps(v) if isinstance(v, (dict, list)) else v) for k, v in model.meta.items()},
+            **{k: _attr(v) for k, v in model.meta.items()},
         )
     commit(tmp, path)
+
+
+def _attr(value):
+    if isinstance(value, (dict, list)):
+        return json.dumps(value)
+    if isinstance(value, str):
+        return str(value)  # str subclasses (torch's version string) are not storable as is
+    return value
 
 
 def load_model(path: str | Path) -> SwishModel:

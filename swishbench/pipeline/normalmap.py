@@ -25,7 +25,7 @@ import scipy.sparse as sp
 from swishbench.errors import SwishbenchError
 
 __all__ = ["UVRasterizer", "spectral_gradient", "finite_difference_gradient", "tangent_normals",
-           "angular_error_deg", "fft_backend_name"]
+           "angular_error_deg", "fft_backend_name", "fft2", "radial_power_spectrum"]
 
 _UV_EPS = 1e-6          # tolerance on uv outside [0, 1]
 _INSIDE_EPS = 1e-12     # barycentric tolerance for "texel centre inside triangle"
@@ -223,6 +223,35 @@ def _fft_pair(backend):
     nt = _threads()
     return (lambda a, n, axis: pf.rfft(a, n=n, axis=axis, threads=nt),
             lambda a, n, axis: pf.irfft(a, n=n, axis=axis, threads=nt))
+
+
+def fft2(a, backend: str = "auto"):
+    """2-D FFT over the last two axes with the chosen backend (pyFFTW or numpy.fft)."""
+    if _resolve_backend(backend) == "numpy":
+        return np.fft.fft2(a)
+    import pyfftw.interfaces.cache
+    import pyfftw.interfaces.numpy_fft as pf
+    pyfftw.interfaces.cache.enable()
+    return pf.fft2(a, threads=_threads())
+
+
+def radial_power_spectrum(field, bins: int = 16, backend: str = "auto"):
+    """Radially averaged power spectrum of (..., H, W) fields, averaged over leading axes.
+
+    Returns frequency [cycles/texel] at bin centres (bins,), mean |F|^2 / (H W) per bin
+    (bins,), and the number of frequencies in each bin (bins,).
+    """
+    field = np.asarray(field, dtype=np.float64)
+    h, w = field.shape[-2:]
+    power = np.abs(fft2(field, backend)) ** 2 / (h * w)
+    power = power.reshape(-1, h, w).mean(axis=0)
+    fy, fx = np.meshgrid(np.fft.fftfreq(h), np.fft.fftfreq(w), indexing="ij")
+    radius = np.hypot(fx, fy)
+    edges = np.linspace(0.0, 0.5 * np.sqrt(2.0), bins + 1)
+    which = np.clip(np.digitize(radius.ravel(), edges) - 1, 0, bins - 1)
+    total = np.bincount(which, weights=power.ravel(), minlength=bins)
+    count = np.bincount(which, minlength=bins)
+    return 0.5 * (edges[:-1] + edges[1:]), total / np.maximum(count, 1), count
 
 
 def _spectral_d(f, axis, periodic, fft):

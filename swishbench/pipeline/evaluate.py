@@ -1,0 +1,71 @@
+"""Accuracy of a model against its bake, on the held-out (test) poses.
+
+Vertex error is the distance between the runtime's skinned in-game mesh and the baked
+in-game positions, split into the PCA truncation error (true offsets projected on the
+K-basis) and the network error (SwishNet's weights); normal-map error is the angle between
+the database map the runtime selects and the pose's own baked map, raw and VQ-decoded.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from swishbench.kernels import runtime_numpy as rt
+from swishbench.pipeline.bakefile import open_bake
+from swishbench.pipeline.normalmap import angular_error_deg
+
+
+def load_eval_set(bake_path, split: int = 1) -> dict:
+    """Clean poses of one split (1 = test) from a bake file, float64."""
+    with open_bake(bake_path) as f:
+        keep = (f["poses/split"][()] == split) & (f["sim/flags"][()] == 0)
+        idx = np.flatnonzero(keep)
+        sim_index = f["game/sim_index"][()]
+        return {
+            "index": idx,
+            "rotations": f["poses/rotations"][()][idx].astype(np.float64),
+            "offsets": f["game/offsets"][()][idx].astype(np.float64),
+            "positions": f["sim/positions"][()][idx][:, sim_index].astype(np.float64),
+            "maps": f["normals/maps"][()][idx].astype(np.float64),
+        }
+
+
+def vertex_errors_mm(predicted: np.ndarray, truth: np.ndarray) -> dict:
+    d = np.linalg.norm(predicted - truth, axis=-1)
+    return {"rmse_mm": float(1e3 * np.sqrt(np.mean(d * d))), "max_mm": float(1e3 * d.max()) if d.size else 0.0}
+
+
+def evaluate(model, bake_path, database_maps: np.ndarray | None = None) -> dict:
+    """Figures for the test poses of ``bake_path``. ``database_maps`` (m, H, W, 2): the
+    database's original maps (read from the bake when not given)."""
+    data = load_eval_set(bake_path)
+    if len(data["index"]) == 0:
+        return {"test_poses": 0}
+    q, n = data["rotations"], len(model.rest)
+    true_w = (data["offsets"].reshape(len(q), -1) - model.pca_mean) @ model.pca_basis.T
+    pca_pos, _ = rt.deform(true_w, q, model)
+    net_w = rt.inference(q, model)
+    net_pos, _ = rt.deform(net_w, q, model)
+    chosen = rt.select(net_w, model.db_keys)
+    if database_maps is None:
+        with open_bake(bake_path) as f:
+            database_maps = f["normals/maps"][()][model.db_pose_index].astype(np.float64)
+    raw = database_maps[chosen]
+    h, w = model.map_shape
+    vq = np.stack([rt.decode_map(int(k), model.vq_codebook, model.vq_indices, h, w) for k in chosen])
+    err_raw = angular_error_deg(raw, data["maps"])
+    err_vq = angular_error_deg(vq, data["maps"])
+    zero = np.zeros_like(data["maps"])
+    return {
+        "test_poses": int(len(q)),
+        "vertices": int(n),
+        "components": int(model.components),
+        "explained_variance": float(model.pca_explained[model.components - 1]),
+        "pca": vertex_errors_mm(pca_pos, data["positions"]),
+        "network": vertex_errors_mm(net_pos, data["positions"]),
+        "weights_rmse_mm": float(1e3 * np.sqrt(np.mean(np.sum((net_w - true_w) ** 2, axis=1) / n))),
+        "normal_selected_mean_deg": float(err_raw.mean()),
+        "normal_selected_vq_mean_deg": float(err_vq.mean()),
+        "normal_selected_vq_max_deg": float(err_vq.max()),
+        "normal_flat_mean_deg": float(angular_error_deg(zero, data["maps"]).mean()),  # a flat map, for scale
+    }

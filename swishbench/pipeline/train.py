@@ -1,0 +1,111 @@
+"""Training orchestration: bake (if missing) -> learn -> model artifact -> evaluation."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from swishbench.config import Config, asset_identity
+from swishbench.errors import SwishbenchError
+from swishbench.pipeline import learn
+from swishbench.pipeline.bake import bake_asset, bake_path
+from swishbench.pipeline.bakefile import open_bake
+from swishbench.pipeline.evaluate import evaluate
+from swishbench.pipeline.model import SwishModel, file_sha256, save_model
+
+
+def model_path(out_dir: Path, asset: str) -> Path:
+    return Path(out_dir) / f"{asset}.model.h5"
+
+
+def _training_set(path: Path) -> dict:
+    with open_bake(path) as f:
+        keep = (f["poses/split"][()] == 0) & (f["sim/flags"][()] == 0)
+        idx = np.flatnonzero(keep)
+        return {
+            "index": idx,
+            "rotations": f["poses/rotations"][()][idx].astype(np.float64),
+            "offsets": f["game/offsets"][()][idx].astype(np.float64).reshape(len(idx), -1),
+            "rest": f["game/rest"][()].astype(np.float64),
+            "faces": f["game/faces"][()],
+            "weld": f["game/sim_index"][()],
+            "skin_weights": f["game/skin_weights"][()].astype(np.float64),
+            "joint_heights": f["colliders/joint_heights"][()],
+            "flagged": int(np.count_nonzero(f["sim/flags"][()])),
+        }
+
+
+def train_asset(cfg: Config, asset: str, out_dir: Path, progress=None, bake_progress=None) -> dict:
+    """Train one asset's model into ``out_dir/<asset>.model.h5``; returns the report.
+
+    ``progress(epoch, total, train_loss, val_loss)`` per epoch.
+    """
+    out_dir = Path(out_dir)
+    lc = cfg.learn
+    t0 = time.perf_counter()
+    bake_report = bake_asset(cfg, asset, out_dir, progress=bake_progress)
+    bpath = bake_path(out_dir, asset)
+    data = _training_set(bpath)
+    n_train = len(data["index"])
+    if n_train < 4:
+        raise SwishbenchError(f"{bpath}: only {n_train} clean training poses; bake more poses")
+    pca = learn.fit_pca(data["offsets"], lc.components)
+    true_w = pca.project(data["offsets"])
+    t_learn = time.perf_counter()
+    net = learn.train_network(
+        data["rotations"], true_w, lc,
+        progress=(lambda e, tr, va: progress(e, lc.epochs, tr, va)) if progress else None,
+    )
+    train_s = time.perf_counter() - t_learn
+    db_rows = learn.choose_database(true_w, lc.database_size, lc.seed)
+    with open_bake(bpath) as f:
+        # h5py fancy indexing needs increasing indices; db_rows are sorted.
+        db_maps = f["normals/maps"][data["index"][db_rows]].astype(np.float64)
+    vq = learn.vq_compress(db_maps, lc.vq_block, lc.vq_codebook, lc.seed, cfg.normal_map.fft)
+    asset_hash, _ = asset_identity(cfg, asset)
+    model = SwishModel(
+        asset=asset, pca_mean=pca.mean, pca_basis=pca.basis, pca_explained=pca.explained,
+        net_weights=net.weights, net_biases=net.biases, activation=net.activation,
+        weight_scale=net.weight_scale, feature_mean=net.feature_mean, feature_std=net.feature_std,
+        feature_min=net.feature_min, feature_max=net.feature_max, db_keys=true_w[db_rows],
+        db_pose_index=data["index"][db_rows].astype(np.int64), vq_codebook=vq.codebook, vq_indices=vq.indices,
+        map_shape=db_maps.shape[1:3], rest=data["rest"], faces=data["faces"], weld=data["weld"],
+        skin_weights=data["skin_weights"], joint_heights=data["joint_heights"],
+        top=float(cfg.rig.top),
+        meta={
+            "asset_hash": asset_hash, "learn_json": json.dumps(lc.model_dump(mode="json"), sort_keys=True),
+            "bake_sha256": file_sha256(bpath), "bake_file": bpath.name, "training_poses": n_train,
+            "torch_version": _torch_version(),
+        },
+    )
+    mpath = model_path(out_dir, asset)
+    save_model(model, mpath)
+    train_pred = net.predict(data["rotations"])
+    n_vert = len(data["rest"])
+    report = {
+        "asset": asset, "model": str(mpath), "bake": str(bpath), "bake_cached": bake_report.cached,
+        "training_poses": n_train, "flagged_poses_excluded": data["flagged"],
+        "explained_variance": {str(k): float(pca.explained[k - 1]) for k in (1, 2, 4, 8, 16, 32, 64, 128)
+                               if k <= len(pca.explained)},
+        "train_rmse_mm": float(1e3 * np.sqrt(np.mean(np.sum((train_pred - true_w) ** 2, 1) / n_vert))),
+        "epochs": net.epochs_run, "best_epoch": net.best_epoch, "train_s": train_s,
+        "val_loss_best": float(min(v for _, v in net.history)),
+        "vq": vq.report, "database_size": int(len(db_rows)),
+        "test": evaluate(model, bpath, db_maps), "wall_s": time.perf_counter() - t0,
+    }
+    report["val_rmse_mm"] = _val_rmse_mm(net, lc, n_vert)
+    return report
+
+
+def _val_rmse_mm(net, lc, n_vert) -> float:
+    """Validation RMSE [mm] from the best validation loss (loss is in scaled weight units)."""
+    return float(1e3 * np.sqrt(min(v for _, v in net.history) * net.weight_scale ** 2 * lc.components / n_vert))
+
+
+def _torch_version() -> str:
+    import torch
+
+    return torch.__version__
