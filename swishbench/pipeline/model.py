@@ -114,11 +114,9 @@ def save_model(model: SwishModel, path: str | Path) -> None:
         dataset(mesh, "skin_weights", model.skin_weights)
         dataset(mesh, "joint_heights", model.joint_heights, unit="m")
         mesh.attrs["top"] = model.top
-        f.attrs.update(
-            format=FORMAT, format_version=FORMAT_VERSION, asset=model.asset, swishbench_version=__version__,
-            units="lengths m, angles rad", map_height=model.map_shape[0], map_width=model.map_shape[1],
-            **{k: _attr(v) for k, v in model.meta.items()},
-        )
+        fixed = dict(format=FORMAT, format_version=FORMAT_VERSION, asset=model.asset, swishbench_version=__version__,
+                     units="lengths m, angles rad", map_height=model.map_shape[0], map_width=model.map_shape[1])
+        f.attrs.update({**{k: _attr(v) for k, v in model.meta.items()}, **fixed})
     commit(tmp, path)
 
 
@@ -134,7 +132,8 @@ def load_model(path: str | Path) -> SwishModel:
     with open_checked(path, FORMAT, FORMAT_VERSION, ModelFileError, "model") as f:
         try:
             n_layers = int(f["net"].attrs["layers"])
-            meta_keys = set(f.attrs) - {"format", "format_version", "asset", "map_height", "map_width"}
+            meta_keys = set(f.attrs) - {"format", "format_version", "asset", "map_height", "map_width",
+                                        "swishbench_version", "units"}
             return SwishModel(
                 asset=str(f.attrs["asset"]),
                 pca_mean=f["pca/mean"][()], pca_basis=f["pca/basis"][()], pca_explained=f["pca/explained"][()],
