@@ -1,28 +1,65 @@
 """The backend contract: what a compute backend provides to the pipeline.
 
-A backend is a small class whose framework is imported only when the backend is used.
-This issue defines the cloth solver step used by the bake; the runtime stages join the
-same contract later. Arrays cross the contract as numpy float64 in the solver's units
-(positions [m], velocities [m/s]).
+A backend is a small class whose framework is imported only when the backend is used
+(never at module import of :mod:`swishbench`). It provides
+
+- the **cloth solver step** used by the bake (:meth:`Backend.cloth_solver`), and
+- a **runtime** (:meth:`Backend.runtime`): Swish's four stages on one device and dtype,
+  over a fixed number of players, with every buffer it allocates tracked by name.
+
+Arrays cross the contract as numpy arrays on the host; inside a runtime they live on its
+device ("device arrays" below are whatever the framework uses). Stage names are the same
+on every backend: ``cloth_step``, ``inference``, ``deform``, ``select``, ``unpack``.
 """
 
 from __future__ import annotations
 
+import time
 from abc import ABC, abstractmethod
-from typing import Mapping
+from dataclasses import dataclass, field
+from typing import Any, Mapping
 
 import numpy as np
 
+from swishbench.errors import SwishbenchError
 
+STAGES = ("cloth_step", "inference", "deform", "select", "unpack")
+RUNTIME_STAGES = ("inference", "deform", "select", "unpack")
+DTYPES = ("float64", "float32", "float16", "bfloat16")
+# The names every runtime gives its buffers, so the harness can line backends up; the
+# first three are the paper's Major Allocations.
+ALLOCATION_NAMES = {
+    "db": "Normal map DB (VQ codebook + indices)",
+    "textures": "Normal output (per player)",
+    "offsets": "Vertex offsets (per player)",
+    "positions": "Skinned positions (per player)",
+    "normals": "Vertex normals (per player)",
+    "rotations": "Rotations (per player)",
+    "weights": "PCA weights (per player)",
+    "index": "Selected map index (per player)",
+    "basis": "PCA mean + basis",
+    "mlp": "SwishNet weights + normalisation",
+    "keys": "Normal map DB keys",
+    "mesh": "Mesh constants (rest, faces, weld, skin weights)",
+}
+
+
+class CapabilityError(SwishbenchError):
+    """A backend was asked for a device, dtype or stage it does not have."""
+
+
+# ----------------------------------------------------------------------------- bake
 class ClothSolver(ABC):
     """Advances a batch of independent pose simulations of one cloth model."""
 
-    def __init__(self, model):
+    def __init__(self, model, device: str = "cpu"):
         self.model = model
+        self.device = device
 
     @abstractmethod
     def frame(self, x: np.ndarray, v: np.ndarray, kinematics: Mapping[str, np.ndarray], damping: float) -> None:
-        """Advance x, v (B, N, 3) in place by one frame, damping velocities at ``damping`` [1/s].
+        """Advance x, v (B, N, 3) float64 host arrays in place by one frame, damping
+        velocities at ``damping`` [1/s].
 
         ``kinematics`` holds the kinematic state at the S+1 substep boundaries of the
         frame (S = model.settings.substeps): ``pins`` (S+1, B, Np, 3), ``capsules``
@@ -30,19 +67,174 @@ class ClothSolver(ABC):
         """
 
 
+# ----------------------------------------------------------------------------- runtime
+@dataclass
+class Allocation:
+    """One tracked buffer (or a group of equal buffers): ``count`` x ``single_bytes``."""
+
+    name: str
+    single_bytes: int
+    count: int = 1
+    stage: str = ""
+
+    @property
+    def total_bytes(self) -> int:
+        return self.single_bytes * self.count
+
+
+@dataclass
+class AllocationTracker:
+    """Every buffer a runtime allocates is recorded here, with a name and its bytes."""
+
+    entries: list[Allocation] = field(default_factory=list)
+
+    def record(self, key: str, single_bytes: int, count: int = 1, stage: str = "") -> None:
+        """Record buffer ``key`` (a key of ALLOCATION_NAMES, or a free-form name)."""
+        self.entries.append(Allocation(ALLOCATION_NAMES.get(key, key), int(single_bytes), int(count), stage))
+
+    def record_per_player(self, key: str, array_nbytes: int, players: int, stage: str = "") -> None:
+        """A (P, ...) buffer: recorded as ``players`` allocations of one player's slice."""
+        self.record(key, array_nbytes // players, players, stage)
+
+    @property
+    def total_bytes(self) -> int:
+        return sum(a.total_bytes for a in self.entries)
+
+
+class Timer:
+    """Wall-clock timer of a device: ``start()``, then ``stop()`` returns seconds.
+
+    CPU runtimes use ``time.perf_counter`` after synchronising; GPU runtimes override
+    this with device events.
+    """
+
+    def __init__(self, synchronize):
+        self._sync = synchronize
+        self._t0 = 0.0
+
+    def start(self) -> None:
+        self._sync()
+        self._t0 = time.perf_counter()
+
+    def stop(self) -> float:
+        self._sync()
+        return time.perf_counter() - self._t0
+
+
+class Runtime(ABC):
+    """Swish's runtime stages for ``players`` players of one model, on one device/dtype.
+
+    Construction uploads the model's constants and allocates every buffer, recording each
+    in :attr:`allocations`. The stages read and write the runtime's own device buffers:
+
+    - :meth:`set_rotations` copies host rotations (P, 4, 4) into the input buffer;
+    - :meth:`inference` fills ``weights`` (P, K) from ``rotations``;
+    - :meth:`deform` fills ``positions`` and ``normals`` (P, N, 3) from ``weights``;
+    - :meth:`select` fills ``index`` (P,) from ``weights``;
+    - :meth:`unpack` blends the selected maps into ``textures`` (P, H, W, 2) in place.
+
+    :meth:`read` returns any buffer as a host numpy array; :meth:`poison` fills every output
+    buffer with NaN (index with -1) so that unwritten elements show in tests.
+    """
+
+    OUTPUTS = ("weights", "positions", "normals", "index", "textures")
+
+    def __init__(self, backend: "Backend", model, device: str, dtype: str, players: int,
+                 drama: float = 1.0, decay: float = 0.0, options: Mapping[str, Any] | None = None):
+        if players < 1:
+            raise SwishbenchError(f"runtime: players must be >= 1, got {players}")
+        if not 0.0 <= decay < 1.0:
+            raise SwishbenchError(f"runtime: temporal-filter decay must be in [0, 1), got {decay}")
+        self.backend, self.model, self.device, self.dtype = backend, model, device, dtype
+        self.players, self.drama, self.decay = players, float(drama), float(decay)
+        self.options = dict(options or {})
+        self.allocations = AllocationTracker()
+
+    # -- data movement ---------------------------------------------------------------
+    @abstractmethod
+    def set_rotations(self, rotations: np.ndarray) -> None:
+        """Copy host rotations (P, 4, 4) to the device input buffer (validated on the host)."""
+
+    @abstractmethod
+    def read(self, name: str) -> np.ndarray:
+        """A host copy of buffer ``name`` (one of OUTPUTS or ``rotations``)."""
+
+    @abstractmethod
+    def write(self, name: str, value: np.ndarray) -> None:
+        """Overwrite buffer ``name`` from a host array (tests feed stages their inputs)."""
+
+    def poison(self) -> None:
+        for name in self.OUTPUTS:
+            value = self.read(name)
+            self.write(name, np.full_like(value, -1 if value.dtype.kind in "iu" else np.nan))
+
+    def synchronize(self) -> None:
+        """Wait for the device (no-op on CPU backends)."""
+
+    def timer(self) -> Timer:
+        return Timer(self.synchronize)
+
+    # -- stages ----------------------------------------------------------------------
+    @abstractmethod
+    def inference(self) -> None: ...
+
+    @abstractmethod
+    def deform(self) -> None: ...
+
+    @abstractmethod
+    def select(self) -> None: ...
+
+    @abstractmethod
+    def unpack(self) -> None: ...
+
+    def frame(self) -> None:
+        """The whole runtime frame: inference -> deform -> select -> unpack."""
+        self.inference()
+        self.deform()
+        self.select()
+        self.unpack()
+
+    def compile_seconds(self) -> float:
+        """Seconds spent compiling (JIT, torch.compile, graph capture) so far."""
+        return 0.0
+
+
 class Backend(ABC):
-    """A compute backend. Subclasses set ``name`` and import their framework lazily."""
+    """A compute backend. Subclasses set the class attributes and import lazily."""
 
     name: str = ""
-    devices: tuple[str, ...] = ("cpu",)
     dtypes: tuple[str, ...] = ("float64",)
-    stages: tuple[str, ...] = ("cloth_step",)
+    stages: tuple[str, ...] = STAGES
+    notes: str = ""
 
     @classmethod
     @abstractmethod
     def framework_version(cls) -> str:
-        """Version of the framework; raises ImportError (or any error) if unusable."""
+        """Version of the framework; raises (ImportError or anything) if unusable."""
 
-    @abstractmethod
-    def cloth_solver(self, model) -> ClothSolver:
+    def devices(self) -> tuple[str, ...]:
+        """Devices usable now, e.g. ("cpu",) or ("cpu", "cuda")."""
+        return ("cpu",)
+
+    def require(self, stage: str, device: str, dtype: str | None = None) -> None:
+        """Raise :class:`CapabilityError` naming backend, stage and capability if missing."""
+        if stage not in self.stages:
+            raise CapabilityError(f"backend '{self.name}' has no stage '{stage}'; it implements {', '.join(self.stages)}")
+        if device not in self.devices():
+            raise CapabilityError(
+                f"backend '{self.name}', stage '{stage}': device '{device}' is not available; "
+                f"available devices: {', '.join(self.devices())}"
+            )
+        if dtype is not None and dtype not in self.dtypes:
+            raise CapabilityError(
+                f"backend '{self.name}', stage '{stage}': dtype '{dtype}' is not supported; "
+                f"supported dtypes: {', '.join(self.dtypes)}"
+            )
+
+    def cloth_solver(self, model, device: str = "cpu") -> ClothSolver:
         """A solver for ``model`` (a :class:`swishbench.pipeline.cloth.ClothModel`)."""
+        raise CapabilityError(f"backend '{self.name}' has no stage 'cloth_step'")
+
+    def runtime(self, model, device: str = "cpu", dtype: str = "float32", players: int = 1, **kwargs) -> Runtime:
+        """A :class:`Runtime` of ``model`` (a :class:`swishbench.pipeline.model.SwishModel`)."""
+        raise CapabilityError(f"backend '{self.name}' has no runtime stages")

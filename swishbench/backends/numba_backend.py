@@ -8,8 +8,8 @@ from swishbench.backends.base import Backend, ClothSolver
 
 
 class NumbaClothSolver(ClothSolver):
-    def __init__(self, model):
-        super().__init__(model)
+    def __init__(self, model, device="cpu"):
+        super().__init__(model, device)
         from swishbench.kernels import xpbd_numba
 
         self._frame = xpbd_numba.frame
@@ -38,5 +38,6 @@ class NumbaBackend(Backend):
 
         return numba.__version__
 
-    def cloth_solver(self, model):
+    def cloth_solver(self, model, device="cpu"):
+        self.require("cloth_step", device)
         return NumbaClothSolver(model)

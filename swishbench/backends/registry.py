@@ -16,6 +16,8 @@ ENTRY_POINT_GROUP = "swishbench.backends"
 BUILTIN = {
     "numpy": "swishbench.backends.numpy_backend:NumpyBackend",
     "numba": "swishbench.backends.numba_backend:NumbaBackend",
+    "torch": "swishbench.backends.torch_backend:TorchBackend",
+    "warp": "swishbench.backends.warp_backend:WarpBackend",
 }
 
 

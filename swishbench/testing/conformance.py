@@ -1,0 +1,170 @@
+"""Conformance suite: every runtime stage of a backend against the numpy float64 reference.
+
+Plugin authors run it against their own backend::
+
+    import pytest
+    from swishbench.testing import conformance_params, check_stage
+
+    @pytest.mark.parametrize("case", conformance_params("mybackend"))
+    def test_mybackend(case):
+        check_stage(case)
+
+Each case builds a fresh random model and inputs (seeded by the case), poisons the
+runtime's outputs (NaN, index -1), feeds the stage the reference inputs, and compares
+what it wrote with the reference, within the tolerance of its dtype (:data:`TOLERANCES`).
+A backend may list known failures in its ``xfail`` mapping, ``{(stage, device, dtype):
+reason}``: they become ``xfail`` marks with that reason.
+"""
+
+from __future__ import annotations
+
+import zlib
+from dataclasses import dataclass
+
+import numpy as np
+
+from swishbench.backends.base import RUNTIME_STAGES
+from swishbench.kernels import runtime_numpy as ref
+from swishbench.testing.models import random_model, random_rotations, random_textures
+
+# (players, mesh) pairs: 1, 93 and 1024 players; tiny (28) and ~4000-vertex meshes.
+SIZES = ((1, "tiny"), (93, "tiny"), (1024, "tiny"), (1, "4k"), (93, "4k"))
+DRAMA, DECAY = 1.3, 0.25
+
+# Per dtype: weights relative to their largest magnitude; positions [m]; normals (unit
+# vectors) and textures (in [-1, 1]) absolute; select: slack on the squared distance of
+# the chosen key, relative to the squared key scale (near-ties may pick either key).
+TOLERANCES = {
+    "float64": {"weights": 1e-9, "positions": 1e-9, "normals": 1e-8, "textures": 1e-12, "select": 1e-9},
+    "float32": {"weights": 2e-4, "positions": 2e-5, "normals": 5e-4, "textures": 1e-6, "select": 1e-4},
+    "float16": {"weights": 3e-2, "positions": 4e-3, "normals": 4e-2, "textures": 2e-3, "select": 2e-2},
+    "bfloat16": {"weights": 1e-1, "positions": 3e-2, "normals": 1.5e-1, "textures": 1.6e-2, "select": 1e-1},
+}
+
+
+@dataclass(frozen=True)
+class Case:
+    backend: str
+    stage: str  # one of RUNTIME_STAGES or "frame"
+    device: str
+    dtype: str
+    players: int
+    mesh: str
+
+    @property
+    def id(self) -> str:
+        return f"{self.stage}-{self.backend}-{self.device}-{self.dtype}-P{self.players}-{self.mesh}"
+
+    @property
+    def seed(self) -> int:
+        return zlib.crc32(self.id.encode())
+
+
+def conformance_cases(backend: str, devices=None, dtypes=None, sizes=SIZES) -> list[Case]:
+    from swishbench.backends import get_backend
+
+    b = get_backend(backend)
+    return [
+        Case(backend, stage, device, dtype, p, mesh)
+        for device in (devices or b.devices())
+        for dtype in (dtypes or b.dtypes)
+        for stage in (*RUNTIME_STAGES, "frame")
+        for p, mesh in sizes
+        if stage == "frame" or stage in b.stages
+    ]
+
+
+def conformance_params(backend: str, **kwargs):
+    """``pytest.param`` per case, with ids and the backend's xfail marks."""
+    import pytest
+
+    from swishbench.backends import get_backend
+
+    xfail = getattr(get_backend(backend), "xfail", {})
+    params = []
+    for case in conformance_cases(backend, **kwargs):
+        reason = xfail.get((case.stage, case.device, case.dtype))
+        marks = [pytest.mark.xfail(reason=reason, strict=False)] if reason else []
+        params.append(pytest.param(case, id=case.id, marks=marks))
+    return params
+
+
+def _reference(model, rotations, textures):
+    weights = ref.inference(rotations, model, DRAMA)
+    positions, normals = ref.deform(weights, rotations, model)
+    index = ref.select(weights, model.db_keys)
+    return {"weights": weights, "positions": positions, "normals": normals, "index": index,
+            "textures": ref.unpack(index, model, textures, DECAY)}
+
+
+def _compare(case: Case, name: str, got: np.ndarray, want: np.ndarray, scale: float = 1.0) -> None:
+    tol = TOLERANCES[case.dtype][name] * scale
+    assert got.shape == want.shape, f"{name}.shape={got.shape}, but should be {want.shape} [{case.id}]"
+    if not np.isfinite(got).all():
+        bad = np.argwhere(~np.isfinite(got))[0]
+        raise AssertionError(f"{name}[{tuple(bad)}]={got[tuple(bad)]}, but should be finite "
+                             f"(unwritten or overflow) [{case.id}]")
+    err = np.abs(got.astype(np.float64) - want)
+    if err.max() > tol:
+        where = tuple(np.unravel_index(err.argmax(), err.shape))
+        raise AssertionError(f"{name}[{where}]={got[where]}, but should be {want[where]} "
+                             f"(|error| {err.max():.3g} > tolerance {tol:.3g}) [{case.id}]")
+
+
+def _check_index(case: Case, model, weights_in: np.ndarray, got: np.ndarray, want: np.ndarray) -> None:
+    assert got.shape == want.shape, f"index.shape={got.shape}, but should be {want.shape} [{case.id}]"
+    if ((got < 0) | (got >= len(model.db_keys))).any():
+        p = int(np.argmax((got < 0) | (got >= len(model.db_keys))))
+        raise AssertionError(f"index[{p}]={got[p]}, but should be in [0, {len(model.db_keys) - 1}] [{case.id}]")
+    d = np.sum((weights_in[:, None, :] - model.db_keys[None]) ** 2, axis=-1)
+    slack = TOLERANCES[case.dtype]["select"] * float(np.mean(d))
+    chosen = d[np.arange(len(got)), got]
+    best = d[np.arange(len(got)), want]
+    if (chosen > best + slack).any():
+        p = int(np.argmax(chosen - best))
+        raise AssertionError(f"index[{p}]={got[p]}, but should be {want[p]} [select(weights[{p}], keys)] "
+                             f"(distance {chosen[p]:.6g} vs {best[p]:.6g}) [{case.id}]")
+
+
+def check_stage(case: Case) -> None:
+    """Run one conformance case; raises AssertionError with a message of one shape."""
+    from swishbench.backends import get_backend
+
+    rng = np.random.default_rng(case.seed)
+    model = random_model(case.mesh, seed=case.seed)
+    rotations = random_rotations(case.players, rng)
+    textures = random_textures(case.players, model, rng)
+    want = _reference(model, rotations, textures)
+    backend = get_backend(case.backend)
+    rt = backend.runtime(model, case.device, case.dtype, case.players, drama=DRAMA, decay=DECAY)
+    rt.poison()
+    rt.set_rotations(rotations)
+    rt.write("textures", textures)
+    wscale = float(np.abs(want["weights"]).max())
+    if case.stage == "inference":
+        rt.inference()
+        _compare(case, "weights", rt.read("weights"), want["weights"], wscale)
+    elif case.stage == "deform":
+        rt.write("weights", want["weights"])
+        rt.deform()
+        _compare(case, "positions", rt.read("positions"), want["positions"])
+        _compare(case, "normals", rt.read("normals"), want["normals"])
+    elif case.stage == "select":
+        rt.write("weights", want["weights"])
+        rt.select()
+        _check_index(case, model, want["weights"], rt.read("index"), want["index"])
+    elif case.stage == "unpack":
+        rt.write("index", want["index"])
+        rt.unpack()
+        _compare(case, "textures", rt.read("textures"), want["textures"])
+    elif case.stage == "frame":
+        rt.frame()
+        rt.synchronize()
+        _compare(case, "weights", rt.read("weights"), want["weights"], wscale)
+        _compare(case, "positions", rt.read("positions"), want["positions"])
+        # Reduced precision may pick a near-tied key; textures follow the backend's own pick.
+        index = rt.read("index")
+        _check_index(case, model, want["weights"], index, want["index"])
+        _compare(case, "textures", rt.read("textures"), ref.unpack(index, model, textures, DECAY))
+    else:
+        raise ValueError(f"unknown stage '{case.stage}'")

@@ -1,0 +1,69 @@
+"""Fresh random inputs for conformance tests: synthetic models and rotations.
+
+A synthetic :class:`~swishbench.pipeline.model.SwishModel` has the shapes of a real one
+(tube mesh with a UV seam, orthonormal PCA basis, MLP, database keys, VQ codebook) and
+random non-zero values, so every stage is exercised on data no backend was tuned on.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from swishbench.pipeline.model import SwishModel
+from swishbench.pipeline.rig import Skeleton, angles_to_quats, skin_weights
+
+MESHES = {"tiny": (6, 4), "4k": (80, 49)}  # (around, rings): 28 and 3969 vertices
+SKELETON = Skeleton(np.array([1.00, 1.08, 1.16, 1.24, 1.32]), 1.45)
+
+
+def tube(around: int, rings: int, rng: np.random.Generator):
+    """Rest positions (N, 3), faces (F, 3), weld ids (N,) of a jittered tube with a seam."""
+    theta = 2.0 * np.pi * np.arange(around + 1) / around
+    y = np.linspace(0.96, 1.30, rings)
+    tt, yy = np.meshgrid(theta, y)
+    r = 0.15 + rng.uniform(-0.005, 0.005, size=tt.shape)
+    r[:, -1] = r[:, 0]
+    rest = np.stack([r * np.sin(tt), yy, r * np.cos(tt)], -1)
+    rest[:, -1] = rest[:, 0]
+    idx = np.arange(rings * (around + 1)).reshape(rings, around + 1)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
+    faces = np.concatenate([np.stack([a, b, c], 1), np.stack([b, d, c], 1)]).astype(np.int32)
+    weld = idx.copy()
+    weld[:, -1] = idx[:, 0]
+    return rest.reshape(-1, 3), faces, weld.ravel().astype(np.int32)
+
+
+def random_model(mesh: str = "tiny", components: int = 32, database: int = 128, map_shape=(64, 64),
+                 hidden=(128, 128), activation: str = "elu", codebook: int = 256, block: int = 4,
+                 seed: int = 0) -> SwishModel:
+    rng = np.random.default_rng(seed)
+    rest, faces, weld = tube(*MESHES[mesh], rng)
+    n = len(rest)
+    k = min(components, 3 * n)
+    basis = np.linalg.qr(rng.normal(size=(3 * n, k)))[0].T  # orthonormal rows
+    widths = [12, *hidden, k]
+    weights = [rng.normal(0.0, 1.0 / np.sqrt(widths[i]), size=(widths[i + 1], widths[i])) for i in range(len(widths) - 1)]
+    biases = [rng.normal(0.0, 0.1, size=widths[i + 1]) for i in range(len(widths) - 1)]
+    f_half = rng.uniform(0.2, 0.5, size=12)
+    h, w = map_shape
+    nby, nbx = -(-h // block), -(-w // block)
+    return SwishModel(
+        asset=f"random-{mesh}", pca_mean=rng.normal(0.0, 0.003, size=3 * n), pca_basis=basis,
+        pca_explained=np.linspace(0.5, 1.0, k), net_weights=weights, net_biases=biases, activation=activation,
+        weight_scale=0.01, feature_mean=rng.normal(0.0, 0.02, size=12), feature_std=rng.uniform(0.05, 0.2, size=12),
+        feature_min=-f_half, feature_max=f_half, db_keys=rng.normal(0.0, 1.0, size=(database, k)) * 0.02,
+        db_pose_index=np.arange(database), vq_codebook=rng.integers(0, 256, size=(codebook, block, block, 2), dtype=np.uint8),
+        vq_indices=rng.integers(0, codebook, size=(database, nby, nbx)).astype(np.uint8 if codebook <= 256 else np.uint16),
+        map_shape=(h, w), rest=rest, faces=faces, weld=weld, skin_weights=skin_weights(rest[:, 1], SKELETON),
+        joint_heights=SKELETON.joint_heights.copy(), top=SKELETON.top,
+    )
+
+
+def random_rotations(players: int, rng: np.random.Generator, limit_deg: float = 15.0) -> np.ndarray:
+    """Unit quaternions (P, 4, 4) of random twist and side bend within +-limit_deg."""
+    return angles_to_quats(np.radians(rng.uniform(-limit_deg, limit_deg, size=(players, 4, 2))))
+
+
+def random_textures(players: int, model: SwishModel, rng: np.random.Generator) -> np.ndarray:
+    h, w = model.map_shape
+    return rng.uniform(-0.9, 0.9, size=(players, h, w, 2))
