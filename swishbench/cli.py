@@ -45,7 +45,8 @@ def progress_bar(unit: str) -> Progress:
 def bake(
     config: Path = typer.Argument(..., help="bake config TOML (or the name of a shipped spec, e.g. quick.toml)"),
     asset: Optional[list[str]] = typer.Option(None, "--asset", help="bake only these assets (repeatable)"),
-    backend: Optional[str] = typer.Option(None, "--backend", help="solver backend: numpy | numba (default: the config's)"),
+    backend: Optional[str] = typer.Option(None, "--backend", help="solver backend: numpy | numba | torch | warp (default: the config's)"),
+    device: Optional[str] = typer.Option(None, "--device", help="cpu | cuda (default: the config's)"),
     out_dir: Path = typer.Option(Path("bakes"), "--out", help="directory for <asset>.h5"),
     resume: bool = typer.Option(False, "--resume", help="continue an interrupted bake from its committed batches"),
     force: bool = typer.Option(False, "--force", help="discard an existing or interrupted bake and start again"),
@@ -54,9 +55,14 @@ def bake(
     from swishbench.config import load_config, select_assets
     from swishbench.pipeline.bake import bake_asset
 
-    if backend is not None and backend not in ("numpy", "numba"):
-        raise SwishbenchError(f"--backend: '{backend}' is not a bake backend; choose numpy or numba")
+    if backend is not None and backend not in ("numpy", "numba", "torch", "warp"):
+        raise SwishbenchError(f"--backend: '{backend}' is not a bake backend; choose numpy, numba, torch or warp")
+    if device is not None and device not in ("cpu", "cuda"):
+        raise SwishbenchError(f"--device: '{device}' is not a device; choose cpu or cuda")
     cfg = load_config(config)
+    if backend or device:
+        bake_cfg = cfg.bake.model_copy(update={k: v for k, v in (("backend", backend), ("device", device)) if v})
+        cfg = cfg.model_copy(update={"bake": bake_cfg})
     reports = []
     for name in select_assets(cfg, asset):
         with progress_bar("poses") as bar:
@@ -65,7 +71,7 @@ def bake(
             def tick(done, total, task=task, bar=bar):
                 bar.update(task, completed=done, total=total)
 
-            reports.append(bake_asset(cfg, name, out_dir, backend=backend, resume=resume, force=force, progress=tick))
+            reports.append(bake_asset(cfg, name, out_dir, resume=resume, force=force, progress=tick))
     out.print(bake_table(reports))
 
 
@@ -217,10 +223,11 @@ def backends() -> None:
     from swishbench.backends.registry import list_backends
 
     table = Table(title="Backends")
-    for col in ("name", "version", "available", "reason"):
+    for col in ("name", "version", "devices", "dtypes", "stages", "available", "notes / reason"):
         table.add_column(col)
     for info in list_backends():
-        table.add_row(info.name, info.version, "yes" if info.available else "no", info.reason)
+        table.add_row(info.name, info.version, ", ".join(info.devices), ", ".join(info.dtypes),
+                      ", ".join(info.stages), "yes" if info.available else "no", info.notes or info.reason)
     out.print(table)
 
 

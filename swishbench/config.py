@@ -188,7 +188,8 @@ class LearnConfig(Strict):
 
 class BakeConfig(Strict):
     assets: list[str] = Field(min_length=1)
-    backend: Literal["numpy", "numba"] = "numba"
+    backend: Literal["numpy", "numba", "torch", "warp"] = Field("numba", description="cloth solver step backend")
+    device: Literal["cpu", "cuda"] = "cpu"
     batch: int = Field(64, ge=1, le=65536, description="poses per solver launch")
 
 
@@ -339,7 +340,7 @@ def asset_identity(cfg: Config, name: str) -> tuple[str, str]:
     """
     body, equipment = resolve_asset(cfg, name)
     payload = cfg.model_dump(mode="json", exclude={"bodies", "equipment", "assets", "bake", "learn"})
-    payload["backend"] = cfg.bake.backend
+    payload["backend"] = f"{cfg.bake.backend}:{cfg.bake.device}"
     payload["asset"] = {
         "name": name,
         "body": body.model_dump(mode="json"),

@@ -80,7 +80,7 @@ def test_numba_bake_matches_numpy_reference(tiny_bake, tmp_path):
     cfg, path = tiny_bake
     ref = bake_asset(tiny_config(bake={"backend": "numpy"}), "default_body", tmp_path).path
     with open_bake(path) as fa, open_bake(ref) as fb:
-        assert fb.attrs["backend"] == "numpy" and fa.attrs["backend"] == "numba"
+        assert fb.attrs["backend"] == "numpy:cpu" and fa.attrs["backend"] == "numba:cpu"
         a, b = fa["sim/positions"][()], fb["sim/positions"][()]
         per_pose = np.abs(a.astype(np.float64) - b).max(axis=(1, 2))
         assert (per_pose <= BAKE_TOL_M).all(), per_pose

@@ -60,7 +60,7 @@ def test_resume_after_kill_gives_the_uninterrupted_file(tmp_path):
         (lambda t: t.replace("substeps = 8", "substeps = 0"), "key 'solver.substeps': Input should be greater than or equal to 1"),
         (lambda t: t.replace("substeps = 8", 'substeps = "many"'), "key 'solver.substeps'"),
         (lambda t: t.replace("[garment]", "[garment\n"), "malformed TOML"),
-        (lambda t: t.replace('backend = "numba"', 'backend = "cuda"'), "key 'bake.backend': Input should be 'numpy' or 'numba'"),
+        (lambda t: t.replace('backend = "numba"', 'backend = "cuda"'), "key 'bake.backend': Input should be 'numpy', 'numba', 'torch' or 'warp'"),
     ],
     ids=["unknown-asset", "unknown-key", "out-of-range", "wrong-type", "malformed", "bad-backend"],
 )

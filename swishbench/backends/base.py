@@ -189,10 +189,13 @@ class Runtime(ABC):
 
     def frame(self) -> None:
         """The whole runtime frame: inference -> deform -> select -> unpack."""
-        self.inference()
-        self.deform()
-        self.select()
-        self.unpack()
+        for _, run in self.stage_sequence():
+            run()
+
+    def stage_sequence(self) -> list[tuple[str, Any]]:
+        """The frame as (name, callable) steps, in order: what a harness times one by one."""
+        return [("inference", self.inference), ("deform", self.deform), ("select", self.select),
+                ("unpack", self.unpack)]
 
     def compile_seconds(self) -> float:
         """Seconds spent compiling (JIT, torch.compile, graph capture) so far."""

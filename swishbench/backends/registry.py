@@ -28,6 +28,10 @@ class BackendInfo:
     available: bool
     version: str
     reason: str
+    devices: tuple[str, ...] = ()
+    dtypes: tuple[str, ...] = ()
+    stages: tuple[str, ...] = ()
+    notes: str = ""
 
 
 def _targets() -> dict[str, str]:
@@ -49,9 +53,11 @@ def probe(name: str) -> BackendInfo:
     try:
         cls = _load(targets[name])
         version = cls.framework_version()
+        devices = tuple(cls().devices())
     except Exception as e:  # a broken framework may raise anything on import
         return BackendInfo(name, targets[name], False, "", f"{type(e).__name__}: {e}")
-    return BackendInfo(name, targets[name], True, version, "")
+    return BackendInfo(name, targets[name], True, version, "", devices, tuple(cls.dtypes), tuple(cls.stages),
+                       getattr(cls, "notes", ""))
 
 
 def list_backends() -> list[BackendInfo]:

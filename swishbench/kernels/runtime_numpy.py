@@ -18,6 +18,7 @@ import numpy as np
 from scipy.special import erf
 
 from swishbench.errors import PoseError
+from swishbench.kernels.mesh_numpy import vertex_normals
 from swishbench.pipeline.rig import JOINT_NAMES, SPINE_JOINTS, Skeleton, quat_to_matrix
 
 UNIT_TOLERANCE = 1e-3  # |norm - 1| above this is rejected; below, the quaternion is normalised
@@ -143,13 +144,6 @@ def deform(weights: np.ndarray, rotations: np.ndarray, model) -> tuple[np.ndarra
     b = np.einsum("nj,pja->pna", model.skin_weights, t)
     positions = np.einsum("pnab,pnb->pna", A, model.rest + offsets) + b
     return positions, vertex_normals(positions, model.faces, model.weld)
-
-
-def vertex_normals(positions: np.ndarray, faces: np.ndarray, weld: np.ndarray) -> np.ndarray:
-    """Area-weighted unit normals (P, N, 3); ``weld`` ids join UV-seam duplicates."""
-    from swishbench.pipeline.garment import vertex_normals as normals
-
-    return normals(positions, faces, weld)
 
 
 def select(weights: np.ndarray, keys: np.ndarray) -> np.ndarray:

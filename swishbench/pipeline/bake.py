@@ -88,9 +88,9 @@ def bake_asset(cfg: Config, asset: str, out_dir: Path, backend: str | None = Non
     An existing complete file of the same asset hash is reused (``cached``) unless
     ``force``. ``progress(done, total)`` is called after every committed batch.
     """
-    backend = backend or cfg.bake.backend
-    if backend != cfg.bake.backend:
+    if backend and backend != cfg.bake.backend:
         cfg = cfg.model_copy(update={"bake": cfg.bake.model_copy(update={"backend": backend})})
+    backend, device = cfg.bake.backend, cfg.bake.device
     asset_hash, identity_json = asset_identity(cfg, asset)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -98,7 +98,7 @@ def bake_asset(cfg: Config, asset: str, out_dir: Path, backend: str | None = Non
     parts = final.with_name(final.name + ".parts")
     t0 = time.perf_counter()
     if final.exists() and not force:
-        cached = _cached_report(final, asset_hash, backend)
+        cached = _cached_report(final, asset_hash, f"{backend}:{device}")
         if cached is not None:
             return cached
         raise SwishbenchError(f"{final}: exists from another configuration; use --force to bake it again")
@@ -114,7 +114,7 @@ def bake_asset(cfg: Config, asset: str, out_dir: Path, backend: str | None = Non
     (parts / "manifest.json").write_text(json.dumps(manifest))
 
     engine = get_backend(backend)
-    solver = engine.cloth_solver(setup.model)
+    solver = engine.cloth_solver(setup.model, device)
     done = [bakefile.read_shard(bakefile.shard_path(parts, i)) is not None for i in range(len(batches))]
     poses_done = sum(hi - lo for (lo, hi), d in zip(batches, done) if d)
     baked = 0
@@ -130,10 +130,10 @@ def bake_asset(cfg: Config, asset: str, out_dir: Path, backend: str | None = Non
         if progress:
             progress(poses_done, len(poses))
 
-    attrs = bakefile.file_attrs(setup, identity_json, asset_hash, backend, probe(backend).version)
+    attrs = bakefile.file_attrs(setup, identity_json, asset_hash, f"{backend}:{device}", probe(backend).version)
     bakefile.assemble(final, setup, poses, batches, parts, attrs)
     shutil.rmtree(parts)
-    report = _report_from_file(final, backend)
+    report = _report_from_file(final, f"{backend}:{device}")
     report.wall_s = time.perf_counter() - t0
     report.baked_poses = baked
     return report

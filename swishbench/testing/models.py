@@ -12,7 +12,7 @@ import numpy as np
 from swishbench.pipeline.model import SwishModel
 from swishbench.pipeline.rig import Skeleton, angles_to_quats, skin_weights
 
-MESHES = {"tiny": (6, 4), "4k": (80, 49)}  # (around, rings): 28 and 3969 vertices
+MESHES = {"tiny": (6, 4), "1k": (40, 25), "4k": (80, 49)}  # (around, rings): 28, 1025, 3969 vertices
 SKELETON = Skeleton(np.array([1.00, 1.08, 1.16, 1.24, 1.32]), 1.45)
 
 

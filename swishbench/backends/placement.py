@@ -1,0 +1,119 @@
+"""Stage placement: run each runtime stage on its own backend and device.
+
+Swish ran inference on the CPU and the rest on the GPU. A placement maps each stage to
+``"backend:device"``; consecutive stages on one placement share a runtime, and where a
+stage's input lives on another placement it is copied across as its own step of the
+frame ("transfer weights numba:cpu -> torch:cuda"), so the harness measures it.
+"""
+
+from __future__ import annotations
+
+from typing import Mapping
+
+from swishbench.backends.base import RUNTIME_STAGES, Runtime
+from swishbench.backends.registry import get_backend
+from swishbench.errors import SwishbenchError
+
+# What each stage reads that another stage (or the host) produced.
+STAGE_INPUTS = {"inference": (), "deform": ("weights",), "select": ("weights",), "unpack": ("index",)}
+PRODUCER = {"weights": "inference", "index": "select"}
+
+
+def parse_placement(text: str) -> tuple[str, str]:
+    backend, _, device = text.partition(":")
+    if not backend or not device:
+        raise SwishbenchError(f"placement '{text}': expected 'backend:device', e.g. 'numba:cpu' or 'torch:cuda'")
+    return backend, device
+
+
+class MixedRuntime(Runtime):
+    """Runtimes on several placements, with measured transfers between them."""
+
+    def __init__(self, model, placement: Mapping[str, str], dtypes: Mapping[str, str], players: int,
+                 drama: float = 1.0, decay: float = 0.0, options: Mapping | None = None):
+        missing = [s for s in RUNTIME_STAGES if s not in placement]
+        if missing:
+            raise SwishbenchError(f"placement: no backend:device for stage(s) {', '.join(missing)}")
+        first = parse_placement(placement["inference"])
+        super().__init__(get_backend(first[0]), model, first[1], dtypes[placement["inference"]], players,
+                         drama=drama, decay=decay, options=options)
+        self.placement = dict(placement)
+        self.parts: dict[str, Runtime] = {}
+        for where in dict.fromkeys(placement[s] for s in RUNTIME_STAGES):
+            backend, device = parse_placement(where)
+            part = get_backend(backend).runtime(model, device, dtypes[where], players, drama=drama, decay=decay,
+                                                options=options)
+            self.parts[where] = part
+            for a in part.allocations.entries:
+                self.allocations.record(f"{a.name} [{where}]", a.single_bytes, a.count, a.stage)
+
+    def _part(self, stage: str) -> Runtime:
+        return self.parts[self.placement[stage]]
+
+    def set_rotations(self, rotations):
+        for part in self.parts.values():
+            part.set_rotations(rotations)
+
+    def read(self, name):
+        producer = PRODUCER.get(name, "unpack" if name == "textures" else "deform")
+        return self._part(producer).read(name)
+
+    def write(self, name, value):
+        for part in self.parts.values():
+            part.write(name, value)
+
+    def synchronize(self):
+        for part in self.parts.values():
+            part.synchronize()
+
+    def compile_seconds(self) -> float:
+        return sum(p.compile_seconds() for p in self.parts.values())
+
+    def inference(self):
+        self._part("inference").inference()
+
+    def deform(self):
+        self._part("deform").deform()
+
+    def select(self):
+        self._part("select").select()
+
+    def unpack(self):
+        self._part("unpack").unpack()
+
+    def _transfer(self, name: str, src: str, dst: str):
+        def run():
+            self.parts[dst].write(name, self.parts[src].read(name))
+
+        return run
+
+    def stage_sequence(self):
+        steps, done = [], set()
+        for stage in RUNTIME_STAGES:
+            dst = self.placement[stage]
+            for name in STAGE_INPUTS[stage]:
+                src = self.placement[PRODUCER[name]]
+                if src != dst and (name, dst) not in done:
+                    steps.append((f"transfer {name} {src} -> {dst}", self._transfer(name, src, dst)))
+                    done.add((name, dst))
+            steps.append((stage, getattr(self, stage)))
+        return steps
+
+    def frame(self):
+        for _, run in self.stage_sequence():
+            run()
+
+
+def build_runtime(model, placement: str | Mapping[str, str], players: int, dtype: str | Mapping[str, str] = "float32",
+                  drama: float = 1.0, decay: float = 0.0, options: Mapping | None = None) -> Runtime:
+    """A runtime for ``placement``: one ``"backend:device"`` for every stage, or a mapping
+    stage -> ``"backend:device"``. ``dtype``: one for all, or per ``"backend:device"``."""
+    if isinstance(placement, str):
+        placement = {s: placement for s in RUNTIME_STAGES}
+    places = set(placement.values())
+    dtypes = {p: dtype for p in places} if isinstance(dtype, str) else dict(dtype)
+    if len(places) == 1:
+        backend, device = parse_placement(next(iter(places)))
+        return get_backend(backend).runtime(model, device, dtypes[next(iter(places))], players, drama=drama,
+                                            decay=decay, options=options)
+    return MixedRuntime(model, placement, dtypes, players, drama=drama, decay=decay, options=options)

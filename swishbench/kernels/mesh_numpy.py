@@ -1,0 +1,26 @@
+"""Mesh kernels shared by the bake and the runtime reference (numpy, float64)."""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+
+def vertex_normals(positions: np.ndarray, faces: np.ndarray, weld: np.ndarray | None = None) -> np.ndarray:
+    """Area-weighted unit vertex normals (..., N, 3) of a triangle mesh, float64.
+
+    ``weld`` (N,) gives vertices that are one point of the surface (UV-seam duplicates)
+    the same id, so they get the same normal from the faces on both sides of the seam.
+    """
+    p0, p1, p2 = (positions[..., faces[:, k], :] for k in range(3))
+    face_n = np.cross(p1 - p0, p2 - p0)  # (..., F, 3), length = 2 x area
+    n_vert, n_face = positions.shape[-2], len(faces)
+    ids = np.arange(n_vert) if weld is None else np.asarray(weld)
+    n_ids = int(ids.max()) + 1
+    incidence = sp.csr_matrix(
+        (np.ones(3 * n_face), (ids[faces.T.ravel()], np.tile(np.arange(n_face), 3))), shape=(n_ids, n_face)
+    )
+    flat = np.moveaxis(face_n, -2, 0).reshape(n_face, -1)
+    n = (incidence @ flat)[ids]
+    n = np.moveaxis(n.reshape((n_vert,) + face_n.shape[:-2] + (3,)), 0, -2)
+    return n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-30)

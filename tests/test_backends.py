@@ -1,0 +1,63 @@
+"""Registry, capabilities, plugin path, and a missing framework shown as unavailable."""
+
+import subprocess
+import sys
+
+import pytest
+
+from swishbench.backends import get_backend
+from swishbench.backends.base import CapabilityError
+from swishbench.backends.registry import list_backends, probe
+from swishbench.errors import SwishbenchError
+from swishbench.testing import random_model
+
+
+def test_unknown_backend_names_the_known_ones():
+    with pytest.raises(SwishbenchError, match="unknown backend 'nope'; known backends: .*numba.*numpy"):
+        probe("nope")
+
+
+def test_capability_errors_name_backend_stage_and_capability():
+    model = random_model("tiny")
+    with pytest.raises(CapabilityError, match="backend 'numpy', stage 'inference': dtype 'float16' is not supported; supported dtypes: float64"):
+        get_backend("numpy").runtime(model, "cpu", "float16", 2)
+    with pytest.raises(CapabilityError, match="backend 'numpy', stage 'inference': device 'cuda' is not available"):
+        get_backend("numpy").runtime(model, "cuda", "float64", 2)
+
+
+def test_example_plugin_is_found_through_its_entry_point():
+    info = probe("example")
+    if not info.available and "No module named 'swishbench_example'" in info.reason:
+        pytest.skip("example plugin not installed (pip install -e plugins/swishbench-example)")
+    assert info.available and info.target == "swishbench_example:ExampleBackend"
+
+
+@pytest.mark.parametrize("framework, backend", [("torch", "torch"), ("warp", "warp"), ("numba", "numba")])
+def test_missing_framework_is_listed_unavailable_with_reason(framework, backend):
+    code = (
+        f"import sys; sys.modules[{framework!r}] = None\n"
+        "from swishbench.backends.registry import probe, list_backends\n"
+        f"info = probe({backend!r})\n"
+        "assert not info.available, info\n"
+        f"assert 'import of {framework} halted' in info.reason, info.reason\n"
+        "names = [b.name for b in list_backends()]\n"
+        "assert 'numpy' in names\n"
+        "from swishbench.cli import main\n"
+        "sys.argv = ['swishbench', 'backends']\n"
+        "main()\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env={"COLUMNS": "250", "PATH": ""})
+    assert result.returncode == 0, result.stderr
+    assert backend in result.stdout and "no" in result.stdout
+
+
+def test_runtime_records_allocations_by_name():
+    model = random_model("tiny")
+    rt = get_backend("numpy").runtime(model, "cpu", "float64", 93)
+    names = {a.name: a for a in rt.allocations.entries}
+    out = names["Normal output (per player)"]
+    h, w = model.map_shape
+    assert out.count == 93 and out.single_bytes == h * w * 2 * 8
+    offsets = names["Vertex offsets (per player)"]
+    assert offsets.count == 93 and offsets.single_bytes == len(model.rest) * 3 * 8
+    assert names["Normal map DB (VQ codebook + indices)"].total_bytes == model.vq_codebook.nbytes + model.vq_indices.nbytes
