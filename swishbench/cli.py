@@ -92,6 +92,7 @@ def bake_table(reports) -> Table:
         "max penetration (mm)": [f"{1e3 * r.max_penetration_m:.3f}" for r in reports],
         "max residual (m/s)": [f"{r.max_residual_mps:.4f}" for r in reports],
         "wall time (s)": [f"{r.wall_s:.1f}" for r in reports],
+        "  solver / targets / write (s)": ["-" if r.cached else f"{r.solver_s:.1f} / {r.targets_s:.1f} / {r.write_s:.1f}" for r in reports],
         "poses/s": ["-" if r.cached else f"{r.poses_per_s:.2f}" for r in reports],
         "pose x vertex x substep /s": ["-" if r.cached else f"{r.throughput:.3g}" for r in reports],
         "file": [str(r.path) for r in reports],

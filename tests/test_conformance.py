@@ -1,6 +1,8 @@
 """The conformance suite over every installed backend (numpy, numba, torch, warp, the
 example plugin): each runtime stage against the numpy float64 reference."""
 
+import os
+
 import pytest
 
 from swishbench.backends.registry import list_backends
@@ -10,10 +12,18 @@ AVAILABLE = [b.name for b in list_backends() if b.available]
 REQUIRED_IN_CI = ("numpy", "numba", "torch", "warp", "example")
 
 
+# SWISHBENCH_DEVICES=cuda runs the suite on the GPU (on a machine that has one).
+DEVICES = tuple(os.environ.get("SWISHBENCH_DEVICES", "cpu").split(","))
+
+
 def params():
+    from swishbench.backends import get_backend
+
     out = []
     for name in AVAILABLE:
-        out += conformance_params(name, devices=("cpu",))
+        devices = tuple(d for d in DEVICES if d in get_backend(name).devices())
+        if devices:
+            out += conformance_params(name, devices=devices)
     return out
 
 
@@ -23,8 +33,6 @@ def test_stage_matches_reference(case):
 
 
 def test_ci_has_every_backend():
-    import os
-
     if not os.environ.get("CI"):
         pytest.skip("only CI promises every backend is installed")
     missing = [b for b in REQUIRED_IN_CI if b not in AVAILABLE]

@@ -13,7 +13,10 @@ def vertex_normals(positions: np.ndarray, faces: np.ndarray, weld: np.ndarray | 
     the same id, so they get the same normal from the faces on both sides of the seam.
     """
     p0, p1, p2 = (positions[..., faces[:, k], :] for k in range(3))
-    face_n = np.cross(p1 - p0, p2 - p0)  # (..., F, 3), length = 2 x area
+    e1, e2 = p1 - p0, p2 - p0
+    face_n = np.stack([e1[..., 1] * e2[..., 2] - e1[..., 2] * e2[..., 1],
+                       e1[..., 2] * e2[..., 0] - e1[..., 0] * e2[..., 2],
+                       e1[..., 0] * e2[..., 1] - e1[..., 1] * e2[..., 0]], axis=-1)  # |n| = 2 x area
     n_vert, n_face = positions.shape[-2], len(faces)
     ids = np.arange(n_vert) if weld is None else np.asarray(weld)
     n_ids = int(ids.max()) + 1

@@ -140,9 +140,11 @@ def deform(weights: np.ndarray, rotations: np.ndarray, model) -> tuple[np.ndarra
     n = len(model.rest)
     offsets = (model.pca_mean + weights @ model.pca_basis).reshape(len(weights), n, 3)
     R, t = transforms(q, model.skeleton)
-    A = np.einsum("nj,pjab->pnab", model.skin_weights, R)
-    b = np.einsum("nj,pja->pna", model.skin_weights, t)
-    positions = np.einsum("pnab,pnb->pna", A, model.rest + offsets) + b
+    p, n_vert = len(weights), len(model.rest)
+    A = (model.skin_weights @ R.reshape(p, R.shape[1], 9)).reshape(p, n_vert, 3, 3)  # blended LBS matrices
+    b = model.skin_weights @ t
+    x = model.rest + offsets
+    positions = (A[..., 0] * x[..., :1] + A[..., 1] * x[..., 1:2]) + A[..., 2] * x[..., 2:] + b
     return positions, vertex_normals(positions, model.faces, model.weld)
 
 

@@ -17,7 +17,7 @@ from swishbench.errors import SwishbenchError
 from swishbench.pipeline import bakefile
 from swishbench.pipeline.asset import AssetSetup
 from swishbench.pipeline.poses import sample_poses
-from swishbench.pipeline.simulate import FLAG_NOT_FINITE, FLAG_NOT_SETTLED, FLAG_PENETRATING, bake_batch
+from swishbench.pipeline.simulate import FLAG_NOT_FINITE, FLAG_NOT_SETTLED, FLAG_PENETRATING, run_protocol, targets
 
 
 @dataclass
@@ -35,6 +35,9 @@ class BakeReport:
     flagged: dict = field(default_factory=dict)
     max_penetration_m: float = 0.0
     max_residual_mps: float = 0.0
+    solver_s: float = 0.0  # time in the transition protocol (solver steps + host kinematics)
+    targets_s: float = 0.0  # offsets, normal maps, checks
+    write_s: float = 0.0  # shards and the final file
 
     @property
     def poses_per_s(self) -> float:
@@ -118,24 +121,35 @@ def bake_asset(cfg: Config, asset: str, out_dir: Path, backend: str | None = Non
     done = [bakefile.read_shard(bakefile.shard_path(parts, i)) is not None for i in range(len(batches))]
     poses_done = sum(hi - lo for (lo, hi), d in zip(batches, done) if d)
     baked = 0
+    timing = {"solver_s": 0.0, "targets_s": 0.0, "write_s": 0.0}
     if progress:
         progress(poses_done, len(poses))
     for index, (lo, hi) in enumerate(batches):
         if done[index]:
             continue
-        result = bake_batch(setup, solver, poses.angles[lo:hi])
+        t_sim = time.perf_counter()
+        x, v = run_protocol(setup, solver, poses.angles[lo:hi])
+        t_targets = time.perf_counter()
+        result = targets(setup, poses.angles[lo:hi], x, v, cfg.normal_map.fft)
+        t_write = time.perf_counter()
         bakefile.write_shard(parts, index, result)
+        timing["solver_s"] += t_targets - t_sim
+        timing["targets_s"] += t_write - t_targets
+        timing["write_s"] += time.perf_counter() - t_write
         poses_done += hi - lo
         baked += hi - lo
         if progress:
             progress(poses_done, len(poses))
 
+    t_assemble = time.perf_counter()
     attrs = bakefile.file_attrs(setup, identity_json, asset_hash, f"{backend}:{device}", probe(backend).version)
     bakefile.assemble(final, setup, poses, batches, parts, attrs)
     shutil.rmtree(parts)
     report = _report_from_file(final, f"{backend}:{device}")
+    timing["write_s"] += time.perf_counter() - t_assemble
     report.wall_s = time.perf_counter() - t0
     report.baked_poses = baked
+    report.solver_s, report.targets_s, report.write_s = timing["solver_s"], timing["targets_s"], timing["write_s"]
     return report
 
 

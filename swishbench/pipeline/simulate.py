@@ -114,8 +114,3 @@ def normal_maps(setup: AssetSetup, x: np.ndarray, game_pos: np.ndarray, fft: str
     heights = setup.fine_raster.interpolate(detail_heights(setup, x, game_pos))
     scale_u, scale_v = setup.uv_scale
     return tangent_normals(heights, scale_u, scale_v, periodic_u=setup.game.periodic_u, backend=fft)
-
-
-def bake_batch(setup: AssetSetup, solver, angles: np.ndarray) -> BatchResult:
-    x, v = run_protocol(setup, solver, angles)
-    return targets(setup, angles, x, v, setup.config.normal_map.fft)

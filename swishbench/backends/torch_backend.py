@@ -1,0 +1,303 @@
+"""torch: Swish's runtime stages on CPU or CUDA (float32, float16, bfloat16) and the XPBD
+cloth step in float64, with optional CUDA-graph capture of the frame and torch.compile.
+
+torch is imported only inside methods (and by the kernel modules
+:mod:`swishbench.kernels.torch_runtime` / :mod:`swishbench.kernels.xpbd_torch`, which are
+imported only when a runtime or solver is built), so ``import swishbench`` and backend
+discovery stay free of torch.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any, Mapping
+
+import numpy as np
+
+from swishbench.backends.base import RUNTIME_STAGES, Backend, CapabilityError, ClothSolver, Runtime, Timer
+from swishbench.errors import SwishbenchError
+from swishbench.kernels import runtime_numpy as ref
+
+#: Runtime options (``options`` of :meth:`TorchBackend.runtime`) and their meaning.
+OPTIONS = {
+    "cuda_graph": "capture the whole frame (inference -> deform -> select -> unpack) in a CUDA graph "
+                  "and replay it in frame() (default: True on cuda; cuda only)",
+    "compile": "wrap each stage with torch.compile (default: False); the first call's compile time is "
+               "reported by compile_seconds(), a failure by compile_errors (the stage then runs eager)",
+    "warmup": "eager frames run on a side stream before the CUDA graph is captured (default: 2)",
+}
+
+
+class CudaEventTimer(Timer):
+    """Device time between ``start()`` and ``stop()`` from two CUDA events [s]."""
+
+    def __init__(self, synchronize):
+        super().__init__(synchronize)
+        import torch
+
+        self._begin = torch.cuda.Event(enable_timing=True)
+        self._end = torch.cuda.Event(enable_timing=True)
+
+    def start(self) -> None:
+        self._begin.record()
+
+    def stop(self) -> float:
+        self._end.record()
+        self._end.synchronize()
+        return self._begin.elapsed_time(self._end) / 1000.0
+
+
+# ----------------------------------------------------------------------------- cloth step
+class TorchClothSolver(ClothSolver):
+    """XPBD frame (float64) on a torch device: the substep of :mod:`xpbd_numpy`, vectorised
+    over batch and colour; x, v are uploaded once per frame and stay on the device for
+    all its substeps."""
+
+    def __init__(self, model, device: str = "cpu"):
+        super().__init__(model, device)
+        from swishbench.kernels import xpbd_torch
+
+        self._kernels = xpbd_torch
+        self._model = xpbd_torch.XPBDModel(model, device)
+
+    def frame(self, x, v, kinematics, damping):
+        if x.shape != v.shape or x.ndim != 3 or x.shape[1:] != (self.model.n_particles, 3):
+            raise SwishbenchError(f"torch cloth_step: x and v must have shape (B, {self.model.n_particles}, 3), "
+                                  f"got {x.shape} and {v.shape}")
+        self._kernels.frame(x, v, self._model, kinematics, float(damping))
+
+
+# ----------------------------------------------------------------------------- runtime
+class TorchRuntime(Runtime):
+    """Persistent device tensors for every buffer; stages from :mod:`torch_runtime`.
+
+    Buffers (runtime dtype unless noted): rotations (P, 4, 4) (float32 when the dtype is
+    float16/bfloat16: the quaternion log/exp and forward kinematics run in float32),
+    weights (P, K), offsets/positions/normals (P, N, 3), index (P,) int64, textures
+    (P, H, W, 2). They are never reallocated, so a captured CUDA graph stays valid across
+    :meth:`set_rotations` / :meth:`write`.
+    """
+
+    def __init__(self, backend, model, device, dtype, players, drama=1.0, decay=0.0, options=None):
+        super().__init__(backend, model, device, dtype, players, drama, decay, options)
+        import torch
+
+        from swishbench.kernels import torch_runtime as kern
+
+        ref.drama(np.array([[1.0, 0.0, 0.0, 0.0]]), self.drama)  # raises PoseError for a bad factor
+        unknown = sorted(set(self.options) - set(OPTIONS))
+        if unknown:
+            raise SwishbenchError(f"torch runtime: unknown option(s) {', '.join(unknown)}; "
+                                  f"known options: {', '.join(OPTIONS)}")
+        cuda = device == "cuda"
+        self.use_graph = bool(self.options.get("cuda_graph", cuda))
+        self.use_compile = bool(self.options.get("compile", False))
+        self._warmup = max(1, int(self.options.get("warmup", 2)))
+        if self.use_graph and not cuda:
+            raise CapabilityError(f"backend 'torch', stage 'frame': option cuda_graph needs device 'cuda', "
+                                  f"not '{device}'")
+        self._torch, self._kern = torch, kern
+        self.torch_device = torch.device(device)
+        self.torch_dtype = kern.TORCH_DTYPES[dtype]
+        self.const = c = kern.upload(model, device, self.torch_dtype)
+        p, n = players, len(model.rest)
+        h, w = model.map_shape
+
+        def empty(shape, dt=self.torch_dtype):
+            return torch.zeros(shape, dtype=dt, device=self.torch_device)
+
+        self.buffers = {
+            "rotations": empty((p, 4, 4), c.rot_dtype),
+            "weights": empty((p, model.components)),
+            "offsets": empty((p, n, 3)),
+            "positions": empty((p, n, 3)),
+            "normals": empty((p, n, 3)),
+            "index": empty(p, torch.int64),
+            "textures": empty((p, h, w, 2)),
+        }
+        for key, t in self.buffers.items():
+            self.allocations.record_per_player(key, kern.nbytes(t), p)
+        for key, tensors in c.groups().items():
+            self.allocations.record(key, sum(kern.nbytes(t) for t in tensors))
+
+        b = self.buffers
+        self._calls = {  # stage -> (kernel, its arguments); the tensors are the persistent ones
+            "inference": (kern.inference, (b["weights"], b["rotations"], c, self.drama)),
+            "deform": (kern.deform, (b["offsets"], b["positions"], b["normals"], b["weights"], b["rotations"], c)),
+            "select": (kern.select, (b["index"], b["weights"], c)),
+            "unpack": (kern.unpack, (b["textures"], b["index"], c, self.decay)),
+        }
+        self._compile_s = 0.0
+        self.compile_errors: dict[str, str] = {}
+        self._compiled: dict[str, Any] = {}
+        self._compiled_once: set[str] = set()
+        if self.use_compile:
+            _raise_recompile_limit(torch)
+            for stage, (fn, _) in self._calls.items():
+                self._compiled[stage] = torch.compile(fn, dynamic=False, fullgraph=True)
+        self._graph = None
+
+    # -- data movement ---------------------------------------------------------------
+    def set_rotations(self, rotations):
+        q = ref.validate_rotations(rotations, stage="set_rotations")
+        if q.shape[0] != self.players:
+            raise SwishbenchError(f"set_rotations: rotations are for {q.shape[0]} players, the runtime has {self.players}")
+        self.buffers["rotations"].copy_(self._torch.from_numpy(np.ascontiguousarray(q)))
+
+    def _buffer(self, name):
+        if name not in self.buffers:
+            raise SwishbenchError(f"torch runtime: no buffer '{name}'; buffers: {', '.join(self.buffers)}")
+        return self.buffers[name]
+
+    def read(self, name):
+        t = self._buffer(name)
+        dt = self._torch.int64 if name == "index" else self._torch.float64
+        return t.detach().to(device="cpu", dtype=dt).numpy()
+
+    def write(self, name, value):
+        t = self._buffer(name)
+        value = np.asarray(value)
+        try:
+            value = np.broadcast_to(value, tuple(t.shape))
+        except ValueError:
+            raise SwishbenchError(f"torch runtime: cannot write shape {value.shape} into '{name}' "
+                                  f"of shape {tuple(t.shape)}") from None
+        host = np.array(value, dtype=np.int64 if name == "index" else np.float64, order="C")  # writable copy
+        t.copy_(self._torch.from_numpy(host))
+
+    def synchronize(self):
+        if self.torch_device.type == "cuda":
+            self._torch.cuda.synchronize(self.torch_device)
+
+    def timer(self):
+        if self.torch_device.type == "cuda":
+            return CudaEventTimer(self.synchronize)
+        return Timer(self.synchronize)
+
+    # -- stages ----------------------------------------------------------------------
+    def _run(self, stage):
+        fn, args = self._calls[stage]
+        compiled = self._compiled.get(stage)
+        if compiled is None:
+            fn(*args)
+            return
+        if stage in self._compiled_once:
+            compiled(*args)
+            return
+        # First compiled call: time it (it compiles), fall back to eager if compiling fails.
+        self.synchronize()
+        t0 = time.perf_counter()
+        try:
+            compiled(*args)
+        except Exception as e:  # any compiler failure: report it, run the stage eager
+            self.compile_errors[stage] = f"{type(e).__name__}: {str(e).strip().splitlines()[0] if str(e).strip() else ''}"
+            self._compiled.pop(stage)
+            fn(*args)
+        self.synchronize()
+        self._compile_s += time.perf_counter() - t0
+        self._compiled_once.add(stage)
+
+    def inference(self):
+        self._run("inference")
+
+    def deform(self):
+        self._run("deform")
+
+    def select(self):
+        self._run("select")
+
+    def unpack(self):
+        self._run("unpack")
+
+    def _eager_frame(self):
+        for stage in RUNTIME_STAGES:
+            self._run(stage)
+
+    def frame(self):
+        if not self.use_graph:
+            self._eager_frame()
+            return
+        if self._graph is None:
+            self._capture()
+        self._graph.replay()
+
+    def _capture(self):
+        """Warm up on a side stream (cuBLAS handles, compilation), then capture one frame.
+
+        The warm-up frames really run, so the one stateful buffer (textures, blended in
+        place) is saved before and restored after: the first replay sees what the caller
+        wrote. Inputs are the persistent buffers, so later set_rotations/write calls feed
+        the graph.
+        """
+        torch = self._torch
+        before = self._compile_s
+        torch.cuda.synchronize(self.torch_device)
+        t0 = time.perf_counter()
+        saved = self.buffers["textures"].clone()
+        side = torch.cuda.Stream(device=self.torch_device)
+        side.wait_stream(torch.cuda.current_stream(self.torch_device))
+        with torch.cuda.stream(side):
+            for _ in range(self._warmup):
+                self._eager_frame()
+        torch.cuda.current_stream(self.torch_device).wait_stream(side)
+        torch.cuda.synchronize(self.torch_device)
+        reserved = torch.cuda.memory_reserved(self.torch_device)
+        graph = torch.cuda.CUDAGraph()
+        with torch.cuda.graph(graph):
+            self._eager_frame()
+        torch.cuda.synchronize(self.torch_device)
+        pool = max(0, torch.cuda.memory_reserved(self.torch_device) - reserved)
+        self.buffers["textures"].copy_(saved)
+        del saved
+        torch.cuda.synchronize(self.torch_device)
+        self._graph = graph
+        self.allocations.record("CUDA graph private pool (frame temporaries)", pool, stage="frame")
+        self._compile_s = before + (time.perf_counter() - t0)
+
+    def compile_seconds(self):
+        return self._compile_s
+
+
+def _raise_recompile_limit(torch, limit: int = 64) -> None:
+    """Every (model size, players, dtype) is one compiled graph of the same stage function;
+    dynamo's default limit of 8 per function would silently fall back to eager."""
+    cfg = torch._dynamo.config
+    for name in ("recompile_limit", "cache_size_limit"):
+        if hasattr(cfg, name) and getattr(cfg, name) < limit:
+            setattr(cfg, name, limit)
+
+
+# ----------------------------------------------------------------------------- backend
+class TorchBackend(Backend):
+    name = "torch"
+    dtypes = ("float32", "float16", "bfloat16")
+    notes = (
+        "torch eager (optionally torch.compile, CUDA-graph replay of the whole frame on cuda); "
+        "GEMMs (MLP, PCA decode, select, skin-weight blend) via torch.addmm/matmul (cuBLAS on GPU); "
+        "compute dtype = storage dtype, except rotations and quaternion/FK math in float32 for "
+        "float16/bfloat16; deform skins in a frame centred on the rest bounding box; "
+        "vertex normals by index_add over weld ids; cloth_step float64, colours vectorised"
+    )
+    #: Known conformance failures {(stage, device, dtype): reason}; none.
+    xfail: dict = {}
+
+    @classmethod
+    def framework_version(cls) -> str:
+        import torch
+
+        return str(torch.__version__)
+
+    def devices(self):
+        import torch
+
+        return ("cpu", "cuda") if torch.cuda.is_available() else ("cpu",)
+
+    def cloth_solver(self, model, device="cpu"):
+        self.require("cloth_step", device)
+        return TorchClothSolver(model, device)
+
+    def runtime(self, model, device="cpu", dtype="float32", players=1, drama=1.0, decay=0.0,
+                options: Mapping[str, Any] | None = None):
+        for stage in RUNTIME_STAGES:
+            self.require(stage, device, dtype)
+        return TorchRuntime(self, model, device, dtype, players, drama=drama, decay=decay, options=options)

@@ -1,0 +1,412 @@
+###########################################################################
+# Swish runtime stages in NVIDIA Warp
+#
+# The four runtime stages of :mod:`swishbench.kernels.runtime_numpy` (the float64
+# oracle: same definitions, same order of operations where it matters) as flat
+# Warp kernels on flat arrays, one thread per output element:
+#
+#   inference  features (one thread per player: drama, rotation vectors, clamp,
+#              normalise), then one dense layer per launch (one thread per
+#              (player, unit)) or, on CUDA, a tiled GEMM per layer
+#              (wp.tile_matmul over a block of players);
+#   deform     PCA decode (one thread per output float, or tiled), forward
+#              kinematics of the 5-joint chain (one thread per player), blended
+#              linear skinning (one thread per vertex), face normals accumulated
+#              by weld id with wp.atomic_add, then a per-vertex gather + normalise;
+#   select     nearest database key (one thread per player; ties -> lowest index);
+#   unpack     VQ decode + temporal blend in place (one thread per texel).
+#
+# Kernels are built per runtime dtype by :func:`runtime_kernels` (closures over the
+# storage dtype S of the runtime's buffers and the compute dtype C of the arithmetic:
+# float16 buffers compute in float32), one Warp module per dtype, so a process only
+# compiles the dtypes it uses. Importing this module imports warp; only
+# :mod:`swishbench.backends.warp_backend` imports it.
+###########################################################################
+
+import math
+from types import SimpleNamespace
+
+import warp as wp
+
+# Storage dtype -> (storage, compute) Warp scalar types.
+DTYPES = {
+    "float64": (wp.float64, wp.float64),
+    "float32": (wp.float32, wp.float32),
+    "float16": (wp.float16, wp.float32),
+}
+
+# SwishModel.activation -> the code the dense kernels branch on (0: linear output layer).
+ACTIVATIONS = {"linear": 0, "relu": 1, "elu": 2, "tanh": 3, "gelu": 4, "silu": 5}
+
+N_SPINE = 4  # spine joints with a rotation (the pelvis root is fixed)
+N_JOINTS = 5  # pelvis + spine_0..3: skinning transforms
+SMALL_ANGLE = 1e-12  # quat log/exp switch to their limits below this (as the reference)
+MIN_NORMAL_LENGTH = 1e-30  # vertex normals: n / max(|n|, this)
+INV_SQRT2 = 1.0 / math.sqrt(2.0)
+
+# Tiled GEMM (CUDA path): a block of TILE_M players x TILE_N outputs, TILE_K inputs a step.
+TILE_M = 16
+TILE_N = 32
+TILE_K = 32
+TILE_THREADS = 64
+
+_KERNELS = {}
+_TILE_KERNELS = {}
+
+
+def module_name(dtype):
+    return f"swishbench_warp_runtime_{dtype}"
+
+
+def runtime_kernels(dtype):
+    """The runtime kernels of one storage dtype (built once per process)."""
+    if dtype not in _KERNELS:
+        _KERNELS[dtype] = _build_runtime_kernels(dtype)
+    return _KERNELS[dtype]
+
+
+def _activation_funcs(C):
+    """One @wp.func per activation of compute type C (for tile_map)."""
+
+    @wp.func
+    def linear(x: C):
+        return x
+
+    @wp.func
+    def relu(x: C):
+        return wp.max(x, C(0.0))
+
+    @wp.func
+    def elu(x: C):
+        if x > C(0.0):
+            return x
+        return wp.exp(x) - C(1.0)
+
+    @wp.func
+    def tanh(x: C):
+        return wp.tanh(x)
+
+    @wp.func
+    def gelu(x: C):  # exact (erf) form, as torch.nn.GELU()
+        return C(0.5) * x * (C(1.0) + wp.erf(x * C(INV_SQRT2)))
+
+    @wp.func
+    def silu(x: C):
+        return x / (C(1.0) + wp.exp(-x))
+
+    return {"linear": linear, "relu": relu, "elu": elu, "tanh": tanh, "gelu": gelu, "silu": silu}
+
+
+def _build_runtime_kernels(dtype):
+    S, C = DTYPES[dtype]
+    module = module_name(dtype)
+    V3 = wp.types.vector(length=3, dtype=C)
+    Q = wp.types.vector(length=4, dtype=C)  # (w, x, y, z)
+    M33 = wp.types.matrix(shape=(3, 3), dtype=C)
+    act = _activation_funcs(C)
+    act_linear, act_relu, act_elu = act["linear"], act["relu"], act["elu"]
+    act_tanh, act_gelu, act_silu = act["tanh"], act["gelu"], act["silu"]
+
+    # ------------------------------------------------------------------ helpers
+    @wp.func
+    def load_quat(rot: wp.array3d(dtype=S), p: int, j: int):
+        """Joint j's rotation of player p, normalised in compute precision."""
+        q = Q(C(rot[p, j, 0]), C(rot[p, j, 1]), C(rot[p, j, 2]), C(rot[p, j, 3]))
+        n = wp.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+        return Q(q[0] / n, q[1] / n, q[2] / n, q[3] / n)
+
+    @wp.func
+    def quat_log(q: Q):
+        """Rotation vector of a unit quaternion, sign chosen with w >= 0."""
+        w = q[0]
+        x = q[1]
+        y = q[2]
+        z = q[3]
+        if w < C(0.0):
+            w = -w
+            x = -x
+            y = -y
+            z = -z
+        s = wp.sqrt(x * x + y * y + z * z)
+        angle = C(2.0) * wp.atan2(s, w)
+        scale = C(2.0)  # limit 2/w at s -> 0
+        if s > C(SMALL_ANGLE):
+            scale = angle / s
+        return V3(x * scale, y * scale, z * scale)
+
+    @wp.func
+    def quat_exp(r: V3):
+        angle = wp.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
+        half = C(0.5) * angle
+        scale = C(0.5)
+        if angle > C(SMALL_ANGLE):
+            scale = wp.sin(half) / angle
+        return Q(wp.cos(half), r[0] * scale, r[1] * scale, r[2] * scale)
+
+    @wp.func
+    def quat_matrix(q: Q):
+        w = q[0]
+        x = q[1]
+        y = q[2]
+        z = q[3]
+        one = C(1.0)
+        two = C(2.0)
+        return M33(
+            one - two * (y * y + z * z), two * (x * y - w * z), two * (x * z + w * y),
+            two * (x * y + w * z), one - two * (x * x + z * z), two * (y * z - w * x),
+            two * (x * z - w * y), two * (y * z + w * x), one - two * (x * x + y * y),
+        )  # fmt: skip
+
+    @wp.func
+    def activate(x: C, code: int):
+        if code == 1:
+            return act_relu(x)
+        if code == 2:
+            return act_elu(x)
+        if code == 3:
+            return act_tanh(x)
+        if code == 4:
+            return act_gelu(x)
+        if code == 5:
+            return act_silu(x)
+        return act_linear(x)
+
+    @wp.func
+    def dense_value(x: wp.array2d(dtype=C), wt: wp.array2d(dtype=S), b: wp.array(dtype=S), p: int, o: int):
+        acc = C(0.0)
+        for i in range(wt.shape[0]):
+            acc += x[p, i] * C(wt[i, o])
+        return acc + C(b[o])
+
+    @wp.func
+    def key_distance(w: wp.array2d(dtype=S), keys: wp.array2d(dtype=S), p: int, m: int):
+        d = C(0.0)
+        for k in range(keys.shape[1]):
+            diff = C(w[p, k]) - C(keys[m, k])
+            d += diff * diff
+        return d
+
+    # ------------------------------------------------------------------ inference
+    @wp.kernel(enable_backward=False, module=module)
+    def features(
+        rot: wp.array3d(dtype=S),
+        drama: C,
+        use_drama: int,
+        f_min: wp.array(dtype=C),
+        f_max: wp.array(dtype=C),
+        f_mean: wp.array(dtype=C),
+        f_std: wp.array(dtype=C),
+        z: wp.array2d(dtype=C),
+    ):
+        """z (P, 12): clamped, normalised rotation vectors of the (dramatised) pose."""
+        p = wp.tid()
+        for j in range(N_SPINE):
+            q = load_quat(rot, p, j)
+            if use_drama != 0:
+                q = quat_exp(quat_log(q) * drama)
+            f = quat_log(q)
+            for c in range(3):
+                k = 3 * j + c
+                v = wp.min(wp.max(f[c], f_min[k]), f_max[k])
+                z[p, k] = (v - f_mean[k]) / f_std[k]
+
+    @wp.kernel(enable_backward=False, module=module)
+    def dense_hidden(
+        x: wp.array2d(dtype=C), wt: wp.array2d(dtype=S), b: wp.array(dtype=S), y: wp.array2d(dtype=C), code: int
+    ):
+        """y = act(x @ wt + b), one thread per (player, unit)."""
+        p, o = wp.tid()
+        y[p, o] = activate(dense_value(x, wt, b, p, o), code)
+
+    @wp.kernel(enable_backward=False, module=module)
+    def dense_output(
+        x: wp.array2d(dtype=C), wt: wp.array2d(dtype=S), b: wp.array(dtype=S), y: wp.array2d(dtype=S), scale: C
+    ):
+        """Linear output layer times weight_scale: the PCA weights."""
+        p, o = wp.tid()
+        y[p, o] = S(dense_value(x, wt, b, p, o) * scale)
+
+    # ------------------------------------------------------------------ deform
+    @wp.kernel(enable_backward=False, module=module)
+    def decode(
+        w: wp.array2d(dtype=S), basis: wp.array2d(dtype=S), mean: wp.array(dtype=S), offsets: wp.array2d(dtype=S)
+    ):
+        """offsets (P, 3N) = mean + w @ basis, one thread per output float."""
+        p, j = wp.tid()
+        acc = C(0.0)
+        for k in range(basis.shape[0]):
+            acc += C(w[p, k]) * C(basis[k, j])
+        offsets[p, j] = S(C(mean[j]) + acc)
+
+    @wp.kernel(enable_backward=False, module=module)
+    def forward_kinematics(
+        rot: wp.array3d(dtype=S), heights: wp.array(dtype=C), R: wp.array2d(dtype=M33), t: wp.array2d(dtype=V3)
+    ):
+        """Skinning transforms (rest -> posed) of pelvis and spine joints, one thread per player."""
+        p = wp.tid()
+        zero = C(0.0)
+        rot_w = wp.identity(n=3, dtype=C)
+        pos = V3(zero, heights[0], zero)
+        R[p, 0] = rot_w
+        t[p, 0] = V3(zero, zero, zero)
+        for j in range(1, N_JOINTS):
+            # The joint follows its parent's rotation; its own rotation applies below it.
+            pos = pos + rot_w @ V3(zero, heights[j] - heights[j - 1], zero)
+            rot_w = rot_w @ quat_matrix(load_quat(rot, p, j - 1))
+            R[p, j] = rot_w
+            t[p, j] = pos - rot_w @ V3(zero, heights[j], zero)
+
+    @wp.kernel(enable_backward=False, module=module)
+    def skin(
+        offsets: wp.array3d(dtype=S),
+        rest: wp.array2d(dtype=C),
+        skin_weights: wp.array2d(dtype=C),
+        R: wp.array2d(dtype=M33),
+        t: wp.array2d(dtype=V3),
+        positions: wp.array3d(dtype=S),
+        positions_c: wp.array3d(dtype=C),
+        keep_c: int,
+    ):
+        """Blended linear skinning of rest + offset, one thread per (player, vertex).
+
+        ``keep_c`` also writes compute-precision positions (float16 runtimes), which the
+        normals are computed from."""
+        p, v = wp.tid()
+        A = M33()
+        b = V3()
+        for j in range(N_JOINTS):
+            wj = skin_weights[v, j]
+            A = A + wj * R[p, j]
+            b = b + wj * t[p, j]
+        x = V3(rest[v, 0] + C(offsets[p, v, 0]), rest[v, 1] + C(offsets[p, v, 1]), rest[v, 2] + C(offsets[p, v, 2]))
+        y = A @ x + b
+        for c in range(3):
+            positions[p, v, c] = S(y[c])
+        if keep_c != 0:
+            for c in range(3):
+                positions_c[p, v, c] = y[c]
+
+    @wp.kernel(enable_backward=False, module=module)
+    def face_normals(
+        positions: wp.array3d(dtype=C),
+        faces: wp.array2d(dtype=wp.int32),
+        weld: wp.array(dtype=wp.int32),
+        accum: wp.array2d(dtype=V3),
+    ):
+        """Area-weighted face normals summed per weld id (accum zeroed before)."""
+        p, f = wp.tid()
+        i0 = faces[f, 0]
+        i1 = faces[f, 1]
+        i2 = faces[f, 2]
+        p0 = V3(positions[p, i0, 0], positions[p, i0, 1], positions[p, i0, 2])
+        p1 = V3(positions[p, i1, 0], positions[p, i1, 1], positions[p, i1, 2])
+        p2 = V3(positions[p, i2, 0], positions[p, i2, 1], positions[p, i2, 2])
+        n = wp.cross(p1 - p0, p2 - p0)
+        wp.atomic_add(accum, p, weld[i0], n)
+        wp.atomic_add(accum, p, weld[i1], n)
+        wp.atomic_add(accum, p, weld[i2], n)
+
+    @wp.kernel(enable_backward=False, module=module)
+    def vertex_normals(accum: wp.array2d(dtype=V3), weld: wp.array(dtype=wp.int32), normals: wp.array3d(dtype=S)):
+        p, v = wp.tid()
+        n = accum[p, weld[v]]
+        length = wp.max(wp.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]), C(MIN_NORMAL_LENGTH))
+        for c in range(3):
+            normals[p, v, c] = S(n[c] / length)
+
+    # ------------------------------------------------------------------ select
+    @wp.kernel(enable_backward=False, module=module)
+    def select(w: wp.array2d(dtype=S), keys: wp.array2d(dtype=S), index: wp.array(dtype=wp.int32)):
+        """Nearest key by squared distance; strict < keeps the lowest index on ties."""
+        p = wp.tid()
+        best = int(0)
+        best_d = key_distance(w, keys, p, 0)
+        for m in range(1, keys.shape[0]):
+            d = key_distance(w, keys, p, m)
+            if d < best_d:
+                best_d = d
+                best = m
+        index[p] = wp.int32(best)
+
+    # ------------------------------------------------------------------ unpack
+    @wp.kernel(enable_backward=False, module=module)
+    def unpack(
+        index: wp.array(dtype=wp.int32),
+        codebook: wp.array4d(dtype=wp.uint8),
+        codes: wp.array(dtype=wp.uint8),
+        code_bytes: int,
+        n_maps: int,
+        n_by: int,
+        n_bx: int,
+        textures: wp.array4d(dtype=S),
+        decay: C,
+    ):
+        """VQ-decode texel (y, x) of the selected map and blend it into textures in place.
+
+        ``codes`` are the block indices (maps, H/b, W/b) as raw little-endian bytes,
+        ``code_bytes`` (1 or 2) each, so uint8 and uint16 databases share one kernel."""
+        p, y, x = wp.tid()
+        k = int(index[p])
+        if k < 0 or k >= n_maps:  # no valid selection: leave a visible mark
+            for c in range(2):
+                textures[p, y, x, c] = S(wp.nan)
+            return
+        block = codebook.shape[1]
+        o = (k * n_by + y / block) * n_bx + x / block
+        code = int(codes[o])
+        if code_bytes == 2:
+            code = int(codes[2 * o]) + int(codes[2 * o + 1]) * 256
+        for c in range(2):
+            decoded = C(codebook[code, y % block, x % block, c]) / C(127.5) - C(1.0)
+            out = decoded
+            if decay != C(0.0):
+                out = (C(1.0) - decay) * decoded + decay * C(textures[p, y, x, c])
+            textures[p, y, x, c] = S(out)
+
+    return SimpleNamespace(
+        dtype=dtype, S=S, C=C, V3=V3, M33=M33, module=features.module,
+        features=features, dense_hidden=dense_hidden, dense_output=dense_output, decode=decode,
+        forward_kinematics=forward_kinematics, skin=skin, face_normals=face_normals,
+        vertex_normals=vertex_normals, select=select, unpack=unpack,
+    )  # fmt: skip
+
+
+# ----------------------------------------------------------------------------- tiles
+def tile_dense_kernel(dtype, x_storage, y_storage, activation):
+    """A tiled dense layer ``y = act(x @ wt + bias) * scale`` (x (M, in), wt (in, out),
+    bias (1, out)), one block of TILE_THREADS per TILE_M x TILE_N output tile.
+
+    Operands load as tiles of their own dtype (partial edge tiles read zeros, their
+    stores are clipped) and are multiplied in compute precision with wp.tile_matmul.
+    ``x_storage``/``y_storage`` pick the storage dtype (else compute dtype) of x and y;
+    the activation is compiled in (one kernel per activation), so this makes a few
+    kernels per model. Each is its own Warp module (block_dim TILE_THREADS)."""
+    key = (dtype, bool(x_storage), bool(y_storage), activation)
+    if key not in _TILE_KERNELS:
+        S, C = DTYPES[dtype]
+        X = S if x_storage else C
+        Y = S if y_storage else C
+        act_fn = _activation_funcs(C)[activation]
+
+        @wp.kernel(enable_backward=False, module="unique")
+        def dense_tiled(
+            x: wp.array2d(dtype=X), wt: wp.array2d(dtype=S), bias: wp.array2d(dtype=S), y: wp.array2d(dtype=Y), scale: C
+        ):
+            i, j = wp.tid()
+            acc = wp.tile_zeros(shape=(TILE_M, TILE_N), dtype=C)
+            steps = (wt.shape[0] + TILE_K - 1) // TILE_K
+            for k in range(steps):
+                a = wp.tile_load(x, shape=(TILE_M, TILE_K), offset=(i * TILE_M, k * TILE_K))
+                b = wp.tile_load(wt, shape=(TILE_K, TILE_N), offset=(k * TILE_K, j * TILE_N))
+                wp.tile_matmul(wp.tile_astype(a, dtype=C), wp.tile_astype(b, dtype=C), acc)
+            bt = wp.tile_astype(wp.tile_load(bias, shape=(1, TILE_N), offset=(0, j * TILE_N)), dtype=C)
+            out = wp.tile_map(act_fn, acc + wp.tile_broadcast(bt, shape=(TILE_M, TILE_N))) * scale
+            wp.tile_store(y, wp.tile_astype(out, dtype=Y), offset=(i * TILE_M, j * TILE_N))
+
+        _TILE_KERNELS[key] = dense_tiled
+    return _TILE_KERNELS[key]
+
+
+def tile_grid(rows, cols):
+    """launch_tiled dim covering a (rows, cols) output."""
+    return (-(-rows // TILE_M), -(-cols // TILE_N))
