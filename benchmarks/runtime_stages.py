@@ -78,7 +78,7 @@ def main() -> None:
     ap.add_argument("--mesh", default="1k", help="synthetic model size: tiny, 1k, 4k")
     ap.add_argument("--model", default=None, help="a trained model file instead of a synthetic one")
     ap.add_argument("--reps", type=int, default=50)
-    ap.add_argument("--options", default="{}", help="JSON runtime options, e.g. '{\"cuda_graph\": true}'")
+    ap.add_argument("--options", default="{}", help="JSON runtime options per backend, e.g. '{\"torch\": {\"compile\": true}}'")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
     if args.model:

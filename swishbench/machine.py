@@ -36,4 +36,9 @@ def machine_info() -> dict:
         info["numba_threads"] = numba.config.NUMBA_NUM_THREADS
     except ImportError:
         pass
+    import sys
+
+    if "torch" in sys.modules:  # only report what the run actually loaded
+        info["torch_threads"] = sys.modules["torch"].get_num_threads()
+    info["omp_num_threads"] = os.environ.get("OMP_NUM_THREADS")
     return info

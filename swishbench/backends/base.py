@@ -41,6 +41,8 @@ ALLOCATION_NAMES = {
     "mlp": "SwishNet weights + normalisation",
     "keys": "Normal map DB keys",
     "mesh": "Mesh constants (rest, faces, weld, skin weights)",
+    "workspace": "Workspace (stage temporaries)",
+    "graph": "CUDA graph private pool",
 }
 
 

@@ -42,7 +42,7 @@ class MixedRuntime(Runtime):
         for where in dict.fromkeys(placement[s] for s in RUNTIME_STAGES):
             backend, device = parse_placement(where)
             part = get_backend(backend).runtime(model, device, dtypes[where], players, drama=drama, decay=decay,
-                                                options=options)
+                                                options=backend_options(options, backend))
             self.parts[where] = part
             for a in part.allocations.entries:
                 self.allocations.record(f"{a.name} [{where}]", a.single_bytes, a.count, a.stage)
@@ -104,10 +104,16 @@ class MixedRuntime(Runtime):
             run()
 
 
+def backend_options(options: Mapping | None, backend: str) -> dict:
+    """Options are namespaced by backend name: {"torch": {"compile": True}, "warp": {...}}."""
+    return dict((options or {}).get(backend, {}))
+
+
 def build_runtime(model, placement: str | Mapping[str, str], players: int, dtype: str | Mapping[str, str] = "float32",
                   drama: float = 1.0, decay: float = 0.0, options: Mapping | None = None) -> Runtime:
     """A runtime for ``placement``: one ``"backend:device"`` for every stage, or a mapping
-    stage -> ``"backend:device"``. ``dtype``: one for all, or per ``"backend:device"``."""
+    stage -> ``"backend:device"``. ``dtype``: one for all, or per ``"backend:device"``.
+    ``options``: per backend name, e.g. ``{"torch": {"cuda_graph": True}}``."""
     if isinstance(placement, str):
         placement = {s: placement for s in RUNTIME_STAGES}
     places = set(placement.values())
@@ -115,5 +121,5 @@ def build_runtime(model, placement: str | Mapping[str, str], players: int, dtype
     if len(places) == 1:
         backend, device = parse_placement(next(iter(places)))
         return get_backend(backend).runtime(model, device, dtypes[next(iter(places))], players, drama=drama,
-                                            decay=decay, options=options)
+                                            decay=decay, options=backend_options(options, backend))
     return MixedRuntime(model, placement, dtypes, players, drama=drama, decay=decay, options=options)

@@ -14,16 +14,23 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from swishbench.backends.base import RUNTIME_STAGES, Backend, CapabilityError, ClothSolver, Runtime, Timer
+from swishbench.backends.base import RUNTIME_STAGES, Backend, ClothSolver, Runtime, Timer
 from swishbench.errors import SwishbenchError
 from swishbench.kernels import runtime_numpy as ref
 
 #: Runtime options (``options`` of :meth:`TorchBackend.runtime`) and their meaning.
 OPTIONS = {
     "cuda_graph": "capture the whole frame (inference -> deform -> select -> unpack) in a CUDA graph "
-                  "and replay it in frame() (default: True on cuda; cuda only)",
-    "compile": "wrap each stage with torch.compile (default: False); the first call's compile time is "
-               "reported by compile_seconds(), a failure by compile_errors (the stage then runs eager)",
+                  "and replay it in frame() (default: True; ignored on cpu, as warp does, since one options "
+                  "dict is shared by every runtime of a benchmark run)",
+    "compile": "wrap the stages with torch.compile: True (all four), False (default) or a list of stage "
+               "names; the first call's compile time is reported by compile_seconds(), a failure by "
+               "compile_errors (the stage then runs eager)",
+    "deform_float32": "compute the deform stage (PCA decode, skinning, normals) in float32 and store its "
+                      "outputs in the runtime dtype (default: True). False computes in float16/bfloat16 "
+                      "throughout: world-space positions then carry ~1 mm (fp16) / ~8 mm (bf16) steps, and "
+                      "normals of a ~4000-vertex mesh miss the conformance tolerance (fp16 max error 0.26 "
+                      "vs 0.04; bf16 1.2 vs 0.15)",
     "warmup": "eager frames run on a side stream before the CUDA graph is captured (default: 2)",
 }
 
@@ -71,11 +78,12 @@ class TorchClothSolver(ClothSolver):
 class TorchRuntime(Runtime):
     """Persistent device tensors for every buffer; stages from :mod:`torch_runtime`.
 
-    Buffers (runtime dtype unless noted): rotations (P, 4, 4) (float32 when the dtype is
-    float16/bfloat16: the quaternion log/exp and forward kinematics run in float32),
-    weights (P, K), offsets/positions/normals (P, N, 3), index (P,) int64, textures
-    (P, H, W, 2). They are never reallocated, so a captured CUDA graph stays valid across
-    :meth:`set_rotations` / :meth:`write`.
+    Buffers (runtime dtype unless noted): rotations (P, 4, 4), weights (P, K),
+    offsets/positions/normals (P, N, 3), index (P,) int64, textures (P, H, W, 2). They are
+    never reallocated, so a captured CUDA graph stays valid across :meth:`set_rotations`
+    and :meth:`write`. ``compile_errors`` maps a stage whose torch.compile failed to the
+    error (that stage then runs eager); ``graph_error`` says why CUDA-graph capture failed
+    ("" if it did not; frames then run eager).
     """
 
     def __init__(self, backend, model, device, dtype, players, drama=1.0, decay=0.0, options=None):
@@ -90,16 +98,24 @@ class TorchRuntime(Runtime):
             raise SwishbenchError(f"torch runtime: unknown option(s) {', '.join(unknown)}; "
                                   f"known options: {', '.join(OPTIONS)}")
         cuda = device == "cuda"
-        self.use_graph = bool(self.options.get("cuda_graph", cuda))
-        self.use_compile = bool(self.options.get("compile", False))
+        self.use_graph = bool(self.options.get("cuda_graph", True)) and cuda
+        compile_opt = self.options.get("compile", False)
+        if isinstance(compile_opt, (bool, type(None))):
+            self.compiled_stages = RUNTIME_STAGES if compile_opt else ()
+        else:
+            self.compiled_stages = tuple(compile_opt)
+            bad = sorted(set(self.compiled_stages) - set(RUNTIME_STAGES))
+            if bad:
+                raise SwishbenchError(f"torch runtime: option compile names unknown stage(s) {', '.join(bad)}; "
+                                      f"stages: {', '.join(RUNTIME_STAGES)}")
+        self.use_compile = bool(self.compiled_stages)
         self._warmup = max(1, int(self.options.get("warmup", 2)))
-        if self.use_graph and not cuda:
-            raise CapabilityError(f"backend 'torch', stage 'frame': option cuda_graph needs device 'cuda', "
-                                  f"not '{device}'")
         self._torch, self._kern = torch, kern
         self.torch_device = torch.device(device)
         self.torch_dtype = kern.TORCH_DTYPES[dtype]
-        self.const = c = kern.upload(model, device, self.torch_dtype)
+        self.deform_float32 = bool(self.options.get("deform_float32", True))
+        deform_dtype = torch.float32 if self.deform_float32 and self.torch_dtype.itemsize < 4 else None
+        self.const = c = kern.upload(model, device, self.torch_dtype, deform_dtype)
         p, n = players, len(model.rest)
         h, w = model.map_shape
 
@@ -107,7 +123,7 @@ class TorchRuntime(Runtime):
             return torch.zeros(shape, dtype=dt, device=self.torch_device)
 
         self.buffers = {
-            "rotations": empty((p, 4, 4), c.rot_dtype),
+            "rotations": empty((p, 4, 4)),
             "weights": empty((p, model.components)),
             "offsets": empty((p, n, 3)),
             "positions": empty((p, n, 3)),
@@ -120,12 +136,23 @@ class TorchRuntime(Runtime):
         for key, tensors in c.groups().items():
             self.allocations.record(key, sum(kern.nbytes(t) for t in tensors))
 
+        # Eager deform/unpack write their large temporaries into a preallocated workspace;
+        # compiled stages get none (inductor plans its own buffers and fuses temporaries).
+        eager_ws = {"deform", "unpack"} - set(self.compiled_stages)
+        ws = kern.workspace(c, p, self.torch_device) if eager_ws else None
+        if ws is not None:
+            self.allocations.record("Workspace (deform/unpack temporaries)", sum(kern.nbytes(t) for t in ws.values()))
+
+        def ws_for(stage):
+            return None if stage in self.compiled_stages else ws
+
         b = self.buffers
         self._calls = {  # stage -> (kernel, its arguments); the tensors are the persistent ones
             "inference": (kern.inference, (b["weights"], b["rotations"], c, self.drama)),
-            "deform": (kern.deform, (b["offsets"], b["positions"], b["normals"], b["weights"], b["rotations"], c)),
+            "deform": (kern.deform, (b["offsets"], b["positions"], b["normals"], b["weights"], b["rotations"], c,
+                                     ws_for("deform"))),
             "select": (kern.select, (b["index"], b["weights"], c)),
-            "unpack": (kern.unpack, (b["textures"], b["index"], c, self.decay)),
+            "unpack": (kern.unpack, (b["textures"], b["index"], c, self.decay, ws_for("unpack"))),
         }
         self._compile_s = 0.0
         self.compile_errors: dict[str, str] = {}
@@ -133,9 +160,10 @@ class TorchRuntime(Runtime):
         self._compiled_once: set[str] = set()
         if self.use_compile:
             _raise_recompile_limit(torch)
-            for stage, (fn, _) in self._calls.items():
-                self._compiled[stage] = torch.compile(fn, dynamic=False, fullgraph=True)
+            for stage in self.compiled_stages:
+                self._compiled[stage] = torch.compile(self._calls[stage][0], dynamic=False, fullgraph=True)
         self._graph = None
+        self.graph_error = ""
 
     # -- data movement ---------------------------------------------------------------
     def set_rotations(self, rotations):
@@ -190,7 +218,7 @@ class TorchRuntime(Runtime):
         try:
             compiled(*args)
         except Exception as e:  # any compiler failure: report it, run the stage eager
-            self.compile_errors[stage] = f"{type(e).__name__}: {str(e).strip().splitlines()[0] if str(e).strip() else ''}"
+            self.compile_errors[stage] = _first_line(e)
             self._compiled.pop(stage)
             fn(*args)
         self.synchronize()
@@ -214,12 +242,12 @@ class TorchRuntime(Runtime):
             self._run(stage)
 
     def frame(self):
-        if not self.use_graph:
-            self._eager_frame()
-            return
-        if self._graph is None:
+        if self.use_graph and self._graph is None:
             self._capture()
-        self._graph.replay()
+        if self._graph is None:
+            self._eager_frame()
+        else:
+            self._graph.replay()
 
     def _capture(self):
         """Warm up on a side stream (cuBLAS handles, compilation), then capture one frame.
@@ -227,35 +255,50 @@ class TorchRuntime(Runtime):
         The warm-up frames really run, so the one stateful buffer (textures, blended in
         place) is saved before and restored after: the first replay sees what the caller
         wrote. Inputs are the persistent buffers, so later set_rotations/write calls feed
-        the graph.
+        the graph. If capture fails, the error is kept in ``graph_error`` (and warned) and
+        frames run eager.
         """
         torch = self._torch
         before = self._compile_s
         torch.cuda.synchronize(self.torch_device)
         t0 = time.perf_counter()
         saved = self.buffers["textures"].clone()
-        side = torch.cuda.Stream(device=self.torch_device)
-        side.wait_stream(torch.cuda.current_stream(self.torch_device))
-        with torch.cuda.stream(side):
-            for _ in range(self._warmup):
+        try:
+            side = torch.cuda.Stream(device=self.torch_device)
+            side.wait_stream(torch.cuda.current_stream(self.torch_device))
+            with torch.cuda.stream(side):
+                for _ in range(self._warmup):
+                    self._eager_frame()
+            torch.cuda.current_stream(self.torch_device).wait_stream(side)
+            torch.cuda.synchronize(self.torch_device)
+            reserved = torch.cuda.memory_reserved(self.torch_device)
+            graph = torch.cuda.CUDAGraph()
+            with torch.cuda.graph(graph):
                 self._eager_frame()
-        torch.cuda.current_stream(self.torch_device).wait_stream(side)
-        torch.cuda.synchronize(self.torch_device)
-        reserved = torch.cuda.memory_reserved(self.torch_device)
-        graph = torch.cuda.CUDAGraph()
-        with torch.cuda.graph(graph):
-            self._eager_frame()
-        torch.cuda.synchronize(self.torch_device)
-        pool = max(0, torch.cuda.memory_reserved(self.torch_device) - reserved)
-        self.buffers["textures"].copy_(saved)
-        del saved
-        torch.cuda.synchronize(self.torch_device)
-        self._graph = graph
-        self.allocations.record("CUDA graph private pool (frame temporaries)", pool, stage="frame")
-        self._compile_s = before + (time.perf_counter() - t0)
+            torch.cuda.synchronize(self.torch_device)
+            pool = max(0, torch.cuda.memory_reserved(self.torch_device) - reserved)
+            self._graph = graph
+            self.allocations.record("CUDA graph private pool (frame temporaries)", pool, stage="frame")
+        except Exception as e:  # capture failed: report it, run frames eager
+            self.use_graph = False
+            self.graph_error = _first_line(e)
+            import warnings
+
+            warnings.warn(f"torch runtime: CUDA graph capture failed, frames run eager: {self.graph_error}",
+                          stacklevel=3)
+        finally:
+            self.buffers["textures"].copy_(saved)
+            del saved
+            torch.cuda.synchronize(self.torch_device)
+            self._compile_s = before + (time.perf_counter() - t0)
 
     def compile_seconds(self):
         return self._compile_s
+
+
+def _first_line(e: Exception) -> str:
+    text = str(e).strip()
+    return f"{type(e).__name__}: {text.splitlines()[0] if text else ''}"
 
 
 def _raise_recompile_limit(torch, limit: int = 64) -> None:
@@ -272,13 +315,14 @@ class TorchBackend(Backend):
     name = "torch"
     dtypes = ("float32", "float16", "bfloat16")
     notes = (
-        "torch eager (optionally torch.compile, CUDA-graph replay of the whole frame on cuda); "
-        "GEMMs (MLP, PCA decode, select, skin-weight blend) via torch.addmm/matmul (cuBLAS on GPU); "
-        "compute dtype = storage dtype, except rotations and quaternion/FK math in float32 for "
-        "float16/bfloat16; deform skins in a frame centred on the rest bounding box; "
-        "vertex normals by index_add over weld ids; cloth_step float64, colours vectorised"
+        "torch eager; options: cuda_graph (whole frame captured and replayed; default on cuda), "
+        "compile (torch.compile per stage), deform_float32 (mixed-precision deform). Compute dtype = "
+        "storage dtype, rotations included. GEMMs via torch.addmm/mm (cuBLAS on GPU): MLP, PCA decode, "
+        "skin-weight blend, key distances. Deform runs vertex-major (N, 3, P) in a frame centred on the "
+        "rest bounding box; normals by a padded face-incidence gather per weld id (deterministic, no "
+        "atomics). Eager temporaries preallocated. cloth_step: float64 XPBD, colours vectorised over batch"
     )
-    #: Known conformance failures {(stage, device, dtype): reason}; none.
+    # Known conformance failures: none with the default options (see OPTIONS["deform_float32"]).
     xfail: dict = {}
 
     @classmethod

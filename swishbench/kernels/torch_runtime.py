@@ -1,29 +1,48 @@
 """Swish's four runtime stages in torch: the kernels behind ``TorchRuntime``.
 
 Imported only by :mod:`swishbench.backends.torch_backend` once the torch backend is used
-(this module imports torch at its top). Every function reads and writes the runtime's
-persistent tensors, never host memory, never synchronises with the host and never
-branches on tensor values, so a whole frame can be captured in a CUDA graph and each
-stage can be wrapped with ``torch.compile``. Definitions follow
+(this module imports torch at its top). The stage functions read and write the runtime's
+persistent tensors, never host memory; they never synchronise with the host and never
+branch on tensor values, so a whole frame can be captured in a CUDA graph and each stage
+can be wrapped with ``torch.compile``. Definitions follow
 :mod:`swishbench.kernels.runtime_numpy` (the float64 oracle); the differences are in how
 things are computed, not in what:
 
-- **Rotation math** (quaternion log/exp for drama and the features, quaternion -> matrix,
-  forward kinematics of the 5-joint chain) runs in ``Constants.rot_dtype``: float32 when
-  the runtime dtype is float16/bfloat16 (the rotation buffer itself is then float32),
-  else the runtime dtype. It is a few hundred flops per player; everything per vertex,
-  per texel and the MLP run in the runtime dtype.
+- **Compute dtype = storage dtype** everywhere, rotations and quaternion math included
+  (float32 rotations were measured: not needed for the conformance tolerances in
+  float16/bfloat16; they only halve the float16 position error). The 1e-12 small-angle
+  threshold of the quaternion log/exp becomes the smallest normal number where 1e-12
+  underflows (float16).
+- **Deform runs vertex-major**: inside the stage every per-vertex quantity is laid out
+  (N, 3, P) (players innermost, contiguous), so every elementwise op, gather and the
+  normal accumulation vectorise over players; the contract's (P, N, 3) buffers are
+  written by one 2-D transpose at the end. The PCA decode is one GEMM
+  (basis^T (3N, K) @ weights^T) and the skin-weight blend of the 5 joint transforms one
+  GEMM (skin weights (N, 5) @ (5, 12 P)), both cuBLAS on GPU.
 - **Deform in a local frame**: the mesh is skinned relative to a constant centre ``c`` of
-  its rest bounding box (rest - c, and blended translations b' = R c + t - c), and c is
-  added back only when the positions are stored. Same positions in exact arithmetic, but
-  the values the normals are computed from are ~0.2 m instead of ~1.3 m, which in float16
-  and bfloat16 is 8x the resolution. Face edges are scaled by a power of two (about one
-  over the mean rest edge, exact) before the cross product, so float16 neither underflows
-  nor loses its subnormal precision in the area-weighted normals.
+  its rest bounding box (rest - c, and blended translations b' = R c + t - c); c is added
+  back when the positions are stored. Same positions in exact arithmetic, but the values
+  the normals are computed from are ~0.2 m instead of ~1.3 m (8x the resolution in
+  float16/bfloat16). In float16, face edges are also scaled by a power of two (about one
+  over the mean rest edge: exact) before the cross product, so the area-weighted normals
+  and their squared norms neither underflow nor lose precision to subnormals.
+- **Normals** are accumulated by gathering, for every weld id, its (at most V) incident
+  faces' normals from a padded incidence table (padding points at a zero face row) and
+  summing them in face order: deterministic on CPU and CUDA (no atomics), and faster
+  than ``index_add_`` on CPU.
+- **Mixed-precision option**: ``upload(..., deform_dtype=torch.float32)`` runs the whole
+  deform stage (PCA decode, forward kinematics, skinning, normals) in float32 and only
+  stores offsets, positions and normals in the runtime dtype.
 - **Select** uses ``|k|^2 - 2 w.k`` (one GEMM; ``|w|^2`` is the same for every key) and
   argmin (first index on ties, as numpy).
 - **Unpack** gathers the VQ blocks of each player's map and writes them into a 6-D view of
   the textures (no intermediate image) when the map is a whole number of blocks.
+
+Workspace: in eager mode the large temporaries of deform and unpack live in preallocated
+tensors (:func:`workspace`, passed as ``ws``) written with ``out=``, so a steady-state
+frame allocates almost nothing (CPU: no page faults on fresh buffers). Under
+``torch.compile`` the runtime passes ``ws=None``: the same code then creates its
+intermediates, which inductor fuses away.
 """
 
 from __future__ import annotations
@@ -39,14 +58,18 @@ TORCH_DTYPES = {"float64": torch.float64, "float32": torch.float32, "float16": t
                 "bfloat16": torch.bfloat16}
 
 
-def rotation_dtype(dtype: torch.dtype) -> torch.dtype:
-    """dtype of the rotation buffer and of the quaternion math for a runtime ``dtype``."""
-    return torch.float32 if dtype in (torch.float16, torch.bfloat16) else dtype
-
-
 def _eps(dtype: torch.dtype) -> float:
     """The reference's 1e-12 small-angle threshold, or the smallest normal if it underflows."""
     return max(1e-12, float(torch.finfo(dtype).tiny))
+
+
+def _tiny(dtype: torch.dtype) -> float:
+    """The reference's 1e-30 floor of a normal's length, or the smallest normal number."""
+    return max(1e-30, float(torch.finfo(dtype).tiny))
+
+
+def nbytes(t: torch.Tensor) -> int:
+    return t.numel() * t.element_size()
 
 
 # ----------------------------------------------------------------------------- constants
@@ -55,9 +78,9 @@ class Constants:
     """A model's constants on one device (uploaded once)."""
 
     dtype: torch.dtype
-    rot_dtype: torch.dtype
-    # inference
-    net_weights: list  # (out, in) per layer, runtime dtype
+    deform_dtype: torch.dtype
+    # inference (runtime dtype)
+    net_weights: list  # (out, in) per layer
     net_biases: list
     activation: str
     weight_scale: float
@@ -65,23 +88,25 @@ class Constants:
     feature_max: torch.Tensor
     feature_mean: torch.Tensor
     feature_std: torch.Tensor
-    # deform
-    pca_mean: torch.Tensor  # (3N,)
-    pca_basis: torch.Tensor  # (K, 3N)
-    rest_local: torch.Tensor  # (N, 3) rest - centre
-    centre: torch.Tensor  # (3,) runtime dtype
-    centre_rot: torch.Tensor  # (3,) rot dtype, the same value
+    # deform (deform dtype); vertex-major: row 3n + k is component k of vertex n
+    pca_basis_t: torch.Tensor  # (3N, K)
+    pca_mean_col: torch.Tensor  # (3N, 1)
+    rest_col: torch.Tensor  # (3N, 1) rest - centre
+    centre: torch.Tensor  # (3,)
+    centre_row: torch.Tensor  # (1, 3N) the centre tiled over vertices
     skin_weights: torch.Tensor  # (N, 5)
-    joint_heights: torch.Tensor  # (5,) rot dtype
+    joint_heights: torch.Tensor  # (5,)
     faces: torch.Tensor  # (3, F) int32: corner k of every face
-    face_ids: torch.Tensor  # (3, F) int32: weld id of corner k of every face
+    incident: torch.Tensor  # (V, n_ids) int32: k-th incident face of each weld id, F = none
     weld: torch.Tensor  # (N,) int32
+    n_vertices: int
+    n_faces: int
     n_ids: int
-    edge_scale: float  # power of two ~ 1 / mean rest edge
-    # select
+    edge_scale: float  # power of two ~ 1 / mean rest edge in float16, else 1
+    # select (runtime dtype)
     keys_t: torch.Tensor  # (K, m)
     keys_sq: torch.Tensor  # (m,)
-    # unpack
+    # unpack (runtime dtype)
     codebook: torch.Tensor  # (C, b, b, 2) dequantized to [-1, 1]
     vq_indices: torch.Tensor  # (m, nby, nbx) int32
     map_shape: tuple
@@ -92,21 +117,33 @@ class Constants:
         return {
             "db": [self.codebook, self.vq_indices],
             "keys": [self.keys_t, self.keys_sq],
-            "basis": [self.pca_mean, self.pca_basis],
+            "basis": [self.pca_mean_col, self.pca_basis_t],
             "mlp": [*self.net_weights, *self.net_biases, self.feature_min, self.feature_max,
                     self.feature_mean, self.feature_std],
-            "mesh": [self.rest_local, self.centre, self.centre_rot, self.skin_weights, self.joint_heights,
-                     self.faces, self.face_ids, self.weld],
+            "mesh": [self.rest_col, self.centre, self.centre_row, self.skin_weights, self.joint_heights,
+                     self.faces, self.incident, self.weld],
         }
 
 
-def nbytes(t: torch.Tensor) -> int:
-    return t.numel() * t.element_size()
+def incidence_table(faces: np.ndarray, weld: np.ndarray, n_ids: int) -> np.ndarray:
+    """(V, n_ids): the faces touching each weld id, in face order, padded with len(faces)."""
+    ids = weld[faces].ravel()  # weld id of corner (f, k), in face order
+    face = np.repeat(np.arange(len(faces)), 3)
+    order = np.argsort(ids, kind="stable")
+    ids, face = ids[order], face[order]
+    counts = np.bincount(ids, minlength=n_ids)
+    slot = np.arange(len(ids)) - np.repeat(np.cumsum(counts) - counts, counts)
+    table = np.full((max(1, int(counts.max(initial=0))), n_ids), len(faces), dtype=np.int64)
+    table[slot, ids] = face
+    return table
 
 
-def upload(model, device: str, dtype: torch.dtype) -> Constants:
-    """Cast (on the host, from float64) and upload a SwishModel's constants."""
-    rd = rotation_dtype(dtype)
+def upload(model, device: str, dtype: torch.dtype, deform_dtype: torch.dtype | None = None) -> Constants:
+    """Cast (on the host, from float64) and upload a SwishModel's constants.
+
+    ``deform_dtype`` (default: ``dtype``) is the dtype the deform stage computes in.
+    """
+    dd = deform_dtype or dtype
 
     def put(a, dt=dtype):
         return torch.as_tensor(np.ascontiguousarray(a)).to(device=device, dtype=dt)
@@ -115,31 +152,71 @@ def upload(model, device: str, dtype: torch.dtype) -> Constants:
         return torch.as_tensor(np.asarray(a, dtype=np.float64)).to(dt).to(torch.float64).numpy()
 
     rest = np.asarray(model.rest, dtype=np.float64)
-    centre = rounded(0.5 * (rest.min(axis=0) + rest.max(axis=0)), dtype)
+    n = len(rest)
+    centre = rounded(0.5 * (rest.min(axis=0) + rest.max(axis=0)), dd)  # exact in dd
     faces = np.asarray(model.faces, dtype=np.int64)
     weld = np.asarray(model.weld, dtype=np.int64)
-    edges = np.concatenate([rest[faces[:, 1]] - rest[faces[:, 0]], rest[faces[:, 2]] - rest[faces[:, 0]]])
-    mean_edge = float(np.mean(np.linalg.norm(edges, axis=1))) if len(edges) else 1.0
-    edge_scale = 2.0 ** round(-math.log2(mean_edge)) if mean_edge > 0 else 1.0
+    n_ids = int(weld.max()) + 1
+    edge_scale = 1.0
+    if dd == torch.float16 and len(faces):
+        edges = np.concatenate([rest[faces[:, 1]] - rest[faces[:, 0]], rest[faces[:, 2]] - rest[faces[:, 0]]])
+        mean_edge = float(np.mean(np.linalg.norm(edges, axis=1)))
+        edge_scale = 2.0 ** round(-math.log2(mean_edge)) if mean_edge > 0 else 1.0
     keys = rounded(model.db_keys, dtype)
     h, w = model.map_shape
-    block = int(model.vq_codebook.shape[1])
     return Constants(
-        dtype=dtype, rot_dtype=rd,
+        dtype=dtype, deform_dtype=dd,
         net_weights=[put(W) for W in model.net_weights], net_biases=[put(b) for b in model.net_biases],
         activation=str(model.activation), weight_scale=float(model.weight_scale),
         feature_min=put(model.feature_min), feature_max=put(model.feature_max),
         feature_mean=put(model.feature_mean), feature_std=put(model.feature_std),
-        pca_mean=put(model.pca_mean), pca_basis=put(model.pca_basis),
-        rest_local=put(rest - centre), centre=put(centre), centre_rot=put(centre, rd),
-        skin_weights=put(model.skin_weights), joint_heights=put(model.joint_heights, rd),
-        faces=put(faces.T, torch.int32), face_ids=put(weld[faces].T, torch.int32), weld=put(weld, torch.int32),
-        n_ids=int(weld.max()) + 1, edge_scale=float(edge_scale),
+        pca_basis_t=put(np.asarray(model.pca_basis).T, dd), pca_mean_col=put(np.asarray(model.pca_mean)[:, None], dd),
+        rest_col=put((rest - centre).reshape(-1, 1), dd), centre=put(centre, dd),
+        centre_row=put(np.tile(centre, n)[None, :], dd),
+        skin_weights=put(model.skin_weights, dd), joint_heights=put(model.joint_heights, dd),
+        faces=put(faces.T, torch.int32), incident=put(incidence_table(faces, weld, n_ids), torch.int32),
+        weld=put(weld, torch.int32), n_vertices=n, n_faces=len(faces), n_ids=n_ids, edge_scale=float(edge_scale),
         keys_t=put(keys.T), keys_sq=put(np.sum(keys * keys, axis=1)),
         codebook=put(np.asarray(model.vq_codebook, dtype=np.float64) / 127.5 - 1.0),
         vq_indices=put(np.asarray(model.vq_indices, dtype=np.int64), torch.int32),
-        map_shape=(int(h), int(w)), block=block,
+        map_shape=(int(h), int(w)), block=int(model.vq_codebook.shape[1]),
     )
+
+
+# ----------------------------------------------------------------------------- workspace
+def _specs(c: Constants, players: int) -> dict[str, tuple[tuple[int, ...], torch.dtype, bool]]:
+    """name -> (shape, dtype, zero-initialised) of each stage temporary."""
+    n, f, ids, p, dd = c.n_vertices, c.n_faces, c.n_ids, players, c.deform_dtype
+    nby, nbx = c.vq_indices.shape[1:]
+    b = c.block
+    return {
+        "x": ((3 * n, p), dd, False),  # offsets, then rest-frame points (3N, P)
+        "ab": ((n, 12 * p), dd, False),  # blended LBS rotation (9) and translation (3) per vertex
+        "pos": ((n, 3, p), dd, False),  # skinned points in the local frame
+        "p0": ((f, 3, p), dd, False),
+        "e1": ((f, 3, p), dd, False),
+        "e2": ((f, 3, p), dd, False),
+        "fn": ((f + 1, 3, p), dd, True),  # face normals; row f stays zero (the padding face)
+        "acc": ((ids, 3, p), dd, False),
+        "tmp": ((ids, 3, p), dd, False),
+        "len": ((ids, p), dd, False),
+        "nt": ((n, 3, p), dd, False),
+        "blk": ((p, nby, nbx), torch.int32, False),
+        "blocks": ((p * nby * nbx, b, b, 2), c.dtype, False),
+    }
+
+
+def workspace(c: Constants, players: int, device) -> dict[str, torch.Tensor]:
+    """Preallocated temporaries of deform and unpack for eager mode."""
+    make = {True: torch.zeros, False: torch.empty}
+    return {k: make[z](shape, dtype=dt, device=device) for k, (shape, dt, z) in _specs(c, players).items()}
+
+
+def _get(ws, specs, name, device):
+    if ws is not None:
+        return ws[name]
+    shape, dt, zero = specs[name]
+    return (torch.zeros if zero else torch.empty)(shape, dtype=dt, device=device)
 
 
 # ----------------------------------------------------------------------------- rotations
@@ -177,20 +254,19 @@ def quat_to_matrix(q: torch.Tensor) -> torch.Tensor:
 
 
 def skinning_matrices(q: torch.Tensor, heights: torch.Tensor, centre: torch.Tensor) -> torch.Tensor:
-    """(P, 5, 12): per joint the skinning rotation (9, row-major) and the translation of
-    the local frame, b' = R c + t - c (see :meth:`Skeleton.world_transforms`)."""
+    """(P, 5, 12): per joint the skinning rotation (9, row-major) and the translation of the
+    local frame, b' = R c + t - c (forward kinematics of :meth:`Skeleton.world_transforms`:
+    pelvis identity, each joint follows its parent's rotation)."""
     p = q.shape[0]
     local = quat_to_matrix(q)  # (P, 4, 3, 3)
     eye = torch.eye(3, dtype=q.dtype, device=q.device).expand(p, 3, 3)
-    zero = torch.zeros(p, 3, dtype=q.dtype, device=q.device)
-    rots, trans = [eye], [zero]
+    rots, trans = [eye], [torch.zeros(p, 3, dtype=q.dtype, device=q.device)]
     world_rot = eye
     world_pos = eye[:, :, 1] * heights[0]  # rest position of the pelvis, (0, h0, 0)
     for j in range(1, heights.shape[0]):
         world_pos = world_pos + world_rot[:, :, 1] * (heights[j] - heights[j - 1])
         world_rot = torch.matmul(world_rot, local[:, j - 1])
         t = world_pos - world_rot[:, :, 1] * heights[j]
-        # Translation in the frame centred on c: R c + t - c.
         rc = world_rot[:, :, 0] * centre[0] + world_rot[:, :, 1] * centre[1] + world_rot[:, :, 2] * centre[2]
         rots.append(world_rot)
         trans.append(rc + t - centre)
@@ -218,8 +294,7 @@ def inference(weights: torch.Tensor, rotations: torch.Tensor, c: Constants, dram
     q = rotations
     if drama != 1.0:
         q = quat_exp(drama * quat_log(q))
-    f = quat_log(q).reshape(q.shape[0], -1).to(c.dtype)
-    f = torch.clamp(f, c.feature_min, c.feature_max)
+    f = torch.clamp(quat_log(q).reshape(q.shape[0], -1), c.feature_min, c.feature_max)
     h = (f - c.feature_mean) / c.feature_std
     last = len(c.net_weights) - 1
     for k, (W, b) in enumerate(zip(c.net_weights, c.net_biases)):
@@ -230,41 +305,66 @@ def inference(weights: torch.Tensor, rotations: torch.Tensor, c: Constants, dram
 
 
 def deform(offsets: torch.Tensor, positions: torch.Tensor, normals: torch.Tensor, weights: torch.Tensor,
-           rotations: torch.Tensor, c: Constants) -> None:
+           rotations: torch.Tensor, c: Constants, ws: dict | None = None) -> None:
     """weights (P, K), rotations (P, 4, 4) -> offsets, positions, normals (P, N, 3), in place."""
-    p = weights.shape[0]
-    torch.addmm(c.pca_mean, weights, c.pca_basis, out=offsets.view(p, -1))
-    x = c.rest_local + offsets  # rest-frame points relative to the centre
-    M = skinning_matrices(rotations, c.joint_heights, c.centre_rot).to(c.dtype)  # (P, 5, 12)
-    AB = torch.matmul(c.skin_weights, M)  # (P, N, 12): blended LBS matrix (9) and translation (3)
-    # Skinned point: A x + b, column by column (A[:, :, k] = AB[..., k:9:3]).
-    pos = AB[..., 9:] + AB[..., 0:9:3] * x[..., 0:1] + AB[..., 1:9:3] * x[..., 1:2] + AB[..., 2:9:3] * x[..., 2:3]
-    torch.add(pos, c.centre, out=positions)
-    # Area-weighted vertex normals over faces, accumulated by weld id (seam duplicates share).
-    p0 = pos.index_select(1, c.faces[0])
-    e1 = (pos.index_select(1, c.faces[1]) - p0) * c.edge_scale
-    e2 = (pos.index_select(1, c.faces[2]) - p0) * c.edge_scale
-    face_n = torch.linalg.cross(e1, e2, dim=-1)  # (P, F, 3), length 2 x area x scale^2
-    acc = torch.zeros((p, c.n_ids, 3), dtype=pos.dtype, device=pos.device)
-    for k in range(3):
-        acc = acc.index_add(1, c.face_ids[k], face_n)
-    norm = torch.linalg.vector_norm(acc, dim=-1, keepdim=True).clamp_min(float(torch.finfo(pos.dtype).tiny))
-    normals.copy_((acc / norm).index_select(1, c.weld))
+    p, n, nf = weights.shape[0], c.n_vertices, c.n_faces
+    dd, dev = c.deform_dtype, weights.device
+    specs = _specs(c, p) if ws is None else None
+
+    def buf(name):
+        return _get(ws, specs, name, dev)
+
+    # PCA decode, vertex-major (3N, P); the offsets buffer gets its (P, 3N) transpose.
+    x = torch.addmm(c.pca_mean_col, c.pca_basis_t, weights.to(dd).t(), out=buf("x"))
+    offsets.view(p, -1).copy_(x.t())
+    x = x.add_(c.rest_col).view(n, 3, p)  # rest - centre + offsets
+    # Blended skinning transform per vertex: ab[:, 3a + b] = A[a, b], ab[:, 9 + a] = b'[a].
+    M = skinning_matrices(rotations.to(dd), c.joint_heights, c.centre)  # (P, 5, 12)
+    ab = torch.mm(c.skin_weights, M.permute(1, 2, 0).reshape(M.shape[1], -1), out=buf("ab")).view(n, 12, p)
+    pos = torch.mul(ab[:, 0:9:3], x[:, 0:1], out=buf("pos"))  # column b of A times x_b, summed
+    pos.addcmul_(ab[:, 1:9:3], x[:, 1:2]).addcmul_(ab[:, 2:9:3], x[:, 2:3]).add_(ab[:, 9:12])
+    # Area-weighted vertex normals: face normals, summed per weld id, normalised, gathered.
+    p0 = torch.index_select(pos, 0, c.faces[0], out=buf("p0"))
+    e1 = torch.index_select(pos, 0, c.faces[1], out=buf("e1")).sub_(p0)
+    e2 = torch.index_select(pos, 0, c.faces[2], out=buf("e2")).sub_(p0)
+    if c.edge_scale != 1.0:
+        e1.mul_(c.edge_scale)
+        e2.mul_(c.edge_scale)
+    cross = ((1, 2), (2, 0), (0, 1))  # component a of e1 x e2 = e1_i e2_j - e1_j e2_i
+    if ws is None:  # functional (torch.compile takes no out= into strided views)
+        fn = torch.cat([torch.stack([e1[:, i] * e2[:, j] - e1[:, j] * e2[:, i] for i, j in cross], 1),
+                        torch.zeros((1, 3, p), dtype=dd, device=dev)])
+    else:
+        fn = ws["fn"]
+        for a, (i, j) in enumerate(cross):
+            torch.mul(e1[:, i], e2[:, j], out=fn[:nf, a]).addcmul_(e1[:, j], e2[:, i], value=-1.0)
+    acc = torch.index_select(fn, 0, c.incident[0], out=buf("acc"))
+    tmp = buf("tmp")
+    for k in range(1, c.incident.shape[0]):
+        acc.add_(torch.index_select(fn, 0, c.incident[k], out=tmp))
+    length = torch.mul(acc[:, 0], acc[:, 0], out=buf("len"))
+    length.addcmul_(acc[:, 1], acc[:, 1]).addcmul_(acc[:, 2], acc[:, 2]).sqrt_().clamp_min_(_tiny(dd))
+    acc.div_(length[:, None])
+    nt = torch.index_select(acc, 0, c.weld, out=buf("nt"))
+    normals.view(p, -1).copy_(nt.view(-1, p).t())
+    torch.add(pos.view(-1, p).t(), c.centre_row, out=positions.view(p, -1))
 
 
 def select(index: torch.Tensor, weights: torch.Tensor, c: Constants) -> None:
     """weights (P, K) -> index (P,) of the nearest key, in place."""
     d = torch.addmm(c.keys_sq, weights, c.keys_t, alpha=-2.0)  # |k|^2 - 2 w.k
-    index.copy_(torch.argmin(d, dim=1))
+    torch.argmin(d, dim=1, out=index)
 
 
-def unpack(textures: torch.Tensor, index: torch.Tensor, c: Constants, decay: float) -> None:
+def unpack(textures: torch.Tensor, index: torch.Tensor, c: Constants, decay: float, ws: dict | None = None) -> None:
     """VQ-decode each player's map and blend it into textures (P, H, W, 2), in place."""
     p = textures.shape[0]
     h, w = c.map_shape
     b = c.block
     nby, nbx = c.vq_indices.shape[1:]
-    blocks = c.codebook.index_select(0, c.vq_indices.index_select(0, index).reshape(-1))
+    specs = _specs(c, p) if ws is None else None
+    blk = torch.index_select(c.vq_indices, 0, index, out=_get(ws, specs, "blk", textures.device))
+    blocks = torch.index_select(c.codebook, 0, blk.view(-1), out=_get(ws, specs, "blocks", textures.device))
     src = blocks.view(p, nby, nbx, b, b, 2).permute(0, 1, 3, 2, 4, 5)  # (P, nby, b, nbx, b, 2)
     if nby * b == h and nbx * b == w:
         dst = textures.view(p, nby, b, nbx, b, 2)
@@ -277,5 +377,5 @@ def unpack(textures: torch.Tensor, index: torch.Tensor, c: Constants, decay: flo
         dst.mul_(decay).add_(src, alpha=1.0 - decay)
 
 
-__all__ = ["TORCH_DTYPES", "Constants", "upload", "rotation_dtype", "inference", "deform", "select", "unpack",
-           "quat_log", "quat_exp", "quat_to_matrix", "skinning_matrices", "nbytes"]
+__all__ = ["TORCH_DTYPES", "Constants", "upload", "workspace", "incidence_table", "inference", "deform", "select",
+           "unpack", "quat_log", "quat_exp", "quat_to_matrix", "skinning_matrices", "nbytes"]

@@ -2,7 +2,10 @@
 
 The algorithm, the order of colours, constraints, collisions and friction, and the order
 of the floating-point operations are those of :mod:`swishbench.kernels.xpbd_numpy` (read
-its docstring): every line below mirrors one line there. A colour is one vectorised
+its docstring): every line below mirrors one line there, and every elementwise op is
+bit-identical to numpy's except torch's vectorised CPU float64 ``sqrt`` (Sleef), which is
+not always correctly rounded (1 ulp), so results differ from the reference by ~1e-15 m
+per pose rather than not at all. A colour is one vectorised
 update over (batch, constraints of the colour); its constraints share no particle, so the
 scatter (``index_add_``) writes every particle at most once and is deterministic on CUDA
 too. Per-colour index tensors and everything that depends only on the model are built

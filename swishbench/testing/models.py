@@ -48,7 +48,7 @@ def random_model(mesh: str = "tiny", components: int = 32, database: int = 128, 
     h, w = map_shape
     nby, nbx = -(-h // block), -(-w // block)
     return SwishModel(
-        asset=f"random-{mesh}", pca_mean=rng.normal(0.0, 0.003, size=3 * n), pca_basis=basis,
+        asset=f"random-{mesh}", pca_mean=rng.normal(0.0, 3e-4, size=3 * n), pca_basis=basis,
         pca_explained=np.linspace(0.5, 1.0, k), net_weights=weights, net_biases=biases, activation=activation,
         weight_scale=0.01, feature_mean=rng.normal(0.0, 0.02, size=12), feature_std=rng.uniform(0.05, 0.2, size=12),
         feature_min=-f_half, feature_max=f_half, db_keys=rng.normal(0.0, 1.0, size=(database, k)) * 0.02,

@@ -1,0 +1,199 @@
+"""torch backend: cloth step against numpy, compile against eager, capabilities, buffers."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from swishbench.backends import get_backend  # noqa: E402
+from swishbench.backends.base import ALLOCATION_NAMES, CapabilityError  # noqa: E402
+from swishbench.config import SolverConfig  # noqa: E402
+from swishbench.errors import SwishbenchError  # noqa: E402
+from swishbench.kernels import runtime_numpy as ref  # noqa: E402
+from swishbench.pipeline.cloth import build_cloth_model  # noqa: E402
+from swishbench.pipeline.colliders import RestColliders  # noqa: E402
+from swishbench.testing import TOLERANCES, check_stage, conformance_params  # noqa: E402
+from swishbench.testing import random_model, random_rotations, random_textures  # noqa: E402
+
+from test_solver import sheet, static_kinematics  # noqa: E402
+
+# Same stated bound as numba: the torch substep mirrors the reference op for op; the only
+# measured difference is torch's vectorised CPU sqrt (1 ulp), ~1e-15 m after 20 frames.
+TORCH_TOL_M = 1e-6
+
+
+def test_backend_module_imports_no_torch():
+    code = ("import sys, swishbench.backends.torch_backend as tb\n"
+            "assert 'torch' not in sys.modules, 'torch imported at module level'\n"
+            "from swishbench.backends import get_backend\n"
+            "b = get_backend('torch')\n"
+            "assert 'cpu' in b.devices()\n")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+
+
+def test_torch_cloth_matches_numpy_with_colliders():
+    """A sheet falling onto a capsule and a box, with friction: same result per pose."""
+    sim, _ = sheet(8)
+    colliders = RestColliders(
+        np.array([[[0.0, 1.05, 0.05], [0.3, 1.05, 0.05]]]), np.array([0.04]),
+        np.array([[0.15, 1.15, -0.03]]), np.array([[0.1, 0.05, 0.02]]),
+    )
+    model = build_cloth_model(sim, colliders, SolverConfig(substeps=4, iterations=2, friction=0.5))
+    rng = np.random.default_rng(7)
+    batch = 3
+    steps = model.settings.substeps + 1
+    sweep = rng.uniform(-0.05, 0.05, size=(batch, 3))
+    s = np.linspace(0, 1, steps)[:, None, None]
+    angle = rng.uniform(-0.3, 0.3, size=batch)
+    c, sn = np.cos(angle), np.sin(angle)
+    rot = np.zeros((batch, 3, 3))
+    rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1], rot[:, 2, 2] = c, -sn, sn, c, 1.0
+    extra = {
+        "capsules": (colliders.capsules[None, None] + (s * sweep)[:, :, None, None, :]).copy(),
+        "box_centers": (colliders.box_centers[None, None] - (s * sweep)[:, :, None, :]).copy(),
+        "box_rot": np.broadcast_to(rot[None, :, None], (steps, batch, 1, 3, 3)).copy(),
+    }
+    kin = static_kinematics(model, batch, extra)
+    x0 = np.repeat(model.rest[None], batch, axis=0) + rng.normal(0, 2e-3, (batch, model.n_particles, 3))
+    results = {}
+    for name in ("numpy", "torch"):
+        solver = get_backend(name).cloth_solver(model)
+        x, v = x0.copy(), np.zeros_like(x0)
+        for _ in range(20):
+            solver.frame(x, v, kin, 2.0)
+        results[name] = (x, v)
+    x_t, v_t = results["torch"]
+    x_n, v_n = results["numpy"]
+    assert np.isfinite(x_t).all() and x_t.dtype == np.float64
+    diff = np.abs(x_t - x_n).max(axis=(1, 2))
+    assert (diff <= TORCH_TOL_M).all(), f"per-pose max |torch - numpy| = {diff} m > {TORCH_TOL_M}"
+    assert np.abs(v_t - v_n).max() <= TORCH_TOL_M * model.settings.fps * model.settings.substeps
+    assert np.abs(x_n - x0).max() > 1e-3  # real motion, not a resting state
+
+
+def test_torch_cloth_pose_independent_of_batch():
+    sim, colliders = sheet(6)
+    model = build_cloth_model(sim, colliders, SolverConfig(substeps=2))
+    x0 = np.repeat(model.rest[None], 3, axis=0) + np.random.default_rng(1).normal(0, 1e-3, (3, model.n_particles, 3))
+    solver = get_backend("torch").cloth_solver(model)
+    x, v = x0.copy(), np.zeros_like(x0)
+    solver.frame(x, v, static_kinematics(model, 3), 2.0)
+    x1, v1 = x0[1:2].copy(), np.zeros_like(x0[1:2])
+    solver.frame(x1, v1, static_kinematics(model, 1), 2.0)
+    assert np.array_equal(x[1:2], x1)
+
+
+def _frame_outputs(model, players, options, frames=1, dtype="float32"):
+    rng = np.random.default_rng(5)
+    rot = random_rotations(players, rng)
+    tex = random_textures(players, model, rng)
+    rt = get_backend("torch").runtime(model, "cpu", dtype, players, drama=1.3, decay=0.25, options=options)
+    rt.set_rotations(rot)
+    rt.write("textures", tex)
+    for _ in range(frames):
+        rt.frame()
+    rt.synchronize()
+    return rt, {k: rt.read(k) for k in rt.OUTPUTS}, rot, tex
+
+
+def test_compile_matches_eager():
+    model = random_model("tiny", seed=11)
+    _, eager, rot, tex = _frame_outputs(model, 8, {}, frames=2)
+    rt, compiled, _, _ = _frame_outputs(model, 8, {"compile": True}, frames=2)
+    tol = TOLERANCES["float32"]
+    wscale = np.abs(eager["weights"]).max()
+    assert np.abs(compiled["weights"] - eager["weights"]).max() <= tol["weights"] * wscale
+    assert np.abs(compiled["positions"] - eager["positions"]).max() <= tol["positions"]
+    assert np.abs(compiled["normals"] - eager["normals"]).max() <= tol["normals"]
+    assert np.array_equal(compiled["index"], eager["index"])
+    assert np.abs(compiled["textures"] - eager["textures"]).max() <= 2 * tol["textures"]
+    assert rt.compile_seconds() > 0.0
+    if rt.compile_errors:  # results matched through the eager fallback
+        pytest.skip(f"torch.compile failed on this machine: {rt.compile_errors}")
+
+
+def test_frames_blend_textures_in_place():
+    """Two frames apply the temporal filter twice (the textures buffer is state)."""
+    model = random_model("tiny", seed=2)
+    _, out, rot, tex = _frame_outputs(model, 5, {}, frames=2)
+    idx = ref.select(ref.inference(rot, model, 1.3), model.db_keys)
+    want = ref.unpack(idx, model, ref.unpack(idx, model, tex, 0.25), 0.25)
+    assert np.abs(out["textures"] - want).max() <= TOLERANCES["float32"]["textures"] * 2
+
+
+def test_capability_errors():
+    backend = get_backend("torch")
+    model = random_model("tiny")
+    with pytest.raises(CapabilityError) as e:
+        backend.runtime(model, "cpu", "float64", 2)
+    assert "torch" in str(e.value) and "inference" in str(e.value) and "float64" in str(e.value)
+    if not torch.cuda.is_available():
+        with pytest.raises(CapabilityError) as e:
+            backend.runtime(model, "cuda", "float32", 2)
+        assert "torch" in str(e.value) and "cuda" in str(e.value)
+        sim, colliders = sheet(4)
+        with pytest.raises(CapabilityError, match="cuda"):
+            backend.cloth_solver(build_cloth_model(sim, colliders, SolverConfig()), "cuda")
+    with pytest.raises(SwishbenchError, match="unknown option"):
+        backend.runtime(model, "cpu", "float32", 2, options={"cuda_grpah": False})
+    # cuda_graph is "where applicable": ignored on cpu (one options dict serves every runtime)
+    assert not backend.runtime(model, "cpu", "float32", 2, options={"cuda_graph": True}).use_graph
+
+
+def test_buffers_allocations_and_io():
+    model = random_model("tiny")
+    p = 3
+    rt = get_backend("torch").runtime(model, "cpu", "float16", p)
+    n = len(model.rest)
+    h, w = model.map_shape
+    shapes = {"rotations": (p, 4, 4), "weights": (p, model.components), "offsets": (p, n, 3),
+              "positions": (p, n, 3), "normals": (p, n, 3), "index": (p,), "textures": (p, h, w, 2)}
+    for name, shape in shapes.items():
+        value = rt.read(name)
+        assert value.shape == shape
+        assert value.dtype == (np.int64 if name == "index" else np.float64)
+        assert tuple(rt.buffers[name].shape) == shape
+    names = {a.name for a in rt.allocations.entries}
+    assert {ALLOCATION_NAMES[k] for k in ALLOCATION_NAMES} <= names
+    per_player = {a.name: a for a in rt.allocations.entries}
+    assert per_player[ALLOCATION_NAMES["textures"]].total_bytes == p * h * w * 2 * 2  # float16
+    assert per_player[ALLOCATION_NAMES["index"]].total_bytes == p * 8
+    assert per_player[ALLOCATION_NAMES["textures"]].count == p
+    rt.poison()
+    assert np.isnan(rt.read("weights")).all() and (rt.read("index") == -1).all()
+    rt.write("index", np.arange(p))
+    assert np.array_equal(rt.read("index"), np.arange(p))
+    with pytest.raises(SwishbenchError, match="shape"):
+        rt.write("weights", np.zeros((p + 1, model.components)))
+    with pytest.raises(SwishbenchError):
+        rt.set_rotations(np.full((p, 4, 4), np.nan))
+    t = rt.timer()
+    t.start()
+    assert t.stop() >= 0.0
+
+
+def test_deform_float32_option_is_accurate_in_float16():
+    """The mixed-precision option (deform in float32, stored in float16) meets the float16
+    normals tolerance on the 4k mesh, where plain float16 cannot (see TorchBackend.xfail)."""
+    from swishbench.testing.conformance import DRAMA
+
+    model = random_model("4k", seed=4)
+    rng = np.random.default_rng(4)
+    rot = random_rotations(2, rng)
+    weights = ref.inference(rot, model, DRAMA)
+    pos, nrm = ref.deform(weights, rot, model)
+    rt = get_backend("torch").runtime(model, "cpu", "float16", 2, options={"deform_float32": True})
+    rt.set_rotations(rot)
+    rt.write("weights", weights)
+    rt.deform()
+    assert np.abs(rt.read("positions") - pos).max() <= TOLERANCES["float16"]["positions"]
+    assert np.abs(rt.read("normals") - nrm).max() <= TOLERANCES["float16"]["normals"]
+
+
+@pytest.mark.parametrize("case", conformance_params("torch", sizes=((1, "tiny"), (93, "tiny"))))
+def test_torch_conformance_small(case):
+    check_stage(case)
