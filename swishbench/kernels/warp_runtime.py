@@ -6,14 +6,15 @@
 # Warp kernels on flat arrays, one thread per output element:
 #
 #   inference  features (one thread per player: drama, rotation vectors, clamp,
-#              normalise), then one dense layer per launch (one thread per
-#              (player, unit)) or, on CUDA, a tiled GEMM per layer
-#              (wp.tile_matmul over a block of players);
-#   deform     PCA decode (one thread per output float, or tiled), forward
+#              normalise), then one launch per dense layer: a tiled GEMM
+#              (wp.tile_matmul over a block of TILE_M players, the default on CPU
+#              and CUDA) or one thread per (player, unit);
+#   deform     PCA decode (tiled GEMM, or one thread per output float), forward
 #              kinematics of the 5-joint chain (one thread per player), blended
 #              linear skinning (one thread per vertex), face normals accumulated
 #              by weld id with wp.atomic_add, then a per-vertex gather + normalise;
-#   select     nearest database key (one thread per player; ties -> lowest index);
+#   select     squared distances to the database keys (one thread per (player, key)),
+#              then the nearest (one thread per player; ties -> lowest index);
 #   unpack     VQ decode + temporal blend in place (one thread per texel).
 #
 # Kernels are built per runtime dtype by :func:`runtime_kernels` (closures over the
@@ -42,9 +43,10 @@ N_SPINE = 4  # spine joints with a rotation (the pelvis root is fixed)
 N_JOINTS = 5  # pelvis + spine_0..3: skinning transforms
 SMALL_ANGLE = 1e-12  # quat log/exp switch to their limits below this (as the reference)
 MIN_NORMAL_LENGTH = 1e-30  # vertex normals: n / max(|n|, this)
-INV_SQRT2 = 1.0 / math.sqrt(2.0)
+SQRT2 = math.sqrt(2.0)
 
-# Tiled GEMM (CUDA path): a block of TILE_M players x TILE_N outputs, TILE_K inputs a step.
+# Tiled GEMM: one block of TILE_THREADS threads per TILE_M players x TILE_N outputs, TILE_K
+# inputs a step (on CPU a block is one thread).
 TILE_M = 16
 TILE_N = 32
 TILE_K = 32
@@ -65,57 +67,22 @@ def runtime_kernels(dtype):
     return _KERNELS[dtype]
 
 
-def _activation_funcs(C):
-    """One @wp.func per activation of compute type C (for tile_map)."""
-
-    @wp.func
-    def linear(x: C):
-        return x
-
-    @wp.func
-    def relu(x: C):
-        return wp.max(x, C(0.0))
-
-    @wp.func
-    def elu(x: C):
-        if x > C(0.0):
-            return x
-        return wp.exp(x) - C(1.0)
-
-    @wp.func
-    def tanh(x: C):
-        return wp.tanh(x)
-
-    @wp.func
-    def gelu(x: C):  # exact (erf) form, as torch.nn.GELU()
-        return C(0.5) * x * (C(1.0) + wp.erf(x * C(INV_SQRT2)))
-
-    @wp.func
-    def silu(x: C):
-        return x / (C(1.0) + wp.exp(-x))
-
-    return {"linear": linear, "relu": relu, "elu": elu, "tanh": tanh, "gelu": gelu, "silu": silu}
-
-
 def _build_runtime_kernels(dtype):
     S, C = DTYPES[dtype]
     module = module_name(dtype)
     V3 = wp.types.vector(length=3, dtype=C)
     Q = wp.types.vector(length=4, dtype=C)  # (w, x, y, z)
     M33 = wp.types.matrix(shape=(3, 3), dtype=C)
-    act = _activation_funcs(C)
-    act_linear, act_relu, act_elu = act["linear"], act["relu"], act["elu"]
-    act_tanh, act_gelu, act_silu = act["tanh"], act["gelu"], act["silu"]
 
     # ------------------------------------------------------------------ helpers
-    @wp.func
+    @wp.func(module=module)
     def load_quat(rot: wp.array3d(dtype=S), p: int, j: int):
         """Joint j's rotation of player p, normalised in compute precision."""
         q = Q(C(rot[p, j, 0]), C(rot[p, j, 1]), C(rot[p, j, 2]), C(rot[p, j, 3]))
         n = wp.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
         return Q(q[0] / n, q[1] / n, q[2] / n, q[3] / n)
 
-    @wp.func
+    @wp.func(module=module)
     def quat_log(q: Q):
         """Rotation vector of a unit quaternion, sign chosen with w >= 0."""
         w = q[0]
@@ -134,7 +101,7 @@ def _build_runtime_kernels(dtype):
             scale = angle / s
         return V3(x * scale, y * scale, z * scale)
 
-    @wp.func
+    @wp.func(module=module)
     def quat_exp(r: V3):
         angle = wp.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
         half = C(0.5) * angle
@@ -143,7 +110,7 @@ def _build_runtime_kernels(dtype):
             scale = wp.sin(half) / angle
         return Q(wp.cos(half), r[0] * scale, r[1] * scale, r[2] * scale)
 
-    @wp.func
+    @wp.func(module=module)
     def quat_matrix(q: Q):
         w = q[0]
         x = q[1]
@@ -157,28 +124,31 @@ def _build_runtime_kernels(dtype):
             two * (x * z - w * y), two * (y * z + w * x), one - two * (x * x + y * y),
         )  # fmt: skip
 
-    @wp.func
+    @wp.func(module=module)
     def activate(x: C, code: int):
-        if code == 1:
-            return act_relu(x)
-        if code == 2:
-            return act_elu(x)
+        """ACTIVATIONS[name] -> name(x); 0 (linear) and unknown codes return x."""
+        if code == 1:  # relu
+            return wp.max(x, C(0.0))
+        if code == 2:  # elu
+            if x > C(0.0):
+                return x
+            return wp.exp(x) - C(1.0)
         if code == 3:
-            return act_tanh(x)
-        if code == 4:
-            return act_gelu(x)
-        if code == 5:
-            return act_silu(x)
-        return act_linear(x)
+            return wp.tanh(x)
+        if code == 4:  # exact (erf) form, as torch.nn.GELU()
+            return C(0.5) * x * (C(1.0) + wp.erf(x / C(SQRT2)))
+        if code == 5:  # silu
+            return x / (C(1.0) + wp.exp(-x))
+        return x
 
-    @wp.func
+    @wp.func(module=module)
     def dense_value(x: wp.array2d(dtype=C), wt: wp.array2d(dtype=S), b: wp.array(dtype=S), p: int, o: int):
         acc = C(0.0)
         for i in range(wt.shape[0]):
             acc += x[p, i] * C(wt[i, o])
         return acc + C(b[o])
 
-    @wp.func
+    @wp.func(module=module)
     def key_distance(w: wp.array2d(dtype=S), keys: wp.array2d(dtype=S), p: int, m: int):
         d = C(0.0)
         for k in range(keys.shape[1]):
@@ -316,13 +286,19 @@ def _build_runtime_kernels(dtype):
 
     # ------------------------------------------------------------------ select
     @wp.kernel(enable_backward=False, module=module)
-    def select(w: wp.array2d(dtype=S), keys: wp.array2d(dtype=S), index: wp.array(dtype=wp.int32)):
-        """Nearest key by squared distance; strict < keeps the lowest index on ties."""
+    def key_distances(w: wp.array2d(dtype=S), keys: wp.array2d(dtype=S), dist: wp.array2d(dtype=C)):
+        """Squared distance of player p's weights to key m, one thread per (player, key)."""
+        p, m = wp.tid()
+        dist[p, m] = key_distance(w, keys, p, m)
+
+    @wp.kernel(enable_backward=False, module=module)
+    def nearest_key(dist: wp.array2d(dtype=C), index: wp.array(dtype=wp.int32)):
+        """Argmin over keys, one thread per player; strict < keeps the lowest index on ties."""
         p = wp.tid()
         best = int(0)
-        best_d = key_distance(w, keys, p, 0)
-        for m in range(1, keys.shape[0]):
-            d = key_distance(w, keys, p, m)
+        best_d = dist[p, 0]
+        for m in range(1, dist.shape[1]):
+            d = dist[p, m]
             if d < best_d:
                 best_d = d
                 best = m
@@ -340,57 +316,70 @@ def _build_runtime_kernels(dtype):
         n_bx: int,
         textures: wp.array4d(dtype=S),
         decay: C,
+        span: int,
     ):
-        """VQ-decode texel (y, x) of the selected map and blend it into textures in place.
+        """VQ-decode texels (y, x0 .. x0 + span) of the selected map and blend them into
+        textures in place (span 1 on CUDA; a whole row on CPU, where a thread costs more).
 
         ``codes`` are the block indices (maps, H/b, W/b) as raw little-endian bytes,
         ``code_bytes`` (1 or 2) each, so uint8 and uint16 databases share one kernel."""
-        p, y, x = wp.tid()
+        p, y, xs = wp.tid()
         k = int(index[p])
-        if k < 0 or k >= n_maps:  # no valid selection: leave a visible mark
-            for c in range(2):
-                textures[p, y, x, c] = S(wp.nan)
-            return
         block = codebook.shape[1]
-        o = (k * n_by + y / block) * n_bx + x / block
-        code = int(codes[o])
-        if code_bytes == 2:
-            code = int(codes[2 * o]) + int(codes[2 * o + 1]) * 256
-        for c in range(2):
-            decoded = C(codebook[code, y % block, x % block, c]) / C(127.5) - C(1.0)
-            out = decoded
-            if decay != C(0.0):
-                out = (C(1.0) - decay) * decoded + decay * C(textures[p, y, x, c])
-            textures[p, y, x, c] = S(out)
+        x_end = wp.min(xs * span + span, textures.shape[2])
+        for x in range(xs * span, x_end):
+            if k < 0 or k >= n_maps:  # no valid selection: leave a visible mark
+                for c in range(2):
+                    textures[p, y, x, c] = S(wp.nan)
+            else:
+                o = (k * n_by + y // block) * n_bx + x // block
+                code = int(codes[o])
+                if code_bytes == 2:
+                    code = int(codes[2 * o]) + int(codes[2 * o + 1]) * 256
+                for c in range(2):
+                    decoded = C(codebook[code, y % block, x % block, c]) / C(127.5) - C(1.0)
+                    out = decoded
+                    if decay != C(0.0):
+                        out = (C(1.0) - decay) * decoded + decay * C(textures[p, y, x, c])
+                    textures[p, y, x, c] = S(out)
 
     return SimpleNamespace(
-        dtype=dtype, S=S, C=C, V3=V3, M33=M33, module=features.module,
+        dtype=dtype, S=S, C=C, V3=V3, M33=M33, module=features.module, activate=activate,
         features=features, dense_hidden=dense_hidden, dense_output=dense_output, decode=decode,
         forward_kinematics=forward_kinematics, skin=skin, face_normals=face_normals,
-        vertex_normals=vertex_normals, select=select, unpack=unpack,
+        vertex_normals=vertex_normals, key_distances=key_distances, nearest_key=nearest_key, unpack=unpack,
     )  # fmt: skip
 
 
 # ----------------------------------------------------------------------------- tiles
-def tile_dense_kernel(dtype, x_storage, y_storage, activation):
+def tile_dense_kernel(dtype, x_storage, y_storage):
     """A tiled dense layer ``y = act(x @ wt + bias) * scale`` (x (M, in), wt (in, out),
-    bias (1, out)), one block of TILE_THREADS per TILE_M x TILE_N output tile.
+    bias (1, out); ``code`` an ACTIVATIONS value), one block of TILE_THREADS threads per
+    TILE_M x TILE_N output tile.
 
     Operands load as tiles of their own dtype (partial edge tiles read zeros, their
     stores are clipped) and are multiplied in compute precision with wp.tile_matmul.
-    ``x_storage``/``y_storage`` pick the storage dtype (else compute dtype) of x and y;
-    the activation is compiled in (one kernel per activation), so this makes a few
-    kernels per model. Each is its own Warp module (block_dim TILE_THREADS)."""
-    key = (dtype, bool(x_storage), bool(y_storage), activation)
+    ``x_storage``/``y_storage`` pick the storage dtype (else the compute dtype) of x and
+    y. Each kernel is its own Warp module (compiled with block_dim TILE_THREADS).
+    """
+    key = (dtype, bool(x_storage), bool(y_storage))
     if key not in _TILE_KERNELS:
         S, C = DTYPES[dtype]
         X = S if x_storage else C
         Y = S if y_storage else C
-        act_fn = _activation_funcs(C)[activation]
+        # The activation is a runtime argument of one shared @wp.func: Warp folds "unique"
+        # modules whose kernels differ only in a captured function, so none is captured
+        # per activation.
+        activate = runtime_kernels(dtype).activate
 
         @wp.kernel(enable_backward=False, module="unique")
         def dense_tiled(
-            x: wp.array2d(dtype=X), wt: wp.array2d(dtype=S), bias: wp.array2d(dtype=S), y: wp.array2d(dtype=Y), scale: C
+            x: wp.array2d(dtype=X),
+            wt: wp.array2d(dtype=S),
+            bias: wp.array2d(dtype=S),
+            y: wp.array2d(dtype=Y),
+            code: int,
+            scale: C,
         ):
             i, j = wp.tid()
             acc = wp.tile_zeros(shape=(TILE_M, TILE_N), dtype=C)
@@ -400,7 +389,7 @@ def tile_dense_kernel(dtype, x_storage, y_storage, activation):
                 b = wp.tile_load(wt, shape=(TILE_K, TILE_N), offset=(k * TILE_K, j * TILE_N))
                 wp.tile_matmul(wp.tile_astype(a, dtype=C), wp.tile_astype(b, dtype=C), acc)
             bt = wp.tile_astype(wp.tile_load(bias, shape=(1, TILE_N), offset=(0, j * TILE_N)), dtype=C)
-            out = wp.tile_map(act_fn, acc + wp.tile_broadcast(bt, shape=(TILE_M, TILE_N))) * scale
+            out = wp.tile_map(activate, acc + wp.tile_broadcast(bt, shape=(TILE_M, TILE_N)), code) * scale
             wp.tile_store(y, wp.tile_astype(out, dtype=Y), offset=(i * TILE_M, j * TILE_N))
 
         _TILE_KERNELS[key] = dense_tiled

@@ -1,0 +1,485 @@
+"""NVIDIA Warp: Swish's runtime stages and the XPBD cloth step as Warp kernels, on the
+CPU device or CUDA.
+
+Warp is imported only when the backend is used (kernels live in
+:mod:`swishbench.kernels.warp_runtime` and :mod:`swishbench.kernels.xpbd_warp`, which
+only this module imports). A runtime allocates every buffer as a persistent
+``wp.array`` in its constructor and launches pre-recorded kernel commands in its stage
+methods; on CUDA it also captures the whole frame in a CUDA graph (option
+``cuda_graph``); on both devices the dense layers and the PCA decode run as tiled
+GEMMs (option ``tiles``: ``wp.tile_matmul`` over blocks of players).
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+
+import numpy as np
+
+from swishbench.backends.base import Backend, ClothSolver, Runtime, Timer
+from swishbench.errors import PoseError, SwishbenchError
+from swishbench.kernels import runtime_numpy as ref
+
+_NP_DTYPES = {"float64": np.float64, "float32": np.float32, "float16": np.float16}
+RUNTIME_OPTIONS = ("cuda_graph", "tiles")
+
+
+def _warp():
+    """Import and initialise warp quietly (once)."""
+    import warp as wp
+
+    if not getattr(_warp, "ready", False):
+        wp.config.quiet = True  # Warp < 1.10
+        if hasattr(wp, "LOG_WARNING"):
+            wp.config.log_level = max(wp.config.log_level, wp.LOG_WARNING)
+        wp.init()
+        _warp.ready = True
+    return wp
+
+
+def _load(wp, module, device, block_dim=None) -> float:
+    """Load (compile if not cached) a Warp module on ``device``; seconds it took."""
+    t0 = time.perf_counter()
+    wp.load_module(module, device=device, block_dim=block_dim)
+    return time.perf_counter() - t0
+
+
+class CudaEventTimer(Timer):
+    """Device time between two CUDA events recorded on the runtime's stream."""
+
+    def __init__(self, wp, device):
+        super().__init__(lambda: wp.synchronize_device(device))
+        self._wp, self._stream = wp, wp.get_stream(device)
+        self._begin = wp.Event(device, enable_timing=True)
+        self._end = wp.Event(device, enable_timing=True)
+
+    def start(self) -> None:
+        self._stream.record_event(self._begin)
+
+    def stop(self) -> float:
+        self._stream.record_event(self._end)
+        return self._wp.get_event_elapsed_time(self._begin, self._end, synchronize=True) / 1000.0
+
+
+# ----------------------------------------------------------------------------- runtime
+class WarpRuntime(Runtime):
+    """Swish's four stages as Warp kernels over persistent device buffers.
+
+    Buffers hold the runtime dtype (float16 buffers compute in float32); mesh constants
+    stay in compute precision. Options:
+
+    - ``cuda_graph`` (default True; CUDA only): :meth:`frame` runs eagerly on its first
+      call (the warm-up), captures its launches in a CUDA graph, and replays it after.
+    - ``tiles`` (default True): the dense layers and the PCA decode run as tiled GEMMs
+      (``wp.tile_matmul`` over blocks of TILE_M players). False runs one thread per
+      output element. Tiles also pay on Warp's CPU device, where the tile GEMM's fixed
+      loop sizes compile to vectorised code (PCA decode of the 4k mesh at 93 players:
+      about 66 ms per element vs 5 ms tiled, one core).
+    """
+
+    def __init__(self, backend, model, device="cpu", dtype="float32", players=1, drama=1.0, decay=0.0,
+                 options=None):
+        super().__init__(backend, model, device, dtype, players, drama, decay, options)
+        wp = _warp()
+        from swishbench.kernels import warp_runtime as kr
+
+        unknown = sorted(set(self.options) - set(RUNTIME_OPTIONS))
+        if unknown:
+            raise SwishbenchError(f"warp runtime: unknown option(s) {', '.join(unknown)}; "
+                                  f"options: {', '.join(RUNTIME_OPTIONS)}")
+        if model.activation not in kr.ACTIVATIONS or model.activation == "linear":
+            raise ValueError(f"unknown activation '{model.activation}'; choose elu, relu, gelu, tanh or silu")
+        self._wp, self._kr = wp, kr
+        self._dev = wp.get_device(device)
+        cuda = self._dev.is_cuda
+        self.cuda_graph = bool(self.options.get("cuda_graph", True)) and cuda
+        self.tiles = bool(self.options.get("tiles", True))
+        self._np = _NP_DTYPES[dtype]
+        k = self._k = kr.runtime_kernels(dtype)
+        self._compile = 0.0
+        self._graph = None
+
+        m, p = model, players
+        n, h, w = len(m.rest), *m.map_shape
+        S, C, dev = k.S, k.C, self._dev
+
+        def const(a, dt=S):
+            return wp.array(np.ascontiguousarray(a), dtype=dt, device=dev)
+
+        # -- per-player buffers (the contract's names) -------------------------------
+        self.buffers = {
+            "rotations": wp.zeros((p, 4, 4), dtype=S, device=dev),
+            "weights": wp.zeros((p, m.components), dtype=S, device=dev),
+            "offsets": wp.zeros((p, n, 3), dtype=S, device=dev),
+            "positions": wp.zeros((p, n, 3), dtype=S, device=dev),
+            "normals": wp.zeros((p, n, 3), dtype=S, device=dev),
+            "index": wp.zeros(p, dtype=wp.int32, device=dev),
+            "textures": wp.zeros((p, h, w, 2), dtype=S, device=dev),
+        }
+        for key, arr in self.buffers.items():
+            self.allocations.record_per_player(key, arr.capacity, p)
+        b = self.buffers
+
+        # -- model constants, uploaded once ------------------------------------------
+        feat = {f"feature_{name}": const(getattr(m, f"feature_{name}"), C) for name in ("min", "max", "mean", "std")}
+        self._wt = [const(W.T) for W in m.net_weights]  # (in, out): coalesced over outputs
+        self._bias = [const(bias) for bias in m.net_biases]
+        basis, mean, keys = const(m.pca_basis), const(m.pca_mean), const(m.db_keys)
+        codebook = wp.array(np.ascontiguousarray(m.vq_codebook, dtype=np.uint8), dtype=wp.uint8, device=dev)
+        codes = np.ascontiguousarray(m.vq_indices)
+        code_bytes = codes.dtype.itemsize
+        if code_bytes not in (1, 2):
+            raise SwishbenchError(f"warp runtime: VQ indices must be uint8 or uint16, got {codes.dtype}")
+        codes_raw = wp.array(codes.astype(codes.dtype.newbyteorder("<")).view(np.uint8).ravel(),
+                             dtype=wp.uint8, device=dev)
+        weld = np.asarray(m.weld, dtype=np.int32)
+        mesh = {
+            "rest": const(m.rest, C), "skin_weights": const(m.skin_weights, C),
+            "heights": const(m.joint_heights, C), "faces": const(m.faces, wp.int32), "weld": const(weld, wp.int32),
+        }
+        track = self.allocations.record
+        track("db", codebook.capacity + codes_raw.capacity)
+        track("keys", keys.capacity)
+        track("basis", basis.capacity + mean.capacity)
+        track("mlp", sum(a.capacity for a in self._wt + self._bias + list(feat.values())))
+        track("mesh", sum(a.capacity for a in mesh.values()))
+        self._const = dict(feat, basis=basis, pca_mean=mean, keys=keys, codebook=codebook, codes=codes_raw, **mesh)
+
+        # -- scratch -------------------------------------------------------------------
+        widths = [W.shape[0] for W in m.net_weights]
+        z = wp.zeros((p, m.net_weights[0].shape[1]), dtype=C, device=dev)
+        hidden = [wp.zeros((p, width), dtype=C, device=dev) for width in widths[:-1]]
+        R = wp.zeros((p, kr.N_JOINTS), dtype=k.M33, device=dev)
+        t = wp.zeros((p, kr.N_JOINTS), dtype=k.V3, device=dev)
+        accum = wp.zeros((p, int(weld.max()) + 1), dtype=k.V3, device=dev)  # normal sums by weld id
+        keep_c = S is not C  # float16: normals from float32 positions
+        positions_c = wp.zeros((p, n, 3), dtype=C, device=dev) if keep_c else b["positions"]
+        dist = wp.zeros((p, len(m.db_keys)), dtype=C, device=dev)  # squared distances to the keys
+        per_player = self.allocations.record_per_player
+        per_player("workspace", z.capacity + sum(a.capacity for a in hidden), p, stage="inference")
+        per_player("workspace", R.capacity + t.capacity + accum.capacity + (positions_c.capacity if keep_c else 0), p,
+                   stage="deform")
+        per_player("workspace", dist.capacity, p, stage="select")
+        self._scratch = dict(z=z, hidden=hidden, R=R, t=t, accum=accum, positions_c=positions_c, key_distances=dist)
+
+        # -- compile (or load from the kernel cache) -----------------------------------
+        self._compile += _load(wp, k.module, dev)
+        if self.tiles:
+            try:
+                self._tile = self._tile_kernels()
+            except Exception as e:  # a tile kernel that does not build on this device/toolkit
+                warnings.warn(f"warp runtime: tiled kernels unavailable ({type(e).__name__}: {e}); "
+                              "using per-element kernels", RuntimeWarning, stacklevel=2)
+                self.tiles = False
+
+        # -- recorded launches ---------------------------------------------------------
+        self._steps = {stage: self._record(stage) for stage in ("inference", "deform", "select", "unpack")}
+
+    # -- kernels and launch commands ---------------------------------------------------
+    def _tile_kernels(self):
+        kr, m, dt = self._kr, self.model, self.dtype
+        kernels = {
+            "hidden": kr.tile_dense_kernel(dt, False, False),
+            "output": kr.tile_dense_kernel(dt, False, True),
+            "decode": kr.tile_dense_kernel(dt, True, True),
+        }
+        block = kr.TILE_THREADS if self._dev.is_cuda else 1
+        for kern in {id(v): v for v in kernels.values()}.values():
+            self._compile += _load(self._wp, kern.module, self._dev, block_dim=block)
+        return kernels
+
+    def _launch(self, kernel, dim, inputs):
+        return self._wp.launch(kernel, dim=dim, inputs=inputs, device=self._dev, record_cmd=True).launch
+
+    def _launch_tiled(self, kernel, rows, cols, inputs):
+        cmd = self._wp.launch_tiled(kernel, dim=self._kr.tile_grid(rows, cols), inputs=inputs, device=self._dev,
+                                    block_dim=self._kr.TILE_THREADS, record_cmd=True)
+        return cmd.launch
+
+    def _record(self, stage):
+        k, kr, m, p = self._k, self._kr, self.model, self.players
+        b, c, s = self.buffers, self._const, self._scratch
+        C = k.C
+        n = len(m.rest)
+        if stage == "inference":
+            features = [c["feature_min"], c["feature_max"], c["feature_mean"], c["feature_std"]]
+            steps = [self._launch(k.features, p, [b["rotations"], C(self.drama), int(self.drama != 1.0), *features,
+                                                  s["z"]])]
+            x = s["z"]
+            last = len(self._wt) - 1
+            for layer, (wt, bias) in enumerate(zip(self._wt, self._bias)):
+                out = b["weights"] if layer == last else s["hidden"][layer]
+                width = wt.shape[1]
+                if self.tiles:
+                    kern = self._tile["output" if layer == last else "hidden"]
+                    code, scale = (0, m.weight_scale) if layer == last else (kr.ACTIVATIONS[m.activation], 1.0)
+                    steps.append(self._launch_tiled(kern, p, width, [x, wt, bias.reshape((1, width)), out, code,
+                                                                     C(scale)]))
+                elif layer == last:
+                    steps.append(self._launch(k.dense_output, (p, width), [x, wt, bias, out, C(m.weight_scale)]))
+                else:
+                    code = kr.ACTIVATIONS[m.activation]
+                    steps.append(self._launch(k.dense_hidden, (p, width), [x, wt, bias, out, code]))
+                x = out
+            return steps
+        if stage == "deform":
+            flat = b["offsets"].reshape((p, 3 * n))
+            if self.tiles:
+                mean = c["pca_mean"].reshape((1, 3 * n))
+                decode = self._launch_tiled(self._tile["decode"], p, 3 * n, [b["weights"], c["basis"], mean, flat, 0,
+                                                                             C(1.0)])
+            else:
+                decode = self._launch(k.decode, (p, 3 * n), [b["weights"], c["basis"], c["pca_mean"], flat])
+            keep_c = s["positions_c"] is not b["positions"]
+            return [
+                decode,
+                self._launch(k.forward_kinematics, p, [b["rotations"], c["heights"], s["R"], s["t"]]),
+                self._launch(k.skin, (p, n), [b["offsets"], c["rest"], c["skin_weights"], s["R"], s["t"],
+                                              b["positions"], s["positions_c"], int(keep_c)]),
+                s["accum"].zero_,
+                self._launch(k.face_normals, (p, len(m.faces)), [s["positions_c"], c["faces"], c["weld"], s["accum"]]),
+                self._launch(k.vertex_normals, (p, n), [s["accum"], c["weld"], b["normals"]]),
+            ]
+        if stage == "select":
+            dist = s["key_distances"]
+            return [self._launch(k.key_distances, dist.shape, [b["weights"], c["keys"], dist]),
+                    self._launch(k.nearest_key, p, [dist, b["index"]])]
+        if stage == "unpack":
+            h, w = m.map_shape
+            codes = np.asarray(m.vq_indices)
+            span = 1 if self._dev.is_cuda else w  # texels a thread: one on CUDA, a row on CPU
+            return [self._launch(k.unpack, (p, h, -(-w // span)), [
+                b["index"], c["codebook"], c["codes"], codes.dtype.itemsize, codes.shape[0], codes.shape[1],
+                codes.shape[2], b["textures"], C(self.decay), span])]
+        raise ValueError(stage)
+
+    def _run(self, stage):
+        for step in self._steps[stage]:
+            step()
+
+    def _check_drama(self):
+        d = self.drama
+        if d != 1.0 and (not np.isfinite(d) or d < 0.0):
+            raise PoseError(f"drama factor must be finite and >= 0, got {d}")
+
+    # -- data movement -----------------------------------------------------------------
+    def set_rotations(self, rotations):
+        q = ref.validate_rotations(rotations, stage="set_rotations")
+        if q.shape[0] != self.players:
+            raise PoseError(f"set_rotations: rotations are for {q.shape[0]} players, the runtime has {self.players}")
+        self.buffers["rotations"].assign(q.astype(self._np))
+
+    def _buffer(self, name):
+        if name not in self.buffers:
+            raise SwishbenchError(f"warp runtime: no buffer '{name}'; buffers: {', '.join(self.buffers)}")
+        return self.buffers[name]
+
+    def read(self, name):
+        value = self._buffer(name).numpy()
+        return value.astype(np.int64 if name == "index" else np.float64)
+
+    def write(self, name, value):
+        arr = self._buffer(name)
+        host = np.asarray(value)
+        if host.shape != arr.shape:
+            raise SwishbenchError(f"warp runtime: write('{name}') needs shape {arr.shape}, got {host.shape}")
+        arr.assign(np.ascontiguousarray(host, dtype=np.int32 if name == "index" else self._np))
+
+    def synchronize(self):
+        self._wp.synchronize_device(self._dev)
+
+    def timer(self):
+        if self._dev.is_cuda:
+            return CudaEventTimer(self._wp, self._dev)
+        return Timer(self.synchronize)
+
+    def compile_seconds(self):
+        return self._compile
+
+    # -- stages ------------------------------------------------------------------------
+    def inference(self):
+        self._check_drama()
+        self._run("inference")
+
+    def deform(self):
+        self._run("deform")
+
+    def select(self):
+        self._run("select")
+
+    def unpack(self):
+        self._run("unpack")
+
+    def _frame_steps(self):
+        for stage in ("inference", "deform", "select", "unpack"):
+            self._run(stage)
+
+    def frame(self):
+        self._check_drama()
+        if self._graph is not None:
+            self._wp.capture_launch(self._graph)
+            return
+        self._frame_steps()  # eager (the first frame is also the graph's warm-up)
+        if self.cuda_graph:
+            wp = self._wp
+            t0 = time.perf_counter()
+            try:
+                with wp.ScopedCapture(device=self._dev, force_module_load=False) as capture:
+                    self._frame_steps()
+                self._graph = capture.graph
+                # Every buffer is preallocated: the graph allocates no memory pool of its own.
+                self.allocations.record("graph", 0, stage="frame")
+            except Exception as e:
+                warnings.warn(f"warp runtime: CUDA graph capture failed ({type(e).__name__}: {e}); "
+                              "frames run eagerly", RuntimeWarning, stacklevel=2)
+                self.cuda_graph = False
+            self._compile += time.perf_counter() - t0
+
+
+# ----------------------------------------------------------------------------- bake
+class WarpClothSolver(ClothSolver):
+    """The XPBD frame as float64 Warp kernels (same order of operations as numba).
+
+    Device buffers are sized by the batch of the first frame (and re-made when the batch
+    or the kinematics' shapes change); each frame uploads x, v and the kinematic
+    sequences, launches every substep, and downloads x, v in place. On CUDA the frame's
+    launches are captured in a CUDA graph after the first frame of a shape (option
+    ``cuda_graph``, default True).
+    """
+
+    def __init__(self, model, device="cpu", cuda_graph=True):
+        super().__init__(model, device)
+        wp = _warp()
+        from swishbench.kernels import xpbd_warp as kx
+
+        self._wp, self._kx = wp, kx
+        self._dev = wp.get_device(device)
+        self.cuda_graph = bool(cuda_graph) and self._dev.is_cuda
+        self.compile_seconds = _load(wp, kx.integrate_pin.module, self._dev)
+        m, dev = model, self._dev
+        slot = np.full(m.n_particles, -1, dtype=np.int32)
+        slot[np.asarray(m.pinned, dtype=np.int64)] = np.arange(len(m.pinned), dtype=np.int32)
+        dt = m.dt
+
+        def const(a, dtype=wp.float64):
+            return wp.array(np.ascontiguousarray(a), dtype=dtype, device=dev)
+
+        self._const = {
+            "inv_mass": const(m.inv_mass), "pin_slot": const(slot, wp.int32),
+            "constraints": const(np.asarray(m.constraints).reshape(-1, 2), wp.int32),
+            "rest_length": const(m.rest_length), "alpha_tilde": const(m.compliance / (dt * dt)),
+            "capsule_radii": const(m.capsule_radii), "box_half": const(np.asarray(m.box_half).reshape(-1, 3)),
+        }
+        self._damping = wp.zeros(1, dtype=wp.float64, device=dev)
+        self._shape_key = None
+        self._graph = None
+
+    def _allocate(self, key):
+        wp, dev = self._wp, self._dev
+        (bsz, n), pins, caps, boxc, boxr = key
+        self._x = wp.zeros((bsz, n, 3), dtype=wp.float64, device=dev)
+        self._v = wp.zeros((bsz, n, 3), dtype=wp.float64, device=dev)
+        self._xp = wp.zeros((bsz, n, 3), dtype=wp.float64, device=dev)
+        self._lam = wp.zeros((bsz, max(len(self.model.rest_length), 1)), dtype=wp.float64, device=dev)
+        self._kin = {
+            "pins": wp.zeros(pins, dtype=wp.float64, device=dev),
+            "capsules": wp.zeros(caps, dtype=wp.float64, device=dev),
+            "box_centers": wp.zeros(boxc, dtype=wp.float64, device=dev),
+            "box_rot": wp.zeros(boxr, dtype=wp.float64, device=dev),
+        }
+        self._steps = self._record(bsz, n, pins[0] - 1)
+        self._shape_key, self._graph = key, None
+
+    def _record(self, bsz, n, substeps):
+        wp, kx, c, m, dev = self._wp, self._kx, self._const, self.model, self._dev
+        s = m.settings
+        f64 = wp.float64
+        dt = m.dt
+        g = [f64(a) for a in s.gravity]
+        k = self._kin
+        steps = []
+
+        def launch(kernel, dim, inputs):
+            steps.append(wp.launch(kernel, dim=dim, inputs=inputs, device=dev, record_cmd=True).launch)
+
+        offsets = np.asarray(m.colour_offsets)
+        for step in range(1, substeps + 1):
+            launch(kx.integrate_pin, (bsz, n), [self._x, self._v, self._xp, c["pin_slot"], k["pins"], step,
+                                                self._damping, f64(dt), *g])
+            for it in range(s.iterations):
+                for colour in range(m.n_colours):
+                    lo, hi = int(offsets[colour]), int(offsets[colour + 1])
+                    if hi > lo:
+                        launch(kx.project_colour, (bsz, hi - lo), [
+                            self._x, self._lam, c["inv_mass"], c["constraints"], c["rest_length"],
+                            c["alpha_tilde"], int(it == 0), lo])
+            launch(kx.collide_velocity, (bsz, n), [
+                self._x, self._v, self._xp, c["inv_mass"], c["capsule_radii"], k["capsules"], c["box_half"],
+                k["box_centers"], k["box_rot"], step, f64(dt), f64(s.thickness), f64(s.friction)])
+        return steps
+
+    def frame(self, x, v, kinematics, damping):
+        kin = {
+            "pins": np.asarray(kinematics["pins"], dtype=np.float64),
+            "capsules": np.asarray(kinematics["capsules"], dtype=np.float64),
+            "box_centers": np.asarray(kinematics["box_centers"], dtype=np.float64),
+            "box_rot": np.asarray(kinematics["box_rot"], dtype=np.float64),
+        }
+        kin["capsules"] = kin["capsules"].reshape(kin["capsules"].shape[:3] + (6,))
+        kin["box_rot"] = kin["box_rot"].reshape(kin["box_rot"].shape[:3] + (9,))
+        key = (x.shape[:2], *(kin[name].shape for name in ("pins", "capsules", "box_centers", "box_rot")))
+        if key != self._shape_key:
+            self._allocate(key)
+        wp = self._wp
+        self._x.assign(np.ascontiguousarray(x, dtype=np.float64))
+        self._v.assign(np.ascontiguousarray(v, dtype=np.float64))
+        for name, arr in self._kin.items():
+            if arr.size:
+                arr.assign(np.ascontiguousarray(kin[name]))
+        self._damping.assign(np.array([max(0.0, 1.0 - damping * self.model.dt)]))
+        if self._graph is not None:
+            wp.capture_launch(self._graph)
+        else:
+            for step in self._steps:
+                step()
+            if self.cuda_graph:
+                try:  # capture for the next frames of this shape (replays read the same buffers)
+                    with wp.ScopedCapture(device=self._dev, force_module_load=False) as capture:
+                        for step in self._steps:
+                            step()
+                    self._graph = capture.graph
+                except Exception as e:
+                    warnings.warn(f"warp cloth solver: CUDA graph capture failed ({type(e).__name__}: {e}); "
+                                  "frames run eagerly", RuntimeWarning, stacklevel=2)
+                    self.cuda_graph = False
+        x[...] = self._x.numpy()
+        v[...] = self._v.numpy()
+
+
+# ----------------------------------------------------------------------------- backend
+class WarpBackend(Backend):
+    name = "warp"
+    dtypes = ("float64", "float32", "float16")
+    notes = ("NVIDIA Warp kernels. Warp's CPU device runs kernels on one thread (timings there are "
+             "single-core); dense layers and PCA decode use wp.tile_matmul, CUDA frames replay a CUDA graph. "
+             "float16 buffers compute in float32; the cloth step is float64.")
+    xfail: dict = {}
+
+    @classmethod
+    def framework_version(cls) -> str:
+        import warp
+
+        return warp.__version__
+
+    def devices(self) -> tuple[str, ...]:
+        wp = _warp()
+        return ("cpu", "cuda") if wp.get_cuda_device_count() > 0 else ("cpu",)
+
+    def cloth_solver(self, model, device="cpu"):
+        self.require("cloth_step", device)
+        return WarpClothSolver(model, device)
+
+    def runtime(self, model, device="cpu", dtype="float32", players=1, drama=1.0, decay=0.0, options=None):
+        self.require("inference", device, dtype)
+        return WarpRuntime(self, model, device, dtype, players, drama=drama, decay=decay, options=options)

@@ -1,0 +1,316 @@
+###########################################################################
+# XPBD cloth substep in NVIDIA Warp (float64)
+#
+# The algorithm of :mod:`swishbench.kernels.xpbd_numpy` with the per-element
+# floating-point operations of :mod:`swishbench.kernels.xpbd_numba`, in the same
+# order, as flat kernels on flat float64 arrays (B poses x N particles x 3):
+#
+#   integrate_pin      one thread per (pose, particle): damp, gravity, predict;
+#                      attached particles take their pin position
+#   project_colour     one thread per (pose, constraint) of one colour: the
+#                      constraints of a colour share no particle, so running them
+#                      in parallel equals the sequential Gauss-Seidel sweep
+#   collide_velocity   one thread per (pose, particle): capsules, then boxes, in
+#                      collider order, with friction; then v = (x - x_prev) / dt
+#
+# Floating-point contraction is off for this module (fuse_fp=False), so neither
+# the CPU nor the CUDA compiler fuses multiply-adds the reference does not have.
+# Importing this module imports warp; only swishbench.backends.warp_backend does.
+###########################################################################
+
+import warp as wp
+
+wp.set_module_options({"enable_backward": False, "fuse_fp": False})
+
+MIN_LENGTH = wp.constant(wp.float64(1e-12))  # constraints and contact normals below this are skipped
+MIN_AXIS2 = wp.constant(wp.float64(1e-30))  # squared capsule axis length floor
+MIN_DIST = wp.constant(wp.float64(1e-30))  # box: outside distance floor
+ZERO = wp.constant(wp.float64(0.0))
+ONE = wp.constant(wp.float64(1.0))
+
+
+@wp.func
+def friction(
+    px: wp.float64, py: wp.float64, pz: wp.float64,
+    mx: wp.float64, my: wp.float64, mz: wp.float64,
+    nx: wp.float64, ny: wp.float64, nz: wp.float64,
+    depth: wp.float64, mu: wp.float64,
+):  # fmt: skip
+    """Remove the tangential part of the relative motion m, up to mu * depth."""
+    mn = mx * nx + my * ny + mz * nz
+    tx = mx - mn * nx
+    ty = my - mn * ny
+    tz = mz - mn * nz
+    slip = wp.sqrt(tx * tx + ty * ty + tz * tz)
+    limit = mu * depth
+    scale = ONE
+    if slip > limit:
+        if slip > ZERO:
+            scale = limit / slip
+        else:
+            scale = limit
+    return wp.vec3d(px - scale * tx, py - scale * ty, pz - scale * tz)
+
+
+@wp.kernel
+def integrate_pin(
+    x: wp.array3d(dtype=wp.float64),
+    v: wp.array3d(dtype=wp.float64),
+    x_prev: wp.array3d(dtype=wp.float64),
+    pin_slot: wp.array(dtype=wp.int32),
+    pins: wp.array4d(dtype=wp.float64),
+    step: int,
+    damping: wp.array(dtype=wp.float64),
+    dt: wp.float64,
+    gx: wp.float64,
+    gy: wp.float64,
+    gz: wp.float64,
+):
+    """Damp, add gravity, predict; attached particles follow their pin (pins[step])."""
+    b, p = wp.tid()
+    damp = damping[0]
+    v0 = v[b, p, 0] * damp
+    v1 = v[b, p, 1] * damp
+    v2 = v[b, p, 2] * damp
+    v0 += gx * dt
+    v1 += gy * dt
+    v2 += gz * dt
+    v[b, p, 0] = v0
+    v[b, p, 1] = v1
+    v[b, p, 2] = v2
+    x0 = x[b, p, 0]
+    x1 = x[b, p, 1]
+    x2 = x[b, p, 2]
+    x_prev[b, p, 0] = x0
+    x_prev[b, p, 1] = x1
+    x_prev[b, p, 2] = x2
+    x0 += v0 * dt
+    x1 += v1 * dt
+    x2 += v2 * dt
+    q = pin_slot[p]
+    if q >= 0:
+        x0 = pins[step, b, q, 0]
+        x1 = pins[step, b, q, 1]
+        x2 = pins[step, b, q, 2]
+    x[b, p, 0] = x0
+    x[b, p, 1] = x1
+    x[b, p, 2] = x2
+
+
+@wp.kernel
+def project_colour(
+    x: wp.array3d(dtype=wp.float64),
+    lam: wp.array2d(dtype=wp.float64),
+    inv_mass: wp.array(dtype=wp.float64),
+    constraints: wp.array2d(dtype=wp.int32),
+    rest_length: wp.array(dtype=wp.float64),
+    alpha_tilde: wp.array(dtype=wp.float64),
+    first: int,
+    offset: int,
+):
+    """One distance constraint (offset + thread) of one pose; ``first``: the substep's
+    first sweep, where the multipliers start from zero."""
+    b, t = wp.tid()
+    c = offset + t
+    i = constraints[c, 0]
+    j = constraints[c, 1]
+    wi = inv_mass[i]
+    wj = inv_mass[j]
+    dx = x[b, i, 0] - x[b, j, 0]
+    dy = x[b, i, 1] - x[b, j, 1]
+    dz = x[b, i, 2] - x[b, j, 2]
+    length = wp.sqrt(dx * dx + dy * dy + dz * dz)
+    a = alpha_tilde[c]
+    denom = wi + wj + a
+    lam_c = lam[b, c]
+    if first != 0:
+        lam_c = ZERO
+    if denom > ZERO and length > MIN_LENGTH:
+        dlam = (-(length - rest_length[c]) - a * lam_c) / denom
+        lam_c = lam_c + dlam
+        nx = dx / length
+        ny = dy / length
+        nz = dz / length
+        x[b, i, 0] = x[b, i, 0] + (wi * dlam) * nx
+        x[b, i, 1] = x[b, i, 1] + (wi * dlam) * ny
+        x[b, i, 2] = x[b, i, 2] + (wi * dlam) * nz
+        x[b, j, 0] = x[b, j, 0] - (wj * dlam) * nx
+        x[b, j, 1] = x[b, j, 1] - (wj * dlam) * ny
+        x[b, j, 2] = x[b, j, 2] - (wj * dlam) * nz
+    lam[b, c] = lam_c
+
+
+@wp.kernel
+def collide_velocity(
+    x: wp.array3d(dtype=wp.float64),
+    v: wp.array3d(dtype=wp.float64),
+    x_prev: wp.array3d(dtype=wp.float64),
+    inv_mass: wp.array(dtype=wp.float64),
+    capsule_radii: wp.array(dtype=wp.float64),
+    capsules: wp.array4d(dtype=wp.float64),
+    box_half: wp.array2d(dtype=wp.float64),
+    box_centers: wp.array4d(dtype=wp.float64),
+    box_rot: wp.array4d(dtype=wp.float64),
+    step: int,
+    dt: wp.float64,
+    thickness: wp.float64,
+    mu: wp.float64,
+):
+    """Collide one particle with the posed capsules, then boxes, of the substep ending at
+    kinematic state ``step`` (the previous state is ``step - 1``), then set its velocity.
+
+    capsules (S+1, B, Cc, 6): endpoints a, b; box_centers (S+1, B, Cb, 3); box_rot
+    (S+1, B, Cb, 9) row-major."""
+    b, p = wp.tid()
+    px = x[b, p, 0]
+    py = x[b, p, 1]
+    pz = x[b, p, 2]
+    qx_prev = x_prev[b, p, 0]
+    qy_prev = x_prev[b, p, 1]
+    qz_prev = x_prev[b, p, 2]
+    s0 = step - 1
+    if inv_mass[p] > ZERO:
+        for k in range(capsule_radii.shape[0]):
+            ax = capsules[step, b, k, 0]
+            ay = capsules[step, b, k, 1]
+            az = capsules[step, b, k, 2]
+            abx = capsules[step, b, k, 3] - ax
+            aby = capsules[step, b, k, 4] - ay
+            abz = capsules[step, b, k, 5] - az
+            pax = capsules[s0, b, k, 0]
+            pay = capsules[s0, b, k, 1]
+            paz = capsules[s0, b, k, 2]
+            pbx = capsules[s0, b, k, 3] - pax
+            pby = capsules[s0, b, k, 4] - pay
+            pbz = capsules[s0, b, k, 5] - paz
+            ab2 = wp.max(abx * abx + aby * aby + abz * abz, MIN_AXIS2)
+            reach = capsule_radii[k] + thickness
+            s = ((px - ax) * abx + (py - ay) * aby + (pz - az) * abz) / ab2
+            s = wp.min(wp.max(s, ZERO), ONE)
+            qx = ax + s * abx
+            qy = ay + s * aby
+            qz = az + s * abz
+            dx = px - qx
+            dy = py - qy
+            dz = pz - qz
+            dist = wp.sqrt(dx * dx + dy * dy + dz * dz)
+            if dist < reach:
+                nx = ONE
+                ny = ZERO
+                nz = ZERO
+                if dist > MIN_LENGTH:
+                    d = wp.max(dist, MIN_LENGTH)
+                    nx = dx / d
+                    ny = dy / d
+                    nz = dz / d
+                depth = reach - dist
+                px = px + depth * nx
+                py = py + depth * ny
+                pz = pz + depth * nz
+                mx = (px - qx_prev) - (qx - (pax + s * pbx))
+                my = (py - qy_prev) - (qy - (pay + s * pby))
+                mz = (pz - qz_prev) - (qz - (paz + s * pbz))
+                r = friction(px, py, pz, mx, my, mz, nx, ny, nz, depth, mu)
+                px = r[0]
+                py = r[1]
+                pz = r[2]
+        for k in range(box_half.shape[0]):
+            hx = box_half[k, 0]
+            hy = box_half[k, 1]
+            hz = box_half[k, 2]
+            cx = box_centers[step, b, k, 0]
+            cy = box_centers[step, b, k, 1]
+            cz = box_centers[step, b, k, 2]
+            # R[r][c] = box_rot[..., 3 r + c]
+            r00 = box_rot[step, b, k, 0]
+            r01 = box_rot[step, b, k, 1]
+            r02 = box_rot[step, b, k, 2]
+            r10 = box_rot[step, b, k, 3]
+            r11 = box_rot[step, b, k, 4]
+            r12 = box_rot[step, b, k, 5]
+            r20 = box_rot[step, b, k, 6]
+            r21 = box_rot[step, b, k, 7]
+            r22 = box_rot[step, b, k, 8]
+            rx = px - cx
+            ry = py - cy
+            rz = pz - cz
+            l0 = rx * r00 + ry * r10 + rz * r20
+            l1 = rx * r01 + ry * r11 + rz * r21
+            l2 = rx * r02 + ry * r12 + rz * r22
+            ox = l0 - wp.min(wp.max(l0, -hx), hx)
+            oy = l1 - wp.min(wp.max(l1, -hy), hy)
+            oz = l2 - wp.min(wp.max(l2, -hz), hz)
+            out_dist = wp.sqrt(ox * ox + oy * oy + oz * oz)
+            n0 = ZERO
+            n1 = ZERO
+            n2 = ZERO
+            depth = ZERO
+            if out_dist <= ZERO:
+                # Inside: leave through the nearest face.
+                axis = int(0)
+                best = hx - wp.abs(l0)
+                g = hy - wp.abs(l1)
+                if g < best:
+                    best = g
+                    axis = 1
+                g = hz - wp.abs(l2)
+                if g < best:
+                    best = g
+                    axis = 2
+                la = l0
+                if axis == 1:
+                    la = l1
+                if axis == 2:
+                    la = l2
+                sign = ONE
+                if not (la >= ZERO):
+                    sign = -ONE
+                if axis == 0:
+                    n0 = sign
+                if axis == 1:
+                    n1 = sign
+                if axis == 2:
+                    n2 = sign
+                depth = best + thickness
+            else:
+                d = wp.max(out_dist, MIN_DIST)
+                n0 = ox / d
+                n1 = oy / d
+                n2 = oz / d
+                depth = thickness - out_dist
+            if depth > ZERO:
+                nx = (n0 * r00 + n1 * r01) + n2 * r02
+                ny = (n0 * r10 + n1 * r11) + n2 * r12
+                nz = (n0 * r20 + n1 * r21) + n2 * r22
+                px = px + depth * nx
+                py = py + depth * ny
+                pz = pz + depth * nz
+                rx = px - cx
+                ry = py - cy
+                rz = pz - cz
+                l0 = rx * r00 + ry * r10 + rz * r20
+                l1 = rx * r01 + ry * r11 + rz * r21
+                l2 = rx * r02 + ry * r12 + rz * r22
+                # Where the contact point was a substep ago, carried by the box's motion.
+                kx = box_centers[s0, b, k, 0] + (
+                    (l0 * box_rot[s0, b, k, 0] + l1 * box_rot[s0, b, k, 1]) + l2 * box_rot[s0, b, k, 2]
+                )
+                ky = box_centers[s0, b, k, 1] + (
+                    (l0 * box_rot[s0, b, k, 3] + l1 * box_rot[s0, b, k, 4]) + l2 * box_rot[s0, b, k, 5]
+                )
+                kz = box_centers[s0, b, k, 2] + (
+                    (l0 * box_rot[s0, b, k, 6] + l1 * box_rot[s0, b, k, 7]) + l2 * box_rot[s0, b, k, 8]
+                )
+                mx = (px - qx_prev) - (px - kx)
+                my = (py - qy_prev) - (py - ky)
+                mz = (pz - qz_prev) - (pz - kz)
+                r = friction(px, py, pz, mx, my, mz, nx, ny, nz, depth, mu)
+                px = r[0]
+                py = r[1]
+                pz = r[2]
+        x[b, p, 0] = px
+        x[b, p, 1] = py
+        x[b, p, 2] = pz
+    v[b, p, 0] = (px - qx_prev) / dt
+    v[b, p, 1] = (py - qy_prev) / dt
+    v[b, p, 2] = (pz - qz_prev) / dt

@@ -1,0 +1,200 @@
+"""Warp backend: cloth step against numpy, tiles and activations, allocations, capabilities.
+
+The runtime conformance cases of warp run in tests/test_conformance.py with every backend."""
+
+import numpy as np
+import pytest
+
+pytest.importorskip("warp")
+
+from test_solver import NUMBA_TOL_M, sheet, static_kinematics  # noqa: E402
+
+from swishbench.backends import get_backend  # noqa: E402
+from swishbench.backends.base import ALLOCATION_NAMES, CapabilityError  # noqa: E402
+from swishbench.config import SolverConfig  # noqa: E402
+from swishbench.kernels import runtime_numpy as ref  # noqa: E402
+from swishbench.pipeline.cloth import build_cloth_model  # noqa: E402
+from swishbench.pipeline.colliders import RestColliders  # noqa: E402
+from swishbench.testing import TOLERANCES  # noqa: E402
+from swishbench.testing.models import random_model, random_rotations, random_textures  # noqa: E402
+
+# The warp solver runs numba's floating-point operations in the same order with
+# contraction off; the same per-pose bound as numba.
+WARP_TOL_M = NUMBA_TOL_M
+
+
+@pytest.fixture(scope="module")
+def warp_backend():
+    return get_backend("warp")
+
+
+# ----------------------------------------------------------------------------- bake
+def _collider_case(batch=3, seed=7):
+    """Test_solver's sheet falling onto a swept capsule and a rotated box, with friction."""
+    sim, _ = sheet(8)
+    colliders = RestColliders(
+        np.array([[[0.0, 1.05, 0.05], [0.3, 1.05, 0.05]]]), np.array([0.04]),
+        np.array([[0.15, 1.15, -0.03]]), np.array([[0.1, 0.05, 0.02]]),
+    )
+    model = build_cloth_model(sim, colliders, SolverConfig(substeps=4, iterations=2, friction=0.5))
+    rng = np.random.default_rng(seed)
+    steps = model.settings.substeps + 1
+    sweep = rng.uniform(-0.05, 0.05, size=(batch, 3))
+    s = np.linspace(0, 1, steps)[:, None, None]
+    angle = rng.uniform(-0.3, 0.3, size=batch)
+    c, sn = np.cos(angle), np.sin(angle)
+    rot = np.zeros((batch, 3, 3))
+    rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1], rot[:, 2, 2] = c, -sn, sn, c, 1.0
+    extra = {
+        "capsules": (colliders.capsules[None, None] + (s * sweep)[:, :, None, None, :]).copy(),
+        "box_centers": (colliders.box_centers[None, None] - (s * sweep)[:, :, None, :]).copy(),
+        "box_rot": np.broadcast_to(rot[None, :, None], (steps, batch, 1, 3, 3)).copy(),
+    }
+    kin = static_kinematics(model, batch, extra)
+    x0 = np.repeat(model.rest[None], batch, axis=0) + rng.normal(0, 2e-3, (batch, model.n_particles, 3))
+    return model, kin, x0
+
+
+def _run(solver, kin, x0, frames=20, damping=2.0):
+    x, v = x0.copy(), np.zeros_like(x0)
+    for _ in range(frames):
+        solver.frame(x, v, kin, damping)
+    return x, v
+
+
+def test_warp_matches_numpy_with_colliders(warp_backend):
+    """Same result per pose as the numpy reference, with contacts and friction."""
+    model, kin, x0 = _collider_case()
+    want_x, want_v = _run(get_backend("numpy").cloth_solver(model), kin, x0)
+    got_x, got_v = _run(warp_backend.cloth_solver(model, "cpu"), kin, x0)
+    assert np.isfinite(got_x).all()
+    diff = np.abs(got_x - want_x).max(axis=(1, 2))
+    assert (diff <= WARP_TOL_M).all(), f"per-pose max |warp - numpy| = {diff} m > {WARP_TOL_M}"
+    vdiff = np.abs(got_v - want_v).max() * model.dt
+    assert vdiff <= WARP_TOL_M, f"max |warp - numpy| velocity x dt = {vdiff} m"
+    assert np.abs(want_x - x0).max() > 1e-3  # real motion, not a resting state
+
+
+def test_warp_hanging_cloth_without_colliders_matches_numpy(warp_backend):
+    """No capsules or boxes (empty kinematic arrays); damping changes between frames."""
+    sim, colliders = sheet()
+    model = build_cloth_model(sim, colliders, SolverConfig(damping=4.0))
+    x0 = np.repeat(model.rest[None], 2, axis=0)
+    x0[1] += np.random.default_rng(0).normal(0, 1e-3, x0[1].shape) * (model.inv_mass > 0)[:, None]
+    kin = static_kinematics(model, 2)
+    results = []
+    for solver in (get_backend("numpy").cloth_solver(model), warp_backend.cloth_solver(model, "cpu")):
+        x, v = x0.copy(), np.zeros_like(x0)
+        for frame in range(10):
+            solver.frame(x, v, kin, 4.0 if frame < 5 else 1.0)
+        results.append(x)
+    assert np.abs(results[1] - results[0]).max() <= WARP_TOL_M
+    assert np.all(results[1][:, model.pinned] == model.rest[model.pinned])
+
+
+def test_warp_solver_batch_independent(warp_backend):
+    """A pose's result does not depend on its batch (the solver re-sizes per batch)."""
+    model, kin, x0 = _collider_case(batch=3)
+    solver = warp_backend.cloth_solver(model, "cpu")
+    full, _ = _run(solver, kin, x0, frames=5)
+    one = {k: a[:, 1:2].copy() for k, a in kin.items()}
+    single, _ = _run(solver, one, x0[1:2], frames=5)
+    assert np.array_equal(single[0], full[1])
+
+
+# ----------------------------------------------------------------------------- runtime
+def _frame_errors(rt, model, rotations, textures, drama, decay):
+    weights = ref.inference(rotations, model, drama)
+    positions, normals = ref.deform(weights, rotations, model)
+    index = ref.select(weights, model.db_keys)
+    rt.set_rotations(rotations)
+    rt.write("textures", textures)
+    rt.frame()
+    rt.synchronize()
+    got_index = rt.read("index")
+    return {
+        "weights": np.abs(rt.read("weights") - weights).max() / np.abs(weights).max(),
+        "positions": np.abs(rt.read("positions") - positions).max(),
+        "normals": np.abs(rt.read("normals") - normals).max(),
+        "index": int(np.sum(got_index != index)),
+        "textures": np.abs(rt.read("textures") - ref.unpack(got_index, model, textures, decay)).max(),
+    }
+
+
+@pytest.mark.parametrize("activation", ["relu", "gelu", "tanh", "silu"])
+@pytest.mark.parametrize("tiles", [False, True])
+def test_warp_activations_and_tiles(warp_backend, activation, tiles):
+    """Every activation, per-element and tiled (wp.tile_matmul) dense layers, uint16 VQ codes."""
+    rng = np.random.default_rng(11)
+    model = random_model("tiny", activation=activation, hidden=(40, 24), codebook=300, seed=5)
+    assert model.vq_indices.dtype == np.uint16
+    rotations, textures = random_rotations(37, rng), random_textures(37, model, rng)
+    rt = warp_backend.runtime(model, "cpu", "float32", 37, drama=0.8, decay=0.5, options={"tiles": tiles})
+    assert rt.tiles == tiles
+    err = _frame_errors(rt, model, rotations, textures, 0.8, 0.5)
+    tol = TOLERANCES["float32"]
+    assert err["weights"] <= tol["weights"], err
+    assert err["positions"] <= tol["positions"], err
+    assert err["normals"] <= tol["normals"], err
+    assert err["textures"] <= tol["textures"], err
+
+
+def test_warp_drama_one_is_identity_and_decay_zero_copies(warp_backend):
+    """drama 1 leaves rotations untouched; decay 0 overwrites (even NaN) previous textures."""
+    rng = np.random.default_rng(3)
+    model = random_model("tiny", seed=3)
+    rotations = random_rotations(5, rng)
+    rt = warp_backend.runtime(model, "cpu", "float64", 5, drama=1.0, decay=0.0)
+    rt.poison()
+    err = _frame_errors(rt, model, rotations, np.full((5, *model.map_shape, 2), np.nan), 1.0, 0.0)
+    assert err["weights"] < 1e-12 and err["positions"] < 1e-12 and err["index"] == 0
+    assert err["textures"] == 0.0
+
+
+def test_warp_allocations_and_compile_time(warp_backend):
+    model = random_model("tiny", seed=2)
+    rt = warp_backend.runtime(model, "cpu", "float16", 7)
+    names = {a.name for a in rt.allocations.entries}
+    assert {v for k, v in ALLOCATION_NAMES.items() if k != "graph"} <= names  # no CUDA graph on cpu
+    per_player = {a.name: a for a in rt.allocations.entries if a.count == 7}
+    n = len(model.rest)
+    assert per_player[ALLOCATION_NAMES["positions"]].single_bytes == n * 3 * 2  # float16
+    assert per_player[ALLOCATION_NAMES["index"]].single_bytes == 4  # int32
+    db = next(a for a in rt.allocations.entries if a.name == ALLOCATION_NAMES["db"])
+    assert db.total_bytes == model.vq_bytes  # the compressed database, as stored
+    assert rt.compile_seconds() >= 0.0
+    assert rt.read("index").dtype == np.int64 and rt.read("weights").dtype == np.float64
+
+
+def test_warp_unknown_option_is_an_error(warp_backend):
+    from swishbench.errors import SwishbenchError
+
+    with pytest.raises(SwishbenchError, match="unknown option.*cuda_grpah"):
+        warp_backend.runtime(random_model("tiny", seed=4), "cpu", "float32", 2, options={"cuda_grpah": False})
+
+
+def test_warp_rejects_bad_rotations(warp_backend):
+    from swishbench.errors import PoseError
+
+    model = random_model("tiny", seed=4)
+    rt = warp_backend.runtime(model, "cpu", "float32", 2)
+    q = random_rotations(2, np.random.default_rng(0))
+    q[1, 2] *= 1.5
+    with pytest.raises(PoseError, match="player 1, joint spine_2"):
+        rt.set_rotations(q)
+
+
+# ----------------------------------------------------------------------------- capabilities
+def test_warp_capability_errors(warp_backend):
+    model = random_model("tiny", seed=1)
+    assert "one thread" in warp_backend.notes
+    with pytest.raises(CapabilityError, match=r"backend 'warp', stage 'inference': dtype 'bfloat16' is not supported"):
+        warp_backend.runtime(model, "cpu", "bfloat16", 4)
+    if "cuda" in warp_backend.devices():
+        pytest.skip("a CUDA device is available here")
+    with pytest.raises(CapabilityError, match=r"backend 'warp', stage 'inference': device 'cuda' is not available"):
+        warp_backend.runtime(model, "cuda", "float32", 4)
+    sim, colliders = sheet(4)
+    cloth = build_cloth_model(sim, colliders, SolverConfig())
+    with pytest.raises(CapabilityError, match=r"backend 'warp', stage 'cloth_step': device 'cuda' is not available"):
+        warp_backend.cloth_solver(cloth, "cuda")
