@@ -141,7 +141,7 @@ class TorchRuntime(Runtime):
         eager_ws = {"deform", "unpack"} - set(self.compiled_stages)
         ws = kern.workspace(c, p, self.torch_device) if eager_ws else None
         if ws is not None:
-            self.allocations.record("Workspace (deform/unpack temporaries)", sum(kern.nbytes(t) for t in ws.values()))
+            self.allocations.record("workspace", sum(kern.nbytes(t) for t in ws.values()))
 
         def ws_for(stage):
             return None if stage in self.compiled_stages else ws
@@ -278,7 +278,7 @@ class TorchRuntime(Runtime):
             torch.cuda.synchronize(self.torch_device)
             pool = max(0, torch.cuda.memory_reserved(self.torch_device) - reserved)
             self._graph = graph
-            self.allocations.record("CUDA graph private pool (frame temporaries)", pool, stage="frame")
+            self.allocations.record("graph", pool, stage="frame")
         except Exception as e:  # capture failed: report it, run frames eager
             self.use_graph = False
             self.graph_error = _first_line(e)
