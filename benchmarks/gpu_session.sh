@@ -18,7 +18,7 @@ if has conformance; then
 fi
 if has runtime; then
   python benchmarks/runtime_stages.py --mesh 1k --players 1,93,1024 --reps 200 \
-    --runs torch:cuda:float32,torch:cuda:float16,warp:cuda:float32,"mixed=inference@numba:cpu:float32+rest@torch:cuda:float32","mixed=inference@numba:cpu:float32+rest@warp:cuda:float32",numba:cpu:float32,torch:cpu:float32 \
+    --runs torch:cuda:float32,torch:cuda:float16,torch:cuda:bfloat16,warp:cuda:float32,warp:cuda:float16,numba:cpu:float32,"mixed=inference@numba:cpu:float32+rest@torch:cuda:float32","mixed=inference@numba:cpu:float32+rest@warp:cuda:float32" \
     --out "$out/runtime_stages_gpu.json" 2>&1 | tail -25
 fi
 if has bake; then

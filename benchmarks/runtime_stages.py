@@ -95,14 +95,19 @@ def main() -> None:
         for players in [int(p) for p in args.players.split(",")]:
             pool = [random_rotations(players, rng) for _ in range(8)]
             t0 = time.perf_counter()
-            rt = build_runtime(model, placement, players, dtype=dtypes, options=options)
-            rt.set_rotations(pool[0])
-            rt.frame()
-            rt.synchronize()
-            first = time.perf_counter() - t0
-            for _ in range(3):
+            try:
+                rt = build_runtime(model, placement, players, dtype=dtypes, options=options)
+                rt.set_rotations(pool[0])
                 rt.frame()
-            result = measure(rt, pool, args.reps)
+                rt.synchronize()
+                first = time.perf_counter() - t0
+                for _ in range(3):
+                    rt.frame()
+                result = measure(rt, pool, args.reps)
+            except Exception as e:  # one unusable run must not lose the others' figures
+                rows.append({"run": label, "players": players, "error": f"{type(e).__name__}: {e}"})
+                print(f"{label:>28} P={players:<5} ERROR {type(e).__name__}: {e}", flush=True)
+                continue
             row = {"run": label, "players": players, "setup_and_first_frame_s": first,
                    "compile_s": rt.compile_seconds(), **result,
                    "allocations": [{"name": a.name, "single_bytes": a.single_bytes, "count": a.count,
@@ -114,7 +119,7 @@ def main() -> None:
             steps = "  ".join(f"{s['step']} {s['median_us']:.1f}" for s in row["steps"])
             print(f"{label:>28} P={players:<5} frame {row['frame']['median_us']:9.1f} us "
                   f"({row['frame']['per_player_us']:.3f} us/player) | {steps}", flush=True)
-    backends = sorted({r["run"].split(":")[0].split("=")[-1] for r in rows})
+    backends = sorted({r["run"].split(":")[0].split("=")[-1].split("@")[-1] for r in rows})
     result = {
         "schema": "swishbench.runtime_stages/1", "machine": machine_info(),
         "versions": {b: probe(b).version for b in ("numpy", "numba", "torch", "warp") if probe(b).available},
