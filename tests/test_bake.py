@@ -76,15 +76,25 @@ def test_same_seed_same_bytes_and_batch_invariance(tiny_bake, tmp_path):
     assert filecmp.cmp(path, other_batch, shallow=False), "a pose's result depends on its batch"
 
 
-def test_numba_bake_matches_numpy_reference(tiny_bake, tmp_path):
-    cfg, path = tiny_bake
-    ref = bake_asset(tiny_config(bake={"backend": "numpy"}), "default_body", tmp_path).path
-    with open_bake(path) as fa, open_bake(ref) as fb:
-        assert fb.attrs["backend"] == "numpy:cpu" and fa.attrs["backend"] == "numba:cpu"
+@pytest.fixture(scope="module")
+def numpy_reference_bake(tmp_path_factory):
+    return bake_asset(tiny_config(bake={"backend": "numpy"}), "default_body", tmp_path_factory.mktemp("ref")).path
+
+
+@pytest.mark.parametrize("backend", ["numba", "torch", "warp"])
+def test_bake_matches_numpy_reference(backend, numpy_reference_bake, tmp_path):
+    from swishbench.backends.registry import probe
+
+    if not probe(backend).available:
+        pytest.skip(f"{backend} unavailable: {probe(backend).reason}")
+    path = bake_asset(tiny_config(bake={"backend": backend}), "default_body", tmp_path).path
+    with open_bake(path) as fa, open_bake(numpy_reference_bake) as fb:
+        assert fb.attrs["backend"] == "numpy:cpu" and fa.attrs["backend"] == f"{backend}:cpu"
         a, b = fa["sim/positions"][()], fb["sim/positions"][()]
         per_pose = np.abs(a.astype(np.float64) - b).max(axis=(1, 2))
         assert (per_pose <= BAKE_TOL_M).all(), per_pose
         np.testing.assert_allclose(fa["game/offsets"][()], fb["game/offsets"][()], atol=BAKE_TOL_M)
+        np.testing.assert_array_equal(fa["sim/flags"][()], fb["sim/flags"][()])
 
 
 def test_neutral_pose_offsets_are_only_the_rest_sag():
