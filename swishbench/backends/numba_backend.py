@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from swishbench.backends.base import Backend, ClothSolver
+from swishbench.backends.numpy_backend import HostRuntime
+from swishbench.errors import PoseError, SwishbenchError
+from swishbench.kernels import runtime_numpy as ref
 
 
 class NumbaClothSolver(ClothSolver):
@@ -28,9 +33,209 @@ class NumbaClothSolver(ClothSolver):
                     dt, max(0.0, 1.0 - damping * dt), self._gravity, s.iterations, s.thickness, s.friction)
 
 
+#: Runtime options (``options`` of :meth:`NumbaBackend.runtime`) and their meaning.
+OPTIONS = {
+    "threads": "numba threads the stages run on (default: numba's setting, NUMBA_NUM_THREADS); results "
+               "do not depend on it",
+    "inference_block": "players per inference block, whose activations share one pass over the network "
+                       "weights (default: up to 16, a multiple of the thread count of blocks); results do "
+                       "not depend on it",
+}
+
+
+def _weld_face_lists(face_ids: np.ndarray, n_ids: int, depth: int = 8):
+    """The faces of each weld id, ascending: ``adj`` (min(max faces, depth), ids) padded
+    with F (a face whose normal is 0), then ``(over_ids, over_faces)``, the faces past
+    ``depth`` of the ids that have more, sorted by id."""
+    n_faces = len(face_ids)
+    ids = face_ids.ravel()
+    order = np.argsort(ids, kind="stable")  # by id, then ascending face
+    counts = np.bincount(ids, minlength=n_ids)
+    start = np.concatenate([[0], np.cumsum(counts)])
+    rank = np.arange(len(ids)) - start[ids[order]]  # position of each entry within its id
+    faces = order // 3
+    near = rank < depth
+    adj = np.full((max(1, min(int(counts.max()), depth)), n_ids), n_faces, np.int32)
+    adj[rank[near], ids[order][near]] = faces[near]
+    return adj, np.ascontiguousarray(ids[order][~near], np.int32), np.ascontiguousarray(faces[~near], np.int32)
+
+
+class NumbaRuntime(HostRuntime):
+    """Swish's runtime stages as numba kernels (:mod:`swishbench.kernels.runtime_numba`),
+    on host buffers of float64 or float32, parallel over players.
+
+    Compilation (or loading numba's on-disk cache) happens in the constructor: each kernel
+    is called once on a one-player dummy problem of the same types, and that time is what
+    :meth:`compile_seconds` reports (per kernel in :attr:`compile_times`); the stages then
+    run compiled from their first call.
+
+    Options: see :data:`OPTIONS` (unknown keys are an error, as in the torch and warp
+    runtimes).
+    """
+
+    INFERENCE_BLOCK = 16  # players whose activations share one pass over the weights
+    PCA_TILE_BYTES = 4096  # of a basis row per decode task: 1024 float32 or 512 float64 columns
+
+    def __init__(self, backend, model, device, dtype, players, drama=1.0, decay=0.0, options=None):
+        self.np_dtype = np.dtype(dtype).type
+        super().__init__(backend, model, device, dtype, players, drama=drama, decay=decay, options=options)
+        if not np.isfinite(self.drama) or self.drama < 0.0:
+            raise PoseError(f"drama factor must be finite and >= 0, got {self.drama}")
+        from swishbench.kernels import runtime_numba as kernels
+
+        self._k = kernels
+        unknown = sorted(set(self.options) - set(OPTIONS))
+        if unknown:
+            raise SwishbenchError(f"numba runtime: unknown option(s) {', '.join(unknown)}; "
+                                  f"known options: {', '.join(OPTIONS)}")
+        m, p, dt = self.model, self.players, self.np_dtype
+        threads = self.options.get("threads")
+        if threads is not None and not (isinstance(threads, int) and 1 <= threads <= kernels.max_threads()):
+            raise SwishbenchError(f"numba runtime: option threads must be an integer in "
+                                  f"[1, {kernels.max_threads()}], got {threads!r}")
+        self._threads = threads
+        n_threads = threads or kernels.thread_count()
+        b = self.buffers
+        self._offsets_flat = b["offsets"].reshape(p, -1)
+        track = self.allocations.record
+
+        # inference: transposed weights (in, out) in the runtime dtype; features in float64
+        widths = [m.net_weights[0].shape[1]] + [w.shape[0] for w in m.net_weights]
+        if widths[0] != 12:
+            raise SwishbenchError(f"numba runtime: the network must take 12 features, got {widths[0]}")
+        self._wts = tuple(np.ascontiguousarray(w.T, dtype=dt) for w in m.net_weights)
+        self._biases = tuple(np.ascontiguousarray(bias, dtype=dt) for bias in m.net_biases)
+        self._feat = tuple(np.ascontiguousarray(a, dtype=np.float64) for a in
+                           (m.feature_min, m.feature_max, m.feature_mean, m.feature_std))
+        self._act = kernels.activation_code(m.activation)
+        block = self.options.get("inference_block")
+        if block is None:  # at most INFERENCE_BLOCK players, a multiple of n_threads blocks
+            block = -(-p // (n_threads * -(-p // (n_threads * self.INFERENCE_BLOCK))))
+        elif not (isinstance(block, int) and block >= 1):
+            raise SwishbenchError(f"numba runtime: option inference_block must be an integer >= 1, got {block!r}")
+        n_blocks = -(-p // block)
+        self._scratch = np.zeros((n_blocks, 2, block, max(widths)), dt)
+        self._z = np.zeros((n_blocks, 12))
+        track("inference scratch (per block of players)", self._scratch[0].nbytes + self._z[0].nbytes, n_blocks,
+              "inference")
+
+        # deform: PCA in the runtime dtype, mesh and skinning in float64
+        self._mean = np.ascontiguousarray(m.pca_mean, dtype=dt)
+        self._basis = np.ascontiguousarray(m.pca_basis, dtype=dt)
+        self._rest_t = np.ascontiguousarray(np.asarray(m.rest, dtype=np.float64).T)
+        self._skin_t = np.ascontiguousarray(np.asarray(m.skin_weights, dtype=np.float64).T)
+        self._heights = np.ascontiguousarray(m.joint_heights, dtype=np.float64)
+        if self._heights.shape != (5,) or self._skin_t.shape[0] != 5:
+            raise SwishbenchError("numba runtime: the rig must be the 5-joint spine chain (pelvis + 4 spine joints)")
+        self._faces = np.ascontiguousarray(m.faces, dtype=np.int32)
+        self._weld = np.ascontiguousarray(m.weld, dtype=np.int32)
+        n, n_faces, n_ids = len(m.rest), len(self._faces), int(self._weld.max()) + 1
+        self._adj, self._over_ids, self._over_faces = _weld_face_lists(self._weld[self._faces], n_ids)
+        track("mesh weld-id face lists", self._adj.nbytes + self._over_ids.nbytes + self._over_faces.nbytes, 1,
+              "deform")
+        track("mesh transposed rest positions and skin weights", self._rest_t.nbytes + self._skin_t.nbytes, 1, "deform")
+        cols = self._basis.shape[1]
+        self._tile = min(self.PCA_TILE_BYTES // np.dtype(dt).itemsize, cols)
+        self._player_chunks = min(p, -(-n_threads // -(-cols // self._tile)))  # tasks >= threads
+        chunks = min(p, n_threads)
+        self._deform_scratch = (np.zeros((chunks, 3, n)), np.zeros((chunks, 3, n)), np.zeros((chunks, 3, n_faces + 1)),
+                                np.zeros((chunks, 3, n_ids)), np.zeros((chunks, 5, 3, 3)), np.zeros((chunks, 5, 3)))
+        track("deform scratch (per thread)", sum(a[0].nbytes for a in self._deform_scratch), chunks, "deform")
+
+        # select, unpack
+        self._keys = np.ascontiguousarray(m.db_keys, dtype=dt)
+        codes, bh, bw = m.vq_codebook.shape[:3]  # dequantised exactly as the reference, then rounded
+        self._decoded = np.ascontiguousarray(ref.dequantize(m.vq_codebook).reshape(codes, bh, 2 * bw), dtype=dt)
+        self._vq_indices = np.ascontiguousarray(m.vq_indices)
+        self._textures_rows = b["textures"].reshape(p, m.map_shape[0], -1)
+        track("VQ codebook, dequantised", self._decoded.nbytes, 1, "unpack")
+
+        self.compile_times: dict[str, float] = {}
+        self._warm_up()
+
+    # -- kernels with their arguments ------------------------------------------------
+    def _threaded(self, run):
+        if self._threads is None:
+            return run()
+        from numba import get_num_threads, set_num_threads
+
+        before = get_num_threads()
+        set_num_threads(self._threads)
+        try:
+            return run()
+        finally:
+            set_num_threads(before)
+
+    def _inference(self, rotations, weights, scratch, z):
+        self._k.inference(rotations, weights, self.drama, *self._feat, self._wts, self._biases, self._act,
+                          float(self.model.weight_scale), scratch, z)
+
+    def _deform(self, weights, rotations, offsets_flat, offsets, positions, normals, scratch):
+        self._k.pca_decode(weights, self._mean, self._basis, offsets_flat, self._tile,
+                           min(self._player_chunks, len(weights)))
+        self._k.skin_normals(rotations, offsets, self._rest_t, self._skin_t, self._heights, self._faces,
+                             self._adj, self._over_ids, self._over_faces, self._weld, positions, normals, *scratch)
+
+    def _select(self, weights, index):
+        self._k.select(weights, self._keys, index)
+
+    def _unpack(self, index, texture_rows):
+        bad = self._k.unpack(index, self._decoded, self._vq_indices, self.decay, texture_rows)
+        if bad >= 0:
+            raise SwishbenchError(f"unpack: player {bad}: map index {index[bad]} is outside the database "
+                                  f"[0, {len(self._vq_indices) - 1}]")
+
+    def _warm_up(self):
+        """Compile (or load from numba's cache) each kernel: one call on one dummy player."""
+        b, dt = self.buffers, self.np_dtype
+        rot = np.zeros((1, 4, 4), dt)
+        rot[:, :, 0] = 1.0
+        weights = np.zeros((1,) + b["weights"].shape[1:], dt)
+        offsets = np.zeros((1,) + b["offsets"].shape[1:], dt)
+        positions, normals = np.zeros_like(offsets), np.zeros_like(offsets)
+        index = np.zeros(1, np.int64)
+        textures = np.zeros((1,) + b["textures"].shape[1:], dt)
+        scratch = np.zeros((1,) + self._scratch.shape[1:], dt)
+        z = np.zeros((1, 12))
+        steps = {
+            "inference": lambda: self._inference(rot, weights, scratch, z),
+            "deform": lambda: self._deform(weights, rot, offsets.reshape(1, -1), offsets, positions, normals,
+                                           tuple(a[:1] for a in self._deform_scratch)),
+            "select": lambda: self._select(weights, index),
+            "unpack": lambda: self._unpack(index, textures.reshape(1, textures.shape[1], -1)),
+        }
+        for stage, run in steps.items():
+            t0 = time.perf_counter()
+            self._threaded(run)
+            self.compile_times[stage] = time.perf_counter() - t0
+
+    def compile_seconds(self) -> float:
+        return float(sum(self.compile_times.values()))
+
+    # -- stages ----------------------------------------------------------------------
+    def inference(self):
+        b = self.buffers
+        self._threaded(lambda: self._inference(b["rotations"], b["weights"], self._scratch, self._z))
+
+    def deform(self):
+        b = self.buffers
+        self._threaded(lambda: self._deform(b["weights"], b["rotations"], self._offsets_flat, b["offsets"],
+                                            b["positions"], b["normals"], self._deform_scratch))
+
+    def select(self):
+        b = self.buffers
+        self._threaded(lambda: self._select(b["weights"], b["index"]))
+
+    def unpack(self):
+        b = self.buffers
+        self._threaded(lambda: self._unpack(b["index"], self._textures_rows))
+
+
 class NumbaBackend(Backend):
     name = "numba"
-    dtypes = ("float64",)
+    dtypes = ("float64", "float32")
+    notes = ("compiled CPU kernels, parallel over players, cached; float32/float64 (numba has no float16 "
+             "on CPU); options: " + ", ".join(OPTIONS))
 
     @classmethod
     def framework_version(cls) -> str:
@@ -41,3 +246,7 @@ class NumbaBackend(Backend):
     def cloth_solver(self, model, device="cpu"):
         self.require("cloth_step", device)
         return NumbaClothSolver(model)
+
+    def runtime(self, model, device="cpu", dtype="float32", players=1, drama=1.0, decay=0.0, options=None):
+        self.require("inference", device, dtype)
+        return NumbaRuntime(self, model, device, dtype, players, drama=drama, decay=decay, options=options)

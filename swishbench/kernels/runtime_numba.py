@@ -1,0 +1,525 @@
+"""Swish's runtime stages, numba (CPU, ``parallel=True``, cached): float64 and float32.
+
+The same four stages as :mod:`swishbench.kernels.runtime_numpy` (the definitions), as
+compiled kernels that write into the runtime's buffers in place. Work is spread over
+players (``prange``); a player's result does not depend on the batch it is in, on the
+number of players or on the thread count: every kernel computes one player with the same
+sequence of floating-point operations wherever it lands.
+
+Precision: buffers (weights, offsets, positions, normals, textures) are of the runtime
+dtype. Per-joint quaternion work (normalisation, drama, features, FK), the skinning, the
+normals run in float64 and are rounded once into the buffer; the network (matrix
+products and activations), the PCA decode, the key distances and the texture blend run
+in the runtime dtype.
+
+Floating-point flags: kernels use ``fastmath={"contract"}`` (fused multiply-add allowed,
+no reassociation, NaN/inf semantics kept), except :func:`select`, whose per-key distance
+reduction may also be reassociated (vectorised) -- the ranking is unchanged up to
+rounding and identical keys still tie to the lowest index.
+
+Activations are computed branch-free so the loops vectorise: ``exp``/``expm1`` by a
+polynomial with exact power-of-two scaling (:func:`_expm1`: about 1 ulp in float64,
+2 ulp in float32), ``tanh`` and ``silu`` from it; ``gelu`` uses the exact ``math.erf``
+(scalar, so the gelu network is the slow one).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from llvmlite import ir
+from numba import config, get_num_threads, njit, prange, types
+from numba.extending import intrinsic, overload
+
+ACTIVATIONS = {"elu": 0, "relu": 1, "gelu": 2, "tanh": 3, "silu": 4}
+_CONTRACT = {"contract"}
+_REDUCE = {"contract", "reassoc"}
+_LN2_HI_64, _LN2_LO_64 = 6.93147180369123816490e-01, 1.90821492927058770002e-10
+
+
+def activation_code(name: str) -> int:
+    """Integer code of an activation name (resolved on the host, outside the kernels)."""
+    try:
+        return ACTIVATIONS[name]
+    except KeyError:
+        raise ValueError(f"unknown activation '{name}'; choose elu, relu, gelu, tanh or silu") from None
+
+
+# ----------------------------------------------------------------------------- exp / expm1
+@intrinsic
+def _pow2(typingctx, n):
+    """2**n of an integer-valued float ``n`` in the normal range, of the type of ``n``:
+    integer add + shift into the exponent field (pure LLVM, so loops using it vectorise)."""
+    if n == types.float32:
+        ity, shift, bias = ir.IntType(32), 23, 127
+    elif n == types.float64:
+        ity, shift, bias = ir.IntType(64), 52, 1023
+    else:
+        return None
+
+    def codegen(context, builder, signature, args):
+        i = builder.fptosi(args[0], ity)
+        i = builder.shl(builder.add(i, ir.Constant(ity, bias)), ir.Constant(ity, shift))
+        return builder.bitcast(i, args[0].type)
+
+    return n(n), codegen
+
+
+def _expm1(x):
+    """exp(x) - 1, vectorisable; x clamped to the finite range of exp (float32 / float64)."""
+    raise NotImplementedError  # replaced by the overload in compiled code
+
+
+@overload(_expm1, jit_options={"fastmath": _CONTRACT, "error_model": "numpy"}, inline="always")
+def _expm1_impl(x):
+    if x == types.float32:
+        f = np.float32
+
+        def impl(x):
+            x = min(max(x, f(-87.0)), f(88.0))
+            n = np.floor(x * f(1.44269504) + f(0.5))
+            r = (x - n * f(0.693359375)) - n * f(-2.12194440e-4)  # Cody-Waite, |r| <= ln2/2
+            # exp(r) - 1, Taylor to r^7 (Horner)
+            p = f(1 / 5040)
+            p = f(1 / 720) + r * p
+            p = f(1 / 120) + r * p
+            p = f(1 / 24) + r * p
+            p = f(1 / 6) + r * p
+            p = f(0.5) + r * p
+            p = f(1.0) + r * p
+            p = r * p
+            s = _pow2(n)
+            return p * s + (s - f(1.0))  # exact (p) when n == 0: no cancellation near 0
+
+        return impl
+    if x == types.float64:
+
+        def impl(x):
+            x = min(max(x, -708.0), 709.0)
+            n = np.floor(x * 1.4426950408889634 + 0.5)
+            r = (x - n * _LN2_HI_64) - n * _LN2_LO_64
+            # exp(r) - 1, Taylor to r^12 (Horner)
+            p = 1 / 479001600
+            p = 1 / 39916800 + r * p
+            p = 1 / 3628800 + r * p
+            p = 1 / 362880 + r * p
+            p = 1 / 40320 + r * p
+            p = 1 / 5040 + r * p
+            p = 1 / 720 + r * p
+            p = 1 / 120 + r * p
+            p = 1 / 24 + r * p
+            p = 1 / 6 + r * p
+            p = 0.5 + r * p
+            p = 1.0 + r * p
+            p = r * p
+            s = _pow2(n)
+            return p * s + (s - 1.0)
+
+        return impl
+    return None
+
+
+@njit(cache=True, fastmath=_CONTRACT, error_model="numpy")
+def _activate(h, rows, cols, act):
+    """In place on h[:rows, :cols]: one loop per activation, branch-free inside."""
+    zero, two = h.dtype.type(0.0), h.dtype.type(2.0)  # of h's dtype: no float64 promotion
+    if act == 0:  # elu
+        for b in range(rows):
+            for o in range(cols):
+                v = h[b, o]
+                e = _expm1(min(v, zero))
+                h[b, o] = v if v > zero else e
+    elif act == 1:  # relu
+        for b in range(rows):
+            for o in range(cols):
+                h[b, o] = max(h[b, o], zero)
+    elif act == 2:  # gelu, exact (erf) form
+        for b in range(rows):
+            for o in range(cols):
+                v = float(h[b, o])
+                h[b, o] = 0.5 * v * (1.0 + math.erf(v / math.sqrt(2.0)))
+    elif act == 3:  # tanh = expm1(2x) / (expm1(2x) + 2)
+        for b in range(rows):
+            for o in range(cols):
+                e = _expm1(two * h[b, o])
+                h[b, o] = e / (e + two)
+    else:  # silu = x / (1 + exp(-x))
+        for b in range(rows):
+            for o in range(cols):
+                v = h[b, o]
+                h[b, o] = v / (two + _expm1(-v))
+
+
+# ----------------------------------------------------------------------------- quaternions
+@njit(cache=True, error_model="numpy", inline="always")
+def _quat_log(w, x, y, z):
+    """Rotation vector (w >= 0 sign) of a unit quaternion, as runtime_numpy.quat_log."""
+    if w < 0.0:
+        w, x, y, z = -w, -x, -y, -z
+    s = math.sqrt(x * x + y * y + z * z)
+    scale = 2.0 * math.atan2(s, w) / s if s > 1e-12 else 2.0
+    return x * scale, y * scale, z * scale
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _quat_exp(rx, ry, rz):
+    angle = math.sqrt(rx * rx + ry * ry + rz * rz)
+    half = 0.5 * angle
+    scale = math.sin(half) / angle if angle > 1e-12 else 0.5
+    return math.cos(half), rx * scale, ry * scale, rz * scale
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _unit(q, j):
+    """Joint ``j`` of quaternions q (4, 4), float64, normalised (as validate_rotations)."""
+    w, x, y, z = float(q[j, 0]), float(q[j, 1]), float(q[j, 2]), float(q[j, 3])
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    return w / n, x / n, y / n, z / n
+
+
+@njit(cache=True, error_model="numpy")
+def _features(q, drama, fmin, fmax, fmean, fstd, z):
+    """Normalised, clamped SwishNet input of one player's rotations q (4, 4) into z[:12]."""
+    for j in range(4):
+        w, x, y, zz = _unit(q, j)
+        if drama != 1.0:
+            rx, ry, rz = _quat_log(w, x, y, zz)
+            w, x, y, zz = _quat_exp(drama * rx, drama * ry, drama * rz)
+        rx, ry, rz = _quat_log(w, x, y, zz)
+        for c in range(3):
+            k = 3 * j + c
+            r = rx if c == 0 else (ry if c == 1 else rz)
+            f = min(max(r, fmin[k]), fmax[k])
+            z[k] = (f - fmean[k]) / fstd[k]
+
+
+# ----------------------------------------------------------------------------- MLP
+@njit(cache=True, fastmath=_CONTRACT, error_model="numpy", inline="always")
+def _layer(src, dst, wt, bias, rows):
+    """dst[:rows, :out] = src[:rows, :in] @ wt + bias, wt (in, out) (the transposed weight).
+
+    Register blocking: 8 inputs at a time, 2 players at a time, the inner loop over
+    contiguous outputs (vectorised); each output accumulates inputs in index order with
+    one rounding per fused multiply-add, the same for every player.
+    """
+    nin, nout = wt.shape
+    for b in range(rows):
+        for o in range(nout):
+            dst[b, o] = bias[o]
+    i = 0
+    while i + 8 <= nin:
+        b = 0
+        while b + 2 <= rows:
+            x0, x1, x2, x3 = src[b, i], src[b, i + 1], src[b, i + 2], src[b, i + 3]
+            x4, x5, x6, x7 = src[b, i + 4], src[b, i + 5], src[b, i + 6], src[b, i + 7]
+            y0, y1, y2, y3 = src[b + 1, i], src[b + 1, i + 1], src[b + 1, i + 2], src[b + 1, i + 3]
+            y4, y5, y6, y7 = src[b + 1, i + 4], src[b + 1, i + 5], src[b + 1, i + 6], src[b + 1, i + 7]
+            for o in range(nout):
+                w0, w1, w2, w3 = wt[i, o], wt[i + 1, o], wt[i + 2, o], wt[i + 3, o]
+                w4, w5, w6, w7 = wt[i + 4, o], wt[i + 5, o], wt[i + 6, o], wt[i + 7, o]
+                dst[b, o] = (dst[b, o] + x0 * w0 + x1 * w1 + x2 * w2 + x3 * w3
+                             + x4 * w4 + x5 * w5 + x6 * w6 + x7 * w7)
+                dst[b + 1, o] = (dst[b + 1, o] + y0 * w0 + y1 * w1 + y2 * w2 + y3 * w3
+                                 + y4 * w4 + y5 * w5 + y6 * w6 + y7 * w7)
+            b += 2
+        while b < rows:
+            x0, x1, x2, x3 = src[b, i], src[b, i + 1], src[b, i + 2], src[b, i + 3]
+            x4, x5, x6, x7 = src[b, i + 4], src[b, i + 5], src[b, i + 6], src[b, i + 7]
+            for o in range(nout):
+                dst[b, o] = (dst[b, o] + x0 * wt[i, o] + x1 * wt[i + 1, o] + x2 * wt[i + 2, o]
+                             + x3 * wt[i + 3, o] + x4 * wt[i + 4, o] + x5 * wt[i + 5, o]
+                             + x6 * wt[i + 6, o] + x7 * wt[i + 7, o])
+            b += 1
+        i += 8
+    while i < nin:
+        for b in range(rows):
+            x0 = src[b, i]
+            for o in range(nout):
+                dst[b, o] = dst[b, o] + x0 * wt[i, o]
+        i += 1
+
+
+@njit(cache=True, parallel=True, fastmath=_CONTRACT, error_model="numpy")
+def inference(rot, out, drama, fmin, fmax, fmean, fstd, wts, biases, act, scale, scratch, z):
+    """PCA weights out (P, K) of rotations rot (P, 4, 4).
+
+    ``wts``/``biases``: tuples of the layers' transposed weights (in, out) and biases, of
+    out's dtype; ``act``: :data:`ACTIVATIONS` code of the hidden layers; ``scale``: the
+    model's weight_scale. Players go in blocks (the weights stay in cache over a block):
+    ``scratch`` (blocks, 2, block, widest layer) of out's dtype holds a block's
+    activations, ``z`` (blocks, 12) float64 its features.
+    """
+    p_total = rot.shape[0]
+    block = scratch.shape[2]
+    n_blocks = (p_total + block - 1) // block
+    layers = len(wts)
+    for blk in prange(n_blocks):
+        p0 = blk * block
+        rows = min(block, p_total - p0)
+        src, dst = scratch[blk, 0], scratch[blk, 1]
+        for b in range(rows):
+            _features(rot[p0 + b], drama, fmin, fmax, fmean, fstd, z[blk])
+            for k in range(12):
+                src[b, k] = z[blk, k]
+        for k in range(layers):
+            _layer(src, dst, wts[k], biases[k], rows)
+            if k < layers - 1:
+                _activate(dst, rows, wts[k].shape[1], act)
+            src, dst = dst, src
+        for b in range(rows):
+            for o in range(out.shape[1]):
+                out[p0 + b, o] = src[b, o] * scale
+
+
+# ----------------------------------------------------------------------------- deform
+@njit(cache=True, error_model="numpy", inline="always")
+def _skinning_transforms(q, heights, R, t):
+    """Forward kinematics of the spine chain (as rig.Skeleton.world_transforms): skinning
+    rotations R (5, 3, 3) and translations t (5, 3), float64, of local rotations q (4, 4)."""
+    for a in range(3):
+        for c in range(3):
+            R[0, a, c] = 1.0 if a == c else 0.0
+        t[0, a] = 0.0
+    # world_pos, world_rot of the current joint
+    px, py, pz = 0.0, heights[0], 0.0
+    m00, m01, m02, m10, m11, m12, m20, m21, m22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
+    for j in range(1, 5):
+        d = heights[j] - heights[j - 1]  # rest[j] - rest[j - 1] = (0, d, 0)
+        px, py, pz = px + m01 * d, py + m11 * d, pz + m21 * d
+        w, x, y, z = _unit(q, j - 1)
+        l00, l01, l02 = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
+        l10, l11, l12 = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
+        l20, l21, l22 = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+        m00, m01, m02, m10, m11, m12, m20, m21, m22 = (
+            m00 * l00 + m01 * l10 + m02 * l20, m00 * l01 + m01 * l11 + m02 * l21, m00 * l02 + m01 * l12 + m02 * l22,
+            m10 * l00 + m11 * l10 + m12 * l20, m10 * l01 + m11 * l11 + m12 * l21, m10 * l02 + m11 * l12 + m12 * l22,
+            m20 * l00 + m21 * l10 + m22 * l20, m20 * l01 + m21 * l11 + m22 * l21, m20 * l02 + m21 * l12 + m22 * l22,
+        )
+        R[j, 0, 0], R[j, 0, 1], R[j, 0, 2] = m00, m01, m02
+        R[j, 1, 0], R[j, 1, 1], R[j, 1, 2] = m10, m11, m12
+        R[j, 2, 0], R[j, 2, 1], R[j, 2, 2] = m20, m21, m22
+        h = heights[j]  # t = world_pos - world_rot @ (0, h, 0)
+        t[j, 0], t[j, 1], t[j, 2] = px - m01 * h, py - m11 * h, pz - m21 * h
+
+
+@njit(cache=True, parallel=True, fastmath=_CONTRACT, error_model="numpy")
+def pca_decode(weights, mean, basis, offsets, tile, player_chunks):
+    """offsets (P, 3N) = mean + weights (P, K) @ basis (K, 3N), in the buffers' dtype.
+
+    Parallel over tasks = (range of players) x (tile of ``tile`` columns): ``player_chunks``
+    ranges times the column tiles (a wide basis is split by columns, and the tile of the
+    basis stays in cache over the task's players; a narrow one by players). Inside, 8
+    components at a time, 2 players at a time, in component order for every column: a
+    player's offsets do not depend on the task split. Rows are taken as 1-D slices: that
+    is what lets LLVM vectorise the inner loop (with 2-D indexing its alias checks give up).
+    """
+    p_total, k_total = weights.shape
+    cols = basis.shape[1]
+    n_tiles = (cols + tile - 1) // tile
+    for task in prange(n_tiles * player_chunks):
+        pc, tl = task // n_tiles, task % n_tiles
+        pa = pc * p_total // player_chunks
+        pb = (pc + 1) * p_total // player_chunks
+        c0 = tl * tile
+        c1 = min(cols, c0 + tile)
+        n = c1 - c0
+        for p in range(pa, pb):
+            offsets[p, c0:c1] = mean[c0:c1]
+        k = 0
+        while k + 8 <= k_total:
+            r0, r1, r2, r3 = basis[k, c0:c1], basis[k + 1, c0:c1], basis[k + 2, c0:c1], basis[k + 3, c0:c1]
+            r4, r5, r6, r7 = basis[k + 4, c0:c1], basis[k + 5, c0:c1], basis[k + 6, c0:c1], basis[k + 7, c0:c1]
+            p = pa
+            while p + 2 <= pb:
+                a0, a1, a2, a3 = weights[p, k], weights[p, k + 1], weights[p, k + 2], weights[p, k + 3]
+                a4, a5, a6, a7 = weights[p, k + 4], weights[p, k + 5], weights[p, k + 6], weights[p, k + 7]
+                q = p + 1
+                b0, b1, b2, b3 = weights[q, k], weights[q, k + 1], weights[q, k + 2], weights[q, k + 3]
+                b4, b5, b6, b7 = weights[q, k + 4], weights[q, k + 5], weights[q, k + 6], weights[q, k + 7]
+                o, u = offsets[p, c0:c1], offsets[q, c0:c1]
+                for c in range(n):
+                    v0, v1, v2, v3, v4, v5, v6, v7 = r0[c], r1[c], r2[c], r3[c], r4[c], r5[c], r6[c], r7[c]
+                    o[c] = o[c] + a0 * v0 + a1 * v1 + a2 * v2 + a3 * v3 + a4 * v4 + a5 * v5 + a6 * v6 + a7 * v7
+                    u[c] = u[c] + b0 * v0 + b1 * v1 + b2 * v2 + b3 * v3 + b4 * v4 + b5 * v5 + b6 * v6 + b7 * v7
+                p += 2
+            while p < pb:
+                a0, a1, a2, a3 = weights[p, k], weights[p, k + 1], weights[p, k + 2], weights[p, k + 3]
+                a4, a5, a6, a7 = weights[p, k + 4], weights[p, k + 5], weights[p, k + 6], weights[p, k + 7]
+                o = offsets[p, c0:c1]
+                for c in range(n):
+                    o[c] = (o[c] + a0 * r0[c] + a1 * r1[c] + a2 * r2[c] + a3 * r3[c]
+                            + a4 * r4[c] + a5 * r5[c] + a6 * r6[c] + a7 * r7[c])
+                p += 1
+            k += 8
+        while k < k_total:
+            r0 = basis[k, c0:c1]
+            for p in range(pa, pb):
+                a0 = weights[p, k]
+                o = offsets[p, c0:c1]
+                for c in range(n):
+                    o[c] = o[c] + a0 * r0[c]
+            k += 1
+
+
+@njit(cache=True, parallel=True, fastmath=_CONTRACT, error_model="numpy")
+def skin_normals(rot, offsets, rest_t, skin_t, heights, faces, adj, over_ids, over_faces, weld, positions,
+                 normals, xyz, posed, face_n, unit, R, t):
+    """positions, normals (P, N, 3) from offsets (P, N, 3) and rotations (P, 4, 4).
+
+    Linear blend skinning by the FK of each player's pose (``rest_t`` (3, N) and
+    ``skin_t`` (5, N) are the rest positions and skin weights, transposed), then
+    area-weighted vertex normals: face normals (edge cross products), summed per weld id
+    over its faces in ascending order (gathered, not scattered: no write conflicts),
+    normalised, and copied to each vertex of the id. An id's faces are ``adj[:, g]``
+    (padded with F, whose face normal is kept 0) followed by the pairs ``over_ids[e],
+    over_faces[e]`` (faces past the padded depth, sorted by id). Contiguous ranges of
+    players run in parallel, one per chunk of the float64 scratch: ``xyz``, ``posed``
+    (chunks, 3, N) rest+offset and skinned positions, ``face_n`` (chunks, 3, F + 1),
+    ``unit`` (chunks, 3, weld ids), ``R`` (chunks, 5, 3, 3) and ``t`` (chunks, 5, 3).
+    """
+    p_total, n = positions.shape[0], positions.shape[1]
+    n_faces, n_ids = faces.shape[0], unit.shape[2]
+    chunks = xyz.shape[0]
+    s0, s1, s2, s3, s4 = skin_t[0], skin_t[1], skin_t[2], skin_t[3], skin_t[4]
+    for ch in prange(chunks):
+        p0 = ch * p_total // chunks
+        p1 = (ch + 1) * p_total // chunks
+        xs, ys, zs = xyz[ch, 0], xyz[ch, 1], xyz[ch, 2]
+        Rc, tc, fn, un = R[ch], t[ch], face_n[ch], unit[ch]
+        for p in range(p0, p1):
+            _skinning_transforms(rot[p], heights, Rc, tc)
+            off = offsets[p]
+            for v in range(n):
+                xs[v] = rest_t[0, v] + float(off[v, 0])
+                ys[v] = rest_t[1, v] + float(off[v, 1])
+                zs[v] = rest_t[2, v] + float(off[v, 2])
+            # posed_a = sum_j s_j (R_j[a] . x + t_j[a]), one output component per pass
+            for a in range(3):
+                c00, c01, c02, c03 = Rc[0, a, 0], Rc[0, a, 1], Rc[0, a, 2], tc[0, a]
+                c10, c11, c12, c13 = Rc[1, a, 0], Rc[1, a, 1], Rc[1, a, 2], tc[1, a]
+                c20, c21, c22, c23 = Rc[2, a, 0], Rc[2, a, 1], Rc[2, a, 2], tc[2, a]
+                c30, c31, c32, c33 = Rc[3, a, 0], Rc[3, a, 1], Rc[3, a, 2], tc[3, a]
+                c40, c41, c42, c43 = Rc[4, a, 0], Rc[4, a, 1], Rc[4, a, 2], tc[4, a]
+                out = posed[ch, a]
+                for v in range(n):
+                    x, y, z = xs[v], ys[v], zs[v]
+                    out[v] = (s0[v] * (c00 * x + c01 * y + c02 * z + c03)
+                              + s1[v] * (c10 * x + c11 * y + c12 * z + c13)
+                              + s2[v] * (c20 * x + c21 * y + c22 * z + c23)
+                              + s3[v] * (c30 * x + c31 * y + c32 * z + c33)
+                              + s4[v] * (c40 * x + c41 * y + c42 * z + c43))
+            px, py, pz = posed[ch, 0], posed[ch, 1], posed[ch, 2]
+            pos = positions[p]
+            for v in range(n):
+                pos[v, 0], pos[v, 1], pos[v, 2] = px[v], py[v], pz[v]
+            fx, fy, fz = fn[0], fn[1], fn[2]
+            for f in range(n_faces):
+                i0, i1, i2 = faces[f, 0], faces[f, 1], faces[f, 2]
+                ux, uy, uz = px[i1] - px[i0], py[i1] - py[i0], pz[i1] - pz[i0]
+                vx, vy, vz = px[i2] - px[i0], py[i2] - py[i0], pz[i2] - pz[i0]
+                fx[f], fy[f], fz[f] = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+            fx[n_faces], fy[n_faces], fz[n_faces] = 0.0, 0.0, 0.0
+            ux, uy, uz = un[0], un[1], un[2]
+            a0 = adj[0]
+            for g in range(n_ids):
+                ux[g], uy[g], uz[g] = fx[a0[g]], fy[a0[g]], fz[a0[g]]
+            for d in range(1, adj.shape[0]):
+                ad = adj[d]
+                for g in range(n_ids):
+                    f = ad[g]
+                    ux[g] += fx[f]
+                    uy[g] += fy[f]
+                    uz[g] += fz[f]
+            for e in range(over_ids.shape[0]):
+                g, f = over_ids[e], over_faces[e]
+                ux[g] += fx[f]
+                uy[g] += fy[f]
+                uz[g] += fz[f]
+            for g in range(n_ids):
+                nx, ny, nz = ux[g], uy[g], uz[g]
+                inv = 1.0 / max(math.sqrt(nx * nx + ny * ny + nz * nz), 1e-30)
+                ux[g], uy[g], uz[g] = nx * inv, ny * inv, nz * inv
+            nrm = normals[p]
+            for v in range(n):
+                g = weld[v]
+                nrm[v, 0], nrm[v, 1], nrm[v, 2] = ux[g], uy[g], uz[g]
+
+
+# ----------------------------------------------------------------------------- select
+@njit(cache=True, parallel=True, fastmath=_REDUCE, error_model="numpy")
+def select(weights, keys, index):
+    """index (P,) of the nearest key (squared Euclidean; ties -> lowest index)."""
+    m_total, k_total = keys.shape
+    for p in prange(weights.shape[0]):
+        best = np.inf
+        arg = 0
+        for m in range(m_total):
+            d = weights.dtype.type(0.0)
+            for k in range(k_total):
+                e = weights[p, k] - keys[m, k]
+                d += e * e
+            if d < best:
+                best = d
+                arg = m
+        index[p] = arg
+
+
+# ----------------------------------------------------------------------------- unpack
+@njit(cache=True, parallel=True, error_model="numpy")
+def unpack(index, decoded, vq_indices, decay, textures):
+    """Blend each player's selected VQ-decoded map into its texture in place:
+    ``(1 - decay) * decoded + decay * previous`` (decay 0: a plain copy, no read), in the
+    textures' dtype.
+
+    ``textures`` (P, H, 2W) is the (P, H, W, 2) buffer with rows flattened; ``decoded``
+    (C, b, 2b) the dequantised codebook (``value / 127.5 - 1``) of that dtype, so a block's
+    row is one run of 2b values (b = 4: eight, unrolled). Returns -1, or the first player
+    whose index is outside the database (then nothing is written).
+    """
+    p_total, h, w2 = textures.shape
+    m_total, nby, nbx = vq_indices.shape
+    bh, run = decoded.shape[1], decoded.shape[2]
+    for p in range(p_total):
+        if index[p] < 0 or index[p] >= m_total:
+            return p
+    keep = textures.dtype.type(1.0 - decay)
+    dec = textures.dtype.type(decay)
+    full = min(nbx, w2 // run)  # blocks whose row lies entirely inside the texture
+    for p in prange(p_total):
+        k = index[p]
+        for by in range(nby):
+            for yy in range(min(bh, h - by * bh)):
+                row = textures[p, by * bh + yy]
+                codes = vq_indices[k, by]
+                start = 0
+                if run == 8:
+                    start = full
+                    if decay == 0.0:
+                        for bx in range(full):
+                            src = decoded[codes[bx], yy]
+                            x0 = 8 * bx
+                            for j in range(8):
+                                row[x0 + j] = src[j]
+                    else:
+                        for bx in range(full):
+                            src = decoded[codes[bx], yy]
+                            x0 = 8 * bx
+                            for j in range(8):
+                                row[x0 + j] = keep * src[j] + dec * row[x0 + j]
+                for bx in range(start, nbx):
+                    src = decoded[codes[bx], yy]
+                    x0 = run * bx
+                    for j in range(min(run, w2 - x0)):
+                        row[x0 + j] = src[j] if decay == 0.0 else keep * src[j] + dec * row[x0 + j]
+    return -1
+
+
+def thread_count() -> int:
+    """Threads the parallel kernels use now (numba.get_num_threads())."""
+    return get_num_threads()
+
+
+def max_threads() -> int:
+    """The most threads numba can use in this process (NUMBA_NUM_THREADS)."""
+    return config.NUMBA_NUM_THREADS

@@ -1,0 +1,205 @@
+"""numba runtime specifics: drama identity, full writes, batch/thread independence,
+capabilities, activations, high-valence meshes, bad indices, compile time, allocations.
+(Stage accuracy against the reference is the conformance suite's: test_conformance.py.)"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+pytest.importorskip("numba")
+
+from swishbench.backends import get_backend  # noqa: E402
+from swishbench.backends.base import RUNTIME_STAGES, CapabilityError  # noqa: E402
+from swishbench.errors import PoseError, SwishbenchError  # noqa: E402
+from swishbench.kernels import runtime_numpy as ref  # noqa: E402
+from swishbench.testing import TOLERANCES, random_model, random_rotations, random_textures  # noqa: E402
+
+OUTPUTS = ("weights", "positions", "normals", "index", "textures")
+
+
+def numba_runtime(model, dtype="float64", players=7, **kwargs):
+    return get_backend("numba").runtime(model, "cpu", dtype, players, **kwargs)
+
+
+def run_frame(rt, q, textures=None):
+    rt.poison()
+    rt.set_rotations(q)
+    if textures is not None:
+        rt.write("textures", textures)
+    rt.frame()
+    return {name: rt.read(name) for name in OUTPUTS}
+
+
+def test_drama_one_is_the_identity_and_matches_numpy_float64():
+    model = random_model("tiny", seed=21)
+    q = random_rotations(93, np.random.default_rng(21), limit_deg=60.0)
+    got = numba_runtime(model, "float64", 93, drama=1.0)
+    got.set_rotations(q)
+    got.inference()
+    want = get_backend("numpy").runtime(model, "cpu", "float64", 93, drama=1.0)
+    want.set_rotations(q)
+    want.inference()
+    np.testing.assert_allclose(got.read("weights"), want.read("weights"), rtol=0, atol=1e-12)
+    # factor 1 skips the exp/log round trip: the features are those of q itself
+    np.testing.assert_allclose(got.read("weights"), ref.inference(q, model, 1.0), rtol=0, atol=1e-12)
+    # and a factor near 1 goes through it, continuously
+    near = numba_runtime(model, "float64", 93, drama=1.0 + 1e-9)
+    near.set_rotations(q)
+    near.inference()
+    np.testing.assert_allclose(near.read("weights"), got.read("weights"), rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+@pytest.mark.parametrize("mesh", ["tiny", "4k"])
+def test_poisoned_outputs_are_fully_written(dtype, mesh):
+    model = random_model(mesh, seed=3)
+    rng = np.random.default_rng(3)
+    q = random_rotations(13, rng)
+    # decay 0: unpack is a plain copy, so even the poisoned textures get overwritten
+    out = run_frame(numba_runtime(model, dtype, 13, drama=1.3, decay=0.0), q)
+    for name in ("weights", "positions", "normals", "textures"):
+        assert np.isfinite(out[name]).all(), name
+    assert ((out["index"] >= 0) & (out["index"] < len(model.db_keys))).all()
+    # decay > 0 blends with the previous frame, which the caller provides
+    out = run_frame(numba_runtime(model, dtype, 13, drama=1.3, decay=0.25), q, random_textures(13, model, rng))
+    for name in ("weights", "positions", "normals", "textures"):
+        assert np.isfinite(out[name]).all(), name
+    rt = numba_runtime(model, dtype, 13)
+    rt.buffers["offsets"][...] = np.nan
+    rt.poison()
+    rt.set_rotations(q)
+    rt.inference()
+    rt.deform()
+    assert np.isfinite(rt.read("offsets")).all()
+    np.testing.assert_allclose(rt.read("offsets").reshape(13, -1),
+                               model.pca_mean + rt.read("weights").astype(np.float64) @ model.pca_basis,
+                               rtol=0, atol=1e-6 if dtype == "float32" else 1e-12)
+
+
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+def test_a_players_result_does_not_depend_on_batch_or_threads(dtype):
+    model = random_model("4k", seed=5)
+    rng = np.random.default_rng(5)
+    q = random_rotations(37, rng)
+    tex = random_textures(37, model, rng)
+    full = run_frame(numba_runtime(model, dtype, 37, drama=1.3, decay=0.25), q, tex)
+    one_thread = run_frame(numba_runtime(model, dtype, 37, drama=1.3, decay=0.25, options={"threads": 1}), q, tex)
+    blocks = run_frame(numba_runtime(model, dtype, 37, drama=1.3, decay=0.25, options={"inference_block": 3}), q, tex)
+    part = run_frame(numba_runtime(model, dtype, 5, drama=1.3, decay=0.25), q[11:16], tex[11:16])
+    for name in OUTPUTS:
+        np.testing.assert_array_equal(one_thread[name], full[name], err_msg=name)
+        np.testing.assert_array_equal(blocks[name], full[name], err_msg=name)
+        np.testing.assert_array_equal(part[name], full[name][11:16], err_msg=name)
+
+
+@pytest.mark.parametrize("dtype", ["float16", "bfloat16"])
+def test_no_half_precision_is_a_capability_error(dtype):
+    model = random_model("tiny")
+    with pytest.raises(CapabilityError, match=f"backend 'numba', stage 'inference': dtype '{dtype}' is not supported; "
+                                              "supported dtypes: float64, float32"):
+        numba_runtime(model, dtype, 2)
+    with pytest.raises(CapabilityError, match="backend 'numba', stage 'inference': device 'cuda' is not available"):
+        get_backend("numba").runtime(model, "cuda", "float32", 2)
+    assert get_backend("numba").dtypes == ("float64", "float32")
+
+
+@pytest.mark.parametrize("activation", ["elu", "relu", "gelu", "tanh", "silu"])
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+def test_every_activation_matches_the_reference(activation, dtype):
+    model = random_model("tiny", seed=8, activation=activation)
+    q = random_rotations(41, np.random.default_rng(8), limit_deg=40.0)
+    rt = numba_runtime(model, dtype, 41, drama=2.5)
+    rt.set_rotations(q)
+    rt.inference()
+    want = ref.inference(q, model, 2.5)
+    tol = TOLERANCES[dtype]["weights"] * np.abs(want).max()
+    np.testing.assert_allclose(rt.read("weights"), want, rtol=0, atol=tol)
+
+
+def test_fast_exp_is_accurate_over_the_whole_range():
+    from swishbench.kernels.runtime_numba import _activate
+
+    x = np.concatenate([np.linspace(-800.0, 800.0, 100001), np.linspace(-1e-3, 1e-3, 2001), [0.0, -0.0, 1e-300]])
+    for dtype, ulps in ((np.float64, 4), (np.float32, 2)):
+        xs = x.astype(dtype)
+        for code, f in ((0, lambda v: np.where(v > 0, v, np.expm1(np.minimum(v, 0)))), (3, np.tanh),
+                        (4, lambda v: v / (1.0 + np.exp(-v)))):
+            h = xs.copy().reshape(1, -1)
+            _activate(h, 1, h.shape[1], code)
+            with np.errstate(over="ignore"):
+                want = f(xs.astype(np.float64))
+            assert np.isfinite(h).all()
+            err = np.abs(h[0] - want)
+            assert (err <= ulps * np.finfo(dtype).eps * np.maximum(np.abs(want), 1.0)).all(), (dtype, code)
+
+
+def test_high_valence_vertices_normals_match_the_reference():
+    """A fan of triangles around one vertex gives it more faces than the padded lists."""
+    model = random_model("tiny", seed=9)
+    n_around = 7  # MESHES["tiny"] = (6, 4): 7 vertices per ring
+    ring = np.arange(n_around, 2 * n_around - 1)
+    fan = np.stack([np.zeros_like(ring), ring[1:].tolist() + [ring[0]], ring], 1)
+    faces = np.concatenate([model.faces, fan, fan[::2]]).astype(np.int32)
+    model = dataclasses.replace(model, faces=faces)
+    counts = np.bincount(model.weld[faces].ravel())
+    assert counts.max() > 8
+    q = random_rotations(5, np.random.default_rng(9))
+    w = ref.inference(q, model)
+    for dtype in ("float64", "float32"):
+        rt = numba_runtime(model, dtype, 5)
+        rt.set_rotations(q)
+        rt.write("weights", w)
+        rt.deform()
+        pos, nrm = ref.deform(w, q, model)
+        np.testing.assert_allclose(rt.read("positions"), pos, rtol=0, atol=TOLERANCES[dtype]["positions"])
+        np.testing.assert_allclose(rt.read("normals"), nrm, rtol=0, atol=TOLERANCES[dtype]["normals"])
+
+
+def test_index_outside_the_database_is_a_clear_error():
+    model = random_model("tiny")
+    rt = numba_runtime(model, "float32", 4)
+    rt.write("index", np.array([0, 1, len(model.db_keys), 2]))
+    before = rt.read("textures")
+    with pytest.raises(SwishbenchError, match=r"unpack: player 2: map index 128 is outside the database \[0, 127\]"):
+        rt.unpack()
+    np.testing.assert_array_equal(rt.read("textures"), before)
+
+
+def test_bad_drama_and_options_are_clear_errors():
+    model = random_model("tiny")
+    with pytest.raises(PoseError, match="drama factor must be finite and >= 0, got -1.0"):
+        numba_runtime(model, drama=-1.0)
+    with pytest.raises(SwishbenchError, match="option threads must be an integer"):
+        numba_runtime(model, options={"threads": 0})
+    with pytest.raises(SwishbenchError, match="option inference_block must be an integer >= 1"):
+        numba_runtime(model, options={"inference_block": 0})
+
+
+def test_compile_time_is_reported_per_stage_and_paid_once():
+    model = random_model("tiny")
+    first = numba_runtime(model, "float32", 3)
+    assert set(first.compile_times) == set(RUNTIME_STAGES)
+    assert first.compile_seconds() == pytest.approx(sum(first.compile_times.values()))
+    again = numba_runtime(model, "float32", 5)  # same types: nothing left to compile
+    assert again.compile_seconds() < 0.5
+
+
+def test_allocations_are_recorded_in_the_runtime_dtype():
+    model = random_model("4k")
+    for dtype, size in (("float64", 8), ("float32", 4)):
+        rt = numba_runtime(model, dtype, 93)
+        names = {a.name: a for a in rt.allocations.entries}
+        n = len(model.rest)
+        assert names["Vertex offsets (per player)"].count == 93
+        assert names["Vertex offsets (per player)"].single_bytes == n * 3 * size
+        assert names["Normal output (per player)"].single_bytes == model.map_shape[0] * model.map_shape[1] * 2 * size
+        assert names["PCA weights (per player)"].single_bytes == model.components * size
+        assert "deform scratch (per thread)" in names and "inference scratch (per block of players)" in names
+        assert rt.buffers["weights"].dtype == np.dtype(dtype)
+
+
+def test_unknown_option_names_the_known_ones():
+    with pytest.raises(SwishbenchError, match="numba runtime: unknown option.* nope; "
+                                              "known options: threads, inference_block"):
+        numba_runtime(random_model("tiny"), options={"nope": 1})
