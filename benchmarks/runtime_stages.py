@@ -79,8 +79,14 @@ def main() -> None:
     ap.add_argument("--model", default=None, help="a trained model file instead of a synthetic one")
     ap.add_argument("--reps", type=int, default=50)
     ap.add_argument("--options", default="{}", help="JSON runtime options per backend, e.g. '{\"torch\": {\"compile\": true}}'")
+    ap.add_argument("--torch-threads", type=int, default=0,
+                    help="torch.set_num_threads for CPU torch runs (0: torch's default); recorded")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
+    if args.torch_threads and any(r.startswith("torch") or "@torch" in r for r in args.runs.split(",")):
+        import torch
+
+        torch.set_num_threads(args.torch_threads)
     if args.model:
         from swishbench.pipeline.model import load_model
 
