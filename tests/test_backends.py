@@ -7,7 +7,7 @@ import pytest
 
 from swishbench.backends import get_backend
 from swishbench.backends.base import CapabilityError
-from swishbench.backends.registry import list_backends, probe
+from swishbench.backends.registry import probe
 from swishbench.errors import SwishbenchError
 from swishbench.testing import random_model
 

@@ -12,8 +12,9 @@ from swishbench.pipeline.garment import GameMesh, build_sim_mesh
 # Stated bound: a 0.3 m cloth hanging under gravity, 16 substeps of 1/960 s, 1 iteration,
 # compliance 1e-7 m/N, stretches its edges by at most 3 % once settled.
 MAX_STRETCH = 0.03
-# numba runs the same floating-point operations in the same order as the reference; the
-# tolerance leaves room for a compiler that fuses multiply-adds.
+# numba and warp run the same floating-point operations in the same order as the
+# reference, torch vectorises them (its CPU sqrt may differ by 1 ulp); the tolerance leaves
+# room for a compiler that fuses multiply-adds. Measured: 0 (numba, warp), 4.4e-15 (torch).
 NUMBA_TOL_M = 1e-6
 
 
@@ -75,18 +76,17 @@ def test_pinned_cloth_hangs_and_settles(backend):
     assert (x[:, :, 1] <= model.rest[:, 1] + 1e-9).all()  # nothing rises above its rest height
 
 
-def test_numba_matches_numpy_with_colliders():
-    """A sheet falling onto a capsule and a box, with friction: same result per pose."""
+def collider_case(batch=3, seed=7):
+    """A sheet falling onto a swept capsule and a rotated box (a different motion per pose),
+    with friction, so contacts happen: (model, kinematics, initial positions)."""
     sim, _ = sheet(8)
     colliders = RestColliders(
         np.array([[[0.0, 1.05, 0.05], [0.3, 1.05, 0.05]]]), np.array([0.04]),
         np.array([[0.15, 1.15, -0.03]]), np.array([[0.1, 0.05, 0.02]]),
     )
     model = build_cloth_model(sim, colliders, SolverConfig(substeps=4, iterations=2, friction=0.5))
-    rng = np.random.default_rng(7)
-    batch = 3
+    rng = np.random.default_rng(seed)
     steps = model.settings.substeps + 1
-    # Colliders sweep through the sheet (a different motion per pose), so contacts happen.
     sweep = rng.uniform(-0.05, 0.05, size=(batch, 3))
     s = np.linspace(0, 1, steps)[:, None, None]
     angle = rng.uniform(-0.3, 0.3, size=batch)
@@ -100,18 +100,31 @@ def test_numba_matches_numpy_with_colliders():
     }
     kin = static_kinematics(model, batch, extra)
     x0 = np.repeat(model.rest[None], batch, axis=0) + rng.normal(0, 2e-3, (batch, model.n_particles, 3))
-    results = {}
-    for name in ("numpy", "numba"):
-        solver = get_backend(name).cloth_solver(model)
-        x, v = x0.copy(), np.zeros_like(x0)
-        for _ in range(20):
-            solver.frame(x, v, kin, 2.0)
-        results[name] = x
-    assert np.isfinite(results["numba"]).all()
-    diff = np.abs(results["numba"] - results["numpy"]).max(axis=(1, 2))
-    assert (diff <= NUMBA_TOL_M).all(), f"per-pose max |numba - numpy| = {diff} m > {NUMBA_TOL_M}"
-    moved = np.abs(results["numpy"] - x0).max()
-    assert moved > 1e-3  # the test exercised real motion, not a resting state
+    return model, kin, x0
+
+
+def run_frames(solver, kin, x0, frames=20, damping=2.0):
+    x, v = x0.copy(), np.zeros_like(x0)
+    for _ in range(frames):
+        solver.frame(x, v, kin, damping)
+    return x, v
+
+
+@pytest.mark.parametrize("backend", ["numba", "torch", "warp"])
+def test_solver_step_matches_numpy_with_colliders(backend):
+    """Every solver step, same result per pose as the numpy reference, with contacts and friction."""
+    from swishbench.backends.registry import probe
+
+    if not probe(backend).available:
+        pytest.skip(f"{backend} unavailable: {probe(backend).reason}")
+    model, kin, x0 = collider_case()
+    want_x, want_v = run_frames(get_backend("numpy").cloth_solver(model), kin, x0)
+    got_x, got_v = run_frames(get_backend(backend).cloth_solver(model, "cpu"), kin, x0)
+    assert np.isfinite(got_x).all() and got_x.dtype == np.float64
+    diff = np.abs(got_x - want_x).max(axis=(1, 2))
+    assert (diff <= NUMBA_TOL_M).all(), f"per-pose max |{backend} - numpy| = {diff} m > {NUMBA_TOL_M}"
+    assert np.abs(got_v - want_v).max() * model.dt <= NUMBA_TOL_M
+    assert np.abs(want_x - x0).max() > 1e-3  # real motion, not a resting state
 
 
 def test_collision_pushes_particles_to_thickness():

@@ -14,7 +14,6 @@ from swishbench.config import SolverConfig  # noqa: E402
 from swishbench.errors import SwishbenchError  # noqa: E402
 from swishbench.kernels import runtime_numpy as ref  # noqa: E402
 from swishbench.pipeline.cloth import build_cloth_model  # noqa: E402
-from swishbench.pipeline.colliders import RestColliders  # noqa: E402
 from swishbench.testing import TOLERANCES, check_stage, conformance_params  # noqa: E402
 from swishbench.testing import random_model, random_rotations, random_textures  # noqa: E402
 
@@ -33,46 +32,6 @@ def test_backend_module_imports_no_torch():
             "assert 'cpu' in b.devices()\n")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
-
-
-def test_torch_cloth_matches_numpy_with_colliders():
-    """A sheet falling onto a capsule and a box, with friction: same result per pose."""
-    sim, _ = sheet(8)
-    colliders = RestColliders(
-        np.array([[[0.0, 1.05, 0.05], [0.3, 1.05, 0.05]]]), np.array([0.04]),
-        np.array([[0.15, 1.15, -0.03]]), np.array([[0.1, 0.05, 0.02]]),
-    )
-    model = build_cloth_model(sim, colliders, SolverConfig(substeps=4, iterations=2, friction=0.5))
-    rng = np.random.default_rng(7)
-    batch = 3
-    steps = model.settings.substeps + 1
-    sweep = rng.uniform(-0.05, 0.05, size=(batch, 3))
-    s = np.linspace(0, 1, steps)[:, None, None]
-    angle = rng.uniform(-0.3, 0.3, size=batch)
-    c, sn = np.cos(angle), np.sin(angle)
-    rot = np.zeros((batch, 3, 3))
-    rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1], rot[:, 2, 2] = c, -sn, sn, c, 1.0
-    extra = {
-        "capsules": (colliders.capsules[None, None] + (s * sweep)[:, :, None, None, :]).copy(),
-        "box_centers": (colliders.box_centers[None, None] - (s * sweep)[:, :, None, :]).copy(),
-        "box_rot": np.broadcast_to(rot[None, :, None], (steps, batch, 1, 3, 3)).copy(),
-    }
-    kin = static_kinematics(model, batch, extra)
-    x0 = np.repeat(model.rest[None], batch, axis=0) + rng.normal(0, 2e-3, (batch, model.n_particles, 3))
-    results = {}
-    for name in ("numpy", "torch"):
-        solver = get_backend(name).cloth_solver(model)
-        x, v = x0.copy(), np.zeros_like(x0)
-        for _ in range(20):
-            solver.frame(x, v, kin, 2.0)
-        results[name] = (x, v)
-    x_t, v_t = results["torch"]
-    x_n, v_n = results["numpy"]
-    assert np.isfinite(x_t).all() and x_t.dtype == np.float64
-    diff = np.abs(x_t - x_n).max(axis=(1, 2))
-    assert (diff <= TORCH_TOL_M).all(), f"per-pose max |torch - numpy| = {diff} m > {TORCH_TOL_M}"
-    assert np.abs(v_t - v_n).max() <= TORCH_TOL_M * model.settings.fps * model.settings.substeps
-    assert np.abs(x_n - x0).max() > 1e-3  # real motion, not a resting state
 
 
 def test_torch_cloth_pose_independent_of_batch():

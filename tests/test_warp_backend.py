@@ -7,14 +7,13 @@ import pytest
 
 pytest.importorskip("warp")
 
-from test_solver import NUMBA_TOL_M, sheet, static_kinematics  # noqa: E402
+from test_solver import NUMBA_TOL_M, collider_case, run_frames, sheet, static_kinematics  # noqa: E402
 
 from swishbench.backends import get_backend  # noqa: E402
 from swishbench.backends.base import ALLOCATION_NAMES, CapabilityError  # noqa: E402
 from swishbench.config import SolverConfig  # noqa: E402
 from swishbench.kernels import runtime_numpy as ref  # noqa: E402
 from swishbench.pipeline.cloth import build_cloth_model  # noqa: E402
-from swishbench.pipeline.colliders import RestColliders  # noqa: E402
 from swishbench.testing import TOLERANCES  # noqa: E402
 from swishbench.testing.models import random_model, random_rotations, random_textures  # noqa: E402
 
@@ -29,52 +28,6 @@ def warp_backend():
 
 
 # ----------------------------------------------------------------------------- bake
-def _collider_case(batch=3, seed=7):
-    """Test_solver's sheet falling onto a swept capsule and a rotated box, with friction."""
-    sim, _ = sheet(8)
-    colliders = RestColliders(
-        np.array([[[0.0, 1.05, 0.05], [0.3, 1.05, 0.05]]]), np.array([0.04]),
-        np.array([[0.15, 1.15, -0.03]]), np.array([[0.1, 0.05, 0.02]]),
-    )
-    model = build_cloth_model(sim, colliders, SolverConfig(substeps=4, iterations=2, friction=0.5))
-    rng = np.random.default_rng(seed)
-    steps = model.settings.substeps + 1
-    sweep = rng.uniform(-0.05, 0.05, size=(batch, 3))
-    s = np.linspace(0, 1, steps)[:, None, None]
-    angle = rng.uniform(-0.3, 0.3, size=batch)
-    c, sn = np.cos(angle), np.sin(angle)
-    rot = np.zeros((batch, 3, 3))
-    rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1], rot[:, 2, 2] = c, -sn, sn, c, 1.0
-    extra = {
-        "capsules": (colliders.capsules[None, None] + (s * sweep)[:, :, None, None, :]).copy(),
-        "box_centers": (colliders.box_centers[None, None] - (s * sweep)[:, :, None, :]).copy(),
-        "box_rot": np.broadcast_to(rot[None, :, None], (steps, batch, 1, 3, 3)).copy(),
-    }
-    kin = static_kinematics(model, batch, extra)
-    x0 = np.repeat(model.rest[None], batch, axis=0) + rng.normal(0, 2e-3, (batch, model.n_particles, 3))
-    return model, kin, x0
-
-
-def _run(solver, kin, x0, frames=20, damping=2.0):
-    x, v = x0.copy(), np.zeros_like(x0)
-    for _ in range(frames):
-        solver.frame(x, v, kin, damping)
-    return x, v
-
-
-def test_warp_matches_numpy_with_colliders(warp_backend):
-    """Same result per pose as the numpy reference, with contacts and friction."""
-    model, kin, x0 = _collider_case()
-    want_x, want_v = _run(get_backend("numpy").cloth_solver(model), kin, x0)
-    got_x, got_v = _run(warp_backend.cloth_solver(model, "cpu"), kin, x0)
-    assert np.isfinite(got_x).all()
-    diff = np.abs(got_x - want_x).max(axis=(1, 2))
-    assert (diff <= WARP_TOL_M).all(), f"per-pose max |warp - numpy| = {diff} m > {WARP_TOL_M}"
-    vdiff = np.abs(got_v - want_v).max() * model.dt
-    assert vdiff <= WARP_TOL_M, f"max |warp - numpy| velocity x dt = {vdiff} m"
-    assert np.abs(want_x - x0).max() > 1e-3  # real motion, not a resting state
-
-
 def test_warp_hanging_cloth_without_colliders_matches_numpy(warp_backend):
     """No capsules or boxes (empty kinematic arrays); damping changes between frames."""
     sim, colliders = sheet()
@@ -94,11 +47,11 @@ def test_warp_hanging_cloth_without_colliders_matches_numpy(warp_backend):
 
 def test_warp_solver_batch_independent(warp_backend):
     """A pose's result does not depend on its batch (the solver re-sizes per batch)."""
-    model, kin, x0 = _collider_case(batch=3)
+    model, kin, x0 = collider_case(batch=3)
     solver = warp_backend.cloth_solver(model, "cpu")
-    full, _ = _run(solver, kin, x0, frames=5)
+    full, _ = run_frames(solver, kin, x0, frames=5)
     one = {k: a[:, 1:2].copy() for k, a in kin.items()}
-    single, _ = _run(solver, one, x0[1:2], frames=5)
+    single, _ = run_frames(solver, one, x0[1:2], frames=5)
     assert np.array_equal(single[0], full[1])
 
 

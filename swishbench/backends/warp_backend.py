@@ -178,7 +178,7 @@ class WarpRuntime(Runtime):
 
     # -- kernels and launch commands ---------------------------------------------------
     def _tile_kernels(self):
-        kr, m, dt = self._kr, self.model, self.dtype
+        kr, dt = self._kr, self.dtype
         kernels = {
             "hidden": kr.tile_dense_kernel(dt, False, False),
             "output": kr.tile_dense_kernel(dt, False, True),

@@ -19,7 +19,7 @@ from scipy.special import erf
 
 from swishbench.errors import PoseError
 from swishbench.kernels.mesh_numpy import vertex_normals
-from swishbench.pipeline.rig import JOINT_NAMES, SPINE_JOINTS, Skeleton, quat_to_matrix
+from swishbench.pipeline.rig import JOINT_NAMES, SPINE_JOINTS, Skeleton
 
 UNIT_TOLERANCE = 1e-3  # |norm - 1| above this is rejected; below, the quaternion is normalised
 
