@@ -67,8 +67,10 @@ def _pow2(typingctx, n):
 
 
 def _expm1(x):
-    """exp(x) - 1, vectorisable; x clamped to the finite range of exp (float32 / float64)."""
-    raise NotImplementedError  # replaced by the overload in compiled code
+    """exp(x) - 1, vectorisable; x clamped to the finite range of exp (float32 / float64).
+
+    This Python body serves interpreted calls; compiled code uses the overload below."""
+    return np.expm1(x)
 
 
 @overload(_expm1, jit_options={"fastmath": _CONTRACT, "error_model": "numpy"}, inline="always")
