@@ -65,8 +65,8 @@ class NumpyRuntime(HostRuntime):
 
     def deform(self):
         b, m = self.buffers, self.model
-        b["offsets"][...] = (m.pca_mean + b["weights"] @ m.pca_basis).reshape(b["offsets"].shape)
-        pos, nrm = ref.deform(b["weights"], b["rotations"], m)
+        b["offsets"][...] = ref.decode_offsets(b["weights"], m)
+        pos, nrm = ref.deform(b["weights"], b["rotations"], m, offsets=b["offsets"])
         b["positions"][...], b["normals"][...] = pos, nrm
 
     def select(self):

@@ -134,11 +134,20 @@ def transforms(q: np.ndarray, skeleton: Skeleton) -> tuple[np.ndarray, np.ndarra
     return skeleton.world_transforms(q)
 
 
-def deform(weights: np.ndarray, rotations: np.ndarray, model) -> tuple[np.ndarray, np.ndarray]:
-    """Decode (mean + weights . basis), skin by the pose, recompute vertex normals."""
+def decode_offsets(weights: np.ndarray, model) -> np.ndarray:
+    """Rest-frame vertex offsets (P, N, 3) [m]: mean + weights . basis."""
+    return (model.pca_mean + weights @ model.pca_basis).reshape(len(weights), len(model.rest), 3)
+
+
+def deform(weights: np.ndarray, rotations: np.ndarray, model, offsets: np.ndarray | None = None):
+    """Decode (mean + weights . basis), skin by the pose, recompute vertex normals.
+
+    Returns positions (P, N, 3) [m] and unit normals (P, N, 3); ``offsets`` may pass the
+    already decoded offsets (from :func:`decode_offsets`).
+    """
     q = validate_rotations(rotations, stage="deform")
-    n = len(model.rest)
-    offsets = (model.pca_mean + weights @ model.pca_basis).reshape(len(weights), n, 3)
+    if offsets is None:
+        offsets = decode_offsets(weights, model)
     R, t = transforms(q, model.skeleton)
     p, n_vert = len(weights), len(model.rest)
     A = (model.skin_weights @ R.reshape(p, R.shape[1], 9)).reshape(p, n_vert, 3, 3)  # blended LBS matrices

@@ -132,6 +132,13 @@ def file_attrs(setup, config_json: str, asset_hash: str, backend: str, backend_v
     }
 
 
+def read_rows(dataset: h5py.Dataset, rows: np.ndarray) -> np.ndarray:
+    """The poses ``rows`` (increasing indices) of a per-pose dataset, reading only those."""
+    if len(rows) == 0:
+        return dataset[0:0]
+    return dataset[np.asarray(rows)]
+
+
 def open_bake(path: str | Path) -> h5py.File:
     """Open a bake file read-only, checking its format and version."""
     return open_checked(path, FORMAT, FORMAT_VERSION, BakeFileError, "bake")

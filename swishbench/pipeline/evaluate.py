@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from swishbench.kernels import runtime_numpy as rt
-from swishbench.pipeline.bakefile import open_bake
+from swishbench.pipeline.bakefile import open_bake, read_rows
 from swishbench.pipeline.normalmap import angular_error_deg
 
 
@@ -23,10 +23,10 @@ def load_eval_set(bake_path, split: int = 1) -> dict:
         sim_index = f["game/sim_index"][()]
         return {
             "index": idx,
-            "rotations": f["poses/rotations"][()][idx].astype(np.float64),
-            "offsets": f["game/offsets"][()][idx].astype(np.float64),
-            "positions": f["sim/positions"][()][idx][:, sim_index].astype(np.float64),
-            "maps": f["normals/maps"][()][idx].astype(np.float64),
+            "rotations": read_rows(f["poses/rotations"], idx).astype(np.float64),
+            "offsets": read_rows(f["game/offsets"], idx).astype(np.float64),
+            "positions": read_rows(f["sim/positions"], idx)[:, sim_index].astype(np.float64),
+            "maps": read_rows(f["normals/maps"], idx).astype(np.float64),
         }
 
 

@@ -12,7 +12,7 @@ from swishbench.config import Config, asset_identity
 from swishbench.errors import SwishbenchError
 from swishbench.pipeline import learn
 from swishbench.pipeline.bake import bake_asset, bake_path
-from swishbench.pipeline.bakefile import open_bake
+from swishbench.pipeline.bakefile import open_bake, read_rows
 from swishbench.pipeline.evaluate import evaluate
 from swishbench.pipeline.model import SwishModel, file_sha256, save_model
 
@@ -27,8 +27,8 @@ def _training_set(path: Path) -> dict:
         idx = np.flatnonzero(keep)
         return {
             "index": idx,
-            "rotations": f["poses/rotations"][()][idx].astype(np.float64),
-            "offsets": f["game/offsets"][()][idx].astype(np.float64).reshape(len(idx), -1),
+            "rotations": read_rows(f["poses/rotations"], idx).astype(np.float64),
+            "offsets": read_rows(f["game/offsets"], idx).astype(np.float64).reshape(len(idx), -1),
             "rest": f["game/rest"][()].astype(np.float64),
             "faces": f["game/faces"][()],
             "weld": f["game/sim_index"][()],
@@ -62,8 +62,7 @@ def train_asset(cfg: Config, asset: str, out_dir: Path, progress=None, bake_prog
     train_s = time.perf_counter() - t_learn
     db_rows = learn.choose_database(true_w, lc.database_size, lc.seed)
     with open_bake(bpath) as f:
-        # h5py fancy indexing needs increasing indices; db_rows are sorted.
-        db_maps = f["normals/maps"][data["index"][db_rows]].astype(np.float64)
+        db_maps = read_rows(f["normals/maps"], data["index"][db_rows]).astype(np.float64)  # db_rows sorted
     vq = learn.vq_compress(db_maps, lc.vq_block, lc.vq_codebook, lc.seed, cfg.normal_map.fft)
     asset_hash, _ = asset_identity(cfg, asset)
     model = SwishModel(
