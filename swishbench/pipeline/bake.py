@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -17,7 +19,7 @@ from swishbench.errors import SwishbenchError
 from swishbench.pipeline import bakefile
 from swishbench.pipeline.asset import AssetSetup
 from swishbench.pipeline.poses import sample_poses
-from swishbench.pipeline.simulate import FLAG_NOT_FINITE, FLAG_NOT_SETTLED, FLAG_PENETRATING, run_protocol, targets
+from swishbench.pipeline.simulate import FLAG_NOT_FINITE, FLAG_NOT_SETTLED, FLAG_PENETRATING, concat_results, run_protocol, targets
 
 
 @dataclass
@@ -36,7 +38,7 @@ class BakeReport:
     max_penetration_m: float = 0.0
     max_residual_mps: float = 0.0
     solver_s: float = 0.0  # time in the transition protocol (solver steps + host kinematics)
-    targets_s: float = 0.0  # offsets, normal maps, checks
+    targets_s: float = 0.0  # offsets, normal maps, checks: the part not hidden behind the next solve
     write_s: float = 0.0  # shards and the final file
 
     @property
@@ -54,8 +56,24 @@ class BakeReport:
         return d
 
 
+# Poses per targets task: small enough to spread a batch over the cores, large enough
+# to amortise numpy's per-call cost. Results do not depend on it (each pose is independent).
+TARGET_CHUNK = 16
+
+
+def _target_workers() -> int:
+    try:
+        return max(1, min(16, len(os.sched_getaffinity(0))))
+    except AttributeError:
+        return max(1, min(16, os.cpu_count() or 1))
+
+
 def batch_ranges(n: int, size: int) -> list[tuple[int, int]]:
-    return [(lo, min(lo + size, n)) for lo in range(0, n, size)]
+    return batch_ranges_from(0, n, size)
+
+
+def batch_ranges_from(lo: int, hi: int, size: int) -> list[tuple[int, int]]:
+    return [(a, min(a + size, hi)) for a in range(lo, hi, size)]
 
 
 def bake_path(out_dir: Path, asset: str) -> Path:
@@ -124,22 +142,39 @@ def bake_asset(cfg: Config, asset: str, out_dir: Path, backend: str | None = Non
     timing = {"solver_s": 0.0, "targets_s": 0.0, "write_s": 0.0}
     if progress:
         progress(poses_done, len(poses))
-    for index, (lo, hi) in enumerate(batches):
-        if done[index]:
-            continue
-        t_sim = time.perf_counter()
-        x, v = run_protocol(setup, solver, poses.angles[lo:hi])
-        t_targets = time.perf_counter()
-        result = targets(setup, poses.angles[lo:hi], x, v, cfg.normal_map.fft)
+    # The targets (offsets, normal maps, checks) of batch i run on a thread pool (numpy and
+    # FFTW release the GIL) while the solver simulates batch i+1; shards are committed in
+    # batch order once their targets are done.
+    pending = None  # (index, lo, hi, futures, t_submitted) of the batch whose targets run
+
+    def commit_pending():
+        nonlocal poses_done, baked
+        index, lo, hi, futures, t_submit = pending
+        t_wait = time.perf_counter()
+        result = concat_results([f.result() for f in futures])
         t_write = time.perf_counter()
+        timing["targets_s"] += t_write - t_wait  # the part not hidden behind the next solve
         bakefile.write_shard(parts, index, result)
-        timing["solver_s"] += t_targets - t_sim
-        timing["targets_s"] += t_write - t_targets
         timing["write_s"] += time.perf_counter() - t_write
         poses_done += hi - lo
         baked += hi - lo
         if progress:
             progress(poses_done, len(poses))
+
+    with ThreadPoolExecutor(max_workers=_target_workers(), thread_name_prefix="targets") as pool:
+        for index, (lo, hi) in enumerate(batches):
+            if done[index]:
+                continue
+            t_sim = time.perf_counter()
+            x, v = run_protocol(setup, solver, poses.angles[lo:hi])
+            timing["solver_s"] += time.perf_counter() - t_sim
+            if pending is not None:
+                commit_pending()
+            futures = [pool.submit(targets, setup, poses.angles[a:b], x[a - lo:b - lo], v[a - lo:b - lo],
+                                   cfg.normal_map.fft) for a, b in batch_ranges_from(lo, hi, TARGET_CHUNK)]
+            pending = (index, lo, hi, futures, time.perf_counter())
+        if pending is not None:
+            commit_pending()
 
     t_assemble = time.perf_counter()
     attrs = bakefile.file_attrs(setup, identity_json, asset_hash, f"{backend}:{device}", probe(backend).version)

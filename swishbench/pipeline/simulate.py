@@ -35,6 +35,13 @@ class BatchResult:
     maps: np.ndarray  # (B, H, W, 2) float16
 
 
+def concat_results(parts: list[BatchResult]) -> BatchResult:
+    """One BatchResult of several consecutive ones (pose order kept)."""
+    if len(parts) == 1:
+        return parts[0]
+    return BatchResult(**{f: np.concatenate([getattr(r, f) for r in parts]) for f in BatchResult.__dataclass_fields__})
+
+
 def smoothstep(s: np.ndarray) -> np.ndarray:
     s = np.clip(s, 0.0, 1.0)
     return s * s * (3.0 - 2.0 * s)
