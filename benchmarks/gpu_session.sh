@@ -12,12 +12,12 @@ if has info; then
   python -m swishbench backends > "$out/backends.txt" 2>&1
 fi
 if has conformance; then
-  SWISHBENCH_DEVICES=cuda python -m pytest -q -p no:cacheprovider tests/test_conformance.py \
-    -k "torch or warp" --junitxml="$out/conformance_cuda.xml" > "$out/conformance_cuda.txt" 2>&1
-  tail -3 "$out/conformance_cuda.txt"
+  SWISHBENCH_DEVICES=cuda timeout "${CONFORMANCE_TIMEOUT:-420}" python -m pytest -q -rfE -p no:cacheprovider \
+    tests/test_conformance.py -k "torch or warp" --junitxml="$out/conformance_cuda.xml" > "$out/conformance_cuda.txt" 2>&1
+  grep -E "^(FAILED|ERROR)" "$out/conformance_cuda.txt" | cut -c1-220 | head -30; tail -2 "$out/conformance_cuda.txt"
 fi
 if has runtime; then
-  python benchmarks/runtime_stages.py --mesh 1k --players 1,93,1024 --reps 200 \
+  timeout "${RUNTIME_TIMEOUT:-300}" python benchmarks/runtime_stages.py --mesh 1k --players 1,93,1024 --reps 200 \
     --runs torch:cuda:float32,torch:cuda:float16,torch:cuda:bfloat16,warp:cuda:float32,warp:cuda:float16,numba:cpu:float32,"mixed=inference@numba:cpu:float32+rest@torch:cuda:float32","mixed=inference@numba:cpu:float32+rest@warp:cuda:float32" \
     --out "$out/runtime_stages_gpu.json" 2>&1 | tail -25
 fi
