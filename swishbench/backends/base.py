@@ -103,6 +103,75 @@ class AllocationTracker:
         return sum(a.total_bytes for a in self.entries)
 
 
+@dataclass(frozen=True)
+class Layout:
+    """Which of a runtime's players use which stage, and which stages it runs.
+
+    Players are ordered so that every stage works on one contiguous range: the first
+    ``mesh`` players need mesh deformation, the last ``normals`` need normal maps (a
+    "full" player is in both ranges, so ``mesh + normals >= players``). Inference runs
+    for all. A stage with no players does not run, and a buffer no stage of
+    ``stages`` writes or reads is not allocated: a runtime models only what its players
+    use. Mixed placements give each part the stages it runs (``stages``).
+    """
+
+    players: int
+    mesh: int
+    normals: int
+    stages: tuple[str, ...] = RUNTIME_STAGES
+
+    @classmethod
+    def full(cls, players: int) -> "Layout":
+        return cls(players, players, players)
+
+    def __post_init__(self):
+        p, m, n = self.players, self.mesh, self.normals
+        if p < 1:
+            raise SwishbenchError(f"runtime: players must be >= 1, got {p}")
+        if not (0 <= m <= p and 0 <= n <= p and m + n >= p):
+            raise SwishbenchError(f"runtime layout: mesh players ({m}) and normal-map players ({n}) must each be "
+                                  f"in [0, {p}] and together cover all {p} players")
+        bad = [s for s in self.stages if s not in RUNTIME_STAGES]
+        if bad:
+            raise SwishbenchError(f"runtime layout: unknown stage(s) {', '.join(bad)}; stages: {', '.join(RUNTIME_STAGES)}")
+        # Stages without players are dropped; the order is always the frame's.
+        object.__setattr__(self, "stages", tuple(s for s in RUNTIME_STAGES if s in self.stages and self.count(s) > 0))
+
+    def count(self, stage: str) -> int:
+        """Players a stage works on."""
+        return {"inference": self.players, "deform": self.mesh}.get(stage, self.normals)
+
+    def span(self, stage: str) -> slice:
+        """The players (rows of ``rotations``/``weights``) a stage reads."""
+        if stage == "deform":
+            return slice(0, self.mesh)
+        if stage in ("select", "unpack"):
+            return slice(self.players - self.normals, self.players)
+        return slice(0, self.players)
+
+    def runs(self, stage: str) -> bool:
+        return stage in self.stages
+
+    def buffers(self) -> dict[str, int]:
+        """Buffer name -> players it holds, for the buffers this layout needs."""
+        runs = self.runs
+        need = {
+            "rotations": (runs("inference") or runs("deform"), self.players),
+            "weights": (runs("inference") or runs("deform") or runs("select"), self.players),
+            "offsets": (runs("deform"), self.mesh),
+            "positions": (runs("deform"), self.mesh),
+            "normals": (runs("deform"), self.mesh),
+            "index": (runs("select") or runs("unpack"), self.normals),
+            "textures": (runs("unpack"), self.normals),
+        }
+        return {name: count for name, (needed, count) in need.items() if needed}
+
+    def constants(self) -> set[str]:
+        """The model's constant groups this layout needs (keys of ALLOCATION_NAMES)."""
+        groups = {"inference": ("mlp",), "deform": ("basis", "mesh"), "select": ("keys",), "unpack": ("db",)}
+        return {g for s in self.stages for g in groups[s]}
+
+
 class Timer:
     """Wall-clock timer of a device: ``start()``, then ``stop()`` returns seconds.
 
@@ -126,14 +195,17 @@ class Timer:
 class Runtime(ABC):
     """Swish's runtime stages for ``players`` players of one model, on one device/dtype.
 
-    Construction uploads the model's constants and allocates every buffer, recording each
-    in :attr:`allocations`. The stages read and write the runtime's own device buffers:
+    Construction uploads the model's constants and allocates the buffers its
+    :class:`Layout` needs (all of them by default), recording each in
+    :attr:`allocations`. The stages read and write the runtime's own device buffers
+    (Pm = layout.mesh players, the first ones; Pn = layout.normals players, the last ones):
 
     - :meth:`set_rotations` copies host rotations (P, 4, 4) into the input buffer;
     - :meth:`inference` fills ``weights`` (P, K) from ``rotations``;
-    - :meth:`deform` fills ``positions`` and ``normals`` (P, N, 3) from ``weights``;
-    - :meth:`select` fills ``index`` (P,) from ``weights``;
-    - :meth:`unpack` blends the selected maps into ``textures`` (P, H, W, 2) in place.
+    - :meth:`deform` fills ``offsets``, ``positions`` and ``normals`` (Pm, N, 3) from the
+      first Pm rows of ``weights`` and ``rotations``;
+    - :meth:`select` fills ``index`` (Pn,) from the last Pn rows of ``weights``;
+    - :meth:`unpack` blends the selected maps into ``textures`` (Pn, H, W, 2) in place.
 
     :meth:`read` returns any buffer as a host numpy array; :meth:`poison` fills every output
     buffer with NaN (index with -1) so that unwritten elements show in tests.
@@ -142,9 +214,14 @@ class Runtime(ABC):
     OUTPUTS = ("weights", "positions", "normals", "index", "textures")
 
     def __init__(self, backend: "Backend", model, device: str, dtype: str, players: int,
-                 drama: float = 1.0, decay: float = 0.0, options: Mapping[str, Any] | None = None):
+                 drama: float = 1.0, decay: float = 0.0, options: Mapping[str, Any] | None = None,
+                 layout: Layout | None = None):
         if players < 1:
             raise SwishbenchError(f"runtime: players must be >= 1, got {players}")
+        layout = layout or Layout.full(players)
+        if layout.players != players:
+            raise SwishbenchError(f"runtime: the layout is for {layout.players} players, the runtime has {players}")
+        self.layout = layout
         if not 0.0 <= decay < 1.0:
             raise SwishbenchError(f"runtime: temporal-filter decay must be in [0, 1), got {decay}")
         self.backend, self.model, self.device, self.dtype = backend, model, device, dtype
@@ -165,8 +242,19 @@ class Runtime(ABC):
     def write(self, name: str, value: np.ndarray) -> None:
         """Overwrite buffer ``name`` from a host array (tests feed stages their inputs)."""
 
+    def has_buffer(self, name: str) -> bool:
+        return name in self.layout.buffers()
+
+    def missing_buffer(self, name: str) -> SwishbenchError:
+        """The error for a buffer this runtime does not have (not in its layout, or unknown)."""
+        have = ", ".join(self.layout.buffers())
+        return SwishbenchError(f"{self.backend.name} runtime: no buffer '{name}' (stages {', '.join(self.layout.stages)} "
+                               f"need only: {have})")
+
     def poison(self) -> None:
         for name in self.OUTPUTS:
+            if not self.has_buffer(name):
+                continue
             value = self.read(name)
             self.write(name, np.full_like(value, -1 if value.dtype.kind in "iu" else np.nan))
 
@@ -190,14 +278,13 @@ class Runtime(ABC):
     def unpack(self) -> None: ...
 
     def frame(self) -> None:
-        """The whole runtime frame: inference -> deform -> select -> unpack."""
+        """The whole runtime frame: inference -> deform -> select -> unpack (the layout's stages)."""
         for _, run in self.stage_sequence():
             run()
 
     def stage_sequence(self) -> list[tuple[str, Any]]:
         """The frame as (name, callable) steps, in order: what a harness times one by one."""
-        return [("inference", self.inference), ("deform", self.deform), ("select", self.select),
-                ("unpack", self.unpack)]
+        return [(s, getattr(self, s)) for s in self.layout.stages]
 
     def compile_seconds(self) -> float:
         """Seconds spent compiling (JIT, torch.compile, graph capture) so far."""

@@ -76,9 +76,10 @@ class NumbaRuntime(HostRuntime):
     INFERENCE_BLOCK = 16  # players whose activations share one pass over the weights
     PCA_TILE_BYTES = 4096  # of a basis row per decode task: 1024 float32 or 512 float64 columns
 
-    def __init__(self, backend, model, device, dtype, players, drama=1.0, decay=0.0, options=None):
+    def __init__(self, backend, model, device, dtype, players, drama=1.0, decay=0.0, options=None, layout=None):
         self.np_dtype = np.dtype(dtype).type
-        super().__init__(backend, model, device, dtype, players, drama=drama, decay=decay, options=options)
+        super().__init__(backend, model, device, dtype, players, drama=drama, decay=decay, options=options,
+                         layout=layout)
         if not np.isfinite(self.drama) or self.drama < 0.0:
             raise PoseError(f"drama factor must be finite and >= 0, got {self.drama}")
         from swishbench.kernels import runtime_numba as kernels
@@ -96,8 +97,8 @@ class NumbaRuntime(HostRuntime):
         self._threads = threads
         n_threads = threads or kernels.thread_count()
         b = self.buffers
-        self._offsets_flat = b["offsets"].reshape(p, -1)
         track = self.allocations.record
+        runs = self.layout.runs
 
         # inference: transposed weights (in, out) in the runtime dtype; features in float64
         widths = [m.net_weights[0].shape[1]] + [w.shape[0] for w in m.net_weights]
@@ -108,6 +109,20 @@ class NumbaRuntime(HostRuntime):
         self._feat = tuple(np.ascontiguousarray(a, dtype=np.float64) for a in
                            (m.feature_min, m.feature_max, m.feature_mean, m.feature_std))
         self._act = kernels.activation_code(m.activation)
+        if runs("inference"):
+            self._setup_inference(n_threads)
+        if runs("deform"):
+            self._setup_deform(n_threads)
+        if runs("select"):
+            self._keys = np.ascontiguousarray(m.db_keys, dtype=dt)
+        if runs("unpack"):
+            self._setup_unpack()
+        self.compile_times: dict[str, float] = {}
+        self._warm_up()
+
+    def _setup_inference(self, n_threads):
+        p, dt = self.players, self.np_dtype
+        widths = [self._wts[0].shape[0]] + [w.shape[1] for w in self._wts]
         block = self.options.get("inference_block")
         if block is None:  # at most INFERENCE_BLOCK players, a multiple of n_threads blocks
             block = -(-p // (n_threads * -(-p // (n_threads * self.INFERENCE_BLOCK))))
@@ -116,10 +131,14 @@ class NumbaRuntime(HostRuntime):
         n_blocks = -(-p // block)
         self._scratch = np.zeros((n_blocks, 2, block, max(widths)), dt)
         self._z = np.zeros((n_blocks, 12))
-        track("inference scratch (per block of players)", self._scratch[0].nbytes + self._z[0].nbytes, n_blocks,
-              "inference")
+        self.allocations.record("inference scratch (per block of players)", self._scratch[0].nbytes + self._z[0].nbytes,
+                                n_blocks, "inference")
 
-        # deform: PCA in the runtime dtype, mesh and skinning in float64
+    def _setup_deform(self, n_threads):
+        """PCA in the runtime dtype, mesh and skinning in float64."""
+        m, dt, track = self.model, self.np_dtype, self.allocations.record
+        p = self.layout.mesh
+        self._offsets_flat = self.buffers["offsets"].reshape(p, -1)
         self._mean = np.ascontiguousarray(m.pca_mean, dtype=dt)
         self._basis = np.ascontiguousarray(m.pca_basis, dtype=dt)
         self._rest_t = np.ascontiguousarray(np.asarray(m.rest, dtype=np.float64).T)
@@ -142,16 +161,13 @@ class NumbaRuntime(HostRuntime):
                                 np.zeros((chunks, 3, n_ids)), np.zeros((chunks, 5, 3, 3)), np.zeros((chunks, 5, 3)))
         track("deform scratch (per thread)", sum(a[0].nbytes for a in self._deform_scratch), chunks, "deform")
 
-        # select, unpack
-        self._keys = np.ascontiguousarray(m.db_keys, dtype=dt)
+    def _setup_unpack(self):
+        m, dt = self.model, self.np_dtype
         codes, bh, bw = m.vq_codebook.shape[:3]  # dequantised exactly as the reference, then rounded
         self._decoded = np.ascontiguousarray(ref.dequantize(m.vq_codebook).reshape(codes, bh, 2 * bw), dtype=dt)
         self._vq_indices = np.ascontiguousarray(m.vq_indices)
-        self._textures_rows = b["textures"].reshape(p, m.map_shape[0], -1)
-        track("VQ codebook, dequantised", self._decoded.nbytes, 1, "unpack")
-
-        self.compile_times: dict[str, float] = {}
-        self._warm_up()
+        self._textures_rows = self.buffers["textures"].reshape(self.layout.normals, m.map_shape[0], -1)
+        self.allocations.record("VQ codebook, dequantised", self._decoded.nbytes, 1, "unpack")
 
     # -- kernels with their arguments ------------------------------------------------
     def _threaded(self, run):
@@ -187,26 +203,25 @@ class NumbaRuntime(HostRuntime):
 
     def _warm_up(self):
         """Compile (or load from numba's cache) each kernel: one call on one dummy player."""
-        b, dt = self.buffers, self.np_dtype
+        m, dt = self.model, self.np_dtype
         rot = np.zeros((1, 4, 4), dt)
         rot[:, :, 0] = 1.0
-        weights = np.zeros((1,) + b["weights"].shape[1:], dt)
-        offsets = np.zeros((1,) + b["offsets"].shape[1:], dt)
+        weights = np.zeros((1, m.components), dt)
+        offsets = np.zeros((1, len(m.rest), 3), dt)
         positions, normals = np.zeros_like(offsets), np.zeros_like(offsets)
         index = np.zeros(1, np.int64)
-        textures = np.zeros((1,) + b["textures"].shape[1:], dt)
-        scratch = np.zeros((1,) + self._scratch.shape[1:], dt)
+        textures = np.zeros((1,) + tuple(m.map_shape) + (2,), dt)
         z = np.zeros((1, 12))
         steps = {
-            "inference": lambda: self._inference(rot, weights, scratch, z),
+            "inference": lambda: self._inference(rot, weights, np.zeros((1,) + self._scratch.shape[1:], dt), z),
             "deform": lambda: self._deform(weights, rot, offsets.reshape(1, -1), offsets, positions, normals,
                                            tuple(a[:1] for a in self._deform_scratch)),
             "select": lambda: self._select(weights, index),
             "unpack": lambda: self._unpack(index, textures.reshape(1, textures.shape[1], -1)),
         }
-        for stage, run in steps.items():
+        for stage in self.layout.stages:
             t0 = time.perf_counter()
-            self._threaded(run)
+            self._threaded(steps[stage])
             self.compile_times[stage] = time.perf_counter() - t0
 
     def compile_seconds(self) -> float:
@@ -215,20 +230,21 @@ class NumbaRuntime(HostRuntime):
     # -- stages ----------------------------------------------------------------------
     def inference(self):
         b = self.buffers
-        self._threaded(lambda: self._inference(b["rotations"], b["weights"], self._scratch, self._z))
+        self._threaded(lambda: self._inference(self.buffer("rotations"), b["weights"], self._scratch, self._z))
 
     def deform(self):
         b = self.buffers
-        self._threaded(lambda: self._deform(b["weights"], b["rotations"], self._offsets_flat, b["offsets"],
+        rotations, weights = self.inputs("deform")
+        self._threaded(lambda: self._deform(weights, rotations, self._offsets_flat, self.buffer("offsets"),
                                             b["positions"], b["normals"], self._deform_scratch))
 
     def select(self):
-        b = self.buffers
-        self._threaded(lambda: self._select(b["weights"], b["index"]))
+        weights = self.inputs("select")[1]
+        self._threaded(lambda: self._select(weights, self.buffer("index")))
 
     def unpack(self):
-        b = self.buffers
-        self._threaded(lambda: self._unpack(b["index"], self._textures_rows))
+        self.buffer("textures")
+        self._threaded(lambda: self._unpack(self.buffers["index"], self._textures_rows))
 
 
 class NumbaBackend(Backend):
@@ -247,6 +263,8 @@ class NumbaBackend(Backend):
         self.require("cloth_step", device)
         return NumbaClothSolver(model)
 
-    def runtime(self, model, device="cpu", dtype="float32", players=1, drama=1.0, decay=0.0, options=None):
+    def runtime(self, model, device="cpu", dtype="float32", players=1, drama=1.0, decay=0.0, options=None,
+                layout=None):
         self.require("inference", device, dtype)
-        return NumbaRuntime(self, model, device, dtype, players, drama=drama, decay=decay, options=options)
+        return NumbaRuntime(self, model, device, dtype, players, drama=drama, decay=decay, options=options,
+                            layout=layout)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from swishbench.backends.base import Backend, ClothSolver, Runtime
+from swishbench.errors import SwishbenchError
 from swishbench.kernels import runtime_numpy as ref
 from swishbench.kernels import xpbd_numpy
 
@@ -19,41 +20,56 @@ class NumpyClothSolver(ClothSolver):
 
 
 class HostRuntime(Runtime):
-    """A runtime whose buffers are host numpy arrays of ``self.np_dtype``."""
+    """A runtime whose buffers are host numpy arrays of ``self.np_dtype``: those its
+    layout needs, each for the players that use it."""
 
     np_dtype = np.float64
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
-        m, p, dt = self.model, self.players, self.np_dtype
+        m, dt = self.model, self.np_dtype
         h, w = m.map_shape
         n = len(m.rest)
-        self.buffers = {
-            "rotations": np.zeros((p, 4, 4), dt),
-            "weights": np.zeros((p, m.components), dt),
-            "offsets": np.zeros((p, n, 3), dt),
-            "positions": np.zeros((p, n, 3), dt),
-            "normals": np.zeros((p, n, 3), dt),
-            "index": np.zeros(p, np.int64),
-            "textures": np.zeros((p, h, w, 2), dt),
-        }
+        shapes = {"rotations": (4, 4), "weights": (m.components,), "offsets": (n, 3), "positions": (n, 3),
+                  "normals": (n, 3), "index": (), "textures": (h, w, 2)}
+        self.buffers = {name: np.zeros((p,) + shapes[name], np.int64 if name == "index" else dt)
+                        for name, p in self.layout.buffers().items()}
         for key, arr in self.buffers.items():
-            self.allocations.record_per_player(key, arr.nbytes, p)
-        track = self.allocations.record
-        track("db", m.vq_codebook.nbytes + m.vq_indices.nbytes)
-        track("keys", m.db_keys.size * np.dtype(dt).itemsize)
-        track("basis", (m.pca_basis.size + m.pca_mean.size) * np.dtype(dt).itemsize)
-        track("mlp", sum(a.size for a in m.net_weights + m.net_biases) * np.dtype(dt).itemsize)
-        track("mesh", m.rest.nbytes + m.faces.nbytes + m.weld.nbytes + m.skin_weights.nbytes)
+            self.allocations.record_per_player(key, arr.nbytes, len(arr))
+        size = np.dtype(dt).itemsize
+        constants = {
+            "db": lambda: m.vq_codebook.nbytes + m.vq_indices.nbytes,
+            "keys": lambda: m.db_keys.size * size,
+            "basis": lambda: (m.pca_basis.size + m.pca_mean.size) * size,
+            "mlp": lambda: sum(a.size for a in m.net_weights + m.net_biases) * size,
+            "mesh": lambda: m.rest.nbytes + m.faces.nbytes + m.weld.nbytes + m.skin_weights.nbytes,
+        }
+        for key in constants:  # in a fixed order
+            if key in self.layout.constants():
+                self.allocations.record(key, constants[key]())
+
+    def buffer(self, name):
+        if name not in self.buffers:
+            raise self.missing_buffer(name)
+        return self.buffers[name]
 
     def set_rotations(self, rotations):
-        self.buffers["rotations"][...] = ref.validate_rotations(rotations, stage="set_rotations")
+        q = ref.validate_rotations(rotations, stage="set_rotations")
+        if q.shape[0] != self.players:
+            raise SwishbenchError(f"set_rotations: rotations are for {q.shape[0]} players, the runtime has {self.players}")
+        if "rotations" in self.buffers:
+            self.buffers["rotations"][...] = q
 
     def read(self, name):
-        return self.buffers[name].copy()
+        return self.buffer(name).copy()
 
     def write(self, name, value):
-        self.buffers[name][...] = value
+        self.buffer(name)[...] = value
+
+    def inputs(self, stage):
+        """The rows of rotations and weights that ``stage`` reads (views)."""
+        span = self.layout.span(stage)
+        return self.buffer("rotations")[span] if stage != "select" else None, self.buffer("weights")[span]
 
 
 class NumpyRuntime(HostRuntime):
@@ -61,20 +77,21 @@ class NumpyRuntime(HostRuntime):
 
     def inference(self):
         b = self.buffers
-        b["weights"][...] = ref.inference(b["rotations"], self.model, self.drama)
+        self.buffer("weights")[...] = ref.inference(b["rotations"], self.model, self.drama)
 
     def deform(self):
         b, m = self.buffers, self.model
-        b["offsets"][...] = ref.decode_offsets(b["weights"], m)
-        pos, nrm = ref.deform(b["weights"], b["rotations"], m, offsets=b["offsets"])
+        rotations, weights = self.inputs("deform")
+        self.buffer("offsets")[...] = ref.decode_offsets(weights, m)
+        pos, nrm = ref.deform(weights, rotations, m, offsets=b["offsets"])
         b["positions"][...], b["normals"][...] = pos, nrm
 
     def select(self):
-        self.buffers["index"][...] = ref.select(self.buffers["weights"], self.model.db_keys)
+        self.buffer("index")[...] = ref.select(self.inputs("select")[1], self.model.db_keys)
 
     def unpack(self):
         b = self.buffers
-        b["textures"][...] = ref.unpack(b["index"], self.model, b["textures"], self.decay)
+        self.buffer("textures")[...] = ref.unpack(b["index"], self.model, b["textures"], self.decay)
 
 
 class NumpyBackend(Backend):

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Mapping
 
-from swishbench.backends.base import RUNTIME_STAGES, Runtime
+from swishbench.backends.base import RUNTIME_STAGES, Layout, Runtime
 from swishbench.backends.registry import get_backend
 from swishbench.errors import SwishbenchError
 
@@ -30,19 +30,22 @@ class MixedRuntime(Runtime):
     """Runtimes on several placements, with measured transfers between them."""
 
     def __init__(self, model, placement: Mapping[str, str], dtypes: Mapping[str, str], players: int,
-                 drama: float = 1.0, decay: float = 0.0, options: Mapping | None = None):
+                 drama: float = 1.0, decay: float = 0.0, options: Mapping | None = None,
+                 layout: Layout | None = None):
         missing = [s for s in RUNTIME_STAGES if s not in placement]
         if missing:
             raise SwishbenchError(f"placement: no backend:device for stage(s) {', '.join(missing)}")
         first = parse_placement(placement["inference"])
         super().__init__(get_backend(first[0]), model, first[1], dtypes[placement["inference"]], players,
-                         drama=drama, decay=decay, options=options)
+                         drama=drama, decay=decay, options=options, layout=layout)
         self.placement = dict(placement)
         self.parts: dict[str, Runtime] = {}
-        for where in dict.fromkeys(placement[s] for s in RUNTIME_STAGES):
+        lay = self.layout
+        for where in dict.fromkeys(placement[s] for s in lay.stages):
             backend, device = parse_placement(where)
+            part_layout = Layout(players, lay.mesh, lay.normals, tuple(s for s in lay.stages if placement[s] == where))
             part = get_backend(backend).runtime(model, device, dtypes[where], players, drama=drama, decay=decay,
-                                                options=backend_options(options, backend))
+                                                options=backend_options(options, backend), layout=part_layout)
             self.parts[where] = part
             for a in part.allocations.entries:
                 self.allocations.record(f"{a.name} [{where}]", a.single_bytes, a.count, a.stage)
@@ -56,11 +59,19 @@ class MixedRuntime(Runtime):
 
     def read(self, name):
         producer = PRODUCER.get(name, "unpack" if name == "textures" else "deform")
-        return self._part(producer).read(name)
+        if producer in self.layout.stages:
+            return self._part(producer).read(name)
+        for part in self.parts.values():
+            if part.has_buffer(name):
+                return part.read(name)
+        raise self.missing_buffer(name)
 
     def write(self, name, value):
+        if not self.has_buffer(name):
+            raise self.missing_buffer(name)
         for part in self.parts.values():
-            part.write(name, value)
+            if part.has_buffer(name):
+                part.write(name, value)
 
     def synchronize(self):
         for part in self.parts.values():
@@ -89,7 +100,7 @@ class MixedRuntime(Runtime):
 
     def stage_sequence(self):
         steps, done = [], set()
-        for stage in RUNTIME_STAGES:
+        for stage in self.layout.stages:
             dst = self.placement[stage]
             for name in STAGE_INPUTS[stage]:
                 src = self.placement[PRODUCER[name]]
@@ -110,16 +121,19 @@ def backend_options(options: Mapping | None, backend: str) -> dict:
 
 
 def build_runtime(model, placement: str | Mapping[str, str], players: int, dtype: str | Mapping[str, str] = "float32",
-                  drama: float = 1.0, decay: float = 0.0, options: Mapping | None = None) -> Runtime:
+                  drama: float = 1.0, decay: float = 0.0, options: Mapping | None = None,
+                  layout: Layout | None = None) -> Runtime:
     """A runtime for ``placement``: one ``"backend:device"`` for every stage, or a mapping
     stage -> ``"backend:device"``. ``dtype``: one for all, or per ``"backend:device"``.
-    ``options``: per backend name, e.g. ``{"torch": {"cuda_graph": True}}``."""
+    ``options``: per backend name, e.g. ``{"torch": {"cuda_graph": True}}``. ``layout``:
+    which players use which stage (default: all use all)."""
     if isinstance(placement, str):
         placement = {s: placement for s in RUNTIME_STAGES}
-    places = set(placement.values())
+    lay = layout or Layout.full(players)
+    places = {placement[s] for s in lay.stages if s in placement} or {placement["inference"]}
     dtypes = {p: dtype for p in places} if isinstance(dtype, str) else dict(dtype)
     if len(places) == 1:
         backend, device = parse_placement(next(iter(places)))
         return get_backend(backend).runtime(model, device, dtypes[next(iter(places))], players, drama=drama,
-                                            decay=decay, options=backend_options(options, backend))
-    return MixedRuntime(model, placement, dtypes, players, drama=drama, decay=decay, options=options)
+                                            decay=decay, options=backend_options(options, backend), layout=lay)
+    return MixedRuntime(model, placement, dtypes, players, drama=drama, decay=decay, options=options, layout=lay)

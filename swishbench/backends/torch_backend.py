@@ -86,8 +86,8 @@ class TorchRuntime(Runtime):
     ("" if it did not; frames then run eager).
     """
 
-    def __init__(self, backend, model, device, dtype, players, drama=1.0, decay=0.0, options=None):
-        super().__init__(backend, model, device, dtype, players, drama, decay, options)
+    def __init__(self, backend, model, device, dtype, players, drama=1.0, decay=0.0, options=None, layout=None):
+        super().__init__(backend, model, device, dtype, players, drama, decay, options, layout)
         import torch
 
         from swishbench.kernels import torch_runtime as kern
@@ -116,30 +116,27 @@ class TorchRuntime(Runtime):
         self.deform_float32 = bool(self.options.get("deform_float32", True))
         deform_dtype = torch.float32 if self.deform_float32 and self.torch_dtype.itemsize < 4 else None
         self.const = c = kern.upload(model, device, self.torch_dtype, deform_dtype)
-        p, n = players, len(model.rest)
+        lay = self.layout
+        n = len(model.rest)
         h, w = model.map_shape
-
-        def empty(shape, dt=self.torch_dtype):
-            return torch.zeros(shape, dtype=dt, device=self.torch_device)
-
+        shapes = {"rotations": (4, 4), "weights": (model.components,), "offsets": (n, 3), "positions": (n, 3),
+                  "normals": (n, 3), "index": (), "textures": (h, w, 2)}
         self.buffers = {
-            "rotations": empty((p, 4, 4)),
-            "weights": empty((p, model.components)),
-            "offsets": empty((p, n, 3)),
-            "positions": empty((p, n, 3)),
-            "normals": empty((p, n, 3)),
-            "index": empty(p, torch.int64),
-            "textures": empty((p, h, w, 2)),
+            name: torch.zeros((p,) + shapes[name], dtype=torch.int64 if name == "index" else self.torch_dtype,
+                              device=self.torch_device)
+            for name, p in lay.buffers().items()
         }
         for key, t in self.buffers.items():
-            self.allocations.record_per_player(key, kern.nbytes(t), p)
+            self.allocations.record_per_player(key, kern.nbytes(t), len(t))
         for key, tensors in c.groups().items():
-            self.allocations.record(key, sum(kern.nbytes(t) for t in tensors))
+            if key in lay.constants():
+                self.allocations.record(key, sum(kern.nbytes(t) for t in tensors))
 
         # Eager deform/unpack write their large temporaries into a preallocated workspace;
         # compiled stages get none (inductor plans its own buffers and fuses temporaries).
-        eager_ws = {"deform", "unpack"} - set(self.compiled_stages)
-        ws = kern.workspace(c, p, self.torch_device) if eager_ws else None
+        eager = {s for s in ("deform", "unpack") if lay.runs(s) and s not in self.compiled_stages}
+        ws = kern.workspace(c, self.torch_device, lay.mesh if "deform" in eager else 0,
+                            lay.normals if "unpack" in eager else 0) if eager else None
         if ws is not None:
             self.allocations.record("workspace", sum(kern.nbytes(t) for t in ws.values()))
 
@@ -147,13 +144,15 @@ class TorchRuntime(Runtime):
             return None if stage in self.compiled_stages else ws
 
         b = self.buffers
-        self._calls = {  # stage -> (kernel, its arguments); the tensors are the persistent ones
-            "inference": (kern.inference, (b["weights"], b["rotations"], c, self.drama)),
-            "deform": (kern.deform, (b["offsets"], b["positions"], b["normals"], b["weights"], b["rotations"], c,
-                                     ws_for("deform"))),
-            "select": (kern.select, (b["index"], b["weights"], c)),
-            "unpack": (kern.unpack, (b["textures"], b["index"], c, self.decay, ws_for("unpack"))),
+        mesh, tail = lay.span("deform"), lay.span("select")  # rows of rotations/weights the stages read
+        calls = {  # stage -> (kernel, its arguments); the tensors are (views of) the persistent ones
+            "inference": lambda: (kern.inference, (b["weights"], b["rotations"], c, self.drama)),
+            "deform": lambda: (kern.deform, (b["offsets"], b["positions"], b["normals"], b["weights"][mesh],
+                                             b["rotations"][mesh], c, ws_for("deform"))),
+            "select": lambda: (kern.select, (b["index"], b["weights"][tail], c)),
+            "unpack": lambda: (kern.unpack, (b["textures"], b["index"], c, self.decay, ws_for("unpack"))),
         }
+        self._calls = {stage: calls[stage]() for stage in lay.stages}
         self._compile_s = 0.0
         self.compile_errors: dict[str, str] = {}
         self._compiled: dict[str, Any] = {}
@@ -161,6 +160,8 @@ class TorchRuntime(Runtime):
         if self.use_compile:
             _raise_recompile_limit(torch)
             for stage in self.compiled_stages:
+                if stage not in self._calls:
+                    continue
                 self._compiled[stage] = torch.compile(self._calls[stage][0], dynamic=False, fullgraph=True)
         self._graph = None
         self.graph_error = ""
@@ -170,11 +171,12 @@ class TorchRuntime(Runtime):
         q = ref.validate_rotations(rotations, stage="set_rotations")
         if q.shape[0] != self.players:
             raise SwishbenchError(f"set_rotations: rotations are for {q.shape[0]} players, the runtime has {self.players}")
-        self.buffers["rotations"].copy_(self._torch.from_numpy(np.ascontiguousarray(q)))
+        if "rotations" in self.buffers:
+            self.buffers["rotations"].copy_(self._torch.from_numpy(np.ascontiguousarray(q)))
 
     def _buffer(self, name):
         if name not in self.buffers:
-            raise SwishbenchError(f"torch runtime: no buffer '{name}'; buffers: {', '.join(self.buffers)}")
+            raise self.missing_buffer(name)
         return self.buffers[name]
 
     def read(self, name):
@@ -204,6 +206,9 @@ class TorchRuntime(Runtime):
 
     # -- stages ----------------------------------------------------------------------
     def _run(self, stage):
+        if stage not in self._calls:
+            raise SwishbenchError(f"torch runtime: stage '{stage}' is not in this runtime's layout "
+                                  f"(it runs {', '.join(self.layout.stages)})")
         fn, args = self._calls[stage]
         compiled = self._compiled.get(stage)
         if compiled is None:
@@ -238,7 +243,7 @@ class TorchRuntime(Runtime):
         self._run("unpack")
 
     def _eager_frame(self):
-        for stage in RUNTIME_STAGES:
+        for stage in self.layout.stages:
             self._run(stage)
 
     def frame(self):
@@ -262,7 +267,7 @@ class TorchRuntime(Runtime):
         before = self._compile_s
         torch.cuda.synchronize(self.torch_device)
         t0 = time.perf_counter()
-        saved = self.buffers["textures"].clone()
+        saved = self.buffers["textures"].clone() if "textures" in self.buffers else None
         try:
             side = torch.cuda.Stream(device=self.torch_device)
             side.wait_stream(torch.cuda.current_stream(self.torch_device))
@@ -287,7 +292,8 @@ class TorchRuntime(Runtime):
             warnings.warn(f"torch runtime: CUDA graph capture failed, frames run eager: {self.graph_error}",
                           stacklevel=3)
         finally:
-            self.buffers["textures"].copy_(saved)
+            if saved is not None:
+                self.buffers["textures"].copy_(saved)
             del saved
             torch.cuda.synchronize(self.torch_device)
             self._compile_s = before + (time.perf_counter() - t0)
@@ -341,7 +347,8 @@ class TorchBackend(Backend):
         return TorchClothSolver(model, device)
 
     def runtime(self, model, device="cpu", dtype="float32", players=1, drama=1.0, decay=0.0,
-                options: Mapping[str, Any] | None = None):
+                options: Mapping[str, Any] | None = None, layout=None):
         for stage in RUNTIME_STAGES:
             self.require(stage, device, dtype)
-        return TorchRuntime(self, model, device, dtype, players, drama=drama, decay=decay, options=options)
+        return TorchRuntime(self, model, device, dtype, players, drama=drama, decay=decay, options=options,
+                            layout=layout)

@@ -79,8 +79,8 @@ class WarpRuntime(Runtime):
     """
 
     def __init__(self, backend, model, device="cpu", dtype="float32", players=1, drama=1.0, decay=0.0,
-                 options=None):
-        super().__init__(backend, model, device, dtype, players, drama, decay, options)
+                 options=None, layout=None):
+        super().__init__(backend, model, device, dtype, players, drama, decay, options, layout)
         wp = _warp()
         from swishbench.kernels import warp_runtime as kr
 
@@ -100,25 +100,20 @@ class WarpRuntime(Runtime):
         self._compile = 0.0
         self._graph = None
 
-        m, p = model, players
+        m, lay = model, self.layout
         n, h, w = len(m.rest), *m.map_shape
         S, C, dev = k.S, k.C, self._dev
 
         def const(a, dt=S):
             return wp.array(np.ascontiguousarray(a), dtype=dt, device=dev)
 
-        # -- per-player buffers (the contract's names) -------------------------------
-        self.buffers = {
-            "rotations": wp.zeros((p, 4, 4), dtype=S, device=dev),
-            "weights": wp.zeros((p, m.components), dtype=S, device=dev),
-            "offsets": wp.zeros((p, n, 3), dtype=S, device=dev),
-            "positions": wp.zeros((p, n, 3), dtype=S, device=dev),
-            "normals": wp.zeros((p, n, 3), dtype=S, device=dev),
-            "index": wp.zeros(p, dtype=wp.int32, device=dev),
-            "textures": wp.zeros((p, h, w, 2), dtype=S, device=dev),
-        }
+        # -- per-player buffers (the contract's names), those the layout needs ----------
+        shapes = {"rotations": (4, 4), "weights": (m.components,), "offsets": (n, 3), "positions": (n, 3),
+                  "normals": (n, 3), "index": (), "textures": (h, w, 2)}
+        self.buffers = {name: wp.zeros((p,) + shapes[name], dtype=wp.int32 if name == "index" else S, device=dev)
+                        for name, p in lay.buffers().items()}
         for key, arr in self.buffers.items():
-            self.allocations.record_per_player(key, arr.capacity, p)
+            self.allocations.record_per_player(key, arr.capacity, arr.shape[0])
         b = self.buffers
 
         # -- model constants, uploaded once ------------------------------------------
@@ -138,30 +133,39 @@ class WarpRuntime(Runtime):
             "rest": const(m.rest, C), "skin_weights": const(m.skin_weights, C),
             "heights": const(m.joint_heights, C), "faces": const(m.faces, wp.int32), "weld": const(weld, wp.int32),
         }
-        track = self.allocations.record
-        track("db", codebook.capacity + codes_raw.capacity)
-        track("keys", keys.capacity)
-        track("basis", basis.capacity + mean.capacity)
-        track("mlp", sum(a.capacity for a in self._wt + self._bias + list(feat.values())))
-        track("mesh", sum(a.capacity for a in mesh.values()))
+        sizes = {"db": codebook.capacity + codes_raw.capacity, "keys": keys.capacity,
+                 "basis": basis.capacity + mean.capacity,
+                 "mlp": sum(a.capacity for a in self._wt + self._bias + list(feat.values())),
+                 "mesh": sum(a.capacity for a in mesh.values())}
+        for key, size in sizes.items():
+            if key in lay.constants():
+                self.allocations.record(key, size)
         self._const = dict(feat, basis=basis, pca_mean=mean, keys=keys, codebook=codebook, codes=codes_raw, **mesh)
 
-        # -- scratch -------------------------------------------------------------------
-        widths = [W.shape[0] for W in m.net_weights]
-        z = wp.zeros((p, m.net_weights[0].shape[1]), dtype=C, device=dev)
-        hidden = [wp.zeros((p, width), dtype=C, device=dev) for width in widths[:-1]]
-        R = wp.zeros((p, kr.N_JOINTS), dtype=k.M33, device=dev)
-        t = wp.zeros((p, kr.N_JOINTS), dtype=k.V3, device=dev)
-        accum = wp.zeros((p, int(weld.max()) + 1), dtype=k.V3, device=dev)  # normal sums by weld id
-        keep_c = S is not C  # float16: normals from float32 positions
-        positions_c = wp.zeros((p, n, 3), dtype=C, device=dev) if keep_c else b["positions"]
-        dist = wp.zeros((p, len(m.db_keys)), dtype=C, device=dev)  # squared distances to the keys
-        per_player = self.allocations.record_per_player
-        per_player("workspace", z.capacity + sum(a.capacity for a in hidden), p, stage="inference")
-        per_player("workspace", R.capacity + t.capacity + accum.capacity + (positions_c.capacity if keep_c else 0), p,
-                   stage="deform")
-        per_player("workspace", dist.capacity, p, stage="select")
-        self._scratch = dict(z=z, hidden=hidden, R=R, t=t, accum=accum, positions_c=positions_c, key_distances=dist)
+        # -- scratch, per stage for the players it works on -----------------------------
+        self._scratch, per_player = {}, self.allocations.record_per_player
+        if lay.runs("inference"):
+            p = lay.count("inference")
+            widths = [W.shape[0] for W in m.net_weights]
+            z = wp.zeros((p, m.net_weights[0].shape[1]), dtype=C, device=dev)
+            hidden = [wp.zeros((p, width), dtype=C, device=dev) for width in widths[:-1]]
+            per_player("workspace", z.capacity + sum(a.capacity for a in hidden), p, stage="inference")
+            self._scratch.update(z=z, hidden=hidden)
+        if lay.runs("deform"):
+            p = lay.count("deform")
+            R = wp.zeros((p, kr.N_JOINTS), dtype=k.M33, device=dev)
+            t = wp.zeros((p, kr.N_JOINTS), dtype=k.V3, device=dev)
+            accum = wp.zeros((p, int(weld.max()) + 1), dtype=k.V3, device=dev)  # normal sums by weld id
+            keep_c = S is not C  # float16: normals from float32 positions
+            positions_c = wp.zeros((p, n, 3), dtype=C, device=dev) if keep_c else b["positions"]
+            per_player("workspace", R.capacity + t.capacity + accum.capacity + (positions_c.capacity if keep_c else 0),
+                       p, stage="deform")
+            self._scratch.update(R=R, t=t, accum=accum, positions_c=positions_c)
+        if lay.runs("select"):
+            p = lay.count("select")
+            dist = wp.zeros((p, len(m.db_keys)), dtype=C, device=dev)  # squared distances to the keys
+            per_player("workspace", dist.capacity, p, stage="select")
+            self._scratch.update(key_distances=dist)
 
         # -- compile (or load from the kernel cache) -----------------------------------
         self._compile += _load(wp, k.module, dev)
@@ -174,7 +178,7 @@ class WarpRuntime(Runtime):
                 self.tiles = False
 
         # -- recorded launches ---------------------------------------------------------
-        self._steps = {stage: self._record(stage) for stage in ("inference", "deform", "select", "unpack")}
+        self._steps = {stage: self._record(stage) for stage in lay.stages}
 
     # -- kernels and launch commands ---------------------------------------------------
     def _tile_kernels(self):
@@ -198,8 +202,14 @@ class WarpRuntime(Runtime):
         return cmd.launch
 
     def _record(self, stage):
-        k, kr, m, p = self._k, self._kr, self.model, self.players
-        b, c, s = self.buffers, self._const, self._scratch
+        k, kr, m = self._k, self._kr, self.model
+        p, span = self.layout.count(stage), self.layout.span(stage)  # the stage's players; its rows of the inputs
+        c, s = self._const, self._scratch
+        b = dict(self.buffers)
+        if stage in ("deform", "select"):
+            b["weights"] = b["weights"][span]
+        if stage == "deform":
+            b["rotations"] = b["rotations"][span]
         C = k.C
         n = len(m.rest)
         if stage == "inference":
@@ -255,6 +265,9 @@ class WarpRuntime(Runtime):
         raise ValueError(stage)
 
     def _run(self, stage):
+        if stage not in self._steps:
+            raise SwishbenchError(f"warp runtime: stage '{stage}' is not in this runtime's layout "
+                                  f"(it runs {', '.join(self.layout.stages)})")
         for step in self._steps[stage]:
             step()
 
@@ -268,11 +281,12 @@ class WarpRuntime(Runtime):
         q = ref.validate_rotations(rotations, stage="set_rotations")
         if q.shape[0] != self.players:
             raise PoseError(f"set_rotations: rotations are for {q.shape[0]} players, the runtime has {self.players}")
-        self.buffers["rotations"].assign(q.astype(self._np))
+        if "rotations" in self.buffers:
+            self.buffers["rotations"].assign(q.astype(self._np))
 
     def _buffer(self, name):
         if name not in self.buffers:
-            raise SwishbenchError(f"warp runtime: no buffer '{name}'; buffers: {', '.join(self.buffers)}")
+            raise self.missing_buffer(name)
         return self.buffers[name]
 
     def read(self, name):
@@ -312,7 +326,7 @@ class WarpRuntime(Runtime):
         self._run("unpack")
 
     def _frame_steps(self):
-        for stage in ("inference", "deform", "select", "unpack"):
+        for stage in self.layout.stages:
             self._run(stage)
 
     def frame(self):
@@ -480,6 +494,8 @@ class WarpBackend(Backend):
         self.require("cloth_step", device)
         return WarpClothSolver(model, device)
 
-    def runtime(self, model, device="cpu", dtype="float32", players=1, drama=1.0, decay=0.0, options=None):
+    def runtime(self, model, device="cpu", dtype="float32", players=1, drama=1.0, decay=0.0, options=None,
+                layout=None):
         self.require("inference", device, dtype)
-        return WarpRuntime(self, model, device, dtype, players, drama=drama, decay=decay, options=options)
+        return WarpRuntime(self, model, device, dtype, players, drama=drama, decay=decay, options=options,
+                           layout=layout)

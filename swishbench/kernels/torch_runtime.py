@@ -206,10 +206,19 @@ def _specs(c: Constants, players: int) -> dict[str, tuple[tuple[int, ...], torch
     }
 
 
-def workspace(c: Constants, players: int, device) -> dict[str, torch.Tensor]:
-    """Preallocated temporaries of deform and unpack for eager mode."""
+UNPACK_TEMPORARIES = ("blk", "blocks")
+
+
+def workspace(c: Constants, device, mesh_players: int, normal_players: int) -> dict[str, torch.Tensor]:
+    """Preallocated temporaries for eager mode: deform's for ``mesh_players``, unpack's for
+    ``normal_players`` (none for a stage with no players)."""
     make = {True: torch.zeros, False: torch.empty}
-    return {k: make[z](shape, dtype=dt, device=device) for k, (shape, dt, z) in _specs(c, players).items()}
+    out = {}
+    for unpack, players in ((False, mesh_players), (True, normal_players)):
+        if players:
+            out.update({k: make[z](shape, dtype=dt, device=device) for k, (shape, dt, z) in _specs(c, players).items()
+                        if (k in UNPACK_TEMPORARIES) == unpack})
+    return out
 
 
 def _get(ws, specs, name, device):

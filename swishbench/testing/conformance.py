@@ -29,6 +29,9 @@ from swishbench.testing.models import random_model, random_rotations, random_tex
 
 # (players, mesh) pairs: 1, 93 and 1024 players; tiny (28) and ~4000-vertex meshes.
 SIZES = ((1, "tiny"), (93, "tiny"), (1024, "tiny"), (1, "4k"), (93, "4k"))
+# Partial layouts (mesh players, normal-map players) of 93 tiny players, run as whole
+# frames: full players overlapping both ranges, mesh only, normals only.
+LAYOUTS = ((60, 50), (93, 0), (0, 93))
 DRAMA, DECAY = 1.3, 0.25
 
 # Per dtype: weights relative to their largest magnitude; positions [m]; normals (unit
@@ -50,10 +53,12 @@ class Case:
     dtype: str
     players: int
     mesh: str
+    layout: tuple[int, int] | None = None  # (mesh players, normal-map players); None: all players use all
 
     @property
     def id(self) -> str:
-        return f"{self.stage}-{self.backend}-{self.device}-{self.dtype}-P{self.players}-{self.mesh}"
+        tail = "" if self.layout is None else f"-mesh{self.layout[0]}-normals{self.layout[1]}"
+        return f"{self.stage}-{self.backend}-{self.device}-{self.dtype}-P{self.players}-{self.mesh}{tail}"
 
     @property
     def seed(self) -> int:
@@ -71,6 +76,11 @@ def conformance_cases(backend: str, devices=None, dtypes=None, sizes=SIZES) -> l
         for stage in (*RUNTIME_STAGES, "frame")
         for p, mesh in sizes
         if stage == "frame" or stage in b.stages
+    ] + [
+        Case(backend, "frame", device, dtype, 93, "tiny", layout)
+        for device in (devices or b.devices())
+        for dtype in (dtypes or b.dtypes)
+        for layout in LAYOUTS
     ]
 
 
@@ -136,6 +146,9 @@ def check_stage(case: Case) -> None:
     textures = random_textures(case.players, model, rng)
     want = _reference(model, rotations, textures)
     backend = get_backend(case.backend)
+    if case.layout is not None:
+        _check_layout(case, backend, model, rotations, textures, want)
+        return
     rt = backend.runtime(model, case.device, case.dtype, case.players, drama=DRAMA, decay=DECAY)
     rt.poison()
     rt.set_rotations(rotations)
@@ -168,3 +181,32 @@ def check_stage(case: Case) -> None:
         _compare(case, "textures", rt.read("textures"), ref.unpack(index, model, textures, DECAY))
     else:
         raise ValueError(f"unknown stage '{case.stage}'")
+
+
+def _check_layout(case: Case, backend, model, rotations, textures, want) -> None:
+    """A frame of a partial layout: only the buffers it needs exist, each stage works on
+    its players' rows, and what it writes matches the reference for those players."""
+    from swishbench.backends.base import Layout
+
+    mesh, normals = case.layout
+    layout = Layout(case.players, mesh, normals)
+    rt = backend.runtime(model, case.device, case.dtype, case.players, drama=DRAMA, decay=DECAY, layout=layout)
+    have = {name for name in ("rotations", *rt.OUTPUTS, "offsets") if rt.has_buffer(name)}
+    assert have == set(layout.buffers()), f"buffers {sorted(have)}, but should be {sorted(layout.buffers())} [{case.id}]"
+    rt.poison()
+    rt.set_rotations(rotations)
+    if normals:
+        rt.write("textures", textures[case.players - normals:])
+    rt.frame()
+    rt.synchronize()
+    wscale = float(np.abs(want["weights"]).max())
+    _compare(case, "weights", rt.read("weights"), want["weights"], wscale)
+    if mesh:
+        _compare(case, "positions", rt.read("positions")[:mesh], want["positions"][:mesh])
+        _compare(case, "normals", rt.read("normals")[:mesh], want["normals"][:mesh])
+        assert rt.read("positions").shape[0] == mesh, f"positions hold {rt.read('positions').shape[0]} players, but should hold {mesh} [{case.id}]"
+    if normals:
+        tail = slice(case.players - normals, case.players)
+        index = rt.read("index")
+        _check_index(case, model, want["weights"][tail], index, want["index"][tail])
+        _compare(case, "textures", rt.read("textures"), ref.unpack(index, model, textures[tail], DECAY))

@@ -57,9 +57,10 @@ class ExampleRuntime(HostRuntime):
 
     def deform(self):
         m, buf = self.model, self.buffers
-        offsets = (self.mean + buf["weights"] @ self.basis).reshape(buf["offsets"].shape)
+        rotations, weights = self.inputs("deform")  # the mesh players' rows (Runtime Layout)
+        offsets = (self.mean + weights @ self.basis).reshape(buf["offsets"].shape)
         buf["offsets"][...] = offsets
-        R, t = self.skeleton.world_transforms(buf["rotations"].astype(np.float64))
+        R, t = self.skeleton.world_transforms(rotations.astype(np.float64))
         A = np.einsum("nj,pjab->pnab", m.skin_weights, R).astype(np.float32)
         bias = np.einsum("nj,pja->pna", m.skin_weights, t).astype(np.float32)
         pos = np.einsum("pnab,pnb->pna", A, m.rest.astype(np.float32) + offsets) + bias
@@ -73,7 +74,7 @@ class ExampleRuntime(HostRuntime):
         buf["normals"][...] = n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-30)
 
     def select(self):
-        w = self.buffers["weights"]
+        w = self.inputs("select")[1]  # the normal-map players' rows
         d = (self.keys * self.keys).sum(1)[None] - 2 * w @ self.keys.T
         self.buffers["index"][...] = np.argmin(d, axis=1)
 
