@@ -10,11 +10,12 @@ import h5py
 
 def dataset(group: h5py.Group, name: str, data=None, shape=None, dtype=None, chunk_rows: int = 0, unit: str = ""):
     """A dataset without timestamps (identical content gives identical bytes); with
-    ``chunk_rows``, chunked along axis 0 and gzip-compressed."""
+    ``chunk_rows``, chunked along axis 0 (uncompressed: gzip saved only 13-25 % on bake
+    data and, single-threaded, took 35 of the 170 s of a 2048-pose GPU bake)."""
     kwargs = dict(track_times=False)
     if chunk_rows:
         full = shape if shape is not None else data.shape
-        kwargs.update(chunks=(chunk_rows,) + tuple(full[1:]), compression="gzip", compression_opts=4, shuffle=True)
+        kwargs.update(chunks=(chunk_rows,) + tuple(full[1:]))
     ds = group.create_dataset(name, data=data, shape=shape, dtype=dtype, **kwargs)
     if unit:
         ds.attrs["unit"] = unit

@@ -43,6 +43,8 @@ def project_constraints(x, lam, model, colour, alpha_tilde):
 
 def _friction(x, moved, normal, depth, contact, mu):
     """Remove tangential slip (``moved``: displacement relative to the collider) up to mu*depth."""
+    if mu == 0.0:  # frictionless (the pin push-out): the update below would subtract exact zeros
+        return
     tangential = moved - _dot(moved, normal)[..., None] * normal
     slip = np.sqrt(_dot(tangential, tangential))
     limit = mu * depth

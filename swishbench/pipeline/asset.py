@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -13,6 +15,19 @@ from swishbench.pipeline.colliders import ColliderRig, RestColliders, push_out
 from swishbench.pipeline.garment import GameMesh, SimMesh, build_sim_mesh, load_user_mesh, tube_mesh
 from swishbench.pipeline.normalmap import UVRasterizer
 from swishbench.pipeline.rig import JointLimits, Skeleton, angles_to_quats, skin, skin_weights
+
+
+KINEMATICS_CHUNK = 256  # poses per kinematics task
+
+
+def _pool() -> ThreadPoolExecutor:
+    if not hasattr(_pool, "executor"):
+        try:
+            cores = len(os.sched_getaffinity(0))
+        except AttributeError:
+            cores = os.cpu_count() or 1
+        _pool.executor = ThreadPoolExecutor(max_workers=max(1, min(16, cores)), thread_name_prefix="kinematics")
+    return _pool.executor
 
 
 @dataclass
@@ -55,21 +70,27 @@ class AssetSetup:
         return self.skeleton.world_transforms(angles_to_quats(angles))
 
     def kinematics(self, angles: np.ndarray) -> dict[str, np.ndarray]:
-        """Kinematic state for poses (S, B, 4, 2): pins and posed colliders with leading (S, B)."""
+        """Kinematic state for poses (S, B, 4, 2): pins and posed colliders with leading (S, B).
+
+        Every pose is independent, so the S x B poses are split over a thread pool (numpy
+        releases the GIL): on a GPU bake this host work would otherwise outlast the solver.
+        """
         lead = angles.shape[:2]
-        R, t = self.transforms(angles.reshape(-1, *angles.shape[2:]))
+        flat = angles.reshape(-1, *angles.shape[2:])
+        chunks = [flat[i:i + KINEMATICS_CHUNK] for i in range(0, len(flat), KINEMATICS_CHUNK)]
+        parts = list(_pool().map(self._kinematics_flat, chunks)) if len(chunks) > 1 else [self._kinematics_flat(flat)]
+        return {k: np.ascontiguousarray(np.concatenate([p[k] for p in parts]).reshape(*lead, *parts[0][k].shape[1:]))
+                for k in parts[0]}
+
+    def _kinematics_flat(self, angles: np.ndarray) -> dict[str, np.ndarray]:
+        R, t = self.transforms(angles)
         pinned = self.model.pinned
         pins = skin(self.sim.rest[pinned], self.sim_weights[pinned], R, t)
         posed = self.collider_rig.pose(R, t)
         # Skinning can pull the attached ring into a bending body; lift it out first so
         # the kinematic particles never sit inside a collider.
         push_out(pins, self.colliders, posed, self.config.solver.thickness)
-        return {
-            "pins": np.ascontiguousarray(pins.reshape(*lead, *pins.shape[1:])),
-            "capsules": np.ascontiguousarray(posed.capsules.reshape(*lead, *posed.capsules.shape[1:])),
-            "box_centers": np.ascontiguousarray(posed.box_centers.reshape(*lead, *posed.box_centers.shape[1:])),
-            "box_rot": np.ascontiguousarray(posed.box_rot.reshape(*lead, *posed.box_rot.shape[1:])),
-        }
+        return {"pins": pins, "capsules": posed.capsules, "box_centers": posed.box_centers, "box_rot": posed.box_rot}
 
     # ------------------------------------------------------------------ normal maps
     @cached_property

@@ -9,6 +9,7 @@ map, the settle residual (max vertex speed) and the penetration depth, with flag
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -59,22 +60,32 @@ def run_protocol(setup: AssetSetup, solver, angles: np.ndarray) -> tuple[np.ndar
     x = np.repeat(setup.sim.rest[None].astype(np.float64), batch, axis=0)
     v = np.zeros_like(x)
     frac = np.arange(n_sub + 1) / n_sub
-    held = None
-    for frame in range(proto.transition_frames + proto.settle_frames):
+    held = []
+    frames = proto.transition_frames + proto.settle_frames
+    base, settle = setup.config.solver.damping, proto.settle_damping
+
+    def kinematics_of(frame):
+        """(kinematics, damping) of one frame: computed on the host, ahead of the solver."""
         if frame < proto.transition_frames:
             blend = smoothstep((frame + frac) / proto.transition_frames)  # (S+1,)
-            kin = setup.kinematics(blend[:, None, None, None] * angles[None])
-            damping = setup.config.solver.damping
-        else:
-            if held is None:  # the target pose, constant while settling
-                held = setup.kinematics(np.broadcast_to(angles[None], (n_sub + 1,) + angles.shape))
-            kin = held
-            # Ramp the damping up while settling: it kills slow limit cycles of contact and
-            # bending without moving the equilibrium (damping does no work at rest).
-            ramp = (frame - proto.transition_frames + 1) / proto.settle_frames
-            damping = setup.config.solver.damping + ramp * (proto.settle_damping - setup.config.solver.damping)
-        x_before = x.copy()
-        solver.frame(x, v, kin, damping)
+            return setup.kinematics(blend[:, None, None, None] * angles[None]), base
+        if not held:  # the target pose, constant while settling
+            held.append(setup.kinematics(np.broadcast_to(angles[None], (n_sub + 1,) + angles.shape)))
+        # Ramp the damping up while settling: it kills slow limit cycles of contact and
+        # bending without moving the equilibrium (damping does no work at rest).
+        ramp = (frame - proto.transition_frames + 1) / proto.settle_frames
+        return held[0], base + ramp * (settle - base)
+
+    # The next frame's kinematics are computed while the solver runs this one (a GPU
+    # solver waits on its device with the GIL released).
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="kinematics-ahead") as ahead:
+        upcoming = ahead.submit(kinematics_of, 0)
+        for frame in range(frames):
+            kin, damping = upcoming.result()
+            if frame + 1 < frames:
+                upcoming = ahead.submit(kinematics_of, frame + 1)
+            x_before = x.copy()
+            solver.frame(x, v, kin, damping)
     return x, (x - x_before) * setup.config.solver.fps
 
 
