@@ -17,6 +17,22 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
+def gpu_info() -> list[dict] | None:
+    """The machine's NVIDIA GPUs (name, driver, memory) from nvidia-smi, or None without one."""
+    import shutil
+    import subprocess
+
+    if not shutil.which("nvidia-smi"):
+        return None
+    try:
+        out = subprocess.run(["nvidia-smi", "--query-gpu=name,driver_version,memory.total", "--format=csv,noheader"],
+                             capture_output=True, text=True, timeout=10, check=True).stdout
+    except (OSError, subprocess.SubprocessError):
+        return None
+    rows = [[c.strip() for c in line.split(",")] for line in out.splitlines() if line.strip()]
+    return [{"name": r[0], "driver": r[1], "memory": r[2]} for r in rows if len(r) == 3] or None
+
+
 def machine_info() -> dict:
     import numpy as np
 
@@ -27,7 +43,7 @@ def machine_info() -> dict:
         "platform": platform.platform(),
         "python": platform.python_version(),
         "numpy": np.__version__,
-        "gpu": None,
+        "gpu": gpu_info(),
     }
     try:
         import numba
