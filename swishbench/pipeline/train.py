@@ -38,10 +38,28 @@ def _training_set(path: Path) -> dict:
         }
 
 
-def train_asset(cfg: Config, asset: str, out_dir: Path, progress=None, bake_progress=None) -> dict:
-    """Train one asset's model into ``out_dir/<asset>.model.h5``; returns the report.
+def learn_json(cfg: Config) -> str:
+    """The learning settings as stored in a model's metadata (what, with the bake, made it)."""
+    return json.dumps(cfg.learn.model_dump(mode="json"), sort_keys=True)
 
-    ``progress(epoch, total, train_loss, val_loss)`` per epoch.
+
+def cached_model(cfg: Config, asset: str, bake_file: Path, model_file: Path) -> bool:
+    """True if ``model_file`` was trained from this very bake with these learning settings."""
+    from swishbench.pipeline.model import ModelFileError, load_model
+
+    if not Path(model_file).exists():
+        return False
+    try:
+        meta = load_model(model_file).meta
+    except ModelFileError:
+        return False
+    return meta.get("learn_json") == learn_json(cfg) and meta.get("bake_sha256") == file_sha256(bake_file)
+
+
+def train_asset(cfg: Config, asset: str, out_dir: Path, progress=None, bake_progress=None,
+                model_file: Path | None = None) -> dict:
+    """Train one asset's model into ``model_file`` (default ``out_dir/<asset>.model.h5``);
+    returns the report. ``progress(epoch, total, train_loss, val_loss)`` per epoch.
     """
     out_dir = Path(out_dir)
     lc = cfg.learn
@@ -75,12 +93,12 @@ def train_asset(cfg: Config, asset: str, out_dir: Path, progress=None, bake_prog
         skin_weights=data["skin_weights"], joint_heights=data["joint_heights"],
         top=float(cfg.rig.top),
         meta={
-            "asset_hash": asset_hash, "learn_json": json.dumps(lc.model_dump(mode="json"), sort_keys=True),
+            "asset_hash": asset_hash, "learn_json": learn_json(cfg),
             "bake_sha256": file_sha256(bpath), "bake_file": bpath.name, "training_poses": n_train,
             "torch_version": _torch_version(),
         },
     )
-    mpath = model_path(out_dir, asset)
+    mpath = Path(model_file) if model_file else model_path(out_dir, asset)
     save_model(model, mpath)
     train_pred = net.predict(data["rotations"])
     n_vert = len(data["rest"])

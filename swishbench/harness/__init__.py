@@ -1,0 +1,1 @@
+"""The harness: `swishbench run` and `swishbench plan` over scene specs."""

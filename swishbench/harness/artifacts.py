@@ -1,0 +1,75 @@
+"""Bakes and models a scene needs: only its players' assets, cached by what made them.
+
+Each asset's bake lives in ``<root>/<asset>-<asset hash>/`` (the hash covers everything
+that determines the bake's bytes), and its model beside it as
+``<asset>.model-<learn hash>.h5`` (the learning settings; the model's metadata also
+records the bake's sha256). A second run finds both and re-bakes, re-trains nothing.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+from swishbench.config import Config, asset_identity
+from swishbench.pipeline.bake import bake_path
+
+
+@dataclass
+class AssetArtifacts:
+    asset: str
+    directory: Path
+    bake: Path
+    model: Path
+    bake_cached: bool
+    model_cached: bool
+
+    def as_dict(self) -> dict:
+        return {"asset": self.asset, "bake": str(self.bake), "model": str(self.model),
+                "bake_cached": self.bake_cached, "model_cached": self.model_cached}
+
+
+def default_root() -> Path:
+    return Path(os.environ.get("SWISHBENCH_CACHE") or Path.home() / ".cache" / "swishbench")
+
+
+def learn_hash(cfg: Config) -> str:
+    from swishbench.pipeline.train import learn_json
+
+    return hashlib.sha256(learn_json(cfg).encode()).hexdigest()[:12]
+
+
+def locate(cfg: Config, asset: str, root: Path) -> AssetArtifacts:
+    """Where the asset's artifacts are, and whether they already exist (nothing is built)."""
+    from swishbench.pipeline.bakefile import open_bake
+    from swishbench.pipeline.train import cached_model
+
+    asset_hash, _ = asset_identity(cfg, asset)
+    directory = Path(root) / f"{asset}-{asset_hash}"
+    bake = bake_path(directory, asset)
+    model = directory / f"{asset}.model-{learn_hash(cfg)}.h5"
+    bake_cached = False
+    if bake.exists():
+        try:
+            with open_bake(bake) as f:
+                bake_cached = f.attrs.get("asset_hash") == asset_hash
+        except Exception:  # an unreadable file is baked again (bake_asset reports it)
+            bake_cached = False
+    model_cached = bake_cached and cached_model(cfg, asset, bake, model)
+    return AssetArtifacts(asset, directory, bake, model, bake_cached, model_cached)
+
+
+def ensure(cfg: Config, asset: str, root: Path, bake_progress=None, train_progress=None) -> AssetArtifacts:
+    """Bake and train ``asset`` unless cached; returns where its artifacts are."""
+    from swishbench.pipeline.bake import bake_asset
+    from swishbench.pipeline.train import train_asset
+
+    found = locate(cfg, asset, root)
+    if found.model_cached:
+        return found
+    if not found.bake_cached:
+        bake_asset(cfg, asset, found.directory, progress=bake_progress)
+    train_asset(cfg, asset, found.directory, progress=train_progress, model_file=found.model)
+    return found

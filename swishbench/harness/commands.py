@@ -1,0 +1,152 @@
+"""`swishbench run` and `swishbench plan` (registered on the main typer app)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from swishbench.errors import ConfigError
+
+
+def _players(text: str | None) -> list[int] | None:
+    if not text:
+        return None
+    try:
+        values = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise ConfigError(f"--players: expected comma-separated player counts like 1,22,93,1024, got {text!r}") from None
+    if not values or min(values) < 1:
+        raise ConfigError(f"--players: every count must be >= 1, got {text!r}")
+    return values
+
+
+def _write_json(path: Path, data: dict, schema: dict) -> None:
+    from swishbench.harness.schema import validate
+
+    validate(data, schema)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2) + "\n")
+    tmp.replace(path)
+
+
+# Backends run interleaved in one process, each with its own thread pool (numba's,
+# OpenBLAS's under numpy, torch's OpenMP). Threads that spin-wait after a call steal the
+# cores from the next backend's pool: measured on 2 cores, numba's frame went from 0.04 ms
+# to 1.6 ms per player next to torch, and numpy's deform was 7x slower with two OpenBLAS
+# threads than with one. So, unless the user set them: OpenMP threads sleep when idle,
+# and numpy's BLAS runs one thread (the reference's speed is not the point of a run).
+THREAD_ENV = {"OMP_WAIT_POLICY": "PASSIVE", "OPENBLAS_NUM_THREADS": "1"}
+
+
+def apply_thread_env() -> dict:
+    """Set THREAD_ENV defaults before any framework loads; returns what is in effect."""
+    import os
+
+    for key, value in THREAD_ENV.items():
+        os.environ.setdefault(key, value)
+    return {key: os.environ[key] for key in THREAD_ENV}
+
+
+def register(app: typer.Typer, console, out, progress_bar) -> None:
+    @app.command()
+    def run(
+        scene_file: Optional[Path] = typer.Argument(None, help="scene TOML (or a shipped name, e.g. madden21.toml); "
+                                                               "default: the embedded default scene"),
+        backends: Optional[str] = typer.Option(None, "--backends", help="comma-separated backend columns of the scene"),
+        players: Optional[str] = typer.Option(None, "--players", help="sweep player counts, e.g. 1,22,93,1024"),
+        json_path: Optional[Path] = typer.Option(None, "--json", help="write the swishbench.run/1 JSON here"),
+        markdown_path: Optional[Path] = typer.Option(None, "--markdown", help="write the tables as Markdown here"),
+        plot_dir: Optional[Path] = typer.Option(None, "--plot", help="write PNG charts into this directory"),
+        artifacts_dir: Optional[Path] = typer.Option(None, "--artifacts", help="bakes and models cache "
+                                                                             "(default: scene's, $SWISHBENCH_CACHE, ~/.cache/swishbench)"),
+    ) -> None:
+        """Run a scene on every selected backend and print Swish's tables side by side, with accuracy."""
+        thread_env = apply_thread_env()
+        from swishbench.harness import run as harness
+        from swishbench.harness.report import markdown, terminal
+        from swishbench.harness.scene import load_scene
+
+        scene, source = load_scene(scene_file)
+        sweep = _players(players)
+        prepared = harness.prepare(scene, source, backends.split(",") if backends else None, artifacts_dir)
+        arts = _ensure_with_progress(harness, prepared, console, progress_bar)
+        for a in arts.values():
+            state = "cached: nothing re-baked or re-trained" if a.model_cached else (
+                "bake cached, trained now" if a.bake_cached else "baked and trained now")
+            console.print(f"{a.asset}: {state} ({a.directory})")
+        with progress_bar("rounds") as bar:
+            n_points = (len(sweep) if sweep else 0) + 1
+            task = bar.add_task("measure", total=scene.measure.rounds * len(prepared.specs) * n_points)
+
+            def tick(r, col):
+                bar.update(task, advance=1, description=f"measure {col.name} (round {r + 1})")
+
+            result = harness.run(prepared, arts, sweep, progress=tick)
+        result["machine"]["thread_env"] = thread_env
+        out.print(terminal(result))
+        if json_path:
+            from swishbench.harness.schema import RUN_SCHEMA
+
+            _write_json(json_path, result, RUN_SCHEMA)
+            console.print(f"wrote {json_path}")
+        if markdown_path:
+            markdown_path.parent.mkdir(parents=True, exist_ok=True)
+            markdown_path.write_text(markdown(result))
+            console.print(f"wrote {markdown_path}")
+        if plot_dir:
+            from swishbench.harness.plots import write_plots
+
+            for p in write_plots(result, plot_dir):
+                console.print(f"wrote {p}")
+
+    @app.command()
+    def plan(
+        scene_file: Optional[Path] = typer.Argument(None, help="scene TOML (default: the embedded default scene)"),
+        json_path: Optional[Path] = typer.Option(None, "--json", help="write the plan as JSON here"),
+        artifacts_dir: Optional[Path] = typer.Option(None, "--artifacts", help="bakes and models cache"),
+    ) -> None:
+        """What a scene requires, without running it: assets (cached or not), stages, allocations."""
+        from swishbench.harness import run as harness
+        from swishbench.harness.plan import make_plan, plan_renderable
+        from swishbench.harness.scene import load_scene
+        from swishbench.harness.schema import PLAN_SCHEMA
+
+        scene, source = load_scene(scene_file)
+        result = make_plan(harness.prepare(scene, source, None, artifacts_dir, check_backends=False))
+        out.print(plan_renderable(result))
+        if json_path:
+            _write_json(json_path, result, PLAN_SCHEMA)
+            console.print(f"wrote {json_path}")
+
+
+def _ensure_with_progress(harness, prepared, console, progress_bar) -> dict:
+    """Bake and train what is missing, with progress bars (poses/s, epochs/s, ETA)."""
+    from swishbench.harness import artifacts
+
+    missing = [a for a in prepared.scene.assets() if not artifacts.locate(prepared.cfg, a, prepared.root).model_cached]
+    if not missing:
+        return harness.ensure_artifacts(prepared)
+    with progress_bar("steps") as bar:
+        tasks: dict = {}
+
+        def on_bake(asset, done, total):
+            key = ("bake", asset)
+            if key not in tasks:
+                tasks[key] = bar.add_task(f"bake {asset} (poses)", total=total)
+            bar.update(tasks[key], completed=done, total=total)
+
+        def on_train(asset, epoch, total):
+            key = ("train", asset)
+            if key not in tasks:
+                tasks[key] = bar.add_task(f"train {asset} (epochs)", total=total)
+            bar.update(tasks[key], completed=epoch, total=total)
+
+        arts = harness.ensure_artifacts(prepared, bake_progress=on_bake, train_progress=on_train)
+        for key, t in tasks.items():
+            if key[0] == "train":
+                bar.update(t, completed=bar.tasks[t].total)  # early stopping ends before the epoch limit
+    return arts

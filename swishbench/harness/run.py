@@ -1,0 +1,206 @@
+"""`swishbench run`: a scene on every selected backend, side by side.
+
+Order of work: validate the scene and every backend placement (availability, devices,
+dtypes) before anything is built; bake and train only the scene's assets (cached);
+build each backend's runtimes (one per asset, with the layout its players need); warm
+up; time in interleaved rounds; measure accuracy; assemble the ``swishbench.run/1``
+result (see :mod:`swishbench.harness.schema`).
+"""
+
+from __future__ import annotations
+
+import datetime
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from swishbench.backends.base import CapabilityError
+from swishbench.backends.placement import parse_placement
+from swishbench.backends.registry import get_backend, list_backends, probe
+from swishbench.errors import ConfigError
+from swishbench.harness import accuracy as acc_mod
+from swishbench.harness import artifacts, memory, roofline
+from swishbench.harness.measure import build_column, gpu_peaks, run_rounds, step_stats
+from swishbench.harness.players import asset_players, drama_of, pose_frames, stage_players
+from swishbench.harness.scene import BackendSpec, Scene, assets_config
+from swishbench.machine import machine_info
+
+SCHEMA = "swishbench.run/1"
+
+
+def auto_backends() -> list[BackendSpec]:
+    """The embedded default: every available backend on the CPU (numpy float64, others float32)."""
+    out = []
+    for info in list_backends():
+        if info.available and "cpu" in info.devices and "inference" in info.stages:
+            dtype = "float64" if info.name == "numpy" else ("float32" if "float32" in info.dtypes else info.dtypes[0])
+            out.append(BackendSpec(placement=f"{info.name}:cpu", precision=dtype))
+    return out
+
+
+def select_backends(scene: Scene, only: list[str] | None) -> list[BackendSpec]:
+    specs = auto_backends() if scene.backends == "auto" else list(scene.backends)
+    if only:
+        names = {s.name: s for s in specs}
+        unknown = [o for o in only if o not in names]
+        if unknown:
+            raise ConfigError(f"--backends: unknown backend column '{unknown[0]}'; the scene has: {', '.join(names)}")
+        specs = [names[o] for o in only]
+    return specs
+
+
+def validate_backends(specs: list[BackendSpec], scene: Scene, source) -> None:
+    """Every placement's backend exists, is available, has the device and dtype: fail before any work."""
+    from swishbench.harness.measure import resolve_dtypes
+
+    for i, spec in enumerate(specs):
+        dtypes = resolve_dtypes(spec, scene)
+        for stage, where in spec.stage_placement().items():
+            backend, device = parse_placement(where)
+            info = probe(backend)  # raises for an unknown name, listing the known ones
+            if not info.available:
+                raise ConfigError(f"{source}: key 'backends.{i}.placement' ({stage}): backend '{backend}' is "
+                                  f"unavailable: {info.reason}")
+            try:
+                get_backend(backend).require(stage, device, dtypes[where])
+            except CapabilityError as e:
+                raise ConfigError(f"{source}: key 'backends.{i}.placement' ({stage}): {e}") from None
+
+
+@dataclass
+class Prepared:
+    scene: Scene
+    source: Path
+    cfg: object
+    specs: list[BackendSpec]
+    root: Path
+
+
+def prepare(scene: Scene, source: Path, only: list[str] | None = None, root: Path | None = None,
+            check_backends: bool = True) -> Prepared:
+    """Everything that can fail on a bad spec, checked before any bake or run
+    (``check_backends=False``: plan only, where a backend missing here is reported, not fatal)."""
+    cfg = assets_config(scene, source)
+    specs = select_backends(scene, only)
+    if not specs:
+        raise ConfigError(f"{source}: no backend to run (key 'backends')")
+    if check_backends:
+        validate_backends(specs, scene, source)
+    for ap in asset_players(scene):
+        drama_of(ap, scene)
+    root = Path(root or scene.scene.artifacts or artifacts.default_root())
+    return Prepared(scene, source, cfg, specs, root)
+
+
+def ensure_artifacts(p: Prepared, bake_progress=None, train_progress=None) -> dict[str, artifacts.AssetArtifacts]:
+    out = {}
+    for asset in p.scene.assets():
+        out[asset] = artifacts.ensure(p.cfg, asset, p.root,
+                                      bake_progress=(lambda d, t, a=asset: bake_progress(a, d, t)) if bake_progress else None,
+                                      train_progress=(lambda e, t, tr, va, a=asset: train_progress(a, e, t)) if train_progress else None)
+    return out
+
+
+def measure_scene(p: Prepared, arts: dict, scene: Scene | None = None, progress=None) -> list[dict]:
+    """One measurement of ``scene`` (default: the prepared one) on every backend column."""
+    from swishbench.pipeline.evaluate import load_eval_set
+    from swishbench.pipeline.model import load_model
+    from swishbench.pipeline.asset import AssetSetup
+
+    scene = scene or p.scene
+    players = asset_players(scene)
+    models = {a: load_model(arts[a].model) for a in scene.assets()}
+    evals = {a: load_eval_set(arts[a].bake) for a in scene.assets()}
+    limits = AssetSetup.build(p.cfg, scene.assets()[0]).limits if any(
+        g.poses == "animation" for g in scene.players) else None
+    pools = {ap.asset: pose_frames(ap, evals[ap.asset]["rotations"], limits, scene.measure.pose_frames, seed=i)
+             for i, ap in enumerate(players)}
+    columns = [build_column(spec, scene, players, models, pools) for spec in p.specs]
+    run_rounds(columns, scene, progress=progress)
+    counts = stage_players(players)
+    dims = {a: memory.AssetDims.from_model(m) for a, m in models.items()}
+    rates = {"cpu": roofline.cpu_rates()}
+    if any(parse_placement(w)[1] == "cuda" for c in columns for w in c.placement.values()):
+        rates["cuda"] = roofline.cuda_rates()
+    peaks = gpu_peaks(columns)
+    results = []
+    for col in columns:
+        stages = step_stats(col, counts, scene.total_players)
+        main_dtype = col.dtypes[col.placement["deform"]]
+        work = roofline.scene_work(models, players, main_dtype)
+        for row in stages:
+            device = parse_placement(row["device"])[1] if ":" in row["device"] else "cpu"
+            row["roofline"] = roofline.fractions(work, row["stage"], row["median_us"], rates.get(device))
+        tracked = [{"name": a.name, "single_bytes": a.single_bytes, "count": a.count, "total_bytes": a.total_bytes}
+                   for rt in col.runtimes.values() for a in rt.allocations.entries]
+        # The per-player buffers in the backend's precision must be exactly what it allocated
+        # (the DB's layout is the backend's own: torch keeps its codebook dequantised).
+        model_rows = memory.memory_model(scene, dims, precision=main_dtype, texture_format="native", major_only=False)
+        check = memory.check_tracked([r for r in model_rows if r.key != "db"], tracked)
+        accuracy = None
+        if scene.measure.accuracy:
+            parts = [acc_mod.asset_accuracy(models[ap.asset], evals[ap.asset], col.placement, col.dtypes,
+                                            col.spec.options, ap.layout.mesh > 0, ap.layout.normals > 0)
+                     for ap in players if len(evals[ap.asset]["rotations"])]
+            accuracy = acc_mod.combine(parts) if parts else None
+        results.append({
+            "name": col.name, "device": "+".join(dict.fromkeys(col.placement.values())),
+            "placement": col.placement, "precision": col.dtypes, "options": col.spec.options,
+            "stages": stages, "allocations": merge_allocations(tracked), "memory_check": check,
+            "accuracy": accuracy, "compile_s": col.compile_s, "warmup_s": col.warmup_s, "build_s": col.build_s,
+            "timer_overhead_us": col.timer_overhead, "host_peak_bytes": col.host_peak_bytes,
+            "notes": backend_notes(col),
+        })
+        for rt in col.runtimes.values():  # free device memory before the next sweep point
+            del rt
+    for r in results:
+        r["gpu_peaks"] = peaks
+    return results
+
+
+def backend_notes(col) -> str:
+    notes = []
+    if any(parse_placement(w) == ("warp", "cpu") for w in col.placement.values()):
+        notes.append("warp on CPU runs one thread")
+    return "; ".join(notes)
+
+
+def merge_allocations(tracked: list[dict]) -> list[dict]:
+    """Tracked allocations of all the column's runtimes, equal names and sizes merged."""
+    merged: dict[tuple[str, int], dict] = {}
+    for a in tracked:
+        key = (a["name"], a["single_bytes"])
+        m = merged.setdefault(key, {"name": a["name"], "single_bytes": a["single_bytes"], "count": 0, "total_bytes": 0})
+        m["count"] += a["count"]
+        m["total_bytes"] += a["total_bytes"]
+    return list(merged.values())
+
+
+def run(p: Prepared, arts: dict, sweep: list[int] | None = None, progress=None) -> dict:
+    from swishbench.pipeline.model import load_model
+
+    t0 = time.perf_counter()
+    scene = p.scene
+    points = []
+    for n in sweep or []:
+        points.append({"players": n, "backends": measure_scene(p, arts, scene.with_players(n), progress)})
+    own = next((pt["backends"] for pt in points if pt["players"] == scene.total_players), None)
+    backends = own if own is not None else measure_scene(p, arts, scene, progress)
+    models = {a: load_model(arts[a].model) for a in scene.assets()}
+    mm = memory.memory_model(scene, {a: memory.AssetDims.from_model(m) for a, m in models.items()})
+    result = {
+        "schema": SCHEMA,
+        "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "machine": machine_info() | {"backend_versions": {b.name: b.version for b in list_backends() if b.available}},
+        "scene": {"name": scene.scene.name, "source": str(p.source), "players": scene.total_players,
+                  "assets": scene.assets(), "spec": scene.model_dump(mode="json")},
+        "artifacts": [a.as_dict() for a in arts.values()],
+        "memory_model": {"rows": [r.as_dict() for r in mm], "total_bytes": memory.total_bytes(mm),
+                         "texture_format": scene.runtime.textures.format, "precision": scene.runtime.precision},
+        "backends": backends,
+        "wall_s": 0.0,
+    }
+    if points:
+        result["sweep"] = points
+    result["wall_s"] = time.perf_counter() - t0
+    return result
