@@ -229,12 +229,12 @@ def presets_dir() -> Path:
     raise ConfigError(f"bench_configs/assets.toml not found beside {here}")
 
 
-def _read_toml(path: Path) -> dict:
+def _read_toml(path: Path, what: str = "config") -> dict:
     try:
         with open(path, "rb") as f:
             return tomllib.load(f)
     except FileNotFoundError:
-        raise ConfigError(f"{path}: no such config file") from None
+        raise ConfigError(f"{path}: no such {what} file") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: malformed TOML: {e}") from None
 

@@ -131,6 +131,23 @@ def memory_model(scene: Scene, dims: Config | dict[str, AssetDims], precision: s
     return [AllocationRow(key, ALLOCATION_NAMES[key], single, count[0])
             for (key, single), count in sorted(rows.items(), key=lambda kv: (order.index(kv[0][0]), kv[0][1]))]
 
+PER_PLAYER_KEYS = ("textures", "offsets", "positions", "normals", "rotations", "weights")
+
+
+def per_player_bytes(key: str, d: AssetDims, precision: str) -> int:
+    """Bytes one player takes in buffer ``key`` (native textures: two channels of the precision)."""
+    size = _ITEMSIZE[precision]
+    return {"textures": d.map_height * d.map_width * 2 * size, "offsets": d.vertices * 3 * size,
+            "positions": d.vertices * 3 * size, "normals": d.vertices * 3 * size, "rotations": 16 * size,
+            "weights": d.components * size}[key]
+
+
+def runtime_rows(layout, d: AssetDims, precision: str) -> list[AllocationRow]:
+    """The per-player rows of one runtime (or one part of a mixed placement) with ``layout``."""
+    return [AllocationRow(k, ALLOCATION_NAMES[k], per_player_bytes(k, d, precision), count)
+            for k, count in layout.buffers().items() if k in PER_PLAYER_KEYS]
+
+
 def total_bytes(rows: list[AllocationRow]) -> int:
     return sum(r.total_bytes for r in rows)
 

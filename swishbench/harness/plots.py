@@ -18,6 +18,15 @@ def _pyplot():
     return plt
 
 
+def _save(plt, fig, ax, title: str, path: Path) -> Path:
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
 def stage_bars(result: dict, path: Path) -> Path:
     """Grouped bars: per-player microseconds of each stage, one bar per backend (log scale)."""
     plt = _pyplot()
@@ -35,12 +44,7 @@ def stage_bars(result: dict, path: Path) -> Path:
     ax.set_xticks(x, [stage_label(s) for s in stages], rotation=20, ha="right")
     ax.set_yscale("log")
     ax.set_ylabel("per player (us, median)")
-    ax.set_title(f"{result['scene']['name']}: {result['scene']['players']} players")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, ax, f"{result['scene']['name']}: {result['scene']['players']} players", path)
 
 
 def player_sweep(result: dict, path: Path) -> Path | None:
@@ -61,12 +65,7 @@ def player_sweep(result: dict, path: Path) -> Path | None:
     ax.set_yscale("log")
     ax.set_xlabel("players")
     ax.set_ylabel("frame per player (us, median)")
-    ax.set_title(f"{result['scene']['name']}: cost per player")
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, ax, f"{result['scene']['name']}: cost per player", path)
 
 
 def write_plots(result: dict, directory: Path) -> list[Path]:

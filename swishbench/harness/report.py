@@ -81,15 +81,20 @@ def _column_title(b: dict) -> str:
     return f"{b['name']}\n{'/'.join(dict.fromkeys(b['precision'].values()))}"
 
 
+def _per_backend_table(title: str, first: str, backends: list[dict]) -> Table:
+    t = Table(title=title, title_justify="left")
+    t.add_column(first)
+    for b in backends:
+        t.add_column(_column_title(b), justify="right")
+    return t
+
+
 def side_by_side(result: dict) -> list[Table]:
     """Swish's two tables and the accuracy, with one column per backend."""
     backends = result["backends"]
     steps = list(dict.fromkeys(s["stage"] for b in backends for s in b["stages"]))
-    stage = Table(title="Runtime cost: Per Player (us), median (CPU thread time of the call in brackets)",
-                  title_justify="left")
-    stage.add_column("Stage")
-    for b in backends:
-        stage.add_column(_column_title(b), justify="right")
+    stage = _per_backend_table("Runtime cost: Per Player (us), median (CPU thread time of the call in brackets)",
+                               "Stage", backends)
     for step in steps:
         cells = []
         for b in backends:
@@ -97,11 +102,8 @@ def side_by_side(result: dict) -> list[Table]:
             cells.append("-" if row is None else f"{_fmt(row['per_player_us'])} ({_fmt(row['thread_per_player_us'])})")
         stage.add_row(stage_label(step), *cells)
     stage.add_row("compile / warm-up (s)", *[f"{b['compile_s']:.2f} / {b['warmup_s']:.2f}" for b in backends])
-    alloc = Table(title="Major Allocations: Single Alloc x Count = Total Alloc (tracked by each backend)",
-                  title_justify="left")
-    alloc.add_column("Major Allocations")
-    for b in backends:
-        alloc.add_column(_column_title(b), justify="right")
+    alloc = _per_backend_table("Major Allocations: Single Alloc x Count = Total Alloc (tracked by each backend)",
+                               "Major Allocations", backends)
     for name in MAJOR_NAMES:
         cells = []
         for b in backends:
@@ -111,14 +113,17 @@ def side_by_side(result: dict) -> list[Table]:
         alloc.add_row(name, *cells)
     alloc.add_row("Total (major)", *[major_allocations(b)[-2][3] for b in backends])
     alloc.add_row("All tracked", *[human_bytes(sum(a["total_bytes"] for a in b["allocations"])) for b in backends])
-    acc = Table(title="Accuracy against the baked ground truth (test poses)", title_justify="left")
-    acc.add_column("figure")
-    for b in backends:
-        acc.add_column(_column_title(b), justify="right")
+    alloc.add_row("per-player buffers = memory model", *[memory_check_text(b) for b in backends])
+    acc = _per_backend_table("Accuracy against the baked ground truth (test poses)", "figure", backends)
     labels = [r[0] for r in accuracy_rows(next((b for b in backends if b.get("accuracy")), backends[0]))]
     for i, label in enumerate(labels):
         acc.add_row(label, *[(accuracy_rows(b)[i][1] if b.get("accuracy") else "-") for b in backends])
     return [stage, alloc, acc]
+
+
+def memory_check_text(b: dict) -> str:
+    bad = [c["name"] for c in b.get("memory_check", []) if not c["match"]]
+    return "yes" if not bad else "NO: " + ", ".join(bad)
 
 
 def terminal(result: dict):

@@ -133,10 +133,7 @@ def measure_scene(p: Prepared, arts: dict, scene: Scene | None = None, progress=
             row["roofline"] = roofline.fractions(work, row["stage"], row["median_us"], rates.get(device))
         tracked = [{"name": a.name, "single_bytes": a.single_bytes, "count": a.count, "total_bytes": a.total_bytes}
                    for rt in col.runtimes.values() for a in rt.allocations.entries]
-        # The per-player buffers in the backend's precision must be exactly what it allocated
-        # (the DB's layout is the backend's own: torch keeps its codebook dequantised).
-        model_rows = memory.memory_model(scene, dims, precision=main_dtype, texture_format="native", major_only=False)
-        check = memory.check_tracked([r for r in model_rows if r.key != "db"], tracked)
+        check = memory.check_tracked(expected_rows(scene, col, dims, main_dtype), tracked)
         accuracy = None
         if scene.measure.accuracy:
             parts = [acc_mod.asset_accuracy(models[ap.asset], evals[ap.asset], col.placement, col.dtypes,
@@ -156,6 +153,21 @@ def measure_scene(p: Prepared, arts: dict, scene: Scene | None = None, progress=
     for r in results:
         r["gpu_peaks"] = peaks
     return results
+
+
+def expected_rows(scene, col, dims, dtype) -> list:
+    """What the column's runtimes must have allocated per player. One backend: the scene's
+    memory model in its precision. A mixed placement: each part's buffers (those of the
+    stages placed there) in the part's precision. The DB is left out: its layout is the
+    backend's own (torch keeps the codebook dequantised)."""
+    if all(not hasattr(rt, "parts") for rt in col.runtimes.values()):
+        rows = memory.memory_model(scene, dims, precision=dtype, texture_format="native", major_only=False)
+        return [r for r in rows if r.key != "db"]
+    rows = []
+    for asset, rt in col.runtimes.items():
+        for where, part in rt.parts.items():
+            rows += memory.runtime_rows(part.layout, dims[asset], col.dtypes[where])
+    return rows
 
 
 def backend_notes(col) -> str:

@@ -10,14 +10,13 @@ out-of-range value names the file, the key and what is allowed, before any work.
 
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 from typing import Literal
 
 from pydantic import Field, ValidationError, field_validator, model_validator
 
 from swishbench.backends.base import DTYPES, RUNTIME_STAGES
-from swishbench.config import Config, Strict, _format_validation, load_config, presets_dir
+from swishbench.config import Config, Strict, _format_validation, _read_toml, load_config, presets_dir
 from swishbench.errors import ConfigError
 
 # What each feature set needs (the paper's "full effect, mesh only, normals only").
@@ -156,16 +155,6 @@ class Scene(Strict):
 
 
 # ----------------------------------------------------------------------------- loading
-def _read(path: Path) -> dict:
-    try:
-        with open(path, "rb") as f:
-            return tomllib.load(f)
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such scene file") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: malformed TOML: {e}") from None
-
-
 def resolve_path(path: str | Path) -> Path:
     """A scene path, or the name of a shipped spec (``madden21.toml``)."""
     path = Path(path)
@@ -177,7 +166,7 @@ def resolve_path(path: str | Path) -> Path:
 def load_scene(path: str | Path | None = None) -> tuple[Scene, Path]:
     """Read and validate a scene (the embedded default when ``path`` is None)."""
     path = resolve_path(path or DEFAULT_SCENE)
-    scene = parse_scene(_read(path), path)
+    scene = parse_scene(_read_toml(path, "scene"), path)
     return scene, path
 
 
