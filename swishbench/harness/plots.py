@@ -20,7 +20,7 @@ def _pyplot():
 
 def _save(plt, fig, ax, title: str, path: Path) -> Path:
     ax.set_title(title)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # beside the axes: never over a bar
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
