@@ -150,8 +150,10 @@ def measure_scene(p: Prepared, arts: dict, scene: Scene | None = None, progress=
         })
         for rt in col.runtimes.values():  # free device memory before the next sweep point
             del rt
+    rss = _rss_peak_bytes()
     for r in results:
         r["gpu_peaks"] = peaks
+        r["process_rss_peak_bytes"] = rss  # the whole process (all backends), from getrusage
     return results
 
 
@@ -168,6 +170,14 @@ def expected_rows(scene, col, dims, dtype) -> list:
         for where, part in rt.parts.items():
             rows += memory.runtime_rows(part.layout, dims[asset], col.dtypes[where])
     return rows
+
+
+def _rss_peak_bytes() -> int | None:
+    try:
+        import resource
+    except ImportError:  # not on Windows
+        return None
+    return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024  # kB on Linux
 
 
 def backend_notes(col) -> str:
