@@ -50,28 +50,43 @@ def bake(
     out_dir: Path = typer.Option(Path("bakes"), "--out", help="directory for <asset>.h5"),
     resume: bool = typer.Option(False, "--resume", help="continue an interrupted bake from its committed batches"),
     force: bool = typer.Option(False, "--force", help="discard an existing or interrupted bake and start again"),
+    executor: str = typer.Option("local", "--executor", help="local (this process) | dask (a Dask cluster)"),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", help="dask: scheduler address, e.g. tcp://host:8786 (default: a local cluster on loopback)"),
+    workers: Optional[int] = typer.Option(None, "--workers", help="dask, local cluster: worker processes (default: one per core, or per GPU with --device cuda)"),
+    threads_per_worker: Optional[int] = typer.Option(None, "--threads-per-worker", help="dask, local cluster: task threads per worker [2: a batch's targets overlap the next solve]"),
+    connect_timeout: Optional[float] = typer.Option(None, "--connect-timeout", help="dask: seconds to reach the scheduler [10]"),
 ) -> None:
     """Simulate every pose sample of each asset and write one HDF5 file per asset."""
     from swishbench.config import load_config, select_assets
-    from swishbench.pipeline.bake import bake_asset
+    from swishbench.pipeline.bake import bake_assets, make_executor
 
     if backend is not None and backend not in ("numpy", "numba", "torch", "warp"):
         raise SwishbenchError(f"--backend: '{backend}' is not a bake backend; choose numpy, numba, torch or warp")
     if device is not None and device not in ("cpu", "cuda"):
         raise SwishbenchError(f"--device: '{device}' is not a device; choose cpu or cuda")
+    dask_options = {k: v for k, v in (("scheduler", scheduler), ("workers", workers),
+                                      ("threads_per_worker", threads_per_worker),
+                                      ("connect_timeout", connect_timeout)) if v is not None}
+    if executor != "dask" and dask_options:
+        flags = ", ".join("--" + k.replace("_", "-") for k in dask_options)
+        raise SwishbenchError(f"{flags}: only with --executor dask")
     cfg = load_config(config)
     if backend or device:
         bake_cfg = cfg.bake.model_copy(update={k: v for k, v in (("backend", backend), ("device", device)) if v})
         cfg = cfg.model_copy(update={"bake": bake_cfg})
-    reports = []
-    for name in select_assets(cfg, asset):
-        with progress_bar("poses") as bar:
-            task = bar.add_task(f"bake {name}", total=None)
+    names = select_assets(cfg, asset)
+    if executor == "dask":
+        dask_options["device"] = cfg.bake.device
+    with make_executor(executor, **dask_options) as ex, progress_bar("poses") as bar:
+        tasks = {}
 
-            def tick(done, total, task=task, bar=bar):
-                bar.update(task, completed=done, total=total)
+        def tick(name, done, total, by_worker):
+            if name not in tasks:
+                tasks[name] = bar.add_task(f"bake {name}", total=total)
+            per_worker = "  " + ", ".join(f"{w}: {n}" for w, n in sorted(by_worker.items())) if by_worker else ""
+            bar.update(tasks[name], completed=done, total=total, description=f"bake {name}{per_worker}")
 
-            reports.append(bake_asset(cfg, name, out_dir, resume=resume, force=force, progress=tick))
+        reports = bake_assets(cfg, names, out_dir, resume=resume, force=force, progress=tick, executor=ex)
     out.print(bake_table(reports))
 
 
@@ -83,6 +98,7 @@ def bake_table(reports) -> Table:
         table.add_column(r.asset)
     rows = {
         "backend": [r.backend for r in reports],
+        "executor": [r.executor for r in reports],
         "poses": [str(r.poses) + (" (cached)" if r.cached else "") for r in reports],
         "sim / in-game vertices": [f"{r.sim_vertices} / {r.game_vertices}" for r in reports],
         "flagged poses": [str(r.flagged["any"]) for r in reports],

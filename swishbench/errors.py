@@ -15,3 +15,7 @@ class PoseError(SwishbenchError):
 
 class BakeFileError(SwishbenchError):
     """A bake file is missing, truncated, or of another format version."""
+
+
+class ExecutorError(SwishbenchError):
+    """The bake's executor can't run: Dask missing, a scheduler that does not answer, a lost cluster."""

@@ -1,4 +1,13 @@
-"""Bake orchestration: poses -> batches -> solver -> committed shards -> one HDF5 per asset."""
+"""Bake orchestration: poses -> batches -> solver -> committed shards -> one HDF5 per asset.
+
+What is the same for every executor lives here: the cached-file check, the manifest of an
+interrupted bake, the commit of a batch as a shard and the final assembly (``BakeJob``).
+An executor only bakes the batches a job still misses and hands each result to
+``BakeJob.commit``: ``LocalExecutor`` in this process (the solve of batch i+1 overlapped
+with the targets of batch i), ``DaskExecutor`` (:mod:`swishbench.pipeline.dask_bake`) on a
+Dask cluster. Shards are keyed by batch index and the assembly reads them in pose order,
+so the file's bytes do not depend on the executor.
+"""
 
 from __future__ import annotations
 
@@ -6,6 +15,7 @@ import json
 import os
 import shutil
 import time
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -15,11 +25,15 @@ import numpy as np
 from swishbench.backends import get_backend
 from swishbench.backends.registry import probe
 from swishbench.config import Config, asset_identity
-from swishbench.errors import SwishbenchError
+from swishbench.errors import ExecutorError, SwishbenchError
 from swishbench.pipeline import bakefile
 from swishbench.pipeline.asset import AssetSetup
-from swishbench.pipeline.poses import sample_poses
-from swishbench.pipeline.simulate import FLAG_NOT_FINITE, FLAG_NOT_SETTLED, FLAG_PENETRATING, concat_results, run_protocol, targets
+from swishbench.pipeline.poses import PoseSet, sample_poses
+from swishbench.pipeline.simulate import (FLAG_NOT_FINITE, FLAG_NOT_SETTLED, FLAG_PENETRATING, BatchResult,
+                                          concat_results, run_protocol, targets)
+
+# progress(asset, poses done, poses total, poses committed per worker name)
+Progress = Callable[[str, int, int, dict], None]
 
 
 @dataclass
@@ -37,9 +51,12 @@ class BakeReport:
     flagged: dict = field(default_factory=dict)
     max_penetration_m: float = 0.0
     max_residual_mps: float = 0.0
+    # dask: solver_s and targets_s are summed over the workers (they may exceed wall_s)
     solver_s: float = 0.0  # time in the transition protocol (solver steps + host kinematics)
-    targets_s: float = 0.0  # offsets, normal maps, checks: the part not hidden behind the next solve
+    targets_s: float = 0.0  # offsets, normal maps, checks; local: the part not hidden behind the next solve
     write_s: float = 0.0  # shards and the final file
+    executor: str = "local"
+    worker_poses: dict = field(default_factory=dict)  # dask: poses baked by each worker in this call
 
     @property
     def poses_per_s(self) -> float:
@@ -61,7 +78,7 @@ class BakeReport:
 TARGET_CHUNK = 16
 
 
-def _target_workers() -> int:
+def target_workers() -> int:
     try:
         return max(1, min(16, len(os.sched_getaffinity(0))))
     except AttributeError:
@@ -78,6 +95,18 @@ def batch_ranges_from(lo: int, hi: int, size: int) -> list[tuple[int, int]]:
 
 def bake_path(out_dir: Path, asset: str) -> Path:
     return Path(out_dir) / f"{asset}.h5"
+
+
+def build_solver(setup: AssetSetup, backend: str, device: str):
+    """The cloth solver step of ``backend`` on ``device`` for one asset."""
+    return get_backend(backend).cloth_solver(setup.model, device)
+
+
+def submit_targets(pool: ThreadPoolExecutor, setup: AssetSetup, angles: np.ndarray, x: np.ndarray, v: np.ndarray):
+    """The targets of a solved batch as futures of TARGET_CHUNK poses each, in pose order."""
+    fft = setup.config.normal_map.fft
+    return [pool.submit(targets, setup, angles[a:b], x[a:b], v[a:b], fft)
+            for a, b in batch_ranges(len(angles), TARGET_CHUNK)]
 
 
 def _check_manifest(parts: Path, manifest: dict, resume: bool) -> None:
@@ -102,15 +131,97 @@ def _check_manifest(parts: Path, manifest: dict, resume: bool) -> None:
         )
 
 
-def bake_asset(cfg: Config, asset: str, out_dir: Path, backend: str | None = None, resume: bool = False,
-               force: bool = False, progress=None) -> BakeReport:
-    """Bake one asset into ``out_dir/<asset>.h5``; returns the report.
+@dataclass
+class BakeJob:
+    """One asset's bake in progress: what is fixed, which batches are committed, the timings.
 
-    An existing complete file of the same asset hash is reused (``cached``) unless
-    ``force``. ``progress(done, total)`` is called after every committed batch.
+    ``commit`` is the only writer of the asset's shards; when the last batch is in it
+    assembles the final file and sets ``report``.
     """
-    if backend and backend != cfg.bake.backend:
-        cfg = cfg.model_copy(update={"bake": cfg.bake.model_copy(update={"backend": backend})})
+
+    cfg: Config
+    asset: str
+    asset_hash: str
+    identity_json: str
+    setup: AssetSetup
+    poses: PoseSet
+    batches: list[tuple[int, int]]
+    final: Path
+    parts: Path
+    committed: set[int]
+    t0: float
+    progress: Progress | None = None
+    executor: str = "local"
+    baked: int = 0
+    timing: dict = field(default_factory=lambda: {"solver_s": 0.0, "targets_s": 0.0, "write_s": 0.0})
+    worker_poses: dict = field(default_factory=dict)
+    backend_version: str = ""  # set by the executor when the solver runs elsewhere (dask workers)
+    report: BakeReport | None = None
+
+    @property
+    def backend_label(self) -> str:
+        return f"{self.cfg.bake.backend}:{self.cfg.bake.device}"
+
+    @property
+    def missing(self) -> list[int]:
+        return [i for i in range(len(self.batches)) if i not in self.committed]
+
+    @property
+    def poses_done(self) -> int:
+        return sum(hi - lo for i, (lo, hi) in enumerate(self.batches) if i in self.committed)
+
+    def notify(self) -> None:
+        if self.progress:
+            self.progress(self.asset, self.poses_done, len(self.poses), dict(self.worker_poses))
+
+    def commit(self, index: int, result: BatchResult, worker: str = "") -> bool:
+        """Write batch ``index`` as its shard; False (and nothing written) if it is already in.
+
+        A second result for a committed batch (a task run twice after a worker loss) is
+        identical by construction, so it is dropped rather than written again.
+        """
+        if index in self.committed:
+            return False
+        lo, hi = self.batches[index]
+        for name in bakefile.SHARD_FIELDS:
+            rows = len(getattr(result, name))
+            if rows != hi - lo:
+                raise SwishbenchError(f"{self.asset}: batch {index} came back with {rows} poses in '{name}', "
+                                      f"expected {hi - lo} (poses {lo}..{hi - 1})")
+        t_write = time.perf_counter()
+        bakefile.write_shard(self.parts, index, result)
+        self.timing["write_s"] += time.perf_counter() - t_write
+        self.committed.add(index)
+        self.baked += hi - lo
+        if worker:
+            self.worker_poses[worker] = self.worker_poses.get(worker, 0) + hi - lo
+        self.notify()
+        if not self.missing:
+            self.finish()
+        return True
+
+    def finish(self) -> BakeReport:
+        """Assemble the shards into the final file and report (all batches must be in)."""
+        t_assemble = time.perf_counter()
+        backend = self.cfg.bake.backend
+        version = self.backend_version or probe(backend).version
+        attrs = bakefile.file_attrs(self.setup, self.identity_json, self.asset_hash, self.backend_label, version)
+        bakefile.assemble(self.final, self.setup, self.poses, self.batches, self.parts, attrs)
+        shutil.rmtree(self.parts)
+        report = _report_from_file(self.final, self.backend_label)
+        self.timing["write_s"] += time.perf_counter() - t_assemble
+        report.wall_s = time.perf_counter() - self.t0
+        report.baked_poses = self.baked
+        for name, seconds in self.timing.items():  # solver_s, targets_s, write_s
+            setattr(report, name, seconds)
+        report.executor, report.worker_poses = self.executor, dict(self.worker_poses)
+        self.report = report
+        return report
+
+
+def prepare_job(cfg: Config, asset: str, out_dir: Path, resume: bool = False, force: bool = False,
+                progress: Progress | None = None, executor: str = "local") -> BakeJob | BakeReport:
+    """The job of baking ``asset``, or the report of its complete file when it is cached."""
     backend, device = cfg.bake.backend, cfg.bake.device
     asset_hash, identity_json = asset_identity(cfg, asset)
     out_dir = Path(out_dir)
@@ -133,59 +244,117 @@ def bake_asset(cfg: Config, asset: str, out_dir: Path, backend: str | None = Non
     _check_manifest(parts, manifest, resume)
     parts.mkdir(exist_ok=True)
     (parts / "manifest.json").write_text(json.dumps(manifest))
+    committed = {i for i in range(len(batches)) if bakefile.read_shard(bakefile.shard_path(parts, i)) is not None}
+    return BakeJob(cfg=cfg, asset=asset, asset_hash=asset_hash, identity_json=identity_json, setup=setup,
+                   poses=poses, batches=batches, final=final, parts=parts, committed=committed, t0=t0,
+                   progress=progress, executor=executor)
 
-    engine = get_backend(backend)
-    solver = engine.cloth_solver(setup.model, device)
-    done = [bakefile.read_shard(bakefile.shard_path(parts, i)) is not None for i in range(len(batches))]
-    poses_done = sum(hi - lo for (lo, hi), d in zip(batches, done) if d)
-    baked = 0
-    timing = {"solver_s": 0.0, "targets_s": 0.0, "write_s": 0.0}
-    if progress:
-        progress(poses_done, len(poses))
-    # The targets (offsets, normal maps, checks) of batch i run on a thread pool (numpy and
-    # FFTW release the GIL) while the solver simulates batch i+1; shards are committed in
-    # batch order once their targets are done.
-    pending = None  # (index, lo, hi, futures, t_submitted) of the batch whose targets run
 
-    def commit_pending():
-        nonlocal poses_done, baked
-        index, lo, hi, futures, t_submit = pending
-        t_wait = time.perf_counter()
-        result = concat_results([f.result() for f in futures])
-        t_write = time.perf_counter()
-        timing["targets_s"] += t_write - t_wait  # the part not hidden behind the next solve
-        bakefile.write_shard(parts, index, result)
-        timing["write_s"] += time.perf_counter() - t_write
-        poses_done += hi - lo
-        baked += hi - lo
-        if progress:
-            progress(poses_done, len(poses))
+class LocalExecutor:
+    """Bakes in this process: the solver of the spec's backend, targets on a thread pool."""
 
-    with ThreadPoolExecutor(max_workers=_target_workers(), thread_name_prefix="targets") as pool:
-        for index, (lo, hi) in enumerate(batches):
-            if done[index]:
-                continue
-            t_sim = time.perf_counter()
-            x, v = run_protocol(setup, solver, poses.angles[lo:hi])
-            timing["solver_s"] += time.perf_counter() - t_sim
+    name = "local"
+    concurrent_assets = False  # one asset after the other: each asset's wall time is its own
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def bake(self, jobs: list[BakeJob]) -> None:
+        for job in jobs:
+            self._bake_job(job)
+
+    @staticmethod
+    def _bake_job(job: BakeJob) -> None:
+        setup, angles = job.setup, job.poses.angles
+        solver = build_solver(setup, job.cfg.bake.backend, job.cfg.bake.device)
+        # The targets (offsets, normal maps, checks) of batch i run on a thread pool (numpy and
+        # FFTW release the GIL) while the solver simulates batch i+1; shards are committed in
+        # batch order once their targets are done.
+        pending = None  # (index, futures) of the batch whose targets run
+
+        def commit_pending():
+            index, futures = pending
+            t_wait = time.perf_counter()
+            result = concat_results([f.result() for f in futures])
+            job.timing["targets_s"] += time.perf_counter() - t_wait  # the part not hidden behind the next solve
+            job.commit(index, result)
+
+        with ThreadPoolExecutor(max_workers=target_workers(), thread_name_prefix="targets") as pool:
+            for index in job.missing:
+                lo, hi = job.batches[index]
+                t_sim = time.perf_counter()
+                x, v = run_protocol(setup, solver, angles[lo:hi])
+                job.timing["solver_s"] += time.perf_counter() - t_sim
+                if pending is not None:
+                    commit_pending()
+                pending = (index, submit_targets(pool, setup, angles[lo:hi], x, v))
             if pending is not None:
                 commit_pending()
-            futures = [pool.submit(targets, setup, poses.angles[a:b], x[a - lo:b - lo], v[a - lo:b - lo],
-                                   cfg.normal_map.fft) for a, b in batch_ranges_from(lo, hi, TARGET_CHUNK)]
-            pending = (index, lo, hi, futures, time.perf_counter())
-        if pending is not None:
-            commit_pending()
 
-    t_assemble = time.perf_counter()
-    attrs = bakefile.file_attrs(setup, identity_json, asset_hash, f"{backend}:{device}", probe(backend).version)
-    bakefile.assemble(final, setup, poses, batches, parts, attrs)
-    shutil.rmtree(parts)
-    report = _report_from_file(final, f"{backend}:{device}")
-    timing["write_s"] += time.perf_counter() - t_assemble
-    report.wall_s = time.perf_counter() - t0
-    report.baked_poses = baked
-    report.solver_s, report.targets_s, report.write_s = timing["solver_s"], timing["targets_s"], timing["write_s"]
-    return report
+
+def make_executor(kind: str = "local", **options):
+    """``local`` (this process) or ``dask`` (a Dask cluster; options as ``DaskExecutor``)."""
+    if kind == "local":
+        if options:
+            raise SwishbenchError(f"--executor local: {', '.join(sorted(options))} apply only to --executor dask")
+        return LocalExecutor()
+    if kind == "dask":
+        try:
+            from swishbench.pipeline.dask_bake import DaskExecutor
+        except ImportError as e:
+            if e.name not in ("dask", "distributed"):
+                raise
+            raise ExecutorError('--executor dask needs Dask distributed, which is not installed: '
+                                'pip install "swishbench[dask]"') from None
+        return DaskExecutor(**options)
+    raise SwishbenchError(f"--executor: '{kind}' is not an executor; choose local or dask")
+
+
+def bake_assets(cfg: Config, assets: list[str], out_dir: Path, backend: str | None = None, resume: bool = False,
+                force: bool = False, progress: Progress | None = None, executor=None) -> list[BakeReport]:
+    """Bake several assets of one config (see ``bake_asset``); one report per asset, in order.
+
+    An executor with ``concurrent_assets`` (dask) gets every asset's missing batches at once,
+    so the cluster bakes the assets together; ``executor`` must be entered (``with``).
+    """
+    if backend and backend != cfg.bake.backend:
+        cfg = cfg.model_copy(update={"bake": cfg.bake.model_copy(update={"backend": backend})})
+    executor = executor or LocalExecutor()
+    groups = [list(assets)] if executor.concurrent_assets else [[a] for a in assets]
+    reports = {}
+    for group in groups:
+        jobs = []
+        for asset in group:
+            item = prepare_job(cfg, asset, out_dir, resume, force, progress, executor.name)
+            if isinstance(item, BakeReport):
+                reports[asset] = item
+                continue
+            item.notify()
+            if item.missing:
+                jobs.append(item)
+            else:  # every batch was committed by an interrupted bake
+                reports[asset] = item.finish()
+        executor.bake(jobs)
+        for job in jobs:
+            if job.report is None:  # an executor must commit every batch; never leave one out silently
+                raise ExecutorError(f"{job.asset}: batches {job.missing} were not baked by the "
+                                    f"{executor.name} executor")
+            reports[job.asset] = job.report
+    return [reports[a] for a in assets]
+
+
+def bake_asset(cfg: Config, asset: str, out_dir: Path, backend: str | None = None, resume: bool = False,
+               force: bool = False, progress=None, executor=None) -> BakeReport:
+    """Bake one asset into ``out_dir/<asset>.h5``; returns the report.
+
+    An existing complete file of the same asset hash is reused (``cached``) unless
+    ``force``. ``progress(done, total)`` is called after every committed batch.
+    """
+    tick = (lambda _asset, done, total, _workers: progress(done, total)) if progress else None
+    return bake_assets(cfg, [asset], out_dir, backend, resume, force, tick, executor)[0]
 
 
 def _cached_report(final: Path, asset_hash: str, backend: str) -> BakeReport | None:
