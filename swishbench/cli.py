@@ -248,6 +248,12 @@ def backends() -> None:
     out.print(table)
 
 
+# The harness commands (`run`, `plan`) live with the harness.
+from swishbench.harness.commands import register as _register_harness  # noqa: E402
+
+_register_harness(app, console, out, progress_bar)
+
+
 def main() -> None:
     try:
         app(standalone_mode=False)
