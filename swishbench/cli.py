@@ -256,7 +256,11 @@ _register_harness(app, console, out, progress_bar)
 
 def main() -> None:
     try:
-        app(standalone_mode=False)
+        code = app(standalone_mode=False)
+        if isinstance(code, int) and code:  # click turns Ctrl-C into a return code of 130
+            if code == 130:
+                console.print("interrupted; committed batches are kept (re-run with --resume)")
+            sys.exit(code)
     except SwishbenchError as e:
         console.print(f"[bold red]error:[/] {escape(str(e))}", highlight=False)
         sys.exit(2)
