@@ -203,6 +203,8 @@ def test_run_writes_json_that_validates_markdown_and_plots(tiny_run):
         for s in stages.values():
             assert s["median_us"] > 0 and s["per_player_us"] == pytest.approx(s["median_us"] / s["players"])
         assert all(c["match"] for c in b["memory_check"]), b["memory_check"]
+        work = [stages[s]["roofline"]["bytes"] for s in ("inference", "deform", "select", "unpack")]
+        assert stages["frame"]["roofline"]["bytes"] == pytest.approx(sum(work)) and min(work) > 0
         assert b["accuracy"]["vertex_rmse_mm"] > 0 and b["accuracy"]["normal_mean_deg"] >= 0
     mixed = {s["stage"] for s in result["backends"][1]["stages"]}
     assert "transfer weights numba:cpu -> numpy:cpu" in mixed

@@ -48,7 +48,9 @@ def scene_work(models: dict, players: list[AssetPlayers], dtype: str) -> dict[st
             acc = out.setdefault(st, [0.0, 0.0])
             acc[0] += b
             acc[1] += fl
-    return {st: (v[0], v[1]) for st, v in out.items()}
+    work = {st: (v[0], v[1]) for st, v in out.items()}
+    work["frame"] = (sum(b for b, _ in work.values()), sum(f for _, f in work.values()))  # the stages together
+    return work
 
 
 # ----------------------------------------------------------------------------- machine rates

@@ -129,7 +129,7 @@ def measure_scene(p: Prepared, arts: dict, scene: Scene | None = None, progress=
         main_dtype = col.dtypes[col.placement["deform"]]
         work = roofline.scene_work(models, players, main_dtype)
         for row in stages:
-            device = parse_placement(row["device"])[1] if ":" in row["device"] else "cpu"
+            device = "cuda" if "cuda" in row["device"] else "cpu"  # a mixed frame: against the GPU if it has one
             row["roofline"] = roofline.fractions(work, row["stage"], row["median_us"], rates.get(device))
         tracked = [{"name": a.name, "single_bytes": a.single_bytes, "count": a.count, "total_bytes": a.total_bytes}
                    for rt in col.runtimes.values() for a in rt.allocations.entries]
