@@ -86,8 +86,8 @@ def _step_callable(col: BackendColumn, step: str):
     if step == "frame":
         calls = [rt.frame for rt in col.runtimes.values()]
     else:
-        calls = [dict(rt.stage_sequence())[step] for rt in col.runtimes.values()
-                 if step in dict(rt.stage_sequence())]
+        sequences = [dict(rt.stage_sequence()) for rt in col.runtimes.values()]
+        calls = [seq[step] for seq in sequences if step in seq]
 
     def run():
         for c in calls:

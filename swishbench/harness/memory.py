@@ -110,23 +110,19 @@ def memory_model(scene: Scene, dims: Config | dict[str, AssetDims], precision: s
     counts = player_counts(scene)
     if isinstance(dims, Config):
         dims = {a: AssetDims.from_config(dims) for a in counts}
-    size = _ITEMSIZE[precision]
     rows: dict[tuple[str, int], list[int]] = {}  # (key, single bytes) -> [count]
 
     def add(key, single, count):
         if count:
             rows.setdefault((key, int(single)), [0])[0] += int(count)
 
+    users = {"offsets": "mesh", "positions": "mesh", "normals": "mesh", "rotations": "players", "weights": "players"}
     for asset, c in counts.items():
         d = dims[asset]
         add("db", d.db_bytes(), 1 if c["normals"] else 0)
         add("textures", d.map_height * d.map_width * texel_bytes(fmt, precision), c["normals"])
-        add("offsets", d.vertices * 3 * size, c["mesh"])
-        if not major_only:
-            add("positions", d.vertices * 3 * size, c["mesh"])
-            add("normals", d.vertices * 3 * size, c["mesh"])
-            add("rotations", 16 * size, c["players"])
-            add("weights", d.components * size, c["players"])
+        for key in ("offsets",) if major_only else tuple(users):
+            add(key, per_player_bytes(key, d, precision), c[users[key]])
     order = ["db", "textures", "offsets", "positions", "normals", "rotations", "weights"]
     return [AllocationRow(key, ALLOCATION_NAMES[key], single, count[0])
             for (key, single), count in sorted(rows.items(), key=lambda kv: (order.index(kv[0][0]), kv[0][1]))]
@@ -137,7 +133,7 @@ PER_PLAYER_KEYS = ("textures", "offsets", "positions", "normals", "rotations", "
 def per_player_bytes(key: str, d: AssetDims, precision: str) -> int:
     """Bytes one player takes in buffer ``key`` (native textures: two channels of the precision)."""
     size = _ITEMSIZE[precision]
-    return {"textures": d.map_height * d.map_width * 2 * size, "offsets": d.vertices * 3 * size,
+    return {"textures": d.map_height * d.map_width * texel_bytes("native", precision), "offsets": d.vertices * 3 * size,
             "positions": d.vertices * 3 * size, "normals": d.vertices * 3 * size, "rotations": 16 * size,
             "weights": d.components * size}[key]
 

@@ -101,27 +101,55 @@ def ensure_artifacts(p: Prepared, bake_progress=None, train_progress=None) -> di
     return out
 
 
-def measure_scene(p: Prepared, arts: dict, scene: Scene | None = None, progress=None) -> list[dict]:
-    """One measurement of ``scene`` (default: the prepared one) on every backend column."""
+@dataclass
+class SceneData:
+    """What a run reads or measures once, for all its sweep points: the models, the held-out
+    poses, the joint limits, this machine's rates, and accuracy per (column, asset, outputs)."""
+
+    models: dict
+    evals: dict
+    dims: dict
+    limits: object
+    rates: dict
+    accuracy: dict
+
+
+def load_scene_data(p: Prepared, arts: dict) -> SceneData:
+    from swishbench.pipeline.asset import AssetSetup
     from swishbench.pipeline.evaluate import load_eval_set
     from swishbench.pipeline.model import load_model
-    from swishbench.pipeline.asset import AssetSetup
 
+    assets = p.scene.assets()
+    models = {a: load_model(arts[a].model) for a in assets}
+    animated = any(g.poses == "animation" for g in p.scene.players)
+    rates = {"cpu": roofline.cpu_rates()}
+    if any(parse_placement(w)[1] == "cuda" for spec in p.specs for w in spec.stage_placement().values()):
+        rates["cuda"] = roofline.cuda_rates()
+    return SceneData(models, {a: load_eval_set(arts[a].bake) for a in assets},
+                     {a: memory.AssetDims.from_model(m) for a, m in models.items()},
+                     AssetSetup.build(p.cfg, assets[0]).limits if animated else None, rates, {})
+
+
+def _accuracy(data: SceneData, col, ap) -> dict:
+    """One asset's accuracy for a column: it does not depend on the player count, so a
+    sweep computes it once per (column, asset, outputs the scene uses)."""
+    key = (col.name, ap.asset, ap.layout.mesh > 0, ap.layout.normals > 0)
+    if key not in data.accuracy:
+        data.accuracy[key] = acc_mod.asset_accuracy(data.models[ap.asset], data.evals[ap.asset], col.placement,
+                                                    col.dtypes, col.spec.options, key[2], key[3])
+    return data.accuracy[key]
+
+
+def measure_scene(p: Prepared, data: SceneData, scene: Scene | None = None, progress=None) -> list[dict]:
+    """One measurement of ``scene`` (default: the prepared one) on every backend column."""
     scene = scene or p.scene
     players = asset_players(scene)
-    models = {a: load_model(arts[a].model) for a in scene.assets()}
-    evals = {a: load_eval_set(arts[a].bake) for a in scene.assets()}
-    limits = AssetSetup.build(p.cfg, scene.assets()[0]).limits if any(
-        g.poses == "animation" for g in scene.players) else None
-    pools = {ap.asset: pose_frames(ap, evals[ap.asset]["rotations"], limits, scene.measure.pose_frames, seed=i)
+    models, evals, dims, rates = data.models, data.evals, data.dims, data.rates
+    pools = {ap.asset: pose_frames(ap, evals[ap.asset]["rotations"], data.limits, scene.measure.pose_frames, seed=i)
              for i, ap in enumerate(players)}
     columns = [build_column(spec, scene, players, models, pools) for spec in p.specs]
     run_rounds(columns, scene, progress=progress)
     counts = stage_players(players)
-    dims = {a: memory.AssetDims.from_model(m) for a, m in models.items()}
-    rates = {"cpu": roofline.cpu_rates()}
-    if any(parse_placement(w)[1] == "cuda" for c in columns for w in c.placement.values()):
-        rates["cuda"] = roofline.cuda_rates()
     peaks = gpu_peaks(columns)
     results = []
     for col in columns:
@@ -136,9 +164,7 @@ def measure_scene(p: Prepared, arts: dict, scene: Scene | None = None, progress=
         check = memory.check_tracked(expected_rows(scene, col, dims, main_dtype), tracked)
         accuracy = None
         if scene.measure.accuracy:
-            parts = [acc_mod.asset_accuracy(models[ap.asset], evals[ap.asset], col.placement, col.dtypes,
-                                            col.spec.options, ap.layout.mesh > 0, ap.layout.normals > 0)
-                     for ap in players if len(evals[ap.asset]["rotations"])]
+            parts = [_accuracy(data, col, ap) for ap in players if len(evals[ap.asset]["rotations"])]
             accuracy = acc_mod.combine(parts) if parts else None
         results.append({
             "name": col.name, "device": "+".join(dict.fromkeys(col.placement.values())),
@@ -148,8 +174,6 @@ def measure_scene(p: Prepared, arts: dict, scene: Scene | None = None, progress=
             "timer_overhead_us": col.timer_overhead, "host_peak_bytes": col.host_peak_bytes,
             "notes": backend_notes(col),
         })
-        for rt in col.runtimes.values():  # free device memory before the next sweep point
-            del rt
     rss = _rss_peak_bytes()
     for r in results:
         r["gpu_peaks"] = peaks
@@ -199,17 +223,15 @@ def merge_allocations(tracked: list[dict]) -> list[dict]:
 
 
 def run(p: Prepared, arts: dict, sweep: list[int] | None = None, progress=None) -> dict:
-    from swishbench.pipeline.model import load_model
-
     t0 = time.perf_counter()
     scene = p.scene
+    data = load_scene_data(p, arts)
     points = []
     for n in sweep or []:
-        points.append({"players": n, "backends": measure_scene(p, arts, scene.with_players(n), progress)})
+        points.append({"players": n, "backends": measure_scene(p, data, scene.with_players(n), progress)})
     own = next((pt["backends"] for pt in points if pt["players"] == scene.total_players), None)
-    backends = own if own is not None else measure_scene(p, arts, scene, progress)
-    models = {a: load_model(arts[a].model) for a in scene.assets()}
-    mm = memory.memory_model(scene, {a: memory.AssetDims.from_model(m) for a, m in models.items()})
+    backends = own if own is not None else measure_scene(p, data, scene, progress)
+    mm = memory.memory_model(scene, data.dims)
     result = {
         "schema": SCHEMA,
         "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),

@@ -209,10 +209,5 @@ def assets_config(scene: Scene, scene_path: Path) -> Config:
     })
 
 
-def shipped_scene_text() -> str:
-    """The embedded default scene's TOML (for `swishbench run --show-default`)."""
-    return (presets_dir() / DEFAULT_SCENE).read_text()
-
-
 __all__ = ["Scene", "PlayerGroup", "BackendSpec", "load_scene", "parse_scene", "assets_config", "FEATURES",
            "TEXTURE_FORMATS", "NEEDS_MESH", "NEEDS_NORMALS"]
