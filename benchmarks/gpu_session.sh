@@ -14,7 +14,8 @@ if has info; then
 fi
 if has conformance; then
   SWISHBENCH_DEVICES=cuda timeout "${CONFORMANCE_TIMEOUT:-420}" python -m pytest -q -rfE -p no:cacheprovider \
-    tests/test_conformance.py -k "torch or warp" --junitxml="$out/conformance_cuda.xml" > "$out/conformance_cuda.txt" 2>&1
+    tests/test_conformance.py tests/test_gpu_paths.py -k "torch or warp" --junitxml="$out/conformance_cuda.xml" \
+    > "$out/conformance_cuda.txt" 2>&1
   grep -E "^(FAILED|ERROR)" "$out/conformance_cuda.txt" | cut -c1-220 | head -30; tail -2 "$out/conformance_cuda.txt"
 fi
 if has runtime; then
@@ -39,6 +40,7 @@ fi
 if has harness; then
   # The harness on Swish's placement at 93 players (bakes + trains the quick asset first).
   timeout "${HARNESS_TIMEOUT:-400}" python -m swishbench run swish93.toml --artifacts /tmp/swcache \
+    --players "${HARNESS_PLAYERS:-1,22,93,1024}" ${HARNESS_FLAGS:-} \
     --json "$out/run_swish93_gpu.json" --markdown "$out/run_swish93_gpu.md" --plot "$out" > "$out/run_swish93_gpu.txt" 2>&1
   tail -60 "$out/run_swish93_gpu.txt"
 fi

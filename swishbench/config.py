@@ -153,7 +153,9 @@ class PoseConfig(Strict):
     animation_frames: int = Field(32, ge=1, description="samples taken from each animation")
     sobol: int = Field(256, ge=0, description="quasi-random samples of the limit box")
     file: str = Field("", description="CSV of joint angles [deg], see README")
-    test_fraction: float = Field(0.1, ge=0.0, lt=1.0)
+    test_fraction: float = Field(0.1, ge=0.0, lt=1.0, description="test share of each source's trajectories")
+    split: Literal["trajectory", "random"] = Field(
+        "trajectory", description="trajectory: an animation is wholly train or test; random: over poses (leaks)")
 
     @model_validator(mode="after")
     def _some(self):

@@ -17,20 +17,83 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
-def gpu_info() -> list[dict] | None:
-    """The machine's NVIDIA GPUs (name, driver, memory) from nvidia-smi, or None without one."""
+GPU_FIELDS = {"name": "name", "driver_version": "driver", "memory.total": "memory"}
+# The card's state when a figure was measured; asked for apart, since a driver that does
+# not know one field refuses the whole query.
+GPU_STATE_FIELDS = {"clocks.sm": "sm_clock", "clocks.max.sm": "sm_clock_max", "clocks.mem": "memory_clock",
+                    "power.draw": "power_draw", "power.limit": "power_limit", "pstate": "pstate",
+                    "temperature.gpu": "temperature_c", "clocks_event_reasons.active": "clock_event_reasons"}
+
+
+def _smi(fields: dict) -> list[dict] | None:
     import shutil
     import subprocess
 
     if not shutil.which("nvidia-smi"):
         return None
     try:
-        out = subprocess.run(["nvidia-smi", "--query-gpu=name,driver_version,memory.total", "--format=csv,noheader"],
-                             capture_output=True, text=True, timeout=10, check=True).stdout
+        out = subprocess.run(["nvidia-smi", f"--query-gpu={','.join(fields)}", "--format=csv,noheader"],
+                             capture_output=True, text=True, timeout=10)
     except (OSError, subprocess.SubprocessError):
         return None
-    rows = [[c.strip() for c in line.split(",")] for line in out.splitlines() if line.strip()]
-    return [{"name": r[0], "driver": r[1], "memory": r[2]} for r in rows if len(r) == 3] or None
+    if out.returncode != 0:
+        return None
+    rows = [[c.strip() for c in line.split(",")] for line in out.stdout.splitlines() if line.strip()]
+    return [dict(zip(fields.values(), r)) for r in rows if len(r) == len(fields)] or None
+
+
+def gpu_info() -> list[dict] | None:
+    """The machine's NVIDIA GPUs from nvidia-smi (name, driver, memory; and, where the driver
+    reports them, SM and memory clocks, power draw and limit, P-state, temperature and the
+    active clock-event (throttle) reasons), or None without one."""
+    base = _smi(GPU_FIELDS)
+    if base is None:
+        return None
+    state = _smi(GPU_STATE_FIELDS) or _smi({k: v for k, v in GPU_STATE_FIELDS.items()
+                                           if not k.startswith("clocks_event")}) or []
+    for gpu, extra in zip(base, state):
+        gpu.update(extra)
+    return base
+
+
+def git_commit(path: str | os.PathLike | None = None) -> dict | None:
+    """The git commit of the swishbench source tree and whether it had uncommitted changes."""
+    import subprocess
+    from pathlib import Path
+
+    where = Path(path) if path else Path(__file__).resolve().parent
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=where, capture_output=True, text=True, timeout=10)
+        if head.returncode != 0:
+            return None
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=where,
+                               capture_output=True, text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return {"commit": head.stdout.strip(), "dirty": bool(dirty)}
+
+
+def thread_pools() -> dict:
+    """The thread pools of the frameworks loaded now and how their idle threads wait.
+
+    numba's ``omp`` layer follows ``OMP_WAIT_POLICY``: PASSIVE (what ``swishbench run``
+    sets) makes idle workers sleep, so every parallel stage pays a wake-up; ACTIVE keeps
+    them spinning, which is faster alone and steals cores from any other pool."""
+    import sys
+
+    out = {"OMP_WAIT_POLICY": os.environ.get("OMP_WAIT_POLICY"), "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS"),
+           "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS"),
+           "NUMBA_NUM_THREADS": os.environ.get("NUMBA_NUM_THREADS")}
+    numba = sys.modules.get("numba")
+    if numba is not None:
+        try:
+            out["numba_threading_layer"] = numba.threading_layer()
+        except ValueError:  # no parallel kernel has run yet
+            out["numba_threading_layer"] = None
+        out["numba_threads"] = numba.get_num_threads()
+    if "torch" in sys.modules:
+        out["torch_threads"] = sys.modules["torch"].get_num_threads()
+    return out
 
 
 def machine_info() -> dict:
@@ -52,9 +115,6 @@ def machine_info() -> dict:
         info["numba_threads"] = numba.config.NUMBA_NUM_THREADS
     except ImportError:
         pass
-    import sys
-
-    if "torch" in sys.modules:  # only report what the run actually loaded
-        info["torch_threads"] = sys.modules["torch"].get_num_threads()
-    info["omp_num_threads"] = os.environ.get("OMP_NUM_THREADS")
+    info["thread_pools"] = thread_pools()  # only what the run actually loaded
+    info["git"] = git_commit()
     return info

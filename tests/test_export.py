@@ -27,7 +27,7 @@ def tube():
     return rest, faces, uv, sim_index
 
 
-def write_bake(path, fmt="swishbench.bake", version=1):
+def write_bake(path, fmt="swishbench.bake", version=2):
     rng = np.random.default_rng(7)
     rest, faces, uv, sim_index = tube()
     n, n_sim = len(rest), N_RINGS * N_AROUND
@@ -39,6 +39,8 @@ def write_bake(path, fmt="swishbench.bake", version=1):
         f["poses/angles"] = rng.uniform(-0.5, 0.5, (N_POSE, 4, 2)).astype(np.float32)
         f["poses/split"] = np.array([0, 0, 1, 0, 1], np.uint8)
         f["poses/source"] = np.ones(N_POSE, np.uint8)
+        f["poses/trajectory"] = np.arange(N_POSE, dtype=np.int32)
+        f["poses/frame"] = np.zeros(N_POSE, np.int32)
         f["sim/positions"] = (sim_rest + rng.normal(0, 0.01, (N_POSE, n_sim, 3))).astype(np.float32)
         f["sim/residual"] = rng.uniform(1e-4, 1e-2, N_POSE).astype(np.float32)
         f["sim/penetration"] = np.zeros(N_POSE, np.float32)
@@ -136,8 +138,8 @@ def test_bad_mesh_format(bake, tmp_path):
 def test_wrong_file(tmp_path):
     with pytest.raises(BakeFileError, match="not a swishbench bake"):
         export_bake(write_bake(tmp_path / "other.h5", fmt="something.else"), tmp_path)
-    with pytest.raises(BakeFileError, match="version 2"):
-        export_bake(write_bake(tmp_path / "v2.h5", version=2), tmp_path)
+    with pytest.raises(BakeFileError, match="version 3"):
+        export_bake(write_bake(tmp_path / "v3.h5", version=3), tmp_path)
     with pytest.raises(BakeFileError):
         export_bake(tmp_path / "missing.h5", tmp_path)
     (tmp_path / "junk.h5").write_bytes(b"not hdf5 at all")

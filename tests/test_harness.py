@@ -6,6 +6,7 @@ import json
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -193,15 +194,25 @@ def test_run_writes_json_that_validates_markdown_and_plots(tiny_run):
     tmp, output, _ = tiny_run
     result = json.loads((tmp / "run.json").read_text())
     validate(result, RUN_SCHEMA)
-    assert result["schema"] == "swishbench.run/1"
+    assert result["schema"] == "swishbench.run/2"
+    assert result["machine"]["git"] is None or len(result["machine"]["git"]["commit"]) == 40
+    assert "thread_pools" in result["machine"] and result["rates"]
+    for a in result["artifacts"]:
+        assert len(a["bake_sha256"]) == 64 and len(a["model_sha256"]) == 64
     names = [b["name"] for b in result["backends"]]
     assert names == ["numpy:cpu", "numba then numpy"]
     for b in result["backends"]:
         stages = {s["stage"]: s for s in b["stages"]}
         assert stages["deform"]["players"] == 3 and stages["unpack"]["players"] == 3
         assert stages["inference"]["players"] == 4
+        assert list(stages)[0] == "upload" and list(stages)[-1] == "frame"
         for s in stages.values():
             assert s["median_us"] > 0 and s["per_player_us"] == pytest.approx(s["median_us"] / s["players"])
+            # every sample is kept, and the statistics are those of the samples
+            assert len(s["samples_us"]["device"]) == s["reps"] == len(s["samples_us"]["thread"])
+            assert s["median_us"] == pytest.approx(float(np.median(s["samples_us"]["device"])), rel=1e-6)
+            assert (s["mode"], s["timer"]) == ("host", "wall")
+        assert stages["deform"]["roofline"]["valid"] in (True, False)
         assert all(c["match"] for c in b["memory_check"]), b["memory_check"]
         work = [stages[s]["roofline"]["bytes"] for s in ("inference", "deform", "select", "unpack")]
         assert stages["frame"]["roofline"]["bytes"] == pytest.approx(sum(work)) and min(work) > 0
@@ -209,8 +220,10 @@ def test_run_writes_json_that_validates_markdown_and_plots(tiny_run):
     mixed = {s["stage"] for s in result["backends"][1]["stages"]}
     assert "transfer weights numba:cpu -> numpy:cpu" in mixed
     assert [p["players"] for p in result["sweep"]] == [1, 4]
+    fits = {(f["backend"], f["stage"]): f for f in result["cost_fit"]}
+    assert fits[("numpy:cpu", "frame")]["points"] == 2
     md = (tmp / "run.md").read_text()
-    assert "| Stage | Device | Per Player (us)" in md and "| Major Allocations | Single Alloc | Count | Total Alloc |" in md
+    assert "| Stage | Device | Mode | Timer | Per Player (us)" in md and "| Major Allocations | Single Alloc | Count | Total Alloc |" in md
     for png in ("stages.png", "players.png"):
         assert (tmp / "plots" / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     plain = " ".join(ANSI.sub("", output).split())

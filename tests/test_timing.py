@@ -61,3 +61,69 @@ def test_calibration_fills_the_time_budget_within_bounds(estimate, expect):
 def test_summarize_refuses_empty_samples():
     with pytest.raises(ValueError, match="no samples"):
         summarize([])
+
+
+class FakeDevice:
+    """A device with a queue: ``run`` costs the host ``issue`` seconds of thread time and the
+    device ``work`` seconds; ``elapsed()`` waits (spinning: the host's thread clock runs on
+    during the wait, as CUDA's event synchronise does)."""
+
+    kind, min_sample_s = "events", 1e-4
+
+    def __init__(self, issue, work):
+        self.wall, self.thread, self.process = FakeClock(), FakeClock(), FakeClock()
+        self.issue, self.work, self.queued, self.holds, self.flushes = issue, work, 0.0, [], 0
+
+    def run(self):
+        self.thread.advance(self.issue)
+        self.process.advance(self.issue)
+        self.queued += self.work
+
+    def start(self):
+        self.queued = 0.0
+
+    def end(self):
+        pass
+
+    def elapsed(self):
+        self.thread.advance(self.queued)  # the spin-wait
+        return self.queued
+
+    def hold(self, s):
+        self.holds.append(s)
+
+    def flush(self):
+        self.flushes += 1
+
+
+def test_thread_time_is_the_issue_cost_never_the_wait():
+    dev = FakeDevice(issue=3e-6, work=50e-6)
+    got = time_step(dev.run, dev, 4, inner=8, hold_s=1e-4, thread_clock=dev.thread, process_clock=dev.process)
+    assert got.device_s == pytest.approx([50e-6] * 4)  # per call: the batch divided by inner
+    assert got.thread_s == pytest.approx([3e-6] * 4)  # issue only: the wait is not in it
+    assert got.process_s == pytest.approx([3e-6] * 4)
+    assert dev.holds == [1e-4] * 4  # the queue is filled before every sample
+
+
+def test_inner_calls_amortise_the_timer_and_hold_outlasts_the_issue():
+    from swishbench.harness.timing import HOLD_MARGIN_S, hold_seconds, inner_calls
+
+    assert inner_calls(10e-6, 2e-4) == 20
+    assert inner_calls(1e-3, 2e-4) == 1
+    assert inner_calls(1e-6, 0.0) == 1  # CPU wall timers need no batching
+    assert hold_seconds(5e-6, 20) == pytest.approx(1.5 * 5e-6 * 20 + HOLD_MARGIN_S)
+
+
+def test_cold_samples_flush_before_every_call_and_go_apart():
+    dev = FakeDevice(issue=1e-6, work=20e-6)
+    got = time_step(dev.run, dev, 5, inner=7, cold=True, thread_clock=dev.thread, process_clock=dev.process)
+    assert dev.flushes == 5 and got.cold_s == pytest.approx([20e-6] * 5)
+    assert got.device_s == [] and got.thread_s == []
+
+
+def test_latency_is_host_wall_from_idle_to_the_synchronised_end():
+    from swishbench.harness.timing import latency_step
+
+    clock, synced = FakeClock(), []
+    got = latency_step(lambda: clock.advance(7e-6), lambda: synced.append(clock()), 3, clock=clock)
+    assert got.latency_s == pytest.approx([7e-6] * 3) and len(synced) == 6

@@ -173,23 +173,55 @@ class Layout:
 
 
 class Timer:
-    """Wall-clock timer of a device: ``start()``, then ``stop()`` returns seconds.
+    """Times one sample of a step on a runtime's device.
 
-    CPU runtimes use ``time.perf_counter`` after synchronising; GPU runtimes override
-    this with device events.
+    ``start()`` and ``end()`` mark the sample; ``elapsed()`` returns its seconds (waiting for
+    the device if it must). ``stop()`` is ``end()`` then ``elapsed()``. The calling thread's
+    CPU time between ``start()`` and ``end()`` is the *issue* cost of the step: on a CPU
+    runtime that is the work itself, on a GPU runtime ``end()`` only records an event, so
+    the wait for the device is never in it.
+
+    This base class is a host wall clock after a device synchronise (``kind = "wall"``),
+    right for CPU runtimes. GPU runtimes subclass it with device events (``kind =
+    "events"``) and implement :meth:`hold` (queue device work ahead of the start marker, so
+    the device is busy when the sample starts and the host's launch time does not count)
+    and :meth:`flush` (evict the device cache before a cold-cache sample). ``min_sample_s``:
+    the shortest sample the timer resolves without its own overhead mattering; the harness
+    batches back-to-back calls of a step into one sample until it lasts that long.
     """
+
+    kind = "wall"
+    min_sample_s = 0.0
+    flush_bytes = 8 << 20  # a CPU cold-cache sample first rewrites this much memory (past L1/L2)
 
     def __init__(self, synchronize):
         self._sync = synchronize
-        self._t0 = 0.0
+        self._t0 = self._t1 = 0.0
+        self._flush_buffer = None
 
     def start(self) -> None:
         self._sync()
         self._t0 = time.perf_counter()
 
-    def stop(self) -> float:
+    def end(self) -> None:
         self._sync()
-        return time.perf_counter() - self._t0
+        self._t1 = time.perf_counter()
+
+    def elapsed(self) -> float:
+        return self._t1 - self._t0
+
+    def stop(self) -> float:
+        self.end()
+        return self.elapsed()
+
+    def hold(self, seconds: float) -> None:
+        """Keep the device busy for about ``seconds`` before the next sample (no-op on CPU)."""
+
+    def flush(self) -> None:
+        """Evict caches before a cold-cache sample (CPU: rewrite ``flush_bytes`` of memory)."""
+        if self._flush_buffer is None:
+            self._flush_buffer = np.empty(self.flush_bytes // 8)
+        self._flush_buffer.fill(1.0)
 
 
 class Runtime(ABC):
@@ -261,7 +293,9 @@ class Runtime(ABC):
     def synchronize(self) -> None:
         """Wait for the device (no-op on CPU backends)."""
 
-    def timer(self) -> Timer:
+    def timer(self, step: str | None = None) -> Timer:
+        """The timer of ``step``'s samples (a host wall clock after a synchronise here; GPU
+        runtimes return device events)."""
         return Timer(self.synchronize)
 
     # -- stages ----------------------------------------------------------------------
@@ -283,12 +317,44 @@ class Runtime(ABC):
             run()
 
     def stage_sequence(self) -> list[tuple[str, Any]]:
-        """The frame as (name, callable) steps, in order: what a harness times one by one."""
+        """The frame as (name, callable) steps, in order: what a harness times one by one.
+
+        A GPU runtime that replays its frame as a CUDA graph returns each stage as the replay
+        of that stage's own graph, so stage times and the frame's are measured alike
+        (:meth:`step_mode` says which); the stage methods themselves stay eager."""
         return [(s, getattr(self, s)) for s in self.layout.stages]
 
     def compile_seconds(self) -> float:
         """Seconds spent compiling (JIT, torch.compile, graph capture) so far."""
         return 0.0
+
+    # -- what a measurement needs to label its figures ----------------------------------
+    def step_mode(self, step: str) -> str:
+        """How :meth:`stage_sequence` runs ``step`` (a stage or ``frame``): ``host`` (CPU
+        code), ``eager`` (device launches issued one by one) or ``graph`` (one CUDA-graph
+        replay). Host runtimes are ``host``."""
+        return "host"
+
+    def launches(self, stage: str) -> int | None:
+        """Device launches (kernels, copies, memsets; CPU: parallel regions) that one call of
+        ``stage`` issues, for the launch-latency floor; None if the runtime cannot tell."""
+        return None
+
+    def compute_precision(self) -> dict[str, str]:
+        """The arithmetic precision of each stage, which may differ from the storage dtype
+        (e.g. float16 buffers computed in float32). Default: the runtime dtype."""
+        return {s: self.dtype for s in self.layout.stages}
+
+    def host_view(self, name: str) -> np.ndarray | None:
+        """Buffer ``name`` itself (no copy) when it lives in host memory, else None. A
+        transfer to another placement reads it in place, in its own dtype."""
+        return None
+
+    def upload(self, name: str, host: np.ndarray) -> None:
+        """Copy a host array of any float dtype into buffer ``name`` (a transfer between
+        placements). GPU runtimes stage it in pinned memory in their own dtype and copy it
+        asynchronously; the default is :meth:`write`."""
+        self.write(name, host)
 
 
 class Backend(ABC):

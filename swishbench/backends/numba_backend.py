@@ -227,6 +227,21 @@ class NumbaRuntime(HostRuntime):
     def compile_seconds(self) -> float:
         return float(sum(self.compile_times.values()))
 
+    # Parallel regions (numba prange kernels) a stage runs: each wakes the thread pool.
+    LAUNCHES = {"inference": 1, "deform": 2, "select": 1, "unpack": 1}
+
+    def launches(self, stage):
+        return self.LAUNCHES.get(stage) if self.layout.runs(stage) else None
+
+    def compute_precision(self):
+        dt = self.dtype
+        out = {s: dt for s in self.layout.stages}
+        if "deform" in out and dt != "float64":  # see runtime_numba: quaternions, skinning, normals in float64
+            out["deform"] = f"{dt} PCA decode; float64 FK, skinning, normals"
+        if "inference" in out and dt != "float64":
+            out["inference"] = f"{dt} network; float64 features"
+        return out
+
     # -- stages ----------------------------------------------------------------------
     def inference(self):
         b = self.buffers

@@ -66,6 +66,12 @@ class HostRuntime(Runtime):
     def write(self, name, value):
         self.buffer(name)[...] = value
 
+    def host_view(self, name):
+        return self.buffer(name)
+
+    def upload(self, name, host):
+        np.copyto(self.buffer(name), host, casting="unsafe")  # one cast, no float64 detour
+
     def inputs(self, stage):
         """The rows of rotations and weights that ``stage`` reads (views)."""
         span = self.layout.span(stage)

@@ -93,26 +93,86 @@ class MixedRuntime(Runtime):
         self._part("unpack").unpack()
 
     def _transfer(self, name: str, src: str, dst: str):
+        """Copy ``name`` from one part to another: from a host part's buffer in place, in its
+        own dtype, into the destination's staging (pinned, asynchronous on a GPU); between
+        two device parts through a host copy (labelled by :meth:`step_mode`)."""
+        source, target = self.parts[src], self.parts[dst]
+
         def run():
-            self.parts[dst].write(name, self.parts[src].read(name))
+            view = source.host_view(name)
+            if view is not None:
+                target.upload(name, view)
+            else:
+                target.write(name, source.read(name))
 
         return run
 
-    def stage_sequence(self):
+    def _plan(self):
+        """The frame as (step name, part or None for a transfer, callable): each stage
+        from its part's own :meth:`stage_sequence` (graph replays on a GPU part)."""
         steps, done = [], set()
+        own = {where: dict(part.stage_sequence()) for where, part in self.parts.items()}
         for stage in self.layout.stages:
             dst = self.placement[stage]
             for name in STAGE_INPUTS[stage]:
                 src = self.placement[PRODUCER[name]]
                 if src != dst and (name, dst) not in done:
-                    steps.append((f"transfer {name} {src} -> {dst}", self._transfer(name, src, dst)))
+                    steps.append((f"transfer {name} {src} -> {dst}", None, self._transfer(name, src, dst)))
                     done.add((name, dst))
-            steps.append((stage, getattr(self, stage)))
+            steps.append((stage, dst, own[dst][stage]))
         return steps
 
+    def stage_sequence(self):
+        return [(name, run) for name, _, run in self._plan()]
+
     def frame(self):
-        for _, run in self.stage_sequence():
-            run()
+        """Each part's own frame (one graph replay on a GPU part) with the transfers
+        between, where every part's stages are contiguous in the frame; else step by step."""
+        if not hasattr(self, "_frame_calls"):
+            plan = self._plan()
+            runs = [where for i, (_, where, _) in enumerate(plan)
+                    if where is not None and (i == 0 or plan[i - 1][1] != where)]
+            whole = len(runs) == len(set(runs))
+            calls, last = [], None
+            for _, where, run in plan:
+                if where is None or not whole:
+                    calls.append(run)
+                elif where != last:
+                    calls.append(self.parts[where].frame)
+                last = where
+            self._frame_calls = calls
+        for call in self._frame_calls:
+            call()
+
+    # -- labels for the measurement ----------------------------------------------------
+    def _where(self, step: str) -> str | None:
+        return self.placement.get(step)
+
+    def step_mode(self, step):
+        where = self._where(step)
+        if where is not None:
+            return self.parts[where].step_mode(step)
+        if step == "frame":
+            return " + ".join(dict.fromkeys(p.step_mode("frame") for p in self.parts.values()))
+        return "host"  # a transfer: host cast into staging, then an asynchronous copy
+
+    def launches(self, stage):
+        where = self._where(stage)
+        return self.parts[where].launches(stage) if where else None
+
+    def compute_precision(self):
+        out = {}
+        for where, part in self.parts.items():
+            out.update(part.compute_precision())
+        return {s: out[s] for s in self.layout.stages if s in out}
+
+    def timer(self, step=None):
+        """A stage's own part's timer (device events on a GPU part); transfers and the frame
+        by the host wall clock after synchronising every part (they span devices)."""
+        where = self._where(step) if step else None
+        if where is not None:
+            return self.parts[where].timer(step)
+        return super().timer()
 
 
 def backend_options(options: Mapping | None, backend: str) -> dict:

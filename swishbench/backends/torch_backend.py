@@ -36,22 +36,99 @@ OPTIONS = {
 
 
 class CudaEventTimer(Timer):
-    """Device time between ``start()`` and ``stop()`` from two CUDA events [s]."""
+    """Device time between two CUDA events on the current stream [s].
 
-    def __init__(self, synchronize):
+    ``hold`` queues ``torch.cuda._sleep`` (a device spin of a calibrated number of cycles)
+    so the start event fires while the GPU is busy; ``flush`` zeroes a buffer of four times
+    the L2 cache (cold-cache samples)."""
+
+    kind = "events"
+    min_sample_s = 2e-4  # an event pair costs a few us of device time: amortise it over >= 200 us
+    _cycles_per_s: dict = {}  # per device, calibrated once per process
+    _flush_buffers: dict = {}
+
+    def __init__(self, synchronize, device):
         super().__init__(synchronize)
         import torch
 
+        self._torch, self._device = torch, device
         self._begin = torch.cuda.Event(enable_timing=True)
         self._end = torch.cuda.Event(enable_timing=True)
 
     def start(self) -> None:
         self._begin.record()
 
-    def stop(self) -> float:
+    def end(self) -> None:
         self._end.record()
+
+    def elapsed(self) -> float:
         self._end.synchronize()
         return self._begin.elapsed_time(self._end) / 1000.0
+
+    def hold(self, seconds: float) -> None:
+        torch, key = self._torch, str(self._device)
+        if key not in self._cycles_per_s:
+            cycles = 2_000_000
+            torch.cuda.synchronize(self._device)
+            self._begin.record()
+            torch.cuda._sleep(cycles)
+            self._end.record()
+            self._cycles_per_s[key] = cycles / max(self.elapsed(), 1e-9)
+        torch.cuda._sleep(max(1, int(seconds * self._cycles_per_s[key])))
+
+    def flush(self) -> None:
+        torch, key = self._torch, str(self._device)
+        if key not in self._flush_buffers:
+            l2 = getattr(torch.cuda.get_device_properties(self._device), "L2_cache_size", 0) or (64 << 20)
+            self._flush_buffers[key] = torch.empty(4 * l2, dtype=torch.uint8, device=self._device)
+        self._flush_buffers[key].zero_()
+
+
+class PinnedUpload:
+    """Host -> device copies of one buffer through a ring of pinned host buffers.
+
+    The host casts into a free slot (one cast from whatever float dtype it has, never a
+    float64 detour) and the copy is queued asynchronously on the current stream; an event
+    per slot tells when its previous copy has left, so back-to-back frames never overwrite
+    a slot still in flight. On the CPU device the cast goes straight into the buffer."""
+
+    # Enough slots that a timed batch of back-to-back frames never waits for a slot (up
+    # to 64, within 4 MiB of pinned memory per buffer).
+    MAX_SLOTS, RING_BYTES = 64, 4 << 20
+
+    def __init__(self, torch, target):
+        self.torch, self.target = torch, target
+        self.cuda = target.device.type == "cuda"
+        host_dtype = torch.float32 if target.dtype == torch.bfloat16 else target.dtype  # numpy has no bfloat16
+        slot_bytes = max(1, target.numel() * 4)
+        n = max(2, min(self.MAX_SLOTS, self.RING_BYTES // slot_bytes))
+        self.slots = ([torch.empty(tuple(target.shape), dtype=host_dtype, pin_memory=True) for _ in range(n)]
+                      if self.cuda else [])
+        self.views = [t.numpy() for t in self.slots]
+        self.events = [None] * len(self.slots)
+        self.next = 0
+        self.direct = None if self.cuda or target.dtype == torch.bfloat16 else target.numpy()
+
+    def __call__(self, host) -> None:
+        if self.direct is not None:
+            np.copyto(self.direct, host, casting="unsafe")
+            return
+        if not self.cuda:  # bfloat16 on the CPU: torch casts
+            self.target.copy_(self.torch.from_numpy(np.ascontiguousarray(host, dtype=np.float32)))
+            return
+        i = self.next
+        self.next = (i + 1) % len(self.slots)
+        if self.events[i] is not None:
+            self.events[i].synchronize()
+        np.copyto(self.views[i], host, casting="unsafe")
+        self.target.copy_(self.slots[i], non_blocking=True)
+        if self.events[i] is None:
+            self.events[i] = self.torch.cuda.Event()
+        self.events[i].record()
+
+    @property
+    def nbytes(self) -> int:
+        return sum(t.numel() * t.element_size() for t in self.slots)
 
 
 # ----------------------------------------------------------------------------- cloth step
@@ -165,6 +242,14 @@ class TorchRuntime(Runtime):
                 self._compiled[stage] = torch.compile(self._calls[stage][0], dynamic=False, fullgraph=True)
         self._graph = None
         self.graph_error = ""
+        self._stage_graphs: dict[str, Any] = {}
+        self._launch_counts: dict[str, int] = {}
+        # Host -> device copies of the buffers a frame or a transfer uploads.
+        self._uploads = {name: PinnedUpload(torch, t) for name, t in self.buffers.items()
+                         if name in ("rotations", "weights", "index")}
+        staging = sum(u.nbytes for u in self._uploads.values())
+        if staging:
+            self.allocations.record("pinned host staging (rotations, transfers)", staging)
 
     # -- data movement ---------------------------------------------------------------
     def set_rotations(self, rotations):
@@ -172,7 +257,16 @@ class TorchRuntime(Runtime):
         if q.shape[0] != self.players:
             raise SwishbenchError(f"set_rotations: rotations are for {q.shape[0]} players, the runtime has {self.players}")
         if "rotations" in self.buffers:
-            self.buffers["rotations"].copy_(self._torch.from_numpy(np.ascontiguousarray(q)))
+            self._uploads["rotations"](q)
+
+    def upload(self, name, host):
+        if name not in self._uploads:
+            raise self.missing_buffer(name)
+        value = np.asarray(host)
+        if value.shape != tuple(self.buffers[name].shape):
+            raise SwishbenchError(f"torch runtime: upload('{name}') needs shape {tuple(self.buffers[name].shape)}, "
+                                  f"got {value.shape}")
+        self._uploads[name](value)
 
     def _buffer(self, name):
         if name not in self.buffers:
@@ -199,10 +293,77 @@ class TorchRuntime(Runtime):
         if self.torch_device.type == "cuda":
             self._torch.cuda.synchronize(self.torch_device)
 
-    def timer(self):
+    def timer(self, step=None):
         if self.torch_device.type == "cuda":
-            return CudaEventTimer(self.synchronize)
+            return CudaEventTimer(self.synchronize, self.torch_device)
         return Timer(self.synchronize)
+
+    # -- labels for the measurement ----------------------------------------------------
+    def step_mode(self, step):
+        if self.torch_device.type != "cuda":
+            return "host"
+        return "graph" if self.use_graph and self.graph_error == "" else "eager"
+
+    def compute_precision(self):
+        half = self.torch_dtype.itemsize < 4
+        out = {s: self.dtype for s in self.layout.stages}
+        if "deform" in out and half and self.deform_float32:
+            out["deform"] = f"float32 ({self.dtype} storage)"
+        return out
+
+    def launches(self, stage):
+        """Device operations (kernels, copies, memsets) one eager call of ``stage`` issues,
+        counted once with torch.profiler (CUDA only)."""
+        if self.torch_device.type != "cuda" or stage not in self._calls:
+            return None
+        if stage not in self._launch_counts:
+            from torch.autograd import DeviceType
+            from torch.profiler import ProfilerActivity, profile
+
+            self.synchronize()
+            with profile(activities=[ProfilerActivity.CUDA]) as prof:
+                self._run(stage)
+                self.synchronize()
+            self._launch_counts[stage] = sum(1 for e in prof.events() if e.device_type == DeviceType.CUDA)
+        return self._launch_counts[stage]
+
+    def stage_sequence(self):
+        if not self.use_graph:
+            return super().stage_sequence()
+        return [(s, self._stage_graph_replay(s)) for s in self.layout.stages]
+
+    def _stage_graph_replay(self, stage):
+        """A callable replaying ``stage``'s own CUDA graph (captured on first call, after the
+        frame's graph, whose capture warmed everything up)."""
+        def run():
+            if stage not in self._stage_graphs:
+                self._capture_stage(stage)
+            graph = self._stage_graphs.get(stage)
+            if graph is None:
+                self._run(stage)
+            else:
+                graph.replay()
+
+        return run
+
+    def _capture_stage(self, stage):
+        torch = self._torch
+        if self._graph is None:
+            self._capture()
+        if self._graph is None:  # capture failed: the stage runs eager
+            self._stage_graphs[stage] = None
+            return
+        torch.cuda.synchronize(self.torch_device)
+        t0 = time.perf_counter()
+        reserved = torch.cuda.memory_reserved(self.torch_device)
+        graph = torch.cuda.CUDAGraph()
+        with torch.cuda.graph(graph):
+            self._run(stage)
+        torch.cuda.synchronize(self.torch_device)
+        self.allocations.record("graph", max(0, torch.cuda.memory_reserved(self.torch_device) - reserved),
+                                stage=stage)
+        self._stage_graphs[stage] = graph
+        self._compile_s += time.perf_counter() - t0
 
     # -- stages ----------------------------------------------------------------------
     def _run(self, stage):

@@ -45,21 +45,115 @@ def _load(wp, module, device, block_dim=None) -> float:
     return time.perf_counter() - t0
 
 
+def _spin_kernel(wp):
+    """A one-thread device busy-wait of ``n`` dependent multiply-adds (the timer's hold)."""
+    if not hasattr(_spin_kernel, "kernel"):
+        @wp.kernel(enable_backward=False, module="unique")
+        def spin(n: int, sink: wp.array(dtype=wp.float32)):
+            acc = sink[0]
+            for _i in range(n):
+                acc = acc * wp.float32(0.9999) + wp.float32(1.0)
+            sink[0] = acc
+
+        _spin_kernel.kernel = spin
+    return _spin_kernel.kernel
+
+
 class CudaEventTimer(Timer):
-    """Device time between two CUDA events recorded on the runtime's stream."""
+    """Device time between two CUDA events recorded on the runtime's stream.
+
+    ``hold`` launches a calibrated one-thread spin kernel so the start event fires while
+    the GPU is busy; ``flush`` zeroes a buffer of 256 MiB (more than any GPU's L2)."""
+
+    kind = "events"
+    min_sample_s = 2e-4  # amortise the event pair's own cost over >= 200 us of device work
+    _iters_per_s: dict = {}
+    _state: dict = {}  # per device: spin sink and flush buffer
+    FLUSH_BYTES = 256 << 20
 
     def __init__(self, wp, device):
         super().__init__(lambda: wp.synchronize_device(device))
-        self._wp, self._stream = wp, wp.get_stream(device)
+        self._wp, self._device, self._stream = wp, device, wp.get_stream(device)
         self._begin = wp.Event(device, enable_timing=True)
         self._end = wp.Event(device, enable_timing=True)
 
     def start(self) -> None:
         self._stream.record_event(self._begin)
 
-    def stop(self) -> float:
+    def end(self) -> None:
         self._stream.record_event(self._end)
+
+    def elapsed(self) -> float:
         return self._wp.get_event_elapsed_time(self._begin, self._end, synchronize=True) / 1000.0
+
+    def _device_state(self):
+        key = str(self._device)
+        if key not in self._state:
+            wp = self._wp
+            self._state[key] = {"sink": wp.ones(1, dtype=wp.float32, device=self._device),
+                                "flush": wp.empty(self.FLUSH_BYTES // 4, dtype=wp.float32, device=self._device)}
+        return self._state[key]
+
+    def hold(self, seconds: float) -> None:
+        wp, key, sink = self._wp, str(self._device), self._device_state()["sink"]
+        kernel = _spin_kernel(wp)
+        if key not in self._iters_per_s:
+            n = 200_000
+            wp.launch(kernel, dim=1, inputs=[10, sink], device=self._device)  # load the module
+            wp.synchronize_device(self._device)
+            self.start()
+            wp.launch(kernel, dim=1, inputs=[n, sink], device=self._device)
+            self.end()
+            self._iters_per_s[key] = n / max(self.elapsed(), 1e-9)
+        wp.launch(kernel, dim=1, inputs=[max(1, int(seconds * self._iters_per_s[key])), sink], device=self._device)
+
+    def flush(self) -> None:
+        self._device_state()["flush"].zero_()
+
+
+class PinnedUpload:
+    """Host -> device copies of one warp array through a ring of pinned host arrays (an
+    event per slot marks when its copy has left); on the CPU device the host casts
+    straight into the array's memory."""
+
+    # Enough slots that a timed batch of back-to-back frames never waits for a slot (up
+    # to 64, within 4 MiB of pinned memory per buffer).
+    MAX_SLOTS, RING_BYTES = 64, 4 << 20
+
+    def __init__(self, wp, target):
+        self.wp, self.target = wp, target
+        self.cuda = target.device.is_cuda
+        n = max(2, min(self.MAX_SLOTS, self.RING_BYTES // max(1, target.capacity)))
+        self.slots = ([wp.empty(target.shape, dtype=target.dtype, device="cpu", pinned=True)
+                       for _ in range(n)] if self.cuda else [])
+        self.views = [a.numpy() for a in self.slots]
+        self.events = [None] * len(self.slots)
+        self.next = 0
+        self.direct = None if self.cuda else target.numpy()
+
+    def __call__(self, host) -> None:
+        if self.direct is not None:
+            np.copyto(self.direct, host, casting="unsafe")
+            return
+        wp, i = self.wp, self.next
+        self.next = (i + 1) % len(self.slots)
+        if self.events[i] is not None:
+            wp.synchronize_event(self.events[i])
+        np.copyto(self.views[i], host, casting="unsafe")
+        wp.copy(self.target, self.slots[i])
+        if self.events[i] is None:
+            self.events[i] = wp.Event(self.target.device)
+        wp.get_stream(self.target.device).record_event(self.events[i])
+
+    @property
+    def nbytes(self) -> int:
+        return sum(a.capacity for a in self.slots)
+
+
+def _free_memory(device) -> int | None:
+    """The device's free memory [bytes] (cudaMemGetInfo), if warp reports it."""
+    value = getattr(device, "free_memory", None)
+    return int(value) if isinstance(value, (int, float)) else None
 
 
 # ----------------------------------------------------------------------------- runtime
@@ -179,6 +273,13 @@ class WarpRuntime(Runtime):
 
         # -- recorded launches ---------------------------------------------------------
         self._steps = {stage: self._record(stage) for stage in lay.stages}
+        self._stage_graphs: dict = {}
+        # -- host -> device copies (rotations every frame; transfers between placements) ---
+        self._uploads = {name: PinnedUpload(wp, arr)
+                         for name, arr in self.buffers.items() if name in ("rotations", "weights", "index")}
+        staging = sum(u.nbytes for u in self._uploads.values())
+        if staging:
+            self.allocations.record("pinned host staging (rotations, transfers)", staging)
 
     # -- kernels and launch commands ---------------------------------------------------
     def _tile_kernels(self):
@@ -282,7 +383,16 @@ class WarpRuntime(Runtime):
         if q.shape[0] != self.players:
             raise PoseError(f"set_rotations: rotations are for {q.shape[0]} players, the runtime has {self.players}")
         if "rotations" in self.buffers:
-            self.buffers["rotations"].assign(q.astype(self._np))
+            self._uploads["rotations"](q)
+
+    def upload(self, name, host):
+        if name not in self._uploads:
+            raise self.missing_buffer(name)
+        value = np.asarray(host)
+        if value.shape != tuple(self.buffers[name].shape):
+            raise SwishbenchError(f"warp runtime: upload('{name}') needs shape {self.buffers[name].shape}, "
+                                  f"got {value.shape}")
+        self._uploads[name](value)
 
     def _buffer(self, name):
         if name not in self.buffers:
@@ -303,10 +413,63 @@ class WarpRuntime(Runtime):
     def synchronize(self):
         self._wp.synchronize_device(self._dev)
 
-    def timer(self):
+    def timer(self, step=None):
         if self._dev.is_cuda:
             return CudaEventTimer(self._wp, self._dev)
         return Timer(self.synchronize)
+
+    # -- labels for the measurement ----------------------------------------------------
+    def step_mode(self, step):
+        if not self._dev.is_cuda:
+            return "host"
+        return "graph" if self.cuda_graph else "eager"
+
+    def launches(self, stage):
+        return len(self._steps[stage]) if stage in self._steps else None
+
+    def compute_precision(self):
+        c = "float32 (float16 storage)" if self.dtype == "float16" else self.dtype
+        return {s: c for s in self.layout.stages}
+
+    def stage_sequence(self):
+        if not self.cuda_graph:
+            return super().stage_sequence()
+        return [(s, self._stage_graph_replay(s)) for s in self.layout.stages]
+
+    def _stage_graph_replay(self, stage):
+        """A callable replaying ``stage``'s own CUDA graph (captured on its first call)."""
+        def run():
+            if stage not in self._stage_graphs:
+                self._stage_graphs[stage] = self._capture(lambda: self._run(stage), stage)
+            graph = self._stage_graphs[stage]
+            if graph is None:
+                self._run(stage)
+            else:
+                self._wp.capture_launch(graph)
+
+        return run
+
+    def _capture(self, launches, stage):
+        """Capture ``launches()`` in a CUDA graph; its memory (the device's free memory
+        before and after) is recorded as the graph pool. None if capture fails."""
+        wp = self._wp
+        wp.synchronize_device(self._dev)
+        t0 = time.perf_counter()
+        free = _free_memory(self._dev)
+        try:
+            with wp.ScopedCapture(device=self._dev, force_module_load=False) as capture:
+                launches()
+            graph = capture.graph
+            after = _free_memory(self._dev)
+            self.allocations.record("graph", max(0, free - after) if free is not None and after is not None else 0,
+                                    stage=stage)
+        except Exception as e:
+            warnings.warn(f"warp runtime: CUDA graph capture failed ({type(e).__name__}: {e}); "
+                          "frames run eagerly", RuntimeWarning, stacklevel=3)
+            self.cuda_graph = False
+            graph = None
+        self._compile += time.perf_counter() - t0
+        return graph
 
     def compile_seconds(self):
         return self._compile
@@ -336,19 +499,7 @@ class WarpRuntime(Runtime):
             return
         self._frame_steps()  # eager (the first frame is also the graph's warm-up)
         if self.cuda_graph:
-            wp = self._wp
-            t0 = time.perf_counter()
-            try:
-                with wp.ScopedCapture(device=self._dev, force_module_load=False) as capture:
-                    self._frame_steps()
-                self._graph = capture.graph
-                # Every buffer is preallocated: the graph allocates no memory pool of its own.
-                self.allocations.record("graph", 0, stage="frame")
-            except Exception as e:
-                warnings.warn(f"warp runtime: CUDA graph capture failed ({type(e).__name__}: {e}); "
-                              "frames run eagerly", RuntimeWarning, stacklevel=2)
-                self.cuda_graph = False
-            self._compile += time.perf_counter() - t0
+            self._graph = self._capture(self._frame_steps, "frame")
 
 
 # ----------------------------------------------------------------------------- bake

@@ -27,8 +27,17 @@ class AssetArtifacts:
     model_cached: bool
 
     def as_dict(self) -> dict:
+        """Where the artifacts are and what they are: their sha256 (a path alone does not
+        say which bytes a figure came from)."""
         return {"asset": self.asset, "bake": str(self.bake), "model": str(self.model),
+                "bake_sha256": _sha256(self.bake), "model_sha256": _sha256(self.model),
                 "bake_cached": self.bake_cached, "model_cached": self.model_cached}
+
+
+def _sha256(path: Path) -> str | None:
+    from swishbench.pipeline.model import file_sha256
+
+    return file_sha256(path) if Path(path).is_file() else None
 
 
 def default_root() -> Path:

@@ -63,6 +63,8 @@ def register(app: typer.Typer, console, out, progress_bar) -> None:
         plot_dir: Optional[Path] = typer.Option(None, "--plot", help="write PNG charts into this directory"),
         artifacts_dir: Optional[Path] = typer.Option(None, "--artifacts", help="bakes and models cache "
                                                                              "(default: scene's, $SWISHBENCH_CACHE, ~/.cache/swishbench)"),
+        cold_cache: bool = typer.Option(False, "--cold-cache", help="also take cold-cache samples (each after a "
+                                                                   "cache flush), beside the warm ones"),
     ) -> None:
         """Run a scene on every selected backend and print Swish's tables side by side, with accuracy."""
         thread_env = apply_thread_env()
@@ -71,6 +73,8 @@ def register(app: typer.Typer, console, out, progress_bar) -> None:
         from swishbench.harness.scene import load_scene
 
         scene, source = load_scene(scene_file)
+        if cold_cache:
+            scene = scene.model_copy(update={"measure": scene.measure.model_copy(update={"cold_cache": True})})
         sweep = _players(players)
         prepared = harness.prepare(scene, source, backends.split(",") if backends else None, artifacts_dir)
         arts = _ensure_with_progress(harness, prepared, console, progress_bar)

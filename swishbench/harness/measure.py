@@ -1,6 +1,13 @@
 """One backend column of a scene: its runtimes (one per asset), warm-up, and the timed
 rounds. Backends are measured in interleaved rounds (round 1 of every backend, then
-round 2, ...) so that drift on a shared machine hits all of them alike."""
+round 2, ...) so that drift on a shared machine hits all of them alike.
+
+Every column has the same frame boundary: the steps are ``upload`` (the frame's bone
+rotations from the host: validation, staging, the copy to the device), the stages (and a
+mixed placement's transfers) and ``frame`` (upload + the whole frame, as a game runs it).
+Stage steps get their input poses set untimed before each sample; ``upload`` and
+``frame`` set their own. See :mod:`swishbench.harness.timing` for what each sample is.
+"""
 
 from __future__ import annotations
 
@@ -11,9 +18,23 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from swishbench.backends.placement import build_runtime, parse_placement
+from swishbench.harness import device_memory
 from swishbench.harness.players import AssetPlayers, drama_of
 from swishbench.harness.scene import BackendSpec, Scene
-from swishbench.harness.timing import Samples, calibrate, summarize, time_step, timer_overhead, warm_up
+from swishbench.harness.timing import (KINDS, Samples, calibrate, hold_seconds, inner_calls, latency_step, summarize,
+                                       time_step, timer_overhead, warm_up)
+
+UPLOAD, FRAME = "upload", "frame"
+SAMPLE_DIGITS = 4  # raw samples are kept in us to 0.1 ns
+
+
+@dataclass
+class StepPlan:
+    """How one step is sampled: calls per sample, device hold, samples per round."""
+
+    inner: int = 1
+    hold_s: float = 0.0
+    reps: int = 1
 
 
 @dataclass
@@ -28,21 +49,31 @@ class BackendColumn:
     compile_s: float = 0.0
     host_peak_bytes: int = 0
     samples: dict[str, Samples] = field(default_factory=dict)  # step -> samples over all rounds
-    reps: dict[str, int] = field(default_factory=dict)
+    plans: dict[str, StepPlan] = field(default_factory=dict)
     timer_overhead: dict = field(default_factory=dict)
+    memory: dict = field(default_factory=dict)  # device memory of this column alone
+    calls: int = 0  # rotates the input poses of upload/frame samples
 
     @property
     def name(self) -> str:
         return self.spec.name
 
+    @property
+    def on_gpu(self) -> bool:
+        return any(parse_placement(w)[1] != "cpu" for w in self.placement.values())
+
     def steps(self) -> list[str]:
-        """The steps of the frame (stages and transfers) over all assets, in order, then 'frame'."""
+        """upload, the steps of the frame (stages and transfers) over all assets in order, frame."""
         names: list[str] = []
         for rt in self.runtimes.values():
             for name, _ in rt.stage_sequence():
                 if name not in names:
                     names.append(name)
-        return names + ["frame"]
+        return [UPLOAD] + names + [FRAME]
+
+    @property
+    def first(self):
+        return next(iter(self.runtimes.values()))
 
 
 def resolve_dtypes(spec: BackendSpec, scene: Scene) -> dict[str, str]:
@@ -82,12 +113,21 @@ def _set_frame(col: BackendColumn, r: int) -> None:
 
 
 def _step_callable(col: BackendColumn, step: str):
-    """Run ``step`` for every asset runtime that has it (one scene-wide sample)."""
-    if step == "frame":
-        calls = [rt.frame for rt in col.runtimes.values()]
-    else:
-        sequences = [dict(rt.stage_sequence()) for rt in col.runtimes.values()]
-        calls = [seq[step] for seq in sequences if step in seq]
+    """Run ``step`` for every asset runtime that has it (one scene-wide call)."""
+    if step in (UPLOAD, FRAME):
+        rts = list(col.runtimes.values())
+        pools = [col.pools[a] for a in col.runtimes]
+
+        def run():
+            col.calls += 1
+            for rt, pool in zip(rts, pools):
+                rt.set_rotations(pool[col.calls % len(pool)])
+                if step == FRAME:
+                    rt.frame()
+
+        return run
+    sequences = [dict(rt.stage_sequence()) for rt in col.runtimes.values()]
+    calls = [seq[step] for seq in sequences if step in seq]
 
     def run():
         for c in calls:
@@ -96,87 +136,131 @@ def _step_callable(col: BackendColumn, step: str):
     return run
 
 
+def _before(col: BackendColumn, step: str):
+    """Untimed work before a sample: stage steps get fresh input poses."""
+    if step in (UPLOAD, FRAME):
+        return None
+    return lambda r: _set_frame(col, r)
+
+
 def _synchronize(col: BackendColumn) -> None:
     for rt in col.runtimes.values():
         rt.synchronize()
 
 
-def _timer(col: BackendColumn):
-    return next(iter(col.runtimes.values())).timer()
+def _timer(col: BackendColumn, step: str):
+    return col.first.timer(step)
 
 
 def warm_up_column(col: BackendColumn, frames: int) -> None:
     """Untimed frames (compilation, caches, CUDA-graph capture); reported as their own line."""
     for r in range(frames):
         _set_frame(col, r)
-        col.warmup_s += warm_up(_step_callable(col, "frame"), lambda: _synchronize(col), 1)
-    for step in col.steps()[:-1]:  # every step once on its own too (mixed placements' transfers)
-        warm_up(_step_callable(col, step), lambda: _synchronize(col), 1)
+        col.warmup_s += warm_up(_step_callable(col, FRAME), lambda: _synchronize(col), 1)
+    for step in col.steps()[:-1]:  # every step once on its own too (per-stage graphs, transfers)
+        _set_frame(col, 0)
+        warm_up(_step_callable(col, step), lambda: _synchronize(col), 2)
     # JIT/compile/capture seconds since construction (numba compiles there, graphs here).
     col.compile_s = sum(rt.compile_seconds() for rt in col.runtimes.values())
-    col.timer_overhead = timer_overhead(_timer(col))
 
 
 def calibrate_column(col: BackendColumn, scene: Scene, rounds: int) -> None:
-    """Repetitions per step and round, from one untimed-for-statistics estimate."""
+    """Calls per sample, device hold and samples per round of each step, from a short
+    estimate that is not kept."""
     m = scene.measure
-    timer = _timer(col)
     for step in col.steps():
-        est = time_step(_step_callable(col, step), timer, 2, before=lambda r: _set_frame(col, r)).device_s
-        col.reps[step] = calibrate(float(np.median(est)), m.min_time_s, max(1, m.min_reps // rounds),
-                                   max(1, m.max_reps // rounds))
+        timer = _timer(col, step)
+        est = time_step(_step_callable(col, step), timer, 3, before=_before(col, step))
+        device, issue = float(np.median(est.device_s)), float(np.median(est.thread_s))
+        inner = inner_calls(device, timer.min_sample_s)
+        hold = hold_seconds(issue, inner) if timer.kind == "events" else 0.0
+        reps = calibrate(device * inner, m.min_time_s, max(1, m.min_reps // rounds), max(1, m.max_reps // rounds))
+        col.plans[step] = StepPlan(inner, hold, reps)
+    frame = col.plans[FRAME]
+    col.timer_overhead = timer_overhead(_timer(col, FRAME), 200, inner=frame.inner)
+    col.timer_overhead["inner"] = frame.inner
 
 
-def measure_round(col: BackendColumn, offset: int) -> None:
-    timer = _timer(col)
+def measure_round(col: BackendColumn, offset: int, cold: bool, latency: bool) -> None:
     for step in col.steps():
-        got = time_step(_step_callable(col, step), timer, col.reps[step],
-                        before=lambda r: _set_frame(col, offset + r))
+        plan, timer, run = col.plans[step], _timer(col, step), _step_callable(col, step)
+        before = _before(col, step)
+        shifted = (lambda r: before(offset + r)) if before else None
+        got = time_step(run, timer, plan.reps, before=shifted, inner=plan.inner, hold_s=plan.hold_s)
+        if latency:
+            got.extend(latency_step(run, lambda: _synchronize(col), plan.reps, before=shifted))
+        if cold:
+            got.extend(time_step(run, timer, plan.reps, before=shifted, cold=True))
         col.samples.setdefault(step, Samples()).extend(got)
+
+
+def _where(col: BackendColumn, step: str) -> str:
+    if step in col.placement:
+        return col.placement[step]
+    if step.startswith("transfer"):
+        return step.split()[-1]
+    return "+".join(dict.fromkeys(col.placement.values()))
+
+
+def step_labels(col: BackendColumn, step: str) -> dict:
+    """What a step's figures are: how it ran, by which timer, how many launches."""
+    rt = col.first
+    timer = _timer(col, step)
+    launches = None
+    if step not in (UPLOAD, FRAME) and not step.startswith("transfer"):
+        counts = [r.launches(step) for r in col.runtimes.values() if step in dict(r.stage_sequence())]
+        launches = None if any(c is None for c in counts) else int(sum(counts))
+    mode = "host" if step == UPLOAD else rt.step_mode(step)
+    return {"mode": mode, "timer": "cuda-events" if timer.kind == "events" else "wall", "launches": launches}
 
 
 def step_stats(col: BackendColumn, stage_players: dict[str, int], total_players: int) -> list[dict]:
     rows = []
     for step, samples in col.samples.items():
         players = stage_players.get(step, total_players)
-        where = col.placement.get(step) or (step.split()[-1] if step.startswith("transfer") else
-                                            "+".join(dict.fromkeys(col.placement.values())))
+        plan = col.plans[step]
         st = summarize(samples.device_s)
-        thread = summarize(samples.thread_s)
-        rows.append({"stage": step, "device": where, "players": int(players),
-                     "per_player_us": st["median_us"] / players, **st,
-                     "thread_median_us": thread["median_us"], "thread_per_player_us": thread["median_us"] / players})
+        thread, process = summarize(samples.thread_s), summarize(samples.process_s)
+        row = {"stage": step, "device": _where(col, step), "players": int(players),
+               "per_player_us": st["median_us"] / players, **st, "inner": plan.inner,
+               "hold_us": 1e6 * plan.hold_s, **step_labels(col, step),
+               "thread_median_us": thread["median_us"], "thread_per_player_us": thread["median_us"] / players,
+               "process_median_us": process["median_us"], "process_per_player_us": process["median_us"] / players}
+        for kind in ("latency", "cold"):
+            if samples.of(kind):
+                s = summarize(samples.of(kind))
+                row.update({f"{kind}_median_us": s["median_us"], f"{kind}_iqr_us": s["iqr_us"],
+                            f"{kind}_per_player_us": s["median_us"] / players})
+        row["samples_us"] = {kind: [round(1e6 * v, SAMPLE_DIGITS) for v in samples.of(kind)]
+                             for kind in KINDS if samples.of(kind)}
+        rows.append(row)
     return rows
 
 
 def run_rounds(columns: list[BackendColumn], scene: Scene, progress=None) -> None:
-    """Warm up and calibrate each column, then measure in interleaved rounds."""
+    """Measure already warmed-up and calibrated columns in interleaved rounds."""
     m = scene.measure
-    for col in columns:
-        warm_up_column(col, m.warmup)
-        calibrate_column(col, scene, m.rounds)
+    cold = m.cold_cache
     offset = 0
     for r in range(m.rounds):
         for col in columns:
-            measure_round(col, offset)
+            measure_round(col, offset, cold=cold, latency=col.on_gpu)
             if progress:
                 progress(r, col)
         offset += 1
 
 
-def gpu_peaks(columns: list[BackendColumn]) -> dict:
-    """Peak device memory from the frameworks that ran on a GPU (torch caching allocator,
-    warp mempool), in bytes."""
-    import sys
-
-    out = {}
-    devices = {parse_placement(w) for c in columns for w in c.placement.values()}
-    if ("torch", "cuda") in devices and "torch" in sys.modules:
-        out["torch_max_allocated_bytes"] = int(sys.modules["torch"].cuda.max_memory_allocated())
-        out["torch_max_reserved_bytes"] = int(sys.modules["torch"].cuda.max_memory_reserved())
-    if ("warp", "cuda") in devices and "warp" in sys.modules:
-        wp = sys.modules["warp"]
-        high = getattr(wp, "get_mempool_used_mem_high", None)
-        if high is not None:
-            out["warp_mempool_high_bytes"] = int(high("cuda:0"))
-    return out
+def prepare_columns(specs, scene: Scene, players, models, pools) -> list[BackendColumn]:
+    """Build, warm up and calibrate each column in turn, each with its own device memory:
+    the framework's allocator and the device's free memory before it is built and after it
+    has run (so a column's figure is its own, not the process's)."""
+    columns = []
+    for spec in specs:
+        before = device_memory.snapshot()
+        col = build_column(spec, scene, players, models, pools)
+        warm_up_column(col, scene.measure.warmup)
+        calibrate_column(col, scene, scene.measure.rounds)
+        _synchronize(col)
+        col.memory = device_memory.delta(before, device_memory.snapshot())
+        columns.append(col)
+    return columns

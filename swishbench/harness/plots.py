@@ -48,24 +48,32 @@ def stage_bars(result: dict, path: Path) -> Path:
 
 
 def player_sweep(result: dict, path: Path) -> Path | None:
-    """Per-player frame cost against player count (log-log), one line per backend."""
+    """Per-player frame cost against player count (log-log), one line per backend, with the
+    fitted fixed + marginal cost (a + b P) / P dashed beside the measured points."""
     if "sweep" not in result:
         return None
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(6, 4.2))
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
     names = [b["name"] for b in result["sweep"][0]["backends"]]
+    fits = {f["backend"]: f for f in result.get("cost_fit", []) if f["stage"] == "frame"}
     for name in names:
         pts = []
         for point in result["sweep"]:
             b = next(b for b in point["backends"] if b["name"] == name)
             frame = next(s for s in b["stages"] if s["stage"] == "frame")
             pts.append((point["players"], frame["per_player_us"]))
-        ax.plot(*zip(*pts), marker="o", label=name)
+        line, = ax.plot(*zip(*pts), marker="o", label=name)
+        f = fits.get(name)
+        if f is not None:
+            xs = np.geomspace(min(p for p, _ in pts), max(p for p, _ in pts), 50)
+            ys = (f["fixed_us"] + f["per_player_us"] * xs) / xs
+            ax.plot(xs[ys > 0], ys[ys > 0], "--", color=line.get_color(), linewidth=1,
+                    label=f"  fit: {f['fixed_us']:.3g} us + {f['per_player_us']:.3g} us x P")
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("players")
     ax.set_ylabel("frame per player (us, median)")
-    return _save(plt, fig, ax, f"{result['scene']['name']}: cost per player", path)
+    return _save(plt, fig, ax, f"{result['scene']['name']}: cost per player (dashed: fixed + marginal fit)", path)
 
 
 def write_plots(result: dict, directory: Path) -> list[Path]:

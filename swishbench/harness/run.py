@@ -19,13 +19,13 @@ from swishbench.backends.placement import parse_placement
 from swishbench.backends.registry import get_backend, list_backends, probe
 from swishbench.errors import ConfigError
 from swishbench.harness import accuracy as acc_mod
-from swishbench.harness import artifacts, memory, roofline
-from swishbench.harness.measure import build_column, gpu_peaks, run_rounds, step_stats
+from swishbench.harness import artifacts, cost_fit, device_memory, memory, roofline
+from swishbench.harness.measure import prepare_columns, run_rounds, step_stats
 from swishbench.harness.players import asset_players, drama_of, pose_frames, stage_players
 from swishbench.harness.scene import BackendSpec, Scene, assets_config
+from swishbench.harness.schema import SCHEMA_ID as SCHEMA
 from swishbench.machine import machine_info
 
-SCHEMA = "swishbench.run/1"
 
 
 def auto_backends() -> list[BackendSpec]:
@@ -122,63 +122,118 @@ def load_scene_data(p: Prepared, arts: dict) -> SceneData:
     assets = p.scene.assets()
     models = {a: load_model(arts[a].model) for a in assets}
     animated = any(g.poses == "animation" for g in p.scene.players)
-    rates = {"cpu": roofline.cpu_rates()}
+    rates = {}
     if any(parse_placement(w)[1] == "cuda" for spec in p.specs for w in spec.stage_placement().values()):
-        rates["cuda"] = roofline.cuda_rates()
+        rates["cuda"] = roofline.cuda_rates()  # before any column, so its memory is in none of them
     return SceneData(models, {a: load_eval_set(arts[a].bake) for a in assets},
                      {a: memory.AssetDims.from_model(m) for a, m in models.items()},
                      AssetSetup.build(p.cfg, assets[0]).limits if animated else None, rates, {})
 
 
-def _accuracy(data: SceneData, col, ap) -> dict:
+def _accuracy(data: SceneData, col, ap, decay: float) -> dict:
     """One asset's accuracy for a column: it does not depend on the player count, so a
-    sweep computes it once per (column, asset, outputs the scene uses)."""
-    key = (col.name, ap.asset, ap.layout.mesh > 0, ap.layout.normals > 0)
+    sweep computes it once per (column, asset, outputs the scene uses, decay)."""
+    key = (col.name, ap.asset, ap.layout.mesh > 0, ap.layout.normals > 0, decay)
     if key not in data.accuracy:
         data.accuracy[key] = acc_mod.asset_accuracy(data.models[ap.asset], data.evals[ap.asset], col.placement,
-                                                    col.dtypes, col.spec.options, key[2], key[3])
+                                                    col.dtypes, col.spec.options, key[2], key[3], decay)
     return data.accuracy[key]
+
+
+def placement_threads(where: str, options: dict) -> int:
+    """Threads the backend of ``where`` ('backend:device') computes a stage with, on the CPU."""
+    import sys
+
+    backend, device = parse_placement(where)
+    if device != "cpu":
+        return 0
+    if backend == "numba" and "numba" in sys.modules:
+        return int((options.get("numba") or {}).get("threads") or sys.modules["numba"].get_num_threads())
+    if backend == "torch" and "torch" in sys.modules:
+        return int(sys.modules["torch"].get_num_threads())
+    return 1  # numpy (OPENBLAS_NUM_THREADS=1 in a run), warp's CPU device, plugins unless they say
+
+
+def rates_for(data: SceneData, where: str, options: dict) -> tuple[str, dict | None]:
+    """The machine rates a step placed at ``where`` is compared with (measured once a run)."""
+    backend, device = parse_placement(where)
+    if device == "cuda":
+        return "cuda", data.rates.get("cuda")
+    threads = placement_threads(where, options)
+    key = f"cpu:{threads}:{backend}"
+    if key not in data.rates:
+        dtypes = ("float32", "float64") + (("float16", "bfloat16") if backend == "torch" else ())
+        data.rates[key] = roofline.cpu_rates(threads, dtypes, fork_join=backend == "numba")
+    return key, data.rates[key]
+
+
+def _roofline_rows(data: SceneData, col, stages: list[dict], work: dict) -> None:
+    rt = col.first
+    precision = rt.compute_precision()
+    for row in stages:
+        step = row["stage"]
+        if step not in work:
+            continue
+        places = [col.placement[step]] if step in col.placement else list(dict.fromkeys(col.placement.values()))
+        where = next((w for w in places if "cuda" in w), places[0])  # a mixed frame: against its GPU
+        key, rates = rates_for(data, where, col.spec.options)
+        launches = row.get("launches")
+        if step == "frame":
+            counts = [s.get("launches") for s in stages if s["stage"] in work and s["stage"] != "frame"]
+            launches = None if any(c is None for c in counts) else sum(counts)
+        prec = precision.get(step) or precision.get("deform") or next(iter(precision.values()), None)
+        row["roofline"] = roofline.fractions(work, step, row["median_us"], rates, prec, launches, row["mode"])
+        if row["roofline"]:
+            row["roofline"]["rates"] = key
 
 
 def measure_scene(p: Prepared, data: SceneData, scene: Scene | None = None, progress=None) -> list[dict]:
     """One measurement of ``scene`` (default: the prepared one) on every backend column."""
     scene = scene or p.scene
     players = asset_players(scene)
-    models, evals, dims, rates = data.models, data.evals, data.dims, data.rates
+    models, evals, dims = data.models, data.evals, data.dims
     pools = {ap.asset: pose_frames(ap, evals[ap.asset]["rotations"], data.limits, scene.measure.pose_frames, seed=i)
              for i, ap in enumerate(players)}
-    columns = [build_column(spec, scene, players, models, pools) for spec in p.specs]
+    columns = prepare_columns(p.specs, scene, players, models, pools)
     run_rounds(columns, scene, progress=progress)
     counts = stage_players(players)
-    peaks = gpu_peaks(columns)
     results = []
     for col in columns:
         stages = step_stats(col, counts, scene.total_players)
         main_dtype = col.dtypes[col.placement["deform"]]
-        work = roofline.scene_work(models, players, main_dtype)
-        for row in stages:
-            device = "cuda" if "cuda" in row["device"] else "cpu"  # a mixed frame: against the GPU if it has one
-            row["roofline"] = roofline.fractions(work, row["stage"], row["median_us"], rates.get(device))
+        _roofline_rows(data, col, stages, roofline.scene_work(models, players, main_dtype, scene.runtime.decay))
         tracked = [{"name": a.name, "single_bytes": a.single_bytes, "count": a.count, "total_bytes": a.total_bytes}
                    for rt in col.runtimes.values() for a in rt.allocations.entries]
         check = memory.check_tracked(expected_rows(scene, col, dims, main_dtype), tracked)
         accuracy = None
         if scene.measure.accuracy:
-            parts = [_accuracy(data, col, ap) for ap in players if len(evals[ap.asset]["rotations"])]
+            parts = [_accuracy(data, col, ap, scene.runtime.decay) for ap in players
+                     if len(evals[ap.asset]["rotations"])]
             accuracy = acc_mod.combine(parts) if parts else None
         results.append({
             "name": col.name, "device": "+".join(dict.fromkeys(col.placement.values())),
             "placement": col.placement, "precision": col.dtypes, "options": col.spec.options,
+            "compute_precision": col.first.compute_precision(),
             "stages": stages, "allocations": merge_allocations(tracked), "memory_check": check,
+            "device_memory": device_memory_rows(col, tracked),
             "accuracy": accuracy, "compile_s": col.compile_s, "warmup_s": col.warmup_s, "build_s": col.build_s,
             "timer_overhead_us": col.timer_overhead, "host_peak_bytes": col.host_peak_bytes,
             "notes": backend_notes(col),
         })
-    rss = _rss_peak_bytes()
-    for r in results:
-        r["gpu_peaks"] = peaks
-        r["process_rss_peak_bytes"] = rss  # the whole process (all backends), from getrusage
     return results
+
+
+def device_memory_rows(col, tracked: list[dict]) -> dict | None:
+    """The column's own device memory (see :mod:`swishbench.harness.device_memory`) beside
+    what its runtimes tracked on the device; None for a CPU-only column."""
+    if not col.on_gpu or not col.memory:
+        return None
+    on_device = sum(a["total_bytes"] for a in tracked if "host" not in a["name"])
+    out = dict(col.memory)
+    out["tracked_bytes"] = int(on_device)
+    if "device_used" in out:
+        out["untracked_bytes"] = int(out["device_used"] - on_device)
+    return out
 
 
 def expected_rows(scene, col, dims, dtype) -> list:
@@ -242,9 +297,12 @@ def run(p: Prepared, arts: dict, sweep: list[int] | None = None, progress=None) 
         "memory_model": {"rows": [r.as_dict() for r in mm], "total_bytes": memory.total_bytes(mm),
                          "texture_format": scene.runtime.textures.format, "precision": scene.runtime.precision},
         "backends": backends,
+        "rates": data.rates,
+        "process_memory": {"rss_peak_bytes": _rss_peak_bytes(), **device_memory.snapshot()},
         "wall_s": 0.0,
     }
     if points:
         result["sweep"] = points
+        result["cost_fit"] = cost_fit.fit_sweep(points)
     result["wall_s"] = time.perf_counter() - t0
     return result

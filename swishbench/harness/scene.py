@@ -113,6 +113,8 @@ class MeasureSpec(Strict):
     max_reps: int = Field(200, ge=1, le=1000000)
     pose_frames: int = Field(8, ge=1, le=1024, description="distinct input poses rotated between repetitions")
     accuracy: bool = Field(True, description="measure accuracy against the baked ground truth")
+    cold_cache: bool = Field(False, description="also take cold-cache samples: each after a cache flush (GPU: "
+                                                "4x the L2, as triton's do_bench; CPU: 8 MiB, past L1/L2)")
 
 
 class SceneInfo(Strict):

@@ -1,15 +1,24 @@
-"""The ``swishbench.run/1`` JSON schema (versioned; documented in the README).
+"""The ``swishbench.run/2`` JSON schema (versioned; documented in the README).
 
-A change that removes or renames a field, or changes its meaning, is a new version
-(``swishbench.run/2``); adding optional fields is not. :func:`validate` is run on every
-result before it is written.
+A change that removes or renames a field, or changes its meaning, is a new version; adding
+optional fields is not. :func:`validate` is run on every result before it is written.
+
+Version 2 (this one) keeps every raw sample of every step (``samples_us``), labels each
+row with how it ran and was timed (``mode``, ``timer``), adds the process CPU time, the
+host-bound latency and cold-cache samples, the per-column device memory, the machine
+rates the rooflines used, the fixed/marginal cost fit of a player sweep and the
+provenance (git commit). Its "device" time of a GPU step is measured with the queue full
+(version 1's included the host's launch latency), and its ``frame`` step includes the
+upload of the frame's rotations on every column. Version 1 files are still read by
+:mod:`swishbench.harness.results` (no raw samples).
 """
 
 from __future__ import annotations
 
 import json
 
-SCHEMA_ID = "swishbench.run/1"
+SCHEMA_ID = "swishbench.run/2"
+READABLE = ("swishbench.run/1", "swishbench.run/2")
 
 _num = {"type": "number"}
 _num_or_null = {"type": ["number", "null"]}
@@ -30,10 +39,26 @@ STAGE = {
         "players": {"type": "integer", "minimum": 1, "description": "players that use the stage"},
         "per_player_us": {**_num, "description": "median_us / players"},
         "median_us": _num, "iqr_us": _num, "p95_us": _num, "reps": _int,
-        "thread_median_us": {**_num, "description": "calling thread's CPU time (the paper's dispatch cost)"},
+        "mode": {"enum": ["host", "eager", "graph", "host + graph", "host + eager", "graph + host", "eager + host"],
+                 "description": "CPU code, device launches one by one, or one CUDA-graph replay"},
+        "timer": {"enum": ["wall", "cuda-events"], "description": "what timed the device samples"},
+        "launches": {"type": ["integer", "null"], "description": "device launches (CPU: parallel regions) a call"},
+        "inner": {"type": "integer", "minimum": 1, "description": "back-to-back calls per sample"},
+        "hold_us": {**_num, "description": "device busy-wait queued before each sample (GPU)"},
+        "thread_median_us": {**_num, "description": "issuing thread's CPU time, the wait excluded (dispatch)"},
         "thread_per_player_us": _num,
-        "roofline": {"type": "object", "properties": {"bytes": _num, "flops": _num, "bandwidth_fraction": _num,
-                                                      "compute_fraction": _num}},
+        "process_median_us": {**_num, "description": "CPU time of every thread of the process"},
+        "process_per_player_us": _num,
+        "latency_median_us": {**_num, "description": "host wall time from an idle device to the end (GPU)"},
+        "cold_median_us": {**_num, "description": "device time after a cache flush"},
+        "samples_us": {"type": "object", "description": "every sample [us] per kind",
+                       "properties": {k: {"type": "array", "items": _num}
+                                      for k in ("device", "thread", "process", "latency", "cold")},
+                       "additionalProperties": False},
+        "roofline": {"type": "object", "properties": {
+            "bytes": _num, "flops": _num, "bandwidth_fraction": _num, "compute_fraction": _num_or_null,
+            "working_set": {"enum": ["cache", "dram"]}, "valid": {"type": "boolean"}, "floor_us": _num,
+            "launches": _int, "rates": {"type": "string", "description": "key of the run's rates"}}},
     },
 }
 
@@ -60,6 +85,9 @@ BACKEND = {
         "compile_s": {**_num, "description": "JIT, torch.compile and CUDA-graph capture seconds, never in stage times"},
         "warmup_s": _num,
         "memory_check": {"type": "array"},
+        "compute_precision": {"type": "object", "additionalProperties": {"type": "string"}},
+        "device_memory": {"type": ["object", "null"], "description": "the column's own device memory [bytes]",
+                          "additionalProperties": {"type": "integer"}},
     },
 }
 
@@ -79,6 +107,10 @@ RUN_SCHEMA = {
         "memory_model": {"type": "object", "properties": {"rows": {"type": "array", "items": {
             "type": "object", "required": ["name", "single_bytes", "count", "total_bytes"]}}}},
         "backends": {"type": "array", "items": BACKEND, "minItems": 1},
+        "rates": {"type": "object", "description": "machine rates the rooflines compare with, by key"},
+        "cost_fit": {"type": "array", "items": {"type": "object", "required": ["backend", "stage", "fixed_us",
+                                                                              "per_player_us", "r2"]}},
+        "provenance": {"type": "object"},
         "sweep": {"type": "array", "items": {"type": "object", "required": ["players", "backends"],
                                              "properties": {"players": _int,
                                                             "backends": {"type": "array", "items": BACKEND}}}},

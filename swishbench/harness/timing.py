@@ -4,10 +4,27 @@ Everything that reads a clock takes it as an argument, so the loop is tested wit
 clock (tests/test_timing.py): warm-up calls never reach the statistics, the repetition
 count follows the calibration, and the statistics are the textbook ones.
 
-A *sample* is one repetition of a step, timed by the runtime's timer (CUDA events on a
-GPU, ``perf_counter`` after a device synchronise on a CPU) and, around the same call, by
-the calling thread's CPU clock (``time.thread_time``): the paper's "thread time" of the
-CPU side of a stage (its dispatch cost when the work runs on a GPU).
+One *sample* of a step is ``inner`` back-to-back calls between the two marks of the
+runtime's timer (CUDA events on a GPU, ``perf_counter`` after a device synchronise on a
+CPU), divided by ``inner``; ``inner`` is calibrated so that a sample lasts at least the
+timer's ``min_sample_s`` (the event timers' own cost, several microseconds, is then
+amortised instead of being added to every sample). Around the same calls:
+
+- **thread** time, ``time.thread_time`` of the calling thread from just before the start
+  mark to just after the end mark. On a CPU runtime this is the work the calling thread
+  did; on a GPU runtime the end mark only records an event, so it is the cost of *issuing*
+  the step (the paper's "thread time", Swish's dispatch cost), never the wait.
+- **process** CPU time, ``time.process_time`` over the same span: every thread of the
+  process (numba's and torch's pools), i.e. what the step costs the machine's cores.
+
+On a device with a queue (GPU), the sample is taken with the queue full: before the
+start mark the timer enqueues a device busy-wait (``hold``) longer than the host takes to
+issue the sample's launches, so the start event fires while the device is busy and the
+sample measures the device's own time (launch gaps inside a graph included, host launch
+latency excluded). The host-bound **latency** is measured apart (:func:`latency_step`):
+from an idle device, host wall time from the call to the synchronised end. A **cold**
+sample rewrites a buffer larger than the device's last-level cache first (``flush``, as
+triton's ``do_bench`` does), one call per sample.
 """
 
 from __future__ import annotations
@@ -19,17 +36,33 @@ from typing import Callable
 
 import numpy as np
 
+KINDS = ("device", "thread", "process", "latency", "cold")
+HOLD_MARGIN_S = 20e-6  # device busy-wait beyond the measured issue time of a sample
+MAX_INNER = 1000
+
 
 @dataclass
 class Samples:
-    """Seconds per repetition of one step: device (or wall) time and calling-thread CPU time."""
+    """Seconds per call of one step, one list per kind (see the module docstring).
+
+    ``device``: the runtime timer's time (events on GPU, wall on CPU), warm caches;
+    ``thread`` / ``process``: CPU time of the calling thread / the whole process over the
+    same calls; ``latency``: host wall time from an idle device to the synchronised end
+    (GPU runtimes only); ``cold``: device time after a cache flush.
+    """
 
     device_s: list[float] = field(default_factory=list)
     thread_s: list[float] = field(default_factory=list)
+    process_s: list[float] = field(default_factory=list)
+    latency_s: list[float] = field(default_factory=list)
+    cold_s: list[float] = field(default_factory=list)
 
     def extend(self, other: "Samples") -> None:
-        self.device_s += other.device_s
-        self.thread_s += other.thread_s
+        for kind in KINDS:
+            getattr(self, f"{kind}_s").extend(getattr(other, f"{kind}_s"))
+
+    def of(self, kind: str) -> list[float]:
+        return getattr(self, f"{kind}_s")
 
 
 def summarize(seconds: list[float]) -> dict:
@@ -48,18 +81,64 @@ def calibrate(estimate_s: float, min_time_s: float, min_reps: int, max_reps: int
     return int(min(max_reps, max(min_reps, math.ceil(min_time_s / estimate_s))))
 
 
+def inner_calls(estimate_s: float, min_sample_s: float) -> int:
+    """Back-to-back calls per sample so that one sample lasts at least ``min_sample_s``."""
+    if min_sample_s <= 0.0:
+        return 1
+    if not math.isfinite(estimate_s) or estimate_s <= 0.0:
+        return MAX_INNER
+    return int(min(MAX_INNER, max(1, math.ceil(min_sample_s / estimate_s))))
+
+
+def hold_seconds(issue_estimate_s: float, inner: int) -> float:
+    """Device busy-wait before a sample: longer than the host needs to issue ``inner`` calls."""
+    return 1.5 * max(issue_estimate_s, 0.0) * inner + HOLD_MARGIN_S
+
+
 def time_step(run: Callable[[], None], timer, reps: int, before: Callable[[int], None] | None = None,
-              thread_clock: Callable[[], float] = time.thread_time) -> Samples:
-    """``reps`` samples of ``run()``; ``before(r)`` runs untimed before each (input poses rotate)."""
+              inner: int = 1, hold_s: float = 0.0, cold: bool = False,
+              thread_clock: Callable[[], float] = time.thread_time,
+              process_clock: Callable[[], float] = time.process_time) -> Samples:
+    """``reps`` samples of ``inner`` calls of ``run()``; ``before(r)`` runs untimed before
+    each sample (input poses rotate). ``hold_s``: device busy-wait queued before each
+    sample (GPU timers); ``cold``: flush the caches before each sample (then ``inner`` is 1
+    and the samples go to ``cold_s``)."""
+    out = Samples()
+    if cold:
+        inner = 1
+    for r in range(reps):
+        if before is not None:
+            before(r)
+        if cold:
+            timer.flush()
+        if hold_s > 0.0:
+            timer.hold(hold_s)
+        c0, p0 = thread_clock(), process_clock()
+        timer.start()
+        for _ in range(inner):
+            run()
+        timer.end()
+        c1, p1 = thread_clock(), process_clock()
+        (out.cold_s if cold else out.device_s).append(timer.elapsed() / inner)
+        if not cold:
+            out.thread_s.append((c1 - c0) / inner)
+            out.process_s.append((p1 - p0) / inner)
+    return out
+
+
+def latency_step(run: Callable[[], None], synchronize: Callable[[], None], reps: int,
+                 before: Callable[[int], None] | None = None,
+                 clock: Callable[[], float] = time.perf_counter) -> Samples:
+    """``reps`` host wall-clock samples of one call from an idle device to its synchronised end."""
     out = Samples()
     for r in range(reps):
         if before is not None:
             before(r)
-        c0 = thread_clock()
-        timer.start()
+        synchronize()
+        t0 = clock()
         run()
-        out.device_s.append(timer.stop())
-        out.thread_s.append(thread_clock() - c0)
+        synchronize()
+        out.latency_s.append(clock() - t0)
     return out
 
 
@@ -74,19 +153,37 @@ def warm_up(run: Callable[[], None], synchronize: Callable[[], None], calls: int
     return clock() - t0
 
 
-def timer_overhead(timer, reps: int = 200) -> dict:
-    """The timer's own cost: samples of an empty step."""
-    return summarize(time_step(lambda: None, timer, reps).device_s)
+def timer_overhead(timer, reps: int = 200, inner: int = 1) -> dict:
+    """The timer's own cost per call when a sample is ``inner`` calls: samples of an empty step."""
+    return summarize(time_step(lambda: None, timer, reps, inner=inner).device_s)
 
 
 class NullTimer:
     """A timer over an injected clock (tests, and host-only steps)."""
 
+    kind = "wall"
+    min_sample_s = 0.0
+
     def __init__(self, clock: Callable[[], float] = time.perf_counter):
-        self._clock, self._t0 = clock, 0.0
+        self._clock, self._t0, self._t1 = clock, 0.0, 0.0
+        self.holds: list[float] = []
+        self.flushes = 0
 
     def start(self) -> None:
         self._t0 = self._clock()
 
+    def end(self) -> None:
+        self._t1 = self._clock()
+
+    def elapsed(self) -> float:
+        return self._t1 - self._t0
+
     def stop(self) -> float:
-        return self._clock() - self._t0
+        self.end()
+        return self.elapsed()
+
+    def hold(self, seconds: float) -> None:
+        self.holds.append(seconds)
+
+    def flush(self) -> None:
+        self.flushes += 1

@@ -23,7 +23,7 @@ from swishbench.h5io import commit, dataset, group, open_checked
 from swishbench.pipeline.simulate import BatchResult
 
 FORMAT = "swishbench.bake"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: /poses/trajectory, /poses/frame, /rig/limits; split by trajectory
 SHARD_FIELDS = [f.name for f in fields(BatchResult)]
 # Where each BatchResult field lives in the final file, with its unit.
 LAYOUT = {
@@ -80,7 +80,7 @@ def assemble(final: Path, setup, poses, batches: list[tuple[int, int]], parts: P
         "maps": ((n_pose, nm.height, nm.width, 2), np.float16),
     }
     with h5py.File(tmp, "w", track_order=False) as f:
-        for g in ("poses", "sim", "game", "normals", "colliders"):
+        for g in ("poses", "sim", "game", "normals", "colliders", "rig"):
             group(f, g)
         out = {}
         for name, (path, unit) in LAYOUT.items():
@@ -95,6 +95,11 @@ def assemble(final: Path, setup, poses, batches: list[tuple[int, int]], parts: P
         dataset(f["poses"], "split", data=poses.split, unit="0 train, 1 test")
         dataset(f["poses"], "source", data=poses.source, unit="0 animation, 1 sobol, 2 file")
         dataset(f["poses"], "angles", data=poses.angles.astype(np.float32), unit="rad (twist, side) per spine joint")
+        dataset(f["poses"], "trajectory", data=poses.trajectory.astype(np.int32),
+                unit="trajectory id: an animation's frames share one; test/train split by it")
+        dataset(f["poses"], "frame", data=poses.frame.astype(np.int32), unit="frame within the trajectory")
+        dataset(f["rig"], "limits", data=setup.limits.bounds.astype(np.float64),
+                unit="rad, spine joint x (twist, side) x (min, max)")
         dataset(f["game"], "rest", data=setup.game.rest.astype(np.float32), unit="m")
         dataset(f["game"], "faces", data=setup.game.faces.astype(np.int32))
         dataset(f["game"], "uv", data=setup.game.uv.astype(np.float32))

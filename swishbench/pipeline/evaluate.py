@@ -23,6 +23,9 @@ def load_eval_set(bake_path, split: int = 1) -> dict:
         sim_index = f["game/sim_index"][()]
         return {
             "index": idx,
+            "source": f["poses/source"][()][idx],
+            "trajectory": f["poses/trajectory"][()][idx],
+            "frame": f["poses/frame"][()][idx],
             "rotations": read_rows(f["poses/rotations"], idx).astype(np.float64),
             "offsets": read_rows(f["game/offsets"], idx).astype(np.float64),
             "positions": read_rows(f["sim/positions"], idx)[:, sim_index].astype(np.float64),

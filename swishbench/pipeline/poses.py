@@ -1,7 +1,12 @@
 """Pose samples: procedural learning animations, Sobol samples of the limit box, a user file.
 
 All sources are seeded and deterministic. A pose is (twist, side) per spine joint
-(P, 4, 2) [rad]. The train/test split is drawn once from the seed.
+(P, 4, 2) [rad]. Every pose belongs to a *trajectory*: the frames of one learning
+animation share one, each Sobol or file pose is its own. The train/test split is drawn
+once from the seed, by trajectory (``split = "trajectory"``, the default): an animation
+is wholly train or wholly test, so no test frame has its neighbour frames among the
+training poses (with a random split over poses, test frames lay a median 0.41
+half-ranges from their nearest training pose, against 0.86 for Sobol poses).
 """
 
 from __future__ import annotations
@@ -25,6 +30,8 @@ class PoseSet:
     angles: np.ndarray  # (P, 4, 2) [rad]
     source: np.ndarray  # (P,) uint8: 0 animation, 1 sobol, 2 file
     split: np.ndarray  # (P,) uint8: 0 train, 1 test
+    trajectory: np.ndarray  # (P,) int32: trajectory id (an animation's frames share one)
+    frame: np.ndarray  # (P,) int32: frame within the trajectory (0 for single poses)
 
     def __len__(self) -> int:
         return len(self.angles)
@@ -96,7 +103,29 @@ def sample_poses(cfg: PoseConfig, limits: JointLimits) -> PoseSet:
     angles = np.concatenate([a for a, _ in parts])
     source = np.concatenate([np.full(len(a), s, dtype=np.uint8) for a, s in parts])
     limits.check(angles, source="sampled poses")
-    split = np.zeros(len(angles), dtype=np.uint8)
-    n_test = int(round(cfg.test_fraction * len(angles)))
-    split[np.random.default_rng([cfg.seed, 1]).permutation(len(angles))[:n_test]] = 1
-    return PoseSet(angles, source, split)
+    n_anim = cfg.animations * cfg.animation_frames
+    trajectory = np.concatenate([np.repeat(np.arange(cfg.animations), cfg.animation_frames),
+                                 cfg.animations + np.arange(len(angles) - n_anim)]).astype(np.int32)
+    frame = np.concatenate([np.tile(np.arange(cfg.animation_frames), cfg.animations),
+                            np.zeros(len(angles) - n_anim, dtype=np.int64)]).astype(np.int32)
+    split = split_poses(cfg, source, trajectory)
+    return PoseSet(angles, source, split, trajectory, frame)
+
+
+def split_poses(cfg: PoseConfig, source: np.ndarray, trajectory: np.ndarray) -> np.ndarray:
+    """0 train / 1 test per pose. ``trajectory``: ``test_fraction`` of the trajectories of
+    each source (rounded; at least one of them stays for training) are test, whole.
+    ``random``: ``test_fraction`` of all poses, drawn over poses (leaks neighbouring
+    animation frames into both sides; kept to reproduce older bakes)."""
+    split = np.zeros(len(source), dtype=np.uint8)
+    rng = np.random.default_rng([cfg.seed, 1])
+    if cfg.split == "random":
+        n_test = int(round(cfg.test_fraction * len(source)))
+        split[rng.permutation(len(source))[:n_test]] = 1
+        return split
+    for s in np.unique(source):
+        ids = np.unique(trajectory[source == s])
+        n_test = min(int(round(cfg.test_fraction * len(ids))), max(len(ids) - 1, 0))
+        test_ids = rng.permutation(ids)[:n_test]
+        split[np.isin(trajectory, test_ids) & (source == s)] = 1
+    return split

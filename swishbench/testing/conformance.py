@@ -173,14 +173,26 @@ def check_stage(case: Case) -> None:
     elif case.stage == "frame":
         rt.frame()
         rt.synchronize()
-        _compare(case, "weights", rt.read("weights"), want["weights"], wscale)
-        _compare(case, "positions", rt.read("positions"), want["positions"])
-        # Reduced precision may pick a near-tied key; textures follow the backend's own pick.
-        index = rt.read("index")
-        _check_index(case, model, want["weights"], index, want["index"])
-        _compare(case, "textures", rt.read("textures"), ref.unpack(index, model, textures, DECAY))
+        _check_frame(case, model, rt, want, textures, wscale)
+        # The steps a harness times (per-stage CUDA graphs on a GPU) compute the same frame.
+        rt.poison()
+        rt.set_rotations(rotations)
+        rt.write("textures", textures)
+        for _, run in rt.stage_sequence():
+            run()
+        rt.synchronize()
+        _check_frame(case, model, rt, want, textures, wscale)
     else:
         raise ValueError(f"unknown stage '{case.stage}'")
+
+
+def _check_frame(case: Case, model, rt, want, textures, wscale) -> None:
+    _compare(case, "weights", rt.read("weights"), want["weights"], wscale)
+    _compare(case, "positions", rt.read("positions"), want["positions"])
+    # Reduced precision may pick a near-tied key; textures follow the backend's own pick.
+    index = rt.read("index")
+    _check_index(case, model, want["weights"], index, want["index"])
+    _compare(case, "textures", rt.read("textures"), ref.unpack(index, model, textures, DECAY))
 
 
 def _check_layout(case: Case, backend, model, rotations, textures, want) -> None:

@@ -1,0 +1,69 @@
+"""Device memory of one backend column, as its own delta.
+
+A snapshot reads what the frameworks already loaded in this process report (torch's
+caching allocator, warp's memory pool) and the device's free memory (``cudaMemGetInfo``,
+which also sees cuBLAS workspaces, graph pools and anything a framework allocates outside
+its allocator). The harness takes one before a column is built and one after it has been
+warmed up and calibrated; the difference is that column's memory, and the rate probes
+(run before any column) are never in it. A snapshot never initialises CUDA in a framework
+that has not done so already, so a CPU-only run costs nothing here.
+"""
+
+from __future__ import annotations
+
+import sys
+
+
+def _torch_cuda():
+    torch = sys.modules.get("torch")
+    if torch is None or not torch.cuda.is_available() or not torch.cuda.is_initialized():
+        return None
+    return torch
+
+
+def _warp_cuda():
+    wp = sys.modules.get("warp")
+    if wp is None:
+        return None
+    try:
+        return wp if wp.get_cuda_device_count() > 0 else None
+    except Exception:  # no driver
+        return None
+
+
+def snapshot() -> dict:
+    """Bytes in use now, per source (absent sources are left out); resets torch's peak."""
+    out: dict[str, int] = {}
+    torch = _torch_cuda()
+    if torch is not None:
+        torch.cuda.synchronize()
+        free, total = torch.cuda.mem_get_info()
+        out.update(device_used=int(total - free), torch_allocated=int(torch.cuda.memory_allocated()),
+                   torch_reserved=int(torch.cuda.memory_reserved()),
+                   torch_peak=int(torch.cuda.max_memory_allocated()))
+        torch.cuda.reset_peak_memory_stats()
+    wp = _warp_cuda()
+    if wp is not None:
+        wp.synchronize()
+        device = wp.get_device("cuda:0")
+        current = getattr(wp, "get_mempool_used_mem_current", None)
+        if current is not None:
+            out["warp_mempool"] = int(current(device))
+        free, total = getattr(device, "free_memory", None), getattr(device, "total_memory", None)
+        if "device_used" not in out and isinstance(free, int) and isinstance(total, int):
+            out["device_used"] = int(total - free)
+    return out
+
+
+def delta(before: dict, after: dict) -> dict:
+    """What a column added between two snapshots (bytes): ``device_used`` (everything on the
+    device), ``torch_allocated`` / ``torch_reserved`` (live tensors / cached segments),
+    ``torch_peak`` (highest live tensors while it was built and run, above its start) and
+    ``warp_mempool``."""
+    out = {}
+    for key in ("device_used", "torch_allocated", "torch_reserved", "warp_mempool"):
+        if key in before and key in after:
+            out[key] = int(after[key] - before[key])
+    if "torch_peak" in after and "torch_allocated" in before:
+        out["torch_peak"] = int(max(0, after["torch_peak"] - before["torch_allocated"]))
+    return out

@@ -1,0 +1,127 @@
+"""Measurement that does not mislead: rooflines against fair peaks, fixed vs marginal
+cost, a test split without leakage, accuracy with confidence intervals, device memory
+as each column's own delta, and transfers that skip the float64 detour."""
+
+import numpy as np
+import pytest
+
+from swishbench.config import PoseConfig
+from swishbench.harness import accuracy, cost_fit, device_memory, roofline
+from swishbench.pipeline.poses import sample_poses
+from swishbench.pipeline.rig import JointLimits
+
+RATES = {"cache_limit_bytes": 1 << 20, "copy_cache_bytes_per_s": 100e9, "copy_dram_bytes_per_s": 10e9,
+         "flops_per_s": {"float32": 1e11, "float64": 5e10}, "launch_latency_s": 2e-6, "graph_node_latency_s": 1e-6}
+
+
+def test_roofline_uses_the_working_set_and_precision_and_rejects_fractions_over_100_percent():
+    work = {"small": (1e5, 1e6), "big": (1e8, 1e6)}
+    small = roofline.fractions(work, "small", 10.0, RATES, "float32 (float16 storage)", launches=3, mode="graph")
+    assert small["working_set"] == "cache" and small["bandwidth_fraction"] == pytest.approx(1e5 / 1e-5 / 100e9)
+    assert small["compute_fraction"] == pytest.approx(1e6 / 1e-5 / 1e11) and small["precision"] == "float32"
+    assert small["floor_us"] == pytest.approx(3.0) and small["valid"]
+    big = roofline.fractions(work, "big", 1000.0, RATES, "float64", launches=1, mode="eager")
+    assert big["working_set"] == "dram" and big["floor_us"] == pytest.approx(2.0)
+    over = roofline.fractions(work, "big", 5000.0 * 1e-3, RATES, "float64")  # 1e8 B in 5 us: 20 TB/s
+    assert not over["valid"] and "bandwidth" in over["invalid"]
+
+
+def test_roofline_counts_follow_the_reference_arithmetic():
+    assert roofline.SKIN_FLOPS_PER_VERTEX == 141  # 5 joint matrices and translations blended, A x + b
+    from swishbench.backends.base import Layout
+    from swishbench.harness.players import AssetPlayers
+    from swishbench.testing import random_model
+
+    m = random_model("tiny")
+    ap = AssetPlayers("a", (), Layout(3, 3, 3))
+    work = roofline.stage_work(m, ap, "float32", decay=0.0)
+    n, f, k = len(m.rest), len(m.faces), m.components
+    expect = 3 * ((2 * k + 1) * 3 * n + 141 * n + 24 * f + 9 * n + 400)
+    assert work["deform"][1] == pytest.approx(expect)
+    blend = roofline.stage_work(m, ap, "float32", decay=0.5)["unpack"]
+    assert blend[1] > work["unpack"][1] and blend[0] > work["unpack"][0]  # blending reads the previous texture
+
+
+def test_cost_fit_recovers_fixed_and_marginal_cost():
+    players = [1, 22, 93, 1024]
+    fit = cost_fit.fit(players, [40.0 + 0.5 * p for p in players])
+    assert fit["fixed_us"] == pytest.approx(40.0) and fit["per_player_us"] == pytest.approx(0.5)
+    assert fit["r2"] == pytest.approx(1.0) and fit["per_player_stderr_us"] == pytest.approx(0.0, abs=1e-9)
+    two = cost_fit.fit([1, 3], [10.0, 14.0])
+    assert (two["fixed_us"], two["per_player_us"], two["per_player_stderr_us"]) == (8.0, 2.0, None)
+    assert cost_fit.fit([5, 5], [1.0, 2.0]) is None
+
+
+def test_split_is_by_trajectory_and_the_quick_asset_tests_on_100_poses():
+    from swishbench.config import load_config
+
+    cfg = load_config("quick.toml").poses
+    limits = JointLimits.from_degrees((-12, 12), (-8, 8))
+    poses = sample_poses(cfg, limits)
+    assert int(poses.split.sum()) >= 100
+    for t in np.unique(poses.trajectory):
+        assert len(set(poses.split[poses.trajectory == t])) == 1  # a trajectory is wholly train or test
+    anim = poses.source == 0
+    assert 0 < len(np.unique(poses.trajectory[anim & (poses.split == 1)])) < cfg.animations
+    frames = poses.frame[anim & (poses.trajectory == poses.trajectory[anim][0])]
+    assert np.array_equal(frames, np.arange(cfg.animation_frames))
+    leaky = sample_poses(cfg.model_copy(update={"split": "random"}), limits)
+    mixed = [t for t in np.unique(leaky.trajectory[leaky.source == 0]) if len(set(leaky.split[leaky.trajectory == t])) > 1]
+    assert mixed  # the old random split puts frames of one animation on both sides
+
+
+def test_trajectory_split_keeps_a_trajectory_per_source_for_training():
+    poses = sample_poses(PoseConfig(animations=1, animation_frames=4, sobol=3, test_fraction=0.9),
+                         JointLimits.from_degrees((-12, 12), (-8, 8)))
+    assert not poses.split[poses.source == 0].any()  # the only animation stays in training
+    assert poses.split[poses.source == 1].sum() == 2
+
+
+def _part(rng, source, n=10, verts=5):
+    d = rng.uniform(0.0, 2e-3, size=(n, verts))
+    return {"poses": n, "source": np.full(n, source), "vertex_sq": (d ** 2).sum(1), "vertex_n": verts,
+            "vertex_max": d.max(1), "ref_vertex_max": 1e-9, "normal_mean": rng.uniform(0.5, 1.5, n),
+            "normal_max": rng.uniform(2, 4, n), "ref_normal_max": 0.0, "ref_normal_mean": 0.0}
+
+
+def test_accuracy_combines_per_source_with_confidence_intervals():
+    rng = np.random.default_rng(0)
+    parts = [_part(rng, 0), _part(rng, 1, n=30)]
+    out = accuracy.combine(parts)
+    assert out["test_poses"] == 40 and set(out["by_source"]) == {"animation", "sobol"}
+    lo, hi = out["vertex_rmse_ci_mm"]
+    assert lo < out["vertex_rmse_mm"] < hi
+    sq = np.concatenate([p["vertex_sq"] for p in parts])
+    assert out["vertex_rmse_mm"] == pytest.approx(1e3 * np.sqrt(sq.sum() / (40 * 5)))
+    assert out["by_source"]["animation"]["poses"] == 10
+    nlo, nhi = out["normal_mean_ci_deg"]
+    assert nlo < out["normal_mean_deg"] < nhi
+
+
+def test_device_memory_delta_is_the_columns_own():
+    before = {"device_used": 1000, "torch_allocated": 100, "torch_reserved": 200, "warp_mempool": 5}
+    after = {"device_used": 1600, "torch_allocated": 300, "torch_reserved": 400, "torch_peak": 900, "warp_mempool": 5}
+    got = device_memory.delta(before, after)
+    assert got == {"device_used": 600, "torch_allocated": 200, "torch_reserved": 200, "warp_mempool": 0,
+                   "torch_peak": 800}
+    assert device_memory.delta({}, {}) == {}
+
+
+def test_a_transfer_reads_the_host_buffer_in_place_in_its_own_dtype():
+    from swishbench.backends.placement import build_runtime
+    from swishbench.kernels import runtime_numpy as ref
+    from swishbench.testing import random_model, random_rotations
+
+    model = random_model("tiny", seed=5)
+    q = random_rotations(7, np.random.default_rng(5))
+    rt = build_runtime(model, {"inference": "numba:cpu", "deform": "numpy:cpu", "select": "numpy:cpu",
+                               "unpack": "numpy:cpu"}, 7, dtype={"numba:cpu": "float32", "numpy:cpu": "float64"})
+    numba = rt.parts["numba:cpu"]
+    numba.read = lambda name: (_ for _ in ()).throw(AssertionError("transfer went through read()"))
+    rt.set_rotations(q)
+    rt.frame()
+    want = ref.inference(q, model)
+    got = rt.parts["numpy:cpu"].read("weights")
+    assert np.abs(got - want).max() <= 2e-4 * np.abs(want).max()
+    assert got.dtype == np.float64 and rt.step_mode("frame") == "host"
+    assert rt.compute_precision()["inference"].startswith("float32")
