@@ -148,8 +148,12 @@ def _gemm_rate(dtype: str, threads: int) -> float | None:
     float32/float64, torch for float16/bfloat16 if it is here)."""
     n = 1024 if threads <= 2 else 2048
     if dtype in ("float32", "float64"):
-        from threadpoolctl import threadpool_limits
+        try:
+            from threadpoolctl import threadpool_limits
+        except ImportError:  # scikit-learn brings it; without it the BLAS keeps its own thread count
+            import contextlib
 
+            threadpool_limits = lambda **_: contextlib.nullcontext()  # noqa: E731
         x = np.random.default_rng(1).random((n, n)).astype(dtype)
         with threadpool_limits(limits=threads, user_api="blas"):
             return 2.0 * n ** 3 / _best(lambda: x @ x, 4)
