@@ -19,3 +19,7 @@ class BakeFileError(SwishbenchError):
 
 class ExecutorError(SwishbenchError):
     """The bake's executor can't run: Dask missing, a scheduler that does not answer, a lost cluster."""
+
+
+class NumericRangeError(SwishbenchError):
+    """A model's values can leave the range of the precision a runtime stores them in."""

@@ -103,7 +103,7 @@ def test_device_memory_delta_is_the_columns_own():
     after = {"device_used": 1600, "torch_allocated": 300, "torch_reserved": 400, "torch_peak": 900, "warp_mempool": 5}
     got = device_memory.delta(before, after)
     assert got == {"device_used": 600, "torch_allocated": 200, "torch_reserved": 200, "warp_mempool": 0,
-                   "torch_peak": 800}
+                   "torch_peak": 800, "allocated": 200}
     assert device_memory.delta({}, {}) == {}
 
 

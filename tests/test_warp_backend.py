@@ -111,7 +111,8 @@ def test_warp_allocations_and_compile_time(warp_backend):
     assert {v for k, v in ALLOCATION_NAMES.items() if k != "graph"} <= names  # no CUDA graph on cpu
     per_player = {a.name: a for a in rt.allocations.entries if a.count == 7}
     n = len(model.rest)
-    assert per_player[ALLOCATION_NAMES["positions"]].single_bytes == n * 3 * 2  # float16
+    assert per_player[ALLOCATION_NAMES["positions"]].single_bytes == n * 3 * 4  # world space: float32 (WIDE_BUFFERS)
+    assert per_player[ALLOCATION_NAMES["offsets"]].single_bytes == n * 3 * 2  # float16
     assert per_player[ALLOCATION_NAMES["index"]].single_bytes == 4  # int32
     db = next(a for a in rt.allocations.entries if a.name == ALLOCATION_NAMES["db"])
     assert db.total_bytes == model.vq_bytes  # the compressed database, as stored

@@ -46,6 +46,39 @@ ALLOCATION_NAMES = {
 }
 
 
+# Buffers whose values need float32 whatever the runtime dtype (float16 and bfloat16
+# runtimes store them wider): world-space positions near 1.3 m (the spacing of float16
+# there is ~1 mm, of bfloat16 ~8 mm: measured 0.51 / 4.0 mm from float64 at every pose) and
+# the input rotations (a bfloat16 quaternion is ~0.2 deg off, compounding over 4 joints).
+# Everything else fits its dtype: rest-frame offsets (mm to cm), unit normals, weights,
+# textures in [-1, 1].
+WIDE_BUFFERS = ("rotations", "positions")
+HALF_DTYPES = ("float16", "bfloat16")
+# The temporal filter's state is the texture itself: each frame adds (1 - decay) x the
+# change. Stored in a half type, an increment below half a unit in the last place of the
+# texels (|x| in [0.5, 1)) is rounded away and the texture freezes short of its target
+# (measured over 1000 frames at decay 0.999: 0.86 deg off in float16, 7.2 deg in
+# bfloat16). So a half runtime keeps its textures in float32 when the filter cannot
+# resolve one step of the RG8 codebook: (1 - decay) x 2/255 < half an ulp.
+CODEBOOK_STEP = 2.0 / 255.0
+HALF_ULP_BELOW_ONE = {"float16": 2.0 ** -12, "bfloat16": 2.0 ** -9}
+
+
+def filter_resolves(dtype: str, decay: float) -> bool:
+    """Whether textures of ``dtype`` can carry the temporal filter at ``decay``."""
+    return decay == 0.0 or (1.0 - decay) * CODEBOOK_STEP >= HALF_ULP_BELOW_ONE.get(dtype, 0.0)
+
+
+def buffer_dtype(name: str, dtype: str, decay: float = 0.0) -> str:
+    """The storage dtype of per-player buffer ``name`` in a runtime of ``dtype`` and
+    temporal-filter ``decay``."""
+    if name == "index":
+        return "int"
+    if dtype in HALF_DTYPES and (name in WIDE_BUFFERS or (name == "textures" and not filter_resolves(dtype, decay))):
+        return "float32"
+    return dtype
+
+
 class CapabilityError(SwishbenchError):
     """A backend was asked for a device, dtype or stage it does not have."""
 

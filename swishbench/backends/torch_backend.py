@@ -14,7 +14,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from swishbench.backends.base import RUNTIME_STAGES, Backend, ClothSolver, Runtime, Timer
+from swishbench.backends.base import RUNTIME_STAGES, Backend, ClothSolver, Runtime, Timer, buffer_dtype
 from swishbench.errors import SwishbenchError
 from swishbench.kernels import runtime_numpy as ref
 
@@ -174,6 +174,10 @@ class TorchRuntime(Runtime):
         if unknown:
             raise SwishbenchError(f"torch runtime: unknown option(s) {', '.join(unknown)}; "
                                   f"known options: {', '.join(OPTIONS)}")
+        if self.layout.runs("inference"):  # the MLP runs in the runtime dtype: it must not overflow
+            from swishbench.kernels.mlp_bounds import check_range
+
+            check_range(model, dtype, f"torch {device} {dtype} runtime")
         cuda = device == "cuda"
         self.use_graph = bool(self.options.get("cuda_graph", True)) and cuda
         compile_opt = self.options.get("compile", False)
@@ -198,9 +202,9 @@ class TorchRuntime(Runtime):
         h, w = model.map_shape
         shapes = {"rotations": (4, 4), "weights": (model.components,), "offsets": (n, 3), "positions": (n, 3),
                   "normals": (n, 3), "index": (), "textures": (h, w, 2)}
+        storage = {"int": torch.int64, **kern.TORCH_DTYPES}
         self.buffers = {
-            name: torch.zeros((p,) + shapes[name], dtype=torch.int64 if name == "index" else self.torch_dtype,
-                              device=self.torch_device)
+            name: torch.zeros((p,) + shapes[name], dtype=storage[buffer_dtype(name, dtype, self.decay)], device=self.torch_device)
             for name, p in lay.buffers().items()
         }
         for key, t in self.buffers.items():

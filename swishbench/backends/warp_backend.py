@@ -17,11 +17,10 @@ import warnings
 
 import numpy as np
 
-from swishbench.backends.base import Backend, ClothSolver, Runtime, Timer
+from swishbench.backends.base import Backend, ClothSolver, Runtime, Timer, buffer_dtype
 from swishbench.errors import PoseError, SwishbenchError
 from swishbench.kernels import runtime_numpy as ref
 
-_NP_DTYPES = {"float64": np.float64, "float32": np.float32, "float16": np.float16}
 RUNTIME_OPTIONS = ("cuda_graph", "tiles")
 
 
@@ -184,12 +183,15 @@ class WarpRuntime(Runtime):
                                   f"options: {', '.join(RUNTIME_OPTIONS)}")
         if model.activation not in kr.ACTIVATIONS or model.activation == "linear":
             raise ValueError(f"unknown activation '{model.activation}'; choose elu, relu, gelu, tanh or silu")
+        if self.layout.runs("inference"):  # hidden activations compute in C; the weights are stored in S
+            from swishbench.kernels.mlp_bounds import check_range
+
+            check_range(model, dtype, f"warp {device} {dtype} runtime", hidden=False)
         self._wp, self._kr = wp, kr
         self._dev = wp.get_device(device)
         cuda = self._dev.is_cuda
         self.cuda_graph = bool(self.options.get("cuda_graph", True)) and cuda
         self.tiles = bool(self.options.get("tiles", True))
-        self._np = _NP_DTYPES[dtype]
         k = self._k = kr.runtime_kernels(dtype)
         self._compile = 0.0
         self._graph = None
@@ -204,7 +206,8 @@ class WarpRuntime(Runtime):
         # -- per-player buffers (the contract's names), those the layout needs ----------
         shapes = {"rotations": (4, 4), "weights": (m.components,), "offsets": (n, 3), "positions": (n, 3),
                   "normals": (n, 3), "index": (), "textures": (h, w, 2)}
-        self.buffers = {name: wp.zeros((p,) + shapes[name], dtype=wp.int32 if name == "index" else S, device=dev)
+        storage = {"int": wp.int32, dtype: S, "float32": wp.float32}  # backends.base.buffer_dtype
+        self.buffers = {name: wp.zeros((p,) + shapes[name], dtype=storage[buffer_dtype(name, dtype, self.decay)], device=dev)
                         for name, p in lay.buffers().items()}
         for key, arr in self.buffers.items():
             self.allocations.record_per_player(key, arr.capacity, arr.shape[0])
@@ -250,11 +253,8 @@ class WarpRuntime(Runtime):
             R = wp.zeros((p, kr.N_JOINTS), dtype=k.M33, device=dev)
             t = wp.zeros((p, kr.N_JOINTS), dtype=k.V3, device=dev)
             accum = wp.zeros((p, int(weld.max()) + 1), dtype=k.V3, device=dev)  # normal sums by weld id
-            keep_c = S is not C  # float16: normals from float32 positions
-            positions_c = wp.zeros((p, n, 3), dtype=C, device=dev) if keep_c else b["positions"]
-            per_player("workspace", R.capacity + t.capacity + accum.capacity + (positions_c.capacity if keep_c else 0),
-                       p, stage="deform")
-            self._scratch.update(R=R, t=t, accum=accum, positions_c=positions_c)
+            per_player("workspace", R.capacity + t.capacity + accum.capacity, p, stage="deform")
+            self._scratch.update(R=R, t=t, accum=accum)
         if lay.runs("select"):
             p = lay.count("select")
             dist = wp.zeros((p, len(m.db_keys)), dtype=C, device=dev)  # squared distances to the keys
@@ -342,14 +342,13 @@ class WarpRuntime(Runtime):
                                                                              C(1.0)])
             else:
                 decode = self._launch(k.decode, (p, 3 * n), [b["weights"], c["basis"], c["pca_mean"], flat])
-            keep_c = s["positions_c"] is not b["positions"]
             return [
                 decode,
                 self._launch(k.forward_kinematics, p, [b["rotations"], c["heights"], s["R"], s["t"]]),
                 self._launch(k.skin, (p, n), [b["offsets"], c["rest"], c["skin_weights"], s["R"], s["t"],
-                                              b["positions"], s["positions_c"], int(keep_c)]),
+                                              b["positions"]]),
                 s["accum"].zero_,
-                self._launch(k.face_normals, (p, len(m.faces)), [s["positions_c"], c["faces"], c["weld"], s["accum"]]),
+                self._launch(k.face_normals, (p, len(m.faces)), [b["positions"], c["faces"], c["weld"], s["accum"]]),
                 self._launch(k.vertex_normals, (p, n), [s["accum"], c["weld"], b["normals"]]),
             ]
         if stage == "select":
@@ -360,7 +359,10 @@ class WarpRuntime(Runtime):
             h, w = m.map_shape
             codes = np.asarray(m.vq_indices)
             span = 1 if self._dev.is_cuda else w  # texels a thread: one on CUDA, a row on CPU
-            return [self._launch(k.unpack, (p, h, -(-w // span)), [
+            kernel = k.unpack_for(b["textures"].dtype)
+            if kernel is not k.unpack:
+                self._compile += _load(self._wp, kernel.module, self._dev)
+            return [self._launch(kernel, (p, h, -(-w // span)), [
                 b["index"], c["codebook"], c["codes"], codes.dtype.itemsize, codes.shape[0], codes.shape[1],
                 codes.shape[2], b["textures"], C(self.decay), span])]
         raise ValueError(stage)
@@ -408,7 +410,7 @@ class WarpRuntime(Runtime):
         host = np.asarray(value)
         if host.shape != arr.shape:
             raise SwishbenchError(f"warp runtime: write('{name}') needs shape {arr.shape}, got {host.shape}")
-        arr.assign(np.ascontiguousarray(host, dtype=np.int32 if name == "index" else self._np))
+        arr.assign(np.ascontiguousarray(host, dtype=self._wp.dtype_to_numpy(arr.dtype)))
 
     def synchronize(self):
         self._wp.synchronize_device(self._dev)

@@ -108,6 +108,103 @@ def register(app: typer.Typer, console, out, progress_bar) -> None:
                 console.print(f"wrote {p}")
 
     @app.command()
+    def sweep(
+        scene_file: Optional[Path] = typer.Argument(None, help="scene TOML (or a shipped name, e.g. tradeoff.toml); "
+                                                               "its [sweep] table gives the axes"),
+        vary: Optional[list[str]] = typer.Option(None, "--vary", help="an axis and its values, KEY=V1,V2 "
+                                                                      "(repeatable): precision, components, "
+                                                                      "hidden_width, hidden_depth, database_size, "
+                                                                      "vq_block, vq_codebook, texture, decay, players"),
+        budget_mm: Optional[float] = typer.Option(None, "--budget-mm", help="per column: the fastest point within "
+                                                                            "this vertex RMSE [mm]"),
+        budget_us: Optional[float] = typer.Option(None, "--budget-us", help="per column: the most accurate point "
+                                                                            "within this frame cost [us per player]"),
+        backends: Optional[str] = typer.Option(None, "--backends", help="comma-separated backend columns of the scene"),
+        json_path: Optional[Path] = typer.Option(None, "--json", help="write the swishbench.sweep/1 JSON here"),
+        markdown_path: Optional[Path] = typer.Option(None, "--markdown", help="write the tables as Markdown here"),
+        plot_dir: Optional[Path] = typer.Option(None, "--plot", help="write the scatter plots with the fronts here"),
+        artifacts_dir: Optional[Path] = typer.Option(None, "--artifacts", help="bakes and models cache"),
+    ) -> None:
+        """Measure the speed/accuracy trade over the sweep's points; Pareto fronts and budget answers."""
+        thread_env = apply_thread_env()
+        from swishbench.harness import run as harness
+        from swishbench.harness import sweep as sweep_mod
+        from swishbench.harness import sweep_report
+        from swishbench.harness.scene import load_scene
+        from swishbench.harness.schema import SWEEP_SCHEMA
+        from swishbench.harness.sweep_spec import parse_table, parse_vary
+
+        scene, source = load_scene(scene_file)
+        spec = parse_vary(list(vary or []), parse_table(scene.sweep, source))
+        for name, value in (("--budget-mm", budget_mm), ("--budget-us", budget_us)):
+            if value is not None and not value > 0:
+                raise ConfigError(f"{name}: must be a positive number, got {value}")
+        prepared = harness.prepare(scene, source, backends.split(",") if backends else None, artifacts_dir)
+        points = spec.points()
+        console.print(f"sweep: {len(points)} points x {len(prepared.specs)} columns over {', '.join(spec.axes())}")
+
+        def on_models(values, found):
+            for asset, was_cached in found.items():
+                console.print(f"  models for {values}: {asset} " + ("cached" if was_cached else "trained now"))
+
+        with progress_bar("points") as bar:
+            task = bar.add_task("sweep", total=len(points))
+            result = sweep_mod.run_sweep(prepared, spec, budget_mm, budget_us,
+                                         progress=lambda done, total: bar.update(task, completed=done),
+                                         on_models=on_models)
+        result["machine"]["thread_env"] = thread_env
+        out.print(sweep_report.terminal(result))
+        if json_path:
+            _write_json(json_path, result, SWEEP_SCHEMA)
+            console.print(f"wrote {json_path}")
+        if markdown_path:
+            markdown_path.parent.mkdir(parents=True, exist_ok=True)
+            markdown_path.write_text(sweep_report.markdown(result))
+            console.print(f"wrote {markdown_path}")
+        if plot_dir:
+            for p in sweep_report.write_plots(result, plot_dir):
+                console.print(f"wrote {p}")
+
+    @app.command()
+    def stress(
+        target: Optional[Path] = typer.Argument(None, help="a scene TOML (its first asset's model and bake) or a "
+                                                           "model file (.h5, no ground truth); default: the default scene"),
+        backends: Optional[str] = typer.Option(None, "--backends", help="backend:device:dtype list, e.g. "
+                                                                        "numba:cpu:float32,torch:cuda:float16 "
+                                                                        "(default: every available one on the CPU)"),
+        cases: Optional[str] = typer.Option(None, "--cases", help="comma-separated case names (default: all)"),
+        cuda: bool = typer.Option(False, "--cuda", help="with the default backends: the CUDA ones too"),
+        json_path: Optional[Path] = typer.Option(None, "--json", help="write the map as JSON here"),
+        artifacts_dir: Optional[Path] = typer.Option(None, "--artifacts", help="bakes and models cache"),
+    ) -> None:
+        """Drive every backend and dtype through the inputs where numerics break; print the stability map."""
+        apply_thread_env()
+        from swishbench.harness import stress as stress_mod
+        from swishbench.harness.stress_report import terminal as stress_terminal
+
+        chosen = [c.strip() for c in cases.split(",")] if cases else None
+        unknown = [c for c in chosen or [] if c not in stress_mod.CASE_NAMES]
+        if unknown:
+            raise ConfigError(f"--cases: unknown case '{unknown[0]}'; cases: {', '.join(stress_mod.CASE_NAMES)}")
+        targets = stress_mod.targets_for(backends.split(",") if backends else None,
+                                         devices=("cpu", "cuda") if cuda else ("cpu",))
+        model, eval_set, limits, source = stress_mod.load_target(target, artifacts_dir)
+        n = len(chosen or stress_mod.CASE_NAMES) * len(targets)
+        with progress_bar("cells") as bar:
+            task = bar.add_task("stress", total=n)
+            result = stress_mod.run_stress(model, eval_set, limits, targets, chosen,
+                                           progress=lambda done, total, case, label: bar.update(
+                                               task, completed=done, description=f"{case} on {label}"))
+        from swishbench.machine import machine_info
+
+        result.update(schema="swishbench.stress/1", source=source, machine=machine_info())
+        out.print(stress_terminal(result))
+        if json_path:
+            json_path.parent.mkdir(parents=True, exist_ok=True)
+            json_path.write_text(json.dumps(result, indent=1) + "\n")
+            console.print(f"wrote {json_path}")
+
+    @app.command()
     def plan(
         scene_file: Optional[Path] = typer.Argument(None, help="scene TOML (default: the embedded default scene)"),
         json_path: Optional[Path] = typer.Option(None, "--json", help="write the plan as JSON here"),

@@ -32,11 +32,18 @@ def _warp_cuda():
 
 
 def snapshot() -> dict:
-    """Bytes in use now, per source (absent sources are left out); resets torch's peak."""
+    """Bytes in use now, per source (absent sources are left out); resets torch's peak.
+
+    Garbage (runtimes of an earlier sweep point) is collected and torch's unused cached
+    blocks are released first, so that what is counted is what is alive."""
+    import gc
+
+    gc.collect()
     out: dict[str, int] = {}
     torch = _torch_cuda()
     if torch is not None:
         torch.cuda.synchronize()
+        torch.cuda.empty_cache()
         free, total = torch.cuda.mem_get_info()
         out.update(device_used=int(total - free), torch_allocated=int(torch.cuda.memory_allocated()),
                    torch_reserved=int(torch.cuda.memory_reserved()),
@@ -56,14 +63,19 @@ def snapshot() -> dict:
 
 
 def delta(before: dict, after: dict) -> dict:
-    """What a column added between two snapshots (bytes): ``device_used`` (everything on the
-    device), ``torch_allocated`` / ``torch_reserved`` (live tensors / cached segments),
-    ``torch_peak`` (highest live tensors while it was built and run, above its start) and
-    ``warp_mempool``."""
+    """What a column added between two snapshots (bytes): ``allocated`` (live allocations in
+    the frameworks' allocators: torch's tensors plus warp's memory pool, the figure to read),
+    ``torch_allocated`` / ``torch_reserved`` / ``warp_mempool`` apart, ``torch_peak`` (the
+    highest live tensors while it was built and run, above its start: torch.compile's
+    temporaries show here) and ``device_used`` (cudaMemGetInfo: also what the frameworks
+    allocate outside their pools, but 0 where an allocation was served from memory a pool
+    had reserved already, so it is a lower bound per column)."""
     out = {}
     for key in ("device_used", "torch_allocated", "torch_reserved", "warp_mempool"):
         if key in before and key in after:
             out[key] = int(after[key] - before[key])
     if "torch_peak" in after and "torch_allocated" in before:
         out["torch_peak"] = int(max(0, after["torch_peak"] - before["torch_allocated"]))
+    if "torch_allocated" in out or "warp_mempool" in out:
+        out["allocated"] = out.get("torch_allocated", 0) + out.get("warp_mempool", 0)
     return out

@@ -189,8 +189,8 @@ def measure_round(col: BackendColumn, offset: int, cold: bool, latency: bool) ->
         got = time_step(run, timer, plan.reps, before=shifted, inner=plan.inner, hold_s=plan.hold_s)
         if latency:
             got.extend(latency_step(run, lambda: _synchronize(col), plan.reps, before=shifted))
-        if cold:
-            got.extend(time_step(run, timer, plan.reps, before=shifted, cold=True))
+        if cold:  # the flush, then the same hold: the device is busy when the sample starts
+            got.extend(time_step(run, timer, plan.reps, before=shifted, cold=True, hold_s=plan.hold_s))
         col.samples.setdefault(step, Samples()).extend(got)
 
 

@@ -117,12 +117,15 @@ def memory_model(scene: Scene, dims: Config | dict[str, AssetDims], precision: s
             rows.setdefault((key, int(single)), [0])[0] += int(count)
 
     users = {"offsets": "mesh", "positions": "mesh", "normals": "mesh", "rotations": "players", "weights": "players"}
+    decay = scene.runtime.decay
     for asset, c in counts.items():
         d = dims[asset]
         add("db", d.db_bytes(), 1 if c["normals"] else 0)
-        add("textures", d.map_height * d.map_width * texel_bytes(fmt, precision), c["normals"])
+        textures = (per_player_bytes("textures", d, precision, decay) if fmt == "native"
+                    else d.map_height * d.map_width * texel_bytes(fmt, precision))
+        add("textures", textures, c["normals"])
         for key in ("offsets",) if major_only else tuple(users):
-            add(key, per_player_bytes(key, d, precision), c[users[key]])
+            add(key, per_player_bytes(key, d, precision, decay), c[users[key]])
     order = ["db", "textures", "offsets", "positions", "normals", "rotations", "weights"]
     return [AllocationRow(key, ALLOCATION_NAMES[key], single, count[0])
             for (key, single), count in sorted(rows.items(), key=lambda kv: (order.index(kv[0][0]), kv[0][1]))]
@@ -130,17 +133,22 @@ def memory_model(scene: Scene, dims: Config | dict[str, AssetDims], precision: s
 PER_PLAYER_KEYS = ("textures", "offsets", "positions", "normals", "rotations", "weights")
 
 
-def per_player_bytes(key: str, d: AssetDims, precision: str) -> int:
-    """Bytes one player takes in buffer ``key`` (native textures: two channels of the precision)."""
-    size = _ITEMSIZE[precision]
-    return {"textures": d.map_height * d.map_width * texel_bytes("native", precision), "offsets": d.vertices * 3 * size,
+def per_player_bytes(key: str, d: AssetDims, precision: str, decay: float = 0.0) -> int:
+    """Bytes one player takes in buffer ``key`` (native textures: two channels), in the
+    buffer's storage dtype (:func:`swishbench.backends.base.buffer_dtype`: half-precision
+    runtimes keep positions and rotations in float32, and textures too at a decay their
+    format cannot filter)."""
+    from swishbench.backends.base import buffer_dtype
+
+    size = _ITEMSIZE[buffer_dtype(key, precision, decay)]
+    return {"textures": d.map_height * d.map_width * 2 * size, "offsets": d.vertices * 3 * size,
             "positions": d.vertices * 3 * size, "normals": d.vertices * 3 * size, "rotations": 16 * size,
             "weights": d.components * size}[key]
 
 
-def runtime_rows(layout, d: AssetDims, precision: str) -> list[AllocationRow]:
+def runtime_rows(layout, d: AssetDims, precision: str, decay: float = 0.0) -> list[AllocationRow]:
     """The per-player rows of one runtime (or one part of a mixed placement) with ``layout``."""
-    return [AllocationRow(k, ALLOCATION_NAMES[k], per_player_bytes(k, d, precision), count)
+    return [AllocationRow(k, ALLOCATION_NAMES[k], per_player_bytes(k, d, precision, decay), count)
             for k, count in layout.buffers().items() if k in PER_PLAYER_KEYS]
 
 

@@ -215,9 +215,11 @@ def device_memory_text(b: dict) -> str:
     mem = b.get("device_memory")
     if not mem:
         return "-"
-    text = human_bytes(mem["device_used"]) if "device_used" in mem else "?"
+    text = human_bytes(max(0, mem["allocated"])) if "allocated" in mem else "?"
     if "untracked_bytes" in mem:
         text += f" ({human_bytes(max(0, mem['untracked_bytes']))} untracked)"
+    if mem.get("torch_peak"):
+        text += f", peak {human_bytes(mem['torch_peak'])}"
     return text
 
 

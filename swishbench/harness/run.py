@@ -114,7 +114,9 @@ class SceneData:
     accuracy: dict
 
 
-def load_scene_data(p: Prepared, arts: dict) -> SceneData:
+def load_scene_data(p: Prepared, arts: dict, rates: dict | None = None) -> SceneData:
+    """Models, held-out poses and dimensions of the scene's assets; ``rates``: the machine
+    rates measured already (a sweep measures them once), else measured here."""
     from swishbench.pipeline.asset import AssetSetup
     from swishbench.pipeline.evaluate import load_eval_set
     from swishbench.pipeline.model import load_model
@@ -122,8 +124,9 @@ def load_scene_data(p: Prepared, arts: dict) -> SceneData:
     assets = p.scene.assets()
     models = {a: load_model(arts[a].model) for a in assets}
     animated = any(g.poses == "animation" for g in p.scene.players)
-    rates = {}
-    if any(parse_placement(w)[1] == "cuda" for spec in p.specs for w in spec.stage_placement().values()):
+    rates = {} if rates is None else rates
+    if "cuda" not in rates and any(parse_placement(w)[1] == "cuda" for spec in p.specs
+                                   for w in spec.stage_placement().values()):
         rates["cuda"] = roofline.cuda_rates()  # before any column, so its memory is in none of them
     return SceneData(models, {a: load_eval_set(arts[a].bake) for a in assets},
                      {a: memory.AssetDims.from_model(m) for a, m in models.items()},
@@ -133,7 +136,7 @@ def load_scene_data(p: Prepared, arts: dict) -> SceneData:
 def _accuracy(data: SceneData, col, ap, decay: float) -> dict:
     """One asset's accuracy for a column: it does not depend on the player count, so a
     sweep computes it once per (column, asset, outputs the scene uses, decay)."""
-    key = (col.name, ap.asset, ap.layout.mesh > 0, ap.layout.normals > 0, decay)
+    key = (col.name, tuple(sorted(col.dtypes.items())), ap.asset, ap.layout.mesh > 0, ap.layout.normals > 0, decay)
     if key not in data.accuracy:
         data.accuracy[key] = acc_mod.asset_accuracy(data.models[ap.asset], data.evals[ap.asset], col.placement,
                                                     col.dtypes, col.spec.options, key[2], key[3], decay)
@@ -228,11 +231,15 @@ def device_memory_rows(col, tracked: list[dict]) -> dict | None:
     what its runtimes tracked on the device; None for a CPU-only column."""
     if not col.on_gpu or not col.memory:
         return None
-    on_device = sum(a["total_bytes"] for a in tracked if "host" not in a["name"])
+    def on_gpu(name: str) -> bool:  # a mixed placement names each part's buffers "... [backend:device]"
+        part = name.rsplit(" [", 1)[1].rstrip("]") if name.endswith("]") else None
+        return "host" not in name and (part is None or parse_placement(part)[1] != "cpu")
+
+    on_device = sum(a["total_bytes"] for a in tracked if on_gpu(a["name"]))
     out = dict(col.memory)
     out["tracked_bytes"] = int(on_device)
-    if "device_used" in out:
-        out["untracked_bytes"] = int(out["device_used"] - on_device)
+    if "allocated" in out:  # live allocator bytes the runtimes did not track (compiled graphs' buffers, ...)
+        out["untracked_bytes"] = int(out["allocated"] - on_device)
     return out
 
 
@@ -247,7 +254,7 @@ def expected_rows(scene, col, dims, dtype) -> list:
     rows = []
     for asset, rt in col.runtimes.items():
         for where, part in rt.parts.items():
-            rows += memory.runtime_rows(part.layout, dims[asset], col.dtypes[where])
+            rows += memory.runtime_rows(part.layout, dims[asset], col.dtypes[where], scene.runtime.decay)
     return rows
 
 

@@ -11,7 +11,7 @@ out-of-range value names the file, the key and what is allowed, before any work.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import Field, ValidationError, field_validator, model_validator
 
@@ -63,6 +63,8 @@ class RuntimeSpec(Strict):
     database_size: int | None = Field(None, ge=1, le=65536, description="normal maps in the database")
     vq_block: int | None = Field(None, ge=1, le=64, description="VQ block edge [texels]")
     vq_codebook: int | None = Field(None, ge=2, le=65536, description="VQ codebook entries per asset")
+    hidden: list[Annotated[int, Field(ge=1, le=8192)]] | None = Field(
+        None, min_length=1, max_length=16, description="SwishNet hidden widths (default: the config's)")
     decay: float = Field(0.25, ge=0.0, lt=1.0, description="temporal filter: weight of the previous frame's texture")
     drama: float = Field(1.0, ge=0.0, le=10.0, description="drama factor: bone deviations are scaled by it")
     textures: TextureSpec = TextureSpec()
@@ -131,6 +133,7 @@ class Scene(Strict):
     runtime: RuntimeSpec = RuntimeSpec()
     backends: list[BackendSpec] | Literal["auto"] = "auto"
     measure: MeasureSpec = MeasureSpec()
+    sweep: dict | None = Field(None, description="axes of `swishbench sweep` (see swishbench.harness.sweep_spec)")
 
     @property
     def total_players(self) -> int:
@@ -187,6 +190,9 @@ def parse_scene(data: dict, source: str | Path = "<scene>") -> Scene:
         if bad:
             raise ConfigError(f"{source}: key 'backends.{i}.precision': unknown precision {bad[0]!r}; "
                               f"allowed: {', '.join(DTYPES)}")
+    from swishbench.harness.sweep_spec import parse_table
+
+    parse_table(scene.sweep, source)  # an unknown axis or value fails on load, before any work
     return scene
 
 
@@ -201,7 +207,7 @@ def assets_config(scene: Scene, scene_path: Path) -> Config:
         raise ConfigError(f"{scene_path}: key 'players.asset': unknown asset '{missing[0]}'; "
                           f"known assets: {', '.join(sorted(cfg.assets))}")
     rt, tex = scene.runtime, scene.runtime.textures
-    learn = {k: v for k, v in {"components": rt.components, "database_size": rt.database_size,
+    learn = {k: v for k, v in {"components": rt.components, "database_size": rt.database_size, "hidden": rt.hidden,
                                "vq_block": rt.vq_block, "vq_codebook": rt.vq_codebook}.items() if v is not None}
     maps = {k: v for k, v in {"width": tex.width, "height": tex.height}.items() if v is not None}
     return cfg.model_copy(update={

@@ -117,6 +117,46 @@ RUN_SCHEMA = {
     },
 }
 
+SWEEP_ROW = {
+    "type": "object",
+    "required": ["point", "values", "backend"],
+    "properties": {
+        "point": _int, "values": {"type": "object"}, "backend": {"type": "string"},
+        "skipped": {"type": "string", "description": "why the column sat this point out"},
+        "precision": {"type": "object", "additionalProperties": {"type": "string"}},
+        "players": _int,
+        "frame_per_player_us": _num, "frame_iqr_per_player_us": _num,
+        "stages": {"type": "object", "additionalProperties": {
+            "type": "object", "required": ["per_player_us"],
+            "properties": {"per_player_us": _num, "iqr_per_player_us": _num}}},
+        "memory_bytes": _int, "memory": {"type": "object", "additionalProperties": _int},
+        "vertex_rmse_mm": _num_or_null, "vertex_max_mm": _num_or_null, "normal_mean_deg": _num_or_null,
+        "normal_max_deg": _num_or_null, "reference_vertex_max_mm": _num_or_null,
+        "reference_normal_mean_deg": _num_or_null,
+        "model": {"type": "object", "required": ["explained_variance", "vq_ratio_vs_bc5", "cached"]},
+        "pareto": {"type": "object", "additionalProperties": {"type": "boolean"}},
+    },
+}
+
+SWEEP_SCHEMA = {
+    "$schema": "https://json-schema.org/draft/2020-12/schema",
+    "title": "swishbench sweep result",
+    "type": "object",
+    "required": ["schema", "machine", "scene", "axes", "points", "rows", "fronts", "budgets", "models"],
+    "properties": {
+        "schema": {"const": "swishbench.sweep/1"},
+        "axes": {"type": "array", "items": {"type": "string"}},
+        "mode": {"enum": ["grid", "points"]},
+        "points": {"type": "array", "items": {"type": "object"}, "minItems": 1},
+        "rows": {"type": "array", "items": SWEEP_ROW},
+        "fronts": {"type": "object", "additionalProperties": {
+            "type": "object", "additionalProperties": {"type": "array", "items": _int}}},
+        "budgets": {"type": "array", "items": {"type": "object", "required": ["backend", "query", "budget", "point"],
+                                               "properties": {"point": {"type": ["integer", "null"]}}}},
+        "models": {"type": "object", "required": ["trained", "cached"]},
+    },
+}
+
 PLAN_SCHEMA = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
     "title": "swishbench plan",

@@ -165,14 +165,6 @@ def _quat_log(w, x, y, z):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _quat_exp(rx, ry, rz):
-    angle = math.sqrt(rx * rx + ry * ry + rz * rz)
-    half = 0.5 * angle
-    scale = math.sin(half) / angle if angle > 1e-12 else 0.5
-    return math.cos(half), rx * scale, ry * scale, rz * scale
-
-
-@njit(cache=True, error_model="numpy", inline="always")
 def _unit(q, j):
     """Joint ``j`` of quaternions q (4, 4), float64, normalised (as validate_rotations)."""
     w, x, y, z = float(q[j, 0]), float(q[j, 1]), float(q[j, 2]), float(q[j, 3])
@@ -185,10 +177,9 @@ def _features(q, drama, fmin, fmax, fmean, fstd, z):
     """Normalised, clamped SwishNet input of one player's rotations q (4, 4) into z[:12]."""
     for j in range(4):
         w, x, y, zz = _unit(q, j)
-        if drama != 1.0:
-            rx, ry, rz = _quat_log(w, x, y, zz)
-            w, x, y, zz = _quat_exp(drama * rx, drama * ry, drama * rz)
         rx, ry, rz = _quat_log(w, x, y, zz)
+        if drama != 1.0:  # scales the rotation vector, never re-wrapped (runtime_numpy.features)
+            rx, ry, rz = drama * rx, drama * ry, drama * rz
         for c in range(3):
             k = 3 * j + c
             r = rx if c == 0 else (ry if c == 1 else rz)

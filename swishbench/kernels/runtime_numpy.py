@@ -29,24 +29,48 @@ def validate_rotations(rotations: np.ndarray, stage: str = "inference") -> np.nd
     """Check (P, 4, 4) quaternions; return them normalised, float64.
 
     Policy: non-finite values, wrong shapes and norms further than ``UNIT_TOLERANCE`` from
-    1 are rejected with a message naming the player and joint; the rest are normalised.
+    1 are rejected with a message naming the player and joint; the rest are normalised and
+    put in one canonical sign (q and -q are one rotation): w > 0, or at w = 0 (a rotation
+    of exactly 180 deg) the first non-zero of x, y, z positive. The sign is decided here,
+    in float64, so that no backend of lower precision can decide it differently.
     """
     q = np.asarray(rotations, dtype=np.float64)
     if q.ndim != 3 or q.shape[1:] != (len(SPINE_JOINTS), 4):
         raise PoseError(f"{stage}: rotations must have shape (players, 4, 4), got {q.shape}")
+    # One pass for the common case (this runs on the host every frame): the squared norm is
+    # finite only if every component is, and within [(1 - tol)^2, (1 + tol)^2] only if the
+    # norm is within tol of 1; anything else takes the slow path that names the culprit.
+    n2 = np.einsum("pjc,pjc->pj", q, q)
+    if not (np.all(n2 >= (1.0 - UNIT_TOLERANCE) ** 2) and np.all(n2 <= (1.0 + UNIT_TOLERANCE) ** 2)):
+        _reject(q, stage)
+    w = q[..., 0]
+    scale = 1.0 / np.sqrt(n2)
+    if np.any(w == 0.0):  # 180 deg exactly: the sign of the first non-zero of x, y, z decides
+        return canonical_sign(q * scale[..., None])
+    return q * np.copysign(scale, w)[..., None]
+
+
+def _reject(q: np.ndarray, stage: str) -> None:
     bad = ~np.isfinite(q).all(axis=-1)
     if bad.any():
         p, j = np.argwhere(bad)[0]
         raise PoseError(f"{stage}: player {p}, joint {SPINE_JOINTS[j]}: rotation is not finite ({q[p, j]})")
-    norm = np.linalg.norm(q, axis=-1)
-    off = np.abs(norm - 1.0) > UNIT_TOLERANCE
-    if off.any():
-        p, j = np.argwhere(off)[0]
-        raise PoseError(
-            f"{stage}: player {p}, joint {SPINE_JOINTS[j]}: quaternion norm {norm[p, j]:.6g} is not 1 "
-            f"(allowed |norm - 1| <= {UNIT_TOLERANCE})"
-        )
-    return q / norm[..., None]
+    with np.errstate(over="ignore"):  # a huge component reads as norm inf: still "not 1"
+        norm = np.linalg.norm(q, axis=-1)
+    off = ~(np.abs(norm - 1.0) <= UNIT_TOLERANCE)
+    p, j = np.argwhere(off)[0]
+    raise PoseError(
+        f"{stage}: player {p}, joint {SPINE_JOINTS[j]}: quaternion norm {norm[p, j]:.6g} is not 1 "
+        f"(allowed |norm - 1| <= {UNIT_TOLERANCE})"
+    )
+
+
+def canonical_sign(q: np.ndarray) -> np.ndarray:
+    """q or -q, whichever has w > 0; at w = 0 the one whose first non-zero x, y, z is > 0."""
+    lead = q[..., 0]
+    for c in (1, 2, 3):
+        lead = np.where(lead == 0.0, q[..., c], lead)
+    return np.where((lead < 0.0)[..., None], -q, q)
 
 
 def quat_log(q: np.ndarray) -> np.ndarray:
@@ -71,22 +95,29 @@ def quat_exp(r: np.ndarray) -> np.ndarray:
     return np.concatenate([np.cos(half)[..., None], r * scale[..., None]], axis=-1)
 
 
-def drama(q: np.ndarray, factor: float) -> np.ndarray:
-    """Exaggerate each joint's deviation from the neutral (identity) pose by ``factor``.
-
-    A rotation scaling through the exp/log map: q -> exp(factor * log q). Factor 1 returns
-    the input unchanged (exactly).
-    """
-    if factor == 1.0:
-        return q
+def check_drama(factor: float) -> None:
     if not np.isfinite(factor) or factor < 0.0:
         raise PoseError(f"drama factor must be finite and >= 0, got {factor}")
+
+
+def drama(q: np.ndarray, factor: float) -> np.ndarray:
+    """The rotations whose rotation vectors are ``factor`` times those of ``q``:
+    exp(factor * log q) (factor 1 returns the input unchanged, exactly). Past 180 deg the
+    quaternion wraps around; the network's input does not (see :func:`inference`)."""
+    check_drama(factor)
+    if factor == 1.0:
+        return q
     return quat_exp(factor * quat_log(q))
 
 
-def features(q: np.ndarray) -> np.ndarray:
-    """SwishNet input (P, 12): rotation vectors of the 4 spine joints [rad]."""
-    return quat_log(q).reshape(len(q), -1)
+def features(q: np.ndarray, drama_factor: float = 1.0) -> np.ndarray:
+    """SwishNet input (P, 12): rotation vectors of the 4 spine joints [rad], times the drama
+    factor. The drama scales the rotation vector itself, never re-wrapped through a
+    quaternion: a joint dramatised past 180 deg keeps growing in the same direction (then
+    the clamp of :func:`inference` holds it at the edge of the trained range) instead of
+    jumping to the opposite side."""
+    f = quat_log(q).reshape(len(q), -1)
+    return f if drama_factor == 1.0 else drama_factor * f
 
 
 # ----------------------------------------------------------------------------- MLP
@@ -118,12 +149,15 @@ def mlp(x: np.ndarray, weights: list[np.ndarray], biases: list[np.ndarray], act:
 def inference(rotations: np.ndarray, model, drama_factor: float = 1.0) -> np.ndarray:
     """Skeleton -> SwishNet -> PCA weights (P, K).
 
-    The drama factor scales joint rotations before the network. Input features are clamped
-    to the training range [feature_min, feature_max] (per component) before normalising:
-    poses past the training poses get the prediction of the nearest trained feature box.
+    The drama factor scales each joint's rotation vector before the network. Input features
+    are clamped to the training range [feature_min, feature_max] (per component) before
+    normalising: poses past the training poses, and poses a drama factor pushes past them,
+    get the prediction of the nearest point of the trained feature box (clamped, never
+    extrapolated), on every backend.
     """
-    q = drama(validate_rotations(rotations), drama_factor)
-    f = np.clip(features(q), model.feature_min, model.feature_max)
+    check_drama(drama_factor)
+    q = validate_rotations(rotations)
+    f = np.clip(features(q, drama_factor), model.feature_min, model.feature_max)
     z = (f - model.feature_mean) / model.feature_std
     out = mlp(z, model.net_weights, model.net_biases, model.activation)
     return out * model.weight_scale

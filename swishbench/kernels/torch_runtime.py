@@ -299,12 +299,14 @@ def activation(name: str, x: torch.Tensor) -> torch.Tensor:
 
 
 def inference(weights: torch.Tensor, rotations: torch.Tensor, c: Constants, drama: float) -> None:
-    """rotations (P, 4, 4) -> weights (P, K), in place."""
+    """rotations (P, 4, 4) -> weights (P, K), in place. The features are computed in the
+    rotations' precision (float32 for half runtimes) and enter the network in its dtype."""
     q = rotations
-    if drama != 1.0:
-        q = quat_exp(drama * quat_log(q))
-    f = torch.clamp(quat_log(q).reshape(q.shape[0], -1), c.feature_min, c.feature_max)
-    h = (f - c.feature_mean) / c.feature_std
+    f = quat_log(q).reshape(q.shape[0], -1)
+    if drama != 1.0:  # scales the rotation vector, never re-wrapped (runtime_numpy.features)
+        f = f * drama
+    f = torch.clamp(f, c.feature_min.to(f.dtype), c.feature_max.to(f.dtype))
+    h = ((f - c.feature_mean.to(f.dtype)) / c.feature_std.to(f.dtype)).to(c.dtype)
     last = len(c.net_weights) - 1
     for k, (W, b) in enumerate(zip(c.net_weights, c.net_biases)):
         h = torch.addmm(b, h, W.t())

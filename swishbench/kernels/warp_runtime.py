@@ -19,8 +19,9 @@
 #
 # Kernels are built per runtime dtype by :func:`runtime_kernels` (closures over the
 # storage dtype S of the runtime's buffers and the compute dtype C of the arithmetic:
-# float16 buffers compute in float32), one Warp module per dtype, so a process only
-# compiles the dtypes it uses. Importing this module imports warp; only
+# float16 buffers compute in float32; rotations and positions are stored in C, see
+# backends.base.WIDE_BUFFERS), one Warp module per dtype, so a process only compiles the
+# dtypes it uses. Importing this module imports warp; only
 # :mod:`swishbench.backends.warp_backend` imports it.
 ###########################################################################
 
@@ -76,7 +77,7 @@ def _build_runtime_kernels(dtype):
 
     # ------------------------------------------------------------------ helpers
     @wp.func(module=module)
-    def load_quat(rot: wp.array3d(dtype=S), p: int, j: int):
+    def load_quat(rot: wp.array3d(dtype=C), p: int, j: int):
         """Joint j's rotation of player p, normalised in compute precision."""
         q = Q(C(rot[p, j, 0]), C(rot[p, j, 1]), C(rot[p, j, 2]), C(rot[p, j, 3]))
         n = wp.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
@@ -100,15 +101,6 @@ def _build_runtime_kernels(dtype):
         if s > C(SMALL_ANGLE):
             scale = angle / s
         return V3(x * scale, y * scale, z * scale)
-
-    @wp.func(module=module)
-    def quat_exp(r: V3):
-        angle = wp.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
-        half = C(0.5) * angle
-        scale = C(0.5)
-        if angle > C(SMALL_ANGLE):
-            scale = wp.sin(half) / angle
-        return Q(wp.cos(half), r[0] * scale, r[1] * scale, r[2] * scale)
 
     @wp.func(module=module)
     def quat_matrix(q: Q):
@@ -159,7 +151,7 @@ def _build_runtime_kernels(dtype):
     # ------------------------------------------------------------------ inference
     @wp.kernel(enable_backward=False, module=module)
     def features(
-        rot: wp.array3d(dtype=S),
+        rot: wp.array3d(dtype=C),
         drama: C,
         use_drama: int,
         f_min: wp.array(dtype=C),
@@ -171,10 +163,9 @@ def _build_runtime_kernels(dtype):
         """z (P, 12): clamped, normalised rotation vectors of the (dramatised) pose."""
         p = wp.tid()
         for j in range(N_SPINE):
-            q = load_quat(rot, p, j)
-            if use_drama != 0:
-                q = quat_exp(quat_log(q) * drama)
-            f = quat_log(q)
+            f = quat_log(load_quat(rot, p, j))
+            if use_drama != 0:  # scales the rotation vector, never re-wrapped (runtime_numpy.features)
+                f = f * drama
             for c in range(3):
                 k = 3 * j + c
                 v = wp.min(wp.max(f[c], f_min[k]), f_max[k])
@@ -210,7 +201,7 @@ def _build_runtime_kernels(dtype):
 
     @wp.kernel(enable_backward=False, module=module)
     def forward_kinematics(
-        rot: wp.array3d(dtype=S), heights: wp.array(dtype=C), R: wp.array2d(dtype=M33), t: wp.array2d(dtype=V3)
+        rot: wp.array3d(dtype=C), heights: wp.array(dtype=C), R: wp.array2d(dtype=M33), t: wp.array2d(dtype=V3)
     ):
         """Skinning transforms (rest -> posed) of pelvis and spine joints, one thread per player."""
         p = wp.tid()
@@ -233,14 +224,11 @@ def _build_runtime_kernels(dtype):
         skin_weights: wp.array2d(dtype=C),
         R: wp.array2d(dtype=M33),
         t: wp.array2d(dtype=V3),
-        positions: wp.array3d(dtype=S),
-        positions_c: wp.array3d(dtype=C),
-        keep_c: int,
+        positions: wp.array3d(dtype=C),
     ):
         """Blended linear skinning of rest + offset, one thread per (player, vertex).
-
-        ``keep_c`` also writes compute-precision positions (float16 runtimes), which the
-        normals are computed from."""
+        Positions are stored in the compute precision (float32 for float16 runtimes:
+        world-space values near 1.3 m need it, see backends.base.WIDE_BUFFERS)."""
         p, v = wp.tid()
         A = M33()
         b = V3()
@@ -251,10 +239,7 @@ def _build_runtime_kernels(dtype):
         x = V3(rest[v, 0] + C(offsets[p, v, 0]), rest[v, 1] + C(offsets[p, v, 1]), rest[v, 2] + C(offsets[p, v, 2]))
         y = A @ x + b
         for c in range(3):
-            positions[p, v, c] = S(y[c])
-        if keep_c != 0:
-            for c in range(3):
-                positions_c[p, v, c] = y[c]
+            positions[p, v, c] = y[c]
 
     @wp.kernel(enable_backward=False, module=module)
     def face_normals(
@@ -305,49 +290,67 @@ def _build_runtime_kernels(dtype):
         index[p] = wp.int32(best)
 
     # ------------------------------------------------------------------ unpack
-    @wp.kernel(enable_backward=False, module=module)
-    def unpack(
-        index: wp.array(dtype=wp.int32),
-        codebook: wp.array4d(dtype=wp.uint8),
-        codes: wp.array(dtype=wp.uint8),
-        code_bytes: int,
-        n_maps: int,
-        n_by: int,
-        n_bx: int,
-        textures: wp.array4d(dtype=S),
-        decay: C,
-        span: int,
-    ):
-        """VQ-decode texels (y, x0 .. x0 + span) of the selected map and blend them into
-        textures in place (span 1 on CUDA; a whole row on CPU, where a thread costs more).
+    def unpack_kernel(T):
+        """The unpack kernel for textures stored in T (S, or C where the temporal filter
+        needs float32 texels: backends.base.filter_resolves)."""
 
-        ``codes`` are the block indices (maps, H/b, W/b) as raw little-endian bytes,
-        ``code_bytes`` (1 or 2) each, so uint8 and uint16 databases share one kernel."""
-        p, y, xs = wp.tid()
-        k = int(index[p])
-        block = codebook.shape[1]
-        x_end = wp.min(xs * span + span, textures.shape[2])
-        for x in range(xs * span, x_end):
-            if k < 0 or k >= n_maps:  # no valid selection: leave a visible mark
-                for c in range(2):
-                    textures[p, y, x, c] = S(wp.nan)
-            else:
-                o = (k * n_by + y // block) * n_bx + x // block
-                code = int(codes[o])
-                if code_bytes == 2:
-                    code = int(codes[2 * o]) + int(codes[2 * o + 1]) * 256
-                for c in range(2):
-                    decoded = C(codebook[code, y % block, x % block, c]) / C(127.5) - C(1.0)
-                    out = decoded
-                    if decay != C(0.0):
-                        out = (C(1.0) - decay) * decoded + decay * C(textures[p, y, x, c])
-                    textures[p, y, x, c] = S(out)
+        @wp.kernel(enable_backward=False, module=module if T is S else "unique")
+        def unpack(
+            index: wp.array(dtype=wp.int32),
+            codebook: wp.array4d(dtype=wp.uint8),
+            codes: wp.array(dtype=wp.uint8),
+            code_bytes: int,
+            n_maps: int,
+            n_by: int,
+            n_bx: int,
+            textures: wp.array4d(dtype=T),
+            decay: C,
+            span: int,
+        ):
+            """VQ-decode texels (y, x0 .. x0 + span) of the selected map and blend them into
+            textures in place (span 1 on CUDA; a whole row on CPU, where a thread costs more).
+
+            ``codes`` are the block indices (maps, H/b, W/b) as raw little-endian bytes,
+            ``code_bytes`` (1 or 2) each, so uint8 and uint16 databases share one kernel."""
+            p, y, xs = wp.tid()
+            k = int(index[p])
+            block = codebook.shape[1]
+            x_end = wp.min(xs * span + span, textures.shape[2])
+            for x in range(xs * span, x_end):
+                if k < 0 or k >= n_maps:  # no valid selection: leave a visible mark
+                    for c in range(2):
+                        textures[p, y, x, c] = T(wp.nan)
+                else:
+                    o = (k * n_by + y // block) * n_bx + x // block
+                    code = int(codes[o])
+                    if code_bytes == 2:
+                        code = int(codes[2 * o]) + int(codes[2 * o + 1]) * 256
+                    for c in range(2):
+                        decoded = C(codebook[code, y % block, x % block, c]) / C(127.5) - C(1.0)
+                        out = decoded
+                        if decay != C(0.0):
+                            out = (C(1.0) - decay) * decoded + decay * C(textures[p, y, x, c])
+                        textures[p, y, x, c] = T(out)
+
+        return unpack
+
+    unpack = unpack_kernel(S)
+    _wide = {}
+
+    def unpack_for(texture_dtype):
+        """unpack for textures of warp dtype ``texture_dtype`` (S, or C)."""
+        if texture_dtype is S:
+            return unpack
+        if "k" not in _wide:
+            _wide["k"] = unpack_kernel(C)
+        return _wide["k"]
 
     return SimpleNamespace(
         dtype=dtype, S=S, C=C, V3=V3, M33=M33, module=features.module, activate=activate,
         features=features, dense_hidden=dense_hidden, dense_output=dense_output, decode=decode,
         forward_kinematics=forward_kinematics, skin=skin, face_normals=face_normals,
         vertex_normals=vertex_normals, key_distances=key_distances, nearest_key=nearest_key, unpack=unpack,
+        unpack_for=unpack_for,
     )  # fmt: skip
 
 

@@ -43,6 +43,65 @@ def learn_json(cfg: Config) -> str:
     return json.dumps(cfg.learn.model_dump(mode="json"), sort_keys=True)
 
 
+# The learning settings the network depends on (the database and VQ settings do not: a
+# sweep over those reuses one trained network).
+NETWORK_KEYS = ("components", "hidden", "activation", "epochs", "patience", "learning_rate", "weight_decay", "batch",
+                "val_fraction", "seed")
+NETWORK_FORMAT, NETWORK_VERSION = "swishbench.network", 1
+
+
+def network_file(out_dir: Path, asset: str, cfg: Config, bake_sha256: str) -> Path:
+    """Where the network trained from this bake with these network settings is cached."""
+    import hashlib
+
+    key = json.dumps({"bake_sha256": bake_sha256, **{k: getattr(cfg.learn, k) for k in NETWORK_KEYS}},
+                     sort_keys=True, default=list)
+    return Path(out_dir) / f"{asset}.net-{hashlib.sha256(key.encode()).hexdigest()[:12]}.h5"
+
+
+def save_network(net: learn.Network, path: Path) -> None:
+    """The trained network (weights, normalisation, training history) as HDF5, atomically."""
+    import h5py
+
+    from swishbench.h5io import commit, dataset
+
+    tmp = path.with_name(path.name + ".tmp")
+    with h5py.File(tmp, "w", track_order=False) as f:
+        for k, (w, b) in enumerate(zip(net.weights, net.biases)):
+            dataset(f, f"weight_{k}", data=w)
+            dataset(f, f"bias_{k}", data=b)
+        for name in ("feature_mean", "feature_std", "feature_min", "feature_max"):
+            dataset(f, name, data=getattr(net, name), unit="rad (rotation-vector features)")
+        dataset(f, "history", data=np.asarray(net.history, dtype=np.float64).reshape(-1, 2),
+                unit="(train, val) loss per epoch")
+        f.attrs.update(format=NETWORK_FORMAT, format_version=NETWORK_VERSION, layers=len(net.weights),
+                       activation=net.activation, weight_scale=net.weight_scale, epochs_run=net.epochs_run,
+                       best_epoch=net.best_epoch)
+    commit(tmp, path)
+
+
+def load_network(path: Path) -> learn.Network | None:
+    """A cached network, or None if the file is missing or not a complete one."""
+    import h5py
+
+    if not Path(path).is_file():
+        return None
+    try:
+        with h5py.File(path, "r") as f:
+            if f.attrs.get("format") != NETWORK_FORMAT or int(f.attrs.get("format_version", -1)) != NETWORK_VERSION:
+                return None
+            layers = int(f.attrs["layers"])
+            return learn.Network(
+                weights=[f[f"weight_{k}"][()] for k in range(layers)], biases=[f[f"bias_{k}"][()] for k in range(layers)],
+                activation=str(f.attrs["activation"]), weight_scale=float(f.attrs["weight_scale"]),
+                feature_mean=f["feature_mean"][()], feature_std=f["feature_std"][()],
+                feature_min=f["feature_min"][()], feature_max=f["feature_max"][()],
+                epochs_run=int(f.attrs["epochs_run"]), best_epoch=int(f.attrs["best_epoch"]),
+                history=[tuple(r) for r in f["history"][()]])
+    except (OSError, KeyError):
+        return None
+
+
 def cached_model(cfg: Config, asset: str, bake_file: Path, model_file: Path) -> bool:
     """True if ``model_file`` was trained from this very bake with these learning settings."""
     from swishbench.pipeline.model import ModelFileError, load_model
@@ -73,10 +132,16 @@ def train_asset(cfg: Config, asset: str, out_dir: Path, progress=None, bake_prog
     pca = learn.fit_pca(data["offsets"], lc.components)
     true_w = pca.project(data["offsets"])
     t_learn = time.perf_counter()
-    net = learn.train_network(
-        data["rotations"], true_w, lc,
-        progress=(lambda e, tr, va: progress(e, lc.epochs, tr, va)) if progress else None,
-    )
+    bake_sha = file_sha256(bpath)
+    net_path = network_file(out_dir, asset, cfg, bake_sha)
+    net = load_network(net_path)  # trained before with the same bake and network settings
+    network_cached = net is not None
+    if net is None:
+        net = learn.train_network(
+            data["rotations"], true_w, lc,
+            progress=(lambda e, tr, va: progress(e, lc.epochs, tr, va)) if progress else None,
+        )
+        save_network(net, net_path)
     train_s = time.perf_counter() - t_learn
     db_rows = learn.choose_database(true_w, lc.database_size, lc.seed)
     with open_bake(bpath) as f:
@@ -94,7 +159,7 @@ def train_asset(cfg: Config, asset: str, out_dir: Path, progress=None, bake_prog
         top=float(cfg.rig.top),
         meta={
             "asset_hash": asset_hash, "learn_json": learn_json(cfg),
-            "bake_sha256": file_sha256(bpath), "bake_file": bpath.name, "training_poses": n_train,
+            "bake_sha256": bake_sha, "bake_file": bpath.name, "training_poses": n_train,
             "torch_version": _torch_version(),
         },
     )
@@ -108,7 +173,7 @@ def train_asset(cfg: Config, asset: str, out_dir: Path, progress=None, bake_prog
         "explained_variance": {str(k): float(pca.explained[k - 1]) for k in (1, 2, 4, 8, 16, 32, 64, 128)
                                if k <= len(pca.explained)},
         "train_rmse_mm": float(1e3 * np.sqrt(np.mean(np.sum((train_pred - true_w) ** 2, 1) / n_vert))),
-        "epochs": net.epochs_run, "best_epoch": net.best_epoch, "train_s": train_s,
+        "epochs": net.epochs_run, "best_epoch": net.best_epoch, "train_s": train_s, "network_cached": network_cached,
         "val_loss_best": float(min(v for _, v in net.history)),
         "vq": vq.report, "database_size": int(len(db_rows)),
         "test": evaluate(model, bpath, db_maps), "wall_s": time.perf_counter() - t0,

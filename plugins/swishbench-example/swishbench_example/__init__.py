@@ -16,12 +16,6 @@ def _rotation_vectors(q):
     return q[..., 1:] * np.where(s > 1e-7, angle / np.maximum(s, 1e-30), 2.0)
 
 
-def _from_rotation_vectors(r):
-    angle = np.linalg.norm(r, axis=-1, keepdims=True)
-    scale = np.where(angle > 1e-7, np.sin(0.5 * angle) / np.maximum(angle, 1e-30), 0.5)
-    return np.concatenate([np.cos(0.5 * angle), r * scale], axis=-1)
-
-
 ACTIVATIONS = {
     "relu": lambda x: np.maximum(x, 0),
     "elu": lambda x: np.where(x > 0, x, np.expm1(np.minimum(x, 0))),
@@ -45,9 +39,8 @@ class ExampleRuntime(HostRuntime):
 
     def inference(self):
         m, q = self.model, self.buffers["rotations"].astype(np.float64)
-        if self.drama != 1.0:
-            q = _from_rotation_vectors(self.drama * _rotation_vectors(q))
-        feats = np.clip(_rotation_vectors(q).reshape(len(q), -1), m.feature_min, m.feature_max)
+        # the drama factor scales the rotation vectors (never re-wrapped past 180 deg)
+        feats = np.clip(self.drama * _rotation_vectors(q).reshape(len(q), -1), m.feature_min, m.feature_max)
         h = ((feats - m.feature_mean) / m.feature_std).astype(np.float32)
         for k, (W, b) in enumerate(zip(self.w, self.b)):
             h = h @ W.T + b

@@ -1,0 +1,350 @@
+"""`swishbench stress`: every backend and dtype through the inputs where numerics break.
+
+Each case builds input rotations (and a drama factor, a decay, a player count) from the
+model and, where it has one, the bake's held-out poses; every selected backend/dtype runs
+it through a whole frame and is compared with the numpy float64 reference on the same
+inputs, and with the baked ground truth where the case's poses are baked poses. The map,
+case x backend/dtype: finite?, the largest deviation from float64 (positions [mm],
+normals and textures [deg], weights relative), the error against the bake, and for the
+cases that must be refused (norms outside the accepted tolerance, a model whose
+activations leave the format's range) whether the backend refused them as the reference
+does.
+
+Defined behaviour at the discontinuities (identical on every backend, tested):
+- the sign of a quaternion (q and -q are one rotation) is chosen on the host in float64,
+  w > 0, at w = 0 (180 deg exactly) the first non-zero of x, y, z positive;
+- a rotation of 180 deg and beyond is represented by its rotation vector on the w >= 0
+  side (the log map is continuous below 180 deg; at 180 deg the canonical sign decides);
+- the drama factor scales the rotation vector itself (never re-wrapped through a
+  quaternion) and the network's input is clamped to the trained feature box: a joint
+  pushed past what the model was trained on gets the prediction at the box's edge.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from swishbench.errors import SwishbenchError
+
+# Bounds a backend must stay within (max over a case's players) at ordinary poses, per
+# dtype (written in the README; checked by tests/test_stress.py on every CPU backend).
+BOUNDS = {
+    "float64": {"positions_mm": 1e-6, "normals_deg": 1e-5, "textures_deg": 1e-6, "weights_rel": 1e-9},
+    "float32": {"positions_mm": 2e-3, "normals_deg": 0.05, "textures_deg": 1e-3, "weights_rel": 2e-4},
+    "float16": {"positions_mm": 0.05, "normals_deg": 0.2, "textures_deg": 0.1, "weights_rel": 3e-2},
+    "bfloat16": {"positions_mm": 0.3, "normals_deg": 1.5, "textures_deg": 0.8, "weights_rel": 1e-1},
+}
+# The temporal filter accumulates one rounding per frame: over 1000 frames at decay 0.999
+# the texture may drift by this much more (deg) than a single frame's bound.
+# (Half runtimes keep the texture in float32 at such a decay: backends.base.filter_resolves;
+# before that, float16 drifted 0.86 deg and bfloat16 7.2 deg.)
+TEMPORAL_DRIFT_DEG = {"float64": 1e-6, "float32": 0.01, "float16": 0.01, "bfloat16": 0.01}
+
+
+@dataclass
+class CaseInput:
+    rotations: np.ndarray  # (P, 4, 4) float64, as given (not normalised)
+    drama: float = 1.0
+    decay: float = 0.0
+    frames: list | None = None  # a sequence of rotation arrays, played in order (temporal cases)
+    truth: np.ndarray | None = None  # rows of the eval set the poses are (for the ground truth)
+    expect: str = "ok"  # "ok" or "reject"
+    model: object | None = None  # a modified model for this case
+    ordinary: bool = False  # inside the trained range: the per-dtype bounds apply
+    discontinuity: bool = False  # at 180 deg: must land on the reference's side (weights within bound)
+
+
+@dataclass(frozen=True)
+class StressCase:
+    name: str
+    description: str
+    build: Callable  # (model, eval_set, limits, rng) -> CaseInput
+
+
+# ----------------------------------------------------------------------------- cases
+def _quats(angles):
+    from swishbench.pipeline.rig import angles_to_quats
+
+    return angles_to_quats(np.asarray(angles, dtype=np.float64))
+
+
+def _corners(limits, scale: float):
+    """Every joint at a limit at once: the 2^8 corners of the (twist, side) box, scaled."""
+    lo, hi = limits[..., 0], limits[..., 1]
+    bits = (np.arange(256)[:, None] >> np.arange(8)) & 1
+    angles = np.where(bits.reshape(256, 4, 2) == 1, hi, lo) * scale
+    return _quats(angles)
+
+
+def _axis_turn(deg: float, dof: int, players: int = 8):
+    """Every joint turned by ``deg`` about its twist (dof 0) or side (dof 1) axis, +- signs."""
+    angles = np.zeros((players, 4, 2))
+    signs = np.where(np.arange(players) % 2 == 0, 1.0, -1.0)
+    angles[:, :, dof] = np.radians(deg) * signs[:, None]
+    return _quats(angles)
+
+
+def _test(eval_set, n=64):
+    rows = np.arange(min(n, len(eval_set["rotations"])))
+    return eval_set["rotations"][rows], rows
+
+
+def _renorm(eval_set, delta):
+    q, rows = _test(eval_set)
+    factor = 1.0 + delta * np.where(np.arange(len(q)) % 2 == 0, 1.0, -1.0)
+    return q * factor[:, None, None], rows
+
+
+def _denormal(eval_set):
+    q, rows = _test(eval_set)
+    q = q.copy()
+    tiny = np.float64(1e-310)  # a float64 denormal; 0 in float32 (itself a denormal range: 1e-40)
+    q[:, :, 1:] += tiny * np.sign(q[:, :, 1:] + 0.5)
+    ident = np.zeros((1, 4, 4))
+    ident[..., 0] = 1.0
+    ident[..., 1:] = 1e-320
+    return np.concatenate([q, ident]), np.concatenate([rows, [-1]])
+
+
+def _with_truth(rotations, rows):
+    return CaseInput(rotations, truth=rows, ordinary=True)
+
+
+def _scaled_model(model, factor: float):
+    """The model with its first layer scaled so its activation bound is ``factor`` x float16's max."""
+    import dataclasses
+
+    from swishbench.kernels.mlp_bounds import FORMAT_MAX, activation_bound
+
+    weights = [w.copy() for w in model.net_weights]
+    biases = [b.copy() for b in model.net_biases]
+    out = dataclasses.replace(model, net_weights=weights, net_biases=biases)
+    target = factor * FORMAT_MAX["float16"]
+    for _ in range(60):  # the bound grows monotonically with the first layer's scale
+        b = activation_bound(out)
+        if abs(b / target - 1.0) < 0.02:
+            break
+        s = (target / b) ** 0.5
+        weights[0] *= s
+        biases[0] *= s
+    return out
+
+
+def _temporal(eval_set, decay, frames=1000, players=4):
+    q = eval_set["rotations"]
+    order = np.arange(len(q))
+    seq = [q[order[(f + 7 * np.arange(players)) % len(q)]] for f in range(frames)]
+    return CaseInput(seq[0], decay=decay, frames=seq)
+
+
+CASES = [
+    StressCase("limits", "every joint at its limit at once (the 256 corners)",
+               lambda m, e, lim, rng: CaseInput(_corners(lim, 1.0))),
+    StressCase("limits_x2", "2x the joint limits, every joint at once", lambda m, e, lim, rng: CaseInput(_corners(lim, 2))),
+    StressCase("limits_x3", "3x the joint limits", lambda m, e, lim, rng: CaseInput(_corners(lim, 3))),
+    StressCase("limits_x10", "10x the joint limits (past 90 deg)", lambda m, e, lim, rng: CaseInput(_corners(lim, 10))),
+    *[StressCase(f"{kind}_{deg}", f"{kind} of {deg} deg at every joint, both signs",
+                 (lambda d, k: lambda m, e, lim, rng: CaseInput(_axis_turn(d, k), discontinuity=d == 180))(deg, dof))
+      for kind, dof in (("twist", 0), ("bend", 1)) for deg in (90, 180, 270)],
+    StressCase("negative_w", "test poses given as -q (the same rotations)",
+               lambda m, e, lim, rng: CaseInput(-_test(e)[0], truth=_test(e)[1], ordinary=True)),
+    StressCase("norm_inside", "test poses with |q| = 1 +- 0.9e-3 (accepted, normalised)",
+               lambda m, e, lim, rng: _with_truth(*_renorm(e, 0.9e-3))),
+    StressCase("norm_outside", "test poses with |q| = 1 +- 1.1e-3 (refused)",
+               lambda m, e, lim, rng: CaseInput(_renorm(e, 1.1e-3)[0], expect="reject")),
+    StressCase("denormal", "components of denormal size (1e-310, and 1e-320 about identity)",
+               lambda m, e, lim, rng: _with_truth(*_denormal(e))),
+    *[StressCase(f"drama_{d:g}", f"test poses at drama factor {d:g}",
+                 (lambda dd: lambda m, e, lim, rng: CaseInput(_test(e)[0], drama=dd, truth=_test(e)[1] if dd == 1 else None,
+                                                              ordinary=dd == 1))(d))
+      for d in (0.0, 1.0, 3.0, 10.0)],
+    StressCase("decay_0.999", "decay 0.999 over 1000 frames of animation (the filter's accumulated rounding)",
+               lambda m, e, lim, rng: _temporal(e, 0.999)),
+    StressCase("players_1", "one player", lambda m, e, lim, rng: CaseInput(_test(e, 1)[0], truth=_test(e, 1)[1],
+                                                                         ordinary=True)),
+    StressCase("players_16384", "16384 players (test poses repeated)",
+               lambda m, e, lim, rng: CaseInput(np.resize(_test(e)[0], (16384, 4, 4)),
+                                                truth=np.resize(_test(e)[1], 16384), ordinary=True)),
+    StressCase("range_half", "a model whose activations reach 50% of float16's largest value",
+               lambda m, e, lim, rng: CaseInput(_test(e, 16)[0], model=_scaled_model(m, 0.5))),
+    StressCase("range_over", "a model whose activations can reach 4x float16's largest value (float16 refuses)",
+               lambda m, e, lim, rng: CaseInput(_test(e, 16)[0], model=_scaled_model(m, 4.0))),
+]
+CASE_NAMES = [c.name for c in CASES]
+
+
+# ----------------------------------------------------------------------------- running
+@dataclass
+class Target:
+    backend: str
+    device: str
+    dtype: str
+
+    @property
+    def label(self) -> str:
+        return f"{self.backend}:{self.device}:{self.dtype}"
+
+
+def _angle_deg(a, b):
+    a = a / np.maximum(np.linalg.norm(a, axis=-1, keepdims=True), 1e-300)
+    b = b / np.maximum(np.linalg.norm(b, axis=-1, keepdims=True), 1e-300)
+    return np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1), np.sum(a * b, -1)))
+
+
+def run_case(case: StressCase, target: Target, model, eval_set, limits, seed: int = 0) -> dict:
+    """One cell of the map."""
+    from swishbench.backends import get_backend
+    from swishbench.errors import NumericRangeError
+    from swishbench.kernels import runtime_numpy as ref
+    from swishbench.pipeline.normalmap import angular_error_deg
+
+    inp = case.build(model, eval_set, limits, np.random.default_rng(seed))
+    m = inp.model or model
+    q = inp.rotations
+    p = len(q)
+    out = {"case": case.name, "target": target.label, "players": p}
+    t0 = time.perf_counter()
+    try:
+        ref.validate_rotations(q)
+        ref_refuses = False
+    except SwishbenchError:
+        ref_refuses = True
+    try:
+        rt = get_backend(target.backend).runtime(m, target.device, target.dtype, p, drama=inp.drama, decay=inp.decay)
+        textures0 = np.zeros((p, *m.map_shape, 2))
+        if not ref_refuses:  # the filter starts from the first frame's own map
+            textures0 = ref.unpack(ref.select(ref.inference(q, m, inp.drama), m.db_keys), m, textures0, 0.0)
+        rt.write("textures", textures0)
+        frames = inp.frames or [q]
+        ref_tex = textures0
+        for rot in frames:
+            rt.set_rotations(rot)
+            rt.frame()
+            if inp.frames:  # follow the backend's own selection (a near-tie may pick another map)
+                rt.synchronize()
+                ref_tex = ref.unpack(rt.read("index"), m, ref_tex, inp.decay)
+        rt.synchronize()
+    except NumericRangeError as e:  # a defined refusal: the model could overflow this format
+        out.update(status="refused (range)", message=str(e), agrees=True, seconds=time.perf_counter() - t0)
+        return out
+    except SwishbenchError as e:
+        out.update(status="refused" if ref_refuses else "error", message=str(e), agrees=ref_refuses,
+                   seconds=time.perf_counter() - t0)
+        return out
+    if ref_refuses:
+        out.update(status="accepted a refused input", agrees=False, seconds=time.perf_counter() - t0)
+        return out
+    last = frames[-1]
+    w_ref = ref.inference(last, m, inp.drama)
+    pos_ref, nrm_ref = ref.deform(w_ref, last, m)
+    got = {k: rt.read(k) for k in ("weights", "positions", "normals", "index", "textures")}
+    finite = all(np.isfinite(v).all() for k, v in got.items() if k != "index")
+    if not inp.frames:
+        ref_tex = ref.unpack(got["index"], m, textures0, inp.decay)
+    scale = max(float(np.abs(w_ref).max()), 1e-30)
+    out.update(
+        status="ok" if finite else "not finite", finite=bool(finite), agrees=bool(finite),
+        weights_rel=float(np.abs(got["weights"] - w_ref).max() / scale),
+        positions_mm=float(1e3 * np.linalg.norm(got["positions"] - pos_ref, axis=-1).max()),
+        normals_deg=float(_angle_deg(got["normals"], nrm_ref).max()),
+        textures_deg=float(angular_error_deg(got["textures"], ref_tex).max()),
+        select_agreement=float(np.mean(got["index"] == ref.select(w_ref, m.db_keys))),
+        ordinary=inp.ordinary, seconds=time.perf_counter() - t0,
+    )
+    if inp.truth is not None and eval_set is not None:
+        rows = np.asarray(inp.truth)
+        ok = rows >= 0
+        d = np.linalg.norm(got["positions"][ok] - eval_set["positions"][rows[ok]], axis=-1)
+        out["truth_vertex_rmse_mm"] = float(1e3 * np.sqrt(np.mean(d ** 2)))
+        out["truth_normal_mean_deg"] = float(angular_error_deg(got["textures"][ok], eval_set["maps"][rows[ok]]).mean())
+    if inp.ordinary or inp.discontinuity:
+        keys = BOUNDS[target.dtype] if inp.ordinary else {"weights_rel": BOUNDS[target.dtype]["weights_rel"]}
+        over = [k for k, b in keys.items() if out[k] > b]
+        out["within_bounds"] = not over
+        if over:
+            out["over_bounds"] = over
+    if inp.frames:
+        out["within_bounds"] = out["textures_deg"] <= TEMPORAL_DRIFT_DEG[target.dtype] + BOUNDS[target.dtype]["textures_deg"]
+    return out
+
+
+def targets_for(specs: list[str] | None, devices=("cpu",)) -> list[Target]:
+    """``backend:device:dtype`` strings, or every available backend x device x dtype."""
+    from swishbench.backends.registry import get_backend, list_backends
+
+    if specs:
+        out = []
+        for s in specs:
+            parts = s.split(":")
+            if len(parts) != 3:
+                raise SwishbenchError(f"--backends: {s!r} must be backend:device:dtype, e.g. numba:cpu:float32")
+            backend, device, dtype = parts
+            get_backend(backend).require("inference", device, dtype)
+            out.append(Target(backend, device, dtype))
+        return out
+    out = []
+    for info in list_backends():
+        if not info.available or "inference" not in info.stages:
+            continue
+        for device in info.devices:
+            if device in devices:
+                out += [Target(info.name, device, dt) for dt in info.dtypes]
+    return out
+
+
+def run_stress(model, eval_set, limits, targets: list[Target], cases=None, progress=None) -> dict:
+    cases = [c for c in CASES if cases is None or c.name in cases]
+    cells = []
+    total = len(cases) * len(targets)
+    for i, case in enumerate(cases):
+        for j, target in enumerate(targets):
+            cells.append(run_case(case, target, model, eval_set, limits, seed=i))
+            if progress:
+                progress(i * len(targets) + j + 1, total, case.name, target.label)
+    return {"cases": [{"name": c.name, "description": c.description} for c in cases],
+            "targets": [t.label for t in targets], "cells": cells, "bounds": BOUNDS,
+            "temporal_drift_deg": TEMPORAL_DRIFT_DEG}
+
+
+def load_target(path_or_scene, root=None):
+    """(model, eval set, joint limits [rad] (4, 2, 2), description) from a model file (no
+    ground truth; synthetic limits of +-15 deg) or a scene (its first asset's cached or
+    freshly made model and bake)."""
+    from pathlib import Path
+
+    from swishbench.pipeline.model import load_model
+
+    path = Path(path_or_scene) if path_or_scene else None
+    if path is not None and path.suffix == ".h5":
+        model = load_model(path)
+        limits = np.broadcast_to(np.radians([-15.0, 15.0]), (4, 2, 2)).copy()
+        rng = np.random.default_rng(0)
+        from swishbench.testing import random_rotations
+
+        q = random_rotations(64, rng)
+        return model, {"rotations": q}, limits, f"model {path} (no bake: no ground truth)"
+    from swishbench.harness import artifacts
+    from swishbench.harness import run as harness
+    from swishbench.harness.scene import load_scene
+    from swishbench.pipeline.bakefile import open_bake
+    from swishbench.pipeline.evaluate import load_eval_set
+
+    scene, source = load_scene(path)
+    prepared = harness.prepare(scene, source, None, root, check_backends=False)
+    asset = scene.assets()[0]
+    art = artifacts.ensure(prepared.cfg, asset, prepared.root)
+    with open_bake(art.bake) as f:
+        limits = f["rig/limits"][()]
+    return load_model(art.model), load_eval_set(art.bake), limits, f"scene {source}, asset {asset}"
+
+
+def disagreements(result: dict) -> list[dict]:
+    """Cells that break the defined behaviour: not finite where the reference is, a refused
+    input accepted (or the reverse), or outside the per-dtype bounds at ordinary poses."""
+    return [c for c in result["cells"] if not c.get("agrees", True) or c.get("within_bounds") is False]
+
+
