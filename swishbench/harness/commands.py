@@ -23,6 +23,23 @@ def _players(text: str | None) -> list[int] | None:
     return values
 
 
+def _threshold(text: str) -> float:
+    """'10%' or '0.1' -> 0.1."""
+    try:
+        value = float(text.rstrip("%")) / (100.0 if text.endswith("%") else 1.0)
+    except ValueError:
+        raise ConfigError(f"--threshold: expected a percentage like 10% or a fraction like 0.1, got {text!r}") from None
+    if not 0.0 < value < 10.0:
+        raise ConfigError(f"--threshold: must be above 0, got {text!r}")
+    return value
+
+
+def _accepted_default() -> Path:
+    from swishbench.config import presets_dir
+
+    return presets_dir() / "accepted_regressions.toml"
+
+
 def _write_json(path: Path, data: dict, schema: dict) -> None:
     from swishbench.harness.schema import validate
 
@@ -203,6 +220,94 @@ def register(app: typer.Typer, console, out, progress_bar) -> None:
             json_path.parent.mkdir(parents=True, exist_ok=True)
             json_path.write_text(json.dumps(result, indent=1) + "\n")
             console.print(f"wrote {json_path}")
+
+    @app.command("compare")
+    def compare_cmd(
+        base: Path = typer.Argument(..., help="the baseline: swishbench run JSON or pytest-benchmark JSON"),
+        new: Path = typer.Argument(..., help="the result to judge, of the same kind"),
+        threshold: str = typer.Option("10%", "--threshold", help="smallest slowdown that fails, e.g. 10% or 0.1"),
+        alpha: float = typer.Option(0.01, "--alpha", help="significance of the Mann-Whitney test"),
+        normalize: bool = typer.Option(False, "--normalize", help="divide ratios by the calibration workload's ratio "
+                                                                  "(a baseline from another day or machine)"),
+        accepted: Optional[Path] = typer.Option(None, "--accepted", help="accepted regressions TOML (default: "
+                                                                         "bench_configs/accepted_regressions.toml)"),
+        markdown_path: Optional[Path] = typer.Option(None, "--markdown", help="write a report fit for a PR comment"),
+        json_path: Optional[Path] = typer.Option(None, "--json", help="write the comparison as JSON"),
+    ) -> None:
+        """Per column and step: ratio of medians with its 95% interval, p-value and verdict; exit 1 on a regression."""
+        from swishbench.harness import compare as cmp_mod
+        from swishbench.harness.results import load
+
+        t = _threshold(threshold)
+        if not 0.0 < alpha < 1.0:
+            raise ConfigError(f"--alpha: must be in (0, 1), got {alpha}")
+        a, b = load(base), load(new)
+        if a.kind != b.kind and "pytest-benchmark" in (a.kind, b.kind):
+            raise ConfigError(f"{base} is {a.kind} and {new} is {b.kind}: compare results of one kind")
+        if a.scene and b.scene and a.scene != b.scene:
+            raise ConfigError(f"{base} measured scene '{a.scene}', {new} scene '{b.scene}': compare one scene")
+        result = cmp_mod.compare(a, b, t, alpha, normalize, cmp_mod.load_accepted(accepted or _accepted_default()))
+        out.print(cmp_mod.terminal(result))
+        if markdown_path:
+            markdown_path.parent.mkdir(parents=True, exist_ok=True)
+            markdown_path.write_text(cmp_mod.markdown(result))
+            console.print(f"wrote {markdown_path}")
+        if json_path:
+            json_path.write_text(json.dumps(result.as_dict(), indent=1) + "\n")
+        raise typer.Exit(result.exit_code())
+
+    @app.command("gate")
+    def gate_cmd(
+        scene_file: Optional[Path] = typer.Argument(None, help="scene TOML (default: bench_configs/gate.toml)"),
+        base: str = typer.Option(..., "--base", help="the base revision, e.g. HEAD~1 or main"),
+        threshold: str = typer.Option("10%", "--threshold", help="smallest slowdown that fails"),
+        alpha: float = typer.Option(0.01, "--alpha", help="significance of the Mann-Whitney test"),
+        time_budget: float = typer.Option(300.0, "--time-budget", help="seconds of measuring (processes keep "
+                                                                       "alternating until every interval is narrower "
+                                                                       "than the threshold or this runs out)"),
+        stages: Optional[str] = typer.Option(None, "--stages", help="comma-separated steps to gate (default: all)"),
+        backends: Optional[str] = typer.Option(None, "--backends", help="comma-separated backend columns"),
+        allow_dirty: bool = typer.Option(False, "--allow-dirty", help="measure uncommitted changes as the head"),
+        artifacts_dir: Optional[Path] = typer.Option(None, "--artifacts", help="bakes and models cache"),
+        markdown_path: Optional[Path] = typer.Option(None, "--markdown", help="write the report (PR comment) here"),
+        json_path: Optional[Path] = typer.Option(None, "--json", help="write the gate's result as JSON"),
+        keep: Optional[Path] = typer.Option(None, "--keep", help="keep every process's run JSON in this directory"),
+    ) -> None:
+        """Run base and head interleaved on this machine until the ratios resolve; exit 1 on a regression."""
+        apply_thread_env()
+        from swishbench.harness import compare as cmp_mod
+        from swishbench.harness import gate as gate_mod
+        from swishbench.harness.scene import resolve_path
+
+        t = _threshold(threshold)
+        scene = resolve_path(scene_file or "gate.toml")
+        if not scene.is_file():
+            raise ConfigError(f"{scene}: no such scene file")
+        gate_mod.preflight(base, None, allow_dirty)  # no such revision, a dirty worktree: before any work
+        with progress_bar("pairs") as bar:
+            task = bar.add_task("gate (base/head process pairs)", total=None)
+
+            def tick(pairs, width, seconds):
+                text = "" if width is None else f", widest interval {100 * width:.1f}% (goal < {100 * t:g}%)"
+                bar.update(task, completed=pairs, description=f"gate: {pairs} pairs{text}")
+
+            result = gate_mod.gate(scene, base, threshold=t, alpha=alpha, time_budget_s=time_budget,
+                                   stages=stages.split(",") if stages else None,
+                                   backends=backends.split(",") if backends else None, artifacts=artifacts_dir,
+                                   allow_dirty=allow_dirty, accepted=_accepted_default(), progress=tick, keep=keep)
+        comparison = result["comparison"]
+        out.print(cmp_mod.terminal(comparison))
+        console.print(f"{result['pairs']} pairs of processes in {result['wall_s']:.0f} s; intervals "
+                      + ("resolved" if result["resolved"] else "not all resolved within the budget"))
+        title = f"swishbench gate: {result['head_sha'][:10]} against {base} ({result['base_sha'][:10]})"
+        if markdown_path:
+            markdown_path.parent.mkdir(parents=True, exist_ok=True)
+            markdown_path.write_text(cmp_mod.markdown(comparison, title))
+            console.print(f"wrote {markdown_path}")
+        if json_path:
+            json_path.parent.mkdir(parents=True, exist_ok=True)
+            json_path.write_text(gate_mod.to_json(result) + "\n")
+        raise typer.Exit(comparison.exit_code())
 
     @app.command()
     def plan(

@@ -19,7 +19,7 @@ from swishbench.backends.placement import parse_placement
 from swishbench.backends.registry import get_backend, list_backends, probe
 from swishbench.errors import ConfigError
 from swishbench.harness import accuracy as acc_mod
-from swishbench.harness import artifacts, cost_fit, device_memory, memory, roofline
+from swishbench.harness import artifacts, calibration, cost_fit, device_memory, memory, roofline
 from swishbench.harness.measure import prepare_columns, run_rounds, step_stats
 from swishbench.harness.players import asset_players, drama_of, pose_frames, stage_players
 from swishbench.harness.scene import BackendSpec, Scene, assets_config
@@ -125,7 +125,7 @@ def load_scene_data(p: Prepared, arts: dict, rates: dict | None = None) -> Scene
     models = {a: load_model(arts[a].model) for a in assets}
     animated = any(g.poses == "animation" for g in p.scene.players)
     rates = {} if rates is None else rates
-    if "cuda" not in rates and any(parse_placement(w)[1] == "cuda" for spec in p.specs
+    if not skip_rates() and "cuda" not in rates and any(parse_placement(w)[1] == "cuda" for spec in p.specs
                                    for w in spec.stage_placement().values()):
         rates["cuda"] = roofline.cuda_rates()  # before any column, so its memory is in none of them
     return SceneData(models, {a: load_eval_set(arts[a].bake) for a in assets},
@@ -157,8 +157,18 @@ def placement_threads(where: str, options: dict) -> int:
     return 1  # numpy (OPENBLAS_NUM_THREADS=1 in a run), warp's CPU device, plugins unless they say
 
 
+def skip_rates() -> bool:
+    """``SWISHBENCH_SKIP_RATES=1``: no machine-rate probes, rooflines left empty (the gate
+    sets it: its processes compare times, and the probes cost seconds each)."""
+    import os
+
+    return os.environ.get("SWISHBENCH_SKIP_RATES", "") not in ("", "0")
+
+
 def rates_for(data: SceneData, where: str, options: dict) -> tuple[str, dict | None]:
     """The machine rates a step placed at ``where`` is compared with (measured once a run)."""
+    if skip_rates():
+        return "", None
     backend, device = parse_placement(where)
     if device == "cuda":
         return "cuda", data.rates.get("cuda")
@@ -297,7 +307,8 @@ def run(p: Prepared, arts: dict, sweep: list[int] | None = None, progress=None) 
     result = {
         "schema": SCHEMA,
         "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        "machine": machine_info() | {"backend_versions": {b.name: b.version for b in list_backends() if b.available}},
+        "machine": machine_info() | {"backend_versions": {b.name: b.version for b in list_backends() if b.available},
+                                     "calibration_us": calibration.calibration_us()},
         "scene": {"name": scene.scene.name, "source": str(p.source), "players": scene.total_players,
                   "assets": scene.assets(), "spec": scene.model_dump(mode="json")},
         "artifacts": [a.as_dict() for a in arts.values()],

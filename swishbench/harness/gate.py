@@ -1,0 +1,190 @@
+"""`swishbench gate`: is this commit slower than its base, on this machine, now?
+
+The base revision is checked out in a git worktree; base and head run the same scene as
+whole processes (``python -m swishbench run SCENE --json``, each tree on its own
+``PYTHONPATH``), **interleaved** in the order A B B A A B ... so that drift on a shared
+machine hits both sides alike (never all of A, then all of B). The unit of a sample is
+one process: its per-step median (the luck of one process, its memory layout and its
+threads' placement, is then part of the noise being tested against, as pyperf does).
+After each pair, once both sides have MIN_SAMPLES processes, every gated step's ratio is
+estimated with its bootstrap interval (:mod:`swishbench.harness.compare`); the gate stops
+when every interval is narrower than the threshold or the time budget is spent, and
+gives the compare verdict: exit 1 on a significant regression beyond the threshold
+(speed or accuracy), 0 otherwise, 2 on bad input (no such revision, a dirty worktree).
+
+Each side is measured by its own harness (the contract between revisions is the
+``swishbench run`` command and its JSON). Where the measurement code itself differs
+between the two revisions, the report says so: a ratio then includes a change of method.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from swishbench.errors import SwishbenchError
+from swishbench.harness import compare as cmp_mod
+from swishbench.harness.results import ResultSet, load
+
+MEASUREMENT_CODE = ("swishbench/harness/timing.py", "swishbench/harness/measure.py")
+ORDER = ("base", "head", "head", "base")  # ABBA: a linear drift cancels within each block
+
+
+class GateError(SwishbenchError):
+    """The gate cannot run: not a git repository, no such revision, a dirty worktree."""
+
+
+def _git(repo: Path, *args, check=True) -> str:
+    r = subprocess.run(["git", *args], cwd=repo, capture_output=True, text=True)
+    if check and r.returncode != 0:
+        raise GateError(f"git {' '.join(args)}: {r.stderr.strip() or r.stdout.strip()}")
+    return r.stdout.strip()
+
+
+def repository(path: Path) -> Path:
+    try:
+        return Path(_git(path, "rev-parse", "--show-toplevel"))
+    except (GateError, FileNotFoundError):
+        raise GateError(f"{path}: not inside a git repository (the gate checks the base out of it)") from None
+
+
+def resolve_base(repo: Path, rev: str) -> str:
+    r = subprocess.run(["git", "rev-parse", "--verify", "--quiet", f"{rev}^{{commit}}"], cwd=repo,
+                       capture_output=True, text=True)
+    if r.returncode != 0:
+        raise GateError(f"--base {rev}: no such revision in {repo}")
+    return r.stdout.strip()
+
+
+def check_clean(repo: Path) -> None:
+    dirty = _git(repo, "status", "--porcelain", "--untracked-files=no")
+    if dirty:
+        first = dirty.splitlines()[0]
+        raise GateError(f"{repo}: the worktree has uncommitted changes ({first.strip()} ...); the head side is the "
+                        "working tree, so commit or stash them first, or pass --allow-dirty")
+
+
+@dataclass
+class Side:
+    name: str
+    tree: Path
+    results: list[ResultSet] = field(default_factory=list)
+    seconds: list[float] = field(default_factory=list)
+
+
+def run_process(side: Side, scene: Path, backends: list[str] | None, artifacts: Path, out: Path,
+                env_extra: dict | None = None, timeout: float = 900) -> ResultSet:
+    """One measurement process of one side; its result file."""
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(side.tree), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep),
+               SWISHBENCH_SKIP_RATES="1", PYTHONDONTWRITEBYTECODE="1", **(env_extra or {}))
+    cmd = [sys.executable, "-m", "swishbench", "run", str(scene), "--artifacts", str(artifacts), "--json", str(out)]
+    if backends:
+        cmd += ["--backends", ",".join(backends)]
+    t0 = time.perf_counter()
+    r = subprocess.run(cmd, cwd=tempfile.gettempdir(), env=env, capture_output=True, text=True, timeout=timeout)
+    side.seconds.append(time.perf_counter() - t0)
+    if r.returncode != 0:
+        tail = (r.stderr or r.stdout).strip().splitlines()[-3:]
+        raise GateError(f"the {side.name} side ({side.tree}) failed to run {scene.name}: " + " | ".join(tail))
+    return load(out)
+
+
+def process_medians(results: list[ResultSet]) -> ResultSet:
+    """One sample per process and step: that process's median."""
+    import numpy as np
+
+    out = ResultSet(source=f"{len(results)} processes", kind="gate", machine=results[0].machine,
+                    calibration_us=results[0].calibration_us, scene=results[0].scene)
+    for key in results[0].keys():
+        values = [float(np.median(r.samples[key])) for r in results if key in r.samples]
+        if len(values) == len(results):
+            out.samples[key] = values
+            out.per_player[key] = results[0].per_player[key]
+    out.accuracy = results[0].accuracy  # deterministic for given artifacts and code
+    return out
+
+
+def method_changed(repo: Path, base: str) -> list[str]:
+    """The measurement-code files that differ between the base and the working tree."""
+    r = subprocess.run(["git", "diff", "--name-only", base, "--", *MEASUREMENT_CODE], cwd=repo,
+                       capture_output=True, text=True)
+    return [line for line in r.stdout.splitlines() if line.strip()]
+
+
+def preflight(base_rev: str, repo_dir: Path | None = None, allow_dirty: bool = False) -> tuple[Path, str]:
+    """(repository, base commit), or a GateError naming what is wrong (before any work)."""
+    repo = repository(Path(repo_dir or Path.cwd()))
+    base_sha = resolve_base(repo, base_rev)
+    if not allow_dirty:
+        check_clean(repo)
+    return repo, base_sha
+
+
+def gate(scene: Path, base_rev: str, repo_dir: Path | None = None, threshold: float = 0.10, alpha: float = 0.01,
+         time_budget_s: float = 300.0, stages: list[str] | None = None, backends: list[str] | None = None,
+         artifacts: Path | None = None, min_samples: int = cmp_mod.MIN_SAMPLES, max_pairs: int = 30,
+         allow_dirty: bool = False, accepted: Path | None = None, progress=None, keep: Path | None = None) -> dict:
+    repo, base_sha = preflight(base_rev, repo_dir, allow_dirty)
+    scene = Path(scene).resolve()
+    work = Path(tempfile.mkdtemp(prefix="swishbench-gate-"))
+    tree = work / "base"
+    _git(repo, "worktree", "add", "--detach", str(tree), base_sha)
+    artifacts = Path(artifacts or work / "artifacts")
+    sides = {"base": Side("base", tree), "head": Side("head", repo)}
+    t0 = time.perf_counter()
+    try:
+        for side in sides.values():  # untimed first process: bakes, trains, compiles into the caches
+            run_process(side, scene, backends, artifacts, work / f"warm-{side.name}.json")
+            side.seconds.clear()
+        pairs, comparison, i = 0, None, 0
+        while pairs < max_pairs:
+            for name in ORDER[(2 * pairs) % 4:(2 * pairs) % 4 + 2]:
+                side = sides[name]
+                side.results.append(run_process(side, scene, backends, artifacts, work / f"{name}-{i}.json"))
+                i += 1
+            pairs += 1
+            if pairs < min_samples:
+                if progress:
+                    progress(pairs, None, time.perf_counter() - t0)
+                continue
+            comparison = cmp_mod.compare(process_medians(sides["base"].results), process_medians(sides["head"].results),
+                                         threshold, alpha, accepted=cmp_mod.load_accepted(accepted), steps=stages)
+            widths = [s.ci[1] - s.ci[0] for s in comparison.steps if s.ci]
+            resolved = bool(widths) and max(widths) < threshold
+            if progress:
+                progress(pairs, max(widths) if widths else None, time.perf_counter() - t0)
+            per_pair = (time.perf_counter() - t0) / pairs
+            if resolved or time.perf_counter() - t0 + per_pair > time_budget_s:
+                break
+        if comparison is None:
+            raise GateError(f"the time budget ({time_budget_s:g} s) ran out before {min_samples} processes a side")
+        changed = method_changed(repo, base_sha)
+        if changed:
+            comparison.warnings.append("the measurement code differs between base and head (" + ", ".join(changed)
+                                       + "): the ratios include that change of method")
+        if keep:
+            keep.mkdir(parents=True, exist_ok=True)
+            for f in work.glob("*.json"):
+                shutil.copy(f, keep / f.name)
+        return {"schema": "swishbench.gate/1", "base": base_rev, "base_sha": base_sha,
+                "head_sha": _git(repo, "rev-parse", "HEAD"), "scene": str(scene), "pairs": pairs,
+                "processes": {k: len(v.results) for k, v in sides.items()},
+                "process_seconds": {k: v.seconds for k, v in sides.items()}, "wall_s": time.perf_counter() - t0,
+                "comparison": comparison, "resolved": all(s.ci and s.ci[1] - s.ci[0] < threshold
+                                                         for s in comparison.steps)}
+    finally:
+        _git(repo, "worktree", "remove", "--force", str(tree), check=False)
+        shutil.rmtree(work, ignore_errors=True)
+
+
+def to_json(result: dict) -> str:
+    out = dict(result)
+    out["comparison"] = result["comparison"].as_dict()
+    return json.dumps(out, indent=1)

@@ -1,0 +1,102 @@
+"""Result files as samples to compare: `swishbench run` JSON (``swishbench.run/1`` and
+``/2``) and pytest-benchmark JSON, read into one shape.
+
+A :class:`ResultSet` holds, per (backend column, step), the samples of the step's device
+time [us] (``swishbench.run/2``: every raw sample; ``/1`` kept only medians, so its
+steps hold their median alone and compare as inconclusive), the accuracy figures per
+column, the machine fingerprint and the calibration workload's time (the machine's own
+speed, to normalise against a baseline from another day or machine).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from swishbench.errors import SwishbenchError
+
+RUN_SCHEMAS = ("swishbench.run/1", "swishbench.run/2")
+ACCURACY_KEYS = ("vertex_rmse_mm", "vertex_max_mm", "normal_mean_deg", "normal_max_deg")
+
+
+@dataclass
+class ResultSet:
+    source: str
+    kind: str  # "run/2", "run/1", "pytest-benchmark"
+    samples: dict[tuple[str, str], list[float]] = field(default_factory=dict)  # (column, step) -> us
+    per_player: dict[tuple[str, str], int] = field(default_factory=dict)  # (column, step) -> players
+    accuracy: dict[str, dict] = field(default_factory=dict)  # column -> figures
+    machine: dict = field(default_factory=dict)
+    calibration_us: float | None = None
+    scene: str = ""
+    raw: bool = True  # samples are raw samples (else medians only)
+
+    def keys(self) -> list[tuple[str, str]]:
+        return list(self.samples)
+
+
+def fingerprint(machine: dict) -> dict:
+    """What makes two machines the same for timing: CPU model, usable cores, GPU names."""
+    gpus = machine.get("gpu") or []
+    return {"cpu": machine.get("cpu"), "usable_cores": machine.get("usable_cores"),
+            "gpu": [g.get("name") for g in gpus] if isinstance(gpus, list) else None}
+
+
+def load(path: str | Path) -> ResultSet:
+    """Read a result file; a file of another kind is a clear error naming it."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except OSError as e:
+        raise SwishbenchError(f"{path}: cannot read ({e.strerror})") from None
+    except json.JSONDecodeError as e:
+        raise SwishbenchError(f"{path}: not JSON ({e.msg} at line {e.lineno})") from None
+    if isinstance(data, dict) and data.get("schema") in RUN_SCHEMAS:
+        return _from_run(path, data)
+    if isinstance(data, dict) and "benchmarks" in data and "machine_info" in data:
+        return _from_pytest_benchmark(path, data)
+    schema = data.get("schema") if isinstance(data, dict) else None
+    raise SwishbenchError(f"{path}: not a swishbench run result ({', '.join(RUN_SCHEMAS)}) nor a pytest-benchmark "
+                          f"JSON (schema {schema!r})")
+
+
+def _from_run(path: Path, data: dict) -> ResultSet:
+    v2 = data["schema"].endswith("/2")
+    out = ResultSet(str(path), "run/2" if v2 else "run/1", machine=data.get("machine", {}),
+                    calibration_us=(data.get("machine") or {}).get("calibration_us"),
+                    scene=(data.get("scene") or {}).get("name", ""), raw=v2)
+    for b in data["backends"]:
+        for s in b["stages"]:
+            key = (b["name"], s["stage"])
+            raw = (s.get("samples_us") or {}).get("device")
+            out.samples[key] = list(raw) if raw else [float(s["median_us"])]
+            out.per_player[key] = int(s.get("players", 1))
+        acc = b.get("accuracy") or {}
+        out.accuracy[b["name"]] = {k: acc.get(k) for k in ACCURACY_KEYS}
+        dev = acc.get("reference_deviation") or {}
+        out.accuracy[b["name"]]["reference_vertex_max_mm"] = dev.get("vertex_max_mm")
+        out.accuracy[b["name"]]["reference_normal_mean_deg"] = dev.get("normal_mean_deg")
+    return out
+
+
+def _from_pytest_benchmark(path: Path, data: dict) -> ResultSet:
+    """Each benchmark is a (column, step): ``extra_info`` of swishbench's plugin names them
+    (else the test name is the column and 'call' the step); samples are the rounds' times
+    (``--benchmark-save-data`` / ``--benchmark-json`` keep them as ``stats.data``)."""
+    machine = data.get("machine_info") or {}
+    out = ResultSet(str(path), "pytest-benchmark", machine={"cpu": (machine.get("cpu") or {}).get("brand_raw"),
+                                                             "usable_cores": (machine.get("cpu") or {}).get("count")})
+    for bench in data["benchmarks"]:
+        info = bench.get("extra_info") or {}
+        column = info.get("column") or bench.get("fullname") or bench["name"]
+        step = info.get("stage", "call")
+        key = (column, step)
+        stats = bench.get("stats") or {}
+        values = stats.get("data")
+        out.samples[key] = [1e6 * v for v in values] if values else [1e6 * float(stats["median"])]
+        out.raw = out.raw and bool(values)
+        out.per_player[key] = int(info.get("players", 1))
+        if "vertex_rmse_mm" in info:
+            out.accuracy[column] = {k: info.get(k) for k in ACCURACY_KEYS}
+    return out

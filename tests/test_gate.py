@@ -1,0 +1,103 @@
+"""`swishbench gate` end to end through the CLI, between two commits of a temporary git
+repository (the second with a planted slowdown of one stage), and its bad input."""
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ROOT / "tests" / "data" / "tiny.toml"
+SCENE = f'''
+backends = [{{ placement = "numpy:cpu" }}]
+[scene]
+name = "gate-test"
+assets_config = "{TINY}"
+[[players]]
+asset = "default_body"
+count = 4
+[measure]
+warmup = 1
+rounds = 2
+min_time_s = 0.005
+min_reps = 5
+max_reps = 20
+accuracy = false
+'''
+PLANT = '''    def unpack(self):
+        time.sleep(0.004)  # the planted slowdown
+'''
+
+
+def git(repo, *args):
+    subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@t", *args], cwd=repo, check=True,
+                   capture_output=True)
+
+
+@pytest.fixture(scope="module")
+def repo(tmp_path_factory):
+    """A git repository of the package: commit 1 as is, commit 2 with numpy's unpack 4 ms slower."""
+    repo = tmp_path_factory.mktemp("gate_repo")
+    shutil.copytree(ROOT / "swishbench", repo / "swishbench", ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copytree(ROOT / "bench_configs", repo / "bench_configs")
+    (repo / "scene.toml").write_text(SCENE)
+    git(repo, "init", "-q")
+    git(repo, "add", ".")
+    git(repo, "commit", "-q", "-m", "base")
+    src = repo / "swishbench" / "backends" / "numpy_backend.py"
+    text = src.read_text()
+    assert "    def unpack(self):\n" in text
+    text = text.replace("from __future__ import annotations\n", "from __future__ import annotations\n\nimport time\n", 1)
+    src.write_text(text.replace("    def unpack(self):\n", PLANT, 1))
+    git(repo, "commit", "-q", "-am", "slower unpack")
+    return repo
+
+
+def run_cli(repo, *args, timeout=900):
+    env = {"PYTHONPATH": str(repo), "PATH": "/usr/bin:/bin", "HOME": str(repo)}
+    import os
+
+    env = dict(os.environ, **env)
+    return subprocess.run([sys.executable, "-m", "swishbench", *args], cwd=repo, env=env, capture_output=True,
+                          text=True, timeout=timeout)
+
+
+@pytest.mark.slow
+def test_gate_catches_a_planted_slowdown_end_to_end(repo, tmp_path):
+    r = run_cli(repo, "gate", "scene.toml", "--base", "HEAD~1", "--time-budget", "30", "--stages", "unpack,deform",
+                "--markdown", str(tmp_path / "gate.md"), "--json", str(tmp_path / "gate.json"),
+                "--artifacts", str(tmp_path / "cache"))
+    assert r.returncode == 1, r.stdout[-3000:] + r.stderr[-3000:]
+    report = (tmp_path / "gate.md").read_text()
+    assert "| numpy:cpu | unpack |" in report and "SLOWER" in report and "**FAIL**" in report
+    deform = next(line for line in report.splitlines() if "| numpy:cpu | deform |" in line)
+    assert "SLOWER" not in deform  # the unchanged stage does not read as a regression
+    import json
+
+    result = json.loads((tmp_path / "gate.json").read_text())
+    assert result["processes"]["base"] == result["processes"]["head"] >= 5
+
+
+def test_a_base_revision_that_does_not_exist_is_exit_2(repo):
+    r = run_cli(repo, "gate", "scene.toml", "--base", "no-such-rev")
+    assert r.returncode == 2 and "--base no-such-rev: no such revision" in " ".join(r.stderr.split())
+
+
+def test_a_dirty_worktree_is_exit_2(repo):
+    path = repo / "swishbench" / "__init__.py"
+    before = path.read_text()
+    path.write_text(before + "\n# uncommitted\n")
+    try:
+        r = run_cli(repo, "gate", "scene.toml", "--base", "HEAD~1")
+        assert r.returncode == 2 and "uncommitted changes" in " ".join(r.stderr.split())
+    finally:
+        path.write_text(before)
+
+
+def test_outside_a_git_repository_is_exit_2(tmp_path):
+    (tmp_path / "scene.toml").write_text(SCENE)
+    r = subprocess.run([sys.executable, "-m", "swishbench", "gate", str(tmp_path / "scene.toml"), "--base", "HEAD"],
+                       cwd=tmp_path, capture_output=True, text=True)
+    assert r.returncode == 2 and "not inside a git repository" in " ".join(r.stderr.split())
