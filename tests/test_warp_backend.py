@@ -152,3 +152,30 @@ def test_warp_capability_errors(warp_backend):
     cloth = build_cloth_model(sim, colliders, SolverConfig())
     with pytest.raises(CapabilityError, match=r"backend 'warp', stage 'cloth_step': device 'cuda' is not available"):
         warp_backend.cloth_solver(cloth, "cuda")
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float16"])
+def test_warp_fused_option_runs_the_fused_plan_and_matches_the_reference(warp_backend, dtype):
+    """options={"fused": True}: the runtime's stages and frame are the fused plan's launches
+    (kernels/warp_fused.py), through the same contract (buffers, stage_sequence, frame)."""
+    model = random_model("tiny", seed=31)
+    rng = np.random.default_rng(31)
+    q, tex = random_rotations(20, rng), random_textures(20, model, rng)
+    rt = warp_backend.runtime(model, "cpu", dtype, 20, drama=1.3, decay=0.25, options={"fused": True})
+    assert rt.fused and rt.launches("deform") == 2 and rt.launches("inference") == 1
+    tol = TOLERANCES[dtype]
+    for run in ("frame", "steps"):
+        rt.poison()
+        rt.set_rotations(q)
+        rt.write("textures", tex)
+        if run == "frame":
+            rt.frame()
+        else:
+            for _, step in rt.stage_sequence():
+                step()
+        w = ref.inference(q, model, 1.3)
+        pos, _ = ref.deform(w, q, model)
+        assert np.abs(rt.read("weights") - w).max() <= tol["weights"] * np.abs(w).max()
+        assert np.abs(rt.read("positions") - pos).max() <= tol["positions"]
+        idx = rt.read("index")
+        assert np.abs(rt.read("textures") - ref.unpack(idx, model, tex, 0.25)).max() <= tol["textures"]

@@ -21,7 +21,7 @@ from swishbench.backends.base import Backend, ClothSolver, Runtime, Timer, buffe
 from swishbench.errors import PoseError, SwishbenchError
 from swishbench.kernels import runtime_numpy as ref
 
-RUNTIME_OPTIONS = ("cuda_graph", "tiles")
+RUNTIME_OPTIONS = ("cuda_graph", "tiles", "fused")
 
 
 def _warp():
@@ -192,16 +192,14 @@ class WarpRuntime(Runtime):
         cuda = self._dev.is_cuda
         self.cuda_graph = bool(self.options.get("cuda_graph", True)) and cuda
         self.tiles = bool(self.options.get("tiles", True))
+        self.fused = bool(self.options.get("fused", False))
         k = self._k = kr.runtime_kernels(dtype)
         self._compile = 0.0
         self._graph = None
 
         m, lay = model, self.layout
         n, h, w = len(m.rest), *m.map_shape
-        S, C, dev = k.S, k.C, self._dev
-
-        def const(a, dt=S):
-            return wp.array(np.ascontiguousarray(a), dtype=dt, device=dev)
+        S, dev = k.S, self._dev
 
         # -- per-player buffers (the contract's names), those the layout needs ----------
         shapes = {"rotations": (4, 4), "weights": (m.components,), "offsets": (n, 3), "positions": (n, 3),
@@ -211,7 +209,25 @@ class WarpRuntime(Runtime):
                         for name, p in lay.buffers().items()}
         for key, arr in self.buffers.items():
             self.allocations.record_per_player(key, arr.capacity, arr.shape[0])
-        b = self.buffers
+
+        self._frame_plan = None  # fused: the frame's launches (select and unpack merged)
+        self._steps = self._init_fused() if self.fused else self._init_launches()
+        self._stage_graphs: dict = {}
+        # -- host -> device copies (rotations every frame; transfers between placements) ---
+        self._uploads = {name: PinnedUpload(wp, arr)
+                         for name, arr in self.buffers.items() if name in ("rotations", "weights", "index")}
+        staging = sum(u.nbytes for u in self._uploads.values())
+        if staging:
+            self.allocations.record("pinned host staging (rotations, transfers)", staging)
+
+    def _init_launches(self):
+        """Upload the model's constants, allocate the stages' scratch, compile, and record
+        the launches of every stage (the 13-launch plan: kernels/warp_runtime.py)."""
+        wp, k, kr, m, lay, dev = self._wp, self._k, self._kr, self.model, self.layout, self._dev
+        S, C = k.S, k.C
+
+        def const(a, dt=S):
+            return wp.array(np.ascontiguousarray(a), dtype=dt, device=dev)
 
         # -- model constants, uploaded once ------------------------------------------
         feat = {f"feature_{name}": const(getattr(m, f"feature_{name}"), C) for name in ("min", "max", "mean", "std")}
@@ -272,14 +288,24 @@ class WarpRuntime(Runtime):
                 self.tiles = False
 
         # -- recorded launches ---------------------------------------------------------
-        self._steps = {stage: self._record(stage) for stage in lay.stages}
-        self._stage_graphs: dict = {}
-        # -- host -> device copies (rotations every frame; transfers between placements) ---
-        self._uploads = {name: PinnedUpload(wp, arr)
-                         for name, arr in self.buffers.items() if name in ("rotations", "weights", "index")}
-        staging = sum(u.nbytes for u in self._uploads.values())
-        if staging:
-            self.allocations.record("pinned host staging (rotations, transfers)", staging)
+        return {stage: self._record(stage) for stage in lay.stages}
+
+    def _init_fused(self):
+        """The fused plan (kernels/warp_fused.py: 4 launches a frame); it uploads the model's
+        constants in its own layouts, recorded here."""
+        from swishbench.kernels.warp_fused import FusedPlan
+
+        plan = FusedPlan(self._wp, self._dev, self.dtype, self.model, self.layout, self.buffers, drama=self.drama,
+                         decay=self.decay)
+        self._compile += plan.compile_seconds
+        for key, size in plan.allocations.items():
+            if key in plan.per_player:
+                self.allocations.record_per_player(key, size, plan.per_player[key])
+            else:
+                self.allocations.record(key, size)
+        self._plan = plan
+        self._frame_plan = plan.frame
+        return dict(plan.stages)
 
     # -- kernels and launch commands ---------------------------------------------------
     def _tile_kernels(self):
@@ -491,6 +517,11 @@ class WarpRuntime(Runtime):
         self._run("unpack")
 
     def _frame_steps(self):
+        if self._frame_plan is not None:  # fused: select and unpack as one launch
+            for _, launches in self._frame_plan:
+                for launch in launches:
+                    launch()
+            return
         for stage in self.layout.stages:
             self._run(stage)
 

@@ -165,6 +165,11 @@ def compare(base: ResultSet, new: ResultSet, threshold: float = 0.10, alpha: flo
             out.normalized_by = factor
         else:
             out.warnings.append("--normalize: a result has no calibration workload; ratios are not normalised")
+    changed = [a for a in base.artifacts if a in new.artifacts and base.artifacts[a] != new.artifacts[a]
+               and None not in base.artifacts[a] + new.artifacts[a]]
+    if changed:
+        out.warnings.append(f"the artifacts differ (bake or model sha256 of {', '.join(changed)}): the accuracy "
+                            "changes include a different bake or model, not only the runtime")
     if not base.raw or not new.raw:
         out.warnings.append("a result keeps medians only (swishbench.run/1 or pytest-benchmark without data): "
                             "its steps compare as inconclusive")

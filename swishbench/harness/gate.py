@@ -108,6 +108,7 @@ def process_medians(results: list[ResultSet]) -> ResultSet:
             out.samples[key] = values
             out.per_player[key] = results[0].per_player[key]
     out.accuracy = results[0].accuracy  # deterministic for given artifacts and code
+    out.artifacts = results[0].artifacts
     return out
 
 

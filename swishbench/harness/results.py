@@ -31,6 +31,7 @@ class ResultSet:
     calibration_us: float | None = None
     scene: str = ""
     raw: bool = True  # samples are raw samples (else medians only)
+    artifacts: dict = field(default_factory=dict)  # asset -> (bake sha256, model sha256)
 
     def keys(self) -> list[tuple[str, str]]:
         return list(self.samples)
@@ -66,6 +67,8 @@ def _from_run(path: Path, data: dict) -> ResultSet:
     out = ResultSet(str(path), "run/2" if v2 else "run/1", machine=data.get("machine", {}),
                     calibration_us=(data.get("machine") or {}).get("calibration_us"),
                     scene=(data.get("scene") or {}).get("name", ""), raw=v2)
+    for a in data.get("artifacts") or []:
+        out.artifacts[a.get("asset")] = (a.get("bake_sha256"), a.get("model_sha256"))
     for b in data["backends"]:
         for s in b["stages"]:
             key = (b["name"], s["stage"])
