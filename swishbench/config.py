@@ -127,7 +127,14 @@ class SolverConfig(Strict):
     substeps: int = Field(16, ge=1, le=256)
     iterations: int = Field(1, ge=1, le=64)
     stretch_compliance: NonNegFloat = Field(1e-7, description="XPBD compliance of edges [m/N]")
-    bend_compliance: NonNegFloat = Field(1e-4, description="XPBD compliance of bending pairs [m/N]")
+    # 0.1, not 1e-4: XPBD only honours a compliance that is not negligible beside the inverse
+    # masses, alpha/dt^2 against w_i + w_j (~1e5 1/kg for the ~1 cm sim mesh at 16 substeps
+    # of 1/960 s). At 1e-4 (alpha/dt^2 = 92) the bending pairs were as rigid as the edges, the
+    # two sets fought, and one Gauss-Seidel sweep per substep settled their conflict with net
+    # positive work: self-sustained ~1 s cycles of several mm under the flak shell and at the
+    # heavy body's waist (issue 16). At 0.1 (alpha/dt^2 ~ 9e4) bending yields, poses settle,
+    # and the normal-map detail is about the same (see results/settle_dev-2core.json).
+    bend_compliance: NonNegFloat = Field(0.1, description="XPBD compliance of bending pairs [m/N]")
     damping: NonNegFloat = Field(2.0, description="velocity damping rate [1/s]")
     gravity: Vec3 = (0.0, -9.81, 0.0)
     density: PositiveFloat = Field(0.2, description="areal density of the cloth [kg/m^2]")

@@ -108,7 +108,7 @@ def register(app: typer.Typer, console, out, progress_bar) -> None:
 
             result = harness.run(prepared, arts, sweep, progress=tick)
         result["machine"]["thread_env"] = thread_env
-        out.print(terminal(result))
+        out.print(terminal(result, out.width))
         if json_path:
             from swishbench.harness.schema import RUN_SCHEMA
 
