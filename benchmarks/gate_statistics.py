@@ -1,15 +1,16 @@
-"""The gate's own figures: false alarms, power and cost, from real processes on this machine.
+"""The gate's own figures: false alarms, power and cost, from real measurements on this machine.
 
-1. Runs the gate scene as N separate processes of the same code (what the gate compares:
-   each process's per-step medians), interleaved over time like the gate's rounds.
-2. False alarms: A/A comparisons, two disjoint random groups of `--per-side` processes,
-   compared with the gate's statistics (`swishbench.harness.compare` on process medians):
-   the fraction judged "slower".
-3. Power: the same A/A draws with one step of the second group made slower by a factor
-   (its real noise kept, multiplied): the fraction caught.
-4. Cost: the seconds a process takes, hence what a gate of P pairs adds to CI.
+``--mode paired`` (the gate's mode): two gate workers of the same code (A/A) on the gate
+scene, asked for rounds in turn as the gate does, R pairs in all; then windows of
+``--pairs`` consecutive pairs are compared with the gate's statistics
+(`swishbench.harness.compare.compare_paired`): false alarms = the fraction of windows
+with any step judged "slower"; power = the same windows with one step of the second
+worker made slower by a factor (its real noise kept, multiplied), the fraction caught.
 
-    python benchmarks/gate_statistics.py --processes 40 --draws 400 [--json results/gate_statistics_dev-2core.json]
+``--mode processes`` (the fallback for a base without the worker): N separate processes,
+A/A draws of two groups of ``--per-side`` processes, one sample (its medians) each.
+
+    python benchmarks/gate_statistics.py --mode paired --rounds 400 --pairs 20 --json results/gate_statistics_dev-2core.json
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from swishbench.harness.gate import process_medians
 from swishbench.harness.results import load
 
 
-def collect(scene: str, n: int, artifacts: Path, workdir: Path) -> tuple[list, list[float]]:
+def collect(scene: str, n: int, artifacts: Path, workdir: Path, keep: Path | None = None) -> tuple[list, list[float]]:
     env = dict(os.environ, SWISHBENCH_SKIP_RATES="1")
     results, seconds = [], []
     cmd = [sys.executable, "-m", "swishbench", "run", scene, "--artifacts", str(artifacts)]
@@ -41,6 +42,9 @@ def collect(scene: str, n: int, artifacts: Path, workdir: Path) -> tuple[list, l
         subprocess.run(cmd + ["--json", str(out)], env=env, check=True, capture_output=True)
         seconds.append(time.perf_counter() - t0)
         results.append(load(out))
+        if keep is not None:
+            keep.mkdir(parents=True, exist_ok=True)
+            (keep / out.name).write_bytes(out.read_bytes())
         print(f"process {i + 1}/{n}: {seconds[-1]:.1f} s", flush=True)
     return results, seconds
 
@@ -73,17 +77,99 @@ def rates(results, draws: int, per_side: int, thresholds, factors, step_key, see
     return out
 
 
+def collect_paired(scene: str, rounds: int, artifacts: Path, workdir: Path) -> tuple[dict, dict, float]:
+    """(base series, new series, seconds a pair): two workers of this tree, rounds in turn."""
+    from swishbench.harness.gate import Worker
+
+    tree = Path(__file__).resolve().parents[1]
+    a = Worker("A", tree, Path(scene), None, artifacts, workdir / "a.log")
+    b = Worker("B", tree, Path(scene), None, artifacts, workdir / "b.log")
+    t0 = time.perf_counter()
+    try:
+        for i in range(rounds):
+            for w in ((a, b) if i % 2 == 0 else (b, a)):
+                w.round()
+            if (i + 1) % 50 == 0:
+                print(f"pair {i + 1}/{rounds}", flush=True)
+    finally:
+        a.close()
+        b.close()
+    keys = [tuple(k.split("|", 1)) for k in a.rounds[0]]
+    series = [{key: [r["|".join(key)] for r in w.rounds] for key in keys} for w in (a, b)]
+    return series[0], series[1], (time.perf_counter() - t0) / rounds
+
+
+def paired_rates(base: dict, new: dict, pairs: int, draws: int, thresholds, factors, step_key, seed: int = 0):
+    """The gate's verdicts on random windows of ``pairs`` consecutive pairs: any step
+    "slower" with no change (false alarm), the planted step "slower" with one (caught)."""
+    rng = np.random.default_rng(seed)
+    n = len(next(iter(base.values())))
+    alarms = {t: 0 for t in thresholds}
+    caught = {(t, f): 0 for t in thresholds for f in factors}
+    for _ in range(draws):
+        lo = int(rng.integers(0, n - pairs + 1))
+        window = slice(lo, lo + pairs)
+        stats = {key: cmp_mod.paired_ratio(base[key][window], new[key][window]) for key in base}
+        for t in thresholds:
+            alarms[t] += any(cmp_mod.verdict(*stats[k], t, 0.01, pairs, pairs)[0] == "slower" for k in base)
+        for f in factors:
+            ratio, ci, p = cmp_mod.paired_ratio(base[step_key][window], [x * f for x in new[step_key][window]])
+            for t in thresholds:
+                caught[(t, f)] += cmp_mod.verdict(ratio, ci, p, t, 0.01, pairs, pairs)[0] == "slower"
+    return {f"threshold_{round(100 * t)}pct": {"false_alarm_rate": alarms[t] / draws,
+                                              **{f"caught_{round(100 * (f - 1))}pct": caught[(t, f)] / draws
+                                                 for f in factors}}
+            for t in thresholds}
+
+
+def main_paired(args) -> None:
+    with tempfile.TemporaryDirectory() as tmp:
+        base, new, per_pair = collect_paired(args.scene, args.rounds, Path(tmp) / "cache", Path(tmp))
+    column, _, step = args.step.partition("/")
+    figures = {f"{p}_pairs": paired_rates(base, new, p, args.draws, (0.05, 0.10), (1.10, 1.20), (column, step))
+               for p in (10, args.pairs, 2 * args.pairs)}
+    ratio_cv = {f"{c} {s}": float(np.std(np.log(np.asarray(new[(c, s)]) / np.asarray(base[(c, s)]))))
+                for (c, s) in base}
+    summary = {"mode": "paired rounds (A/A workers)", "scene": args.scene, "rounds": args.rounds, "draws": args.draws,
+               "planted_step": args.step, "rates": figures, "seconds_per_pair": per_pair,
+               "std_log_ratio_per_pair": ratio_cv,
+               "between_round_cv": {f"{c} {s}": float(np.std(v) / np.mean(v)) for (c, s), v in base.items()},
+               "series": {"A": {f"{c}|{s}": v for (c, s), v in base.items()},
+                          "B": {f"{c}|{s}": v for (c, s), v in new.items()}}}
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps(summary, indent=1) + "\n")
+    print(json.dumps(figures, indent=1))
+    print(f"a pair of rounds: {per_pair:.2f} s; std of the log-ratio per pair:",
+          ", ".join(f"{k} {100 * v:.1f}%" for k, v in ratio_cv.items()))
+    print(f"wrote {args.json}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--mode", choices=("paired", "processes"), default="paired")
+    ap.add_argument("--rounds", type=int, default=400, help="paired: pairs of rounds to record")
+    ap.add_argument("--pairs", type=int, default=20, help="paired: pairs a gate compares")
     ap.add_argument("--scene", default="gate.toml")
     ap.add_argument("--processes", type=int, default=40)
     ap.add_argument("--per-side", type=int, default=cmp_mod.MIN_SAMPLES)
     ap.add_argument("--draws", type=int, default=400)
     ap.add_argument("--step", default="numba:cpu/deform", help="the step a slowdown is planted in (column/step)")
     ap.add_argument("--json", type=Path, default=Path("results/gate_statistics_dev-2core.json"))
+    ap.add_argument("--keep", type=Path, default=None, help="keep every process's run JSON here")
+    ap.add_argument("--from-dir", type=Path, default=None, help="use the run JSONs of this directory (no new runs)")
     args = ap.parse_args()
-    with tempfile.TemporaryDirectory() as tmp:
-        results, seconds = collect(args.scene, args.processes, Path(tmp) / "cache", Path(tmp))
+    if args.mode == "paired":
+        from swishbench.harness.scene import resolve_path
+
+        args.scene = str(resolve_path(args.scene))
+        main_paired(args)
+        return
+    if args.from_dir:
+        files = sorted(args.from_dir.glob("p*.json"), key=lambda f: int(f.stem[1:]))
+        results, seconds = [load(f) for f in files], [float("nan")]
+    else:
+        with tempfile.TemporaryDirectory() as tmp:
+            results, seconds = collect(args.scene, args.processes, Path(tmp) / "cache", Path(tmp), args.keep)
     column, _, step = args.step.partition("/")
     figures = rates(results, args.draws, args.per_side, (0.05, 0.10), (1.10, 1.20), (column, step))
     medians = process_medians(results)

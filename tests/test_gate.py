@@ -36,16 +36,26 @@ def git(repo, *args):
                    capture_output=True)
 
 
+WORKER = '    @app.command("gate-worker", hidden=True)\n'
+
+
 @pytest.fixture(scope="module")
 def repo(tmp_path_factory):
-    """A git repository of the package: commit 1 as is, commit 2 with numpy's unpack 4 ms slower."""
+    """A git repository of the package: commit 1 without the gate-worker command (an older
+    revision), commit 2 as is, commit 3 with numpy's unpack 4 ms slower."""
     repo = tmp_path_factory.mktemp("gate_repo")
     shutil.copytree(ROOT / "swishbench", repo / "swishbench", ignore=shutil.ignore_patterns("__pycache__"))
     shutil.copytree(ROOT / "bench_configs", repo / "bench_configs")
     (repo / "scene.toml").write_text(SCENE)
+    commands = repo / "swishbench" / "harness" / "commands.py"
+    full = commands.read_text()
+    assert WORKER in full
+    commands.write_text(full.replace(WORKER, ""))
     git(repo, "init", "-q")
     git(repo, "add", ".")
-    git(repo, "commit", "-q", "-m", "base")
+    git(repo, "commit", "-q", "-m", "older base")
+    commands.write_text(full)
+    git(repo, "commit", "-q", "-am", "base")
     src = repo / "swishbench" / "backends" / "numpy_backend.py"
     text = src.read_text()
     assert "    def unpack(self):\n" in text
@@ -64,9 +74,10 @@ def run_cli(repo, *args, timeout=900):
                           text=True, timeout=timeout)
 
 
-@pytest.mark.slow
-def test_gate_catches_a_planted_slowdown_end_to_end(repo, tmp_path):
-    r = run_cli(repo, "gate", "scene.toml", "--base", "HEAD~1", "--time-budget", "30", "--stages", "unpack,deform",
+def _gate(repo, tmp_path, base):
+    import json
+
+    r = run_cli(repo, "gate", "scene.toml", "--base", base, "--time-budget", "30", "--stages", "unpack,deform",
                 "--markdown", str(tmp_path / "gate.md"), "--json", str(tmp_path / "gate.json"),
                 "--artifacts", str(tmp_path / "cache"))
     assert r.returncode == 1, r.stdout[-3000:] + r.stderr[-3000:]
@@ -74,9 +85,19 @@ def test_gate_catches_a_planted_slowdown_end_to_end(repo, tmp_path):
     assert "| numpy:cpu | unpack |" in report and "SLOWER" in report and "**FAIL**" in report
     deform = next(line for line in report.splitlines() if "| numpy:cpu | deform |" in line)
     assert "SLOWER" not in deform  # the unchanged stage does not read as a regression
-    import json
+    return json.loads((tmp_path / "gate.json").read_text())
 
-    result = json.loads((tmp_path / "gate.json").read_text())
+
+@pytest.mark.slow
+def test_gate_catches_a_planted_slowdown_in_paired_rounds(repo, tmp_path):
+    result = _gate(repo, tmp_path, "HEAD~1")
+    assert result["mode"] == "paired rounds" and result["pairs"] >= 10
+
+
+@pytest.mark.slow
+def test_gate_against_a_base_without_the_worker_uses_whole_processes(repo, tmp_path):
+    result = _gate(repo, tmp_path, "HEAD~2")
+    assert result["mode"].startswith("whole processes")
     assert result["processes"]["base"] == result["processes"]["head"] >= 5
 
 

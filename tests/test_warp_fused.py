@@ -3,11 +3,13 @@ float64 reference, stage by stage and as a whole frame, on Warp's CPU device.
 
 Every case builds a fresh random model and inputs (seeded by the case), poisons the
 buffers the plan writes (NaN; index -1), and compares what the plan wrote with the
-reference within the tolerance of its dtype (swishbench.testing.TOLERANCES). The
+reference within the tolerance of its dtype (swishbench.testing.TOLERANCES).
+SWISHBENCH_DEVICES=cuda runs the same cases on the GPU. The
 cooperative cases run the tile kernels with as many lanes a block as on CUDA
 (wp.config.enable_cpu_blocks), so a lane loop that misses items or a missing barrier
 shows on the CPU too."""
 
+import os
 import zlib
 
 import numpy as np
@@ -26,6 +28,7 @@ NP_DTYPES = {"float64": np.float64, "float32": np.float32, "float16": np.float16
 SIZES = ((1, "tiny"), (93, "tiny"), (300, "tiny"), (93, "1k"), (1, "4k"))
 LAYOUTS = ((60, 50), (93, 0), (0, 93))
 STAGES = ("inference", "deform", "select", "unpack")
+DEVICE = os.environ.get("SWISHBENCH_DEVICES", "cpu").split(",")[0]  # as in test_conformance
 
 
 @pytest.fixture(scope="module")
@@ -56,12 +59,12 @@ class Case:
     """A random model, inputs, the reference outputs and a plan over poisoned buffers."""
 
     def __init__(self, wp, fused, name, dtype, players, mesh, layout=None, block_dim=None, decay=DECAY,
-                 device="cpu", **model_kwargs):
+                 device=DEVICE, **model_kwargs):
         tail = "" if layout is None else f"-mesh{layout[0]}-normals{layout[1]}"
         self.id = f"{name}-{dtype}-P{players}-{mesh}{tail}"
         seed = zlib.crc32(self.id.encode())
         rng = np.random.default_rng(seed)
-        self.wp, self.dtype, self.players, self.decay = wp, dtype, players, decay
+        self.wp, self.dtype, self.players, self.decay, self.device = wp, dtype, players, decay, device
         self.model = m = random_model(mesh, seed=seed, **model_kwargs)
         self.layout = Layout(players, *layout) if layout else Layout.full(players)
         self.rotations = random_rotations(players, rng)
@@ -188,7 +191,7 @@ def test_fused_frame(wp, fused, dtype, players, mesh):
     case = Case(wp, fused, "frame", dtype, players, mesh)
     assert case.plan.launches() == 4, f"launches={case.plan.launches()}, but should be 4 [{case.id}]"
     case.plan.run_frame()
-    wp.synchronize_device("cpu")
+    wp.synchronize_device(DEVICE)
     case.check_frame()
 
 
@@ -252,7 +255,7 @@ def test_skin_grid_orders_agree(wp, fused):
     case.poison()
     case.write("rotations", case.rotations)
     case.write("weights", case.want["weights"])
-    fused.FusedPlan(wp, "cpu", "float32", case.model, case.layout, case.buffers, players_fast=False).run("deform")
+    fused.FusedPlan(wp, case.device, "float32", case.model, case.layout, case.buffers, players_fast=False).run("deform")
     for name, value in first.items():
         np.testing.assert_array_equal(case.read(name), value, err_msg=f"{name} [{case.id}]")
 
@@ -288,7 +291,7 @@ def test_select_ties_go_to_the_lowest_index(wp, fused, cpu_blocks):
         keys = case.model.db_keys
         for dup in (5, 77, 100, 127):  # spread over lanes 5..127 of one block
             keys[dup] = keys[3 if dup < 100 else 70]
-        case.plan = fused.FusedPlan(wp, "cpu", "float64", case.model, case.layout, case.buffers, drama=DRAMA,
+        case.plan = fused.FusedPlan(wp, case.device, "float64", case.model, case.layout, case.buffers, drama=DRAMA,
                                     decay=DECAY, block_dim=block_dim)
         w = np.repeat(keys[[77, 127, 5, 100, 3, 70]], 1, axis=0)
         w[5] = np.nan

@@ -256,6 +256,23 @@ def register(app: typer.Typer, console, out, progress_bar) -> None:
             json_path.write_text(json.dumps(result.as_dict(), indent=1) + "\n")
         raise typer.Exit(result.exit_code())
 
+    @app.command("gate-worker", hidden=True)
+    def gate_worker_cmd(
+        scene_file: Path = typer.Argument(..., help="scene TOML"),
+        backends: Optional[str] = typer.Option(None, "--backends", help="comma-separated backend columns"),
+        artifacts_dir: Optional[Path] = typer.Option(None, "--artifacts", help="bakes and models cache"),
+    ) -> None:
+        """The gate's measuring process (one JSON line per round asked for on stdin)."""
+        apply_thread_env()
+        import contextlib
+        import sys as _sys
+
+        from swishbench.harness.gate_worker import serve
+
+        protocol = _sys.stdout
+        with contextlib.redirect_stdout(_sys.stderr):  # only the protocol's lines go to stdout
+            serve(scene_file, backends.split(",") if backends else None, artifacts_dir, _sys.stdin, protocol)
+
     @app.command("gate")
     def gate_cmd(
         scene_file: Optional[Path] = typer.Argument(None, help="scene TOML (default: bench_configs/gate.toml)"),

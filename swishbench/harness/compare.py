@@ -116,6 +116,76 @@ def verdict(ratio: float, ci, p: float | None, threshold: float, alpha: float, n
     return "inconclusive", f"interval [{lo:.3f}, {hi:.3f}] too wide for a {100 * threshold:g}% threshold"
 
 
+def paired_ratio(base, new, resamples: int = 1000, seed: int = 0, level: float = 0.95):
+    """Paired rounds (base_i, new_i measured back to back): the ratio exp(HL) of the
+    Hodges-Lehmann estimate of the log-ratios (the median of their pairwise means), its
+    bootstrap interval over pairs, and the Wilcoxon signed-rank p-value."""
+    from scipy.stats import wilcoxon
+
+    r = np.log(np.asarray(new, dtype=np.float64)) - np.log(np.asarray(base, dtype=np.float64))
+    i, j = np.triu_indices(len(r))
+    hl = float(np.median(0.5 * (r[i] + r[j])))
+    rng = np.random.default_rng(seed)
+    boot = r[rng.integers(0, len(r), (resamples, len(r)))]  # (resamples, pairs), vectorised
+    walsh = 0.5 * (boot[:, i] + boot[:, j])
+    lo, hi = np.percentile(np.median(walsh, axis=1), [50 * (1 - level), 50 * (1 + level)])
+    p = float(wilcoxon(r).pvalue) if np.any(r != 0) else 1.0
+    return float(np.exp(hl)), (float(np.exp(lo)), float(np.exp(hi))), p
+
+
+def compare_paired(base: dict, new: dict, threshold: float = 0.10, alpha: float = 0.01, accepted=None,
+                   steps=None, columns=None, min_pairs: int = MIN_SAMPLES) -> Comparison:
+    """Per step, rounds measured in pairs (the gate's workers): ``base``/``new`` map
+    (column, step) -> the rounds' medians [us], index i of each measured back to back."""
+    out = Comparison(threshold=threshold, alpha=alpha)
+    accepted = accepted or []
+    for key in base:
+        column, step = key
+        if key not in new or (steps and step not in steps) or (columns and column not in columns):
+            continue
+        b, n = np.asarray(base[key]), np.asarray(new[key])
+        k = min(len(b), len(n))
+        b, n = b[:k], n[:k]
+        if k >= 2:
+            ratio, ci, p = paired_ratio(b, n)
+        else:
+            ratio, ci, p = float(np.median(n) / np.median(b)), None, None
+        v, why = verdict(ratio, ci, p, threshold, alpha, k if k >= min_pairs else 0, k)
+        if k < min_pairs:
+            why = f"too few pairs of rounds ({k}; at least {min_pairs})"
+        row = StepComparison(column, step, float(np.median(b)), float(np.median(n)), k, k, ratio, ci, p, v, why)
+        if v == "slower":
+            entry = next((e for e in accepted if _accepts(e, column, step) and e.get("max_ratio")
+                          and ratio <= e["max_ratio"]), None)
+            if entry:
+                row.accepted = f"{entry['what']}: {entry['why']} (up to x{entry['max_ratio']:g})"
+        out.steps.append(row)
+    return out
+
+
+def compare_accuracy(out: Comparison, base: dict, new: dict, accepted=None, columns=None,
+                     tolerances: dict | None = None) -> None:
+    """Add the accuracy rows (column -> figures) to ``out``."""
+    tol = {**ACCURACY_TOLERANCES, **(tolerances or {})}
+    for column, acc in base.items():
+        if column not in new or (columns and column not in columns):
+            continue
+        for key, limit in tol.items():
+            a, c = acc.get(key), new[column].get(key)
+            if a is None or c is None:
+                continue
+            delta = c - a
+            v = "worse" if delta > limit else ("better" if delta < -limit else "unchanged")
+            row = {"column": column, "figure": key, "base": a, "new": c, "delta": delta, "tolerance": limit,
+                   "verdict": v}
+            if v == "worse":
+                entry = next((e for e in accepted or [] if _accepts(e, column, key) and e.get("max_delta")
+                              and delta <= e["max_delta"]), None)
+                if entry:
+                    row["accepted"] = f"{entry['what']}: {entry['why']} (up to +{entry['max_delta']:g})"
+            out.accuracy.append(row)
+
+
 # ----------------------------------------------------------------------------- accepted regressions
 def load_accepted(path: Path | None) -> list[dict]:
     """Reviewed, committed entries that accept a named regression (TOML ``[[accepted]]``:
@@ -154,7 +224,6 @@ def compare(base: ResultSet, new: ResultSet, threshold: float = 0.10, alpha: flo
             columns: list[str] | None = None, tolerances: dict | None = None) -> Comparison:
     out = Comparison(threshold=threshold, alpha=alpha)
     accepted = accepted or []
-    tol = {**ACCURACY_TOLERANCES, **(tolerances or {})}
     if fingerprint(base.machine) != fingerprint(new.machine):
         out.warnings.append(f"the machines differ: base {fingerprint(base.machine)}, new {fingerprint(new.machine)}"
                             + ("" if normalize else "; ratios are not normalised (use --normalize)"))
@@ -195,23 +264,7 @@ def compare(base: ResultSet, new: ResultSet, threshold: float = 0.10, alpha: flo
             if entry:
                 row.accepted = f"{entry['what']}: {entry['why']} (up to x{entry['max_ratio']:g})"
         out.steps.append(row)
-    for column, acc in base.accuracy.items():
-        if column not in new.accuracy or (columns and column not in columns):
-            continue
-        for key, limit in tol.items():
-            a, c = acc.get(key), new.accuracy[column].get(key)
-            if a is None or c is None:
-                continue
-            delta = c - a
-            v = "worse" if delta > limit else ("better" if delta < -limit else "unchanged")
-            row = {"column": column, "figure": key, "base": a, "new": c, "delta": delta, "tolerance": limit,
-                   "verdict": v}
-            if v == "worse":
-                entry = next((e for e in accepted if _accepts(e, column, key) and e.get("max_delta")
-                              and delta <= e["max_delta"]), None)
-                if entry:
-                    row["accepted"] = f"{entry['what']}: {entry['why']} (up to +{entry['max_delta']:g})"
-            out.accuracy.append(row)
+    compare_accuracy(out, base.accuracy, new.accuracy, accepted, columns, tolerances)
     return out
 
 

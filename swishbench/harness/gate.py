@@ -1,16 +1,20 @@
 """`swishbench gate`: is this commit slower than its base, on this machine, now?
 
-The base revision is checked out in a git worktree; base and head run the same scene as
-whole processes (``python -m swishbench run SCENE --json``, each tree on its own
-``PYTHONPATH``), **interleaved** in the order A B B A A B ... so that drift on a shared
-machine hits both sides alike (never all of A, then all of B). The unit of a sample is
-one process: its per-step median (the luck of one process, its memory layout and its
-threads' placement, is then part of the noise being tested against, as pyperf does).
-After each pair, once both sides have MIN_SAMPLES processes, every gated step's ratio is
-estimated with its bootstrap interval (:mod:`swishbench.harness.compare`); the gate stops
-when every interval is narrower than the threshold or the time budget is spent, and
-gives the compare verdict: exit 1 on a significant regression beyond the threshold
-(speed or accuracy), 0 otherwise, 2 on bad input (no such revision, a dirty worktree).
+The base revision is checked out in a git worktree; base and head each run the scene in
+a **worker** process of their own tree (``python -m swishbench gate-worker``, each tree on
+its own ``PYTHONPATH``: :mod:`swishbench.harness.gate_worker`) that builds and warms the
+scene once and then measures a round whenever asked. The gate asks them in turn, A B, B A,
+A B ... (never all of A, then all of B): each pair of rounds is measured back to back, a
+fraction of a second apart, so the bursts of interference of a shared machine (seconds
+long: separate processes' medians differed by 13-29 % here) hit both sides of a pair
+alike. Per step, the pairs' log-ratios give the ratio (Hodges-Lehmann), its bootstrap
+interval over pairs and the Wilcoxon signed-rank p-value
+(:func:`swishbench.harness.compare.compare_paired`); the gate adds pairs until every
+interval is narrower than the threshold or the time budget is spent, then gives the
+verdict: exit 1 on a significant regression beyond the threshold (speed or accuracy), 0
+otherwise, 2 on bad input (no such revision, a dirty worktree). A base revision without
+the worker command is measured the older way: whole ``swishbench run`` processes,
+interleaved A B B A, one sample a process.
 
 Each side is measured by its own harness (the contract between revisions is the
 ``swishbench run`` command and its JSON). Where the measurement code itself differs
@@ -35,6 +39,39 @@ from swishbench.harness.results import ResultSet, load
 
 MEASUREMENT_CODE = ("swishbench/harness/timing.py", "swishbench/harness/measure.py")
 ORDER = ("base", "head", "head", "base")  # ABBA: a linear drift cancels within each block
+PAIRED_MIN = 40  # pairs of rounds before a verdict: 40 gave 0-0.7% false alarms at 5% (benchmarks/gate_statistics.py)
+PAIRED_MAX = 400  # at most (a pair of rounds of the gate scene takes ~0.16 s on 2 cores)
+
+
+def process_gate(sides, scene, backends, artifacts, work, threshold, alpha, time_budget_s, stages, accepted,
+                 min_samples, max_pairs, progress, t0):
+    """Whole ``swishbench run`` processes, interleaved A B B A, one sample (its medians) each."""
+    for side in sides.values():  # untimed first process: bakes, trains, compiles into the caches
+        run_process(side, scene, backends, artifacts, work / f"warm-{side.name}.json")
+        side.seconds.clear()
+    pairs, comparison, i = 0, None, 0
+    while pairs < max_pairs:
+        for name in ORDER[(2 * pairs) % 4:(2 * pairs) % 4 + 2]:
+            side = sides[name]
+            side.results.append(run_process(side, scene, backends, artifacts, work / f"{name}-{i}.json"))
+            i += 1
+        pairs += 1
+        if pairs < min_samples:
+            if progress:
+                progress(pairs, None, time.perf_counter() - t0)
+            continue
+        comparison = cmp_mod.compare(process_medians(sides["base"].results), process_medians(sides["head"].results),
+                                     threshold, alpha, accepted=accepted, steps=stages)
+        widths = [s.ci[1] - s.ci[0] for s in comparison.steps if s.ci]
+        resolved = bool(widths) and max(widths) < threshold
+        if progress:
+            progress(pairs, max(widths) if widths else None, time.perf_counter() - t0)
+        per_pair = (time.perf_counter() - t0) / pairs
+        if resolved or time.perf_counter() - t0 + per_pair > time_budget_s:
+            break
+    if comparison is None:
+        raise GateError(f"the time budget ({time_budget_s:g} s) ran out before {min_samples} processes a side")
+    return comparison, pairs
 
 
 class GateError(SwishbenchError):
@@ -128,6 +165,117 @@ def preflight(base_rev: str, repo_dir: Path | None = None, allow_dirty: bool = F
     return repo, base_sha
 
 
+class Worker:
+    """A gate-worker process of one tree."""
+
+    def __init__(self, name: str, tree: Path, scene: Path, backends, artifacts: Path, log: Path):
+        self.name, self.tree = name, tree
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(tree), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep),
+                   SWISHBENCH_SKIP_RATES="1", PYTHONDONTWRITEBYTECODE="1")
+        cmd = [sys.executable, "-m", "swishbench", "gate-worker", str(scene), "--artifacts", str(artifacts)]
+        if backends:
+            cmd += ["--backends", ",".join(backends)]
+        self.log = open(log, "w")
+        self.proc = subprocess.Popen(cmd, cwd=tempfile.gettempdir(), env=env, stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, stderr=self.log, text=True, bufsize=1)
+        self.ready = self._read()
+        self.rounds: list[dict] = []
+
+    def _read(self) -> dict:
+        line = self.proc.stdout.readline()
+        if not line:
+            self.proc.wait(timeout=30)
+            self.log.flush()
+            tail = Path(self.log.name).read_text().strip().splitlines()[-3:]
+            raise GateError(f"the {self.name} side's worker ({self.tree}) stopped: " + " | ".join(tail))
+        return json.loads(line)
+
+    def round(self) -> dict:
+        self.proc.stdin.write("round\n")
+        self.proc.stdin.flush()
+        got = self._read()
+        if "round" not in got:
+            raise GateError(f"the {self.name} side's worker: {got}")
+        self.rounds.append(got["round"])
+        return got["round"]
+
+    def close(self) -> None:
+        try:
+            if self.proc.poll() is None:
+                self.proc.stdin.write("quit\n")
+                self.proc.stdin.flush()
+                self.proc.wait(timeout=30)
+        except (OSError, subprocess.TimeoutExpired):
+            self.proc.kill()
+        self.log.close()
+
+
+def has_worker(tree: Path) -> bool:
+    """Whether the revision in ``tree`` has the gate-worker command."""
+    env = dict(os.environ, PYTHONPATH=str(tree))
+    r = subprocess.run([sys.executable, "-m", "swishbench", "gate-worker", "--help"], cwd=tempfile.gettempdir(),
+                       env=env, capture_output=True, text=True)
+    return r.returncode == 0
+
+
+def _accuracy(ready: dict) -> dict:
+    from swishbench.harness.results import ACCURACY_KEYS
+
+    out = {}
+    for column, acc in (ready.get("accuracy") or {}).items():
+        out[column] = {k: acc.get(k) for k in ACCURACY_KEYS}
+        dev = acc.get("reference_deviation") or {}
+        out[column]["reference_vertex_max_mm"] = dev.get("vertex_max_mm")
+        out[column]["reference_normal_mean_deg"] = dev.get("normal_mean_deg")
+    return out
+
+
+def paired_gate(repo: Path, base_sha: str, tree: Path, work: Path, scene: Path, backends, artifacts: Path,
+                threshold: float, alpha: float, time_budget_s: float, stages, accepted, min_pairs: int,
+                max_pairs: int, progress) -> dict:
+    t0 = time.perf_counter()
+    workers = {"base": Worker("base", tree, scene, backends, artifacts, work / "base.log"),
+               "head": Worker("head", repo, scene, backends, artifacts, work / "head.log")}
+    try:
+        comparison, pairs = None, 0
+        while pairs < max_pairs:
+            order = ("base", "head") if pairs % 2 == 0 else ("head", "base")
+            for name in order:
+                workers[name].round()
+            pairs += 1
+            if pairs < min_pairs:
+                if progress:
+                    progress(pairs, None, time.perf_counter() - t0)
+                continue
+            keys = [tuple(k.split("|", 1)) for k in workers["base"].rounds[0]]
+            series = {name: {key: [r["|".join(key)] for r in w.rounds if "|".join(key) in r] for key in keys}
+                      for name, w in workers.items()}
+            comparison = cmp_mod.compare_paired(series["base"], series["head"], threshold, alpha, accepted,
+                                                steps=stages, min_pairs=min_pairs)
+            widths = [s.ci[1] - s.ci[0] for s in comparison.steps if s.ci]
+            resolved = bool(widths) and max(widths) < threshold
+            if progress:
+                progress(pairs, max(widths) if widths else None, time.perf_counter() - t0)
+            per_pair = (time.perf_counter() - t0) / pairs
+            if resolved or time.perf_counter() - t0 + per_pair > time_budget_s:
+                break
+        if comparison is None:
+            raise GateError(f"the time budget ({time_budget_s:g} s) ran out before {min_pairs} pairs of rounds")
+        cmp_mod.compare_accuracy(comparison, _accuracy(workers["base"].ready), _accuracy(workers["head"].ready),
+                                 accepted)
+        arts = {name: {a["asset"]: (a.get("bake_sha256"), a.get("model_sha256")) for a in w.ready.get("artifacts", [])}
+                for name, w in workers.items()}
+        changed = [a for a in arts["base"] if arts["head"].get(a) not in (None, arts["base"][a])]
+        if changed:
+            comparison.warnings.append(f"the artifacts differ (bake or model sha256 of {', '.join(changed)}): the "
+                                       "accuracy changes include a different bake or model, not only the runtime")
+        return {"mode": "paired rounds", "pairs": pairs, "comparison": comparison,
+                "processes": {"base": 1, "head": 1}, "wall_s": time.perf_counter() - t0}
+    finally:
+        for w in workers.values():
+            w.close()
+
+
 def gate(scene: Path, base_rev: str, repo_dir: Path | None = None, threshold: float = 0.10, alpha: float = 0.01,
          time_budget_s: float = 300.0, stages: list[str] | None = None, backends: list[str] | None = None,
          artifacts: Path | None = None, min_samples: int = cmp_mod.MIN_SAMPLES, max_pairs: int = 30,
@@ -140,32 +288,17 @@ def gate(scene: Path, base_rev: str, repo_dir: Path | None = None, threshold: fl
     artifacts = Path(artifacts or work / "artifacts")
     sides = {"base": Side("base", tree), "head": Side("head", repo)}
     t0 = time.perf_counter()
+    accepted_entries = cmp_mod.load_accepted(accepted)
     try:
-        for side in sides.values():  # untimed first process: bakes, trains, compiles into the caches
-            run_process(side, scene, backends, artifacts, work / f"warm-{side.name}.json")
-            side.seconds.clear()
-        pairs, comparison, i = 0, None, 0
-        while pairs < max_pairs:
-            for name in ORDER[(2 * pairs) % 4:(2 * pairs) % 4 + 2]:
-                side = sides[name]
-                side.results.append(run_process(side, scene, backends, artifacts, work / f"{name}-{i}.json"))
-                i += 1
-            pairs += 1
-            if pairs < min_samples:
-                if progress:
-                    progress(pairs, None, time.perf_counter() - t0)
-                continue
-            comparison = cmp_mod.compare(process_medians(sides["base"].results), process_medians(sides["head"].results),
-                                         threshold, alpha, accepted=cmp_mod.load_accepted(accepted), steps=stages)
-            widths = [s.ci[1] - s.ci[0] for s in comparison.steps if s.ci]
-            resolved = bool(widths) and max(widths) < threshold
-            if progress:
-                progress(pairs, max(widths) if widths else None, time.perf_counter() - t0)
-            per_pair = (time.perf_counter() - t0) / pairs
-            if resolved or time.perf_counter() - t0 + per_pair > time_budget_s:
-                break
-        if comparison is None:
-            raise GateError(f"the time budget ({time_budget_s:g} s) ran out before {min_samples} processes a side")
+        if has_worker(tree) and has_worker(repo):
+            paired = paired_gate(repo, base_sha, tree, work, scene, backends, artifacts, threshold, alpha,
+                                 time_budget_s, stages, accepted_entries, max(min_samples, PAIRED_MIN), PAIRED_MAX,
+                                 progress)
+            comparison, pairs, mode = paired["comparison"], paired["pairs"], paired["mode"]
+        else:
+            comparison, pairs = process_gate(sides, scene, backends, artifacts, work, threshold, alpha, time_budget_s,
+                                             stages, accepted_entries, min_samples, max_pairs, progress, t0)
+            mode = "whole processes (the base has no gate-worker)"
         changed = method_changed(repo, base_sha)
         if changed:
             comparison.warnings.append("the measurement code differs between base and head (" + ", ".join(changed)
@@ -175,8 +308,8 @@ def gate(scene: Path, base_rev: str, repo_dir: Path | None = None, threshold: fl
             for f in work.glob("*.json"):
                 shutil.copy(f, keep / f.name)
         return {"schema": "swishbench.gate/1", "base": base_rev, "base_sha": base_sha,
-                "head_sha": _git(repo, "rev-parse", "HEAD"), "scene": str(scene), "pairs": pairs,
-                "processes": {k: len(v.results) for k, v in sides.items()},
+                "head_sha": _git(repo, "rev-parse", "HEAD"), "scene": str(scene), "pairs": pairs, "mode": mode,
+                "processes": {k: max(1, len(v.results)) for k, v in sides.items()},
                 "process_seconds": {k: v.seconds for k, v in sides.items()}, "wall_s": time.perf_counter() - t0,
                 "comparison": comparison, "resolved": all(s.ci and s.ci[1] - s.ci[0] < threshold
                                                          for s in comparison.steps)}

@@ -41,13 +41,14 @@ def budget_lines(result: dict) -> list[str]:
 HEADER = ["point", "dtype", "us/player", "IQR", "RMSE mm", "max mm", "normal deg", "memory", "front"]
 MODEL_HEADER = ["point", "explained variance", "PCA floor mm", "VQ ratio vs BC5", "model"]
 DTYPE_SHORT = {"float64": "f64", "float32": "f32", "float16": "f16", "bfloat16": "bf16"}
-SHORT = {"components": "K", "database_size": "db", "vq_codebook": "codes", "vq_block": "block",
-         "hidden_width": "width", "hidden_depth": "depth", "texture": "tex", "decay": "decay", "players": "P"}
+SHORT = {"components": "K", "database_size": "db", "vq_codebook": "cb", "vq_block": "blk",
+         "hidden_width": "w", "hidden_depth": "d", "texture": "tex", "decay": "decay", "players": "P"}
 
 
 def short_point(values: dict) -> str:
-    """The point's values without its precision (a column of its own), in short names."""
-    return " ".join(f"{SHORT.get(k, k)}={v}" for k, v in values.items() if k != "precision") or "-"
+    """The point's values without its precision (a column of its own), in short names
+    (K32 db64 cb256)."""
+    return " ".join(f"{SHORT.get(k, k + '=')}{v}" for k, v in values.items() if k != "precision") or "-"
 
 
 def column_rows(result: dict, backend: str) -> list[list[str]]:
@@ -55,11 +56,7 @@ def column_rows(result: dict, backend: str) -> list[list[str]]:
     for r in result["rows"]:
         if r["backend"] != backend:
             continue
-        if r.get("skipped"):
-            dt = r["values"].get("precision", "-")
-            why = r["skipped"].replace(dt, DTYPE_SHORT.get(dt, dt)).removeprefix("no ").split(" on ")
-            out.append([short_point(r["values"]), DTYPE_SHORT.get(dt, dt), "skipped", "", f"no {why[0]}",
-                        f"on {why[1]}" if len(why) > 1 else ""] + [""] * 3)
+        if r.get("skipped"):  # summarised under the table
             continue
         marks = "".join(m for k, m in MARKS.items() if (r.get("pareto") or {}).get(k))
         out.append([short_point(r["values"]), "/".join(dict.fromkeys(DTYPE_SHORT.get(d, d) for d in r["precision"].values())),
@@ -67,6 +64,15 @@ def column_rows(result: dict, backend: str) -> list[list[str]]:
                     _fmt(r["vertex_rmse_mm"]), _fmt(r["vertex_max_mm"]), _fmt(r["normal_mean_deg"]),
                     human_bytes(r["memory_bytes"]), marks])
     return out
+
+
+def skipped_text(result: dict, backend: str) -> str:
+    """'sat out: 8 points (no float16, bfloat16 on numba)'."""
+    rows = [r for r in result["rows"] if r["backend"] == backend and r.get("skipped")]
+    if not rows:
+        return ""
+    why = sorted(set(r["skipped"] for r in rows))
+    return f"  {backend} sat out {len(rows)} point(s): " + "; ".join(why)
 
 
 def model_rows(result: dict) -> list[list[str]]:
@@ -103,6 +109,9 @@ def terminal(result: dict):
         for row in column_rows(result, backend):
             t.add_row(*row)
         parts.append(t)
+        sat = skipped_text(result, backend)
+        if sat:
+            parts.append(sat)
     t = Table(title="Models", title_justify="left")
     for i, h in enumerate(MODEL_HEADER):
         t.add_column(h, justify="left" if i == 0 else "right")
@@ -124,6 +133,8 @@ def markdown(result: dict) -> str:
     for backend in result["fronts"]:
         out += [f"## {backend}", "", "| " + " | ".join(HEADER) + " |", "|" + "---|" * len(HEADER)]
         out += ["| " + " | ".join(r) + " |" for r in column_rows(result, backend)] + [""]
+        sat = skipped_text(result, backend)
+        out += [sat.strip(), ""] if sat else []
     out += ["## Models", "", "| " + " | ".join(MODEL_HEADER) + " |", "|" + "---|" * len(MODEL_HEADER)]
     out += ["| " + " | ".join(r) + " |" for r in model_rows(result)] + [""]
     return "\n".join(out)

@@ -1,0 +1,78 @@
+"""The gate's measuring process: a scene built once, then rounds on demand.
+
+`swishbench gate` keeps one worker alive per revision (``python -m swishbench gate-worker
+SCENE``, each tree on its own ``PYTHONPATH``) and asks them for rounds in turn, A B B A
+..., a fraction of a second each: interference on a shared machine comes in bursts of
+seconds, so two rounds measured back to back see the same burst, and the ratio of each
+pair cancels it (between separate processes, this machine's per-step medians differed by
+13-29 %: `benchmarks/gate_statistics.py`).
+
+Protocol: one JSON object per line on stdout. The worker first prints ``{"ready": true,
+"steps": [...], "machine": ..., "accuracy": {...}, "artifacts": [...]}``; then for each
+line ``round`` on stdin it prints ``{"round": {"COLUMN|STEP": median_us, ...}}``;
+``quit`` (or the end of stdin) ends it. Everything else goes to stderr.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+PROTOCOL = 1
+
+
+def serve(scene_path: Path, backends: list[str] | None, artifacts: Path | None, stdin=None, out=None) -> None:
+    """Build the scene's columns, then answer commands from ``stdin`` on ``out``."""
+    stdin, out = stdin or sys.stdin, out or sys.stdout
+
+    def _emit(obj: dict) -> None:
+        out.write(json.dumps(obj) + "\n")
+        out.flush()
+
+    from swishbench.harness import run as harness
+    from swishbench.harness.measure import measure_round, prepare_columns
+    from swishbench.harness.players import asset_players, pose_frames, stage_players
+    from swishbench.harness.scene import load_scene
+    from swishbench.machine import machine_info
+
+    scene, source = load_scene(scene_path)
+    prepared = harness.prepare(scene, source, backends, artifacts)
+    arts = harness.ensure_artifacts(prepared)
+    data = harness.load_scene_data(prepared, arts, {})
+    players = asset_players(scene)
+    pools = {ap.asset: pose_frames(ap, data.evals[ap.asset]["rotations"], data.limits, scene.measure.pose_frames,
+                                   seed=i) for i, ap in enumerate(players)}
+    columns = prepare_columns(prepared.specs, scene, players, data.models, pools)
+    counts = stage_players(players)
+    accuracy = {}
+    if scene.measure.accuracy:
+        from swishbench.harness import accuracy as acc_mod
+
+        for col in columns:
+            parts = [harness._accuracy(data, col, ap, scene.runtime.decay) for ap in players
+                     if len(data.evals[ap.asset]["rotations"])]
+            if parts:
+                accuracy[col.name] = acc_mod.combine(parts)
+    _emit({"ready": True, "protocol": PROTOCOL, "machine": machine_info(),
+           "steps": [f"{c.name}|{s}" for c in columns for s in c.steps()],
+           "players": {f"{c.name}|{s}": int(counts.get(s, scene.total_players)) for c in columns for s in c.steps()},
+           "accuracy": accuracy, "artifacts": [a.as_dict() for a in arts.values()]})
+    offset = 0
+    for line in stdin:
+        command = line.strip()
+        if command == "quit":
+            break
+        if command != "round":
+            _emit({"error": f"unknown command {command!r}"})
+            continue
+        medians = {}
+        for col in columns:
+            col.samples.clear()
+            measure_round(col, offset, cold=False, latency=False)
+            for step, samples in col.samples.items():
+                medians[f"{col.name}|{step}"] = float(1e6 * np.median(samples.device_s))
+        offset += 1
+        _emit({"round": medians})
