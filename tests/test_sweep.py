@@ -151,3 +151,17 @@ def test_accuracy_falls_as_k_falls(tiny_sweep):
     for fewer, more in zip(rmse, rmse[1:]):  # the network follows, within its own noise
         assert more <= fewer * 1.15, rmse
     assert rmse[-1] < rmse[0] and all(r >= f for r, f in zip(rmse, floor))
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in (Path(__file__).parents[1] / "bench_configs").glob("*.toml")
+                                        if "[scene]" in p.read_text()))
+def test_every_shipped_scene_and_its_sweep_load(name):
+    """A shipped scene (and its [sweep] table) validates on any machine, GPU columns included."""
+    from swishbench.harness.scene import load_scene
+    from swishbench.harness.sweep_spec import load_sweep_table, parse_table
+
+    scene, path = load_scene(name)
+    assert scene.players, f"{name}: no players"
+    table = load_sweep_table(path)
+    spec = parse_table(table, path)
+    assert (spec is None) == (table is None), f"{name}: [sweep] table not parsed"
