@@ -93,6 +93,35 @@ def test_a_players_result_does_not_depend_on_batch_or_threads(dtype):
         np.testing.assert_array_equal(part[name], full[name][11:16], err_msg=name)
 
 
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+@pytest.mark.parametrize("players, mesh", [(1, "tiny"), (13, "1k"), (37, "4k")])
+def test_serial_twins_write_the_same_bits_as_the_parallel_kernels(dtype, players, mesh):
+    """option serial: every kernel on the calling thread, every kernel parallel, or chosen
+    by size (auto) -- the same bits, every output written (poisoned first)."""
+    model = random_model(mesh, seed=players)
+    rng = np.random.default_rng(players)
+    q, tex = random_rotations(players, rng), random_textures(players, model, rng)
+    runs = {mode: numba_runtime(model, dtype, players, drama=1.3, decay=0.25, options={"serial": mode})
+            for mode in (True, False, "auto")}
+    assert runs[True].launches("deform") == 0 and runs[False].launches("deform") == 2
+    out = {mode: run_frame(rt, q, tex) for mode, rt in runs.items()}
+    for name in OUTPUTS:
+        np.testing.assert_array_equal(out[True][name], out[False][name], err_msg=f"{name} serial vs parallel")
+        np.testing.assert_array_equal(out["auto"][name], out[False][name], err_msg=f"{name} auto vs parallel")
+    for name in OUTPUTS:  # nothing left poisoned (NaN, index -1)
+        assert (out[True][name] >= 0).all() if name == "index" else np.isfinite(out[True][name]).all(), name
+
+
+def test_serial_auto_picks_the_calling_thread_for_small_work_only():
+    model = random_model("1k", seed=2)
+    assert set(numba_runtime(model, "float32", 1).serial_kernels()) == {"inference", "pca_decode", "skin_normals",
+                                                                        "select", "unpack"}
+    big = numba_runtime(model, "float32", 1024)
+    assert big.serial_kernels() == [] and big.launches("deform") == 2
+    with pytest.raises(SwishbenchError, match="serial"):
+        numba_runtime(model, "float32", 1, options={"serial": "sometimes"})
+
+
 @pytest.mark.parametrize("dtype", ["float16", "bfloat16"])
 def test_no_half_precision_is_a_capability_error(dtype):
     model = random_model("tiny")
@@ -201,5 +230,5 @@ def test_allocations_are_recorded_in_the_runtime_dtype():
 
 def test_unknown_option_names_the_known_ones():
     with pytest.raises(SwishbenchError, match="numba runtime: unknown option.* nope; "
-                                              "known options: threads, inference_block"):
+                                              "known options: threads, serial, inference_block"):
         numba_runtime(random_model("tiny"), options={"nope": 1})

@@ -37,6 +37,9 @@ class NumbaClothSolver(ClothSolver):
 OPTIONS = {
     "threads": "numba threads the stages run on (default: numba's setting, NUMBA_NUM_THREADS); results "
                "do not depend on it",
+    "serial": "'auto' (default): a kernel whose work is small (SERIAL_BELOW_FLOPS) runs on the calling "
+              "thread, without waking the pool; true: every kernel there; false: every kernel parallel; "
+              "results do not depend on it",
     "inference_block": "players per inference block, whose activations share one pass over the network "
                        "weights (default: up to 16, a multiple of the thread count of blocks); results do "
                        "not depend on it",
@@ -55,9 +58,9 @@ def _weld_face_lists(face_ids: np.ndarray, n_ids: int, depth: int = 8):
     rank = np.arange(len(ids)) - start[ids[order]]  # position of each entry within its id
     faces = order // 3
     near = rank < depth
-    adj = np.full((max(1, min(int(counts.max()), depth)), n_ids), n_faces, np.int32)
+    adj = np.full((max(1, min(int(counts.max()), depth)), n_ids), n_faces, np.uint32)
     adj[rank[near], ids[order][near]] = faces[near]
-    return adj, np.ascontiguousarray(ids[order][~near], np.int32), np.ascontiguousarray(faces[~near], np.int32)
+    return adj, np.ascontiguousarray(ids[order][~near], np.uint32), np.ascontiguousarray(faces[~near], np.uint32)
 
 
 class NumbaRuntime(HostRuntime):
@@ -73,6 +76,11 @@ class NumbaRuntime(HostRuntime):
     runtimes).
     """
 
+    # A kernel doing less than this runs on the calling thread (option serial='auto'): about
+    # 100 us of serial work at the ~20 GFLOP/s these kernels reach on one core, less than a
+    # parallel region gains where waking the pool costs 50-80 us (2-core VM and a 16-core
+    # host, OMP_WAIT_POLICY=PASSIVE; benchmarks/wait_policy.py).
+    SERIAL_BELOW_FLOPS = 2e6
     INFERENCE_BLOCK = 16  # players whose activations share one pass over the weights
     PCA_TILE_BYTES = 4096  # of a basis row per decode task: 1024 float32 or 512 float64 columns
 
@@ -95,6 +103,12 @@ class NumbaRuntime(HostRuntime):
             raise SwishbenchError(f"numba runtime: option threads must be an integer in "
                                   f"[1, {kernels.max_threads()}], got {threads!r}")
         self._threads = threads
+        serial = self.options.get("serial", "auto")
+        if serial not in ("auto", True, False):
+            raise SwishbenchError(f"numba runtime: option serial must be 'auto', true or false, got {serial!r}")
+        self._kernels = {name: pair[1] if (serial is True or (serial == "auto" and work < self.SERIAL_BELOW_FLOPS))
+                         else pair[0] for name, pair in kernels.SERIAL.items()
+                         for work in [self._kernel_flops(name)]}
         n_threads = threads or kernels.thread_count()
         b = self.buffers
         track = self.allocations.record
@@ -119,6 +133,22 @@ class NumbaRuntime(HostRuntime):
             self._setup_unpack()
         self.compile_times: dict[str, float] = {}
         self._warm_up()
+
+    def _kernel_flops(self, name):
+        """Arithmetic of one call of a kernel over the players it runs on (the size that picks
+        serial or parallel; roughly the roofline's counts)."""
+        m, lay = self.model, self.layout
+        n, n_faces = len(m.rest), len(m.faces)
+        per_player = {
+            "inference": 2.0 * sum(w.size for w in m.net_weights),
+            "pca_decode": 2.0 * m.pca_basis.size,
+            "skin_normals": 141.0 * n + 30.0 * n_faces,
+            "select": 3.0 * m.db_keys.size,
+            "unpack": 3.0 * 2 * m.map_shape[0] * m.map_shape[1],
+        }[name]
+        players = {"inference": self.players, "pca_decode": lay.mesh, "skin_normals": lay.mesh,
+                   "select": lay.normals, "unpack": lay.normals}[name]
+        return per_player * players
 
     def _setup_inference(self, n_threads):
         p, dt = self.players, self.np_dtype
@@ -146,8 +176,10 @@ class NumbaRuntime(HostRuntime):
         self._heights = np.ascontiguousarray(m.joint_heights, dtype=np.float64)
         if self._heights.shape != (5,) or self._skin_t.shape[0] != 5:
             raise SwishbenchError("numba runtime: the rig must be the 5-joint spine chain (pelvis + 4 spine joints)")
-        self._faces = np.ascontiguousarray(m.faces, dtype=np.int32)
-        self._weld = np.ascontiguousarray(m.weld, dtype=np.int32)
+        # Unsigned indices: numba wraps a negative signed index around (a branch per
+        # access), which keeps the gathers from vectorising; unsigned ones have no such path.
+        self._faces = np.ascontiguousarray(m.faces, dtype=np.uint32)
+        self._weld = np.ascontiguousarray(m.weld, dtype=np.uint32)
         n, n_faces, n_ids = len(m.rest), len(self._faces), int(self._weld.max()) + 1
         self._adj, self._over_ids, self._over_faces = _weld_face_lists(self._weld[self._faces], n_ids)
         track("mesh weld-id face lists", self._adj.nbytes + self._over_ids.nbytes + self._over_faces.nbytes, 1,
@@ -170,8 +202,8 @@ class NumbaRuntime(HostRuntime):
         self.allocations.record("VQ codebook, dequantised", self._decoded.nbytes, 1, "unpack")
 
     # -- kernels with their arguments ------------------------------------------------
-    def _threaded(self, run):
-        if self._threads is None:
+    def _threaded(self, run, *kernels):
+        if self._threads is None or all(self._kernels[k].py_func.__name__.endswith("_serial") for k in kernels):
             return run()
         from numba import get_num_threads, set_num_threads
 
@@ -183,20 +215,20 @@ class NumbaRuntime(HostRuntime):
             set_num_threads(before)
 
     def _inference(self, rotations, weights, scratch, z):
-        self._k.inference(rotations, weights, self.drama, *self._feat, self._wts, self._biases, self._act,
+        self._kernels["inference"](rotations, weights, self.drama, *self._feat, self._wts, self._biases, self._act,
                           float(self.model.weight_scale), scratch, z)
 
     def _deform(self, weights, rotations, offsets_flat, offsets, positions, normals, scratch):
-        self._k.pca_decode(weights, self._mean, self._basis, offsets_flat, self._tile,
+        self._kernels["pca_decode"](weights, self._mean, self._basis, offsets_flat, self._tile,
                            min(self._player_chunks, len(weights)))
-        self._k.skin_normals(rotations, offsets, self._rest_t, self._skin_t, self._heights, self._faces,
+        self._kernels["skin_normals"](rotations, offsets, self._rest_t, self._skin_t, self._heights, self._faces,
                              self._adj, self._over_ids, self._over_faces, self._weld, positions, normals, *scratch)
 
     def _select(self, weights, index):
-        self._k.select(weights, self._keys, index)
+        self._kernels["select"](weights, self._keys, index)
 
     def _unpack(self, index, texture_rows):
-        bad = self._k.unpack(index, self._decoded, self._vq_indices, self.decay, texture_rows)
+        bad = self._kernels["unpack"](index, self._decoded, self._vq_indices, self.decay, texture_rows)
         if bad >= 0:
             raise SwishbenchError(f"unpack: player {bad}: map index {index[bad]} is outside the database "
                                   f"[0, {len(self._vq_indices) - 1}]")
@@ -221,17 +253,25 @@ class NumbaRuntime(HostRuntime):
         }
         for stage in self.layout.stages:
             t0 = time.perf_counter()
-            self._threaded(steps[stage])
+            self._threaded(steps[stage], *self.STAGE_KERNELS[stage])
             self.compile_times[stage] = time.perf_counter() - t0
 
     def compile_seconds(self) -> float:
         return float(sum(self.compile_times.values()))
 
-    # Parallel regions (numba prange kernels) a stage runs: each wakes the thread pool.
-    LAUNCHES = {"inference": 1, "deform": 2, "select": 1, "unpack": 1}
+    STAGE_KERNELS = {"inference": ("inference",), "deform": ("pca_decode", "skin_normals"), "select": ("select",),
+                     "unpack": ("unpack",)}
+
+    def serial_kernels(self) -> list[str]:
+        """The kernels this runtime runs on the calling thread (see option serial)."""
+        return [k for k, f in self._kernels.items() if f.py_func.__name__.endswith("_serial")]
 
     def launches(self, stage):
-        return self.LAUNCHES.get(stage) if self.layout.runs(stage) else None
+        """Parallel regions (prange kernels not run serially) a stage runs: each wakes the pool."""
+        if not self.layout.runs(stage) or stage not in self.STAGE_KERNELS:
+            return None
+        serial = self.serial_kernels()
+        return sum(k not in serial for k in self.STAGE_KERNELS[stage])
 
     def compute_precision(self):
         dt = self.dtype
@@ -245,21 +285,23 @@ class NumbaRuntime(HostRuntime):
     # -- stages ----------------------------------------------------------------------
     def inference(self):
         b = self.buffers
-        self._threaded(lambda: self._inference(self.buffer("rotations"), b["weights"], self._scratch, self._z))
+        self._threaded(lambda: self._inference(self.buffer("rotations"), b["weights"], self._scratch, self._z),
+                       "inference")
 
     def deform(self):
         b = self.buffers
         rotations, weights = self.inputs("deform")
         self._threaded(lambda: self._deform(weights, rotations, self._offsets_flat, self.buffer("offsets"),
-                                            b["positions"], b["normals"], self._deform_scratch))
+                                            b["positions"], b["normals"], self._deform_scratch),
+                       "pca_decode", "skin_normals")
 
     def select(self):
         weights = self.inputs("select")[1]
-        self._threaded(lambda: self._select(weights, self.buffer("index")))
+        self._threaded(lambda: self._select(weights, self.buffer("index")), "select")
 
     def unpack(self):
         self.buffer("textures")
-        self._threaded(lambda: self._unpack(self.buffers["index"], self._textures_rows))
+        self._threaded(lambda: self._unpack(self.buffers["index"], self._textures_rows), "unpack")
 
 
 class NumbaBackend(Backend):

@@ -17,6 +17,14 @@ no reassociation, NaN/inf semantics kept), except :func:`select`, whose per-key 
 reduction may also be reassociated (vectorised) -- the ranking is unchanged up to
 rounding and identical keys still tie to the lowest index.
 
+Serial twins: each parallel kernel also exists as ``<name>_serial`` (:data:`SERIAL`), the
+same Python body compiled without ``parallel`` (``prange`` is then ``range``), which runs
+on the calling thread. Small work runs there: waking a sleeping thread pool (OpenMP
+PASSIVE) costs 50-80 us a parallel region on the machines measured, more than the work.
+Every player is computed by the same sequence of operations either way, so the twins
+write the same bits (tests/test_numba_runtime.py). A twin is compiled on its first call
+only, so a runtime that never picks it never compiles it.
+
 Activations are computed branch-free so the loops vectorise: ``exp``/``expm1`` by a
 polynomial with exact power-of-two scaling (:func:`_expm1`: about 1 ulp in float64,
 2 ulp in float32), ``tanh`` and ``silu`` from it; ``gelu`` uses the exact ``math.erf``
@@ -26,6 +34,7 @@ polynomial with exact power-of-two scaling (:func:`_expm1`: about 1 ulp in float
 from __future__ import annotations
 
 import math
+import types as pytypes
 
 import numpy as np
 from llvmlite import ir
@@ -506,6 +515,33 @@ def unpack(index, decoded, vq_indices, decay, textures):
                     for j in range(min(run, w2 - x0)):
                         row[x0 + j] = src[j] if decay == 0.0 else keep * src[j] + dec * row[x0 + j]
     return -1
+
+
+# ----------------------------------------------------------------------------- serial twins
+def _serial_twin(kernel):
+    """``kernel``'s Python body compiled without ``parallel``, under its own name.
+
+    The twin gets its own qualified name because numba's on-disk cache keys a function by
+    its name and bytecode, not by its compile options: two dispatchers of one function
+    would overwrite each other's cache entries."""
+    fn = kernel.py_func
+    name = fn.__name__ + "_serial"
+    code = fn.__code__.replace(co_name=name, co_qualname=fn.__qualname__ + "_serial")
+    twin = pytypes.FunctionType(code, fn.__globals__, name, fn.__defaults__, fn.__closure__)
+    twin.__qualname__, twin.__module__, twin.__doc__ = fn.__qualname__ + "_serial", fn.__module__, fn.__doc__
+    options = {k: v for k, v in kernel.targetoptions.items() if k not in ("parallel", "nopython")}
+    return njit(cache=True, **options)(twin)
+
+
+inference_serial = _serial_twin(inference)
+pca_decode_serial = _serial_twin(pca_decode)
+skin_normals_serial = _serial_twin(skin_normals)
+select_serial = _serial_twin(select)
+unpack_serial = _serial_twin(unpack)
+#: kernel name -> (parallel kernel, serial twin)
+SERIAL = {"inference": (inference, inference_serial), "pca_decode": (pca_decode, pca_decode_serial),
+          "skin_normals": (skin_normals, skin_normals_serial), "select": (select, select_serial),
+          "unpack": (unpack, unpack_serial)}
 
 
 def thread_count() -> int:
