@@ -122,3 +122,17 @@ def test_outside_a_git_repository_is_exit_2(tmp_path):
     r = subprocess.run([sys.executable, "-m", "swishbench", "gate", str(tmp_path / "scene.toml"), "--base", "HEAD"],
                        cwd=tmp_path, capture_output=True, text=True)
     assert r.returncode == 2 and "not inside a git repository" in " ".join(r.stderr.split())
+
+
+def test_a_step_is_decided_once_its_interval_lies_on_one_side_of_the_threshold():
+    from types import SimpleNamespace as NS
+
+    from swishbench.harness.gate import decided
+
+    def comp(*cis):
+        return NS(steps=[NS(ci=ci) for ci in cis])
+
+    assert decided(comp((0.14, 0.15), (0.97, 1.04)), 0.05)  # a big speed-up, an unchanged noisy step
+    assert decided(comp((1.2, 1.3)), 0.05)  # plainly slower
+    assert not decided(comp((0.98, 1.02), (1.01, 1.07)), 0.05)  # straddles 1.05: more pairs could change it
+    assert not decided(comp((0.98, 1.02), None), 0.05) and not decided(comp(), 0.05)

@@ -302,10 +302,10 @@ def register(app: typer.Typer, console, out, progress_bar) -> None:
             raise ConfigError(f"{scene}: no such scene file")
         gate_mod.preflight(base, None, allow_dirty)  # no such revision, a dirty worktree: before any work
         with progress_bar("pairs") as bar:
-            task = bar.add_task("gate (base/head process pairs)", total=None)
+            task = bar.add_task("gate (base/head pairs)", total=None)
 
             def tick(pairs, width, seconds):
-                text = "" if width is None else f", widest interval {100 * width:.1f}% (goal < {100 * t:g}%)"
+                text = "" if width is None else f", widest interval {100 * width:.1f}% (runs until every one lies on one side of {100 * (1 + t):g}%)"
                 bar.update(task, completed=pairs, description=f"gate: {pairs} pairs{text}")
 
             result = gate_mod.gate(scene, base, threshold=t, alpha=alpha, time_budget_s=time_budget,
@@ -314,8 +314,10 @@ def register(app: typer.Typer, console, out, progress_bar) -> None:
                                    allow_dirty=allow_dirty, accepted=_accepted_default(), progress=tick, keep=keep)
         comparison = result["comparison"]
         out.print(cmp_mod.terminal(comparison))
-        console.print(f"{result['pairs']} pairs of processes in {result['wall_s']:.0f} s; intervals "
-                      + ("resolved" if result["resolved"] else "not all resolved within the budget"))
+        unit = "pairs of rounds" if result["mode"] == "paired rounds" else "pairs of processes"
+        console.print(f"{result['pairs']} {unit} ({result['mode']}) in {result['wall_s']:.0f} s; "
+                      + ("every step decided" if result["resolved"]
+                         else "not every step decided within the budget (an interval straddles 1 + threshold)"))
         title = f"swishbench gate: {result['head_sha'][:10]} against {base} ({result['base_sha'][:10]})"
         if markdown_path:
             markdown_path.parent.mkdir(parents=True, exist_ok=True)

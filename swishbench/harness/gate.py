@@ -63,7 +63,7 @@ def process_gate(sides, scene, backends, artifacts, work, threshold, alpha, time
         comparison = cmp_mod.compare(process_medians(sides["base"].results), process_medians(sides["head"].results),
                                      threshold, alpha, accepted=accepted, steps=stages)
         widths = [s.ci[1] - s.ci[0] for s in comparison.steps if s.ci]
-        resolved = bool(widths) and max(widths) < threshold
+        resolved = decided(comparison, threshold)
         if progress:
             progress(pairs, max(widths) if widths else None, time.perf_counter() - t0)
         per_pair = (time.perf_counter() - t0) / pairs
@@ -72,6 +72,15 @@ def process_gate(sides, scene, backends, artifacts, work, threshold, alpha, time
     if comparison is None:
         raise GateError(f"the time budget ({time_budget_s:g} s) ran out before {min_samples} processes a side")
     return comparison, pairs
+
+
+def decided(comparison, threshold: float) -> bool:
+    """Whether more pairs could change the gate's answer: every step's interval lies wholly
+    below 1 + threshold (not slower beyond it) or wholly above (slower). A 7x speed-up needs
+    no narrow interval to pass, and a noisy step that plainly did not slow down needs none
+    either; an interval straddling 1 + threshold does."""
+    cis = [s.ci for s in comparison.steps]
+    return bool(cis) and all(ci is not None and (ci[1] < 1 + threshold or ci[0] > 1 + threshold) for ci in cis)
 
 
 class GateError(SwishbenchError):
@@ -253,7 +262,7 @@ def paired_gate(repo: Path, base_sha: str, tree: Path, work: Path, scene: Path, 
             comparison = cmp_mod.compare_paired(series["base"], series["head"], threshold, alpha, accepted,
                                                 steps=stages, min_pairs=min_pairs)
             widths = [s.ci[1] - s.ci[0] for s in comparison.steps if s.ci]
-            resolved = bool(widths) and max(widths) < threshold
+            resolved = decided(comparison, threshold)
             if progress:
                 progress(pairs, max(widths) if widths else None, time.perf_counter() - t0)
             per_pair = (time.perf_counter() - t0) / pairs
@@ -311,8 +320,7 @@ def gate(scene: Path, base_rev: str, repo_dir: Path | None = None, threshold: fl
                 "head_sha": _git(repo, "rev-parse", "HEAD"), "scene": str(scene), "pairs": pairs, "mode": mode,
                 "processes": {k: max(1, len(v.results)) for k, v in sides.items()},
                 "process_seconds": {k: v.seconds for k, v in sides.items()}, "wall_s": time.perf_counter() - t0,
-                "comparison": comparison, "resolved": all(s.ci and s.ci[1] - s.ci[0] < threshold
-                                                         for s in comparison.steps)}
+                "comparison": comparison, "resolved": decided(comparison, threshold)}
     finally:
         _git(repo, "worktree", "remove", "--force", str(tree), check=False)
         shutil.rmtree(work, ignore_errors=True)
