@@ -153,13 +153,9 @@ def compare_paired(base: dict, new: dict, threshold: float = 0.10, alpha: float 
         v, why = verdict(ratio, ci, p, threshold, alpha, k if k >= min_pairs else 0, k)
         if k < min_pairs:
             why = f"too few pairs of rounds ({k}; at least {min_pairs})"
-        row = StepComparison(column, step, float(np.median(b)), float(np.median(n)), k, k, ratio, ci, p, v, why)
-        if v == "slower":
-            entry = next((e for e in accepted if _accepts(e, column, step) and e.get("max_ratio")
-                          and ratio <= e["max_ratio"]), None)
-            if entry:
-                row.accepted = f"{entry['what']}: {entry['why']} (up to x{entry['max_ratio']:g})"
-        out.steps.append(row)
+        out.steps.append(_with_acceptance(
+            StepComparison(column, step, float(np.median(b)), float(np.median(n)), k, k, ratio, ci, p, v, why),
+            accepted))
     return out
 
 
@@ -214,6 +210,16 @@ def load_accepted(path: Path | None) -> list[dict]:
         raise ConfigError(f"{path}: {e}") from None
 
 
+def _with_acceptance(row: "StepComparison", accepted: list[dict]) -> "StepComparison":
+    """A significant slowdown that a reviewed entry accepts (within its ratio) is marked so."""
+    if row.verdict == "slower":
+        entry = next((e for e in accepted if _accepts(e, row.column, row.step) and e.get("max_ratio")
+                      and row.ratio <= e["max_ratio"]), None)
+        if entry:
+            row.accepted = f"{entry['what']}: {entry['why']} (up to x{entry['max_ratio']:g})"
+    return row
+
+
 def _accepts(entry: dict, column: str, step: str) -> bool:
     return entry["backend"] in ("*", column) and entry["stage"] in ("*", step)
 
@@ -257,13 +263,8 @@ def compare(base: ResultSet, new: ResultSet, threshold: float = 0.10, alpha: flo
         ratio, ci = ratio_ci(b, n) if min(len(b), len(n)) >= 2 else (float(np.median(n) / np.median(b)), None)
         p = p_value(b, n) if min(len(b), len(n)) >= 2 else None
         v, why = verdict(ratio, ci, p, threshold, alpha, len(b), len(n))
-        row = StepComparison(column, step, float(np.median(b)), float(np.median(n)), len(b), len(n), ratio, ci, p, v, why)
-        if v == "slower":
-            entry = next((e for e in accepted if _accepts(e, column, step) and e.get("max_ratio")
-                          and ratio <= e["max_ratio"]), None)
-            if entry:
-                row.accepted = f"{entry['what']}: {entry['why']} (up to x{entry['max_ratio']:g})"
-        out.steps.append(row)
+        out.steps.append(_with_acceptance(StepComparison(column, step, float(np.median(b)), float(np.median(n)),
+                                                         len(b), len(n), ratio, ci, p, v, why), accepted))
     compare_accuracy(out, base.accuracy, new.accuracy, accepted, columns, tolerances)
     return out
 

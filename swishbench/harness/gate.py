@@ -62,12 +62,7 @@ def process_gate(sides, scene, backends, artifacts, work, threshold, alpha, time
             continue
         comparison = cmp_mod.compare(process_medians(sides["base"].results), process_medians(sides["head"].results),
                                      threshold, alpha, accepted=accepted, steps=stages)
-        widths = [s.ci[1] - s.ci[0] for s in comparison.steps if s.ci]
-        resolved = decided(comparison, threshold)
-        if progress:
-            progress(pairs, max(widths) if widths else None, time.perf_counter() - t0)
-        per_pair = (time.perf_counter() - t0) / pairs
-        if resolved or time.perf_counter() - t0 + per_pair > time_budget_s:
+        if enough(comparison, threshold, pairs, t0, time_budget_s, progress):
             break
     if comparison is None:
         raise GateError(f"the time budget ({time_budget_s:g} s) ran out before {min_samples} processes a side")
@@ -81,6 +76,16 @@ def decided(comparison, threshold: float) -> bool:
     either; an interval straddling 1 + threshold does."""
     cis = [s.ci for s in comparison.steps]
     return bool(cis) and all(ci is not None and (ci[1] < 1 + threshold or ci[0] > 1 + threshold) for ci in cis)
+
+
+def enough(comparison, threshold: float, pairs: int, t0: float, time_budget_s: float, progress) -> bool:
+    """After a pair: report progress; stop when every step is decided or another pair would
+    pass the time budget."""
+    widths = [s.ci[1] - s.ci[0] for s in comparison.steps if s.ci]
+    if progress:
+        progress(pairs, max(widths) if widths else None, time.perf_counter() - t0)
+    per_pair = (time.perf_counter() - t0) / pairs
+    return decided(comparison, threshold) or time.perf_counter() - t0 + per_pair > time_budget_s
 
 
 class GateError(SwishbenchError):
@@ -261,12 +266,7 @@ def paired_gate(repo: Path, base_sha: str, tree: Path, work: Path, scene: Path, 
                       for name, w in workers.items()}
             comparison = cmp_mod.compare_paired(series["base"], series["head"], threshold, alpha, accepted,
                                                 steps=stages, min_pairs=min_pairs)
-            widths = [s.ci[1] - s.ci[0] for s in comparison.steps if s.ci]
-            resolved = decided(comparison, threshold)
-            if progress:
-                progress(pairs, max(widths) if widths else None, time.perf_counter() - t0)
-            per_pair = (time.perf_counter() - t0) / pairs
-            if resolved or time.perf_counter() - t0 + per_pair > time_budget_s:
+            if enough(comparison, threshold, pairs, t0, time_budget_s, progress):
                 break
         if comparison is None:
             raise GateError(f"the time budget ({time_budget_s:g} s) ran out before {min_pairs} pairs of rounds")
