@@ -232,3 +232,25 @@ def test_unknown_option_names_the_known_ones():
     with pytest.raises(SwishbenchError, match="numba runtime: unknown option.* nope; "
                                               "known options: threads, serial, inference_block"):
         numba_runtime(random_model("tiny"), options={"nope": 1})
+
+
+def test_prepare_compiles_what_the_runtime_will_pick():
+    """Backend.prepare (the harness calls it before tracing memory) builds a one-player
+    runtime forced to the kernels the real runtime picks by size; afterwards the real one
+    finds them compiled."""
+    from swishbench.backends.base import Layout
+    from swishbench.backends.numba_backend import NumbaRuntime, serial_kernels
+    from swishbench.kernels import runtime_numba as K
+
+    model = random_model("1k", seed=4)
+    layout = Layout(300, 200, 150)
+    picked = serial_kernels(model, layout, "auto", NumbaRuntime.SERIAL_BELOW_FLOPS)
+    assert "select" in picked and "skin_normals" not in picked
+    seconds = get_backend("numba").prepare(model, "cpu", "float32", 300, decay=0.25, layout=layout)
+    assert seconds >= 0.0
+    for name, (par, ser) in K.SERIAL.items():
+        assert (ser if name in picked else par).signatures, f"{name}: not compiled by prepare"
+    rt = numba_runtime(model, "float32", 300, decay=0.25, layout=layout)
+    assert sorted(rt.serial_kernels()) == sorted(picked)
+    with pytest.raises(SwishbenchError, match="list of kernels"):
+        numba_runtime(model, "float32", 1, options={"serial": ["inference", "nope"]})

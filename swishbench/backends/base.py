@@ -429,3 +429,9 @@ class Backend(ABC):
     def runtime(self, model, device: str = "cpu", dtype: str = "float32", players: int = 1, **kwargs) -> Runtime:
         """A :class:`Runtime` of ``model`` (a :class:`swishbench.pipeline.model.SwishModel`)."""
         raise CapabilityError(f"backend '{self.name}' has no runtime stages")
+
+    def prepare(self, model, device: str = "cpu", dtype: str = "float32", players: int = 1, **kwargs) -> float:
+        """Compile, ahead of :meth:`runtime` with the same arguments, what that runtime will
+        run; returns the seconds spent. The harness calls it before it traces host memory
+        (tracemalloc makes a JIT's allocation-heavy compile ~3x slower). Default: nothing."""
+        return 0.0

@@ -38,8 +38,8 @@ OPTIONS = {
     "threads": "numba threads the stages run on (default: numba's setting, NUMBA_NUM_THREADS); results "
                "do not depend on it",
     "serial": "'auto' (default): a kernel whose work is small (SERIAL_BELOW_FLOPS) runs on the calling "
-              "thread, without waking the pool; true: every kernel there; false: every kernel parallel; "
-              "results do not depend on it",
+              "thread, without waking the pool; true: every kernel there; false: every kernel parallel; or "
+              "a list of kernel names; results do not depend on it",
     "inference_block": "players per inference block, whose activations share one pass over the network "
                        "weights (default: up to 16, a multiple of the thread count of blocks); results do "
                        "not depend on it",
@@ -61,6 +61,38 @@ def _weld_face_lists(face_ids: np.ndarray, n_ids: int, depth: int = 8):
     adj = np.full((max(1, min(int(counts.max()), depth)), n_ids), n_faces, np.uint32)
     adj[rank[near], ids[order][near]] = faces[near]
     return adj, np.ascontiguousarray(ids[order][~near], np.uint32), np.ascontiguousarray(faces[~near], np.uint32)
+
+
+KERNELS = ("inference", "pca_decode", "skin_normals", "select", "unpack")
+
+
+def kernel_flops(model, layout, name: str) -> float:
+    """Arithmetic of one call of a kernel over the players it runs on (the size that picks
+    serial or parallel; roughly the roofline's counts)."""
+    n, n_faces = len(model.rest), len(model.faces)
+    per_player = {
+        "inference": 2.0 * sum(w.size for w in model.net_weights),
+        "pca_decode": 2.0 * model.pca_basis.size,
+        "skin_normals": 141.0 * n + 30.0 * n_faces,
+        "select": 3.0 * model.db_keys.size,
+        "unpack": 3.0 * 2 * model.map_shape[0] * model.map_shape[1],
+    }[name]
+    players = {"inference": layout.players, "pca_decode": layout.mesh, "skin_normals": layout.mesh,
+               "select": layout.normals, "unpack": layout.normals}[name]
+    return per_player * players
+
+
+def serial_kernels(model, layout, serial, below_flops: float) -> list[str]:
+    """The kernels option ``serial`` puts on the calling thread: 'auto' (those under
+    ``below_flops``), true (all), false (none), or a list of kernel names."""
+    if serial == "auto":
+        return [k for k in KERNELS if kernel_flops(model, layout, k) < below_flops]
+    if serial is True or serial is False:
+        return list(KERNELS) if serial else []
+    if isinstance(serial, (list, tuple)) and set(serial) <= set(KERNELS):
+        return list(serial)
+    raise SwishbenchError(f"numba runtime: option serial must be 'auto', true, false or a list of kernels "
+                          f"({', '.join(KERNELS)}), got {serial!r}")
 
 
 class NumbaRuntime(HostRuntime):
@@ -103,12 +135,8 @@ class NumbaRuntime(HostRuntime):
             raise SwishbenchError(f"numba runtime: option threads must be an integer in "
                                   f"[1, {kernels.max_threads()}], got {threads!r}")
         self._threads = threads
-        serial = self.options.get("serial", "auto")
-        if serial not in ("auto", True, False):
-            raise SwishbenchError(f"numba runtime: option serial must be 'auto', true or false, got {serial!r}")
-        self._kernels = {name: pair[1] if (serial is True or (serial == "auto" and work < self.SERIAL_BELOW_FLOPS))
-                         else pair[0] for name, pair in kernels.SERIAL.items()
-                         for work in [self._kernel_flops(name)]}
+        serial = set(serial_kernels(m, self.layout, self.options.get("serial", "auto"), self.SERIAL_BELOW_FLOPS))
+        self._kernels = {name: pair[1] if name in serial else pair[0] for name, pair in kernels.SERIAL.items()}
         n_threads = threads or kernels.thread_count()
         b = self.buffers
         track = self.allocations.record
@@ -133,22 +161,6 @@ class NumbaRuntime(HostRuntime):
             self._setup_unpack()
         self.compile_times: dict[str, float] = {}
         self._warm_up()
-
-    def _kernel_flops(self, name):
-        """Arithmetic of one call of a kernel over the players it runs on (the size that picks
-        serial or parallel; roughly the roofline's counts)."""
-        m, lay = self.model, self.layout
-        n, n_faces = len(m.rest), len(m.faces)
-        per_player = {
-            "inference": 2.0 * sum(w.size for w in m.net_weights),
-            "pca_decode": 2.0 * m.pca_basis.size,
-            "skin_normals": 141.0 * n + 30.0 * n_faces,
-            "select": 3.0 * m.db_keys.size,
-            "unpack": 3.0 * 2 * m.map_shape[0] * m.map_shape[1],
-        }[name]
-        players = {"inference": self.players, "pca_decode": lay.mesh, "skin_normals": lay.mesh,
-                   "select": lay.normals, "unpack": lay.normals}[name]
-        return per_player * players
 
     def _setup_inference(self, n_threads):
         p, dt = self.players, self.np_dtype
@@ -325,3 +337,17 @@ class NumbaBackend(Backend):
         self.require("inference", device, dtype)
         return NumbaRuntime(self, model, device, dtype, players, drama=drama, decay=decay, options=options,
                             layout=layout)
+
+    def prepare(self, model, device="cpu", dtype="float32", players=1, drama=1.0, decay=0.0, options=None,
+                layout=None):
+        """Compile the kernels a runtime of these arguments picks, on a one-player runtime
+        that picks the same (serial or parallel) kernels; numba keeps them for the real one."""
+        from swishbench.backends.base import Layout
+
+        self.require("inference", device, dtype)
+        lay = layout or Layout.full(players)
+        opts = dict(options or {})
+        opts["serial"] = serial_kernels(model, lay, opts.get("serial", "auto"), NumbaRuntime.SERIAL_BELOW_FLOPS)
+        small = Layout(1, int(lay.mesh > 0), int(lay.normals > 0))
+        return NumbaRuntime(self, model, device, dtype, 1, drama=drama, decay=decay, options=opts,
+                            layout=small).compile_seconds()

@@ -180,6 +180,25 @@ def backend_options(options: Mapping | None, backend: str) -> dict:
     return dict((options or {}).get(backend, {}))
 
 
+def prepare_runtime(model, placement: str | Mapping[str, str], players: int, dtype: str | Mapping[str, str] = "float32",
+                    drama: float = 1.0, decay: float = 0.0, options: Mapping | None = None,
+                    layout: Layout | None = None) -> float:
+    """Compile ahead what :func:`build_runtime` with the same arguments will run
+    (:meth:`Backend.prepare`); seconds spent. A mixed placement compiles in its parts'
+    constructors, as before."""
+    if isinstance(placement, str):
+        placement = {s: placement for s in RUNTIME_STAGES}
+    lay = layout or Layout.full(players)
+    places = {placement[s] for s in lay.stages if s in placement} or {placement["inference"]}
+    if len(places) != 1:
+        return 0.0
+    place = next(iter(places))
+    backend, device = parse_placement(place)
+    return get_backend(backend).prepare(model, device, dtype if isinstance(dtype, str) else dtype[place], players,
+                                        drama=drama, decay=decay, options=backend_options(options, backend),
+                                        layout=lay)
+
+
 def build_runtime(model, placement: str | Mapping[str, str], players: int, dtype: str | Mapping[str, str] = "float32",
                   drama: float = 1.0, decay: float = 0.0, options: Mapping | None = None,
                   layout: Layout | None = None) -> Runtime:

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from swishbench.backends.placement import build_runtime, parse_placement
+from swishbench.backends.placement import build_runtime, parse_placement, prepare_runtime
 from swishbench.harness import device_memory
 from swishbench.harness.players import AssetPlayers, drama_of
 from swishbench.harness.scene import BackendSpec, Scene
@@ -47,6 +47,7 @@ class BackendColumn:
     build_s: float = 0.0
     warmup_s: float = 0.0
     compile_s: float = 0.0
+    prepare_s: float = 0.0  # compile ahead of construction (Backend.prepare), part of compile_s
     host_peak_bytes: int = 0
     samples: dict[str, Samples] = field(default_factory=dict)  # step -> samples over all rounds
     plans: dict[str, StepPlan] = field(default_factory=dict)
@@ -93,6 +94,10 @@ def resolve_dtypes(spec: BackendSpec, scene: Scene) -> dict[str, str]:
 def build_column(spec: BackendSpec, scene: Scene, players: list[AssetPlayers], models: dict, pools: dict) -> BackendColumn:
     placement = spec.stage_placement()
     col = BackendColumn(spec, placement, resolve_dtypes(spec, scene))
+    for ap in players:  # compile first: tracing host memory (below) slows a JIT's compile ~3x
+        col.prepare_s += prepare_runtime(models[ap.asset], placement, ap.count, dtype=col.dtypes,
+                                         drama=drama_of(ap, scene), decay=scene.runtime.decay,
+                                         options=spec.options, layout=ap.layout)
     tracemalloc.start()
     t0 = time.perf_counter()
     for ap in players:
@@ -161,7 +166,7 @@ def warm_up_column(col: BackendColumn, frames: int) -> None:
         _set_frame(col, 0)
         warm_up(_step_callable(col, step), lambda: _synchronize(col), 2)
     # JIT/compile/capture seconds since construction (numba compiles there, graphs here).
-    col.compile_s = sum(rt.compile_seconds() for rt in col.runtimes.values())
+    col.compile_s = col.prepare_s + sum(rt.compile_seconds() for rt in col.runtimes.values())
 
 
 def calibrate_column(col: BackendColumn, scene: Scene, rounds: int) -> None:
