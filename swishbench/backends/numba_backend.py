@@ -193,8 +193,10 @@ class NumbaRuntime(HostRuntime):
         self._faces = np.ascontiguousarray(m.faces, dtype=np.uint32)
         self._weld = np.ascontiguousarray(m.weld, dtype=np.uint32)
         n, n_faces, n_ids = len(m.rest), len(self._faces), int(self._weld.max()) + 1
-        self._adj, self._over_ids, self._over_faces = _weld_face_lists(self._weld[self._faces], n_ids)
-        track("mesh weld-id face lists", self._adj.nbytes + self._over_ids.nbytes + self._over_faces.nbytes, 1,
+        adj, self._over_ids, self._over_faces = _weld_face_lists(self._weld[self._faces], n_ids)
+        self._adj_t = np.ascontiguousarray(adj.T)  # (ids, depth): one id's faces contiguous
+        self._faces_t = np.ascontiguousarray(self._faces.T)  # (3, F): one corner a row
+        track("mesh weld-id face lists", self._adj_t.nbytes + self._over_ids.nbytes + self._over_faces.nbytes, 1,
               "deform")
         track("mesh transposed rest positions and skin weights", self._rest_t.nbytes + self._skin_t.nbytes, 1, "deform")
         cols = self._basis.shape[1]
@@ -233,8 +235,8 @@ class NumbaRuntime(HostRuntime):
     def _deform(self, weights, rotations, offsets_flat, offsets, positions, normals, scratch):
         self._kernels["pca_decode"](weights, self._mean, self._basis, offsets_flat, self._tile,
                            min(self._player_chunks, len(weights)))
-        self._kernels["skin_normals"](rotations, offsets, self._rest_t, self._skin_t, self._heights, self._faces,
-                             self._adj, self._over_ids, self._over_faces, self._weld, positions, normals, *scratch)
+        self._kernels["skin_normals"](rotations, offsets, self._rest_t, self._skin_t, self._heights, self._faces_t,
+                             self._adj_t, self._over_ids, self._over_faces, self._weld, positions, normals, *scratch)
 
     def _select(self, weights, index):
         self._kernels["select"](weights, self._keys, index)

@@ -365,7 +365,7 @@ def pca_decode(weights, mean, basis, offsets, tile, player_chunks):
 
 
 @njit(cache=True, parallel=True, fastmath=_CONTRACT, error_model="numpy")
-def skin_normals(rot, offsets, rest_t, skin_t, heights, faces, adj, over_ids, over_faces, weld, positions,
+def skin_normals(rot, offsets, rest_t, skin_t, heights, faces_t, adj_t, over_ids, over_faces, weld, positions,
                  normals, xyz, posed, face_n, unit, R, t):
     """positions, normals (P, N, 3) from offsets (P, N, 3) and rotations (P, 4, 4).
 
@@ -373,15 +373,18 @@ def skin_normals(rot, offsets, rest_t, skin_t, heights, faces, adj, over_ids, ov
     ``skin_t`` (5, N) are the rest positions and skin weights, transposed), then
     area-weighted vertex normals: face normals (edge cross products), summed per weld id
     over its faces in ascending order (gathered, not scattered: no write conflicts),
-    normalised, and copied to each vertex of the id. An id's faces are ``adj[:, g]``
-    (padded with F, whose face normal is kept 0) followed by the pairs ``over_ids[e],
-    over_faces[e]`` (faces past the padded depth, sorted by id). Contiguous ranges of
+    normalised, and copied to each vertex of the id. ``faces_t`` (3, F) holds the faces'
+    corners, one row per corner (unit-stride reads); an id's faces are ``adj_t[g, :]``
+    (padded with F, whose face normal is kept 0), summed in a register, followed by the
+    pairs ``over_ids[e], over_faces[e]`` (faces past the padded depth, sorted by id).
+    Indices are unsigned (no wrap-around branch per gather). Contiguous ranges of
     players run in parallel, one per chunk of the float64 scratch: ``xyz``, ``posed``
     (chunks, 3, N) rest+offset and skinned positions, ``face_n`` (chunks, 3, F + 1),
     ``unit`` (chunks, 3, weld ids), ``R`` (chunks, 5, 3, 3) and ``t`` (chunks, 5, 3).
     """
     p_total, n = positions.shape[0], positions.shape[1]
-    n_faces, n_ids = faces.shape[0], unit.shape[2]
+    n_faces, n_ids, depth = faces_t.shape[1], unit.shape[2], adj_t.shape[1]
+    c0, c1, c2 = faces_t[0], faces_t[1], faces_t[2]
     chunks = xyz.shape[0]
     s0, s1, s2, s3, s4 = skin_t[0], skin_t[1], skin_t[2], skin_t[3], skin_t[4]
     for ch in prange(chunks):
@@ -417,22 +420,22 @@ def skin_normals(rot, offsets, rest_t, skin_t, heights, faces, adj, over_ids, ov
                 pos[v, 0], pos[v, 1], pos[v, 2] = px[v], py[v], pz[v]
             fx, fy, fz = fn[0], fn[1], fn[2]
             for f in range(n_faces):
-                i0, i1, i2 = faces[f, 0], faces[f, 1], faces[f, 2]
+                i0, i1, i2 = c0[f], c1[f], c2[f]
                 ux, uy, uz = px[i1] - px[i0], py[i1] - py[i0], pz[i1] - pz[i0]
                 vx, vy, vz = px[i2] - px[i0], py[i2] - py[i0], pz[i2] - pz[i0]
                 fx[f], fy[f], fz[f] = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
             fx[n_faces], fy[n_faces], fz[n_faces] = 0.0, 0.0, 0.0
             ux, uy, uz = un[0], un[1], un[2]
-            a0 = adj[0]
-            for g in range(n_ids):
-                ux[g], uy[g], uz[g] = fx[a0[g]], fy[a0[g]], fz[a0[g]]
-            for d in range(1, adj.shape[0]):
-                ad = adj[d]
-                for g in range(n_ids):
-                    f = ad[g]
-                    ux[g] += fx[f]
-                    uy[g] += fy[f]
-                    uz[g] += fz[f]
+            for g in range(n_ids):  # in ascending face order, as the reference sums
+                row = adj_t[g]
+                f = row[0]
+                sx, sy, sz = fx[f], fy[f], fz[f]
+                for d in range(1, depth):
+                    f = row[d]
+                    sx += fx[f]
+                    sy += fy[f]
+                    sz += fz[f]
+                ux[g], uy[g], uz[g] = sx, sy, sz
             for e in range(over_ids.shape[0]):
                 g, f = over_ids[e], over_faces[e]
                 ux[g] += fx[f]
