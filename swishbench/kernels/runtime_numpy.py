@@ -40,12 +40,15 @@ def validate_rotations(rotations: np.ndarray, stage: str = "inference") -> np.nd
     # One pass for the common case (this runs on the host every frame): the squared norm is
     # finite only if every component is, and within [(1 - tol)^2, (1 + tol)^2] only if the
     # norm is within tol of 1; anything else takes the slow path that names the culprit.
+    # (min/max and count_nonzero, not np.all/np.any: at one player those wrappers were 8 of
+    # the 23 us this took; a NaN makes min or max NaN, so it still takes the slow path.)
     n2 = np.einsum("pjc,pjc->pj", q, q)
-    if not (np.all(n2 >= (1.0 - UNIT_TOLERANCE) ** 2) and np.all(n2 <= (1.0 + UNIT_TOLERANCE) ** 2)):
-        _reject(q, stage)
+    if not (n2.size and n2.min() >= (1.0 - UNIT_TOLERANCE) ** 2 and n2.max() <= (1.0 + UNIT_TOLERANCE) ** 2):
+        if n2.size:
+            _reject(q, stage)
     w = q[..., 0]
     scale = 1.0 / np.sqrt(n2)
-    if np.any(w == 0.0):  # 180 deg exactly: the sign of the first non-zero of x, y, z decides
+    if np.count_nonzero(w) < w.size:  # 180 deg exactly: the sign of the first non-zero of x, y, z decides
         return canonical_sign(q * scale[..., None])
     return q * np.copysign(scale, w)[..., None]
 
