@@ -29,9 +29,10 @@ import numpy as np
 
 from swishbench.config import load_config
 from swishbench.machine import machine_info
-from swishbench.pipeline.asset import AssetSetup
-from swishbench.pipeline.bake import LocalExecutor, bake_asset, build_solver, make_executor
-from swishbench.pipeline.simulate import run_protocol
+from swishbench.pipeline.bake.asset import AssetSetup
+from swishbench.pipeline.bake.executors import make_executor
+from swishbench.pipeline.bake.job import LocalExecutor, bake_asset, build_solver
+from swishbench.pipeline.bake.simulate import run_protocol
 
 
 def sha256(path: Path) -> str:
@@ -57,7 +58,7 @@ def _echo(x):
 
 
 def _batch_sized_result(shapes: dict):
-    from swishbench.pipeline.simulate import BatchResult
+    from swishbench.pipeline.bake.simulate import BatchResult
 
     return BatchResult(**{name: np.zeros(shape, dtype) for name, (shape, dtype) in shapes.items()})
 

@@ -19,9 +19,9 @@ from swishbench.backends import get_backend
 from swishbench.backends.registry import probe
 from swishbench.config import load_config
 from swishbench.machine import machine_info
-from swishbench.pipeline.asset import AssetSetup
-from swishbench.pipeline.poses import sample_poses
-from swishbench.pipeline.simulate import run_protocol
+from swishbench.pipeline.bake.asset import AssetSetup
+from swishbench.pipeline.bake.poses import sample_poses
+from swishbench.pipeline.bake.simulate import run_protocol
 
 
 def main() -> None:

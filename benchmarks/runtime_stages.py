@@ -88,7 +88,7 @@ def main() -> None:
 
         torch.set_num_threads(args.torch_threads)
     if args.model:
-        from swishbench.pipeline.model import load_model
+        from swishbench.pipeline.learn.model import load_model
 
         model = load_model(args.model)
     else:

@@ -40,9 +40,9 @@ import numpy as np
 
 from swishbench.backends import get_backend
 from swishbench.config import load_config
-from swishbench.pipeline.asset import AssetSetup
-from swishbench.pipeline.poses import sample_poses
-from swishbench.pipeline.simulate import (FLAG_NOT_FINITE, FLAG_NOT_SETTLED, FLAG_PENETRATING, concat_results,
+from swishbench.pipeline.bake.asset import AssetSetup
+from swishbench.pipeline.bake.poses import sample_poses
+from swishbench.pipeline.bake.simulate import (FLAG_NOT_FINITE, FLAG_NOT_SETTLED, FLAG_PENETRATING, concat_results,
                                           run_protocol, targets)
 
 

@@ -58,7 +58,8 @@ def bake(
 ) -> None:
     """Simulate every pose sample of each asset and write one HDF5 file per asset."""
     from swishbench.config import load_config, select_assets
-    from swishbench.pipeline.bake import bake_assets, make_executor
+    from swishbench.pipeline.bake.executors import make_executor
+    from swishbench.pipeline.bake.job import bake_assets
 
     if backend is not None and backend not in ("numpy", "numba", "torch", "warp"):
         raise SwishbenchError(f"--backend: '{backend}' is not a bake backend; choose numpy, numba, torch or warp")
@@ -127,7 +128,7 @@ def train(
 ) -> None:
     """Learn PCA, SwishNet, the normal-map database and its VQ for each asset (baking it first if missing)."""
     from swishbench.config import load_config, select_assets
-    from swishbench.pipeline.train import train_asset
+    from swishbench.pipeline.learn.train import train_asset
 
     cfg = load_config(config)
     reports = []
@@ -158,8 +159,8 @@ def evaluate_cmd(
     bake_file: Path = typer.Argument(..., help="the bake file to measure against (its test poses)"),
 ) -> None:
     """Accuracy of a model on the test poses of a bake."""
-    from swishbench.pipeline.evaluate import evaluate
-    from swishbench.pipeline.model import load_model
+    from swishbench.pipeline.learn.evaluate import evaluate
+    from swishbench.pipeline.learn.model import load_model
 
     m = load_model(model)
     out.print(accuracy_table(m.asset, evaluate(m, bake_file)))
@@ -220,7 +221,7 @@ def export(
     mesh_format: str = typer.Option("obj", "--format", help="obj | glb | ply"),
 ) -> None:
     """Export posed in-game meshes, normal maps (PNG) and a preview image of a bake."""
-    from swishbench.pipeline.export import export_bake
+    from swishbench.pipeline.bake.export import export_bake
 
     indices = None
     if poses:

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from swishbench.config import parse_config
-from swishbench.pipeline.bake import bake_asset
+from swishbench.pipeline.bake.job import bake_asset
 
 DATA = Path(__file__).parent / "data"
 TINY = DATA / "tiny.toml"

@@ -9,12 +9,12 @@ import pytest
 from conftest import tiny_config
 from swishbench.backends import get_backend
 from swishbench.errors import BakeFileError
-from swishbench.pipeline.asset import AssetSetup
-from swishbench.pipeline.bake import bake_asset
-from swishbench.pipeline.bakefile import open_bake
-from swishbench.pipeline.colliders import signed_distance
-from swishbench.pipeline.rig import angles_to_quats
-from swishbench.pipeline.simulate import FLAG_PENETRATING, detail_heights, run_protocol, targets
+from swishbench.pipeline.bake.asset import AssetSetup
+from swishbench.pipeline.bake.job import bake_asset
+from swishbench.pipeline.bake.bakefile import open_bake
+from swishbench.pipeline.bake.colliders import signed_distance
+from swishbench.rig import angles_to_quats
+from swishbench.pipeline.bake.simulate import FLAG_PENETRATING, detail_heights, run_protocol, targets
 
 # numba and numpy bakes of the same spec agree per pose to this [m] (see test_solver).
 BAKE_TOL_M = 1e-5
@@ -123,7 +123,7 @@ def test_detail_heights_recover_a_known_displacement():
     h = rng.uniform(-2e-3, 2e-3, size=len(sim.rest))
     h[sim.game_to_sim] = 0.0
     game = sim.rest[sim.game_to_sim][None]
-    from swishbench.pipeline.garment import vertex_normals
+    from swishbench.pipeline.bake.garment import vertex_normals
 
     n_game = vertex_normals(game, setup.game.faces, weld=sim.game_to_sim)[0]
     n_fine = sim.fine_from_game @ n_game

@@ -75,7 +75,7 @@ def test_bad_config_is_a_clear_error(tmp_path, edit, message):
 
 
 def pose_file(tmp_path, rows):
-    from swishbench.pipeline.poses import FILE_COLUMNS
+    from swishbench.pipeline.bake.poses import FILE_COLUMNS
 
     lines = [",".join(FILE_COLUMNS)] + [",".join(str(v) for v in row) for row in rows]
     (tmp_path / "poses.csv").write_text("\n".join(lines) + "\n")

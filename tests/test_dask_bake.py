@@ -16,8 +16,9 @@ pytest.importorskip("distributed")
 
 from conftest import TINY, tiny_config
 from swishbench.errors import ExecutorError, SwishbenchError
-from swishbench.pipeline.bake import bake_asset, bake_assets, make_executor, target_workers
-from swishbench.pipeline.dask_bake import _check_environment, environment
+from swishbench.pipeline.bake.executors import make_executor  # noqa: E402
+from swishbench.pipeline.bake.job import bake_asset, bake_assets, target_workers
+from swishbench.pipeline.bake.dask_executor import _check_environment, environment
 
 ENV = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1]), "COLUMNS": "200"}
 POSES = 14  # poses of the tiny config
@@ -126,7 +127,7 @@ def test_dask_options_need_the_dask_executor(tmp_path):
 
 def test_missing_dask_names_the_extra(monkeypatch):
     monkeypatch.setitem(sys.modules, "distributed", None)  # an import of it now fails
-    monkeypatch.delitem(sys.modules, "swishbench.pipeline.dask_bake")
+    monkeypatch.delitem(sys.modules, "swishbench.pipeline.bake.dask_executor")
     with pytest.raises(ExecutorError, match=r'pip install "swishbench\[dask\]"'):
         make_executor("dask")
 
@@ -146,7 +147,7 @@ def test_gpu_workers_of_a_local_cluster_each_see_one_gpu(monkeypatch):
 
 
 def test_a_worker_with_other_versions_is_refused(tiny_bake, tmp_path):
-    from swishbench.pipeline.bake import prepare_job
+    from swishbench.pipeline.bake.job import prepare_job
 
     job = prepare_job(tiny_config(), "default_body", tmp_path)
     expected = environment("auto")

@@ -1,4 +1,4 @@
-"""Tests for swishbench.pipeline.export on a tiny synthetic bake file."""
+"""Tests for swishbench.pipeline.bake.export on a tiny synthetic bake file."""
 
 import h5py
 import numpy as np
@@ -7,7 +7,7 @@ import trimesh
 from PIL import Image
 
 from swishbench.errors import BakeFileError, SwishbenchError
-from swishbench.pipeline.export import export_bake, normal_map_rgb8
+from swishbench.pipeline.bake.export import export_bake, normal_map_rgb8
 
 N_AROUND, N_RINGS, N_POSE, H, W = 10, 6, 5, 8, 12
 

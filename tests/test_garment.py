@@ -4,9 +4,9 @@ import trimesh
 
 from conftest import tiny_config
 from swishbench.errors import ConfigError
-from swishbench.pipeline.asset import AssetSetup
-from swishbench.pipeline.colliders import PosedColliders, signed_distance
-from swishbench.pipeline.garment import vertex_normals
+from swishbench.pipeline.bake.asset import AssetSetup
+from swishbench.pipeline.bake.colliders import PosedColliders, signed_distance
+from swishbench.pipeline.bake.garment import vertex_normals
 
 
 def test_in_game_mesh_is_part_of_the_sim_mesh():

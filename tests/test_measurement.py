@@ -7,8 +7,8 @@ import pytest
 
 from swishbench.config import PoseConfig
 from swishbench.harness import accuracy, cost_fit, device_memory, roofline
-from swishbench.pipeline.poses import sample_poses
-from swishbench.pipeline.rig import JointLimits
+from swishbench.pipeline.bake.poses import sample_poses
+from swishbench.rig import JointLimits
 
 RATES = {"cache_limit_bytes": 1 << 20, "copy_cache_bytes_per_s": 100e9, "copy_dram_bytes_per_s": 10e9,
          "flops_per_s": {"float32": 1e11, "float64": 5e10}, "launch_latency_s": 2e-6, "graph_node_latency_s": 1e-6}

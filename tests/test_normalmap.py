@@ -1,4 +1,4 @@
-"""Tests for swishbench.pipeline.normalmap: rasteriser, spectral gradients, tangent normals."""
+"""Tests for swishbench.pipeline.bake.normalmap: rasteriser, spectral gradients, tangent normals."""
 
 import importlib.util
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from swishbench.errors import SwishbenchError
-from swishbench.pipeline.normalmap import (
+from swishbench.pipeline.bake.normalmap import (
     UVRasterizer,
     angular_error_deg,
     fft_backend_name,

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from swishbench.errors import PoseError
-from swishbench.pipeline.rig import (
+from swishbench.rig import (
     JointLimits, Skeleton, angles_to_quats, quat_to_matrix, quats_to_angles, skin, skin_weights, unskin,
 )
 

@@ -13,8 +13,8 @@ import pytest
 
 from swishbench.backends import get_backend
 from swishbench.config import ProtocolConfig, parse_config
-from swishbench.pipeline.asset import AssetSetup
-from swishbench.pipeline.simulate import FLAG_NOT_SETTLED, run_protocol, targets
+from swishbench.pipeline.bake.asset import AssetSetup
+from swishbench.pipeline.bake.simulate import FLAG_NOT_SETTLED, run_protocol, targets
 
 # (twist, side) per spine joint [deg] of quick-preset poses 19, 63, 148 and 239 (seed 0,
 # 8 animations x 16 frames + 128 Sobol samples): default_flak flagged all four with the

@@ -5,9 +5,9 @@ import pytest
 
 from swishbench.backends import get_backend
 from swishbench.config import GarmentConfig, SolverConfig
-from swishbench.pipeline.cloth import build_cloth_model
-from swishbench.pipeline.colliders import RestColliders
-from swishbench.pipeline.garment import GameMesh, build_sim_mesh
+from swishbench.pipeline.bake.cloth import build_cloth_model
+from swishbench.pipeline.bake.colliders import RestColliders
+from swishbench.pipeline.bake.garment import GameMesh, build_sim_mesh
 
 # Stated bound: a 0.3 m cloth hanging under gravity, 16 substeps of 1/960 s, 1 iteration,
 # compliance 1e-7 m/N, stretches its edges by at most 3 % once settled.

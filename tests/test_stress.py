@@ -15,10 +15,10 @@ from swishbench.testing import random_model, random_rotations
 
 @pytest.fixture(scope="module")
 def tiny_target(tiny_bake, tmp_path_factory):
-    from swishbench.pipeline.bakefile import open_bake
-    from swishbench.pipeline.evaluate import load_eval_set
-    from swishbench.pipeline.model import load_model
-    from swishbench.pipeline.train import train_asset
+    from swishbench.pipeline.bake.bakefile import open_bake
+    from swishbench.pipeline.learn.evaluate import load_eval_set
+    from swishbench.pipeline.learn.model import load_model
+    from swishbench.pipeline.learn.train import train_asset
 
     cfg, bake = tiny_bake
     out = tmp_path_factory.mktemp("stress_model")

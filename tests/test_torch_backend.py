@@ -13,7 +13,7 @@ from swishbench.backends.base import ALLOCATION_NAMES, CapabilityError  # noqa: 
 from swishbench.config import SolverConfig  # noqa: E402
 from swishbench.errors import SwishbenchError  # noqa: E402
 from swishbench.kernels import runtime_numpy as ref  # noqa: E402
-from swishbench.pipeline.cloth import build_cloth_model  # noqa: E402
+from swishbench.pipeline.bake.cloth import build_cloth_model  # noqa: E402
 from swishbench.testing import TOLERANCES, check_stage, conformance_params  # noqa: E402
 from swishbench.testing import random_model, random_rotations, random_textures  # noqa: E402
 

@@ -423,11 +423,11 @@ class Backend(ABC):
             )
 
     def cloth_solver(self, model, device: str = "cpu") -> ClothSolver:
-        """A solver for ``model`` (a :class:`swishbench.pipeline.cloth.ClothModel`)."""
+        """A solver for ``model`` (a :class:`swishbench.pipeline.bake.cloth.ClothModel`)."""
         raise CapabilityError(f"backend '{self.name}' has no stage 'cloth_step'")
 
     def runtime(self, model, device: str = "cpu", dtype: str = "float32", players: int = 1, **kwargs) -> Runtime:
-        """A :class:`Runtime` of ``model`` (a :class:`swishbench.pipeline.model.SwishModel`)."""
+        """A :class:`Runtime` of ``model`` (a :class:`swishbench.pipeline.learn.model.SwishModel`)."""
         raise CapabilityError(f"backend '{self.name}' has no runtime stages")
 
     def prepare(self, model, device: str = "cpu", dtype: str = "float32", players: int = 1, **kwargs) -> float:

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from swishbench.config import Config, asset_identity
-from swishbench.pipeline.bake import bake_path
+from swishbench.pipeline.bake.job import bake_path
 
 
 @dataclass
@@ -35,7 +35,7 @@ class AssetArtifacts:
 
 
 def _sha256(path: Path) -> str | None:
-    from swishbench.pipeline.model import file_sha256
+    from swishbench.pipeline.learn.model import file_sha256
 
     return file_sha256(path) if Path(path).is_file() else None
 
@@ -45,15 +45,15 @@ def default_root() -> Path:
 
 
 def learn_hash(cfg: Config) -> str:
-    from swishbench.pipeline.train import learn_json
+    from swishbench.pipeline.learn.train import learn_json
 
     return hashlib.sha256(learn_json(cfg).encode()).hexdigest()[:12]
 
 
 def locate(cfg: Config, asset: str, root: Path) -> AssetArtifacts:
     """Where the asset's artifacts are, and whether they already exist (nothing is built)."""
-    from swishbench.pipeline.bakefile import open_bake
-    from swishbench.pipeline.train import cached_model
+    from swishbench.pipeline.bake.bakefile import open_bake
+    from swishbench.pipeline.learn.train import cached_model
 
     asset_hash, _ = asset_identity(cfg, asset)
     directory = Path(root) / f"{asset}-{asset_hash}"
@@ -72,8 +72,8 @@ def locate(cfg: Config, asset: str, root: Path) -> AssetArtifacts:
 
 def ensure(cfg: Config, asset: str, root: Path, bake_progress=None, train_progress=None) -> AssetArtifacts:
     """Bake and train ``asset`` unless cached; returns where its artifacts are."""
-    from swishbench.pipeline.bake import bake_asset
-    from swishbench.pipeline.train import train_asset
+    from swishbench.pipeline.bake.job import bake_asset
+    from swishbench.pipeline.learn.train import train_asset
 
     found = locate(cfg, asset, root)
     if found.model_cached:

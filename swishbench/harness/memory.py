@@ -41,7 +41,7 @@ def game_vertices(cfg: Config) -> int:
     """In-game vertices of the asset garment (the tube's grid with its UV seam, or a user mesh)."""
     g = cfg.garment
     if g.mesh:
-        from swishbench.pipeline.garment import load_user_mesh
+        from swishbench.pipeline.bake.garment import load_user_mesh
 
         return len(load_user_mesh(g.mesh).rest)
     return (g.around + 1) * g.rings
@@ -49,7 +49,7 @@ def game_vertices(cfg: Config) -> int:
 
 def vq_db_bytes(maps: int, height: int, width: int, block: int, codebook: int) -> int:
     """Bytes of one asset's VQ database: RG8 codebook (C, b, b, 2) + per-map block indices
-    (uint8 up to 256 entries, else uint16), as :func:`swishbench.pipeline.learn.vq_compress` stores it."""
+    (uint8 up to 256 entries, else uint16), as :func:`swishbench.pipeline.learn.fit.vq_compress` stores it."""
     index_bytes = 1 if codebook <= 256 else 2
     return codebook * block * block * 2 + maps * math.ceil(height / block) * math.ceil(width / block) * index_bytes
 

@@ -117,9 +117,9 @@ class SceneData:
 def load_scene_data(p: Prepared, arts: dict, rates: dict | None = None) -> SceneData:
     """Models, held-out poses and dimensions of the scene's assets; ``rates``: the machine
     rates measured already (a sweep measures them once), else measured here."""
-    from swishbench.pipeline.asset import AssetSetup
-    from swishbench.pipeline.evaluate import load_eval_set
-    from swishbench.pipeline.model import load_model
+    from swishbench.pipeline.bake.asset import AssetSetup
+    from swishbench.pipeline.learn.evaluate import load_eval_set
+    from swishbench.pipeline.learn.model import load_model
 
     assets = p.scene.assets()
     models = {a: load_model(arts[a].model) for a in assets}

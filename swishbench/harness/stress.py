@@ -67,7 +67,7 @@ class StressCase:
 
 # ----------------------------------------------------------------------------- cases
 def _quats(angles):
-    from swishbench.pipeline.rig import angles_to_quats
+    from swishbench.rig import angles_to_quats
 
     return angles_to_quats(np.asarray(angles, dtype=np.float64))
 
@@ -200,7 +200,7 @@ def run_case(case: StressCase, target: Target, model, eval_set, limits, seed: in
     from swishbench.backends import get_backend
     from swishbench.errors import NumericRangeError
     from swishbench.kernels import runtime_numpy as ref
-    from swishbench.pipeline.normalmap import angular_error_deg
+    from swishbench.pipeline.bake.normalmap import angular_error_deg
 
     inp = case.build(model, eval_set, limits, np.random.default_rng(seed))
     m = inp.model or model
@@ -316,7 +316,7 @@ def load_target(path_or_scene, root=None):
     freshly made model and bake)."""
     from pathlib import Path
 
-    from swishbench.pipeline.model import load_model
+    from swishbench.pipeline.learn.model import load_model
 
     path = Path(path_or_scene) if path_or_scene else None
     if path is not None and path.suffix == ".h5":
@@ -330,8 +330,8 @@ def load_target(path_or_scene, root=None):
     from swishbench.harness import artifacts
     from swishbench.harness import run as harness
     from swishbench.harness.scene import load_scene
-    from swishbench.pipeline.bakefile import open_bake
-    from swishbench.pipeline.evaluate import load_eval_set
+    from swishbench.pipeline.bake.bakefile import open_bake
+    from swishbench.pipeline.learn.evaluate import load_eval_set
 
     scene, source = load_scene(path)
     prepared = harness.prepare(scene, source, None, root, check_backends=False)

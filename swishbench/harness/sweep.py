@@ -6,7 +6,7 @@ in runtime settings (precision, decay, players) reuses its group's models, held-
 and the machine's rates; models are cached by what produced them (the learn hash, beside
 the bake), so a repeated sweep trains nothing and says so, and points that differ only in
 the normal-map database or its VQ reuse one trained network (see
-:func:`swishbench.pipeline.train.train_asset`). Every point is measured by the same code
+:func:`swishbench.pipeline.learn.train.train_asset`). Every point is measured by the same code
 as ``swishbench run`` (:func:`swishbench.harness.run.measure_scene`), per backend column;
 a column whose backend lacks a point's precision sits that point out, said so in the row.
 

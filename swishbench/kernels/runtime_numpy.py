@@ -9,7 +9,7 @@ All stages are batched over players (leading axis P). Shapes:
 4. :func:`unpack`     index (P,), previous output (P, H, W, 2) -> output (P, H, W, 2)
 
 Rotations are unit quaternions (w, x, y, z) of the four spine joints, local to their
-parent, as in the bake file. The model is a :class:`swishbench.pipeline.model.SwishModel`.
+parent, as in the bake file. The model is a :class:`swishbench.pipeline.learn.model.SwishModel`.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from scipy.special import erf
 
 from swishbench.errors import PoseError
 from swishbench.kernels.mesh_numpy import vertex_normals
-from swishbench.pipeline.rig import JOINT_NAMES, SPINE_JOINTS, Skeleton
+from swishbench.rig import JOINT_NAMES, SPINE_JOINTS, Skeleton
 
 UNIT_TOLERANCE = 1e-3  # |norm - 1| above this is rejected; below, the quaternion is normalised
 

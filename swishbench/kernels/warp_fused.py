@@ -83,9 +83,8 @@ from types import SimpleNamespace
 import numpy as np
 import warp as wp
 
-from swishbench.kernels.warp_runtime import ACTIVATIONS, DTYPES
+from swishbench.kernels.warp_runtime import ACTIVATIONS, DTYPES, N_SPINE
 
-N_SPINE = 4  # spine joints with a rotation (the pelvis root is fixed)
 N_FEATURES = 3 * N_SPINE  # SwishNet inputs: a rotation vector per spine joint
 SMALL_ANGLE = 1e-12  # quat log/exp switch to their limits below this (as the reference)
 MIN_NORMAL_LENGTH = 1e-30  # vertex normals: n / max(|n|, this)

@@ -30,6 +30,8 @@ from types import SimpleNamespace
 
 import warp as wp
 
+from swishbench import rig
+
 # Storage dtype -> (storage, compute) Warp scalar types.
 DTYPES = {
     "float64": (wp.float64, wp.float64),
@@ -40,8 +42,8 @@ DTYPES = {
 # SwishModel.activation -> the code the dense kernels branch on (0: linear output layer).
 ACTIVATIONS = {"linear": 0, "relu": 1, "elu": 2, "tanh": 3, "gelu": 4, "silu": 5}
 
-N_SPINE = 4  # spine joints with a rotation (the pelvis root is fixed)
-N_JOINTS = 5  # pelvis + spine_0..3: skinning transforms
+N_SPINE = rig.N_SPINE  # spine joints with a rotation (the pelvis root is fixed)
+N_JOINTS = len(rig.JOINT_NAMES)  # pelvis + spine_0..3: skinning transforms
 SMALL_ANGLE = 1e-12  # quat log/exp switch to their limits below this (as the reference)
 MIN_NORMAL_LENGTH = 1e-30  # vertex normals: n / max(|n|, this)
 SQRT2 = math.sqrt(2.0)

@@ -1,6 +1,6 @@
 """Fresh random inputs for conformance tests: synthetic models and rotations.
 
-A synthetic :class:`~swishbench.pipeline.model.SwishModel` has the shapes of a real one
+A synthetic :class:`~swishbench.pipeline.learn.model.SwishModel` has the shapes of a real one
 (tube mesh with a UV seam, orthonormal PCA basis, MLP, database keys, VQ codebook) and
 random non-zero values, so every stage is exercised on data no backend was tuned on.
 """
@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from swishbench.pipeline.model import SwishModel
-from swishbench.pipeline.rig import Skeleton, angles_to_quats, skin_weights
+from swishbench.pipeline.learn.model import SwishModel
+from swishbench.rig import Skeleton, angles_to_quats, skin_weights
 
 MESHES = {"tiny": (6, 4), "1k": (40, 25), "4k": (80, 49)}  # (around, rings): 28, 1025, 3969 vertices
 SKELETON = Skeleton(np.array([1.00, 1.08, 1.16, 1.24, 1.32]), 1.45)

@@ -96,7 +96,7 @@ def swishbench_stage(request):
         if model is None:
             model, asset = random_model(mesh, seed=seed), f"synthetic-{mesh}"
         else:
-            from swishbench.pipeline.model import load_model
+            from swishbench.pipeline.learn.model import load_model
 
             model, asset = load_model(model), str(model)
         rt = _build(backend, device, dtype, players, model, decay)

@@ -6,7 +6,7 @@ import numpy as np
 
 from swishbench.backends.base import Backend
 from swishbench.backends.numpy_backend import HostRuntime
-from swishbench.pipeline.rig import Skeleton
+from swishbench.rig import Skeleton
 
 
 def _rotation_vectors(q):

@@ -11,8 +11,8 @@ from __future__ import annotations
 import numpy as np
 
 from swishbench.kernels import runtime_numpy as rt
-from swishbench.pipeline.bakefile import open_bake, read_rows
-from swishbench.pipeline.normalmap import angular_error_deg
+from swishbench.pipeline.bake.bakefile import open_bake, read_rows
+from swishbench.pipeline.bake.normalmap import angular_error_deg
 
 
 def load_eval_set(bake_path, split: int = 1) -> dict:

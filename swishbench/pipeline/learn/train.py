@@ -10,11 +10,11 @@ import numpy as np
 
 from swishbench.config import Config, asset_identity
 from swishbench.errors import SwishbenchError
-from swishbench.pipeline import learn
-from swishbench.pipeline.bake import bake_asset, bake_path
-from swishbench.pipeline.bakefile import open_bake, read_rows
-from swishbench.pipeline.evaluate import evaluate
-from swishbench.pipeline.model import SwishModel, file_sha256, save_model
+from swishbench.pipeline.learn import fit as learn
+from swishbench.pipeline.bake.job import bake_asset, bake_path
+from swishbench.pipeline.bake.bakefile import open_bake, read_rows
+from swishbench.pipeline.learn.evaluate import evaluate
+from swishbench.pipeline.learn.model import SwishModel, file_sha256, save_model
 
 
 def model_path(out_dir: Path, asset: str) -> Path:
@@ -104,7 +104,7 @@ def load_network(path: Path) -> learn.Network | None:
 
 def cached_model(cfg: Config, asset: str, bake_file: Path, model_file: Path) -> bool:
     """True if ``model_file`` was trained from this very bake with these learning settings."""
-    from swishbench.pipeline.model import ModelFileError, load_model
+    from swishbench.pipeline.learn.model import ModelFileError, load_model
 
     if not Path(model_file).exists():
         return False

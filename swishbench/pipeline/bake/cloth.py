@@ -17,8 +17,8 @@ import numpy as np
 import trimesh
 
 from swishbench.config import SolverConfig
-from swishbench.pipeline.colliders import RestColliders
-from swishbench.pipeline.garment import SimMesh
+from swishbench.pipeline.bake.colliders import RestColliders
+from swishbench.pipeline.bake.garment import SimMesh
 
 
 @dataclass(frozen=True)

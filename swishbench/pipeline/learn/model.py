@@ -28,7 +28,7 @@ import numpy as np
 from swishbench import __version__
 from swishbench.errors import SwishbenchError
 from swishbench.h5io import commit, dataset, open_checked
-from swishbench.pipeline.rig import Skeleton
+from swishbench.rig import Skeleton
 
 FORMAT = "swishbench.model"
 FORMAT_VERSION = 1

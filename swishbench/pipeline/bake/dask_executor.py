@@ -37,10 +37,10 @@ from distributed.system import MEMORY_LIMIT
 from swishbench import __version__
 from swishbench.config import Config
 from swishbench.errors import ExecutorError, SwishbenchError
-from swishbench.pipeline.asset import AssetSetup
-from swishbench.pipeline.bake import BakeJob, build_solver, submit_targets, target_workers
-from swishbench.pipeline.normalmap import fft_backend_name
-from swishbench.pipeline.simulate import BatchResult, concat_results, run_protocol
+from swishbench.pipeline.bake.asset import AssetSetup
+from swishbench.pipeline.bake.job import BakeJob, build_solver, submit_targets, target_workers
+from swishbench.pipeline.bake.normalmap import fft_backend_name
+from swishbench.pipeline.bake.simulate import BatchResult, concat_results, run_protocol
 
 CONNECT_TIMEOUT_S = 10.0
 WORKER_TIMEOUT_S = 120.0  # a scheduler without a worker for this long is an error, not a silent wait

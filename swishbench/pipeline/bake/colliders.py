@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from swishbench.config import Body, Equipment
-from swishbench.pipeline.rig import Skeleton, blend_transforms, skin_weights
+from swishbench.rig import Skeleton, blend_transforms, skin_weights
 
 
 @dataclass(frozen=True)

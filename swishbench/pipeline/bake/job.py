@@ -4,7 +4,7 @@ What is the same for every executor lives here: the cached-file check, the manif
 interrupted bake, the commit of a batch as a shard and the final assembly (``BakeJob``).
 An executor only bakes the batches a job still misses and hands each result to
 ``BakeJob.commit``: ``LocalExecutor`` in this process (the solve of batch i+1 overlapped
-with the targets of batch i), ``DaskExecutor`` (:mod:`swishbench.pipeline.dask_bake`) on a
+with the targets of batch i), ``DaskExecutor`` (:mod:`swishbench.pipeline.bake.dask_executor`) on a
 Dask cluster. Shards are keyed by batch index and the assembly reads them in pose order,
 so the file's bytes do not depend on the executor.
 """
@@ -26,10 +26,10 @@ from swishbench.backends import get_backend
 from swishbench.backends.registry import probe
 from swishbench.config import Config, asset_identity
 from swishbench.errors import ExecutorError, SwishbenchError
-from swishbench.pipeline import bakefile
-from swishbench.pipeline.asset import AssetSetup
-from swishbench.pipeline.poses import PoseSet, sample_poses
-from swishbench.pipeline.simulate import (FLAG_NOT_FINITE, FLAG_NOT_SETTLED, FLAG_PENETRATING, BatchResult,
+from swishbench.pipeline.bake import bakefile
+from swishbench.pipeline.bake.asset import AssetSetup
+from swishbench.pipeline.bake.poses import PoseSet, sample_poses
+from swishbench.pipeline.bake.simulate import (FLAG_NOT_FINITE, FLAG_NOT_SETTLED, FLAG_PENETRATING, BatchResult,
                                           concat_results, run_protocol, targets)
 
 # progress(asset, poses done, poses total, poses committed per worker name)
@@ -293,24 +293,6 @@ class LocalExecutor:
                 pending = (index, submit_targets(pool, setup, angles[lo:hi], x, v))
             if pending is not None:
                 commit_pending()
-
-
-def make_executor(kind: str = "local", **options):
-    """``local`` (this process) or ``dask`` (a Dask cluster; options as ``DaskExecutor``)."""
-    if kind == "local":
-        if options:
-            raise SwishbenchError(f"--executor local: {', '.join(sorted(options))} apply only to --executor dask")
-        return LocalExecutor()
-    if kind == "dask":
-        try:
-            from swishbench.pipeline.dask_bake import DaskExecutor
-        except ImportError as e:
-            if e.name not in ("dask", "distributed"):
-                raise
-            raise ExecutorError('--executor dask needs Dask distributed, which is not installed: '
-                                'pip install "swishbench[dask]"') from None
-        return DaskExecutor(**options)
-    raise SwishbenchError(f"--executor: '{kind}' is not an executor; choose local or dask")
 
 
 def bake_assets(cfg: Config, assets: list[str], out_dir: Path, backend: str | None = None, resume: bool = False,

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from swishbench.errors import SwishbenchError
-from swishbench.pipeline.bakefile import open_bake
+from swishbench.pipeline.bake.bakefile import open_bake
 
 __all__ = ["export_bake", "MESH_FORMATS", "normal_map_rgb8"]
 

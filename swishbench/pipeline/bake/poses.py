@@ -19,7 +19,7 @@ from scipy.stats import qmc
 
 from swishbench.config import PoseConfig
 from swishbench.errors import PoseError
-from swishbench.pipeline.rig import DOF_NAMES, N_SPINE, SPINE_JOINTS, JointLimits
+from swishbench.rig import DOF_NAMES, N_SPINE, SPINE_JOINTS, JointLimits
 
 SOURCE_ANIMATION, SOURCE_SOBOL, SOURCE_FILE = 0, 1, 2
 FILE_COLUMNS = tuple(f"{j}_{d}_deg" for j in SPINE_JOINTS for d in DOF_NAMES)

@@ -10,11 +10,11 @@ from functools import cached_property
 import numpy as np
 
 from swishbench.config import Config, resolve_asset
-from swishbench.pipeline.cloth import ClothModel, build_cloth_model
-from swishbench.pipeline.colliders import ColliderRig, RestColliders, push_out
-from swishbench.pipeline.garment import GameMesh, SimMesh, build_sim_mesh, load_user_mesh, tube_mesh
-from swishbench.pipeline.normalmap import UVRasterizer
-from swishbench.pipeline.rig import JointLimits, Skeleton, angles_to_quats, skin, skin_weights
+from swishbench.pipeline.bake.cloth import ClothModel, build_cloth_model
+from swishbench.pipeline.bake.colliders import ColliderRig, RestColliders, push_out
+from swishbench.pipeline.bake.garment import GameMesh, SimMesh, build_sim_mesh, load_user_mesh, tube_mesh
+from swishbench.pipeline.bake.normalmap import UVRasterizer
+from swishbench.rig import JointLimits, Skeleton, angles_to_quats, skin, skin_weights
 
 
 KINEMATICS_CHUNK = 256  # poses per kinematics task

@@ -14,7 +14,7 @@ import numpy as np
 from swishbench.config import LearnConfig
 from swishbench.errors import SwishbenchError
 from swishbench.kernels.runtime_numpy import dequantize, features, mlp
-from swishbench.pipeline.normalmap import angular_error_deg, radial_power_spectrum
+from swishbench.pipeline.bake.normalmap import angular_error_deg, radial_power_spectrum
 
 
 # ----------------------------------------------------------------------------- PCA

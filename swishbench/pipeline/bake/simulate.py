@@ -14,11 +14,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from swishbench.pipeline.asset import AssetSetup
-from swishbench.pipeline.colliders import signed_distance
-from swishbench.pipeline.garment import vertex_normals
-from swishbench.pipeline.normalmap import tangent_normals
-from swishbench.pipeline.rig import angles_to_quats, unskin
+from swishbench.pipeline.bake.asset import AssetSetup
+from swishbench.pipeline.bake.colliders import signed_distance
+from swishbench.pipeline.bake.garment import vertex_normals
+from swishbench.pipeline.bake.normalmap import tangent_normals
+from swishbench.rig import angles_to_quats, unskin
 
 FLAG_NOT_SETTLED = 1
 FLAG_PENETRATING = 2

@@ -20,7 +20,7 @@ import numpy as np
 from swishbench import __version__
 from swishbench.errors import BakeFileError
 from swishbench.h5io import commit, dataset, group, open_checked
-from swishbench.pipeline.simulate import BatchResult
+from swishbench.pipeline.bake.simulate import BatchResult
 
 FORMAT = "swishbench.bake"
 FORMAT_VERSION = 2  # 2: /poses/trajectory, /poses/frame, /rig/limits; split by trajectory
