@@ -136,12 +136,16 @@ def main_paired(args) -> None:
                "between_round_cv": {f"{c} {s}": float(np.std(v) / np.mean(v)) for (c, s), v in base.items()},
                "series": {"A": {f"{c}|{s}": v for (c, s), v in base.items()},
                           "B": {f"{c}|{s}": v for (c, s), v in new.items()}}}
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps(summary, indent=1) + "\n")
+    write_summary(args.json, summary, figures, f"a pair of rounds: {per_pair:.2f} s; std of the log-ratio per pair:",
+                  ratio_cv)
+
+
+def write_summary(path: Path, summary: dict, figures: dict, label: str, spread: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(summary, indent=1) + "\n")
     print(json.dumps(figures, indent=1))
-    print(f"a pair of rounds: {per_pair:.2f} s; std of the log-ratio per pair:",
-          ", ".join(f"{k} {100 * v:.1f}%" for k, v in ratio_cv.items()))
-    print(f"wrote {args.json}")
+    print(label, ", ".join(f"{k} {100 * v:.1f}%" for k, v in spread.items()))
+    print(f"wrote {path}")
 
 
 def main() -> None:
@@ -178,12 +182,8 @@ def main() -> None:
                "planted_step": args.step, "rates": figures, "process_seconds_median": float(np.median(seconds)),
                "gate_seconds_estimate": {"5_pairs": float(10 * np.median(seconds) + 2 * np.median(seconds))},
                "between_process_cv": spread, "machine": results[0].machine}
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps(summary, indent=1) + "\n")
-    print(json.dumps(figures, indent=1))
-    print(f"a process: {np.median(seconds):.1f} s median; between-process CV per step:",
-          ", ".join(f"{k} {100 * v:.1f}%" for k, v in spread.items()))
-    print(f"wrote {args.json}")
+    write_summary(args.json, summary, figures, f"a process: {np.median(seconds):.1f} s median; between-process CV "
+                  "per step:", spread)
 
 
 if __name__ == "__main__":
