@@ -247,3 +247,25 @@ def test_plan_shows_cached_assets_and_validates(tiny_run):
     (asset,) = plan["assets"]
     assert (asset["bake"], asset["model"]) == ("cached", "cached")
     assert asset["mesh_players"] == 3 and asset["normal_players"] == 3
+
+
+def test_a_cached_scene_runs_without_the_bake_phase(tiny_run):
+    """With its artifacts cached, a run needs only the bake file and the model file: none of
+    the bake phase's code (the job, the asset set-up, garment, colliders, cloth, simulation,
+    pose sampling, normal-map generation) is imported; the joint limits of the animated
+    players come from the bake file (/rig/limits)."""
+    import subprocess
+    import sys
+
+    tmp, _, _ = tiny_run
+    code = ("import sys\nfrom swishbench.cli import main\nsys.argv = ['swishbench', 'run', sys.argv[1], '--artifacts', "
+            "sys.argv[2], '--players', '1']\ntry:\n    main()\nexcept SystemExit as e:\n    assert not e.code, e.code\n"
+            "print('MODULES', ' '.join(sorted(m for m in sys.modules if m.startswith('swishbench.pipeline'))))\n")
+    env = {**__import__("os").environ, "SWISHBENCH_SKIP_RATES": "1", "COLUMNS": "200"}
+    out = subprocess.run([sys.executable, "-c", code, str(tmp / "scene.toml"), str(tmp / "cache")], capture_output=True,
+                         text=True, env=env, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    loaded = next(line for line in out.stdout.splitlines() if line.startswith("MODULES")).split()[1:]
+    allowed = {"swishbench.pipeline", "swishbench.pipeline.bake", "swishbench.pipeline.bake.bakefile",
+               "swishbench.pipeline.learn", "swishbench.pipeline.learn.model", "swishbench.pipeline.learn.evaluate"}
+    assert set(loaded) <= allowed, f"bake-phase modules imported by a cached run: {sorted(set(loaded) - allowed)}"

@@ -24,7 +24,7 @@ import numpy as np
 from swishbench.backends.base import Layout
 from swishbench.backends.placement import build_runtime
 from swishbench.kernels import runtime_numpy as ref
-from swishbench.pipeline.bake.normalmap import angular_error_deg
+from swishbench.kernels.mesh_numpy import angular_error_deg
 
 MAX_POSES = 256  # test poses per asset (a runtime of that many players)
 BOOTSTRAP_RESAMPLES = 2000

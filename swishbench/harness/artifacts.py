@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from swishbench.config import Config, asset_identity
-from swishbench.pipeline.bake.job import bake_path
+from swishbench.pipeline.bake.bakefile import bake_path
 
 
 @dataclass
@@ -45,7 +45,7 @@ def default_root() -> Path:
 
 
 def learn_hash(cfg: Config) -> str:
-    from swishbench.pipeline.learn.train import learn_json
+    from swishbench.pipeline.learn.model import learn_json
 
     return hashlib.sha256(learn_json(cfg).encode()).hexdigest()[:12]
 
@@ -53,7 +53,7 @@ def learn_hash(cfg: Config) -> str:
 def locate(cfg: Config, asset: str, root: Path) -> AssetArtifacts:
     """Where the asset's artifacts are, and whether they already exist (nothing is built)."""
     from swishbench.pipeline.bake.bakefile import open_bake
-    from swishbench.pipeline.learn.train import cached_model
+    from swishbench.pipeline.learn.model import cached_model
 
     asset_hash, _ = asset_identity(cfg, asset)
     directory = Path(root) / f"{asset}-{asset_hash}"
@@ -71,13 +71,14 @@ def locate(cfg: Config, asset: str, root: Path) -> AssetArtifacts:
 
 
 def ensure(cfg: Config, asset: str, root: Path, bake_progress=None, train_progress=None) -> AssetArtifacts:
-    """Bake and train ``asset`` unless cached; returns where its artifacts are."""
-    from swishbench.pipeline.bake.job import bake_asset
-    from swishbench.pipeline.learn.train import train_asset
-
+    """Bake and train ``asset`` unless cached; returns where its artifacts are. A cached
+    asset needs only its two files: the bake and learn phases are imported only to build."""
     found = locate(cfg, asset, root)
     if found.model_cached:
         return found
+    from swishbench.pipeline.bake.job import bake_asset
+    from swishbench.pipeline.learn.train import train_asset
+
     if not found.bake_cached:
         bake_asset(cfg, asset, found.directory, progress=bake_progress)
     train_asset(cfg, asset, found.directory, progress=train_progress, model_file=found.model)

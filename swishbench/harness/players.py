@@ -59,8 +59,7 @@ def pose_frames(ap: AssetPlayers, test_rotations: np.ndarray, limits, frames: in
     ``test``: player i at frame f plays test pose (7 i + f) mod n_test; ``animation``: each
     player follows its own smooth procedural trajectory inside the joint limits.
     """
-    from swishbench.pipeline.bake.poses import learning_animations
-    from swishbench.rig import angles_to_quats
+    from swishbench.rig import angles_to_quats, learning_animations
 
     out = np.zeros((frames, ap.count, 4, 4))
     rng = np.random.default_rng(seed)

@@ -117,7 +117,7 @@ class SceneData:
 def load_scene_data(p: Prepared, arts: dict, rates: dict | None = None) -> SceneData:
     """Models, held-out poses and dimensions of the scene's assets; ``rates``: the machine
     rates measured already (a sweep measures them once), else measured here."""
-    from swishbench.pipeline.bake.asset import AssetSetup
+    from swishbench.pipeline.bake.bakefile import read_limits
     from swishbench.pipeline.learn.evaluate import load_eval_set
     from swishbench.pipeline.learn.model import load_model
 
@@ -130,7 +130,7 @@ def load_scene_data(p: Prepared, arts: dict, rates: dict | None = None) -> Scene
         rates["cuda"] = roofline.cuda_rates()  # before any column, so its memory is in none of them
     return SceneData(models, {a: load_eval_set(arts[a].bake) for a in assets},
                      {a: memory.AssetDims.from_model(m) for a, m in models.items()},
-                     AssetSetup.build(p.cfg, assets[0]).limits if animated else None, rates, {})
+                     read_limits(arts[assets[0]].bake) if animated else None, rates, {})
 
 
 def _accuracy(data: SceneData, col, ap, decay: float) -> dict:

@@ -200,7 +200,7 @@ def run_case(case: StressCase, target: Target, model, eval_set, limits, seed: in
     from swishbench.backends import get_backend
     from swishbench.errors import NumericRangeError
     from swishbench.kernels import runtime_numpy as ref
-    from swishbench.pipeline.bake.normalmap import angular_error_deg
+    from swishbench.kernels.mesh_numpy import angular_error_deg
 
     inp = case.build(model, eval_set, limits, np.random.default_rng(seed))
     m = inp.model or model

@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from swishbench.errors import SwishbenchError
+
 
 def vertex_normals(positions: np.ndarray, faces: np.ndarray, weld: np.ndarray | None = None) -> np.ndarray:
     """Area-weighted unit vertex normals (..., N, 3) of a triangle mesh, float64.
@@ -27,3 +29,17 @@ def vertex_normals(positions: np.ndarray, faces: np.ndarray, weld: np.ndarray | 
     n = (incidence @ flat)[ids]
     n = np.moveaxis(n.reshape((n_vert,) + face_n.shape[:-2] + (3,)), 0, -2)
     return n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-30)
+
+
+def angular_error_deg(n_a, n_b) -> np.ndarray:
+    """Per-texel angle [deg, float64] between two (..., 2) XY normal maps (Z = sqrt(max(0, 1-x²-y²)))."""
+    a, b = np.asarray(n_a, dtype=np.float64), np.asarray(n_b, dtype=np.float64)
+    if a.shape != b.shape or a.ndim < 1 or a.shape[-1] != 2:
+        raise SwishbenchError(f"n_a and n_b must both have shape (..., 2), got {a.shape} and {b.shape}")
+
+    def xyz(n):
+        return np.concatenate([n, np.sqrt(np.maximum(0.0, 1.0 - np.sum(n * n, -1, keepdims=True)))], -1)
+
+    a, b = xyz(a), xyz(b)
+    cross = np.linalg.norm(np.cross(a, b), axis=-1)                   # atan2: accurate at tiny angles
+    return np.degrees(np.arctan2(cross, np.sum(a * b, -1)))

@@ -11,7 +11,7 @@ object timestamps are off and every write is deterministic.
 from __future__ import annotations
 
 import json
-from dataclasses import fields
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import h5py
@@ -20,10 +20,28 @@ import numpy as np
 from swishbench import __version__
 from swishbench.errors import BakeFileError
 from swishbench.h5io import commit, dataset, group, open_checked
-from swishbench.pipeline.bake.simulate import BatchResult
+from swishbench.rig import JointLimits
 
 FORMAT = "swishbench.bake"
 FORMAT_VERSION = 2  # 2: /poses/trajectory, /poses/frame, /rig/limits; split by trajectory
+@dataclass
+class BatchResult:
+    rotations: np.ndarray  # (B, 4, 4) float32 quaternions
+    positions: np.ndarray  # (B, Nsim, 3) float32 [m]
+    residual: np.ndarray  # (B,) float32 [m/s]
+    penetration: np.ndarray  # (B,) float32 [m]
+    flags: np.ndarray  # (B,) uint8
+    offsets: np.ndarray  # (B, N, 3) float32 [m]
+    maps: np.ndarray  # (B, H, W, 2) float16
+
+
+def concat_results(parts: list[BatchResult]) -> BatchResult:
+    """One BatchResult of several consecutive ones (pose order kept)."""
+    if len(parts) == 1:
+        return parts[0]
+    return BatchResult(**{f: np.concatenate([getattr(r, f) for r in parts]) for f in BatchResult.__dataclass_fields__})
+
+
 SHARD_FIELDS = [f.name for f in fields(BatchResult)]
 # Where each BatchResult field lives in the final file, with its unit.
 LAYOUT = {
@@ -142,6 +160,17 @@ def read_rows(dataset: h5py.Dataset, rows: np.ndarray) -> np.ndarray:
     if len(rows) == 0:
         return dataset[0:0]
     return dataset[np.asarray(rows)]
+
+
+def bake_path(out_dir: Path, asset: str) -> Path:
+    """Where the bake file of ``asset`` lives under ``out_dir``."""
+    return Path(out_dir) / f"{asset}.h5"
+
+
+def read_limits(path: str | Path) -> JointLimits:
+    """The joint limits the bake sampled its poses in (``/rig/limits``, rad)."""
+    with open_bake(path) as f:
+        return JointLimits(np.asarray(f["rig/limits"][()], dtype=np.float64))
 
 
 def open_bake(path: str | Path) -> h5py.File:

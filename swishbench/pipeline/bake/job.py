@@ -27,6 +27,7 @@ from swishbench.backends.registry import probe
 from swishbench.config import Config, asset_identity
 from swishbench.errors import ExecutorError, SwishbenchError
 from swishbench.pipeline.bake import bakefile
+from swishbench.pipeline.bake.bakefile import bake_path
 from swishbench.pipeline.bake.asset import AssetSetup
 from swishbench.pipeline.bake.poses import PoseSet, sample_poses
 from swishbench.pipeline.bake.simulate import (FLAG_NOT_FINITE, FLAG_NOT_SETTLED, FLAG_PENETRATING, BatchResult,
@@ -91,10 +92,6 @@ def batch_ranges(n: int, size: int) -> list[tuple[int, int]]:
 
 def batch_ranges_from(lo: int, hi: int, size: int) -> list[tuple[int, int]]:
     return [(a, min(a + size, hi)) for a in range(lo, hi, size)]
-
-
-def bake_path(out_dir: Path, asset: str) -> Path:
-    return Path(out_dir) / f"{asset}.h5"
 
 
 def build_solver(setup: AssetSetup, backend: str, device: str):

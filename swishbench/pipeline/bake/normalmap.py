@@ -23,6 +23,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from swishbench.errors import SwishbenchError
+from swishbench.kernels.mesh_numpy import angular_error_deg  # noqa: F401 (re-exported)
 
 __all__ = ["UVRasterizer", "spectral_gradient", "finite_difference_gradient", "tangent_normals",
            "angular_error_deg", "fft_backend_name", "fft2", "radial_power_spectrum"]
@@ -351,17 +352,3 @@ def tangent_normals(height, scale_u, scale_v, periodic_u: bool = True, backend: 
     norm = np.sqrt(gx * gx + gy * gy + gz * gz)
     out = np.stack([gx / norm, gy / norm], axis=-1)
     return np.clip(out, -1.0, 1.0).astype(dtype)
-
-
-def angular_error_deg(n_a, n_b) -> np.ndarray:
-    """Per-texel angle [deg, float64] between two (..., 2) XY normal maps (Z = sqrt(max(0, 1-x²-y²)))."""
-    a, b = np.asarray(n_a, dtype=np.float64), np.asarray(n_b, dtype=np.float64)
-    if a.shape != b.shape or a.ndim < 1 or a.shape[-1] != 2:
-        raise SwishbenchError(f"n_a and n_b must both have shape (..., 2), got {a.shape} and {b.shape}")
-
-    def xyz(n):
-        return np.concatenate([n, np.sqrt(np.maximum(0.0, 1.0 - np.sum(n * n, -1, keepdims=True)))], -1)
-
-    a, b = xyz(a), xyz(b)
-    cross = np.linalg.norm(np.cross(a, b), axis=-1)                   # atan2: accurate at tiny angles
-    return np.degrees(np.arctan2(cross, np.sum(a * b, -1)))

@@ -19,7 +19,7 @@ from scipy.stats import qmc
 
 from swishbench.config import PoseConfig
 from swishbench.errors import PoseError
-from swishbench.rig import DOF_NAMES, N_SPINE, SPINE_JOINTS, JointLimits
+from swishbench.rig import DOF_NAMES, N_SPINE, SPINE_JOINTS, JointLimits, learning_animations  # noqa: F401
 
 SOURCE_ANIMATION, SOURCE_SOBOL, SOURCE_FILE = 0, 1, 2
 FILE_COLUMNS = tuple(f"{j}_{d}_deg" for j in SPINE_JOINTS for d in DOF_NAMES)
@@ -35,25 +35,6 @@ class PoseSet:
 
     def __len__(self) -> int:
         return len(self.angles)
-
-
-def learning_animations(limits: JointLimits, count: int, frames: int, rng: np.random.Generator) -> np.ndarray:
-    """Smooth random trajectories inside the limits, sampled at ``frames`` instants each.
-
-    Each DOF is a sum of three sinusoids of random frequency (0.2 to 1.5 cycles over the
-    animation) and phase, mapped into its limit interval through tanh, so trajectories are
-    smooth and never leave the limits.
-    """
-    if count == 0:
-        return np.zeros((0, N_SPINE, 2))
-    t = np.linspace(0.0, 1.0, frames)
-    freq = rng.uniform(0.2, 1.5, size=(count, N_SPINE, 2, 3))
-    phase = rng.uniform(0.0, 2 * np.pi, size=(count, N_SPINE, 2, 3))
-    amp = rng.uniform(0.3, 1.0, size=(count, N_SPINE, 2, 3))
-    wave = np.sum(amp[:, None] * np.sin(2 * np.pi * freq[:, None] * t[None, :, None, None, None] + phase[:, None]), -1)
-    unit = np.tanh(1.2 * wave / np.sqrt(3.0))  # in (-1, 1)
-    mid, half = 0.5 * (limits.high + limits.low), 0.5 * (limits.high - limits.low)
-    return (mid + half * unit).reshape(count * frames, N_SPINE, 2)
 
 
 def sobol_samples(limits: JointLimits, count: int, seed: int) -> np.ndarray:

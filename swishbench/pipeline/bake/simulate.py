@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from swishbench.pipeline.bake.asset import AssetSetup
+from swishbench.pipeline.bake.bakefile import BatchResult, concat_results  # noqa: F401 (re-exported)
 from swishbench.pipeline.bake.colliders import signed_distance
 from swishbench.pipeline.bake.garment import vertex_normals
 from swishbench.pipeline.bake.normalmap import tangent_normals
@@ -23,24 +24,6 @@ from swishbench.rig import angles_to_quats, unskin
 FLAG_NOT_SETTLED = 1
 FLAG_PENETRATING = 2
 FLAG_NOT_FINITE = 4
-
-
-@dataclass
-class BatchResult:
-    rotations: np.ndarray  # (B, 4, 4) float32 quaternions
-    positions: np.ndarray  # (B, Nsim, 3) float32 [m]
-    residual: np.ndarray  # (B,) float32 [m/s]
-    penetration: np.ndarray  # (B,) float32 [m]
-    flags: np.ndarray  # (B,) uint8
-    offsets: np.ndarray  # (B, N, 3) float32 [m]
-    maps: np.ndarray  # (B, H, W, 2) float16
-
-
-def concat_results(parts: list[BatchResult]) -> BatchResult:
-    """One BatchResult of several consecutive ones (pose order kept)."""
-    if len(parts) == 1:
-        return parts[0]
-    return BatchResult(**{f: np.concatenate([getattr(r, f) for r in parts]) for f in BatchResult.__dataclass_fields__})
 
 
 def smoothstep(s: np.ndarray) -> np.ndarray:

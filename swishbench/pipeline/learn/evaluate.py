@@ -12,7 +12,7 @@ import numpy as np
 
 from swishbench.kernels import runtime_numpy as rt
 from swishbench.pipeline.bake.bakefile import open_bake, read_rows
-from swishbench.pipeline.bake.normalmap import angular_error_deg
+from swishbench.kernels.mesh_numpy import angular_error_deg
 
 
 def load_eval_set(bake_path, split: int = 1) -> dict:

@@ -14,7 +14,8 @@ import numpy as np
 from swishbench.config import LearnConfig
 from swishbench.errors import SwishbenchError
 from swishbench.kernels.runtime_numpy import dequantize, features, mlp
-from swishbench.pipeline.bake.normalmap import angular_error_deg, radial_power_spectrum
+from swishbench.kernels.mesh_numpy import angular_error_deg
+from swishbench.pipeline.bake.normalmap import radial_power_spectrum
 
 
 # ----------------------------------------------------------------------------- PCA

@@ -21,6 +21,7 @@ import hashlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import h5py
 import numpy as np
@@ -29,6 +30,9 @@ from swishbench import __version__
 from swishbench.errors import SwishbenchError
 from swishbench.h5io import commit, dataset, open_checked
 from swishbench.rig import Skeleton
+
+if TYPE_CHECKING:
+    from swishbench.config import Config
 
 FORMAT = "swishbench.model"
 FORMAT_VERSION = 1
@@ -151,3 +155,20 @@ def load_model(path: str | Path) -> SwishModel:
             )
         except (KeyError, OSError) as e:
             raise ModelFileError(f"{path}: incomplete model file ({e})") from None
+
+
+# What made a model file: its learning settings and its bake (the model cache's key).
+def learn_json(cfg: Config) -> str:
+    """The learning settings as stored in a model's metadata (what, with the bake, made it)."""
+    return json.dumps(cfg.learn.model_dump(mode="json"), sort_keys=True)
+
+
+def cached_model(cfg: Config, asset: str, bake_file: Path, model_file: Path) -> bool:
+    """True if ``model_file`` was trained from this very bake with these learning settings."""
+    if not Path(model_file).exists():
+        return False
+    try:
+        meta = load_model(model_file).meta
+    except ModelFileError:
+        return False
+    return meta.get("learn_json") == learn_json(cfg) and meta.get("bake_sha256") == file_sha256(bake_file)

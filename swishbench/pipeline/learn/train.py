@@ -14,7 +14,7 @@ from swishbench.pipeline.learn import fit as learn
 from swishbench.pipeline.bake.job import bake_asset, bake_path
 from swishbench.pipeline.bake.bakefile import open_bake, read_rows
 from swishbench.pipeline.learn.evaluate import evaluate
-from swishbench.pipeline.learn.model import SwishModel, file_sha256, save_model
+from swishbench.pipeline.learn.model import SwishModel, cached_model, file_sha256, learn_json, save_model  # noqa: F401
 
 
 def model_path(out_dir: Path, asset: str) -> Path:
@@ -36,11 +36,6 @@ def _training_set(path: Path) -> dict:
             "joint_heights": f["colliders/joint_heights"][()],
             "flagged": int(np.count_nonzero(f["sim/flags"][()])),
         }
-
-
-def learn_json(cfg: Config) -> str:
-    """The learning settings as stored in a model's metadata (what, with the bake, made it)."""
-    return json.dumps(cfg.learn.model_dump(mode="json"), sort_keys=True)
 
 
 # The learning settings the network depends on (the database and VQ settings do not: a
@@ -100,19 +95,6 @@ def load_network(path: Path) -> learn.Network | None:
                 history=[tuple(r) for r in f["history"][()]])
     except (OSError, KeyError):
         return None
-
-
-def cached_model(cfg: Config, asset: str, bake_file: Path, model_file: Path) -> bool:
-    """True if ``model_file`` was trained from this very bake with these learning settings."""
-    from swishbench.pipeline.learn.model import ModelFileError, load_model
-
-    if not Path(model_file).exists():
-        return False
-    try:
-        meta = load_model(model_file).meta
-    except ModelFileError:
-        return False
-    return meta.get("learn_json") == learn_json(cfg) and meta.get("bake_sha256") == file_sha256(bake_file)
 
 
 def train_asset(cfg: Config, asset: str, out_dir: Path, progress=None, bake_progress=None,
