@@ -61,3 +61,16 @@ def test_runtime_records_allocations_by_name():
     offsets = names["Vertex offsets (per player)"]
     assert offsets.count == 93 and offsets.single_bytes == len(model.rest) * 3 * 8
     assert names["Normal map DB (VQ codebook + indices)"].total_bytes == model.vq_codebook.nbytes + model.vq_indices.nbytes
+
+
+def test_a_plugin_named_like_a_built_in_is_ignored_with_a_warning(monkeypatch):
+    from importlib.metadata import EntryPoint
+
+    from swishbench.backends import registry
+
+    fake = [EntryPoint("numba", "somepkg.fast:NumbaClone", registry.ENTRY_POINT_GROUP),
+            EntryPoint("fresh", "somepkg.fresh:Fresh", registry.ENTRY_POINT_GROUP)]
+    monkeypatch.setattr(registry, "entry_points", lambda group: fake)
+    with pytest.warns(registry.PluginNameWarning, match="'numba' is a built-in backend"):
+        targets = registry._targets()
+    assert targets["numba"] == registry.BUILTIN["numba"] and targets["fresh"] == "somepkg.fresh:Fresh"

@@ -7,6 +7,7 @@ or broken is reported as unavailable with the reason, never as a crash.
 from __future__ import annotations
 
 import importlib
+import warnings
 from dataclasses import dataclass
 from importlib.metadata import entry_points
 
@@ -37,8 +38,23 @@ class BackendInfo:
 def _targets() -> dict[str, str]:
     targets = dict(BUILTIN)
     for ep in entry_points(group=ENTRY_POINT_GROUP):
+        if ep.name in BUILTIN:  # a built-in keeps its name; say so rather than drop the plugin unseen
+            if ep.value != BUILTIN[ep.name]:
+                warnings.warn(f"backend plugin '{ep.name}' ({ep.value}, package {_dist_name(ep)}) is ignored: "
+                              f"'{ep.name}' is a built-in backend; register the plugin under another name",
+                              PluginNameWarning, stacklevel=2)
+            continue
         targets.setdefault(ep.name, ep.value)
     return targets
+
+
+class PluginNameWarning(UserWarning):
+    """A backend plugin registered under a built-in backend's name (it is ignored)."""
+
+
+def _dist_name(ep) -> str:
+    dist = getattr(ep, "dist", None)
+    return getattr(dist, "name", None) or "unknown"
 
 
 def _load(target: str):
