@@ -22,6 +22,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from swishbench.errors import SwishbenchError
+from swishbench.kernels.runtime_numpy import validate_rotations
 
 STAGES = ("cloth_step", "inference", "deform", "select", "unpack")
 RUNTIME_STAGES = ("inference", "deform", "select", "unpack")
@@ -67,6 +68,14 @@ HALF_ULP_BELOW_ONE = {"float16": 2.0 ** -12, "bfloat16": 2.0 ** -9}
 def filter_resolves(dtype: str, decay: float) -> bool:
     """Whether textures of ``dtype`` can carry the temporal filter at ``decay``."""
     return decay == 0.0 or (1.0 - decay) * CODEBOOK_STEP >= HALF_ULP_BELOW_ONE.get(dtype, 0.0)
+
+
+def buffer_shapes(vertices: int, map_shape: tuple[int, int], components: int) -> dict[str, tuple[int, ...]]:
+    """One player's shape of each per-player buffer (the contract's names): every backend
+    allocates these, and the memory model counts them."""
+    h, w = map_shape
+    return {"rotations": (4, 4), "weights": (components,), "offsets": (vertices, 3), "positions": (vertices, 3),
+            "normals": (vertices, 3), "index": (), "textures": (h, w, 2)}
 
 
 def buffer_dtype(name: str, dtype: str, decay: float = 0.0) -> str:
@@ -435,3 +444,63 @@ class Backend(ABC):
         run; returns the seconds spent. The harness calls it before it traces host memory
         (tracemalloc makes a JIT's allocation-heavy compile ~3x slower). Default: nothing."""
         return 0.0
+
+
+class HostRuntime(Runtime):
+    """The base of a CPU runtime: its buffers are host numpy arrays of ``self.np_dtype``
+    (those its layout needs, each for the players that use it), allocations recorded
+    under the contract's names, ``set_rotations`` validated by the reference
+    (:func:`swishbench.kernels.runtime_numpy.validate_rotations`: a ``PoseError`` naming
+    player and joint), ``read`` in the runtime's dtype. A subclass writes the stages
+    (``inference``, ``deform``, ``select``, ``unpack``) in place into ``self.buffers``."""
+
+    np_dtype = np.float64
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        m, dt = self.model, self.np_dtype
+        shapes = buffer_shapes(len(m.rest), m.map_shape, m.components)
+        self.buffers = {name: np.zeros((p,) + shapes[name], np.int64 if name == "index" else dt)
+                        for name, p in self.layout.buffers().items()}
+        for key, arr in self.buffers.items():
+            self.allocations.record_per_player(key, arr.nbytes, len(arr))
+        size = np.dtype(dt).itemsize
+        constants = {
+            "db": lambda: m.vq_codebook.nbytes + m.vq_indices.nbytes,
+            "keys": lambda: m.db_keys.size * size,
+            "basis": lambda: (m.pca_basis.size + m.pca_mean.size) * size,
+            "mlp": lambda: sum(a.size for a in m.net_weights + m.net_biases) * size,
+            "mesh": lambda: m.rest.nbytes + m.faces.nbytes + m.weld.nbytes + m.skin_weights.nbytes,
+        }
+        for key in constants:  # in a fixed order
+            if key in self.layout.constants():
+                self.allocations.record(key, constants[key]())
+
+    def buffer(self, name):
+        if name not in self.buffers:
+            raise self.missing_buffer(name)
+        return self.buffers[name]
+
+    def set_rotations(self, rotations):
+        q = validate_rotations(rotations, stage="set_rotations")
+        if q.shape[0] != self.players:
+            raise SwishbenchError(f"set_rotations: rotations are for {q.shape[0]} players, the runtime has {self.players}")
+        if "rotations" in self.buffers:
+            self.buffers["rotations"][...] = q
+
+    def read(self, name):
+        return self.buffer(name).copy()
+
+    def write(self, name, value):
+        self.buffer(name)[...] = value
+
+    def host_view(self, name):
+        return self.buffer(name)
+
+    def upload(self, name, host):
+        np.copyto(self.buffer(name), host, casting="unsafe")  # one cast, no float64 detour
+
+    def inputs(self, stage):
+        """The rows of rotations and weights that ``stage`` reads (views)."""
+        span = self.layout.span(stage)
+        return self.buffer("rotations")[span] if stage != "select" else None, self.buffer("weights")[span]

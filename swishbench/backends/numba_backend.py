@@ -7,7 +7,7 @@ import time
 import numpy as np
 
 from swishbench.backends.base import Backend, ClothSolver
-from swishbench.backends.numpy_backend import HostRuntime
+from swishbench.backends.base import HostRuntime
 from swishbench.errors import PoseError, SwishbenchError
 from swishbench.kernels import runtime_numpy as ref
 
@@ -129,7 +129,7 @@ class NumbaRuntime(HostRuntime):
         if unknown:
             raise SwishbenchError(f"numba runtime: unknown option(s) {', '.join(unknown)}; "
                                   f"known options: {', '.join(OPTIONS)}")
-        m, p, dt = self.model, self.players, self.np_dtype
+        m, dt = self.model, self.np_dtype
         threads = self.options.get("threads")
         if threads is not None and not (isinstance(threads, int) and 1 <= threads <= kernels.max_threads()):
             raise SwishbenchError(f"numba runtime: option threads must be an integer in "
@@ -138,8 +138,6 @@ class NumbaRuntime(HostRuntime):
         serial = set(serial_kernels(m, self.layout, self.options.get("serial", "auto"), self.SERIAL_BELOW_FLOPS))
         self._kernels = {name: pair[1] if name in serial else pair[0] for name, pair in kernels.SERIAL.items()}
         n_threads = threads or kernels.thread_count()
-        b = self.buffers
-        track = self.allocations.record
         runs = self.layout.runs
 
         # inference: transposed weights (in, out) in the runtime dtype; features in float64

@@ -14,7 +14,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from swishbench.backends.base import RUNTIME_STAGES, Backend, ClothSolver, Runtime, Timer, buffer_dtype
+from swishbench.backends.base import RUNTIME_STAGES, Backend, ClothSolver, Runtime, Timer, buffer_dtype, buffer_shapes
 from swishbench.errors import SwishbenchError
 from swishbench.kernels import runtime_numpy as ref
 
@@ -200,8 +200,7 @@ class TorchRuntime(Runtime):
         lay = self.layout
         n = len(model.rest)
         h, w = model.map_shape
-        shapes = {"rotations": (4, 4), "weights": (model.components,), "offsets": (n, 3), "positions": (n, 3),
-                  "normals": (n, 3), "index": (), "textures": (h, w, 2)}
+        shapes = buffer_shapes(n, (h, w), model.components)
         storage = {"int": torch.int64, **kern.TORCH_DTYPES}
         self.buffers = {
             name: torch.zeros((p,) + shapes[name], dtype=storage[buffer_dtype(name, dtype, self.decay)], device=self.torch_device)

@@ -17,7 +17,7 @@ import warnings
 
 import numpy as np
 
-from swishbench.backends.base import Backend, ClothSolver, Runtime, Timer, buffer_dtype
+from swishbench.backends.base import Backend, ClothSolver, Runtime, Timer, buffer_dtype, buffer_shapes
 from swishbench.errors import PoseError, SwishbenchError
 from swishbench.kernels import runtime_numpy as ref
 
@@ -202,8 +202,7 @@ class WarpRuntime(Runtime):
         S, dev = k.S, self._dev
 
         # -- per-player buffers (the contract's names), those the layout needs ----------
-        shapes = {"rotations": (4, 4), "weights": (m.components,), "offsets": (n, 3), "positions": (n, 3),
-                  "normals": (n, 3), "index": (), "textures": (h, w, 2)}
+        shapes = buffer_shapes(n, (h, w), m.components)
         storage = {"int": wp.int32, dtype: S, "float32": wp.float32}  # backends.base.buffer_dtype
         self.buffers = {name: wp.zeros((p,) + shapes[name], dtype=storage[buffer_dtype(name, dtype, self.decay)], device=dev)
                         for name, p in lay.buffers().items()}

@@ -138,12 +138,10 @@ def per_player_bytes(key: str, d: AssetDims, precision: str, decay: float = 0.0)
     buffer's storage dtype (:func:`swishbench.backends.base.buffer_dtype`: half-precision
     runtimes keep positions and rotations in float32, and textures too at a decay their
     format cannot filter)."""
-    from swishbench.backends.base import buffer_dtype
+    from swishbench.backends.base import buffer_dtype, buffer_shapes
 
-    size = _ITEMSIZE[buffer_dtype(key, precision, decay)]
-    return {"textures": d.map_height * d.map_width * 2 * size, "offsets": d.vertices * 3 * size,
-            "positions": d.vertices * 3 * size, "normals": d.vertices * 3 * size, "rotations": 16 * size,
-            "weights": d.components * size}[key]
+    shape = buffer_shapes(d.vertices, (d.map_height, d.map_width), d.components)[key]
+    return math.prod(shape) * _ITEMSIZE[buffer_dtype(key, precision, decay)]
 
 
 def runtime_rows(layout, d: AssetDims, precision: str, decay: float = 0.0) -> list[AllocationRow]:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from swishbench.backends.base import Backend
-from swishbench.backends.numpy_backend import HostRuntime
+from swishbench.backends.base import HostRuntime
 from swishbench.rig import Skeleton
 
 

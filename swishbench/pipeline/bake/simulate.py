@@ -10,7 +10,6 @@ map, the settle residual (max vertex speed) and the penetration depth, with flag
 from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
 
 import numpy as np
 
