@@ -3,6 +3,7 @@
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from swishbench.backends import get_backend
@@ -74,3 +75,24 @@ def test_a_plugin_named_like_a_built_in_is_ignored_with_a_warning(monkeypatch):
     with pytest.warns(registry.PluginNameWarning, match="'numba' is a built-in backend"):
         targets = registry._targets()
     assert targets["numba"] == registry.BUILTIN["numba"] and targets["fresh"] == "somepkg.fresh:Fresh"
+
+
+@pytest.mark.parametrize("name", ["numpy", "numba", "torch", "warp"])
+def test_every_backend_checks_drama_options_and_rotations_the_same_way(name):
+    """One contract (backends.base.Runtime): a bad drama factor and a wrong player count
+    are a PoseError, an unknown option names the known ones -- on every built-in backend."""
+    from swishbench.errors import PoseError
+    from swishbench.testing import random_rotations
+
+    pytest.importorskip({"numpy": "numpy", "numba": "numba", "torch": "torch", "warp": "warp"}[name])
+    backend = get_backend(name)
+    dtype = "float64" if name == "numpy" else "float32"
+    model = random_model("tiny", seed=8)
+    for bad in (-1.0, float("nan"), float("inf")):
+        with pytest.raises(PoseError, match="drama factor must be finite and >= 0"):
+            backend.runtime(model, "cpu", dtype, 3, drama=bad)
+    with pytest.raises(SwishbenchError, match=rf"{name} runtime: unknown option\(s\) bogus; known options: "):
+        backend.runtime(model, "cpu", dtype, 3, options={"bogus": 1})
+    rt = backend.runtime(model, "cpu", dtype, 3)
+    with pytest.raises(PoseError, match="rotations are for 2 players, the runtime has 3"):
+        rt.set_rotations(random_rotations(2, np.random.default_rng(0)))

@@ -21,7 +21,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from swishbench.errors import SwishbenchError
+from swishbench.errors import PoseError, SwishbenchError
 from swishbench.kernels.runtime_numpy import validate_rotations
 
 STAGES = ("cloth_step", "inference", "deform", "select", "unpack")
@@ -287,6 +287,10 @@ class Runtime(ABC):
 
     OUTPUTS = ("weights", "positions", "normals", "index", "textures")
 
+    #: The options this runtime accepts (a mapping name -> meaning, or names); a key outside
+    #: them is refused at construction, naming the known ones. None: not checked.
+    OPTIONS: Mapping[str, str] | tuple[str, ...] | None = None
+
     def __init__(self, backend: "Backend", model, device: str, dtype: str, players: int,
                  drama: float = 1.0, decay: float = 0.0, options: Mapping[str, Any] | None = None,
                  layout: Layout | None = None):
@@ -300,10 +304,25 @@ class Runtime(ABC):
             raise SwishbenchError(f"runtime: temporal-filter decay must be in [0, 1), got {decay}")
         self.backend, self.model, self.device, self.dtype = backend, model, device, dtype
         self.players, self.drama, self.decay = players, float(drama), float(decay)
+        if not (np.isfinite(self.drama) and self.drama >= 0.0):  # one check, one error, every backend
+            raise PoseError(f"drama factor must be finite and >= 0, got {self.drama}")
         self.options = dict(options or {})
+        if self.OPTIONS is not None:
+            unknown = sorted(set(self.options) - set(self.OPTIONS))
+            if unknown:
+                raise SwishbenchError(f"{getattr(backend, 'name', type(self).__name__)} runtime: unknown option(s) "
+                                      f"{', '.join(unknown)}; known options: {', '.join(self.OPTIONS) or 'none'}")
         self.allocations = AllocationTracker()
 
     # -- data movement ---------------------------------------------------------------
+    def checked_rotations(self, rotations) -> np.ndarray:
+        """``set_rotations``' input, validated by the reference (a :class:`PoseError` naming
+        the player and joint, or the player count) and normalised: float64 (P, 4, 4)."""
+        q = validate_rotations(rotations, stage="set_rotations")
+        if q.shape[0] != self.players:
+            raise PoseError(f"set_rotations: rotations are for {q.shape[0]} players, the runtime has {self.players}")
+        return q
+
     @abstractmethod
     def set_rotations(self, rotations: np.ndarray) -> None:
         """Copy host rotations (P, 4, 4) to the device input buffer (validated on the host)."""
@@ -482,9 +501,7 @@ class HostRuntime(Runtime):
         return self.buffers[name]
 
     def set_rotations(self, rotations):
-        q = validate_rotations(rotations, stage="set_rotations")
-        if q.shape[0] != self.players:
-            raise SwishbenchError(f"set_rotations: rotations are for {q.shape[0]} players, the runtime has {self.players}")
+        q = self.checked_rotations(rotations)
         if "rotations" in self.buffers:
             self.buffers["rotations"][...] = q
 

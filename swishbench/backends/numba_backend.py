@@ -8,7 +8,7 @@ import numpy as np
 
 from swishbench.backends.base import Backend, ClothSolver
 from swishbench.backends.base import HostRuntime
-from swishbench.errors import PoseError, SwishbenchError
+from swishbench.errors import SwishbenchError
 from swishbench.kernels import runtime_numpy as ref
 
 
@@ -108,6 +108,8 @@ class NumbaRuntime(HostRuntime):
     runtimes).
     """
 
+    OPTIONS = OPTIONS
+
     # A kernel doing less than this runs on the calling thread (option serial='auto'): about
     # 100 us of serial work at the ~20 GFLOP/s these kernels reach on one core, less than a
     # parallel region gains where waking the pool costs 50-80 us (2-core VM and a 16-core
@@ -120,15 +122,9 @@ class NumbaRuntime(HostRuntime):
         self.np_dtype = np.dtype(dtype).type
         super().__init__(backend, model, device, dtype, players, drama=drama, decay=decay, options=options,
                          layout=layout)
-        if not np.isfinite(self.drama) or self.drama < 0.0:
-            raise PoseError(f"drama factor must be finite and >= 0, got {self.drama}")
         from swishbench.kernels import runtime_numba as kernels
 
         self._k = kernels
-        unknown = sorted(set(self.options) - set(OPTIONS))
-        if unknown:
-            raise SwishbenchError(f"numba runtime: unknown option(s) {', '.join(unknown)}; "
-                                  f"known options: {', '.join(OPTIONS)}")
         m, dt = self.model, self.np_dtype
         threads = self.options.get("threads")
         if threads is not None and not (isinstance(threads, int) and 1 <= threads <= kernels.max_threads()):

@@ -21,6 +21,8 @@ class NumpyClothSolver(ClothSolver):
 class NumpyRuntime(HostRuntime):
     """The reference stages, straight from :mod:`swishbench.kernels.runtime_numpy`."""
 
+    OPTIONS = ()  # none
+
     def inference(self):
         b = self.buffers
         self.buffer("weights")[...] = ref.inference(b["rotations"], self.model, self.drama)

@@ -16,7 +16,6 @@ import numpy as np
 
 from swishbench.backends.base import RUNTIME_STAGES, Backend, ClothSolver, Runtime, Timer, buffer_dtype, buffer_shapes
 from swishbench.errors import SwishbenchError
-from swishbench.kernels import runtime_numpy as ref
 
 #: Runtime options (``options`` of :meth:`TorchBackend.runtime`) and their meaning.
 OPTIONS = {
@@ -163,17 +162,14 @@ class TorchRuntime(Runtime):
     ("" if it did not; frames then run eager).
     """
 
+    OPTIONS = OPTIONS
+
     def __init__(self, backend, model, device, dtype, players, drama=1.0, decay=0.0, options=None, layout=None):
         super().__init__(backend, model, device, dtype, players, drama, decay, options, layout)
         import torch
 
         from swishbench.kernels import torch_runtime as kern
 
-        ref.drama(np.array([[1.0, 0.0, 0.0, 0.0]]), self.drama)  # raises PoseError for a bad factor
-        unknown = sorted(set(self.options) - set(OPTIONS))
-        if unknown:
-            raise SwishbenchError(f"torch runtime: unknown option(s) {', '.join(unknown)}; "
-                                  f"known options: {', '.join(OPTIONS)}")
         if self.layout.runs("inference"):  # the MLP runs in the runtime dtype: it must not overflow
             from swishbench.kernels.mlp_bounds import check_range
 
@@ -256,9 +252,7 @@ class TorchRuntime(Runtime):
 
     # -- data movement ---------------------------------------------------------------
     def set_rotations(self, rotations):
-        q = ref.validate_rotations(rotations, stage="set_rotations")
-        if q.shape[0] != self.players:
-            raise SwishbenchError(f"set_rotations: rotations are for {q.shape[0]} players, the runtime has {self.players}")
+        q = self.checked_rotations(rotations)
         if "rotations" in self.buffers:
             self._uploads["rotations"](q)
 

@@ -18,8 +18,7 @@ import warnings
 import numpy as np
 
 from swishbench.backends.base import Backend, ClothSolver, Runtime, Timer, buffer_dtype, buffer_shapes
-from swishbench.errors import PoseError, SwishbenchError
-from swishbench.kernels import runtime_numpy as ref
+from swishbench.errors import SwishbenchError
 
 RUNTIME_OPTIONS = ("cuda_graph", "tiles", "fused")
 
@@ -171,16 +170,14 @@ class WarpRuntime(Runtime):
       about 66 ms per element vs 5 ms tiled, one core).
     """
 
+    OPTIONS = RUNTIME_OPTIONS
+
     def __init__(self, backend, model, device="cpu", dtype="float32", players=1, drama=1.0, decay=0.0,
                  options=None, layout=None):
         super().__init__(backend, model, device, dtype, players, drama, decay, options, layout)
         wp = _warp()
         from swishbench.kernels import warp_runtime as kr
 
-        unknown = sorted(set(self.options) - set(RUNTIME_OPTIONS))
-        if unknown:
-            raise SwishbenchError(f"warp runtime: unknown option(s) {', '.join(unknown)}; "
-                                  f"options: {', '.join(RUNTIME_OPTIONS)}")
         if model.activation not in kr.ACTIVATIONS or model.activation == "linear":
             raise ValueError(f"unknown activation '{model.activation}'; choose elu, relu, gelu, tanh or silu")
         if self.layout.runs("inference"):  # hidden activations compute in C; the weights are stored in S
@@ -399,16 +396,9 @@ class WarpRuntime(Runtime):
         for step in self._steps[stage]:
             step()
 
-    def _check_drama(self):
-        d = self.drama
-        if d != 1.0 and (not np.isfinite(d) or d < 0.0):
-            raise PoseError(f"drama factor must be finite and >= 0, got {d}")
-
     # -- data movement -----------------------------------------------------------------
     def set_rotations(self, rotations):
-        q = ref.validate_rotations(rotations, stage="set_rotations")
-        if q.shape[0] != self.players:
-            raise PoseError(f"set_rotations: rotations are for {q.shape[0]} players, the runtime has {self.players}")
+        q = self.checked_rotations(rotations)
         if "rotations" in self.buffers:
             self._uploads["rotations"](q)
 
@@ -503,7 +493,6 @@ class WarpRuntime(Runtime):
 
     # -- stages ------------------------------------------------------------------------
     def inference(self):
-        self._check_drama()
         self._run("inference")
 
     def deform(self):
@@ -525,7 +514,6 @@ class WarpRuntime(Runtime):
             self._run(stage)
 
     def frame(self):
-        self._check_drama()
         if self._graph is not None:
             self._wp.capture_launch(self._graph)
             return

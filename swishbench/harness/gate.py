@@ -62,7 +62,10 @@ def process_gate(sides, scene, backends, artifacts, work, threshold, alpha, time
             continue
         comparison = cmp_mod.compare(process_medians(sides["base"].results), process_medians(sides["head"].results),
                                      threshold, alpha, accepted=accepted, steps=stages)
-        if enough(comparison, threshold, pairs, t0, time_budget_s, progress):
+        # Whole processes stop only on narrow intervals: with 5 a side one Mann-Whitney
+        # p (0.008 when the samples do not overlap) already passes alpha 0.01, and stopping
+        # as soon as an interval clears 1 + threshold would let that luck decide.
+        if enough(comparison, threshold, pairs, t0, time_budget_s, progress, rule=narrow):
             break
     if comparison is None:
         raise GateError(f"the time budget ({time_budget_s:g} s) ran out before {min_samples} processes a side")
@@ -78,14 +81,21 @@ def decided(comparison, threshold: float) -> bool:
     return bool(cis) and all(ci is not None and (ci[1] < 1 + threshold or ci[0] > 1 + threshold) for ci in cis)
 
 
-def enough(comparison, threshold: float, pairs: int, t0: float, time_budget_s: float, progress) -> bool:
-    """After a pair: report progress; stop when every step is decided or another pair would
-    pass the time budget."""
+def narrow(comparison, threshold: float) -> bool:
+    """Every step's interval narrower than the threshold (the whole-process mode's rule)."""
+    cis = [s.ci for s in comparison.steps]
+    return bool(cis) and all(ci is not None and ci[1] - ci[0] < threshold for ci in cis)
+
+
+def enough(comparison, threshold: float, pairs: int, t0: float, time_budget_s: float, progress,
+           rule=None) -> bool:
+    """After a pair: report progress; stop when ``rule`` (default :func:`decided`) holds or
+    another pair would pass the time budget."""
     widths = [s.ci[1] - s.ci[0] for s in comparison.steps if s.ci]
     if progress:
         progress(pairs, max(widths) if widths else None, time.perf_counter() - t0)
     per_pair = (time.perf_counter() - t0) / pairs
-    return decided(comparison, threshold) or time.perf_counter() - t0 + per_pair > time_budget_s
+    return (rule or decided)(comparison, threshold) or time.perf_counter() - t0 + per_pair > time_budget_s
 
 
 class GateError(SwishbenchError):
@@ -320,7 +330,8 @@ def gate(scene: Path, base_rev: str, repo_dir: Path | None = None, threshold: fl
                 "head_sha": _git(repo, "rev-parse", "HEAD"), "scene": str(scene), "pairs": pairs, "mode": mode,
                 "processes": {k: max(1, len(v.results)) for k, v in sides.items()},
                 "process_seconds": {k: v.seconds for k, v in sides.items()}, "wall_s": time.perf_counter() - t0,
-                "comparison": comparison, "resolved": decided(comparison, threshold)}
+                "comparison": comparison,
+                "resolved": (decided if mode == "paired rounds" else narrow)(comparison, threshold)}
     finally:
         _git(repo, "worktree", "remove", "--force", str(tree), check=False)
         shutil.rmtree(work, ignore_errors=True)
