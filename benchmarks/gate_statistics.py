@@ -77,45 +77,58 @@ def rates(results, draws: int, per_side: int, thresholds, factors, step_key, see
     return out
 
 
-def collect_paired(scene: str, rounds: int, artifacts: Path, workdir: Path) -> tuple[dict, dict, float]:
-    """(base series, new series, seconds a pair): two workers of this tree, rounds in turn."""
+def collect_paired(scene: str, blocks: int, per_block: int, artifacts: Path, workdir: Path):
+    """(base series, new series, block id per pair, seconds a pair with its share of the
+    worker starts): ``blocks`` fresh pairs of workers of this tree (A/A), ``per_block``
+    pairs of rounds each, in turn, as the gate measures."""
     from swishbench.harness.gate import Worker
 
     tree = Path(__file__).resolve().parents[1]
-    a = Worker("A", tree, Path(scene), None, artifacts, workdir / "a.log")
-    b = Worker("B", tree, Path(scene), None, artifacts, workdir / "b.log")
+    rounds = {"A": [], "B": []}
+    block_ids = []
     t0 = time.perf_counter()
-    try:
-        for i in range(rounds):
-            for w in ((a, b) if i % 2 == 0 else (b, a)):
-                w.round()
-            if (i + 1) % 50 == 0:
-                print(f"pair {i + 1}/{rounds}", flush=True)
-    finally:
-        a.close()
-        b.close()
-    keys = [tuple(k.split("|", 1)) for k in a.rounds[0]]
-    series = [{key: [r["|".join(key)] for r in w.rounds] for key in keys} for w in (a, b)]
-    return series[0], series[1], (time.perf_counter() - t0) / rounds
+    for blk in range(blocks):
+        order = ("A", "B") if blk % 2 == 0 else ("B", "A")
+        ws = {}
+        try:
+            for name in order:
+                ws[name] = Worker(name, tree, Path(scene), None, artifacts, workdir / f"{name}{blk}.log")
+            for i in range(per_block):
+                for name in (order if i % 2 == 0 else order[::-1]):
+                    rounds[name].append(ws[name].round())
+                block_ids.append(blk)
+        finally:
+            for w in ws.values():
+                w.close()
+        if (blk + 1) % 5 == 0:
+            print(f"block {blk + 1}/{blocks}", flush=True)
+    keys = [tuple(k.split("|", 1)) for k in rounds["A"][0]]
+    series = [{key: [r["|".join(key)] for r in rounds[side]] for key in keys} for side in ("A", "B")]
+    return series[0], series[1], np.asarray(block_ids), (time.perf_counter() - t0) / len(block_ids)
 
 
-def paired_rates(base: dict, new: dict, pairs: int, draws: int, thresholds, factors, step_key, seed: int = 0):
-    """The gate's verdicts on random windows of ``pairs`` consecutive pairs: any step
-    "slower" with no change (false alarm), the planted step "slower" with one (caught)."""
+def paired_rates(base: dict, new: dict, block_ids: np.ndarray, n_blocks: int, draws: int, thresholds, factors,
+                 step_key, seed: int = 0):
+    """The gate's verdicts on ``n_blocks`` blocks drawn at random (without replacement)
+    from the recorded ones: any step "slower" with no change (false alarm), the planted
+    step "slower" with one (caught)."""
     rng = np.random.default_rng(seed)
-    n = len(next(iter(base.values())))
+    ids = np.unique(block_ids)
     alarms = {t: 0 for t in thresholds}
     caught = {(t, f): 0 for t in thresholds for f in factors}
     for _ in range(draws):
-        lo = int(rng.integers(0, n - pairs + 1))
-        window = slice(lo, lo + pairs)
-        stats = {key: cmp_mod.paired_ratio(base[key][window], new[key][window]) for key in base}
+        pick = rng.choice(ids, n_blocks, replace=False)
+        rows = np.flatnonzero(np.isin(block_ids, pick))
+        blk = block_ids[rows]
+        take = {key: (np.asarray(base[key])[rows], np.asarray(new[key])[rows]) for key in base}
+        stats = {key: cmp_mod.paired_ratio(b, n, blocks=blk) for key, (b, n) in take.items()}
         for t in thresholds:
-            alarms[t] += any(cmp_mod.verdict(*stats[k], t, 0.01, pairs, pairs)[0] == "slower" for k in base)
+            alarms[t] += any(cmp_mod.verdict(*stats[k], t, 0.01, len(rows), len(rows))[0] == "slower" for k in base)
+        b, n = take[step_key]
         for f in factors:
-            ratio, ci, p = cmp_mod.paired_ratio(base[step_key][window], [x * f for x in new[step_key][window]])
+            ratio, ci, p = cmp_mod.paired_ratio(b, n * f, blocks=blk)
             for t in thresholds:
-                caught[(t, f)] += cmp_mod.verdict(ratio, ci, p, t, 0.01, pairs, pairs)[0] == "slower"
+                caught[(t, f)] += cmp_mod.verdict(ratio, ci, p, t, 0.01, len(rows), len(rows))[0] == "slower"
     return {f"threshold_{round(100 * t)}pct": {"false_alarm_rate": alarms[t] / draws,
                                               **{f"caught_{round(100 * (f - 1))}pct": caught[(t, f)] / draws
                                                  for f in factors}}
@@ -124,20 +137,25 @@ def paired_rates(base: dict, new: dict, pairs: int, draws: int, thresholds, fact
 
 def main_paired(args) -> None:
     with tempfile.TemporaryDirectory() as tmp:
-        base, new, per_pair = collect_paired(args.scene, args.rounds, Path(tmp) / "cache", Path(tmp))
+        base, new, block_ids, per_pair = collect_paired(args.scene, args.blocks, args.per_block, Path(tmp) / "cache",
+                                                        Path(tmp))
     column, _, step = args.step.partition("/")
-    figures = {f"{p}_pairs": paired_rates(base, new, p, args.draws, (0.05, 0.10), (1.10, 1.20), (column, step))
-               for p in (10, args.pairs, 2 * args.pairs)}
+    figures = {f"{n}_blocks": paired_rates(base, new, block_ids, n, args.draws, (0.05, 0.10), (1.10, 1.20),
+                                           (column, step))
+               for n in (4, 8, 12) if n <= len(np.unique(block_ids))}
     ratio_cv = {f"{c} {s}": float(np.std(np.log(np.asarray(new[(c, s)]) / np.asarray(base[(c, s)]))))
                 for (c, s) in base}
-    summary = {"mode": "paired rounds (A/A workers)", "scene": args.scene, "rounds": args.rounds, "draws": args.draws,
+    r_all = {key: np.log(np.asarray(new[key]) / np.asarray(base[key])) for key in base}
+    between = {f"{c} {s}": float(np.std([np.median(r[block_ids == b]) for b in np.unique(block_ids)]))
+               for (c, s), r in r_all.items()}
+    summary = {"mode": "paired rounds in blocks of fresh worker pairs (A/A)", "scene": args.scene,
+               "blocks": args.blocks, "pairs_per_block": args.per_block, "draws": args.draws,
                "planted_step": args.step, "rates": figures, "seconds_per_pair": per_pair,
-               "std_log_ratio_per_pair": ratio_cv,
-               "between_round_cv": {f"{c} {s}": float(np.std(v) / np.mean(v)) for (c, s), v in base.items()},
+               "std_log_ratio_per_pair": ratio_cv, "std_log_ratio_between_blocks": between,
                "series": {"A": {f"{c}|{s}": v for (c, s), v in base.items()},
-                          "B": {f"{c}|{s}": v for (c, s), v in new.items()}}}
-    write_summary(args.json, summary, figures, f"a pair of rounds: {per_pair:.2f} s; std of the log-ratio per pair:",
-                  ratio_cv)
+                          "B": {f"{c}|{s}": v for (c, s), v in new.items()}, "block": block_ids.tolist()}}
+    write_summary(args.json, summary, figures, f"a pair (with its share of worker starts): {per_pair:.2f} s; std "
+                  "of the blocks' median log-ratio (the process offset):", between)
 
 
 def write_summary(path: Path, summary: dict, figures: dict, label: str, spread: dict) -> None:
@@ -151,8 +169,8 @@ def write_summary(path: Path, summary: dict, figures: dict, label: str, spread: 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--mode", choices=("paired", "processes"), default="paired")
-    ap.add_argument("--rounds", type=int, default=400, help="paired: pairs of rounds to record")
-    ap.add_argument("--pairs", type=int, default=20, help="paired: pairs a gate compares")
+    ap.add_argument("--blocks", type=int, default=40, help="paired: fresh worker pairs to record")
+    ap.add_argument("--per-block", type=int, default=5, help="paired: pairs of rounds a worker pair measures")
     ap.add_argument("--scene", default="gate.toml")
     ap.add_argument("--processes", type=int, default=40)
     ap.add_argument("--per-side", type=int, default=cmp_mod.MIN_SAMPLES)

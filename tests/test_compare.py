@@ -132,3 +132,21 @@ def test_pytest_benchmark_json_is_read(tmp_path):
     r = load(path)
     assert r.kind == "pytest-benchmark" and r.samples[("numba:cpu", "deform")][0] == pytest.approx(100.0)
     assert cmp_mod.compare(r, r).steps[0].verdict == "unchanged"
+
+
+def test_a_process_offset_is_not_a_regression_when_pairs_come_in_blocks():
+    """Each block (one pair of worker processes) carries its own offset for its life: taken
+    pair by pair, 8 blocks x 5 pairs with one slow head process read as a significant
+    slowdown; taken by block, the interval is wide and the verdict is not "slower"."""
+    from swishbench.harness.compare import paired_ratio, verdict
+
+    rng = np.random.default_rng(3)
+    blocks = np.repeat(np.arange(8), 5)
+    offset = np.exp(rng.normal(0.0, 0.2, 8))[blocks]  # per-process luck, no change in the code
+    offset[blocks == 0] *= 1.5  # one unlucky head process, as measured on the dev VM
+    base = rng.lognormal(np.log(100.0), 0.05, 40)
+    new = base * offset * rng.lognormal(0.0, 0.05, 40)
+    by_pair = paired_ratio(base, new)
+    by_block = paired_ratio(base, new, blocks=blocks)
+    assert by_block[1][1] - by_block[1][0] > by_pair[1][1] - by_pair[1][0]
+    assert verdict(*by_block, 0.05, 0.01, 40, 40)[0] != "slower"

@@ -116,13 +116,21 @@ def verdict(ratio: float, ci, p: float | None, threshold: float, alpha: float, n
     return "inconclusive", f"interval [{lo:.3f}, {hi:.3f}] too wide for a {100 * threshold:g}% threshold"
 
 
-def paired_ratio(base, new, resamples: int = 1000, seed: int = 0, level: float = 0.95):
+def paired_ratio(base, new, resamples: int = 1000, seed: int = 0, level: float = 0.95, blocks=None):
     """Paired rounds (base_i, new_i measured back to back): the ratio exp(HL) of the
     Hodges-Lehmann estimate of the log-ratios (the median of their pairwise means), its
-    bootstrap interval over pairs, and the Wilcoxon signed-rank p-value."""
+    bootstrap interval over pairs, and the Wilcoxon signed-rank p-value.
+
+    ``blocks`` (a block id per pair): pairs measured by one pair of worker processes. A
+    process carries an offset of its own for its whole life (on the dev VM numpy's deform
+    differed 1.5x between two processes of the same code), which pairs within it cannot
+    average out; so the unit is then the block: the interval resamples blocks, and the
+    p-value is Wilcoxon's over the blocks' median log-ratios."""
     from scipy.stats import wilcoxon
 
     r = np.log(np.asarray(new, dtype=np.float64)) - np.log(np.asarray(base, dtype=np.float64))
+    if blocks is not None:
+        return _block_ratio(r, np.asarray(blocks), resamples, seed, level)
     i, j = np.triu_indices(len(r))
     hl = float(np.median(0.5 * (r[i] + r[j])))
     rng = np.random.default_rng(seed)
@@ -133,8 +141,26 @@ def paired_ratio(base, new, resamples: int = 1000, seed: int = 0, level: float =
     return float(np.exp(hl)), (float(np.exp(lo)), float(np.exp(hi))), p
 
 
+def _block_ratio(r: np.ndarray, blocks: np.ndarray, resamples: int, seed: int, level: float):
+    from scipy.stats import wilcoxon
+
+    ids = np.unique(blocks)
+    per_block = [r[blocks == b] for b in ids]
+    medians = np.array([np.median(x) for x in per_block])
+    rng = np.random.default_rng(seed)
+    picks = rng.integers(0, len(ids), (resamples, len(ids)))
+    sizes = {len(x) for x in per_block}
+    if len(sizes) == 1:  # the gate's blocks are all one size: vectorised
+        boot = np.median(np.stack(per_block)[picks].reshape(resamples, -1), axis=1)
+    else:
+        boot = np.array([np.median(np.concatenate([per_block[k] for k in row])) for row in picks])
+    lo, hi = np.percentile(boot, [50 * (1 - level), 50 * (1 + level)])
+    p = float(wilcoxon(medians).pvalue) if len(ids) > 1 and np.any(medians != 0) else 1.0
+    return float(np.exp(np.median(r))), (float(np.exp(lo)), float(np.exp(hi))), p
+
+
 def compare_paired(base: dict, new: dict, threshold: float = 0.10, alpha: float = 0.01, accepted=None,
-                   steps=None, columns=None, min_pairs: int = MIN_SAMPLES) -> Comparison:
+                   steps=None, columns=None, min_pairs: int = MIN_SAMPLES, blocks=None) -> Comparison:
     """Per step, rounds measured in pairs (the gate's workers): ``base``/``new`` map
     (column, step) -> the rounds' medians [us], index i of each measured back to back."""
     out = Comparison(threshold=threshold, alpha=alpha)
@@ -147,7 +173,7 @@ def compare_paired(base: dict, new: dict, threshold: float = 0.10, alpha: float 
         k = min(len(b), len(n))
         b, n = b[:k], n[:k]
         if k >= 2:
-            ratio, ci, p = paired_ratio(b, n)
+            ratio, ci, p = paired_ratio(b, n, blocks=None if blocks is None else blocks[:k])
         else:
             ratio, ci, p = float(np.median(n) / np.median(b)), None, None
         v, why = verdict(ratio, ci, p, threshold, alpha, k if k >= min_pairs else 0, k)

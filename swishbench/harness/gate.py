@@ -33,13 +33,17 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from swishbench.errors import SwishbenchError
 from swishbench.harness import compare as cmp_mod
 from swishbench.harness.results import ResultSet, load
 
 MEASUREMENT_CODE = ("swishbench/harness/timing.py", "swishbench/harness/measure.py")
 ORDER = ("base", "head", "head", "base")  # ABBA: a linear drift cancels within each block
-PAIRED_MIN = 40  # pairs of rounds before a verdict: 40 gave 0-0.7% false alarms at 5% (benchmarks/gate_statistics.py)
+PAIRED_MIN = 40  # pairs of rounds before a verdict (benchmarks/gate_statistics.py)
+PAIRS_PER_BLOCK = 5  # pairs one pair of worker processes measures before both are restarted
+MIN_BLOCKS = 8  # worker pairs before a verdict: Wilcoxon over 8 blocks can reach p < 0.01
 PAIRED_MAX = 400  # at most (a pair of rounds of the gate scene takes ~0.16 s on 2 cores)
 
 
@@ -257,42 +261,55 @@ def _accuracy(ready: dict) -> dict:
 def paired_gate(repo: Path, base_sha: str, tree: Path, work: Path, scene: Path, backends, artifacts: Path,
                 threshold: float, alpha: float, time_budget_s: float, stages, accepted, min_pairs: int,
                 max_pairs: int, progress) -> dict:
+    """Rounds in pairs, base and head alternating, in blocks: each block is a fresh pair of
+    worker processes (which side starts first alternates too), so an offset that one
+    process carries for its life is sampled as often as there are blocks."""
     t0 = time.perf_counter()
-    workers = {"base": Worker("base", tree, scene, backends, artifacts, work / "base.log"),
-               "head": Worker("head", repo, scene, backends, artifacts, work / "head.log")}
-    try:
-        comparison, pairs = None, 0
-        while pairs < max_pairs:
-            order = ("base", "head") if pairs % 2 == 0 else ("head", "base")
+    series = {"base": [], "head": []}
+    blocks: list[int] = []
+    ready = {}
+    comparison, pairs, block = None, 0, 0
+    min_pairs = max(min_pairs, MIN_BLOCKS * PAIRS_PER_BLOCK)
+    while pairs < max_pairs:
+        order = ("base", "head") if block % 2 == 0 else ("head", "base")
+        workers = {}
+        try:
             for name in order:
-                workers[name].round()
-            pairs += 1
-            if pairs < min_pairs:
-                if progress:
-                    progress(pairs, None, time.perf_counter() - t0)
-                continue
-            keys = [tuple(k.split("|", 1)) for k in workers["base"].rounds[0]]
-            series = {name: {key: [r["|".join(key)] for r in w.rounds if "|".join(key) in r] for key in keys}
-                      for name, w in workers.items()}
-            comparison = cmp_mod.compare_paired(series["base"], series["head"], threshold, alpha, accepted,
-                                                steps=stages, min_pairs=min_pairs)
-            if enough(comparison, threshold, pairs, t0, time_budget_s, progress):
-                break
-        if comparison is None:
-            raise GateError(f"the time budget ({time_budget_s:g} s) ran out before {min_pairs} pairs of rounds")
-        cmp_mod.compare_accuracy(comparison, _accuracy(workers["base"].ready), _accuracy(workers["head"].ready),
-                                 accepted)
-        arts = {name: {a["asset"]: (a.get("bake_sha256"), a.get("model_sha256")) for a in w.ready.get("artifacts", [])}
-                for name, w in workers.items()}
-        changed = [a for a in arts["base"] if arts["head"].get(a) not in (None, arts["base"][a])]
-        if changed:
-            comparison.warnings.append(f"the artifacts differ (bake or model sha256 of {', '.join(changed)}): the "
-                                       "accuracy changes include a different bake or model, not only the runtime")
-        return {"mode": "paired rounds", "pairs": pairs, "comparison": comparison,
-                "processes": {"base": 1, "head": 1}, "wall_s": time.perf_counter() - t0}
-    finally:
-        for w in workers.values():
-            w.close()
+                workers[name] = Worker(name, tree if name == "base" else repo, scene, backends, artifacts,
+                                       work / f"{name}-{block}.log")
+                ready.setdefault(name, workers[name].ready)
+            for i in range(PAIRS_PER_BLOCK):
+                for name in (order if i % 2 == 0 else order[::-1]):
+                    workers[name].round()
+                    series[name].append(workers[name].rounds[-1])
+                blocks.append(block)
+                pairs += 1
+        finally:
+            for w in workers.values():
+                w.close()
+        block += 1
+        if pairs < min_pairs:
+            if progress:
+                progress(pairs, None, time.perf_counter() - t0)
+            continue
+        keys = [tuple(k.split("|", 1)) for k in series["base"][0]]
+        per_key = {name: {key: [r["|".join(key)] for r in rounds if "|".join(key) in r] for key in keys}
+                   for name, rounds in series.items()}
+        comparison = cmp_mod.compare_paired(per_key["base"], per_key["head"], threshold, alpha, accepted,
+                                            steps=stages, min_pairs=min_pairs, blocks=np.asarray(blocks))
+        if enough(comparison, threshold, pairs, t0, time_budget_s, progress):
+            break
+    if comparison is None:
+        raise GateError(f"the time budget ({time_budget_s:g} s) ran out before {min_pairs} pairs of rounds")
+    cmp_mod.compare_accuracy(comparison, _accuracy(ready["base"]), _accuracy(ready["head"]), accepted)
+    arts = {name: {a["asset"]: (a.get("bake_sha256"), a.get("model_sha256")) for a in r.get("artifacts", [])}
+            for name, r in ready.items()}
+    changed = [a for a in arts["base"] if arts["head"].get(a) not in (None, arts["base"][a])]
+    if changed:
+        comparison.warnings.append(f"the artifacts differ (bake or model sha256 of {', '.join(changed)}): the "
+                                   "accuracy changes include a different bake or model, not only the runtime")
+    return {"mode": "paired rounds", "pairs": pairs, "blocks": block, "comparison": comparison,
+            "processes": {"base": block, "head": block}, "wall_s": time.perf_counter() - t0}
 
 
 def gate(scene: Path, base_rev: str, repo_dir: Path | None = None, threshold: float = 0.10, alpha: float = 0.01,
