@@ -132,6 +132,7 @@ class NumbaRuntime(HostRuntime):
                                   f"[1, {kernels.max_threads()}], got {threads!r}")
         self._threads = threads
         serial = set(serial_kernels(m, self.layout, self.options.get("serial", "auto"), self.SERIAL_BELOW_FLOPS))
+        self._serial = frozenset(serial)
         self._kernels = {name: pair[1] if name in serial else pair[0] for name, pair in kernels.SERIAL.items()}
         n_threads = threads or kernels.thread_count()
         runs = self.layout.runs
@@ -211,7 +212,7 @@ class NumbaRuntime(HostRuntime):
 
     # -- kernels with their arguments ------------------------------------------------
     def _threaded(self, run, *kernels):
-        if self._threads is None or all(self._kernels[k].py_func.__name__.endswith("_serial") for k in kernels):
+        if self._threads is None or self._serial.issuperset(kernels):
             return run()
         from numba import get_num_threads, set_num_threads
 
@@ -272,13 +273,13 @@ class NumbaRuntime(HostRuntime):
 
     def serial_kernels(self) -> list[str]:
         """The kernels this runtime runs on the calling thread (see option serial)."""
-        return [k for k, f in self._kernels.items() if f.py_func.__name__.endswith("_serial")]
+        return [k for k in self._kernels if k in self._serial]
 
     def launches(self, stage):
         """Parallel regions (prange kernels not run serially) a stage runs: each wakes the pool."""
         if not self.layout.runs(stage) or stage not in self.STAGE_KERNELS:
             return None
-        serial = self.serial_kernels()
+        serial = self._serial
         return sum(k not in serial for k in self.STAGE_KERNELS[stage])
 
     def compute_precision(self):

@@ -43,9 +43,8 @@ def validate_rotations(rotations: np.ndarray, stage: str = "inference") -> np.nd
     # (min/max and count_nonzero, not np.all/np.any: at one player those wrappers were 8 of
     # the 23 us this took; a NaN makes min or max NaN, so it still takes the slow path.)
     n2 = np.einsum("pjc,pjc->pj", q, q)
-    if not (n2.size and n2.min() >= (1.0 - UNIT_TOLERANCE) ** 2 and n2.max() <= (1.0 + UNIT_TOLERANCE) ** 2):
-        if n2.size:
-            _reject(q, stage)
+    if n2.size and not (n2.min() >= (1.0 - UNIT_TOLERANCE) ** 2 and n2.max() <= (1.0 + UNIT_TOLERANCE) ** 2):
+        _reject(q, stage)
     w = q[..., 0]
     scale = 1.0 / np.sqrt(n2)
     if np.count_nonzero(w) < w.size:  # 180 deg exactly: the sign of the first non-zero of x, y, z decides

@@ -76,19 +76,16 @@
 # Importing this module imports warp; only the warp backend imports it.
 ###########################################################################
 
-import math
 import time
 from types import SimpleNamespace
 
 import numpy as np
 import warp as wp
 
-from swishbench.kernels.warp_runtime import ACTIVATIONS, DTYPES, N_SPINE
+from swishbench.kernels.warp_runtime import ACTIVATIONS, DTYPES, N_SPINE, rotation_helpers
 
 N_FEATURES = 3 * N_SPINE  # SwishNet inputs: a rotation vector per spine joint
-SMALL_ANGLE = 1e-12  # quat log/exp switch to their limits below this (as the reference)
 MIN_NORMAL_LENGTH = 1e-30  # vertex normals: n / max(|n|, this)
-SQRT2 = math.sqrt(2.0)
 
 THREADS = 128  # threads a block on CUDA, every launch of the plan
 FEATURES_PAD = 16  # first layer's inputs, zero-padded
@@ -138,69 +135,12 @@ def fused_kernels(dtype, hidden, components, rows=MLP_PLAYERS, chunk=None):
 def _build(dtype, HIDDEN, KPAD, ROWS, CHUNK):
     S, C = DTYPES[dtype]
     module = module_name(dtype, HIDDEN, KPAD, ROWS, CHUNK)
-    V3 = wp.types.vector(length=3, dtype=C)
-    Q = wp.types.vector(length=4, dtype=C)  # (w, x, y, z)
-    M33 = wp.types.matrix(shape=(3, 3), dtype=C)
+    h = rotation_helpers(C, module)
+    V3 = h.V3
+    load_quat, quat_log, quat_matrix, activate = h.load_quat, h.quat_log, h.quat_matrix, h.activate
     M34 = wp.types.matrix(shape=(3, 4), dtype=C)  # skinning transform [R | t]
 
     # ------------------------------------------------------------------ helpers
-    @wp.func(module=module)
-    def load_quat(rot: wp.array3d(dtype=C), p: int, j: int):
-        """Joint j's rotation of player p, normalised in compute precision."""
-        q = Q(C(rot[p, j, 0]), C(rot[p, j, 1]), C(rot[p, j, 2]), C(rot[p, j, 3]))
-        n = wp.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-        return Q(q[0] / n, q[1] / n, q[2] / n, q[3] / n)
-
-    @wp.func(module=module)
-    def quat_log(q: Q):
-        """Rotation vector of a unit quaternion, sign chosen with w >= 0."""
-        w = q[0]
-        x = q[1]
-        y = q[2]
-        z = q[3]
-        if w < C(0.0):
-            w = -w
-            x = -x
-            y = -y
-            z = -z
-        s = wp.sqrt(x * x + y * y + z * z)
-        angle = C(2.0) * wp.atan2(s, w)
-        scale = C(2.0)  # limit 2/w at s -> 0
-        if s > C(SMALL_ANGLE):
-            scale = angle / s
-        return V3(x * scale, y * scale, z * scale)
-
-    @wp.func(module=module)
-    def quat_matrix(q: Q):
-        w = q[0]
-        x = q[1]
-        y = q[2]
-        z = q[3]
-        one = C(1.0)
-        two = C(2.0)
-        return M33(
-            one - two * (y * y + z * z), two * (x * y - w * z), two * (x * z + w * y),
-            two * (x * y + w * z), one - two * (x * x + z * z), two * (y * z - w * x),
-            two * (x * z - w * y), two * (y * z + w * x), one - two * (x * x + y * y),
-        )  # fmt: skip
-
-    @wp.func(module=module)
-    def activate(x: C, code: int):
-        """ACTIVATIONS[name] -> name(x); 0 (linear) and unknown codes return x."""
-        if code == 1:  # relu
-            return wp.max(x, C(0.0))
-        if code == 2:  # elu
-            if x > C(0.0):
-                return x
-            return wp.exp(x) - C(1.0)
-        if code == 3:
-            return wp.tanh(x)
-        if code == 4:  # exact (erf) form, as torch.nn.GELU()
-            return C(0.5) * x * (C(1.0) + wp.erf(x / C(SQRT2)))
-        if code == 5:  # silu
-            return x / (C(1.0) + wp.exp(-x))
-        return x
-
     @wp.func(module=module)
     def joint_features(
         rot: wp.array3d(dtype=C),

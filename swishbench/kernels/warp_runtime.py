@@ -70,14 +70,15 @@ def runtime_kernels(dtype):
     return _KERNELS[dtype]
 
 
-def _build_runtime_kernels(dtype):
-    S, C = DTYPES[dtype]
-    module = module_name(dtype)
+def rotation_helpers(C, module):
+    """The quaternion and activation functions every warp runtime kernel set uses, in
+    compute dtype ``C``, registered in warp module ``module`` (the per-stage kernels here
+    and the fused plan, kernels/warp_fused.py): ``V3``, ``Q`` (w, x, y, z), ``M33`` and
+    ``load_quat``, ``quat_log``, ``quat_matrix``, ``activate``."""
     V3 = wp.types.vector(length=3, dtype=C)
     Q = wp.types.vector(length=4, dtype=C)  # (w, x, y, z)
     M33 = wp.types.matrix(shape=(3, 3), dtype=C)
 
-    # ------------------------------------------------------------------ helpers
     @wp.func(module=module)
     def load_quat(rot: wp.array3d(dtype=C), p: int, j: int):
         """Joint j's rotation of player p, normalised in compute precision."""
@@ -135,6 +136,18 @@ def _build_runtime_kernels(dtype):
             return x / (C(1.0) + wp.exp(-x))
         return x
 
+    return SimpleNamespace(V3=V3, Q=Q, M33=M33, load_quat=load_quat, quat_log=quat_log, quat_matrix=quat_matrix,
+                           activate=activate)
+
+
+def _build_runtime_kernels(dtype):
+    S, C = DTYPES[dtype]
+    module = module_name(dtype)
+    h = rotation_helpers(C, module)
+    V3, M33 = h.V3, h.M33
+    load_quat, quat_log, quat_matrix, activate = h.load_quat, h.quat_log, h.quat_matrix, h.activate
+
+    # ------------------------------------------------------------------ helpers
     @wp.func(module=module)
     def dense_value(x: wp.array2d(dtype=C), wt: wp.array2d(dtype=S), b: wp.array(dtype=S), p: int, o: int):
         acc = C(0.0)
