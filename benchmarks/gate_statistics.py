@@ -1,16 +1,18 @@
 """The gate's own figures: false alarms, power and cost, from real measurements on this machine.
 
 ``--mode paired`` (the gate's mode): two gate workers of the same code (A/A) on the gate
-scene, asked for rounds in turn as the gate does, R pairs in all; then windows of
-``--pairs`` consecutive pairs are compared with the gate's statistics
-(`swishbench.harness.compare.compare_paired`): false alarms = the fraction of windows
-with any step judged "slower"; power = the same windows with one step of the second
-worker made slower by a factor (its real noise kept, multiplied), the fraction caught.
+scene, asked for rounds in turn as the gate does, in blocks of fresh worker pairs, once
+with the measuring threads pinned as the gate pins them and once unpinned (``--pin``);
+then draws of the gate's number of blocks are judged with the gate's statistics
+(`swishbench.harness.compare.compare_paired`): false alarms = the fraction of draws with
+any step judged "slower"; power = the same draws with one step of the second worker made
+slower by a factor (its real noise kept, multiplied), the fraction caught. Each round's
+median, p10 and p25 are judged apart (the gate uses its p25).
 
 ``--mode processes`` (the fallback for a base without the worker): N separate processes,
 A/A draws of two groups of ``--per-side`` processes, one sample (its medians) each.
 
-    python benchmarks/gate_statistics.py --mode paired --rounds 400 --pairs 20 --json results/gate_statistics_dev-2core.json
+    python benchmarks/gate_statistics.py --mode paired --blocks 40 --per-block 5 --json results/gate_statistics_dev-2core.json
 """
 
 from __future__ import annotations
@@ -23,12 +25,14 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
 from swishbench.harness import compare as cmp_mod
 from swishbench.harness.gate import process_medians
 from swishbench.harness.results import load
+from swishbench.machine import machine_info
 
 
 def collect(scene: str, n: int, artifacts: Path, workdir: Path, keep: Path | None = None) -> tuple[list, list[float]]:
@@ -77,13 +81,18 @@ def rates(results, draws: int, per_side: int, thresholds, factors, step_key, see
     return out
 
 
-def collect_paired(scene: str, blocks: int, per_block: int, artifacts: Path, workdir: Path):
+STATISTICS = {"median": 0, "p10": 1, "p25": 2}  # a round's figures as recorded: median, then QUANTILES
+
+
+def collect_paired(scene: str, blocks: int, per_block: int, artifacts: Path, workdir: Path, pin: bool):
     """(base series, new series, block id per pair, seconds a pair with its share of the
     worker starts): ``blocks`` fresh pairs of workers of this tree (A/A), ``per_block``
-    pairs of rounds each, in turn, as the gate measures."""
-    from swishbench.harness.gate import Worker
+    pairs of rounds each, in turn, as the gate measures; each round's figures a step are
+    [median, p10, p25]. ``pin``: the measuring threads pinned as the gate pins them."""
+    from swishbench.harness.gate import Worker, gate_cpu
 
     tree = Path(__file__).resolve().parents[1]
+    cpu = gate_cpu() if pin else None
     rounds = {"A": [], "B": []}
     block_ids = []
     t0 = time.perf_counter()
@@ -92,26 +101,29 @@ def collect_paired(scene: str, blocks: int, per_block: int, artifacts: Path, wor
         ws = {}
         try:
             for name in order:
-                ws[name] = Worker(name, tree, Path(scene), None, artifacts, workdir / f"{name}{blk}.log")
+                ws[name] = Worker(name, tree, Path(scene), None, artifacts, workdir / f"{name}{blk}.log", cpu=cpu)
             for i in range(per_block):
                 for name in (order if i % 2 == 0 else order[::-1]):
-                    rounds[name].append(ws[name].round())
+                    got = ws[name].round()
+                    rounds[name].append({k: [v, *ws[name].quantiles[-1][k]] for k, v in got.items()})
                 block_ids.append(blk)
         finally:
             for w in ws.values():
                 w.close()
         if (blk + 1) % 5 == 0:
-            print(f"block {blk + 1}/{blocks}", flush=True)
+            print(f"{'pinned' if pin else 'unpinned'}: block {blk + 1}/{blocks}", flush=True)
     keys = [tuple(k.split("|", 1)) for k in rounds["A"][0]]
-    series = [{key: [r["|".join(key)] for r in rounds[side]] for key in keys} for side in ("A", "B")]
+    series = [{key: np.asarray([r["|".join(key)] for r in rounds[side]]) for key in keys} for side in ("A", "B")]
     return series[0], series[1], np.asarray(block_ids), (time.perf_counter() - t0) / len(block_ids)
 
 
 def paired_rates(base: dict, new: dict, block_ids: np.ndarray, n_blocks: int, draws: int, thresholds, factors,
-                 step_key, seed: int = 0):
+                 step_key, statistic: int, by_blocks: bool = True, seed: int = 0):
     """The gate's verdicts on ``n_blocks`` blocks drawn at random (without replacement)
-    from the recorded ones: any step "slower" with no change (false alarm), the planted
-    step "slower" with one (caught)."""
+    from the recorded ones, on each round's ``statistic``: any step "slower" with no change
+    (false alarm), the planted step "slower" with one (caught; its real noise kept,
+    multiplied). ``by_blocks``: the unit of the interval and the p-value is the block (the
+    gate's way) or the pair."""
     rng = np.random.default_rng(seed)
     ids = np.unique(block_ids)
     alarms = {t: 0 for t in thresholds}
@@ -119,14 +131,14 @@ def paired_rates(base: dict, new: dict, block_ids: np.ndarray, n_blocks: int, dr
     for _ in range(draws):
         pick = rng.choice(ids, n_blocks, replace=False)
         rows = np.flatnonzero(np.isin(block_ids, pick))
-        blk = block_ids[rows]
-        take = {key: (np.asarray(base[key])[rows], np.asarray(new[key])[rows]) for key in base}
-        stats = {key: cmp_mod.paired_ratio(b, n, blocks=blk) for key, (b, n) in take.items()}
+        blk = block_ids[rows] if by_blocks else None
+        take = {key: (base[key][rows, statistic], new[key][rows, statistic]) for key in base}
+        stats = {key: cmp_mod.paired_ratio(b, n, blocks=blk, resamples=400) for key, (b, n) in take.items()}
         for t in thresholds:
             alarms[t] += any(cmp_mod.verdict(*stats[k], t, 0.01, len(rows), len(rows))[0] == "slower" for k in base)
         b, n = take[step_key]
         for f in factors:
-            ratio, ci, p = cmp_mod.paired_ratio(b, n * f, blocks=blk)
+            ratio, ci, p = cmp_mod.paired_ratio(b, n * f, blocks=blk, resamples=400)
             for t in thresholds:
                 caught[(t, f)] += cmp_mod.verdict(ratio, ci, p, t, 0.01, len(rows), len(rows))[0] == "slower"
     return {f"threshold_{round(100 * t)}pct": {"false_alarm_rate": alarms[t] / draws,
@@ -135,27 +147,91 @@ def paired_rates(base: dict, new: dict, block_ids: np.ndarray, n_blocks: int, dr
             for t in thresholds}
 
 
+def sequential_rates(base: dict, new: dict, block_ids: np.ndarray, first: int, last: int, draws: int, threshold: float,
+                     factors, step_key, statistic: int, seed: int = 1) -> dict:
+    """The gate's whole rule: ``first`` blocks, then one more at a time until every step is
+    decided (its interval wholly on one side of 1 + threshold) or ``last`` blocks (the time
+    budget) are spent; the verdicts at the stop. Looking again after every block is how the
+    gate works, so its false alarms are counted this way too."""
+    from swishbench.harness.gate import decided
+
+    rng = np.random.default_rng(seed)
+    ids = np.unique(block_ids)
+    last = min(last, len(ids))
+    alarms, caught, used = 0, {f: 0 for f in factors}, []
+    for _ in range(draws):
+        order = rng.permutation(ids)
+        for factor in (1.0, *factors):
+            for n in range(first, last + 1):
+                rows = np.flatnonzero(np.isin(block_ids, order[:n]))
+                blk = block_ids[rows]
+                steps = []
+                for key in base:
+                    b, x = base[key][rows, statistic], new[key][rows, statistic]
+                    ratio, ci, p = cmp_mod.paired_ratio(b, x * (factor if key == step_key else 1.0), blocks=blk,
+                                                        resamples=400)
+                    steps.append(SimpleNamespace(key=key, ci=ci, verdict=cmp_mod.verdict(
+                        ratio, ci, p, threshold, 0.01, len(rows), len(rows))[0]))
+                if decided(SimpleNamespace(steps=steps), threshold) or n == last:
+                    break
+            verdicts = {st.key: st.verdict for st in steps}
+            if factor == 1.0:
+                alarms += any(v == "slower" for v in verdicts.values())
+                used.append(n)
+            else:
+                caught[factor] += verdicts[step_key] == "slower"
+    return {"false_alarm_rate": alarms / draws, **{f"caught_{round(100 * (f - 1))}pct": c / draws
+                                                   for f, c in caught.items()},
+            "blocks_used_a_a": {"median": float(np.median(used)), "max": int(np.max(used))},
+            "first_blocks": first, "last_blocks": last, "threshold": threshold}
+
+
+def spread(base: dict, new: dict, block_ids: np.ndarray, statistic: int) -> dict:
+    """Per step: the std of a pair's log-ratio, and of the blocks' median log-ratios."""
+    out = {}
+    for (c, s), b in base.items():
+        r = np.log(new[(c, s)][:, statistic] / b[:, statistic])
+        out[f"{c} {s}"] = {"pair": float(np.std(r)),
+                           "block_median": float(np.std([np.median(r[block_ids == k]) for k in np.unique(block_ids)]))}
+    return out
+
+
 def main_paired(args) -> None:
-    with tempfile.TemporaryDirectory() as tmp:
-        base, new, block_ids, per_pair = collect_paired(args.scene, args.blocks, args.per_block, Path(tmp) / "cache",
-                                                        Path(tmp))
+    from swishbench.harness.gate import MIN_BLOCKS, ROUND_STATISTIC
+
+    gate_stat = ("p10", "p25")[ROUND_STATISTIC]
     column, _, step = args.step.partition("/")
-    figures = {f"{n}_blocks": paired_rates(base, new, block_ids, n, args.draws, (0.05, 0.10), (1.10, 1.20),
-                                           (column, step))
-               for n in (4, 8, 12) if n <= len(np.unique(block_ids))}
-    ratio_cv = {f"{c} {s}": float(np.std(np.log(np.asarray(new[(c, s)]) / np.asarray(base[(c, s)]))))
-                for (c, s) in base}
-    r_all = {key: np.log(np.asarray(new[key]) / np.asarray(base[key])) for key in base}
-    between = {f"{c} {s}": float(np.std([np.median(r[block_ids == b]) for b in np.unique(block_ids)]))
-               for (c, s), r in r_all.items()}
+    modes = {"on": (True,), "off": (False,), "both": (True, False)}[args.pin]
     summary = {"mode": "paired rounds in blocks of fresh worker pairs (A/A)", "scene": args.scene,
                "blocks": args.blocks, "pairs_per_block": args.per_block, "draws": args.draws,
-               "planted_step": args.step, "rates": figures, "seconds_per_pair": per_pair,
-               "std_log_ratio_per_pair": ratio_cv, "std_log_ratio_between_blocks": between,
-               "series": {"A": {f"{c}|{s}": v for (c, s), v in base.items()},
-                          "B": {f"{c}|{s}": v for (c, s), v in new.items()}, "block": block_ids.tolist()}}
-    write_summary(args.json, summary, figures, f"a pair (with its share of worker starts): {per_pair:.2f} s; std "
-                  "of the blocks' median log-ratio (the process offset):", between)
+               "planted_step": args.step, "gate": {"blocks": MIN_BLOCKS, "round_statistic": gate_stat, "unit": "block"},
+               "machine": machine_info(), "runs": {}}
+    with tempfile.TemporaryDirectory() as tmp:
+        for pin in modes:
+            base, new, block_ids, per_pair = collect_paired(args.scene, args.blocks, args.per_block,
+                                                            Path(tmp) / "cache", Path(tmp), pin)
+            n_blocks = sorted({n for n in (8, MIN_BLOCKS, 24) if n <= len(np.unique(block_ids))})
+            rates = {name: {f"{n}_blocks": paired_rates(base, new, block_ids, n, args.draws, (0.05, 0.10),
+                                                        (1.10, 1.20), (column, step), idx)
+                            for n in n_blocks}
+                     for name, idx in STATISTICS.items()}
+            by_pairs = paired_rates(base, new, block_ids, MIN_BLOCKS, args.draws, (0.05, 0.10), (1.10, 1.20),
+                                    (column, step), STATISTICS[gate_stat], by_blocks=False)
+            label = "pinned" if pin else "unpinned"
+            seq = sequential_rates(base, new, block_ids, MIN_BLOCKS, args.max_blocks, args.draws // 4, 0.05,
+                                   (1.10, 1.20), (column, step), STATISTICS[gate_stat])
+            print(f"{label}: the gate's sequential rule at 5 %: " + json.dumps(seq), flush=True)
+            summary["runs"][label] = {"sequential_5pct": seq,
+                "seconds_per_pair": per_pair, "rates": rates, f"{MIN_BLOCKS}_blocks_by_pairs_{gate_stat}": by_pairs,
+                "spread": {name: spread(base, new, block_ids, idx) for name, idx in STATISTICS.items()},
+                "series": {"A": {f"{c}|{s}": v.tolist() for (c, s), v in base.items()},
+                           "B": {f"{c}|{s}": v.tolist() for (c, s), v in new.items()}, "block": block_ids.tolist()}}
+            gate_rates = rates[gate_stat][f"{MIN_BLOCKS}_blocks"]
+            print(f"{label}: the gate's rule ({MIN_BLOCKS} blocks of {args.per_block} pairs, each round's {gate_stat}): "
+                  + json.dumps(gate_rates), flush=True)
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps(summary, indent=1) + "\n")
+    print(f"wrote {args.json}")
 
 
 def write_summary(path: Path, summary: dict, figures: dict, label: str, spread: dict) -> None:
@@ -171,6 +247,10 @@ def main() -> None:
     ap.add_argument("--mode", choices=("paired", "processes"), default="paired")
     ap.add_argument("--blocks", type=int, default=40, help="paired: fresh worker pairs to record")
     ap.add_argument("--per-block", type=int, default=5, help="paired: pairs of rounds a worker pair measures")
+    ap.add_argument("--max-blocks", type=int, default=24,
+                    help="paired: the most blocks the sequential rule takes (the CI gate's budget)")
+    ap.add_argument("--pin", choices=("on", "off", "both"), default="both",
+                    help="paired: measuring threads pinned as the gate pins them, not, or both (one after the other)")
     ap.add_argument("--scene", default="gate.toml")
     ap.add_argument("--processes", type=int, default=40)
     ap.add_argument("--per-side", type=int, default=cmp_mod.MIN_SAMPLES)

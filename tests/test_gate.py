@@ -92,6 +92,7 @@ def _gate(repo, tmp_path, base):
 def test_gate_catches_a_planted_slowdown_in_paired_rounds(repo, tmp_path):
     result = _gate(repo, tmp_path, "HEAD~1")
     assert result["mode"] == "paired rounds" and result["pairs"] >= 10
+    assert result["round_statistic"] == "p25"  # both workers speak protocol 2
 
 
 @pytest.mark.slow
@@ -136,3 +137,37 @@ def test_a_step_is_decided_once_its_interval_lies_on_one_side_of_the_threshold()
     assert decided(comp((1.2, 1.3)), 0.05)  # plainly slower
     assert not decided(comp((0.98, 1.02), (1.01, 1.07)), 0.05)  # straddles 1.05: more pairs could change it
     assert not decided(comp((0.98, 1.02), None), 0.05) and not decided(comp(), 0.05)
+
+
+def test_a_round_is_judged_by_its_p25_only_when_both_sides_send_quantiles():
+    from types import SimpleNamespace as NS
+
+    from swishbench.harness.gate import ROUND_STATISTIC, round_values
+
+    new = NS(rounds=[{"c|deform": 10.0}], quantiles=[{"c|deform": [7.0, 8.0]}])
+    assert round_values(new, ROUND_STATISTIC) == {"c|deform": 8.0}
+    assert round_values(new, None) == {"c|deform": 10.0}  # the base speaks protocol 1: medians on both sides
+
+
+@pytest.mark.skipif(not hasattr(__import__("os"), "sched_getaffinity") or len(__import__("os").sched_getaffinity(0)) < 2,
+                    reason="needs Linux thread affinity and two CPUs")
+def test_pinning_a_worker_puts_its_main_thread_on_one_cpu_and_its_pools_on_the_others():
+    """The gate pins each worker's threads once the worker is ready: the main thread to one
+    CPU, the threads its warm-up started (numba's and torch's pools) to the others."""
+    import os
+
+    from swishbench.harness.gate import gate_cpu, pin_threads
+
+    code = ("import threading, time; t = threading.Thread(target=time.sleep, args=(30,), daemon=True); t.start(); "
+            "print('ready', flush=True); time.sleep(30)")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "ready"
+        cpu, every = gate_cpu(), os.sched_getaffinity(0)
+        pin_threads(proc.pid, cpu)
+        masks = {int(tid): os.sched_getaffinity(int(tid)) for tid in os.listdir(f"/proc/{proc.pid}/task")}
+        assert masks.pop(proc.pid) == {cpu}
+        assert masks and all(m == every - {cpu} for m in masks.values())
+    finally:
+        proc.kill()
+        proc.wait()

@@ -315,13 +315,15 @@ def register(app: typer.Typer, console, out, progress_bar) -> None:
         comparison = result["comparison"]
         out.print(cmp_mod.terminal(comparison))
         unit = "pairs of rounds" if result["mode"] == "paired rounds" else "pairs of processes"
-        console.print(f"{result['pairs']} {unit} ({result['mode']}) in {result['wall_s']:.0f} s; "
+        pinned = "" if result.get("pinned_cpu") is None else f", measuring threads pinned to CPU {result['pinned_cpu']}"
+        method = f"{result['pairs']} {unit} ({result['mode']}; each round's {result['round_statistic']}{pinned})"
+        console.print(f"{method} in {result['wall_s']:.0f} s; "
                       + ("every step decided" if result["resolved"]
                          else "not every step decided within the budget (an interval straddles 1 + threshold)"))
         title = f"swishbench gate: {result['head_sha'][:10]} against {base} ({result['base_sha'][:10]})"
         if markdown_path:
             markdown_path.parent.mkdir(parents=True, exist_ok=True)
-            markdown_path.write_text(cmp_mod.markdown(comparison, title))
+            markdown_path.write_text(cmp_mod.markdown(comparison, title, method=f"Samples: {method}."))
             console.print(f"wrote {markdown_path}")
         if json_path:
             json_path.parent.mkdir(parents=True, exist_ok=True)

@@ -299,12 +299,14 @@ def compare(base: ResultSet, new: ResultSet, threshold: float = 0.10, alpha: flo
 VERDICT_MARK = {"slower": "SLOWER", "faster": "faster", "unchanged": "unchanged", "inconclusive": "inconclusive"}
 
 
-def markdown(cmp: Comparison, title: str = "swishbench compare") -> str:
-    """A report fit for a pull-request comment."""
+def markdown(cmp: Comparison, title: str = "swishbench compare", method: str | None = None) -> str:
+    """A report fit for a pull-request comment; ``method``: how the samples were taken."""
     regress = cmp.regressions
     lines = [f"## {title}", "",
              f"**{'FAIL' if regress else 'pass'}**: {len(regress)} regression(s) beyond the threshold "
              f"({100 * cmp.threshold:g}% speed, alpha {cmp.alpha:g}; accuracy tolerances per figure)."]
+    if method:
+        lines.append(method)
     if cmp.normalized_by:
         lines.append(f"Ratios normalised by the calibration workload (new / base = {cmp.normalized_by:.3f}).")
     lines += [f"> {w}" for w in cmp.warnings]

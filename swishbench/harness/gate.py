@@ -5,19 +5,22 @@ a **worker** process of their own tree (``python -m swishbench gate-worker``, ea
 its own ``PYTHONPATH``: :mod:`swishbench.harness.gate_worker`) that builds and warms the
 scene once and then measures a round whenever asked. The gate asks them in turn, A B, B A,
 A B ... (never all of A, then all of B): each pair of rounds is measured back to back, a
-fraction of a second apart, so the bursts of interference of a shared machine (seconds
-long: separate processes' medians differed by 13-29 % here) hit both sides of a pair
-alike. Per step, the pairs' log-ratios give the ratio (Hodges-Lehmann), its bootstrap
-interval over pairs and the Wilcoxon signed-rank p-value
-(:func:`swishbench.harness.compare.compare_paired`); the gate adds pairs until every
-interval is narrower than the threshold or the time budget is spent, then gives the
-verdict: exit 1 on a significant regression beyond the threshold (speed or accuracy), 0
-otherwise, 2 on bad input (no such revision, a dirty worktree). A base revision without
-the worker command is measured the older way: whole ``swishbench run`` processes,
-interleaved A B B A, one sample a process.
+fraction of a second apart, so the bursts of interference of a shared machine hit both
+sides of a pair alike. Once ready, each worker's threads are pinned, the same way on both
+sides (:func:`pin_threads`): the two vCPUs of the dev VM run at different speeds at any
+moment, and unpinned workers inherit whichever one the scheduler gave them. Pairs come in
+blocks, each a fresh pair of workers. Per step, each round's p25 (its median where the
+base's worker is older), the pairs' log-ratios give the ratio, an interval that resamples
+blocks and the Wilcoxon signed-rank p over the blocks' medians
+(:func:`swishbench.harness.compare.compare_paired`); the gate adds blocks until every step
+is decided or the time budget is spent, then gives the verdict: exit 1 on a significant
+regression beyond the threshold (speed or accuracy), 0 otherwise, 2 on bad input (no such
+revision, a dirty worktree). A base revision without the worker command is measured the
+older way: whole ``swishbench run`` processes, interleaved A B B A, one sample a process.
+The false alarms and power of these rules are measured by `benchmarks/gate_statistics.py`.
 
-Each side is measured by its own harness (the contract between revisions is the
-``swishbench run`` command and its JSON). Where the measurement code itself differs
+Each side is measured by its own harness (the contract between revisions is the worker's
+protocol and the ``swishbench run`` JSON). Where the measurement code itself differs
 between the two revisions, the report says so: a ratio then includes a change of method.
 """
 
@@ -39,11 +42,16 @@ from swishbench.errors import SwishbenchError
 from swishbench.harness import compare as cmp_mod
 from swishbench.harness.results import ResultSet, load
 
-MEASUREMENT_CODE = ("swishbench/harness/timing.py", "swishbench/harness/measure.py")
+MEASUREMENT_CODE = ("swishbench/harness/timing.py", "swishbench/harness/measure.py",
+                    "swishbench/harness/gate_worker.py")
 ORDER = ("base", "head", "head", "base")  # ABBA: a linear drift cancels within each block
 PAIRED_MIN = 40  # pairs of rounds before a verdict (benchmarks/gate_statistics.py)
 PAIRS_PER_BLOCK = 5  # pairs one pair of worker processes measures before both are restarted
-MIN_BLOCKS = 8  # worker pairs before a verdict: Wilcoxon over 8 blocks can reach p < 0.01
+# Worker pairs before a verdict. Wilcoxon over n blocks at p < 0.01 needs all 8 blocks to
+# agree at n = 8 (one block with a stretch of slow rounds on one side vetoes it); at 16 the
+# block of largest rank may disagree.
+MIN_BLOCKS = 16
+ROUND_STATISTIC = 1  # index into a protocol-2 round's quantiles: its p25 (QUANTILES in gate_worker)
 PAIRED_MAX = 400  # at most (a pair of rounds of the gate scene takes ~0.16 s on 2 cores)
 
 
@@ -196,7 +204,8 @@ def preflight(base_rev: str, repo_dir: Path | None = None, allow_dirty: bool = F
 class Worker:
     """A gate-worker process of one tree."""
 
-    def __init__(self, name: str, tree: Path, scene: Path, backends, artifacts: Path, log: Path):
+    def __init__(self, name: str, tree: Path, scene: Path, backends, artifacts: Path, log: Path,
+                 cpu: int | None = None):
         self.name, self.tree = name, tree
         env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(tree), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep),
                    SWISHBENCH_SKIP_RATES="1", PYTHONDONTWRITEBYTECODE="1")
@@ -208,6 +217,9 @@ class Worker:
                                      stdout=subprocess.PIPE, stderr=self.log, text=True, bufsize=1)
         self.ready = self._read()
         self.rounds: list[dict] = []
+        self.quantiles: list[dict] = []  # protocol 2: each round's (p10, p25) a step
+        if cpu is not None:
+            pin_threads(self.proc.pid, cpu)
 
     def _read(self) -> dict:
         line = self.proc.stdout.readline()
@@ -225,6 +237,7 @@ class Worker:
         if "round" not in got:
             raise GateError(f"the {self.name} side's worker: {got}")
         self.rounds.append(got["round"])
+        self.quantiles.append(got.get("quantiles") or {})
         return got["round"]
 
     def close(self) -> None:
@@ -236,6 +249,52 @@ class Worker:
         except (OSError, subprocess.TimeoutExpired):
             self.proc.kill()
         self.log.close()
+
+
+def round_values(worker: "Worker", quantile: int | None) -> dict:
+    """A round's figure a step: its p25 (``quantile``, an index into the round's
+    quantiles) where both sides' workers send quantiles (protocol 2), else its median. Interference only adds time, and on the dev VM it comes as stretches in
+    which a vCPU runs 1.3-2x slower; a low quantile of the round's samples skips the part
+    of a round such a stretch covers, where the median follows it once it covers half
+    (per-pair spread of the log-ratio 0.15-0.20 against 0.15-0.25 for the median,
+    `benchmarks/gate_statistics.py`)."""
+    if quantile is None:
+        return dict(worker.rounds[-1])
+    quantiles = worker.quantiles[-1]
+    return {k: quantiles[k][quantile] for k in worker.rounds[-1]}
+
+
+def gate_cpu() -> int | None:
+    """The CPU both sides' measuring threads are pinned to, or None where affinity is not
+    available (or ``SWISHBENCH_GATE_PIN=0``). On the dev VM the two vCPUs run at different
+    speeds at any moment (one 1.3-2x slower than the other for seconds at a time), and the
+    scheduler keeps a process on one of them for long stretches: unpinned, two workers of
+    the same code read as a per-process offset (std of the blocks' median log-ratio 12-24 %
+    per step, against 3-10 % pinned: `benchmarks/gate_statistics.py`)."""
+    if not hasattr(os, "sched_getaffinity") or os.environ.get("SWISHBENCH_GATE_PIN", "1") == "0":
+        return None
+    cpus = sorted(os.sched_getaffinity(0))
+    return cpus[0] if len(cpus) > 1 else None
+
+
+def pin_threads(pid: int, cpu: int) -> None:
+    """Pin a ready worker's threads (Linux): its main thread (the thread whose id is the
+    process id: it runs the single-threaded steps and issues the parallel ones) to ``cpu``,
+    and the threads its warm-up started (numba's, OpenMP's, torch's pools) to the other
+    CPUs, so a pool thread never lands beside the main thread (one that did read 1.5x
+    slower for a block). Applied from outside, so a base revision's worker is pinned the
+    same way as the head's."""
+    every = os.sched_getaffinity(0)
+    rest = (every - {cpu}) or every
+    try:
+        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+    except OSError:
+        tids = [pid]
+    for tid in tids:
+        try:
+            os.sched_setaffinity(tid, {cpu} if tid == pid else rest)
+        except OSError:  # a thread that ended meanwhile
+            pass
 
 
 def has_worker(tree: Path) -> bool:
@@ -265,6 +324,7 @@ def paired_gate(repo: Path, base_sha: str, tree: Path, work: Path, scene: Path, 
     worker processes (which side starts first alternates too), so an offset that one
     process carries for its life is sampled as often as there are blocks."""
     t0 = time.perf_counter()
+    cpu = gate_cpu()
     series = {"base": [], "head": []}
     blocks: list[int] = []
     ready = {}
@@ -276,12 +336,14 @@ def paired_gate(repo: Path, base_sha: str, tree: Path, work: Path, scene: Path, 
         try:
             for name in order:
                 workers[name] = Worker(name, tree if name == "base" else repo, scene, backends, artifacts,
-                                       work / f"{name}-{block}.log")
+                                       work / f"{name}-{block}.log", cpu=cpu)
                 ready.setdefault(name, workers[name].ready)
+            both_quantiles = min(int(r.get("protocol", 1)) for r in ready.values()) >= 2
+            statistic = ROUND_STATISTIC if both_quantiles and len(ready) == 2 else None
             for i in range(PAIRS_PER_BLOCK):
                 for name in (order if i % 2 == 0 else order[::-1]):
                     workers[name].round()
-                    series[name].append(workers[name].rounds[-1])
+                    series[name].append(round_values(workers[name], statistic))
                 blocks.append(block)
                 pairs += 1
         finally:
@@ -309,6 +371,7 @@ def paired_gate(repo: Path, base_sha: str, tree: Path, work: Path, scene: Path, 
         comparison.warnings.append(f"the artifacts differ (bake or model sha256 of {', '.join(changed)}): the "
                                    "accuracy changes include a different bake or model, not only the runtime")
     return {"mode": "paired rounds", "pairs": pairs, "blocks": block, "comparison": comparison,
+            "round_statistic": "p25" if statistic is not None else "median", "pinned_cpu": cpu,
             "processes": {"base": block, "head": block}, "wall_s": time.perf_counter() - t0}
 
 
@@ -331,7 +394,9 @@ def gate(scene: Path, base_rev: str, repo_dir: Path | None = None, threshold: fl
                                  time_budget_s, stages, accepted_entries, max(min_samples, PAIRED_MIN), PAIRED_MAX,
                                  progress)
             comparison, pairs, mode = paired["comparison"], paired["pairs"], paired["mode"]
+            how = {"round_statistic": paired["round_statistic"], "pinned_cpu": paired["pinned_cpu"]}
         else:
+            how = {"round_statistic": "median of a process", "pinned_cpu": None}
             comparison, pairs = process_gate(sides, scene, backends, artifacts, work, threshold, alpha, time_budget_s,
                                              stages, accepted_entries, min_samples, max_pairs, progress, t0)
             mode = "whole processes (the base has no gate-worker)"
@@ -347,7 +412,7 @@ def gate(scene: Path, base_rev: str, repo_dir: Path | None = None, threshold: fl
                 "head_sha": _git(repo, "rev-parse", "HEAD"), "scene": str(scene), "pairs": pairs, "mode": mode,
                 "processes": {k: max(1, len(v.results)) for k, v in sides.items()},
                 "process_seconds": {k: v.seconds for k, v in sides.items()}, "wall_s": time.perf_counter() - t0,
-                "comparison": comparison,
+                "comparison": comparison, **how,
                 "resolved": (decided if mode == "paired rounds" else narrow)(comparison, threshold)}
     finally:
         _git(repo, "worktree", "remove", "--force", str(tree), check=False)

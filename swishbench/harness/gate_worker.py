@@ -21,7 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-PROTOCOL = 1
+PROTOCOL = 2
+QUANTILES = (0.1, 0.25)  # of each round's samples, beside the median (protocol 2)
 
 
 def serve(scene_path: Path, backends: list[str] | None, artifacts: Path | None, stdin=None, out=None) -> None:
@@ -68,11 +69,13 @@ def serve(scene_path: Path, backends: list[str] | None, artifacts: Path | None, 
         if command != "round":
             _emit({"error": f"unknown command {command!r}"})
             continue
-        medians = {}
+        medians, quantiles = {}, {}
         for col in columns:
             col.samples.clear()
             measure_round(col, offset, cold=False, latency=False)
             for step, samples in col.samples.items():
-                medians[f"{col.name}|{step}"] = float(1e6 * np.median(samples.device_s))
+                q = 1e6 * np.quantile(samples.device_s, QUANTILES)
+                medians[f"{col.name}|{step}"] = float(np.median(samples.device_s) * 1e6)
+                quantiles[f"{col.name}|{step}"] = [float(v) for v in q]
         offset += 1
-        _emit({"round": medians})
+        _emit({"round": medians, "quantiles": quantiles})
