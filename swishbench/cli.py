@@ -45,7 +45,7 @@ def progress_bar(unit: str) -> Progress:
 def bake(
     config: Path = typer.Argument(..., help="bake config TOML (or the name of a shipped spec, e.g. quick.toml)"),
     asset: Optional[list[str]] = typer.Option(None, "--asset", help="bake only these assets (repeatable)"),
-    backend: Optional[str] = typer.Option(None, "--backend", help="solver backend: numpy | numba | torch | warp (default: the config's)"),
+    backend: Optional[str] = typer.Option(None, "--backend", help="solver backend: any registered backend with a cloth_step stage, e.g. numba | torch | warp (default: the config's)"),
     device: Optional[str] = typer.Option(None, "--device", help="cpu | cuda (default: the config's)"),
     out_dir: Path = typer.Option(Path("bakes"), "--out", help="directory for <asset>.h5"),
     resume: bool = typer.Option(False, "--resume", help="continue an interrupted bake from its committed batches"),
@@ -61,8 +61,10 @@ def bake(
     from swishbench.pipeline.bake.executors import make_executor
     from swishbench.pipeline.bake.job import bake_assets
 
-    if backend is not None and backend not in ("numpy", "numba", "torch", "warp"):
-        raise SwishbenchError(f"--backend: '{backend}' is not a bake backend; choose numpy, numba, torch or warp")
+    if backend is not None:
+        from swishbench.backends.registry import check_solver_backend
+
+        check_solver_backend(backend, "--backend")
     if device is not None and device not in ("cpu", "cuda"):
         raise SwishbenchError(f"--device: '{device}' is not a device; choose cpu or cuda")
     dask_options = {k: v for k, v in (("scheduler", scheduler), ("workers", workers),

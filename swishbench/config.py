@@ -14,9 +14,9 @@ import tomllib
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from swishbench.errors import ConfigError
+from swishbench.errors import ConfigError, SwishbenchError
 
 PositiveFloat = Annotated[float, Field(gt=0)]
 NonNegFloat = Annotated[float, Field(ge=0)]
@@ -197,9 +197,20 @@ class LearnConfig(Strict):
 
 class BakeConfig(Strict):
     assets: list[str] = Field(min_length=1)
-    backend: Literal["numpy", "numba", "torch", "warp"] = Field("numba", description="cloth solver step backend")
+    backend: str = Field("numba", description="cloth solver step backend: any registered backend with a "
+                                              "cloth_step stage (built-in or plugin)")
     device: Literal["cpu", "cuda"] = "cpu"
     batch: int = Field(64, ge=1, le=65536, description="poses per solver launch")
+
+    @field_validator("backend")
+    @classmethod
+    def _registered_solver(cls, name: str) -> str:
+        from swishbench.backends.registry import check_solver_backend
+
+        try:
+            return check_solver_backend(name, "bake backend")
+        except SwishbenchError as e:
+            raise ValueError(str(e)) from None
 
 
 class Config(Strict):

@@ -96,3 +96,27 @@ def test_every_backend_checks_drama_options_and_rotations_the_same_way(name):
     rt = backend.runtime(model, "cpu", dtype, 3)
     with pytest.raises(PoseError, match="rotations are for 2 players, the runtime has 3"):
         rt.set_rotations(random_rotations(2, np.random.default_rng(0)))
+    rt.set_rotations(random_rotations(3, np.random.default_rng(1)))
+    rt.inference()
+    assert rt.read("weights").dtype == np.float64 and rt.read("rotations").dtype == np.float64  # one dtype everywhere
+
+
+def test_the_template_runtime_requires_every_stage_the_layout_runs():
+    """Backend.runtime() (the template): a backend that implements only inference can
+    build a runtime whose layout runs only inference, and is refused, naming the stage,
+    for one that deforms too."""
+    from swishbench.backends.base import Layout
+    from swishbench.backends.numpy_backend import NumpyBackend
+
+    class InferenceOnly(NumpyBackend):
+        name = "inference-only"
+        stages = ("inference",)
+
+    model = random_model("tiny", seed=9)
+    backend = InferenceOnly()
+    rt = backend.runtime(model, "cpu", players=2, layout=Layout(2, 2, 2, stages=("inference",)))
+    assert rt.layout.stages == ("inference",) and rt.dtype == "float64"  # the backend's default dtype
+    with pytest.raises(CapabilityError, match="backend 'inference-only' has no stage 'deform'"):
+        backend.runtime(model, "cpu", players=2)
+    with pytest.raises(CapabilityError, match="dtype 'float32' is not supported"):
+        backend.runtime(model, "cpu", "float32", players=2, layout=Layout(2, 2, 2, stages=("inference",)))

@@ -60,9 +60,13 @@ def test_resume_after_kill_gives_the_uninterrupted_file(tmp_path):
         (lambda t: t.replace("substeps = 8", "substeps = 0"), "key 'solver.substeps': Input should be greater than or equal to 1"),
         (lambda t: t.replace("substeps = 8", 'substeps = "many"'), "key 'solver.substeps'"),
         (lambda t: t.replace("[garment]", "[garment\n"), "malformed TOML"),
-        (lambda t: t.replace('backend = "numba"', 'backend = "cuda"'), "key 'bake.backend': Input should be 'numpy', 'numba', 'torch' or 'warp'"),
+        (lambda t: t.replace('backend = "numba"', 'backend = "cuda"'),
+         "key 'bake.backend': Value error, bake backend: 'cuda' is not a registered backend; backends with a cloth "
+         "solver: numba, numpy"),
+        (lambda t: t.replace('backend = "numba"', 'backend = "example"'),
+         "bake backend: 'example' has no cloth_step stage"),
     ],
-    ids=["unknown-asset", "unknown-key", "out-of-range", "wrong-type", "malformed", "bad-backend"],
+    ids=["unknown-asset", "unknown-key", "out-of-range", "wrong-type", "malformed", "bad-backend", "no-solver"],
 )
 def test_bad_config_is_a_clear_error(tmp_path, edit, message):
     cfg = write_config(tmp_path, edit(TINY.read_text()))
@@ -116,3 +120,12 @@ def test_unknown_asset_option_and_missing_file(tmp_path):
     assert result.returncode == 2 and "--asset: unknown asset 'ghost'" in result.stderr
     result = swishbench("bake", tmp_path / "none.toml", "--out", tmp_path)
     assert result.returncode == 2 and "none.toml: no such config file" in result.stderr
+
+
+def test_the_bake_backend_flag_takes_any_registered_solver_and_names_them():
+    """The bake's backend comes from the registry (a plugin with a cloth_step stage can
+    bake), not from a fixed list; a backend without a solver is refused by name."""
+    result = swishbench("bake", "quick.toml", "--backend", "example", "--out", "unused")
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    message = " ".join(result.stderr.split())
+    assert "--backend: 'example' has no cloth_step stage; backends with a cloth solver: numba, numpy" in message

@@ -4,44 +4,14 @@ import numpy as np
 import pytest
 
 from swishbench.backends import get_backend
-from swishbench.config import GarmentConfig, SolverConfig
+from swishbench.config import SolverConfig
 from swishbench.pipeline.bake.cloth import build_cloth_model
 from swishbench.pipeline.bake.colliders import RestColliders
-from swishbench.pipeline.bake.garment import GameMesh, build_sim_mesh
+from swishbench.testing.solver import SOLVER_TOL_M, check_cloth_step, sheet, solver_backends, static_kinematics
 
 # Stated bound: a 0.3 m cloth hanging under gravity, 16 substeps of 1/960 s, 1 iteration,
 # compliance 1e-7 m/N, stretches its edges by at most 3 % once settled.
 MAX_STRETCH = 0.03
-# numba and warp run the same floating-point operations in the same order as the
-# reference, torch vectorises them (its CPU sqrt may differ by 1 ulp); the tolerance leaves
-# room for a compiler that fuses multiply-adds. Measured: 0 (numba, warp), 4.4e-15 (torch).
-NUMBA_TOL_M = 1e-6
-
-
-def sheet(n=10, size=0.3):
-    """A vertical square sheet in the x-y plane, pinned along its top edge."""
-    u, v = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n))
-    uv = np.stack([u.ravel(), v.ravel()], 1)
-    rest = np.stack([size * uv[:, 0], 1.0 + size * uv[:, 1], np.zeros(len(uv))], 1)
-    idx = np.arange(n * n).reshape(n, n)
-    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
-    faces = np.concatenate([np.stack([a, b, c], 1), np.stack([b, d, c], 1)]).astype(np.int32)
-    game = GameMesh(rest, faces, uv, periodic_u=False)
-    sim = build_sim_mesh(game, GarmentConfig(subdivisions=1, top=1.3, bottom=1.0))
-    empty = RestColliders(np.zeros((0, 2, 3)), np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)))
-    return sim, empty
-
-
-def static_kinematics(model, batch, extra=None):
-    steps = model.settings.substeps + 1
-    kin = {
-        "pins": np.broadcast_to(model.rest[model.pinned], (steps, batch, len(model.pinned), 3)).copy(),
-        "capsules": np.zeros((steps, batch, 0, 2, 3)),
-        "box_centers": np.zeros((steps, batch, 0, 3)),
-        "box_rot": np.zeros((steps, batch, 0, 3, 3)),
-    }
-    kin.update(extra or {})
-    return kin
 
 
 def test_constraint_colouring_is_valid():
@@ -76,55 +46,15 @@ def test_pinned_cloth_hangs_and_settles(backend):
     assert (x[:, :, 1] <= model.rest[:, 1] + 1e-9).all()  # nothing rises above its rest height
 
 
-def collider_case(batch=3, seed=7):
-    """A sheet falling onto a swept capsule and a rotated box (a different motion per pose),
-    with friction, so contacts happen: (model, kinematics, initial positions)."""
-    sim, _ = sheet(8)
-    colliders = RestColliders(
-        np.array([[[0.0, 1.05, 0.05], [0.3, 1.05, 0.05]]]), np.array([0.04]),
-        np.array([[0.15, 1.15, -0.03]]), np.array([[0.1, 0.05, 0.02]]),
-    )
-    model = build_cloth_model(sim, colliders, SolverConfig(substeps=4, iterations=2, friction=0.5))
-    rng = np.random.default_rng(seed)
-    steps = model.settings.substeps + 1
-    sweep = rng.uniform(-0.05, 0.05, size=(batch, 3))
-    s = np.linspace(0, 1, steps)[:, None, None]
-    angle = rng.uniform(-0.3, 0.3, size=batch)
-    c, sn = np.cos(angle), np.sin(angle)
-    rot = np.zeros((batch, 3, 3))
-    rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1], rot[:, 2, 2] = c, -sn, sn, c, 1.0
-    extra = {
-        "capsules": (colliders.capsules[None, None] + (s * sweep)[:, :, None, None, :]).copy(),
-        "box_centers": (colliders.box_centers[None, None] - (s * sweep)[:, :, None, :]).copy(),
-        "box_rot": np.broadcast_to(rot[None, :, None], (steps, batch, 1, 3, 3)).copy(),
-    }
-    kin = static_kinematics(model, batch, extra)
-    x0 = np.repeat(model.rest[None], batch, axis=0) + rng.normal(0, 2e-3, (batch, model.n_particles, 3))
-    return model, kin, x0
-
-
-def run_frames(solver, kin, x0, frames=20, damping=2.0):
-    x, v = x0.copy(), np.zeros_like(x0)
-    for _ in range(frames):
-        solver.frame(x, v, kin, damping)
-    return x, v
-
-
-@pytest.mark.parametrize("backend", ["numba", "torch", "warp"])
+@pytest.mark.parametrize("backend", [b for b in solver_backends() if b != "numpy"])
 def test_solver_step_matches_numpy_with_colliders(backend):
-    """Every solver step, same result per pose as the numpy reference, with contacts and friction."""
+    """Every registered solver step (built-in or plugin), the same result per pose as the
+    numpy reference, with contacts and friction (swishbench.testing.solver)."""
     from swishbench.backends.registry import probe
 
     if not probe(backend).available:
         pytest.skip(f"{backend} unavailable: {probe(backend).reason}")
-    model, kin, x0 = collider_case()
-    want_x, want_v = run_frames(get_backend("numpy").cloth_solver(model), kin, x0)
-    got_x, got_v = run_frames(get_backend(backend).cloth_solver(model, "cpu"), kin, x0)
-    assert np.isfinite(got_x).all() and got_x.dtype == np.float64
-    diff = np.abs(got_x - want_x).max(axis=(1, 2))
-    assert (diff <= NUMBA_TOL_M).all(), f"per-pose max |{backend} - numpy| = {diff} m > {NUMBA_TOL_M}"
-    assert np.abs(got_v - want_v).max() * model.dt <= NUMBA_TOL_M
-    assert np.abs(want_x - x0).max() > 1e-3  # real motion, not a resting state
+    assert check_cloth_step(backend) <= SOLVER_TOL_M
 
 
 def test_collision_pushes_particles_to_thickness():

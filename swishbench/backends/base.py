@@ -329,7 +329,9 @@ class Runtime(ABC):
 
     @abstractmethod
     def read(self, name: str) -> np.ndarray:
-        """A host copy of buffer ``name`` (one of OUTPUTS or ``rotations``)."""
+        """A host copy of buffer ``name`` (one of OUTPUTS or ``rotations``), on every
+        backend in one dtype: float64 (int64 for ``index``), whatever the storage (bfloat16
+        has no numpy dtype, and tests compare against the float64 reference)."""
 
     @abstractmethod
     def write(self, name: str, value: np.ndarray) -> None:
@@ -419,12 +421,29 @@ class Runtime(ABC):
 
 
 class Backend(ABC):
-    """A compute backend. Subclasses set the class attributes and import lazily."""
+    """A compute backend. Subclasses set the class attributes and import lazily.
+
+    A backend with runtime stages names its :class:`Runtime` subclass in
+    ``runtime_class`` (and the options it takes in that class's ``OPTIONS``); the template
+    :meth:`runtime` then does the checks every backend needs, in one place. The errors of
+    the contract: :class:`CapabilityError` for what the backend cannot do (a stage, device,
+    dtype, or a model it cannot run: :meth:`check_model`), raised before anything is
+    built; :class:`~swishbench.errors.PoseError` for bad rotations or a bad drama factor
+    (the base :class:`Runtime` checks both); :class:`~swishbench.errors.SwishbenchError`
+    for bad arguments (players, layout, decay, unknown options). ``xfail`` maps a
+    conformance case ``(stage, device, dtype)`` to the reason it is a known failure of
+    this backend (:mod:`swishbench.testing.conformance` marks those cases xfail with the
+    reason, so they are reported, not hidden). :meth:`Runtime.read` returns float64 (int64
+    for ``index``) on every backend.
+    """
 
     name: str = ""
     dtypes: tuple[str, ...] = ("float64",)
     stages: tuple[str, ...] = STAGES
     notes: str = ""
+    runtime_class: type[Runtime] | None = None
+    default_dtype: str = "float32"
+    xfail: dict[tuple[str, str, str], str] = {}
 
     @classmethod
     @abstractmethod
@@ -454,9 +473,27 @@ class Backend(ABC):
         """A solver for ``model`` (a :class:`swishbench.pipeline.bake.cloth.ClothModel`)."""
         raise CapabilityError(f"backend '{self.name}' has no stage 'cloth_step'")
 
-    def runtime(self, model, device: str = "cpu", dtype: str = "float32", players: int = 1, **kwargs) -> Runtime:
-        """A :class:`Runtime` of ``model`` (a :class:`swishbench.pipeline.learn.model.SwishModel`)."""
-        raise CapabilityError(f"backend '{self.name}' has no runtime stages")
+    def runtime(self, model, device: str = "cpu", dtype: str | None = None, players: int = 1, drama: float = 1.0,
+                decay: float = 0.0, options: Mapping[str, Any] | None = None, layout: Layout | None = None) -> Runtime:
+        """A :class:`Runtime` of ``model`` (a :class:`swishbench.pipeline.learn.model.SwishModel`)
+        for ``players`` players (``layout``: which of them run which stage; default all).
+
+        The template: every stage the layout runs is required on ``device`` in ``dtype``
+        (default :attr:`default_dtype`), the model is checked (:meth:`check_model`), then
+        :attr:`runtime_class` is built, which checks options, drama and decay."""
+        if self.runtime_class is None:
+            raise CapabilityError(f"backend '{self.name}' has no runtime stages")
+        dtype = dtype or self.default_dtype
+        layout = layout or Layout.full(players)
+        for stage in layout.stages:
+            self.require(stage, device, dtype)
+        self.check_model(model)
+        return self.runtime_class(self, model, device, dtype, players, drama=drama, decay=decay, options=options,
+                                  layout=layout)
+
+    def check_model(self, model) -> None:
+        """Raise :class:`CapabilityError` for a model this backend cannot run (e.g. an
+        activation it has no kernel for), before the runtime is built. Default: any."""
 
     def prepare(self, model, device: str = "cpu", dtype: str = "float32", players: int = 1, **kwargs) -> float:
         """Compile, ahead of :meth:`runtime` with the same arguments, what that runtime will
@@ -470,7 +507,7 @@ class HostRuntime(Runtime):
     (those its layout needs, each for the players that use it), allocations recorded
     under the contract's names, ``set_rotations`` validated by the reference
     (:func:`swishbench.kernels.runtime_numpy.validate_rotations`: a ``PoseError`` naming
-    player and joint), ``read`` in the runtime's dtype. A subclass writes the stages
+    player and joint), ``read`` in float64 as on every backend. A subclass writes the stages
     (``inference``, ``deform``, ``select``, ``unpack``) in place into ``self.buffers``."""
 
     np_dtype = np.float64
@@ -506,7 +543,7 @@ class HostRuntime(Runtime):
             self.buffers["rotations"][...] = q
 
     def read(self, name):
-        return self.buffer(name).copy()
+        return self.buffer(name).astype(np.int64 if name == "index" else np.float64)  # a copy
 
     def write(self, name, value):
         self.buffer(name)[...] = value

@@ -318,6 +318,7 @@ class NumbaBackend(Backend):
     dtypes = ("float64", "float32")
     notes = ("compiled CPU kernels, parallel over players, cached; float32/float64 (numba has no float16 "
              "on CPU); options: " + ", ".join(OPTIONS))
+    runtime_class = NumbaRuntime
 
     @classmethod
     def framework_version(cls) -> str:
@@ -328,12 +329,6 @@ class NumbaBackend(Backend):
     def cloth_solver(self, model, device="cpu"):
         self.require("cloth_step", device)
         return NumbaClothSolver(model)
-
-    def runtime(self, model, device="cpu", dtype="float32", players=1, drama=1.0, decay=0.0, options=None,
-                layout=None):
-        self.require("inference", device, dtype)
-        return NumbaRuntime(self, model, device, dtype, players, drama=drama, decay=decay, options=options,
-                            layout=layout)
 
     def prepare(self, model, device="cpu", dtype="float32", players=1, drama=1.0, decay=0.0, options=None,
                 layout=None):

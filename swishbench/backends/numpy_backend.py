@@ -46,6 +46,8 @@ class NumpyBackend(Backend):
     name = "numpy"
     dtypes = ("float64",)
     notes = "float64 reference (the oracle)"
+    runtime_class = NumpyRuntime
+    default_dtype = "float64"
 
     @classmethod
     def framework_version(cls) -> str:
@@ -55,6 +57,4 @@ class NumpyBackend(Backend):
         self.require("cloth_step", device)
         return NumpyClothSolver(model, device)
 
-    def runtime(self, model, device="cpu", dtype="float64", players=1, **kwargs):
-        self.require("inference", device, dtype)
-        return NumpyRuntime(self, model, device, dtype, players, **kwargs)
+

@@ -76,6 +76,34 @@ def probe(name: str) -> BackendInfo:
                        getattr(cls, "notes", ""))
 
 
+def backend_names() -> list[str]:
+    """Every registered backend's name (built-in and plugins), without loading any."""
+    return sorted(_targets())
+
+
+def backend_stages(name: str) -> tuple[str, ...]:
+    """The stages backend ``name``'s class declares (its module is imported, its framework
+    is not); () for a backend whose class cannot be loaded."""
+    targets = _targets()
+    if name not in targets:
+        raise SwishbenchError(f"unknown backend '{name}'; known backends: {', '.join(sorted(targets))}")
+    try:
+        return tuple(_load(targets[name]).stages)
+    except Exception:  # a broken plugin module: no stages to offer
+        return ()
+
+
+def check_solver_backend(name: str, what: str) -> str:
+    """``name`` if it is a registered backend with a ``cloth_step`` stage; otherwise a
+    SwishbenchError that starts with ``what`` (the key or flag) and names the valid ones."""
+    solvers = [n for n in backend_names() if "cloth_step" in backend_stages(n)]
+    if name not in solvers:
+        known = name in _targets()
+        why = "has no cloth_step stage" if known else "is not a registered backend"
+        raise SwishbenchError(f"{what}: '{name}' {why}; backends with a cloth solver: {', '.join(solvers)}")
+    return name
+
+
 def list_backends() -> list[BackendInfo]:
     return [probe(n) for n in _targets()]
 

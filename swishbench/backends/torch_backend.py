@@ -487,6 +487,7 @@ class TorchBackend(Backend):
         "atomics). Eager temporaries preallocated. cloth_step: float64 XPBD, colours vectorised over batch"
     )
     # Known conformance failures: none with the default options (see OPTIONS["deform_float32"]).
+    runtime_class = TorchRuntime
     xfail: dict = {}
 
     @classmethod
@@ -504,9 +505,3 @@ class TorchBackend(Backend):
         self.require("cloth_step", device)
         return TorchClothSolver(model, device)
 
-    def runtime(self, model, device="cpu", dtype="float32", players=1, drama=1.0, decay=0.0,
-                options: Mapping[str, Any] | None = None, layout=None):
-        for stage in RUNTIME_STAGES:
-            self.require(stage, device, dtype)
-        return TorchRuntime(self, model, device, dtype, players, drama=drama, decay=decay, options=options,
-                            layout=layout)

@@ -649,6 +649,7 @@ class WarpBackend(Backend):
     notes = ("NVIDIA Warp kernels. Warp's CPU device runs kernels on one thread (timings there are "
              "single-core); dense layers and PCA decode use wp.tile_matmul, CUDA frames replay a CUDA graph. "
              "float16 buffers compute in float32; the cloth step is float64.")
+    runtime_class = WarpRuntime
     xfail: dict = {}
 
     @classmethod
@@ -665,8 +666,3 @@ class WarpBackend(Backend):
         self.require("cloth_step", device)
         return WarpClothSolver(model, device)
 
-    def runtime(self, model, device="cpu", dtype="float32", players=1, drama=1.0, decay=0.0, options=None,
-                layout=None):
-        self.require("inference", device, dtype)
-        return WarpRuntime(self, model, device, dtype, players, drama=drama, decay=decay, options=options,
-                           layout=layout)

@@ -94,11 +94,11 @@ class ExampleBackend(Backend):
 
         return version("swishbench-example")
 
-    def runtime(self, model, device="cpu", dtype="float32", players=1, **kwargs):
-        self.require("inference", device, dtype)
+    runtime_class = ExampleRuntime  # the template Backend.runtime() checks stages, device, dtype
+
+    def check_model(self, model):
         if model.activation not in ACTIVATIONS:
             from swishbench.backends.base import CapabilityError
 
             raise CapabilityError(f"backend 'example', stage 'inference': activation '{model.activation}' "
                                   f"is not supported; supported: {', '.join(ACTIVATIONS)}")
-        return ExampleRuntime(self, model, device, dtype, players, **kwargs)
