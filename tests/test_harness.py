@@ -134,6 +134,10 @@ count = 2
     ('backends = [{ placement = "numba:cpu", precision = "float16" }]\n' + GOOD, "backends.0.placement",
      "supported dtypes: float64, float32"),
     (GOOD.replace('"default_body"', '"no_such_asset"'), "players.asset", "known assets"),
+    ('backends = [{ placement = "numba:cpu", options = { numba = { bogus = 1 } } }]\n' + GOOD,
+     "backends.0.options.numba': unknown option(s) bogus", "known options: threads, serial"),
+    ('backends = [{ placement = "numba:cpu", options = { torch = { compile = true } } }]\n' + GOOD,
+     "backends.0.options.torch': the column places no stage on backend 'torch'", "it uses numba"),
 ])
 def test_bad_specs_fail_before_any_work_naming_the_key(tmp_path, text, key, allowed):
     cache = tmp_path / "cache"

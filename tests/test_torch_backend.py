@@ -17,7 +17,7 @@ from swishbench.pipeline.bake.cloth import build_cloth_model  # noqa: E402
 from swishbench.testing import TOLERANCES, check_stage, conformance_params  # noqa: E402
 from swishbench.testing import random_model, random_rotations, random_textures  # noqa: E402
 
-from test_solver import sheet, static_kinematics  # noqa: E402
+from swishbench.testing.solver import sheet, static_kinematics  # noqa: E402
 
 # Same stated bound as numba: the torch substep mirrors the reference op for op; the only
 # measured difference is torch's vectorised CPU sqrt (1 ulp), ~1e-15 m after 20 frames.

@@ -7,7 +7,7 @@ import pytest
 
 pytest.importorskip("warp")
 
-from test_solver import NUMBA_TOL_M, collider_case, run_frames, sheet, static_kinematics  # noqa: E402
+from swishbench.testing.solver import SOLVER_TOL_M, collider_case, run_frames, sheet, static_kinematics  # noqa: E402
 
 from swishbench.backends import get_backend  # noqa: E402
 from swishbench.backends.base import ALLOCATION_NAMES, CapabilityError  # noqa: E402
@@ -19,7 +19,7 @@ from swishbench.testing.models import random_model, random_rotations, random_tex
 
 # The warp solver runs numba's floating-point operations in the same order with
 # contraction off; the same per-pose bound as numba.
-WARP_TOL_M = NUMBA_TOL_M
+WARP_TOL_M = SOLVER_TOL_M
 
 
 @pytest.fixture(scope="module")

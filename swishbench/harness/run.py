@@ -65,6 +65,23 @@ def validate_backends(specs: list[BackendSpec], scene: Scene, source) -> None:
                 get_backend(backend).require(stage, device, dtypes[where])
             except CapabilityError as e:
                 raise ConfigError(f"{source}: key 'backends.{i}.placement' ({stage}): {e}") from None
+        check_options(spec, f"{source}: key 'backends.{i}.options")
+
+
+def check_options(spec: BackendSpec, where: str) -> None:
+    """A column's options name backends it places stages on, and only options their
+    runtimes declare (``Runtime.OPTIONS``): refused when the scene is loaded, before any
+    bake, not when the runtime is built after it."""
+    placed = {parse_placement(p)[0] for p in spec.stage_placement().values()}
+    for name, opts in spec.options.items():
+        if name not in placed:
+            raise ConfigError(f"{where}.{name}': the column places no stage on backend '{name}' "
+                              f"(it uses {', '.join(sorted(placed))})")
+        known = getattr(get_backend(name).runtime_class, "OPTIONS", None)
+        unknown = sorted(set(opts) - set(known)) if known is not None else []
+        if unknown:
+            raise ConfigError(f"{where}.{name}': unknown option(s) {', '.join(unknown)}; known options: "
+                              f"{', '.join(known) or 'none'}")
 
 
 @dataclass

@@ -12,6 +12,7 @@
 #                      in parallel equals the sequential Gauss-Seidel sweep
 #   collide_velocity   one thread per (pose, particle): capsules, then boxes, in
 #                      collider order, with friction; then v = (x - x_prev) / dt
+#                      (one wp.func per collider kind: collide_capsule, collide_box)
 #
 # Floating-point contraction is off for this module (fuse_fp=False), so neither
 # the CPU nor the CUDA compiler fuses multiply-adds the reference does not have.
@@ -140,6 +141,181 @@ def project_colour(
     lam[b, c] = lam_c
 
 
+@wp.func
+def collide_capsule(
+    p: wp.vec3d, q_prev: wp.vec3d,
+    capsules: wp.array4d(dtype=wp.float64), radius: wp.float64,
+    step: int, b: int, k: int, thickness: wp.float64, mu: wp.float64,
+):  # fmt: skip
+    """Push p out of capsule k of pose b (posed at kinematic state ``step``) to ``thickness``
+    off its surface, with friction against the capsule's motion since ``step - 1``."""
+    s0 = step - 1
+    px = p[0]
+    py = p[1]
+    pz = p[2]
+    ax = capsules[step, b, k, 0]
+    ay = capsules[step, b, k, 1]
+    az = capsules[step, b, k, 2]
+    abx = capsules[step, b, k, 3] - ax
+    aby = capsules[step, b, k, 4] - ay
+    abz = capsules[step, b, k, 5] - az
+    pax = capsules[s0, b, k, 0]
+    pay = capsules[s0, b, k, 1]
+    paz = capsules[s0, b, k, 2]
+    pbx = capsules[s0, b, k, 3] - pax
+    pby = capsules[s0, b, k, 4] - pay
+    pbz = capsules[s0, b, k, 5] - paz
+    ab2 = wp.max(abx * abx + aby * aby + abz * abz, MIN_AXIS2)
+    reach = radius + thickness
+    s = ((px - ax) * abx + (py - ay) * aby + (pz - az) * abz) / ab2
+    s = wp.min(wp.max(s, ZERO), ONE)
+    qx = ax + s * abx
+    qy = ay + s * aby
+    qz = az + s * abz
+    dx = px - qx
+    dy = py - qy
+    dz = pz - qz
+    dist = wp.sqrt(dx * dx + dy * dy + dz * dz)
+    if dist < reach:
+        nx = ONE
+        ny = ZERO
+        nz = ZERO
+        if dist > MIN_LENGTH:
+            d = wp.max(dist, MIN_LENGTH)
+            nx = dx / d
+            ny = dy / d
+            nz = dz / d
+        depth = reach - dist
+        px = px + depth * nx
+        py = py + depth * ny
+        pz = pz + depth * nz
+        mx = (px - q_prev[0]) - (qx - (pax + s * pbx))
+        my = (py - q_prev[1]) - (qy - (pay + s * pby))
+        mz = (pz - q_prev[2]) - (qz - (paz + s * pbz))
+        return friction(px, py, pz, mx, my, mz, nx, ny, nz, depth, mu)
+    return p
+
+
+@wp.func
+def box_exit(l0: wp.float64, l1: wp.float64, l2: wp.float64, hx: wp.float64, hy: wp.float64, hz: wp.float64,
+             thickness: wp.float64):
+    """Box-local (normal, depth) of a point at l inside a box of half extents h: out
+    through the nearest face, to ``thickness`` beyond it."""
+    axis = int(0)
+    best = hx - wp.abs(l0)
+    g = hy - wp.abs(l1)
+    if g < best:
+        best = g
+        axis = 1
+    g = hz - wp.abs(l2)
+    if g < best:
+        best = g
+        axis = 2
+    la = l0
+    if axis == 1:
+        la = l1
+    if axis == 2:
+        la = l2
+    sign = ONE
+    if not (la >= ZERO):
+        sign = -ONE
+    n0 = ZERO
+    n1 = ZERO
+    n2 = ZERO
+    if axis == 0:
+        n0 = sign
+    if axis == 1:
+        n1 = sign
+    if axis == 2:
+        n2 = sign
+    return wp.vec4d(n0, n1, n2, best + thickness)
+
+
+@wp.func
+def collide_box(
+    p: wp.vec3d, q_prev: wp.vec3d,
+    box_half: wp.array2d(dtype=wp.float64), box_centers: wp.array4d(dtype=wp.float64),
+    box_rot: wp.array4d(dtype=wp.float64),
+    step: int, b: int, k: int, thickness: wp.float64, mu: wp.float64,
+):  # fmt: skip
+    """Push p out of box k of pose b (posed at kinematic state ``step``; box_rot row-major,
+    R[r][c] = box_rot[..., 3 r + c]) to ``thickness`` off its surface, with friction
+    against the box's motion since ``step - 1``."""
+    s0 = step - 1
+    px = p[0]
+    py = p[1]
+    pz = p[2]
+    hx = box_half[k, 0]
+    hy = box_half[k, 1]
+    hz = box_half[k, 2]
+    cx = box_centers[step, b, k, 0]
+    cy = box_centers[step, b, k, 1]
+    cz = box_centers[step, b, k, 2]
+    r00 = box_rot[step, b, k, 0]
+    r01 = box_rot[step, b, k, 1]
+    r02 = box_rot[step, b, k, 2]
+    r10 = box_rot[step, b, k, 3]
+    r11 = box_rot[step, b, k, 4]
+    r12 = box_rot[step, b, k, 5]
+    r20 = box_rot[step, b, k, 6]
+    r21 = box_rot[step, b, k, 7]
+    r22 = box_rot[step, b, k, 8]
+    rx = px - cx
+    ry = py - cy
+    rz = pz - cz
+    l0 = rx * r00 + ry * r10 + rz * r20
+    l1 = rx * r01 + ry * r11 + rz * r21
+    l2 = rx * r02 + ry * r12 + rz * r22
+    ox = l0 - wp.min(wp.max(l0, -hx), hx)
+    oy = l1 - wp.min(wp.max(l1, -hy), hy)
+    oz = l2 - wp.min(wp.max(l2, -hz), hz)
+    out_dist = wp.sqrt(ox * ox + oy * oy + oz * oz)
+    n0 = ZERO
+    n1 = ZERO
+    n2 = ZERO
+    depth = ZERO
+    if out_dist <= ZERO:
+        leave = box_exit(l0, l1, l2, hx, hy, hz, thickness)
+        n0 = leave[0]
+        n1 = leave[1]
+        n2 = leave[2]
+        depth = leave[3]
+    else:
+        d = wp.max(out_dist, MIN_DIST)
+        n0 = ox / d
+        n1 = oy / d
+        n2 = oz / d
+        depth = thickness - out_dist
+    if depth > ZERO:
+        nx = (n0 * r00 + n1 * r01) + n2 * r02
+        ny = (n0 * r10 + n1 * r11) + n2 * r12
+        nz = (n0 * r20 + n1 * r21) + n2 * r22
+        px = px + depth * nx
+        py = py + depth * ny
+        pz = pz + depth * nz
+        rx = px - cx
+        ry = py - cy
+        rz = pz - cz
+        l0 = rx * r00 + ry * r10 + rz * r20
+        l1 = rx * r01 + ry * r11 + rz * r21
+        l2 = rx * r02 + ry * r12 + rz * r22
+        # Where the contact point was a substep ago, carried by the box's motion.
+        kx = box_centers[s0, b, k, 0] + (
+            (l0 * box_rot[s0, b, k, 0] + l1 * box_rot[s0, b, k, 1]) + l2 * box_rot[s0, b, k, 2]
+        )
+        ky = box_centers[s0, b, k, 1] + (
+            (l0 * box_rot[s0, b, k, 3] + l1 * box_rot[s0, b, k, 4]) + l2 * box_rot[s0, b, k, 5]
+        )
+        kz = box_centers[s0, b, k, 2] + (
+            (l0 * box_rot[s0, b, k, 6] + l1 * box_rot[s0, b, k, 7]) + l2 * box_rot[s0, b, k, 8]
+        )
+        mx = (px - q_prev[0]) - (px - kx)
+        my = (py - q_prev[1]) - (py - ky)
+        mz = (pz - q_prev[2]) - (pz - kz)
+        return friction(px, py, pz, mx, my, mz, nx, ny, nz, depth, mu)
+    return wp.vec3d(px, py, pz)
+
+
 @wp.kernel
 def collide_velocity(
     x: wp.array3d(dtype=wp.float64),
@@ -161,156 +337,17 @@ def collide_velocity(
 
     capsules (S+1, B, Cc, 6): endpoints a, b; box_centers (S+1, B, Cb, 3); box_rot
     (S+1, B, Cb, 9) row-major."""
-    b, p = wp.tid()
-    px = x[b, p, 0]
-    py = x[b, p, 1]
-    pz = x[b, p, 2]
-    qx_prev = x_prev[b, p, 0]
-    qy_prev = x_prev[b, p, 1]
-    qz_prev = x_prev[b, p, 2]
-    s0 = step - 1
-    if inv_mass[p] > ZERO:
+    b, i = wp.tid()
+    p = wp.vec3d(x[b, i, 0], x[b, i, 1], x[b, i, 2])
+    q_prev = wp.vec3d(x_prev[b, i, 0], x_prev[b, i, 1], x_prev[b, i, 2])
+    if inv_mass[i] > ZERO:
         for k in range(capsule_radii.shape[0]):
-            ax = capsules[step, b, k, 0]
-            ay = capsules[step, b, k, 1]
-            az = capsules[step, b, k, 2]
-            abx = capsules[step, b, k, 3] - ax
-            aby = capsules[step, b, k, 4] - ay
-            abz = capsules[step, b, k, 5] - az
-            pax = capsules[s0, b, k, 0]
-            pay = capsules[s0, b, k, 1]
-            paz = capsules[s0, b, k, 2]
-            pbx = capsules[s0, b, k, 3] - pax
-            pby = capsules[s0, b, k, 4] - pay
-            pbz = capsules[s0, b, k, 5] - paz
-            ab2 = wp.max(abx * abx + aby * aby + abz * abz, MIN_AXIS2)
-            reach = capsule_radii[k] + thickness
-            s = ((px - ax) * abx + (py - ay) * aby + (pz - az) * abz) / ab2
-            s = wp.min(wp.max(s, ZERO), ONE)
-            qx = ax + s * abx
-            qy = ay + s * aby
-            qz = az + s * abz
-            dx = px - qx
-            dy = py - qy
-            dz = pz - qz
-            dist = wp.sqrt(dx * dx + dy * dy + dz * dz)
-            if dist < reach:
-                nx = ONE
-                ny = ZERO
-                nz = ZERO
-                if dist > MIN_LENGTH:
-                    d = wp.max(dist, MIN_LENGTH)
-                    nx = dx / d
-                    ny = dy / d
-                    nz = dz / d
-                depth = reach - dist
-                px = px + depth * nx
-                py = py + depth * ny
-                pz = pz + depth * nz
-                mx = (px - qx_prev) - (qx - (pax + s * pbx))
-                my = (py - qy_prev) - (qy - (pay + s * pby))
-                mz = (pz - qz_prev) - (qz - (paz + s * pbz))
-                r = friction(px, py, pz, mx, my, mz, nx, ny, nz, depth, mu)
-                px = r[0]
-                py = r[1]
-                pz = r[2]
+            p = collide_capsule(p, q_prev, capsules, capsule_radii[k], step, b, k, thickness, mu)
         for k in range(box_half.shape[0]):
-            hx = box_half[k, 0]
-            hy = box_half[k, 1]
-            hz = box_half[k, 2]
-            cx = box_centers[step, b, k, 0]
-            cy = box_centers[step, b, k, 1]
-            cz = box_centers[step, b, k, 2]
-            # R[r][c] = box_rot[..., 3 r + c]
-            r00 = box_rot[step, b, k, 0]
-            r01 = box_rot[step, b, k, 1]
-            r02 = box_rot[step, b, k, 2]
-            r10 = box_rot[step, b, k, 3]
-            r11 = box_rot[step, b, k, 4]
-            r12 = box_rot[step, b, k, 5]
-            r20 = box_rot[step, b, k, 6]
-            r21 = box_rot[step, b, k, 7]
-            r22 = box_rot[step, b, k, 8]
-            rx = px - cx
-            ry = py - cy
-            rz = pz - cz
-            l0 = rx * r00 + ry * r10 + rz * r20
-            l1 = rx * r01 + ry * r11 + rz * r21
-            l2 = rx * r02 + ry * r12 + rz * r22
-            ox = l0 - wp.min(wp.max(l0, -hx), hx)
-            oy = l1 - wp.min(wp.max(l1, -hy), hy)
-            oz = l2 - wp.min(wp.max(l2, -hz), hz)
-            out_dist = wp.sqrt(ox * ox + oy * oy + oz * oz)
-            n0 = ZERO
-            n1 = ZERO
-            n2 = ZERO
-            depth = ZERO
-            if out_dist <= ZERO:
-                # Inside: leave through the nearest face.
-                axis = int(0)
-                best = hx - wp.abs(l0)
-                g = hy - wp.abs(l1)
-                if g < best:
-                    best = g
-                    axis = 1
-                g = hz - wp.abs(l2)
-                if g < best:
-                    best = g
-                    axis = 2
-                la = l0
-                if axis == 1:
-                    la = l1
-                if axis == 2:
-                    la = l2
-                sign = ONE
-                if not (la >= ZERO):
-                    sign = -ONE
-                if axis == 0:
-                    n0 = sign
-                if axis == 1:
-                    n1 = sign
-                if axis == 2:
-                    n2 = sign
-                depth = best + thickness
-            else:
-                d = wp.max(out_dist, MIN_DIST)
-                n0 = ox / d
-                n1 = oy / d
-                n2 = oz / d
-                depth = thickness - out_dist
-            if depth > ZERO:
-                nx = (n0 * r00 + n1 * r01) + n2 * r02
-                ny = (n0 * r10 + n1 * r11) + n2 * r12
-                nz = (n0 * r20 + n1 * r21) + n2 * r22
-                px = px + depth * nx
-                py = py + depth * ny
-                pz = pz + depth * nz
-                rx = px - cx
-                ry = py - cy
-                rz = pz - cz
-                l0 = rx * r00 + ry * r10 + rz * r20
-                l1 = rx * r01 + ry * r11 + rz * r21
-                l2 = rx * r02 + ry * r12 + rz * r22
-                # Where the contact point was a substep ago, carried by the box's motion.
-                kx = box_centers[s0, b, k, 0] + (
-                    (l0 * box_rot[s0, b, k, 0] + l1 * box_rot[s0, b, k, 1]) + l2 * box_rot[s0, b, k, 2]
-                )
-                ky = box_centers[s0, b, k, 1] + (
-                    (l0 * box_rot[s0, b, k, 3] + l1 * box_rot[s0, b, k, 4]) + l2 * box_rot[s0, b, k, 5]
-                )
-                kz = box_centers[s0, b, k, 2] + (
-                    (l0 * box_rot[s0, b, k, 6] + l1 * box_rot[s0, b, k, 7]) + l2 * box_rot[s0, b, k, 8]
-                )
-                mx = (px - qx_prev) - (px - kx)
-                my = (py - qy_prev) - (py - ky)
-                mz = (pz - qz_prev) - (pz - kz)
-                r = friction(px, py, pz, mx, my, mz, nx, ny, nz, depth, mu)
-                px = r[0]
-                py = r[1]
-                pz = r[2]
-        x[b, p, 0] = px
-        x[b, p, 1] = py
-        x[b, p, 2] = pz
-    v[b, p, 0] = (px - qx_prev) / dt
-    v[b, p, 1] = (py - qy_prev) / dt
-    v[b, p, 2] = (pz - qz_prev) / dt
+            p = collide_box(p, q_prev, box_half, box_centers, box_rot, step, b, k, thickness, mu)
+        x[b, i, 0] = p[0]
+        x[b, i, 1] = p[1]
+        x[b, i, 2] = p[2]
+    v[b, i, 0] = (p[0] - q_prev[0]) / dt
+    v[b, i, 1] = (p[1] - q_prev[1]) / dt
+    v[b, i, 2] = (p[2] - q_prev[2]) / dt
