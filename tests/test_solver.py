@@ -58,7 +58,9 @@ def test_solver_step_matches_numpy_with_colliders(backend):
 
 
 def test_collision_pushes_particles_to_thickness():
-    """A free particle placed inside a capsule and inside a box ends ``thickness`` off its surface."""
+    """A free particle placed inside a capsule and inside a box ends ``thickness`` off its
+    surface, on every available solver."""
+    from swishbench.backends.registry import probe
     sim, _ = sheet(4)
     colliders = RestColliders(
         np.array([[[-1.0, 0.0, 0.0], [1.0, 0.0, 0.0]]]), np.array([0.1]), np.array([[0.0, 5.0, 0.0]]), np.array([[0.2, 0.2, 0.2]]),
@@ -67,7 +69,7 @@ def test_collision_pushes_particles_to_thickness():
     model = build_cloth_model(sim, colliders, settings)
     free = np.flatnonzero(model.inv_mass > 0)
     rng = np.random.default_rng(3)
-    for name in ("numpy", "numba"):
+    for name in [n for n in solver_backends() if probe(n).available]:
         x = np.repeat(model.rest[None], 1, axis=0) + 10.0  # far from everything
         p, q = free[0], free[1]
         x[0, p] = [0.3, 0.05 * rng.uniform(0.2, 1), 0.02]  # inside the capsule

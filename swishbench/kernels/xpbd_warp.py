@@ -149,51 +149,31 @@ def collide_capsule(
 ):  # fmt: skip
     """Push p out of capsule k of pose b (posed at kinematic state ``step``) to ``thickness``
     off its surface, with friction against the capsule's motion since ``step - 1``."""
-    s0 = step - 1
-    px = p[0]
-    py = p[1]
-    pz = p[2]
-    ax = capsules[step, b, k, 0]
-    ay = capsules[step, b, k, 1]
-    az = capsules[step, b, k, 2]
-    abx = capsules[step, b, k, 3] - ax
-    aby = capsules[step, b, k, 4] - ay
-    abz = capsules[step, b, k, 5] - az
-    pax = capsules[s0, b, k, 0]
-    pay = capsules[s0, b, k, 1]
-    paz = capsules[s0, b, k, 2]
-    pbx = capsules[s0, b, k, 3] - pax
-    pby = capsules[s0, b, k, 4] - pay
-    pbz = capsules[s0, b, k, 5] - paz
-    ab2 = wp.max(abx * abx + aby * aby + abz * abz, MIN_AXIS2)
+    a = capsule_point(capsules, step, b, k, 0)
+    ab = capsule_point(capsules, step, b, k, 3) - a
+    pa = capsule_point(capsules, step - 1, b, k, 0)
+    pb = capsule_point(capsules, step - 1, b, k, 3) - pa
+    ab2 = wp.max(wp.dot(ab, ab), MIN_AXIS2)
     reach = radius + thickness
-    s = ((px - ax) * abx + (py - ay) * aby + (pz - az) * abz) / ab2
-    s = wp.min(wp.max(s, ZERO), ONE)
-    qx = ax + s * abx
-    qy = ay + s * aby
-    qz = az + s * abz
-    dx = px - qx
-    dy = py - qy
-    dz = pz - qz
-    dist = wp.sqrt(dx * dx + dy * dy + dz * dz)
+    s = wp.min(wp.max(wp.dot(p - a, ab) / ab2, ZERO), ONE)
+    q = a + s * ab
+    dvec = p - q
+    dist = wp.sqrt(wp.dot(dvec, dvec))
     if dist < reach:
-        nx = ONE
-        ny = ZERO
-        nz = ZERO
+        n = wp.vec3d(ONE, ZERO, ZERO)
         if dist > MIN_LENGTH:
-            d = wp.max(dist, MIN_LENGTH)
-            nx = dx / d
-            ny = dy / d
-            nz = dz / d
+            n = dvec / wp.max(dist, MIN_LENGTH)
         depth = reach - dist
-        px = px + depth * nx
-        py = py + depth * ny
-        pz = pz + depth * nz
-        mx = (px - q_prev[0]) - (qx - (pax + s * pbx))
-        my = (py - q_prev[1]) - (qy - (pay + s * pby))
-        mz = (pz - q_prev[2]) - (qz - (paz + s * pbz))
-        return friction(px, py, pz, mx, my, mz, nx, ny, nz, depth, mu)
+        moved = p + depth * n
+        m = (moved - q_prev) - (q - (pa + s * pb))
+        return friction(moved[0], moved[1], moved[2], m[0], m[1], m[2], n[0], n[1], n[2], depth, mu)
     return p
+
+
+@wp.func
+def capsule_point(capsules: wp.array4d(dtype=wp.float64), step: int, b: int, k: int, first: int):
+    """Endpoint a (first = 0) or b (first = 3) of capsule k of pose b at kinematic state ``step``."""
+    return wp.vec3d(capsules[step, b, k, first], capsules[step, b, k, first + 1], capsules[step, b, k, first + 2])
 
 
 @wp.func
