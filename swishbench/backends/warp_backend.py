@@ -325,69 +325,77 @@ class WarpRuntime(Runtime):
         return cmd.launch
 
     def _record(self, stage):
-        k, kr, m = self._k, self._kr, self.model
-        p, span = self.layout.count(stage), self.layout.span(stage)  # the stage's players; its rows of the inputs
-        c, s = self._const, self._scratch
+        """The launches of ``stage``, each a closure with its arguments bound: the stage's
+        players and its rows of the shared inputs (weights, rotations), then the
+        stage's own recorder below."""
+        p, span = self.layout.count(stage), self.layout.span(stage)
         b = dict(self.buffers)
         if stage in ("deform", "select"):
             b["weights"] = b["weights"][span]
         if stage == "deform":
             b["rotations"] = b["rotations"][span]
-        C = k.C
-        n = len(m.rest)
-        if stage == "inference":
-            features = [c["feature_min"], c["feature_max"], c["feature_mean"], c["feature_std"]]
-            steps = [self._launch(k.features, p, [b["rotations"], C(self.drama), int(self.drama != 1.0), *features,
-                                                  s["z"]])]
-            x = s["z"]
-            last = len(self._wt) - 1
-            for layer, (wt, bias) in enumerate(zip(self._wt, self._bias)):
-                out = b["weights"] if layer == last else s["hidden"][layer]
-                width = wt.shape[1]
-                if self.tiles:
-                    kern = self._tile["output" if layer == last else "hidden"]
-                    code, scale = (0, m.weight_scale) if layer == last else (kr.ACTIVATIONS[m.activation], 1.0)
-                    steps.append(self._launch_tiled(kern, p, width, [x, wt, bias.reshape((1, width)), out, code,
-                                                                     C(scale)]))
-                elif layer == last:
-                    steps.append(self._launch(k.dense_output, (p, width), [x, wt, bias, out, C(m.weight_scale)]))
-                else:
-                    code = kr.ACTIVATIONS[m.activation]
-                    steps.append(self._launch(k.dense_hidden, (p, width), [x, wt, bias, out, code]))
-                x = out
-            return steps
-        if stage == "deform":
-            flat = b["offsets"].reshape((p, 3 * n))
+        if stage not in ("inference", "deform", "select", "unpack"):
+            raise ValueError(stage)
+        return getattr(self, f"_record_{stage}")(b, p)
+
+    def _record_inference(self, b, p):
+        k, kr, m, c, s, C = self._k, self._kr, self.model, self._const, self._scratch, self._k.C
+        features = [c["feature_min"], c["feature_max"], c["feature_mean"], c["feature_std"]]
+        steps = [self._launch(k.features, p, [b["rotations"], C(self.drama), int(self.drama != 1.0), *features,
+                                              s["z"]])]
+        x = s["z"]
+        last = len(self._wt) - 1
+        for layer, (wt, bias) in enumerate(zip(self._wt, self._bias)):
+            out = b["weights"] if layer == last else s["hidden"][layer]
+            width = wt.shape[1]
             if self.tiles:
-                mean = c["pca_mean"].reshape((1, 3 * n))
-                decode = self._launch_tiled(self._tile["decode"], p, 3 * n, [b["weights"], c["basis"], mean, flat, 0,
-                                                                             C(1.0)])
+                kern = self._tile["output" if layer == last else "hidden"]
+                code, scale = (0, m.weight_scale) if layer == last else (kr.ACTIVATIONS[m.activation], 1.0)
+                steps.append(self._launch_tiled(kern, p, width, [x, wt, bias.reshape((1, width)), out, code,
+                                                                 C(scale)]))
+            elif layer == last:
+                steps.append(self._launch(k.dense_output, (p, width), [x, wt, bias, out, C(m.weight_scale)]))
             else:
-                decode = self._launch(k.decode, (p, 3 * n), [b["weights"], c["basis"], c["pca_mean"], flat])
-            return [
-                decode,
-                self._launch(k.forward_kinematics, p, [b["rotations"], c["heights"], s["R"], s["t"]]),
-                self._launch(k.skin, (p, n), [b["offsets"], c["rest"], c["skin_weights"], s["R"], s["t"],
-                                              b["positions"]]),
-                s["accum"].zero_,
-                self._launch(k.face_normals, (p, len(m.faces)), [b["positions"], c["faces"], c["weld"], s["accum"]]),
-                self._launch(k.vertex_normals, (p, n), [s["accum"], c["weld"], b["normals"]]),
-            ]
-        if stage == "select":
-            dist = s["key_distances"]
-            return [self._launch(k.key_distances, dist.shape, [b["weights"], c["keys"], dist]),
-                    self._launch(k.nearest_key, p, [dist, b["index"]])]
-        if stage == "unpack":
-            h, w = m.map_shape
-            codes = np.asarray(m.vq_indices)
-            span = 1 if self._dev.is_cuda else w  # texels a thread: one on CUDA, a row on CPU
-            kernel = k.unpack_for(b["textures"].dtype)
-            if kernel is not k.unpack:
-                self._compile += _load(self._wp, kernel.module, self._dev)
-            return [self._launch(kernel, (p, h, -(-w // span)), [
-                b["index"], c["codebook"], c["codes"], codes.dtype.itemsize, codes.shape[0], codes.shape[1],
-                codes.shape[2], b["textures"], C(self.decay), span])]
-        raise ValueError(stage)
+                steps.append(self._launch(k.dense_hidden, (p, width), [x, wt, bias, out, kr.ACTIVATIONS[m.activation]]))
+            x = out
+        return steps
+
+    def _record_deform(self, b, p):
+        k, m, c, s, C = self._k, self.model, self._const, self._scratch, self._k.C
+        n = len(m.rest)
+        flat = b["offsets"].reshape((p, 3 * n))
+        if self.tiles:
+            mean = c["pca_mean"].reshape((1, 3 * n))
+            decode = self._launch_tiled(self._tile["decode"], p, 3 * n, [b["weights"], c["basis"], mean, flat, 0,
+                                                                         C(1.0)])
+        else:
+            decode = self._launch(k.decode, (p, 3 * n), [b["weights"], c["basis"], c["pca_mean"], flat])
+        return [
+            decode,
+            self._launch(k.forward_kinematics, p, [b["rotations"], c["heights"], s["R"], s["t"]]),
+            self._launch(k.skin, (p, n), [b["offsets"], c["rest"], c["skin_weights"], s["R"], s["t"],
+                                          b["positions"]]),
+            s["accum"].zero_,
+            self._launch(k.face_normals, (p, len(m.faces)), [b["positions"], c["faces"], c["weld"], s["accum"]]),
+            self._launch(k.vertex_normals, (p, n), [s["accum"], c["weld"], b["normals"]]),
+        ]
+
+    def _record_select(self, b, p):
+        k, c, dist = self._k, self._const, self._scratch["key_distances"]
+        return [self._launch(k.key_distances, dist.shape, [b["weights"], c["keys"], dist]),
+                self._launch(k.nearest_key, p, [dist, b["index"]])]
+
+    def _record_unpack(self, b, p):
+        k, m, c = self._k, self.model, self._const
+        h, w = m.map_shape
+        codes = np.asarray(m.vq_indices)
+        span = 1 if self._dev.is_cuda else w  # texels a thread: one on CUDA, a row on CPU
+        kernel = k.unpack_for(b["textures"].dtype)
+        if kernel is not k.unpack:
+            self._compile += _load(self._wp, kernel.module, self._dev)
+        return [self._launch(kernel, (p, h, -(-w // span)), [
+            b["index"], c["codebook"], c["codes"], codes.dtype.itemsize, codes.shape[0], codes.shape[1],
+            codes.shape[2], b["textures"], self._k.C(self.decay), span])]
 
     def _run(self, stage):
         if stage not in self._steps:
