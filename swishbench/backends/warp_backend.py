@@ -186,35 +186,40 @@ class WarpRuntime(Runtime):
             check_range(model, dtype, f"warp {device} {dtype} runtime", hidden=False)
         self._wp, self._kr = wp, kr
         self._dev = wp.get_device(device)
-        cuda = self._dev.is_cuda
-        self.cuda_graph = bool(self.options.get("cuda_graph", True)) and cuda
+        self.cuda_graph = bool(self.options.get("cuda_graph", True)) and self._dev.is_cuda
         self.tiles = bool(self.options.get("tiles", True))
         self.fused = bool(self.options.get("fused", False))
-        k = self._k = kr.runtime_kernels(dtype)
+        self._k = kr.runtime_kernels(dtype)
         self._compile = 0.0
         self._graph = None
 
-        m, lay = model, self.layout
-        n, h, w = len(m.rest), *m.map_shape
-        S, dev = k.S, self._dev
-
-        # -- per-player buffers (the contract's names), those the layout needs ----------
-        shapes = buffer_shapes(n, (h, w), m.components)
-        storage = {"int": wp.int32, dtype: S, "float32": wp.float32}  # backends.base.buffer_dtype
-        self.buffers = {name: wp.zeros((p,) + shapes[name], dtype=storage[buffer_dtype(name, dtype, self.decay)], device=dev)
-                        for name, p in lay.buffers().items()}
-        for key, arr in self.buffers.items():
-            self.allocations.record_per_player(key, arr.capacity, arr.shape[0])
-
+        self.buffers = self._allocate_buffers()
         self._frame_plan = None  # fused: the frame's launches (select and unpack merged)
         self._steps = self._init_fused() if self.fused else self._init_launches()
         self._stage_graphs: dict = {}
-        # -- host -> device copies (rotations every frame; transfers between placements) ---
-        self._uploads = {name: PinnedUpload(wp, arr)
-                         for name, arr in self.buffers.items() if name in ("rotations", "weights", "index")}
-        staging = sum(u.nbytes for u in self._uploads.values())
+        self._uploads = self._init_uploads()
+
+    def _allocate_buffers(self) -> dict:
+        """The per-player buffers (the contract's names) that the layout needs, recorded."""
+        wp, m = self._wp, self.model
+        shapes = buffer_shapes(len(m.rest), m.map_shape, m.components)
+        storage = {"int": wp.int32, self.dtype: self._k.S, "float32": wp.float32}  # backends.base.buffer_dtype
+        buffers = {name: wp.zeros((p,) + shapes[name], dtype=storage[buffer_dtype(name, self.dtype, self.decay)],
+                                  device=self._dev)
+                   for name, p in self.layout.buffers().items()}
+        for key, arr in buffers.items():
+            self.allocations.record_per_player(key, arr.capacity, arr.shape[0])
+        return buffers
+
+    def _init_uploads(self) -> dict:
+        """Host -> device copies through pinned staging: rotations every frame, and the
+        buffers a transfer between placements writes (weights, index)."""
+        uploads = {name: PinnedUpload(self._wp, arr)
+                   for name, arr in self.buffers.items() if name in ("rotations", "weights", "index")}
+        staging = sum(u.nbytes for u in uploads.values())
         if staging:
             self.allocations.record("pinned host staging (rotations, transfers)", staging)
+        return uploads
 
     def _init_launches(self):
         """Upload the model's constants, allocate the stages' scratch, compile, and record
