@@ -254,3 +254,44 @@ def test_prepare_compiles_what_the_runtime_will_pick():
     assert sorted(rt.serial_kernels()) == sorted(picked)
     with pytest.raises(SwishbenchError, match="list of kernels"):
         numba_runtime(model, "float32", 1, options={"serial": ["inference", "nope"]})
+
+
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+@pytest.mark.parametrize("players", [1, 93, 1024])
+def test_compiled_rotation_check_writes_the_references_bits(dtype, players):
+    """set_rotations' compiled common case (runtime_numba.normalise_rotations) stores what
+    the reference's validate_rotations gives, bit for bit, on fresh non-unit inputs."""
+    model = random_model("tiny", seed=21)
+    rt = get_backend("numba").runtime(model, "cpu", dtype, players)
+    rng = np.random.default_rng(players)
+    q = random_rotations(players, rng) * rng.uniform(0.9995, 1.0005, (players, 4, 1))  # within the tolerance
+    q[rng.random((players, 4)) < 0.5] *= -1.0  # both signs: the sign is canonicalised
+    rt.buffers["rotations"][...] = np.nan  # poisoned: every element must be written
+    rt.set_rotations(q)
+    want = ref.validate_rotations(q).astype(dtype)
+    np.testing.assert_array_equal(rt.buffers["rotations"], want)
+
+
+def test_rotations_the_compiled_check_declines_go_through_the_reference():
+    """An exact 180 deg rotation (w = 0), a NaN, a norm off by more than the tolerance, a
+    float32 array: the reference's result or its PoseError, and a refused frame leaves the
+    previous rotations in place."""
+    model = random_model("tiny", seed=22)
+    rt = get_backend("numba").runtime(model, "cpu", "float32", 2)
+    q = random_rotations(2, np.random.default_rng(3))
+    rt.set_rotations(q)
+    before = rt.buffers["rotations"].copy()
+    flipped = q.copy()
+    flipped[1, 2] = [0.0, 0.0, -1.0, 0.0]
+    rt.set_rotations(flipped)
+    np.testing.assert_array_equal(rt.buffers["rotations"], ref.validate_rotations(flipped).astype(np.float32))
+    rt.set_rotations(q.astype(np.float32))
+    np.testing.assert_array_equal(rt.buffers["rotations"], ref.validate_rotations(q.astype(np.float32)).astype(np.float32))
+    rt.set_rotations(q)
+    for bad, message in ((np.nan, "player 1, joint spine_1: rotation is not finite"),
+                         (1.01, "player 1, joint spine_1: quaternion norm")):
+        broken = q.copy()
+        broken[1, 1] *= bad
+        with pytest.raises(PoseError, match=message):
+            rt.set_rotations(broken)
+        np.testing.assert_array_equal(rt.buffers["rotations"], before)

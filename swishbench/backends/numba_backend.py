@@ -11,6 +11,9 @@ from swishbench.backends.base import HostRuntime
 from swishbench.errors import SwishbenchError
 from swishbench.kernels import runtime_numpy as ref
 
+# The reference's accepted squared norms: |norm - 1| <= UNIT_TOLERANCE.
+UNIT_NORM2 = ((1.0 - ref.UNIT_TOLERANCE) ** 2, (1.0 + ref.UNIT_TOLERANCE) ** 2)
+
 
 class NumbaClothSolver(ClothSolver):
     def __init__(self, model, device="cpu"):
@@ -264,6 +267,16 @@ class NumbaRuntime(HostRuntime):
             t0 = time.perf_counter()
             self._threaded(steps[stage], *self.STAGE_KERNELS[stage])
             self.compile_times[stage] = time.perf_counter() - t0
+
+    def set_rotations(self, rotations):
+        # The common case (float64, this runtime's shape, every quaternion near unit, w != 0)
+        # in one compiled call; anything else through the reference's validation.
+        buf = self.buffers.get("rotations")
+        if (buf is not None and isinstance(rotations, np.ndarray) and rotations.dtype == np.float64
+                and rotations.shape == buf.shape
+                and self._k.normalise_rotations(rotations, buf, *UNIT_NORM2)):
+            return
+        super().set_rotations(rotations)
 
     def compile_seconds(self) -> float:
         return float(sum(self.compile_times.values()))
