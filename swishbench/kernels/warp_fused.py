@@ -82,7 +82,7 @@ from types import SimpleNamespace
 import numpy as np
 import warp as wp
 
-from swishbench.kernels.warp_runtime import ACTIVATIONS, DTYPES, N_SPINE, rotation_helpers
+from swishbench.kernels.warp_runtime import ACTIVATIONS, DTYPES, N_SPINE, rotation_helpers, texel_unpacker
 
 N_FEATURES = 3 * N_SPINE  # SwishNet inputs: a rotation vector per spine joint
 MIN_NORMAL_LENGTH = 1e-30  # vertex normals: n / max(|n|, this)
@@ -367,6 +367,7 @@ def _build(dtype, HIDDEN, KPAD, ROWS, CHUNK):
     def select_unpack_kernel(T):
         """select_unpack for textures stored in T (S, or C where the temporal filter needs
         float32 texels: backends.base.filter_resolves)."""
+        unpack_texel = texel_unpacker(C, T, module)
 
         @wp.kernel(enable_backward=False, module=module if T is S else "unique")
         def select_unpack(
@@ -385,7 +386,8 @@ def _build(dtype, HIDDEN, KPAD, ROWS, CHUNK):
         ):
             """Nearest key of player p (mode & SELECT; chunk 0 writes ``index``, else it is
             read) and VQ decode + temporal blend of texels [chunk, chunk + 1) *
-            TEXELS_PER_BLOCK of its map, in place (mode & UNPACK).
+            TEXELS_PER_BLOCK of its map, in place (mode & UNPACK; the per-stage plan's
+            texel body, warp_runtime.texel_unpacker).
 
             Ties go to the lowest key index: each lane keeps its first best key (strict <),
             then the block takes the minimum distance and the lowest index at it. ``codes``
@@ -421,26 +423,11 @@ def _build(dtype, HIDDEN, KPAD, ROWS, CHUNK):
             if mode & UNPACK != 0:
                 height = textures.shape[1]
                 width = textures.shape[2]
-                block = codebook.shape[1]
                 for step in range((TEXELS_PER_BLOCK + threads - 1) // threads):
                     texel = chunk * TEXELS_PER_BLOCK + step * threads + lane
                     if step * threads + lane < TEXELS_PER_BLOCK and texel < height * width:
-                        y = texel // width
-                        x = texel % width
-                        if k < 0 or k >= n_maps:  # no valid selection: leave a visible mark
-                            for c in range(2):
-                                textures[p, y, x, c] = T(wp.nan)
-                        else:
-                            o = (k * n_by + y // block) * n_bx + x // block
-                            code = int(codes[o])
-                            if code_bytes == 2:
-                                code = int(codes[2 * o]) + int(codes[2 * o + 1]) * 256
-                            for c in range(2):
-                                decoded = C(codebook[code, y % block, x % block, c]) / C(127.5) - C(1.0)
-                                out = decoded
-                                if decay != C(0.0):
-                                    out = (C(1.0) - decay) * decoded + decay * C(textures[p, y, x, c])
-                                textures[p, y, x, c] = T(out)
+                        unpack_texel(textures, p, texel // width, texel % width, k, codebook, codes, code_bytes,
+                                     n_maps, n_by, n_bx, decay)
 
         return select_unpack
 

@@ -70,6 +70,39 @@ def runtime_kernels(dtype):
     return _KERNELS[dtype]
 
 
+def texel_unpacker(C, T, module):
+    """The per-texel body both plans' unpack kernels share (the per-stage ``unpack`` here
+    and the fused ``select_unpack``): texel (y, x) of player p from map k, VQ-decoded and
+    blended into ``textures`` (stored in T) at ``decay``, computed in C; NaN where k is
+    no valid selection (a visible mark). ``codes`` are the block indices (maps, H/b, W/b)
+    as raw little-endian bytes, ``code_bytes`` (1 or 2) each, so uint8 and uint16
+    databases share one function."""
+
+    @wp.func(module=module)
+    def unpack_texel(
+        textures: wp.array4d(dtype=T), p: int, y: int, x: int, k: int,
+        codebook: wp.array4d(dtype=wp.uint8), codes: wp.array(dtype=wp.uint8), code_bytes: int,
+        n_maps: int, n_by: int, n_bx: int, decay: C,
+    ):  # fmt: skip
+        if k < 0 or k >= n_maps:
+            for c in range(2):
+                textures[p, y, x, c] = T(wp.nan)
+        else:
+            block = codebook.shape[1]
+            o = (k * n_by + y // block) * n_bx + x // block
+            code = int(codes[o])
+            if code_bytes == 2:
+                code = int(codes[2 * o]) + int(codes[2 * o + 1]) * 256
+            for c in range(2):
+                decoded = C(codebook[code, y % block, x % block, c]) / C(127.5) - C(1.0)
+                out = decoded
+                if decay != C(0.0):
+                    out = (C(1.0) - decay) * decoded + decay * C(textures[p, y, x, c])
+                textures[p, y, x, c] = T(out)
+
+    return unpack_texel
+
+
 def rotation_helpers(C, module):
     """The quaternion and activation functions every warp runtime kernel set uses, in
     compute dtype ``C``, registered in warp module ``module`` (the per-stage kernels here
@@ -308,6 +341,7 @@ def _build_runtime_kernels(dtype):
     def unpack_kernel(T):
         """The unpack kernel for textures stored in T (S, or C where the temporal filter
         needs float32 texels: backends.base.filter_resolves)."""
+        unpack_texel = texel_unpacker(C, T, module)
 
         @wp.kernel(enable_backward=False, module=module if T is S else "unique")
         def unpack(
@@ -323,29 +357,12 @@ def _build_runtime_kernels(dtype):
             span: int,
         ):
             """VQ-decode texels (y, x0 .. x0 + span) of the selected map and blend them into
-            textures in place (span 1 on CUDA; a whole row on CPU, where a thread costs more).
-
-            ``codes`` are the block indices (maps, H/b, W/b) as raw little-endian bytes,
-            ``code_bytes`` (1 or 2) each, so uint8 and uint16 databases share one kernel."""
+            textures in place (span 1 on CUDA; a whole row on CPU, where a thread costs more)."""
             p, y, xs = wp.tid()
             k = int(index[p])
-            block = codebook.shape[1]
             x_end = wp.min(xs * span + span, textures.shape[2])
             for x in range(xs * span, x_end):
-                if k < 0 or k >= n_maps:  # no valid selection: leave a visible mark
-                    for c in range(2):
-                        textures[p, y, x, c] = T(wp.nan)
-                else:
-                    o = (k * n_by + y // block) * n_bx + x // block
-                    code = int(codes[o])
-                    if code_bytes == 2:
-                        code = int(codes[2 * o]) + int(codes[2 * o + 1]) * 256
-                    for c in range(2):
-                        decoded = C(codebook[code, y % block, x % block, c]) / C(127.5) - C(1.0)
-                        out = decoded
-                        if decay != C(0.0):
-                            out = (C(1.0) - decay) * decoded + decay * C(textures[p, y, x, c])
-                        textures[p, y, x, c] = T(out)
+                unpack_texel(textures, p, y, x, k, codebook, codes, code_bytes, n_maps, n_by, n_bx, decay)
 
         return unpack
 
