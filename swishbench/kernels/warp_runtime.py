@@ -174,13 +174,23 @@ def rotation_helpers(C, module):
 
 
 def _build_runtime_kernels(dtype):
+    """The per-stage kernel sets of storage dtype ``dtype`` (compute dtype C), in one warp
+    module, as one namespace: each stage's kernels come from its own builder below."""
     S, C = DTYPES[dtype]
     module = module_name(dtype)
     h = rotation_helpers(C, module)
-    V3, M33 = h.V3, h.M33
-    load_quat, quat_log, quat_matrix, activate = h.load_quat, h.quat_log, h.quat_matrix, h.activate
+    kernels = {}
+    for build in (_inference_kernels, _deform_kernels, _select_kernels, _unpack_kernels):
+        kernels.update(build(S, C, module, h))
+    return SimpleNamespace(dtype=dtype, S=S, C=C, V3=h.V3, M33=h.M33, module=kernels["features"].module,
+                           activate=h.activate, **kernels)
 
-    # ------------------------------------------------------------------ helpers
+
+def _inference_kernels(S, C, module, h):
+    """features (rotations -> normalised rotation vectors) and the dense layers, one
+    thread per (player, unit)."""
+    load_quat, quat_log, activate = h.load_quat, h.quat_log, h.activate
+
     @wp.func(module=module)
     def dense_value(x: wp.array2d(dtype=C), wt: wp.array2d(dtype=S), b: wp.array(dtype=S), p: int, o: int):
         acc = C(0.0)
@@ -188,15 +198,6 @@ def _build_runtime_kernels(dtype):
             acc += x[p, i] * C(wt[i, o])
         return acc + C(b[o])
 
-    @wp.func(module=module)
-    def key_distance(w: wp.array2d(dtype=S), keys: wp.array2d(dtype=S), p: int, m: int):
-        d = C(0.0)
-        for k in range(keys.shape[1]):
-            diff = C(w[p, k]) - C(keys[m, k])
-            d += diff * diff
-        return d
-
-    # ------------------------------------------------------------------ inference
     @wp.kernel(enable_backward=False, module=module)
     def features(
         rot: wp.array3d(dtype=C),
@@ -235,7 +236,14 @@ def _build_runtime_kernels(dtype):
         p, o = wp.tid()
         y[p, o] = S(dense_value(x, wt, b, p, o) * scale)
 
-    # ------------------------------------------------------------------ deform
+    return {"features": features, "dense_hidden": dense_hidden, "dense_output": dense_output}
+
+
+def _deform_kernels(S, C, module, h):
+    """PCA decode, forward kinematics, skinning and normals."""
+    V3, M33 = h.V3, h.M33
+    load_quat, quat_matrix = h.load_quat, h.quat_matrix
+
     @wp.kernel(enable_backward=False, module=module)
     def decode(
         w: wp.array2d(dtype=S), basis: wp.array2d(dtype=S), mean: wp.array(dtype=S), offsets: wp.array2d(dtype=S)
@@ -317,7 +325,21 @@ def _build_runtime_kernels(dtype):
         for c in range(3):
             normals[p, v, c] = S(n[c] / length)
 
-    # ------------------------------------------------------------------ select
+    return {"decode": decode, "forward_kinematics": forward_kinematics, "skin": skin, "face_normals": face_normals,
+            "vertex_normals": vertex_normals}
+
+
+def _select_kernels(S, C, module, h):
+    """Key distances and the nearest key."""
+
+    @wp.func(module=module)
+    def key_distance(w: wp.array2d(dtype=S), keys: wp.array2d(dtype=S), p: int, m: int):
+        d = C(0.0)
+        for k in range(keys.shape[1]):
+            diff = C(w[p, k]) - C(keys[m, k])
+            d += diff * diff
+        return d
+
     @wp.kernel(enable_backward=False, module=module)
     def key_distances(w: wp.array2d(dtype=S), keys: wp.array2d(dtype=S), dist: wp.array2d(dtype=C)):
         """Squared distance of player p's weights to key m, one thread per (player, key)."""
@@ -337,7 +359,12 @@ def _build_runtime_kernels(dtype):
                 best = m
         index[p] = wp.int32(best)
 
-    # ------------------------------------------------------------------ unpack
+    return {"key_distances": key_distances, "nearest_key": nearest_key}
+
+
+def _unpack_kernels(S, C, module, h):
+    """The VQ decode + temporal blend, for textures stored in S (or C: unpack_for)."""
+
     def unpack_kernel(T):
         """The unpack kernel for textures stored in T (S, or C where the temporal filter
         needs float32 texels: backends.base.filter_resolves)."""
@@ -377,13 +404,7 @@ def _build_runtime_kernels(dtype):
             _wide["k"] = unpack_kernel(C)
         return _wide["k"]
 
-    return SimpleNamespace(
-        dtype=dtype, S=S, C=C, V3=V3, M33=M33, module=features.module, activate=activate,
-        features=features, dense_hidden=dense_hidden, dense_output=dense_output, decode=decode,
-        forward_kinematics=forward_kinematics, skin=skin, face_normals=face_normals,
-        vertex_normals=vertex_normals, key_distances=key_distances, nearest_key=nearest_key, unpack=unpack,
-        unpack_for=unpack_for,
-    )  # fmt: skip
+    return {"unpack": unpack, "unpack_for": unpack_for}
 
 
 # ----------------------------------------------------------------------------- tiles
