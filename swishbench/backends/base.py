@@ -307,12 +307,21 @@ class Runtime(ABC):
         if not (np.isfinite(self.drama) and self.drama >= 0.0):  # one check, one error, every backend
             raise PoseError(f"drama factor must be finite and >= 0, got {self.drama}")
         self.options = dict(options or {})
-        if self.OPTIONS is not None:
-            unknown = sorted(set(self.options) - set(self.OPTIONS))
-            if unknown:
-                raise SwishbenchError(f"{getattr(backend, 'name', type(self).__name__)} runtime: unknown option(s) "
-                                      f"{', '.join(unknown)}; known options: {', '.join(self.OPTIONS) or 'none'}")
+        problem = self.unknown_options(self.options)
+        if problem:
+            raise SwishbenchError(f"{getattr(backend, 'name', type(self).__name__)} runtime: {problem}")
         self.allocations = AllocationTracker()
+
+    @classmethod
+    def unknown_options(cls, options: Mapping[str, Any]) -> str | None:
+        """What is wrong with ``options`` against :attr:`OPTIONS` ("unknown option(s) ...;
+        known options: ..."), or None; a scene's options are checked by this too, when it loads."""
+        if cls.OPTIONS is None:
+            return None
+        unknown = sorted(set(options) - set(cls.OPTIONS))
+        if not unknown:
+            return None
+        return f"unknown option(s) {', '.join(unknown)}; known options: {', '.join(cls.OPTIONS) or 'none'}"
 
     # -- data movement ---------------------------------------------------------------
     def checked_rotations(self, rotations) -> np.ndarray:

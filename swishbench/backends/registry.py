@@ -76,15 +76,11 @@ def probe(name: str) -> BackendInfo:
                        getattr(cls, "notes", ""))
 
 
-def backend_names() -> list[str]:
-    """Every registered backend's name (built-in and plugins), without loading any."""
-    return sorted(_targets())
-
-
-def backend_stages(name: str) -> tuple[str, ...]:
+def backend_stages(name: str, targets: dict[str, str] | None = None) -> tuple[str, ...]:
     """The stages backend ``name``'s class declares (its module is imported, its framework
-    is not); () for a backend whose class cannot be loaded."""
-    targets = _targets()
+    is not); () for a backend whose class cannot be loaded. ``targets``: the registry
+    already read (:func:`_targets` scans the entry points)."""
+    targets = targets if targets is not None else _targets()
     if name not in targets:
         raise SwishbenchError(f"unknown backend '{name}'; known backends: {', '.join(sorted(targets))}")
     try:
@@ -93,12 +89,19 @@ def backend_stages(name: str) -> tuple[str, ...]:
         return ()
 
 
+def solver_backend_names(targets: dict[str, str] | None = None) -> list[str]:
+    """Every registered backend whose stages include ``cloth_step``."""
+    targets = targets if targets is not None else _targets()
+    return [n for n in sorted(targets) if "cloth_step" in backend_stages(n, targets)]
+
+
 def check_solver_backend(name: str, what: str) -> str:
     """``name`` if it is a registered backend with a ``cloth_step`` stage; otherwise a
     SwishbenchError that starts with ``what`` (the key or flag) and names the valid ones."""
-    solvers = [n for n in backend_names() if "cloth_step" in backend_stages(n)]
+    targets = _targets()
+    solvers = solver_backend_names(targets)
     if name not in solvers:
-        known = name in _targets()
+        known = name in targets
         why = "has no cloth_step stage" if known else "is not a registered backend"
         raise SwishbenchError(f"{what}: '{name}' {why}; backends with a cloth solver: {', '.join(solvers)}")
     return name

@@ -253,8 +253,9 @@ class Worker:
 
 def round_values(worker: "Worker", quantile: int | None) -> dict:
     """A round's figure a step: its p25 (``quantile``, an index into the round's
-    quantiles) where both sides' workers send quantiles (protocol 2), else its median. Interference only adds time, and on the dev VM it comes as stretches in
-    which a vCPU runs 1.3-2x slower; a low quantile of the round's samples skips the part
+    quantiles) where both sides' workers send quantiles (protocol 2), else its median.
+    Interference only adds time, and on the dev VM it comes as stretches in which a vCPU
+    runs 1.3-2x slower; a low quantile of the round's samples skips the part
     of a round such a stretch covers, where the median follows it once it covers half
     (per-pair spread of the log-ratio 0.15-0.20 against 0.15-0.25 for the median,
     `benchmarks/gate_statistics.py`)."""
@@ -338,8 +339,9 @@ def paired_gate(repo: Path, base_sha: str, tree: Path, work: Path, scene: Path, 
                 workers[name] = Worker(name, tree if name == "base" else repo, scene, backends, artifacts,
                                        work / f"{name}-{block}.log", cpu=cpu)
                 ready.setdefault(name, workers[name].ready)
-            both_quantiles = min(int(r.get("protocol", 1)) for r in ready.values()) >= 2
-            statistic = ROUND_STATISTIC if both_quantiles and len(ready) == 2 else None
+            if block == 0:  # both sides' protocols are known from the first pair of workers on
+                both_quantiles = min(int(r.get("protocol", 1)) for r in ready.values()) >= 2
+                statistic = ROUND_STATISTIC if both_quantiles else None
             for i in range(PAIRS_PER_BLOCK):
                 for name in (order if i % 2 == 0 else order[::-1]):
                     workers[name].round()

@@ -74,8 +74,8 @@ def serve(scene_path: Path, backends: list[str] | None, artifacts: Path | None, 
             col.samples.clear()
             measure_round(col, offset, cold=False, latency=False)
             for step, samples in col.samples.items():
-                q = 1e6 * np.quantile(samples.device_s, QUANTILES)
-                medians[f"{col.name}|{step}"] = float(np.median(samples.device_s) * 1e6)
-                quantiles[f"{col.name}|{step}"] = [float(v) for v in q]
+                median, *low = (float(v) for v in 1e6 * np.quantile(samples.device_s, (0.5, *QUANTILES)))
+                medians[f"{col.name}|{step}"] = median
+                quantiles[f"{col.name}|{step}"] = low
         offset += 1
         _emit({"round": medians, "quantiles": quantiles})

@@ -77,11 +77,10 @@ def check_options(spec: BackendSpec, where: str) -> None:
         if name not in placed:
             raise ConfigError(f"{where}.{name}': the column places no stage on backend '{name}' "
                               f"(it uses {', '.join(sorted(placed))})")
-        known = getattr(get_backend(name).runtime_class, "OPTIONS", None)
-        unknown = sorted(set(opts) - set(known)) if known is not None else []
-        if unknown:
-            raise ConfigError(f"{where}.{name}': unknown option(s) {', '.join(unknown)}; known options: "
-                              f"{', '.join(known) or 'none'}")
+        runtime_class = get_backend(name).runtime_class
+        problem = runtime_class.unknown_options(opts) if runtime_class is not None else None
+        if problem:
+            raise ConfigError(f"{where}.{name}': {problem}")
 
 
 @dataclass

@@ -212,88 +212,77 @@ def box_exit(l0: wp.float64, l1: wp.float64, l2: wp.float64, hx: wp.float64, hy:
 
 
 @wp.func
+def box_frame(box_rot: wp.array4d(dtype=wp.float64), step: int, b: int, k: int):
+    """Rotation of box k of pose b at kinematic state ``step`` (row-major:
+    R[r][c] = box_rot[..., 3 r + c])."""
+    return wp.mat33d(
+        box_rot[step, b, k, 0], box_rot[step, b, k, 1], box_rot[step, b, k, 2],
+        box_rot[step, b, k, 3], box_rot[step, b, k, 4], box_rot[step, b, k, 5],
+        box_rot[step, b, k, 6], box_rot[step, b, k, 7], box_rot[step, b, k, 8],
+    )  # fmt: skip
+
+
+@wp.func
+def box_center(box_centers: wp.array4d(dtype=wp.float64), step: int, b: int, k: int):
+    return wp.vec3d(box_centers[step, b, k, 0], box_centers[step, b, k, 1], box_centers[step, b, k, 2])
+
+
+@wp.func
+def to_box(p: wp.vec3d, c: wp.vec3d, R: wp.mat33d):
+    """Box-local coordinates R^T (p - c), summed in the reference's order."""
+    r = p - c
+    return wp.vec3d(
+        r[0] * R[0, 0] + r[1] * R[1, 0] + r[2] * R[2, 0],
+        r[0] * R[0, 1] + r[1] * R[1, 1] + r[2] * R[2, 1],
+        r[0] * R[0, 2] + r[1] * R[1, 2] + r[2] * R[2, 2],
+    )  # fmt: skip
+
+
+@wp.func
+def rotate(R: wp.mat33d, v: wp.vec3d):
+    """R v, summed in the reference's order."""
+    return wp.vec3d(
+        (v[0] * R[0, 0] + v[1] * R[0, 1]) + v[2] * R[0, 2],
+        (v[0] * R[1, 0] + v[1] * R[1, 1]) + v[2] * R[1, 2],
+        (v[0] * R[2, 0] + v[1] * R[2, 1]) + v[2] * R[2, 2],
+    )  # fmt: skip
+
+
+@wp.func
 def collide_box(
     p: wp.vec3d, q_prev: wp.vec3d,
     box_half: wp.array2d(dtype=wp.float64), box_centers: wp.array4d(dtype=wp.float64),
     box_rot: wp.array4d(dtype=wp.float64),
     step: int, b: int, k: int, thickness: wp.float64, mu: wp.float64,
 ):  # fmt: skip
-    """Push p out of box k of pose b (posed at kinematic state ``step``; box_rot row-major,
-    R[r][c] = box_rot[..., 3 r + c]) to ``thickness`` off its surface, with friction
-    against the box's motion since ``step - 1``."""
-    s0 = step - 1
-    px = p[0]
-    py = p[1]
-    pz = p[2]
+    """Push p out of box k of pose b (posed at kinematic state ``step``) to ``thickness``
+    off its surface, with friction against the box's motion since ``step - 1``."""
     hx = box_half[k, 0]
     hy = box_half[k, 1]
     hz = box_half[k, 2]
-    cx = box_centers[step, b, k, 0]
-    cy = box_centers[step, b, k, 1]
-    cz = box_centers[step, b, k, 2]
-    r00 = box_rot[step, b, k, 0]
-    r01 = box_rot[step, b, k, 1]
-    r02 = box_rot[step, b, k, 2]
-    r10 = box_rot[step, b, k, 3]
-    r11 = box_rot[step, b, k, 4]
-    r12 = box_rot[step, b, k, 5]
-    r20 = box_rot[step, b, k, 6]
-    r21 = box_rot[step, b, k, 7]
-    r22 = box_rot[step, b, k, 8]
-    rx = px - cx
-    ry = py - cy
-    rz = pz - cz
-    l0 = rx * r00 + ry * r10 + rz * r20
-    l1 = rx * r01 + ry * r11 + rz * r21
-    l2 = rx * r02 + ry * r12 + rz * r22
-    ox = l0 - wp.min(wp.max(l0, -hx), hx)
-    oy = l1 - wp.min(wp.max(l1, -hy), hy)
-    oz = l2 - wp.min(wp.max(l2, -hz), hz)
-    out_dist = wp.sqrt(ox * ox + oy * oy + oz * oz)
-    n0 = ZERO
-    n1 = ZERO
-    n2 = ZERO
+    c = box_center(box_centers, step, b, k)
+    R = box_frame(box_rot, step, b, k)
+    l = to_box(p, c, R)
+    o = wp.vec3d(l[0] - wp.min(wp.max(l[0], -hx), hx), l[1] - wp.min(wp.max(l[1], -hy), hy),
+                 l[2] - wp.min(wp.max(l[2], -hz), hz))
+    out_dist = wp.sqrt(o[0] * o[0] + o[1] * o[1] + o[2] * o[2])
+    n = wp.vec3d(ZERO, ZERO, ZERO)
     depth = ZERO
     if out_dist <= ZERO:
-        leave = box_exit(l0, l1, l2, hx, hy, hz, thickness)
-        n0 = leave[0]
-        n1 = leave[1]
-        n2 = leave[2]
+        leave = box_exit(l[0], l[1], l[2], hx, hy, hz, thickness)
+        n = wp.vec3d(leave[0], leave[1], leave[2])
         depth = leave[3]
     else:
-        d = wp.max(out_dist, MIN_DIST)
-        n0 = ox / d
-        n1 = oy / d
-        n2 = oz / d
+        n = o / wp.max(out_dist, MIN_DIST)
         depth = thickness - out_dist
     if depth > ZERO:
-        nx = (n0 * r00 + n1 * r01) + n2 * r02
-        ny = (n0 * r10 + n1 * r11) + n2 * r12
-        nz = (n0 * r20 + n1 * r21) + n2 * r22
-        px = px + depth * nx
-        py = py + depth * ny
-        pz = pz + depth * nz
-        rx = px - cx
-        ry = py - cy
-        rz = pz - cz
-        l0 = rx * r00 + ry * r10 + rz * r20
-        l1 = rx * r01 + ry * r11 + rz * r21
-        l2 = rx * r02 + ry * r12 + rz * r22
+        nw = rotate(R, n)
+        moved = p + depth * nw
         # Where the contact point was a substep ago, carried by the box's motion.
-        kx = box_centers[s0, b, k, 0] + (
-            (l0 * box_rot[s0, b, k, 0] + l1 * box_rot[s0, b, k, 1]) + l2 * box_rot[s0, b, k, 2]
-        )
-        ky = box_centers[s0, b, k, 1] + (
-            (l0 * box_rot[s0, b, k, 3] + l1 * box_rot[s0, b, k, 4]) + l2 * box_rot[s0, b, k, 5]
-        )
-        kz = box_centers[s0, b, k, 2] + (
-            (l0 * box_rot[s0, b, k, 6] + l1 * box_rot[s0, b, k, 7]) + l2 * box_rot[s0, b, k, 8]
-        )
-        mx = (px - q_prev[0]) - (px - kx)
-        my = (py - q_prev[1]) - (py - ky)
-        mz = (pz - q_prev[2]) - (pz - kz)
-        return friction(px, py, pz, mx, my, mz, nx, ny, nz, depth, mu)
-    return wp.vec3d(px, py, pz)
+        kp = box_center(box_centers, step - 1, b, k) + rotate(box_frame(box_rot, step - 1, b, k), to_box(moved, c, R))
+        m = (moved - q_prev) - (moved - kp)
+        return friction(moved[0], moved[1], moved[2], m[0], m[1], m[2], nw[0], nw[1], nw[2], depth, mu)
+    return p
 
 
 @wp.kernel

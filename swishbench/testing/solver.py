@@ -88,9 +88,9 @@ def run_frames(solver, kin, x0, frames=20, damping=2.0):
 
 def solver_backends() -> list[str]:
     """Every registered backend (built-in or plugin) whose stages include ``cloth_step``."""
-    from swishbench.backends.registry import backend_stages, backend_names
+    from swishbench.backends.registry import solver_backend_names
 
-    return [n for n in backend_names() if "cloth_step" in backend_stages(n)]
+    return solver_backend_names()
 
 
 def check_cloth_step(backend: str, device: str = "cpu") -> float:
