@@ -136,6 +136,8 @@ count = 2
     (GOOD.replace('"default_body"', '"no_such_asset"'), "players.asset", "known assets"),
     ('backends = [{ placement = "numba:cpu", options = { numba = { bogus = 1 } } }]\n' + GOOD,
      "backends.0.options.numba': unknown option(s) bogus", "known options: threads, serial"),
+    ('backends = [{ placement = "numba:cpu", overlap = true }]\n' + GOOD, "backends.0.overlap'",
+     "overlap needs inference alone on a CPU placement (here inference = 'numba:cpu', shared with deform"),
     ('backends = [{ placement = "numba:cpu", options = { torch = { compile = true } } }]\n' + GOOD,
      "backends.0.options.torch': the column places no stage on backend 'torch'", "it uses numba"),
 ])
@@ -154,6 +156,7 @@ SCENE = '''
 backends = [
   { placement = "numpy:cpu" },
   { label = "numba then numpy", placement = { inference = "numba:cpu", rest = "numpy:cpu" }, precision = { "numba:cpu" = "float32", "numpy:cpu" = "float64" } },
+  { label = "overlapped", placement = { inference = "numba:cpu", rest = "numpy:cpu" }, precision = { "numba:cpu" = "float32", "numpy:cpu" = "float64" }, overlap = true },
 ]
 [scene]
 name = "tiny"
@@ -204,7 +207,7 @@ def test_run_writes_json_that_validates_markdown_and_plots(tiny_run):
     for a in result["artifacts"]:
         assert len(a["bake_sha256"]) == 64 and len(a["model_sha256"]) == 64
     names = [b["name"] for b in result["backends"]]
-    assert names == ["numpy:cpu", "numba then numpy"]
+    assert names == ["numpy:cpu", "numba then numpy", "overlapped"]
     for b in result["backends"]:
         stages = {s["stage"]: s for s in b["stages"]}
         assert stages["deform"]["players"] == 3 and stages["unpack"]["players"] == 3
@@ -223,6 +226,15 @@ def test_run_writes_json_that_validates_markdown_and_plots(tiny_run):
         assert b["accuracy"]["vertex_rmse_mm"] > 0 and b["accuracy"]["normal_mean_deg"] >= 0
     mixed = {s["stage"] for s in result["backends"][1]["stages"]}
     assert "transfer weights numba:cpu -> numpy:cpu" in mixed
+    overlapped = result["backends"][2]
+    assert "transfer rotations+weights numba:cpu -> numpy:cpu" in {s["stage"] for s in overlapped["stages"]}
+    sides = overlapped["overlap"]
+    frame = next(s for s in overlapped["stages"] if s["stage"] == "frame")
+    assert sides["frame_us"] == frame["median_us"] and sides["host_us"] > 0 and sides["device_us"] > 0
+    assert "overlapped: the device frame N under the host inference of N+1" in overlapped["notes"]
+    assert result["backends"][1]["overlap"] is None
+    # the same kernels: the overlap changes when outputs appear, not what they are
+    assert overlapped["accuracy"]["vertex_rmse_mm"] == result["backends"][1]["accuracy"]["vertex_rmse_mm"]
     assert [p["players"] for p in result["sweep"]] == [1, 4]
     fits = {(f["backend"], f["stage"]): f for f in result["cost_fit"]}
     assert fits[("numpy:cpu", "frame")]["points"] == 2

@@ -73,3 +73,60 @@ def test_mesh_only_layout_drops_the_normal_map_stages():
         rt.read("textures")
     with pytest.raises(SwishbenchError, match="must each be in"):
         Layout(5, 2, 2)
+
+
+def _outputs(rt):
+    return {name: rt.read(name) for name in ("positions", "normals", "index", "textures")}
+
+
+def test_overlapped_frame_is_the_plain_frame_one_frame_late():
+    """Swish's overlap: the device frame of pose k-1 runs under the host inference of pose k,
+    so frame k's outputs are the plain runtime's frame k-1, bit for bit (same kernels, same
+    float32 rotations); the first frame fills the pipeline with its own pose, and the host's
+    weights are always the latest pose's."""
+    pytest.importorskip("warp")
+    model = random_model("tiny", seed=21)
+    rng = np.random.default_rng(21)
+    poses = [random_rotations(6, rng) for _ in range(4)]
+    placement = {"inference": "numba:cpu", "deform": "warp:cpu", "select": "warp:cpu", "unpack": "warp:cpu"}
+    plain = build_runtime(model, placement, 6, dtype="float32", decay=0.0)
+    lagged = build_runtime(model, placement, 6, dtype="float32", decay=0.0, overlap=True)
+    assert [n for n, _ in lagged.stage_sequence()][1] == "transfer rotations+weights numba:cpu -> warp:cpu"
+    plain_out, plain_weights = [], []
+    for q in poses:
+        plain.set_rotations(q)
+        plain.frame()
+        plain_out.append(_outputs(plain))
+        plain_weights.append(plain.read("weights"))
+    lagged.poison()
+    for k, q in enumerate(poses):
+        lagged.set_rotations(q)
+        lagged.frame()
+        got = _outputs(lagged)
+        for name, want in plain_out[max(0, k - 1)].items():
+            np.testing.assert_array_equal(got[name], want, err_msg=f"frame {k}: {name}")
+        np.testing.assert_array_equal(lagged.read("weights"), plain_weights[k])
+
+
+def test_overlapped_runtime_run_stage_by_stage_is_the_current_pose():
+    """The harness times the steps one by one: inference, then the transfer of its pose and
+    weights, then the device stages, all on the pose just set (no lag)."""
+    model = random_model("tiny", seed=22)
+    q = random_rotations(5, np.random.default_rng(22))
+    placement = {"inference": "numba:cpu", "deform": "numpy:cpu", "select": "numpy:cpu", "unpack": "numpy:cpu"}
+    rt = build_runtime(model, placement, 5, dtype={"numba:cpu": "float64", "numpy:cpu": "float64"}, overlap=True)
+    rt.poison()
+    rt.set_rotations(q)
+    for _, run in rt.stage_sequence():
+        run()
+    pos, _ = ref.deform(ref.inference(q, model), q, model)
+    np.testing.assert_allclose(rt.read("positions"), pos, atol=1e-9)
+
+
+def test_overlap_needs_inference_alone_on_a_host_placement():
+    model = random_model("tiny")
+    with pytest.raises(SwishbenchError, match="overlap: 'numba:cpu' runs every stage"):
+        build_runtime(model, "numba:cpu", 4, overlap=True)
+    placement = {"inference": "numba:cpu", "deform": "numba:cpu", "select": "numpy:cpu", "unpack": "numpy:cpu"}
+    with pytest.raises(SwishbenchError, match="inference must be the only stage on 'numba:cpu'"):
+        build_runtime(model, placement, 4, dtype={"numba:cpu": "float32", "numpy:cpu": "float64"}, overlap=True)

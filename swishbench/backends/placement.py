@@ -4,11 +4,20 @@ Swish ran inference on the CPU and the rest on the GPU. A placement maps each st
 ``"backend:device"``; consecutive stages on one placement share a runtime, and where a
 stage's input lives on another placement it is copied across as its own step of the
 frame ("transfer weights numba:cpu -> torch:cuda"), so the harness measures it.
+
+With ``overlap`` a mixed runtime runs Swish's frame as a game engine does: the frame's
+device work (the transfer of the previous inference's pose and weights, then each device
+part's frame, one graph replay) is issued first and runs asynchronously while the host
+part infers the pose just set. The device outputs are therefore one frame late: after
+``set_rotations(R_k); frame()`` positions, normals and textures are those of ``R_(k-1)``
+(of ``R_k`` itself on the first frame, which fills the pipeline).
 """
 
 from __future__ import annotations
 
 from typing import Mapping
+
+import numpy as np
 
 from swishbench.backends.base import RUNTIME_STAGES, Layout, Runtime
 from swishbench.backends.registry import get_backend
@@ -31,7 +40,7 @@ class MixedRuntime(Runtime):
 
     def __init__(self, model, placement: Mapping[str, str], dtypes: Mapping[str, str], players: int,
                  drama: float = 1.0, decay: float = 0.0, options: Mapping | None = None,
-                 layout: Layout | None = None):
+                 layout: Layout | None = None, overlap: bool = False):
         missing = [s for s in RUNTIME_STAGES if s not in placement]
         if missing:
             raise SwishbenchError(f"placement: no backend:device for stage(s) {', '.join(missing)}")
@@ -49,13 +58,49 @@ class MixedRuntime(Runtime):
             self.parts[where] = part
             for a in part.allocations.entries:
                 self.allocations.record(f"{a.name} [{where}]", a.single_bytes, a.count, a.stage)
+        self.overlap = bool(overlap)
+        if self.overlap:
+            self._init_overlap()
 
     def _part(self, stage: str) -> Runtime:
         return self.parts[self.placement[stage]]
 
+    # -- overlap: the device frame N under the host inference of N+1 ---------------------
+    def _init_overlap(self):
+        """Check that the placement can overlap (inference alone on a host part) and hold the
+        two poses in flight: the one just set, and the one the host's weights belong to."""
+        host_at = self.placement["inference"]
+        others = [s for s in self.layout.stages if s != "inference" and self.placement[s] == host_at]
+        host = self.parts[host_at]
+        if host.host_view("weights") is None or host.host_view("rotations") is None:
+            raise SwishbenchError(f"overlap: inference runs on '{host_at}', which keeps no host buffers; overlap needs "
+                                  "inference on a CPU placement (e.g. numba:cpu)")
+        if others or len(self.parts) < 2:
+            raise SwishbenchError(f"overlap: inference must be the only stage on '{host_at}' (here also "
+                                  f"{', '.join(others) or 'every stage'}); place the other stages elsewhere, e.g. "
+                                  "rest = 'warp:cuda'")
+        self._host_at = host_at
+        pose = host.host_view("rotations")
+        self._pose_set, self._pose_inferred = np.empty_like(pose), np.empty_like(pose)
+        self._pose_fresh, self._primed = False, False
+
+    def _overlap_infer(self):
+        """The host inference of the pose last set; its pose is what the next transfer sends."""
+        self.parts[self._host_at].inference()
+        if self._pose_fresh:
+            self._pose_set, self._pose_inferred = self._pose_inferred, self._pose_set
+            self._pose_fresh = False
+        self._primed = True
+
     def set_rotations(self, rotations):
-        for part in self.parts.values():
-            part.set_rotations(rotations)
+        if not self.overlap:
+            for part in self.parts.values():
+                part.set_rotations(rotations)
+            return
+        host = self.parts[self._host_at]  # the device parts get this pose with its weights
+        host.set_rotations(rotations)
+        np.copyto(self._pose_set, host.host_view("rotations"))
+        self._pose_fresh = True
 
     def read(self, name):
         producer = PRODUCER.get(name, "unpack" if name == "textures" else "deform")
@@ -97,6 +142,15 @@ class MixedRuntime(Runtime):
         own dtype, into the destination's staging (pinned, asynchronous on a GPU); between
         two device parts through a host copy (labelled by :meth:`step_mode`)."""
         source, target = self.parts[src], self.parts[dst]
+        if self.overlap and src == self._host_at:
+            def with_pose():  # the pose the weights were inferred from, then the weights
+                if not self._primed:
+                    raise SwishbenchError("overlap: no inference has run yet; run 'inference' (or 'frame') first")
+                if target.has_buffer("rotations"):
+                    target.upload("rotations", self._pose_inferred)
+                target.upload(name, source.host_view(name))
+
+            return with_pose
 
         def run():
             view = source.host_view(name)
@@ -117,9 +171,11 @@ class MixedRuntime(Runtime):
             for name in STAGE_INPUTS[stage]:
                 src = self.placement[PRODUCER[name]]
                 if src != dst and (name, dst) not in done:
-                    steps.append((f"transfer {name} {src} -> {dst}", None, self._transfer(name, src, dst)))
+                    what = "rotations+weights" if self.overlap and src == self._host_at else name
+                    steps.append((f"transfer {what} {src} -> {dst}", None, self._transfer(name, src, dst)))
                     done.add((name, dst))
-            steps.append((stage, dst, own[dst][stage]))
+            run = self._overlap_infer if self.overlap and stage == "inference" else own[dst][stage]
+            steps.append((stage, dst, run))
         return steps
 
     def stage_sequence(self):
@@ -127,9 +183,12 @@ class MixedRuntime(Runtime):
 
     def frame(self):
         """Each part's own frame (one graph replay on a GPU part) with the transfers
-        between, where every part's stages are contiguous in the frame; else step by step."""
+        between, where every part's stages are contiguous in the frame; else step by step.
+        With ``overlap``: the device work first (asynchronous), then the host inference."""
         if not hasattr(self, "_frame_calls"):
             plan = self._plan()
+            if self.overlap:
+                plan = [step for step in plan if step[0] != "inference"] + [p for p in plan if p[0] == "inference"]
             runs = [where for i, (_, where, _) in enumerate(plan)
                     if where is not None and (i == 0 or plan[i - 1][1] != where)]
             whole = len(runs) == len(set(runs))
@@ -138,9 +197,12 @@ class MixedRuntime(Runtime):
                 if where is None or not whole:
                     calls.append(run)
                 elif where != last:
-                    calls.append(self.parts[where].frame)
+                    host_infers = self.overlap and where == self._host_at
+                    calls.append(self._overlap_infer if host_infers else self.parts[where].frame)
                 last = where
             self._frame_calls = calls
+        if self.overlap and not self._primed:
+            self._overlap_infer()  # the first frame fills the pipeline: its outputs are this pose's
         for call in self._frame_calls:
             call()
 
@@ -201,18 +263,23 @@ def prepare_runtime(model, placement: str | Mapping[str, str], players: int, dty
 
 def build_runtime(model, placement: str | Mapping[str, str], players: int, dtype: str | Mapping[str, str] = "float32",
                   drama: float = 1.0, decay: float = 0.0, options: Mapping | None = None,
-                  layout: Layout | None = None) -> Runtime:
+                  layout: Layout | None = None, overlap: bool = False) -> Runtime:
     """A runtime for ``placement``: one ``"backend:device"`` for every stage, or a mapping
     stage -> ``"backend:device"``. ``dtype``: one for all, or per ``"backend:device"``.
     ``options``: per backend name, e.g. ``{"torch": {"cuda_graph": True}}``. ``layout``:
-    which players use which stage (default: all use all)."""
+    which players use which stage (default: all use all). ``overlap``: a mixed placement's
+    device frame runs under the host inference of the next pose (see :class:`MixedRuntime`)."""
     if isinstance(placement, str):
         placement = {s: placement for s in RUNTIME_STAGES}
     lay = layout or Layout.full(players)
     places = {placement[s] for s in lay.stages if s in placement} or {placement["inference"]}
     dtypes = {p: dtype for p in places} if isinstance(dtype, str) else dict(dtype)
     if len(places) == 1:
+        if overlap:
+            raise SwishbenchError(f"overlap: '{next(iter(places))}' runs every stage; overlap needs inference on a CPU "
+                                  "placement and the rest on another (e.g. inference = 'numba:cpu', rest = 'warp:cuda')")
         backend, device = parse_placement(next(iter(places)))
         return get_backend(backend).runtime(model, device, dtypes[next(iter(places))], players, drama=drama,
                                             decay=decay, options=backend_options(options, backend), layout=lay)
-    return MixedRuntime(model, placement, dtypes, players, drama=drama, decay=decay, options=options, layout=lay)
+    return MixedRuntime(model, placement, dtypes, players, drama=drama, decay=decay, options=options, layout=lay,
+                        overlap=overlap)

@@ -103,7 +103,7 @@ def build_column(spec: BackendSpec, scene: Scene, players: list[AssetPlayers], m
     for ap in players:
         col.runtimes[ap.asset] = build_runtime(models[ap.asset], placement, ap.count, dtype=col.dtypes,
                                                drama=drama_of(ap, scene), decay=scene.runtime.decay,
-                                               options=spec.options, layout=ap.layout)
+                                               options=spec.options, layout=ap.layout, overlap=spec.overlap)
         col.pools[ap.asset] = pools[ap.asset]
     col.build_s = time.perf_counter() - t0
     col.host_peak_bytes = tracemalloc.get_traced_memory()[1]

@@ -247,7 +247,7 @@ def measure_scene(p: Prepared, data: SceneData, scene: Scene | None = None, prog
             "device_memory": device_memory_rows(col, tracked),
             "accuracy": accuracy, "compile_s": col.compile_s, "warmup_s": col.warmup_s, "build_s": col.build_s,
             "timer_overhead_us": col.timer_overhead, "host_peak_bytes": col.host_peak_bytes,
-            "notes": backend_notes(col),
+            "overlap": overlap_sides(col, stages), "notes": backend_notes(col, stages),
         })
     return results
 
@@ -292,10 +292,29 @@ def _rss_peak_bytes() -> int | None:
     return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024  # kB on Linux
 
 
-def backend_notes(col) -> str:
+def overlap_sides(col, stages: list[dict]) -> dict | None:
+    """An overlapped column's two sides, each timed alone (median of its steps): the host's
+    inference and the device's work (the transfers and the device stages), beside the
+    overlapped frame; ``hidden_us`` is how much of the shorter side the overlap hid."""
+    if not col.spec.overlap:
+        return None
+    rows = {r["stage"]: r for r in stages}
+    host = rows["inference"]["median_us"]
+    device = sum(r["median_us"] for r in stages if r["stage"] not in ("upload", "inference", "frame"))
+    frame = rows["frame"]["median_us"]
+    return {"host_us": host, "device_us": device, "frame_us": frame, "hidden_us": host + device - frame,
+            "frame_per_player_us": rows["frame"]["per_player_us"]}
+
+
+def backend_notes(col, stages: list[dict] | None = None) -> str:
     notes = []
     if any(parse_placement(w) == ("warp", "cpu") for w in col.placement.values()):
         notes.append("warp on CPU runs one thread")
+    sides = overlap_sides(col, stages) if stages else None
+    if sides:
+        notes.append(f"overlapped: the device frame N under the host inference of N+1, outputs one frame late; frame "
+                     f"{sides['frame_us']:.1f} us against host {sides['host_us']:.1f} us + device "
+                     f"{sides['device_us']:.1f} us timed alone ({sides['hidden_us']:.1f} us hidden)")
     return "; ".join(notes)
 
 

@@ -78,6 +78,9 @@ class BackendSpec(Strict):
                                                         "'backend:device' (key 'rest' = the stages not named)")
     precision: str | dict[str, str] | None = Field(None, description="dtype, or per 'backend:device'")
     options: dict[str, dict] = Field({}, description="runtime options per backend name")
+    overlap: bool = Field(False, description="Swish's pipelining: the device frame N runs under the host inference "
+                                             "of frame N+1 (outputs one frame late); needs inference alone on a CPU "
+                                             "placement")
 
     @field_validator("placement")
     @classmethod
@@ -185,6 +188,13 @@ def parse_scene(data: dict, source: str | Path = "<scene>") -> Scene:
             if where.count(":") != 1:
                 raise ConfigError(f"{source}: key 'backends.{i}.placement' ({stage}): '{where}' must be "
                                   "'backend:device', e.g. 'numba:cpu' or 'warp:cuda'")
+        placed = b.stage_placement()
+        shared = [s for s in RUNTIME_STAGES if s != "inference" and placed[s] == placed["inference"]]
+        if b.overlap and (shared or not placed["inference"].endswith(":cpu")):
+            raise ConfigError(f"{source}: key 'backends.{i}.overlap': overlap needs inference alone on a CPU placement "
+                              f"(here inference = '{placed['inference']}'"
+                              f"{', shared with ' + ', '.join(shared) if shared else ''}); e.g. placement = "
+                              "{ inference = 'numba:cpu', rest = 'warp:cuda' }")
         precisions = [b.precision] if isinstance(b.precision, str) else list((b.precision or {}).values())
         bad = [p for p in precisions if p not in DTYPES]
         if bad:
