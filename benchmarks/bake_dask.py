@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import faulthandler
 import hashlib
 import json
 import socket
@@ -109,6 +110,12 @@ def dask_row(n: int, args, start_s: float, trips: dict, runs: list, local: dict,
             "overhead_fraction": {k: r["wall_s"] / local["wall_s"] - 1 for k, r in (("cold", cold), ("warm", warm))}}
 
 
+def arm_watchdog(seconds: float) -> None:
+    """Dump every thread's stack to stderr after ``seconds`` (and every ``seconds`` after),
+    in whichever process calls it; a local cluster's workers write to this terminal."""
+    faulthandler.dump_traceback_later(seconds, repeat=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", default="quick.toml")
@@ -120,6 +127,9 @@ def main() -> None:
     ap.add_argument("--workers", default="1,2", help="comma-separated Dask worker counts")
     ap.add_argument("--threads-per-worker", type=int, default=2)
     ap.add_argument("--repeats", type=int, default=3, help="rounds of (local, each cluster), interleaved")
+    ap.add_argument("--watchdog", type=float, default=None,
+                    help="seconds: if the run is still going then, every process (client and workers) prints "
+                         "its threads' stacks to stderr (to see where a bake that does not finish waits)")
     ap.add_argument("--label", default=socket.gethostname())
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
@@ -137,6 +147,10 @@ def main() -> None:
             clusters[n] = stack.enter_context(make_executor("dask", workers=n, threads_per_worker=args.threads_per_worker,
                                                             device=cfg.bake.device))
             starts[n] = time.perf_counter() - t0
+            if args.watchdog:
+                clusters[n].client.run(arm_watchdog, args.watchdog)
+        if args.watchdog:
+            arm_watchdog(args.watchdog)
         # Rounds interleave the executors, so a drift of the machine's speed hits them alike.
         for r in range(args.repeats):
             report = bake_asset(cfg, asset, work / f"local-{r}", executor=LocalExecutor())
