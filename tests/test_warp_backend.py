@@ -179,3 +179,41 @@ def test_warp_fused_option_runs_the_fused_plan_and_matches_the_reference(warp_ba
         assert np.abs(rt.read("positions") - pos).max() <= tol["positions"]
         idx = rt.read("index")
         assert np.abs(rt.read("textures") - ref.unpack(idx, model, tex, 0.25)).max() <= tol["textures"]
+
+
+def test_fused_fork_needs_the_fused_plan(warp_backend):
+    from swishbench.errors import SwishbenchError
+
+    with pytest.raises(SwishbenchError, match="option fork needs fused = true"):
+        warp_backend.runtime(random_model("tiny"), "cpu", "float32", 4, options={"fork": True})
+
+
+@pytest.mark.parametrize("players", [1, 93])
+def test_fused_forked_frame_writes_the_in_order_frame_bits(warp_backend, players):
+    """options fork: the fused frame on two streams (CUDA; captured as one graph with two
+    branches) writes what the in-order fused frame writes, bit for bit, frame after frame
+    (the temporal filter carries textures over). On Warp's CPU device fork runs in order.
+    SWISHBENCH_DEVICES=cuda runs it on the GPU."""
+    import os
+
+    device = os.environ.get("SWISHBENCH_DEVICES", "cpu").split(",")[0]
+    model = random_model("1k", seed=40 + players)
+    rng = np.random.default_rng(40 + players)
+    poses = [random_rotations(players, rng) for _ in range(3)]
+    tex = random_textures(players, model, rng)
+    runs = {}
+    for fork in (False, True):
+        rt = warp_backend.runtime(model, device, "float32", players, decay=0.25, options={"fused": True, "fork": fork})
+        rt.poison()
+        rt.write("textures", tex)
+        out = []
+        for q in poses:  # frame 1 is eager (and captured), frames 2-3 replay the graph
+            rt.set_rotations(q)
+            rt.frame()
+            rt.synchronize()
+            out.append({n: rt.read(n) for n in ("weights", "positions", "normals", "index", "textures")})
+        runs[fork] = out
+    for k, (plain, forked) in enumerate(zip(runs[False], runs[True])):
+        for name in plain:
+            np.testing.assert_array_equal(forked[name], plain[name], err_msg=f"frame {k}: {name} (P={players})")
+    assert np.isfinite(runs[True][-1]["textures"]).all()

@@ -20,7 +20,7 @@ import numpy as np
 from swishbench.backends.base import Backend, ClothSolver, Runtime, Timer, buffer_dtype, buffer_shapes
 from swishbench.errors import SwishbenchError
 
-RUNTIME_OPTIONS = ("cuda_graph", "tiles", "fused")
+RUNTIME_OPTIONS = ("cuda_graph", "tiles", "fused", "fork")
 
 
 def _warp():
@@ -168,6 +168,10 @@ class WarpRuntime(Runtime):
       output element. Tiles also pay on Warp's CPU device, where the tile GEMM's fixed
       loop sizes compile to vectorised code (PCA decode of the 4k mesh at 93 players:
       about 66 ms per element vs 5 ms tiled, one core).
+    - ``fused`` (default False): the fused launch plan (kernels/warp_fused.py).
+    - ``fork`` (default False; fused, CUDA only): the fused frame as its dependency graph
+      on two streams (deform beside select + unpack, both after inference), so that the
+      captured graph runs them concurrently; elsewhere the frame runs in order.
     """
 
     OPTIONS = RUNTIME_OPTIONS
@@ -189,6 +193,9 @@ class WarpRuntime(Runtime):
         self.cuda_graph = bool(self.options.get("cuda_graph", True)) and self._dev.is_cuda
         self.tiles = bool(self.options.get("tiles", True))
         self.fused = bool(self.options.get("fused", False))
+        if self.options.get("fork") and not self.fused:
+            raise SwishbenchError("warp runtime: option fork needs fused = true (it forks the fused plan's frame)")
+        self._side = wp.Stream(self._dev) if self.options.get("fork") and self._dev.is_cuda else None
         self._k = kr.runtime_kernels(dtype)
         self._compile = 0.0
         self._graph = None
@@ -518,6 +525,9 @@ class WarpRuntime(Runtime):
         self._run("unpack")
 
     def _frame_steps(self):
+        if self._side is not None:  # fused, forked: deform beside select + unpack
+            self._plan.run_frame_forked(self._side)
+            return
         if self._frame_plan is not None:  # fused: select and unpack as one launch
             for _, launches in self._frame_plan:
                 for launch in launches:
