@@ -120,3 +120,43 @@ def test_the_template_runtime_requires_every_stage_the_layout_runs():
         backend.runtime(model, "cpu", players=2)
     with pytest.raises(CapabilityError, match="dtype 'float32' is not supported"):
         backend.runtime(model, "cpu", "float32", players=2, layout=Layout(2, 2, 2, stages=("inference",)))
+
+
+@pytest.mark.parametrize("name", ["numpy", "numba", "torch", "warp"])
+def test_every_backend_stores_the_references_rotations_and_refuses_bad_ones_keeping_the_last(name):
+    """set_rotations on every built-in backend (GPU runtimes check on the host in one
+    compiled call where numba is installed): the stored rotations are the reference's
+    validate_rotations cast to the runtime's dtype, for unit, near-unit, negative-w and
+    exactly-180-degree quaternions, at 1, 93 and 1024 players; a non-finite or non-unit
+    one is a PoseError naming player and joint, and the previous frame's rotations stay."""
+    from swishbench.errors import PoseError
+    from swishbench.kernels import runtime_numpy as ref
+    from swishbench.testing import random_rotations
+
+    pytest.importorskip({"numpy": "numpy", "numba": "numba", "torch": "torch", "warp": "warp"}[name])
+    backend = get_backend(name)
+    dtype = np.float64 if name == "numpy" else np.float32
+    model = random_model("tiny", seed=9)
+    for players in (1, 93, 1024):
+        rng = np.random.default_rng(players)
+        rt = backend.runtime(model, "cpu", np.dtype(dtype).name, players)
+        rt.poison()
+        for case in ("unit", "near", "negative_w", "w_zero"):
+            q = random_rotations(players, rng)
+            if case == "near":
+                q *= 1.0 + rng.uniform(-9e-4, 9e-4, q.shape[:2])[..., None]
+            if case == "negative_w":
+                q[::2] *= -1.0
+            if case == "w_zero":
+                q[-1, 2] = [0.0, 0.0, -0.6, 0.8]
+            rt.set_rotations(q)
+            want = ref.validate_rotations(q).astype(dtype).astype(np.float64)
+            np.testing.assert_array_equal(rt.read("rotations"), want, err_msg=f"{name} P={players} {case}")
+        if name in ("torch", "warp"):  # the GPU runtimes took the compiled check
+            assert rt._checked.shape == (players, 4, 4)
+        for bad, message in ((np.nan, "rotation is not finite"), (1.1, "quaternion norm 1.1 is not 1")):
+            broken = random_rotations(players, rng)
+            broken[players - 1, 1] = [bad, 0.0, 0.0, 0.0]
+            with pytest.raises(PoseError, match=rf"player {players - 1}, joint \w+: {message}"):
+                rt.set_rotations(broken)
+            np.testing.assert_array_equal(rt.read("rotations"), want)  # the last good frame stays

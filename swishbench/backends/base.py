@@ -14,6 +14,7 @@ on every backend: ``cloth_step``, ``inference``, ``deform``, ``select``, ``unpac
 
 from __future__ import annotations
 
+import functools
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
@@ -22,7 +23,8 @@ from typing import Any, Mapping
 import numpy as np
 
 from swishbench.errors import PoseError, SwishbenchError
-from swishbench.kernels.runtime_numpy import validate_rotations
+from swishbench.kernels.runtime_numpy import UNIT_NORM2, validate_rotations
+from swishbench.rig import SPINE_JOINTS
 
 STAGES = ("cloth_step", "inference", "deform", "select", "unpack")
 RUNTIME_STAGES = ("inference", "deform", "select", "unpack")
@@ -86,6 +88,18 @@ def buffer_dtype(name: str, dtype: str, decay: float = 0.0) -> str:
     if dtype in HALF_DTYPES and (name in WIDE_BUFFERS or (name == "textures" and not filter_resolves(dtype, decay))):
         return "float32"
     return dtype
+
+
+@functools.cache
+def compiled_normaliser():
+    """numba's compiled rotation check (kernels/rotations_numba.py) if numba is installed,
+    else None: runtimes of any backend use it for the per-frame host check. Loaded on the
+    first frame, never at ``import swishbench``."""
+    try:
+        from swishbench.kernels.rotations_numba import normalise_rotations
+    except ImportError:
+        return None
+    return normalise_rotations
 
 
 class CapabilityError(SwishbenchError):
@@ -324,9 +338,22 @@ class Runtime(ABC):
         return f"unknown option(s) {', '.join(unknown)}; known options: {', '.join(cls.OPTIONS) or 'none'}"
 
     # -- data movement ---------------------------------------------------------------
-    def checked_rotations(self, rotations) -> np.ndarray:
+    def checked_rotations(self, rotations, scratch: bool = False) -> np.ndarray:
         """``set_rotations``' input, validated by the reference (a :class:`PoseError` naming
-        the player and joint, or the player count) and normalised: float64 (P, 4, 4)."""
+        the player and joint, or the player count) and normalised: float64 (P, 4, 4).
+
+        ``scratch=True``: the common case (float64 input of this runtime's shape, every norm
+        within the tolerance, w != 0) is checked and normalised in one compiled call where
+        numba is installed (the reference's result bit for bit, ~2 us instead of ~15 at 93
+        players) into a float64 scratch array of this runtime's, which is returned: the
+        caller copies it before the next frame. Anything else takes the reference's path."""
+        if scratch and isinstance(rotations, np.ndarray) and rotations.dtype == np.float64:
+            normalise = compiled_normaliser()
+            if normalise is not None:
+                if getattr(self, "_checked", None) is None:
+                    self._checked = np.empty((self.players, len(SPINE_JOINTS), 4))
+                if rotations.shape == self._checked.shape and normalise(rotations, self._checked, *UNIT_NORM2):
+                    return self._checked
         q = validate_rotations(rotations, stage="set_rotations")
         if q.shape[0] != self.players:
             raise PoseError(f"set_rotations: rotations are for {q.shape[0]} players, the runtime has {self.players}")

@@ -12,7 +12,6 @@ from swishbench.errors import SwishbenchError
 from swishbench.kernels import runtime_numpy as ref
 
 # The reference's accepted squared norms: |norm - 1| <= UNIT_TOLERANCE.
-UNIT_NORM2 = ((1.0 - ref.UNIT_TOLERANCE) ** 2, (1.0 + ref.UNIT_TOLERANCE) ** 2)
 
 
 class NumbaClothSolver(ClothSolver):
@@ -274,7 +273,7 @@ class NumbaRuntime(HostRuntime):
         buf = self.buffers.get("rotations")
         if (buf is not None and isinstance(rotations, np.ndarray) and rotations.dtype == np.float64
                 and rotations.shape == buf.shape
-                and self._k.normalise_rotations(rotations, buf, *UNIT_NORM2)):
+                and self._k.normalise_rotations(rotations, buf, *ref.UNIT_NORM2)):
             return
         super().set_rotations(rotations)
 

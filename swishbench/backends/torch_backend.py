@@ -10,7 +10,7 @@ discovery stay free of torch.
 from __future__ import annotations
 
 import time
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -252,7 +252,9 @@ class TorchRuntime(Runtime):
 
     # -- data movement ---------------------------------------------------------------
     def set_rotations(self, rotations):
-        q = self.checked_rotations(rotations)
+        # Checked into the runtime's float64 scratch (compiled where numba is installed),
+        # then cast into the pinned staging of the asynchronous copy.
+        q = self.checked_rotations(rotations, scratch=True)
         if "rotations" in self.buffers:
             self._uploads["rotations"](q)
 

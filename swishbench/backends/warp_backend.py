@@ -418,7 +418,9 @@ class WarpRuntime(Runtime):
 
     # -- data movement -----------------------------------------------------------------
     def set_rotations(self, rotations):
-        q = self.checked_rotations(rotations)
+        # Checked into the runtime's float64 scratch (compiled where numba is installed),
+        # then cast into the pinned staging of the asynchronous copy.
+        q = self.checked_rotations(rotations, scratch=True)
         if "rotations" in self.buffers:
             self._uploads["rotations"](q)
 

@@ -22,6 +22,7 @@ from swishbench.kernels.mesh_numpy import vertex_normals
 from swishbench.rig import JOINT_NAMES, SPINE_JOINTS, Skeleton
 
 UNIT_TOLERANCE = 1e-3  # |norm - 1| above this is rejected; below, the quaternion is normalised
+UNIT_NORM2 = ((1.0 - UNIT_TOLERANCE) ** 2, (1.0 + UNIT_TOLERANCE) ** 2)  # the same, on the squared norm
 
 
 # ----------------------------------------------------------------------------- rotations
@@ -43,7 +44,7 @@ def validate_rotations(rotations: np.ndarray, stage: str = "inference") -> np.nd
     # (min/max and count_nonzero, not np.all/np.any: at one player those wrappers were 8 of
     # the 23 us this took; a NaN makes min or max NaN, so it still takes the slow path.)
     n2 = np.einsum("pjc,pjc->pj", q, q)
-    if n2.size and not (n2.min() >= (1.0 - UNIT_TOLERANCE) ** 2 and n2.max() <= (1.0 + UNIT_TOLERANCE) ** 2):
+    if n2.size and not (n2.min() >= UNIT_NORM2[0] and n2.max() <= UNIT_NORM2[1]):
         _reject(q, stage)
     w = q[..., 0]
     scale = 1.0 / np.sqrt(n2)
