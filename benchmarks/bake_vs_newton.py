@@ -195,14 +195,15 @@ class SwishbenchWarp(Side):
         self.solver.frame(self.x, self.v, kin, damping)  # first replay of the graph
         self.warmup_s = time.perf_counter() - t0 - self.build_s
         self.graph = "CUDA graph" if self.solver._graph is not None else "none (recorded launches)"
-        self.uploads = [self.device_kinematics(k) for k, _ in self.kin] if self.resident else None
+        self.uploads = [self.device_kinematics(k, d) for k, d in self.kin] if self.resident else None
 
-    def device_kinematics(self, kin: dict) -> dict:
-        """The frame's kinematics shaped as the solver's device buffers hold them."""
+    def device_kinematics(self, kin: dict, damping: float) -> dict:
+        """The frame's kinematics and damping shaped as the solver's device buffers hold them."""
         shaped = {name: np.ascontiguousarray(kin[name], dtype=np.float64) for name in self.solver._kin}
         lead = shaped["capsules"].shape[:3]
         shaped["capsules"] = shaped["capsules"].reshape(lead + (6,))
         shaped["box_rot"] = shaped["box_rot"].reshape(shaped["box_rot"].shape[:3] + (9,))
+        shaped["damping"] = np.array([damping_factor(self.setup.model, damping)])
         return shaped
 
     def reset_host(self):
@@ -221,16 +222,15 @@ class SwishbenchWarp(Side):
                 kin, damping = self.kin_at(f)
                 self.solver.frame(self.x, self.v, kin, damping)  # ends with a download: synchronised
             return
-        # The solver's frame() takes host arrays; the device-resident loop reaches into its
-        # buffers (this file may not change the backend) and does what frame() does, less the
-        # copies of x and v.
+        # WarpClothSolver has no device-resident API (frame() takes host arrays), so this loop
+        # reaches into its buffers and does what frame() does, less the copies of x and v.
         s = self.solver
         for f in range(frames):
-            i = min(f, len(self.kin) - 1)
+            upload = self.uploads[min(f, len(self.uploads) - 1)]
             for name, arr in s._kin.items():
                 if arr.size:
-                    arr.assign(self.uploads[i][name])
-            s._damping.assign(np.array([damping_factor(self.setup.model, self.kin[i][1])]))
+                    arr.assign(upload[name])
+            s._damping.assign(upload["damping"])
             if s._graph is not None:
                 wp.capture_launch(s._graph)
             else:
@@ -493,7 +493,7 @@ class NewtonXPBD(Side):
         try:
             with wp.ScopedCapture(device=self.device) as capture:
                 self.simulate()
-        except Exception as e:  # warp < 1.20 cannot capture on the CPU
+        except Exception as e:  # a warp that cannot capture on this device: eager frames
             log(f"newton: no graph on {self.device} ({type(e).__name__}: {e}); frames run eagerly")
             self.graph = "none (eager)"
             return None

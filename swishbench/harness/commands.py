@@ -75,7 +75,7 @@ def register(app: typer.Typer, console, out, progress_bar) -> None:
                                                                "default: the embedded default scene"),
         backends: Optional[str] = typer.Option(None, "--backends", help="comma-separated backend columns of the scene"),
         players: Optional[str] = typer.Option(None, "--players", help="sweep player counts, e.g. 1,22,93,1024"),
-        json_path: Optional[Path] = typer.Option(None, "--json", help="write the swishbench.run/1 JSON here"),
+        json_path: Optional[Path] = typer.Option(None, "--json", help="write the swishbench.run/2 JSON here"),
         markdown_path: Optional[Path] = typer.Option(None, "--markdown", help="write the tables as Markdown here"),
         plot_dir: Optional[Path] = typer.Option(None, "--plot", help="write PNG charts into this directory"),
         artifacts_dir: Optional[Path] = typer.Option(None, "--artifacts", help="bakes and models cache "

@@ -3,7 +3,7 @@
 Order of work: validate the scene and every backend placement (availability, devices,
 dtypes) before anything is built; bake and train only the scene's assets (cached);
 build each backend's runtimes (one per asset, with the layout its players need); warm
-up; time in interleaved rounds; measure accuracy; assemble the ``swishbench.run/1``
+up; time in interleaved rounds; measure accuracy; assemble the ``swishbench.run/2``
 result (see :mod:`swishbench.harness.schema`).
 """
 
