@@ -46,9 +46,16 @@ fi
 if has harness; then
   # The harness on Swish's placement at 93 players (bakes + trains the quick asset first).
   timeout "${HARNESS_TIMEOUT:-400}" python -m swishbench run swish93.toml --artifacts /tmp/swcache \
-    --players "${HARNESS_PLAYERS:-1,22,93,1024}" ${HARNESS_FLAGS:-} \
+    --players "${HARNESS_PLAYERS:-1,22,93,1024}" ${HARNESS_BACKENDS:+--backends "$HARNESS_BACKENDS"} ${HARNESS_FLAGS:-} \
     --json "$out/run_swish93_gpu.json" --markdown "$out/run_swish93_gpu.md" --plot "$out" > "$out/run_swish93_gpu.txt" 2>&1
   tail -60 "$out/run_swish93_gpu.txt"
+fi
+if has newton; then
+  # swishbench's warp XPBD step against Newton's SolverXPBD, same garment and device (needs
+  # warp staged with --cpu: Newton's finalize launches CPU kernels).
+  timeout "${NEWTON_TIMEOUT:-300}" python benchmarks/bake_vs_newton.py --device cuda ${NEWTON_FLAGS:-} \
+    --out "$out/bake_vs_newton_gpu.json" > "$out/bake_vs_newton_gpu.txt" 2>&1
+  tail -25 "$out/bake_vs_newton_gpu.txt"
 fi
 if has dask; then
   # Dask bake with one GPU worker against the local GPU bake, production preset. Two rounds
