@@ -283,15 +283,26 @@ def main() -> None:
     except KeyboardInterrupt:
         console.print("interrupted; committed batches are kept (re-run with --resume)")
         sys.exit(130)
-    except Exception as e:  # click's own usage errors
-        import click
-
-        if isinstance(e, click.exceptions.ClickException):
+    except Exception as e:  # click's own usage errors (a wrong option, a missing argument)
+        if isinstance(e, _click_classes("ClickException")):
             e.show()
             sys.exit(e.exit_code)
-        if isinstance(e, click.exceptions.Abort):
+        if isinstance(e, _click_classes("Abort")):
             sys.exit(130)
         raise
+
+
+def _click_classes(name: str) -> tuple[type, ...]:
+    """click's exception class ``name``, and typer's vendored copy of it (typer >= 0.20
+    ships its own click, whose exceptions are not click's)."""
+    import click
+
+    found = [getattr(click.exceptions, name)]
+    try:
+        from typer._click import exceptions as vendored
+    except ImportError:
+        return tuple(found)
+    return tuple(dict.fromkeys(found + [getattr(vendored, name, found[0])]))
 
 
 if __name__ == "__main__":

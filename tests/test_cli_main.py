@@ -16,3 +16,17 @@ def test_interrupt_exits_130_and_says_what_is_kept(monkeypatch, capsys):
 def test_a_clean_run_exits_0(monkeypatch):
     monkeypatch.setattr(cli, "app", lambda standalone_mode: 0)
     cli.main()  # no SystemExit
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["plan", "--bogus"], "No such option: --bogus"),
+    (["run", "--players"], "requires an argument"),
+    (["no-such-command"], "No such command"),
+])
+def test_usage_errors_are_a_message_and_exit_2_not_a_traceback(monkeypatch, capsys, argv, says):
+    monkeypatch.setattr("sys.argv", ["swishbench", *argv])
+    with pytest.raises(SystemExit) as e:
+        cli.main()
+    err = capsys.readouterr().err
+    assert e.value.code == 2
+    assert says in err and "Traceback" not in err, err
