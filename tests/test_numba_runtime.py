@@ -112,6 +112,43 @@ def test_serial_twins_write_the_same_bits_as_the_parallel_kernels(dtype, players
         assert (out[True][name] >= 0).all() if name == "index" else np.isfinite(out[True][name]).all(), name
 
 
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+@pytest.mark.parametrize("players, mesh", [(1, "1k"), (4, "tiny")])
+def test_one_call_frame_writes_the_stage_by_stage_bits(dtype, players, mesh):
+    """A small full batch runs its frame as one compiled call (runtime_numba.frame_serial):
+    frame after frame (the temporal filter carries textures over) it writes what the stages
+    one by one write, bit for bit, every output written (poisoned first)."""
+    model = random_model(mesh, seed=50 + players)
+    rng = np.random.default_rng(50 + players)
+    poses, tex = [random_rotations(players, rng) for _ in range(3)], random_textures(players, model, rng)
+    one_call = numba_runtime(model, dtype, players, drama=1.3, decay=0.25)
+    staged = numba_runtime(model, dtype, players, drama=1.3, decay=0.25)
+    assert one_call._frame_args is not None, "a small full batch should take the one-call frame"
+    for rt in (one_call, staged):
+        rt.poison()
+        rt.write("textures", tex)
+    for k, q in enumerate(poses):
+        one_call.set_rotations(q)
+        one_call.frame()
+        staged.set_rotations(q)
+        for _, step in staged.stage_sequence():
+            step()
+        for name in OUTPUTS:
+            got = one_call.read(name)
+            np.testing.assert_array_equal(got, staged.read(name), err_msg=f"frame {k}: {name}")
+            assert (got >= 0).all() if name == "index" else np.isfinite(got).all(), name
+
+
+def test_one_call_frame_only_where_every_kernel_is_serial_and_every_player_runs_every_stage():
+    from swishbench.backends.base import Layout
+
+    model = random_model("1k", seed=3)
+    assert numba_runtime(model, "float32", 1)._frame_args is not None
+    assert numba_runtime(model, "float32", 1, options={"serial": False})._frame_args is None
+    assert numba_runtime(model, "float32", 1024)._frame_args is None
+    assert numba_runtime(model, "float32", 2, layout=Layout(2, 2, 1))._frame_args is None
+
+
 def test_serial_auto_picks_the_calling_thread_for_small_work_only():
     model = random_model("1k", seed=2)
     assert set(numba_runtime(model, "float32", 1).serial_kernels()) == {"inference", "pca_decode", "skin_normals",
@@ -208,7 +245,7 @@ def test_bad_drama_and_options_are_clear_errors():
 def test_compile_time_is_reported_per_stage_and_paid_once():
     model = random_model("tiny")
     first = numba_runtime(model, "float32", 3)
-    assert set(first.compile_times) == set(RUNTIME_STAGES)
+    assert set(first.compile_times) == {*RUNTIME_STAGES, "frame"}  # 3 tiny players: the one-call frame too
     assert first.compile_seconds() == pytest.approx(sum(first.compile_times.values()))
     again = numba_runtime(model, "float32", 5)  # same types: nothing left to compile
     assert again.compile_seconds() < 0.5

@@ -156,8 +156,19 @@ class NumbaRuntime(HostRuntime):
             self._keys = np.ascontiguousarray(m.db_keys, dtype=dt)
         if runs("unpack"):
             self._setup_unpack()
+        # A small full batch (every kernel serial, every player every stage) runs its frame
+        # as one compiled call (runtime_numba.frame_serial): the same kernels, one dispatch.
+        lay = self.layout
+        self._one_call_frame = (self._serial.issuperset(KERNELS) and lay.mesh == lay.normals == self.players
+                                and set(lay.stages) == set(self.STAGE_KERNELS))
+        self._frame_args = None
         self.compile_times: dict[str, float] = {}
         self._warm_up()
+        if self._one_call_frame:
+            b = self.buffers
+            self._frame_args = self._frame_arguments(b["rotations"], b["weights"], self._scratch, self._z,
+                                                     self._offsets_flat, b["offsets"], b["positions"], b["normals"],
+                                                     self._deform_scratch, b["index"], self._textures_rows)
 
     def _setup_inference(self, n_threads):
         p, dt = self.players, self.np_dtype
@@ -244,6 +255,24 @@ class NumbaRuntime(HostRuntime):
             raise SwishbenchError(f"unpack: player {bad}: map index {index[bad]} is outside the database "
                                   f"[0, {len(self._vq_indices) - 1}]")
 
+    def _frame_arguments(self, rotations, weights, scratch, z, offsets_flat, offsets, positions, normals,
+                         deform_scratch, index, texture_rows) -> tuple:
+        """frame_serial's arguments: each stage's, in the order its kernels take them."""
+        return (rotations, weights, self.drama, *self._feat, self._wts, self._biases, self._act,
+                float(self.model.weight_scale), scratch, z,
+                self._mean, self._basis, offsets_flat, self._tile, min(self._player_chunks, len(weights)),
+                offsets, self._rest_t, self._skin_t, self._heights, self._faces_t, self._adj_t, self._over_ids,
+                self._over_faces, self._weld, positions, normals, *deform_scratch,
+                self._keys, index, self._decoded, self._vq_indices, self.decay, texture_rows)
+
+    def frame(self):
+        if self._frame_args is None:
+            return super().frame()
+        bad = self._k.frame_serial(*self._frame_args)
+        if bad >= 0:
+            raise SwishbenchError(f"unpack: player {bad}: map index {self.buffers['index'][bad]} is outside the "
+                                  f"database [0, {len(self._vq_indices) - 1}]")
+
     def _warm_up(self):
         """Compile (or load from numba's cache) each kernel: one call on one dummy player."""
         m, dt = self.model, self.np_dtype
@@ -266,6 +295,13 @@ class NumbaRuntime(HostRuntime):
             t0 = time.perf_counter()
             self._threaded(steps[stage], *self.STAGE_KERNELS[stage])
             self.compile_times[stage] = time.perf_counter() - t0
+        if self._one_call_frame:
+            t0 = time.perf_counter()
+            self._k.frame_serial(*self._frame_arguments(
+                rot, weights, np.zeros((1,) + self._scratch.shape[1:], dt), z, offsets.reshape(1, -1), offsets,
+                positions, normals, tuple(a[:1] for a in self._deform_scratch), index,
+                textures.reshape(1, textures.shape[1], -1)))
+            self.compile_times["frame"] = time.perf_counter() - t0
 
     def set_rotations(self, rotations):
         # The common case (float64, this runtime's shape, every quaternion near unit, w != 0)

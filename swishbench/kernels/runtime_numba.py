@@ -543,6 +543,26 @@ pca_decode_serial = _serial_twin(pca_decode)
 skin_normals_serial = _serial_twin(skin_normals)
 select_serial = _serial_twin(select)
 unpack_serial = _serial_twin(unpack)
+
+
+@njit(cache=True, error_model="numpy")
+def frame_serial(rot, weights, drama, fmin, fmax, fmean, fstd, wts, biases, act, scale, scratch, z,
+                 mean, basis, offsets_flat, tile, player_chunks, offsets, rest_t, skin_t, heights, faces_t, adj_t,
+                 over_ids, over_faces, weld, positions, normals, xyz, posed, face_n, unit, R, t,
+                 keys, index, decoded, vq_indices, decay, textures):
+    """A whole frame of a small batch (every player every stage) in one compiled call: the
+    five serial twins in stage order, as the stages call them. At one player most of a
+    stage-by-stage frame is not arithmetic: each of the five calls pays numba's dispatch
+    (~0.9 us a call and ~0.1 us an array argument on the dev VM) and the runtime's Python
+    around it. Same kernels, so the same bits. Returns unpack's code (-1, or a bad player)."""
+    inference_serial(rot, weights, drama, fmin, fmax, fmean, fstd, wts, biases, act, scale, scratch, z)
+    pca_decode_serial(weights, mean, basis, offsets_flat, tile, player_chunks)
+    skin_normals_serial(rot, offsets, rest_t, skin_t, heights, faces_t, adj_t, over_ids, over_faces, weld, positions,
+                        normals, xyz, posed, face_n, unit, R, t)
+    select_serial(weights, keys, index)
+    return unpack_serial(index, decoded, vq_indices, decay, textures)
+
+
 #: kernel name -> (parallel kernel, serial twin)
 SERIAL = {"inference": (inference, inference_serial), "pca_decode": (pca_decode, pca_decode_serial),
           "skin_normals": (skin_normals, skin_normals_serial), "select": (select, select_serial),
