@@ -217,7 +217,8 @@ def test_run_writes_json_that_validates_markdown_and_plots(tiny_run):
             assert s["median_us"] > 0 and s["per_player_us"] == pytest.approx(s["median_us"] / s["players"])
             # every sample is kept, and the statistics are those of the samples
             assert len(s["samples_us"]["device"]) == s["reps"] == len(s["samples_us"]["thread"])
-            assert s["median_us"] == pytest.approx(float(np.median(s["samples_us"]["device"])), rel=1e-6)
+            # samples are kept to 0.1 ns (SAMPLE_DIGITS), so their median may differ by half of that
+            assert s["median_us"] == pytest.approx(float(np.median(s["samples_us"]["device"])), rel=1e-6, abs=5e-5)
             assert (s["mode"], s["timer"]) == ("host", "wall")
         assert stages["deform"]["roofline"]["valid"] in (True, False)
         assert all(c["match"] for c in b["memory_check"]), b["memory_check"]
