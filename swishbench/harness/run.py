@@ -293,17 +293,20 @@ def _rss_peak_bytes() -> int | None:
 
 
 def overlap_sides(col, stages: list[dict]) -> dict | None:
-    """An overlapped column's two sides, each timed alone (median of its steps): the host's
-    inference and the device's work (the transfers and the device stages), beside the
-    overlapped frame; ``hidden_us`` is how much of the shorter side the overlap hid."""
+    """An overlapped column's two sides, each step timed alone (medians): the issuing
+    thread's (the upload, the inference, the transfers: host work, the copies' API calls
+    included) and the device parts' stages, beside the overlapped frame. ``hidden_us`` is
+    how much the overlap hid (host + device - frame; 0 or less: nothing)."""
     if not col.spec.overlap:
         return None
-    rows = {r["stage"]: r for r in stages}
-    host = rows["inference"]["median_us"]
-    device = sum(r["median_us"] for r in stages if r["stage"] not in ("upload", "inference", "frame"))
-    frame = rows["frame"]["median_us"]
-    return {"host_us": host, "device_us": device, "frame_us": frame, "hidden_us": host + device - frame,
-            "frame_per_player_us": rows["frame"]["per_player_us"]}
+    host_steps = [r for r in stages if r["stage"] in ("upload", "inference") or r["stage"].startswith("transfer")]
+    device_steps = [r for r in stages if r not in host_steps and r["stage"] != "frame"]
+    host = sum(r["median_us"] for r in host_steps)
+    device = sum(r["median_us"] for r in device_steps)
+    frame = next(r for r in stages if r["stage"] == "frame")
+    return {"host_us": host, "device_us": device, "frame_us": frame["median_us"],
+            "hidden_us": host + device - frame["median_us"], "frame_per_player_us": frame["per_player_us"],
+            "host_steps": [r["stage"] for r in host_steps], "device_steps": [r["stage"] for r in device_steps]}
 
 
 def backend_notes(col, stages: list[dict] | None = None) -> str:
@@ -313,8 +316,9 @@ def backend_notes(col, stages: list[dict] | None = None) -> str:
     sides = overlap_sides(col, stages) if stages else None
     if sides:
         notes.append(f"overlapped: the device frame N under the host inference of N+1, outputs one frame late; frame "
-                     f"{sides['frame_us']:.1f} us against host {sides['host_us']:.1f} us + device "
-                     f"{sides['device_us']:.1f} us timed alone ({sides['hidden_us']:.1f} us hidden)")
+                     f"{sides['frame_us']:.1f} us against host {sides['host_us']:.1f} us (upload, inference, "
+                     f"transfers) + device {sides['device_us']:.1f} us timed alone ({sides['hidden_us']:.1f} us "
+                     "hidden)")
     return "; ".join(notes)
 
 
