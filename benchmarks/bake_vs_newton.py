@@ -172,9 +172,10 @@ class Side:
 
 
 class SwishbenchWarp(Side):
-    """swishbench's WarpClothSolver. ``resident``: its recorded frame (CUDA graph on CUDA)
-    replayed on device-resident x, v with only the frame's kinematics uploaded, as the Newton
-    side does; otherwise through ``frame()``, which copies x and v host<->device every frame."""
+    """swishbench's WarpClothSolver. ``resident``: as the bake runs its protocol
+    (``begin``, ``step`` a frame, ``end``: x and v stay on the device, only each frame's
+    kinematics are uploaded), as the Newton side runs; otherwise through ``frame()``, which
+    copies x and v host<->device every frame."""
 
     precision = "f64"
 
@@ -182,8 +183,8 @@ class SwishbenchWarp(Side):
         super().__init__(setup, kin, device)
         self.resident = resident
         self.name = "swishbench" if resident else "swishbench_frame"
-        self.label = ("WarpClothSolver, device-resident state" if resident
-                      else "WarpClothSolver.frame() (host x, v per frame, as the bake)")
+        self.label = ("WarpClothSolver begin/step/end (device-resident x, v, as the bake)" if resident
+                      else "WarpClothSolver.frame() (host x, v every frame)")
 
     def prepare(self):
         t0 = time.perf_counter()
@@ -195,16 +196,6 @@ class SwishbenchWarp(Side):
         self.solver.frame(self.x, self.v, kin, damping)  # first replay of the graph
         self.warmup_s = time.perf_counter() - t0 - self.build_s
         self.graph = "CUDA graph" if self.solver._graph is not None else "none (recorded launches)"
-        self.uploads = [self.device_kinematics(k, d) for k, d in self.kin] if self.resident else None
-
-    def device_kinematics(self, kin: dict, damping: float) -> dict:
-        """The frame's kinematics and damping shaped as the solver's device buffers hold them."""
-        shaped = {name: np.ascontiguousarray(kin[name], dtype=np.float64) for name in self.solver._kin}
-        lead = shaped["capsules"].shape[:3]
-        shaped["capsules"] = shaped["capsules"].reshape(lead + (6,))
-        shaped["box_rot"] = shaped["box_rot"].reshape(shaped["box_rot"].shape[:3] + (9,))
-        shaped["damping"] = np.array([damping_factor(self.setup.model, damping)])
-        return shaped
 
     def reset_host(self):
         self.x = self.rest_batch()
@@ -212,34 +203,23 @@ class SwishbenchWarp(Side):
 
     def reset(self):
         self.reset_host()
-        if self.resident:
-            self.solver._x.assign(self.x)
-            self.solver._v.zero_()
 
     def run(self, frames):
+        s = self.solver
         if not self.resident:
             for f in range(frames):
                 kin, damping = self.kin_at(f)
-                self.solver.frame(self.x, self.v, kin, damping)  # ends with a download: synchronised
+                s.frame(self.x, self.v, kin, damping)  # ends with a download: synchronised
             return
-        # WarpClothSolver has no device-resident API (frame() takes host arrays), so this loop
-        # reaches into its buffers and does what frame() does, less the copies of x and v.
-        s = self.solver
+        s.begin(self.x, self.v)
         for f in range(frames):
-            upload = self.uploads[min(f, len(self.uploads) - 1)]
-            for name, arr in s._kin.items():
-                if arr.size:
-                    arr.assign(upload[name])
-            s._damping.assign(upload["damping"])
-            if s._graph is not None:
-                wp.capture_launch(s._graph)
-            else:
-                for step in s._steps:
-                    step()
-        wp.synchronize_device(s._dev)
+            s.step(*self.kin_at(f))
+        wp.synchronize_device(s._dev)  # the one download of a protocol (end()) is left out
 
     def positions(self):
-        return self.solver._x.numpy() if self.resident else self.x
+        if self.resident:
+            self.solver.end()
+        return self.x
 
 
 class NumbaSide(Side):

@@ -146,3 +146,30 @@ def test_truncated_or_foreign_files_fail_clearly(tiny_bake, tmp_path):
         f.attrs["format_version"] = 99
     with pytest.raises(BakeFileError, match="version 99"):
         open_bake(other)
+
+
+@pytest.mark.parametrize("backend", ["warp", "numba"])
+def test_a_protocol_kept_on_the_solver_writes_the_per_frame_bits(backend):
+    """run_protocol simulates through begin/step/end (warp keeps x, v on its device between
+    frames): the same bits as a frame() per frame, which copies x, v both ways every frame;
+    and the velocity is the last frame's displacement."""
+    pytest.importorskip(backend)
+    from swishbench.backends.base import ClothSolver
+
+    setup = AssetSetup.build(tiny_config(protocol={"transition_frames": 4, "settle_frames": 3}), "default_body")
+    angles = np.radians(np.random.default_rng(3).uniform(-10, 10, size=(3, 4, 2)))
+
+    class PerFrame(ClothSolver):  # the base class's begin/step/end: frame() on the host arrays
+        def __init__(self, inner):
+            super().__init__(inner.model)
+            self.inner = inner
+
+        def frame(self, x, v, kinematics, damping):
+            self.inner.frame(x, v, kinematics, damping)
+
+    solver = get_backend(backend).cloth_solver(setup.model)
+    x, v = run_protocol(setup, solver, angles)
+    x_ref, v_ref = run_protocol(setup, PerFrame(get_backend(backend).cloth_solver(setup.model)), angles)
+    np.testing.assert_array_equal(x, x_ref)
+    np.testing.assert_array_equal(v, v_ref)
+    assert np.abs(v).max() > 0 and np.isfinite(x).all()

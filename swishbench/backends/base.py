@@ -124,6 +124,25 @@ class ClothSolver(ABC):
         (S+1, B, Cc, 2, 3), ``box_centers`` (S+1, B, Cb, 3), ``box_rot`` (S+1, B, Cb, 3, 3).
         """
 
+    # A simulation of many frames: ``begin(x, v)``, ``step(kinematics, damping)`` per frame,
+    # ``end()``. Here each step is a frame() on the host arrays; a device solver overrides
+    # them to keep x, v on its device between frames (one upload, one download a protocol).
+    def begin(self, x: np.ndarray, v: np.ndarray) -> None:
+        """Start a simulation from x, v (B, N, 3) float64 host arrays (advanced in place)."""
+        self._state = (x, v)
+
+    def step(self, kinematics: Mapping[str, np.ndarray], damping: float) -> None:
+        """Advance the simulation begun by :meth:`begin` by one frame (as :meth:`frame`)."""
+        self.frame(*self._state, kinematics, damping)
+
+    def positions(self) -> np.ndarray:
+        """A host copy of the current positions (B, N, 3)."""
+        return self._state[0].copy()
+
+    def end(self) -> tuple[np.ndarray, np.ndarray]:
+        """Finish: the host arrays given to :meth:`begin`, holding the final x, v."""
+        return self._state
+
 
 # ----------------------------------------------------------------------------- runtime
 @dataclass

@@ -552,8 +552,10 @@ class WarpClothSolver(ClothSolver):
     """The XPBD frame as float64 Warp kernels (same order of operations as numba).
 
     Device buffers are sized by the batch of the first frame (and re-made when the batch
-    or the kinematics' shapes change); each frame uploads x, v and the kinematic
-    sequences, launches every substep, and downloads x, v in place. On CUDA the frame's
+    or the kinematics' shapes change). A simulation (``begin``, ``step`` a frame, ``end``:
+    how the bake runs its protocol) uploads x, v once, then each frame its kinematic
+    sequences, launches every substep, and downloads x, v at the end; ``frame`` is one
+    such step with its upload and download. On CUDA the frame's
     launches are captured in a CUDA graph after the first frame of a shape (option
     ``cuda_graph``, default True).
     """
@@ -630,41 +632,74 @@ class WarpClothSolver(ClothSolver):
         return steps
 
     def frame(self, x, v, kinematics, damping):
-        kin = {
-            "pins": np.asarray(kinematics["pins"], dtype=np.float64),
-            "capsules": np.asarray(kinematics["capsules"], dtype=np.float64),
-            "box_centers": np.asarray(kinematics["box_centers"], dtype=np.float64),
-            "box_rot": np.asarray(kinematics["box_rot"], dtype=np.float64),
-        }
-        kin["capsules"] = kin["capsules"].reshape(kin["capsules"].shape[:3] + (6,))
-        kin["box_rot"] = kin["box_rot"].reshape(kin["box_rot"].shape[:3] + (9,))
-        key = (x.shape[:2], *(kin[name].shape for name in ("pins", "capsules", "box_centers", "box_rot")))
+        self.begin(x, v)
+        self.step(kinematics, damping)
+        self.end()
+
+    # x, v stay on the device from begin() to end(): a frame uploads only its kinematics
+    # (at 256 poses of the production garment, x and v are 48 MB each way a frame).
+    def begin(self, x, v):
+        self._host_state, self._resident = (x, v), False
+
+    def step(self, kinematics, damping):
+        kin = self._kinematics(kinematics)
+        key = (self._host_state[0].shape[:2], *(kin[name].shape for name in ("pins", "capsules", "box_centers",
+                                                                             "box_rot")))
         if key != self._shape_key:
+            self._download()  # a new shape re-makes the buffers: the state goes through the host
             self._allocate(key)
-        wp = self._wp
-        self._x.assign(np.ascontiguousarray(x, dtype=np.float64))
-        self._v.assign(np.ascontiguousarray(v, dtype=np.float64))
+        if not self._resident:
+            x, v = self._host_state
+            self._x.assign(np.ascontiguousarray(x, dtype=np.float64))
+            self._v.assign(np.ascontiguousarray(v, dtype=np.float64))
+            self._resident = True
         for name, arr in self._kin.items():
             if arr.size:
                 arr.assign(np.ascontiguousarray(kin[name]))
         self._damping.assign(np.array([max(0.0, 1.0 - damping * self.model.dt)]))
+        self._launch()
+
+    def positions(self):
+        return self._x.numpy().copy() if self._resident else self._host_state[0].copy()
+
+    def end(self):
+        self._download()
+        return self._host_state
+
+    def _download(self):
+        if getattr(self, "_resident", False):
+            x, v = self._host_state
+            x[...] = self._x.numpy()
+            v[...] = self._v.numpy()
+            self._resident = False
+
+    @staticmethod
+    def _kinematics(kinematics) -> dict:
+        kin = {name: np.asarray(kinematics[name], dtype=np.float64)
+               for name in ("pins", "capsules", "box_centers", "box_rot")}
+        kin["capsules"] = kin["capsules"].reshape(kin["capsules"].shape[:3] + (6,))
+        kin["box_rot"] = kin["box_rot"].reshape(kin["box_rot"].shape[:3] + (9,))
+        return kin
+
+    def _launch(self):
+        """The frame's substeps: the graph's replay, or the launches (captured on CUDA after
+        the first frame of a shape; replays read the same buffers)."""
+        wp = self._wp
         if self._graph is not None:
             wp.capture_launch(self._graph)
-        else:
-            for step in self._steps:
-                step()
-            if self.cuda_graph:
-                try:  # capture for the next frames of this shape (replays read the same buffers)
-                    with wp.ScopedCapture(device=self._dev, force_module_load=False) as capture:
-                        for step in self._steps:
-                            step()
-                    self._graph = capture.graph
-                except Exception as e:
-                    warnings.warn(f"warp cloth solver: CUDA graph capture failed ({type(e).__name__}: {e}); "
-                                  "frames run eagerly", RuntimeWarning, stacklevel=2)
-                    self.cuda_graph = False
-        x[...] = self._x.numpy()
-        v[...] = self._v.numpy()
+            return
+        for step in self._steps:
+            step()
+        if self.cuda_graph:
+            try:
+                with wp.ScopedCapture(device=self._dev, force_module_load=False) as capture:
+                    for step in self._steps:
+                        step()
+                self._graph = capture.graph
+            except Exception as e:
+                warnings.warn(f"warp cloth solver: CUDA graph capture failed ({type(e).__name__}: {e}); "
+                              "frames run eagerly", RuntimeWarning, stacklevel=3)
+                self.cuda_graph = False
 
 
 # ----------------------------------------------------------------------------- backend

@@ -60,14 +60,19 @@ def run_protocol(setup: AssetSetup, solver, angles: np.ndarray) -> tuple[np.ndar
 
     # The next frame's kinematics are computed while the solver runs this one (a GPU
     # solver waits on its device with the GIL released).
+    # A device solver keeps x, v on its device from begin() to end(); the host sees them
+    # before the last frame (for the velocity) and at the end.
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="kinematics-ahead") as ahead:
         upcoming = ahead.submit(kinematics_of, 0)
+        solver.begin(x, v)
         for frame in range(frames):
             kin, damping = upcoming.result()
             if frame + 1 < frames:
                 upcoming = ahead.submit(kinematics_of, frame + 1)
-            x_before = x.copy()
-            solver.frame(x, v, kin, damping)
+            if frame == frames - 1:
+                x_before = solver.positions()
+            solver.step(kin, damping)
+        x, v = solver.end()
     return x, (x - x_before) * setup.config.solver.fps
 
 
