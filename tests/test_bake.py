@@ -148,9 +148,9 @@ def test_truncated_or_foreign_files_fail_clearly(tiny_bake, tmp_path):
         open_bake(other)
 
 
-@pytest.mark.parametrize("backend", ["warp", "numba"])
+@pytest.mark.parametrize("backend", ["warp", "torch", "numba"])
 def test_a_protocol_kept_on_the_solver_writes_the_per_frame_bits(backend):
-    """run_protocol simulates through begin/step/end (warp keeps x, v on its device between
+    """run_protocol simulates through begin/step/end (warp and torch keep x, v on their device between
     frames): the same bits as a frame() per frame, which copies x, v both ways every frame;
     and the velocity is the last frame's displacement."""
     pytest.importorskip(backend)

@@ -134,7 +134,8 @@ class PinnedUpload:
 class TorchClothSolver(ClothSolver):
     """XPBD frame (float64) on a torch device: the substep of :mod:`xpbd_numpy`, vectorised
     over batch and colour; x, v are uploaded once per frame and stay on the device for
-    all its substeps."""
+    all its substeps; from ``begin`` to ``end`` (the bake's protocol) they stay there
+    between frames too."""
 
     def __init__(self, model, device: str = "cpu"):
         super().__init__(model, device)
@@ -142,12 +143,36 @@ class TorchClothSolver(ClothSolver):
 
         self._kernels = xpbd_torch
         self._model = xpbd_torch.XPBDModel(model, device)
+        self._tensors = None
 
-    def frame(self, x, v, kinematics, damping):
+    def _check(self, x, v):
         if x.shape != v.shape or x.ndim != 3 or x.shape[1:] != (self.model.n_particles, 3):
             raise SwishbenchError(f"torch cloth_step: x and v must have shape (B, {self.model.n_particles}, 3), "
                                   f"got {x.shape} and {v.shape}")
+
+    def frame(self, x, v, kinematics, damping):
+        self._check(x, v)
         self._kernels.frame(x, v, self._model, kinematics, float(damping))
+
+    def begin(self, x, v):
+        self._check(x, v)
+        import torch
+
+        self._state = (x, v)
+        self._tensors = tuple(torch.tensor(np.asarray(a, dtype=np.float64), device=self._model.device) for a in (x, v))
+
+    def step(self, kinematics, damping):
+        self._kernels.frame_on_device(*self._tensors, self._model, kinematics, float(damping))
+
+    def positions(self):
+        return self._tensors[0].cpu().numpy().copy()
+
+    def end(self):
+        x, v = self._state
+        x[...] = self._tensors[0].cpu().numpy()
+        v[...] = self._tensors[1].cpu().numpy()
+        self._tensors = None
+        return x, v
 
 
 # ----------------------------------------------------------------------------- runtime

@@ -180,9 +180,16 @@ def substep(x, v, x_prev, lam, m: XPBDModel, kin_prev, kin, damping: float) -> N
 
 def frame(x: np.ndarray, v: np.ndarray, m: XPBDModel, kinematics, damping: float) -> None:
     """Advance host float64 arrays x, v (B, N, 3) in place by one frame (S substeps)."""
+    xt = torch.tensor(np.asarray(x, dtype=np.float64), device=m.device)
+    vt = torch.tensor(np.asarray(v, dtype=np.float64), device=m.device)
+    frame_on_device(xt, vt, m, kinematics, damping)
+    x[...] = xt.cpu().numpy()
+    v[...] = vt.cpu().numpy()
+
+
+def frame_on_device(xt: torch.Tensor, vt: torch.Tensor, m: XPBDModel, kinematics, damping: float) -> None:
+    """Advance float64 tensors x, v (B, N, 3) on the model's device in place by one frame."""
     dev = m.device
-    xt = torch.tensor(np.asarray(x, dtype=np.float64), device=dev)
-    vt = torch.tensor(np.asarray(v, dtype=np.float64), device=dev)
     kin = {k: torch.as_tensor(np.ascontiguousarray(a, dtype=np.float64)).to(dev) for k, a in kinematics.items()}
     x_prev = torch.empty_like(xt)
     lam = torch.zeros((xt.shape[0], m.n_constraints), dtype=F64, device=dev)
@@ -191,5 +198,3 @@ def frame(x: np.ndarray, v: np.ndarray, m: XPBDModel, kinematics, damping: float
         before = {k: a[s] for k, a in kin.items()}
         after = {k: a[s + 1] for k, a in kin.items()}
         substep(xt, vt, x_prev, lam, m, before, after, damping)
-    x[...] = xt.cpu().numpy()
-    v[...] = vt.cpu().numpy()
