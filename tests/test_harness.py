@@ -232,6 +232,10 @@ def test_run_writes_json_that_validates_markdown_and_plots(tiny_run):
     sides = overlapped["overlap"]
     frame = next(s for s in overlapped["stages"] if s["stage"] == "frame")
     assert sides["frame_us"] == frame["median_us"] and sides["host_us"] > 0 and sides["device_us"] > 0
+    assert sides["host_steps"] == ["upload", "inference", "transfer rotations+weights numba:cpu -> numpy:cpu"]
+    assert sides["device_steps"] == ["deform", "select", "unpack"]
+    rows = {r["stage"]: r["median_us"] for r in overlapped["stages"]}
+    assert sides["host_us"] == pytest.approx(sum(rows[s] for s in sides["host_steps"]))
     assert "overlapped: the device frame N under the host inference of N+1" in overlapped["notes"]
     assert result["backends"][1]["overlap"] is None
     # the same kernels: the overlap changes when outputs appear, not what they are
