@@ -296,7 +296,7 @@ def test_prepare_compiles_what_the_runtime_will_pick():
 @pytest.mark.parametrize("dtype", ["float64", "float32"])
 @pytest.mark.parametrize("players", [1, 93, 1024])
 def test_compiled_rotation_check_writes_the_references_bits(dtype, players):
-    """set_rotations' compiled common case (runtime_numba.normalise_rotations) stores what
+    """set_rotations' compiled common case (rotations_numba.normalise_rotations) stores what
     the reference's validate_rotations gives, bit for bit, on fresh non-unit inputs."""
     model = random_model("tiny", seed=21)
     rt = get_backend("numba").runtime(model, "cpu", dtype, players)

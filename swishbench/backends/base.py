@@ -357,26 +357,33 @@ class Runtime(ABC):
         return f"unknown option(s) {', '.join(unknown)}; known options: {', '.join(cls.OPTIONS) or 'none'}"
 
     # -- data movement ---------------------------------------------------------------
-    def checked_rotations(self, rotations, scratch: bool = False) -> np.ndarray:
+    def checked_rotations(self, rotations, into: np.ndarray | None = None) -> np.ndarray:
         """``set_rotations``' input, validated by the reference (a :class:`PoseError` naming
         the player and joint, or the player count) and normalised: float64 (P, 4, 4).
 
-        ``scratch=True``: the common case (float64 input of this runtime's shape, every norm
-        within the tolerance, w != 0) is checked and normalised in one compiled call where
-        numba is installed (the reference's result bit for bit, ~2 us instead of ~15 at 93
-        players) into a float64 scratch array of this runtime's, which is returned: the
-        caller copies it before the next frame. Anything else takes the reference's path."""
-        if scratch and isinstance(rotations, np.ndarray) and rotations.dtype == np.float64:
+        ``into`` (an array of this runtime's rotations shape: its own buffer, or
+        :meth:`rotation_scratch`): the common case (float64 input of that shape, every norm
+        within the tolerance, w != 0) is checked and normalised into it in one compiled call
+        where numba is installed (the reference's result bit for bit, ~2 us instead of ~15
+        at 93 players), and ``into`` is returned. Anything else leaves ``into`` unwritten and
+        takes the reference's path."""
+        if (into is not None and isinstance(rotations, np.ndarray) and rotations.dtype == np.float64
+                and rotations.shape == into.shape and into.shape[0] == self.players):
             normalise = compiled_normaliser()
-            if normalise is not None:
-                if getattr(self, "_checked", None) is None:
-                    self._checked = np.empty((self.players, len(SPINE_JOINTS), 4))
-                if rotations.shape == self._checked.shape and normalise(rotations, self._checked, *UNIT_NORM2):
-                    return self._checked
+            if normalise is not None and normalise(rotations, into, *UNIT_NORM2):
+                return into
         q = validate_rotations(rotations, stage="set_rotations")
         if q.shape[0] != self.players:
             raise PoseError(f"set_rotations: rotations are for {q.shape[0]} players, the runtime has {self.players}")
         return q
+
+    def rotation_scratch(self) -> np.ndarray:
+        """A float64 array of this runtime's rotations shape for ``checked_rotations(into=)``
+        (a runtime that casts the rotations on their way to its device); the caller copies
+        it before the next frame."""
+        if getattr(self, "_checked", None) is None:
+            self._checked = np.empty((self.players, len(SPINE_JOINTS), 4))
+        return self._checked
 
     @abstractmethod
     def set_rotations(self, rotations: np.ndarray) -> None:

@@ -7,7 +7,7 @@ import time
 import numpy as np
 
 from swishbench.backends.base import Backend, ClothSolver
-from swishbench.backends.base import HostRuntime
+from swishbench.backends.base import HostRuntime, compiled_normaliser
 from swishbench.errors import SwishbenchError
 from swishbench.kernels import runtime_numpy as ref
 
@@ -127,6 +127,7 @@ class NumbaRuntime(HostRuntime):
         from swishbench.kernels import runtime_numba as kernels
 
         self._k = kernels
+        self._normalise = compiled_normaliser()
         m, dt = self.model, self.np_dtype
         threads = self.options.get("threads")
         if threads is not None and not (isinstance(threads, int) and 1 <= threads <= kernels.max_threads()):
@@ -305,11 +306,13 @@ class NumbaRuntime(HostRuntime):
 
     def set_rotations(self, rotations):
         # The common case (float64, this runtime's shape, every quaternion near unit, w != 0)
-        # in one compiled call; anything else through the reference's validation.
+        # checked straight into the rotations buffer in one compiled call (the kernel of
+        # Runtime.checked_rotations, called here directly: this is the whole upload of a CPU
+        # frame, and the gate saw the extra call layer cost 9 % of it); anything else
+        # through the reference's validation.
         buf = self.buffers.get("rotations")
         if (buf is not None and isinstance(rotations, np.ndarray) and rotations.dtype == np.float64
-                and rotations.shape == buf.shape
-                and self._k.normalise_rotations(rotations, buf, *ref.UNIT_NORM2)):
+                and rotations.shape == buf.shape and self._normalise(rotations, buf, *ref.UNIT_NORM2)):
             return
         super().set_rotations(rotations)
 

@@ -151,8 +151,9 @@ class TorchClothSolver(ClothSolver):
                                   f"got {x.shape} and {v.shape}")
 
     def frame(self, x, v, kinematics, damping):
-        self._check(x, v)
-        self._kernels.frame(x, v, self._model, kinematics, float(damping))
+        self.begin(x, v)
+        self.step(kinematics, damping)
+        self.end()
 
     def begin(self, x, v):
         self._check(x, v)
@@ -279,7 +280,7 @@ class TorchRuntime(Runtime):
     def set_rotations(self, rotations):
         # Checked into the runtime's float64 scratch (compiled where numba is installed),
         # then cast into the pinned staging of the asynchronous copy.
-        q = self.checked_rotations(rotations, scratch=True)
+        q = self.checked_rotations(rotations, into=self.rotation_scratch())
         if "rotations" in self.buffers:
             self._uploads["rotations"](q)
 

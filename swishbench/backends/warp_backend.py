@@ -420,7 +420,7 @@ class WarpRuntime(Runtime):
     def set_rotations(self, rotations):
         # Checked into the runtime's float64 scratch (compiled where numba is installed),
         # then cast into the pinned staging of the asynchronous copy.
-        q = self.checked_rotations(rotations, scratch=True)
+        q = self.checked_rotations(rotations, into=self.rotation_scratch())
         if "rotations" in self.buffers:
             self._uploads["rotations"](q)
 
@@ -585,6 +585,7 @@ class WarpClothSolver(ClothSolver):
         }
         self._damping = wp.zeros(1, dtype=wp.float64, device=dev)
         self._shape_key = None
+        self._host_state, self._resident = None, False  # begin() .. end()
         self._graph = None
 
     def _allocate(self, key):
@@ -667,7 +668,7 @@ class WarpClothSolver(ClothSolver):
         return self._host_state
 
     def _download(self):
-        if getattr(self, "_resident", False):
+        if self._resident:
             x, v = self._host_state
             x[...] = self._x.numpy()
             v[...] = self._v.numpy()

@@ -239,6 +239,7 @@ def measure_scene(p: Prepared, data: SceneData, scene: Scene | None = None, prog
             parts = [_accuracy(data, col, ap, scene.runtime.decay) for ap in players
                      if len(evals[ap.asset]["rotations"])]
             accuracy = acc_mod.combine(parts) if parts else None
+        sides = overlap_sides(col, stages)
         results.append({
             "name": col.name, "device": "+".join(dict.fromkeys(col.placement.values())),
             "placement": col.placement, "precision": col.dtypes, "options": col.spec.options,
@@ -247,7 +248,7 @@ def measure_scene(p: Prepared, data: SceneData, scene: Scene | None = None, prog
             "device_memory": device_memory_rows(col, tracked),
             "accuracy": accuracy, "compile_s": col.compile_s, "warmup_s": col.warmup_s, "build_s": col.build_s,
             "timer_overhead_us": col.timer_overhead, "host_peak_bytes": col.host_peak_bytes,
-            "overlap": overlap_sides(col, stages), "notes": backend_notes(col, stages),
+            "overlap": sides, "notes": backend_notes(col, sides),
         })
     return results
 
@@ -309,11 +310,10 @@ def overlap_sides(col, stages: list[dict]) -> dict | None:
             "host_steps": [r["stage"] for r in host_steps], "device_steps": [r["stage"] for r in device_steps]}
 
 
-def backend_notes(col, stages: list[dict] | None = None) -> str:
+def backend_notes(col, sides: dict | None = None) -> str:
     notes = []
     if any(parse_placement(w) == ("warp", "cpu") for w in col.placement.values()):
         notes.append("warp on CPU runs one thread")
-    sides = overlap_sides(col, stages) if stages else None
     if sides:
         notes.append(f"overlapped: the device frame N under the host inference of N+1, outputs one frame late; frame "
                      f"{sides['frame_us']:.1f} us against host {sides['host_us']:.1f} us (upload, inference, "

@@ -41,8 +41,6 @@ from llvmlite import ir
 from numba import config, get_num_threads, njit, prange, types
 from numba.extending import intrinsic, overload
 
-from swishbench.kernels.rotations_numba import normalise_rotations  # noqa: F401  (the runtime's kernel set)
-
 ACTIVATIONS = {"elu": 0, "relu": 1, "gelu": 2, "tanh": 3, "silu": 4}
 _CONTRACT = {"contract"}
 _REDUCE = {"contract", "reassoc"}

@@ -178,15 +178,6 @@ def substep(x, v, x_prev, lam, m: XPBDModel, kin_prev, kin, damping: float) -> N
     torch.div(x - x_prev, dt, out=v)
 
 
-def frame(x: np.ndarray, v: np.ndarray, m: XPBDModel, kinematics, damping: float) -> None:
-    """Advance host float64 arrays x, v (B, N, 3) in place by one frame (S substeps)."""
-    xt = torch.tensor(np.asarray(x, dtype=np.float64), device=m.device)
-    vt = torch.tensor(np.asarray(v, dtype=np.float64), device=m.device)
-    frame_on_device(xt, vt, m, kinematics, damping)
-    x[...] = xt.cpu().numpy()
-    v[...] = vt.cpu().numpy()
-
-
 def frame_on_device(xt: torch.Tensor, vt: torch.Tensor, m: XPBDModel, kinematics, damping: float) -> None:
     """Advance float64 tensors x, v (B, N, 3) on the model's device in place by one frame."""
     dev = m.device
