@@ -93,6 +93,14 @@ def bake(
     out.print(bake_table(reports))
 
 
+def _split(report, *keys) -> str:
+    """Figures of a bake's protocol split (the solver's time, cf. simulate.run_protocol)."""
+    split = report.solver_split
+    if report.cached or not all(k in split for k in keys):
+        return "-"
+    return " / ".join(f"{split[k]:.1f}" for k in keys)
+
+
 def bake_table(reports) -> Table:
     """One column per asset, one row per figure (fits a narrow terminal)."""
     table = Table(title="Bake report")
@@ -112,6 +120,8 @@ def bake_table(reports) -> Table:
         "max residual (m/s)": [f"{r.max_residual_mps:.4f}" for r in reports],
         "wall time (s)": [f"{r.wall_s:.1f}" for r in reports],
         "  solver / targets / write (s)": ["-" if r.cached else f"{r.solver_s:.1f} / {r.targets_s:.1f} / {r.write_s:.1f}" for r in reports],
+        "    kinematics computed / waited for (s)": [_split(r, "kinematics_s", "kinematics_wait_s") for r in reports],
+        "    solver frames / state copies (s)": [_split(r, "steps_s", "state_s") for r in reports],
         "poses/s": ["-" if r.cached else f"{r.poses_per_s:.2f}" for r in reports],
         "pose x vertex x substep /s": ["-" if r.cached else f"{r.throughput:.3g}" for r in reports],
         "file": [str(r.path) for r in reports],

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 import tomllib
 from pathlib import Path
 from typing import Annotated, Literal
@@ -259,13 +260,31 @@ def _read_toml(path: Path, what: str = "config") -> dict:
         raise ConfigError(f"{path}: malformed TOML: {e}") from None
 
 
+# pydantic names the branch of a union in an error's location ("list[BackendSpec]",
+# "literal['auto']"): not a key the user wrote.
+_UNION_BRANCH = re.compile(r"^[\w-]+\[.*\]$")
+
+
+def _user_errors(err: ValidationError) -> list[tuple[tuple, dict]]:
+    """(location without union branches, error): a union branch that failed on the value as
+    a whole (e.g. backends = 'auto' for a list of columns) is left out where another branch
+    got further into it."""
+    out = []
+    for e in err.errors():
+        loc = tuple(p for p in e["loc"] if not (isinstance(p, str) and _UNION_BRANCH.match(p)))
+        out.append((loc, e, bool(e["loc"]) and isinstance(e["loc"][-1], str) and bool(_UNION_BRANCH.match(e["loc"][-1]))))
+    deeper = [loc for loc, _, whole in out if not whole]
+    return [(loc, e) for loc, e, whole in out
+            if not (whole and any(len(d) > len(loc) and d[:len(loc)] == loc for d in deeper))]
+
+
 def _format_validation(path: Path, err: ValidationError, model: type[BaseModel]) -> str:
     lines = [f"{path}: invalid configuration"]
-    for e in err.errors():
-        key = ".".join(str(p) for p in e["loc"]) or "(top level)"
+    for loc, e in _user_errors(err):
+        key = ".".join(str(p) for p in loc) or "(top level)"
         msg = e["msg"]
         if e["type"] == "extra_forbidden":
-            parent = _submodel(model, e["loc"][:-1])
+            parent = _submodel(model, loc[:-1])
             allowed = ", ".join(parent.model_fields) if parent else "see README"
             msg = f"unknown key; allowed keys here: {allowed}"
         elif e["type"] == "missing":

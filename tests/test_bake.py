@@ -14,7 +14,8 @@ from swishbench.pipeline.bake.job import bake_asset
 from swishbench.pipeline.bake.bakefile import open_bake
 from swishbench.pipeline.bake.colliders import signed_distance
 from swishbench.rig import angles_to_quats
-from swishbench.pipeline.bake.simulate import FLAG_PENETRATING, detail_heights, run_protocol, targets
+from swishbench.pipeline.bake.simulate import (FLAG_PENETRATING, PROTOCOL_CLOCK, detail_heights, run_protocol,
+                                              targets)
 
 # numba and numpy bakes of the same spec agree per pose to this [m] (see test_solver).
 BAKE_TOL_M = 1e-5
@@ -70,8 +71,14 @@ def test_no_vertex_inside_a_collider(tmp_path):
 
 def test_same_seed_same_bytes_and_batch_invariance(tiny_bake, tmp_path):
     cfg, path = tiny_bake
-    again = bake_asset(tiny_config(), "default_body", tmp_path / "again").path
+    report = bake_asset(tiny_config(), "default_body", tmp_path / "again")
+    again = report.path
     assert filecmp.cmp(path, again, shallow=False)
+    # The report splits the solver's time (the table's kinematics and frames rows).
+    assert set(report.solver_split) == set(PROTOCOL_CLOCK)
+    assert report.solver_split["kinematics_s"] > 0 and report.solver_split["steps_s"] > 0
+    waited = sum(report.solver_split[k] for k in ("kinematics_wait_s", "steps_s", "state_s"))
+    assert 0.5 * report.solver_s < waited <= report.solver_s
     other_batch = bake_asset(tiny_config(bake={"batch": 3}), "default_body", tmp_path / "b3").path
     assert filecmp.cmp(path, other_batch, shallow=False), "a pose's result depends on its batch"
 
@@ -168,7 +175,9 @@ def test_a_protocol_kept_on_the_solver_writes_the_per_frame_bits(backend):
             self.inner.frame(x, v, kinematics, damping)
 
     solver = get_backend(backend).cloth_solver(setup.model)
-    x, v = run_protocol(setup, solver, angles)
+    clock = {}
+    x, v = run_protocol(setup, solver, angles, clock=clock)
+    assert all(clock[k] >= 0 for k in PROTOCOL_CLOCK) and clock["steps_s"] > 0
     x_ref, v_ref = run_protocol(setup, PerFrame(get_backend(backend).cloth_solver(setup.model)), angles)
     np.testing.assert_array_equal(x, x_ref)
     np.testing.assert_array_equal(v, v_ref)

@@ -138,6 +138,8 @@ count = 2
      "backends.0.options.numba': unknown option(s) bogus", "known options: threads, serial"),
     ('backends = [{ placement = "numba:cpu", overlap = true }]\n' + GOOD, "backends.0.overlap'",
      "overlap needs inference alone on a CPU placement (here inference = 'numba:cpu', shared with deform"),
+    ('backends = [{ label = "numba, 2 threads", placement = "numba:cpu" }]\n' + GOOD, "backends.0.label",
+     "no comma"),
     ('backends = [{ placement = "numba:cpu", options = { torch = { compile = true } } }]\n' + GOOD,
      "backends.0.options.torch': the column places no stage on backend 'torch'", "it uses numba"),
 ])

@@ -73,7 +73,8 @@ class RuntimeSpec(Strict):
 class BackendSpec(Strict):
     """One column of the report: a placement of the four stages, with a precision."""
 
-    label: str | None = None
+    label: str | None = Field(None, description="the column's name (--backends takes a comma-separated list of "
+                                                 "them, so no comma)")
     placement: str | dict[str, str] = Field(description="'backend:device' for all stages, or a table stage -> "
                                                         "'backend:device' (key 'rest' = the stages not named)")
     precision: str | dict[str, str] | None = Field(None, description="dtype, or per 'backend:device'")
@@ -81,6 +82,14 @@ class BackendSpec(Strict):
     overlap: bool = Field(False, description="Swish's pipelining: the device frame N runs under the host inference "
                                              "of frame N+1 (outputs one frame late); needs inference alone on a CPU "
                                              "placement")
+
+    @field_validator("label")
+    @classmethod
+    def _selectable(cls, v):
+        if v is not None and ("," in v or not v.strip()):
+            raise ValueError(f"label {v!r}: a label names a column for --backends (a comma-separated list), so it "
+                             "must be non-empty and have no comma")
+        return v
 
     @field_validator("placement")
     @classmethod

@@ -81,9 +81,10 @@ def _solve(key: tuple, setup: AssetSetup, angles: np.ndarray):
         for stale in [k for k in _SOLVERS if k not in _ASSETS]:
             del _SOLVERS[stale]
         _SOLVERS[key] = build_solver(setup, key[1], key[2])
+    clock = {}
     t0 = time.perf_counter()
-    x, v = run_protocol(setup, _SOLVERS[key], angles)
-    return x, v, time.perf_counter() - t0
+    x, v = run_protocol(setup, _SOLVERS[key], angles, clock=clock)
+    return x, v, time.perf_counter() - t0, clock
 
 
 def bake_batch(spec: dict, index: int, lo: int, hi: int, angles: np.ndarray) -> tuple[BatchResult, dict]:
@@ -95,10 +96,10 @@ def bake_batch(spec: dict, index: int, lo: int, hi: int, angles: np.ndarray) -> 
     if len(angles) != hi - lo:
         raise ExecutorError(f"{spec['asset']} batch {index}: {len(angles)} poses sent for poses {lo}..{hi - 1}")
     setup = _asset(spec)
-    x, v, solve_s = _pool("solver").submit(_solve, spec_key(spec), setup, angles).result()
+    x, v, solve_s, clock = _pool("solver").submit(_solve, spec_key(spec), setup, angles).result()
     t0 = time.perf_counter()
     result = concat_results([f.result() for f in submit_targets(_pool("targets"), setup, angles, x, v)])
-    info = {"worker": worker_label(distributed.get_worker().name), "solve_s": solve_s,
+    info = {"worker": worker_label(distributed.get_worker().name), "solve_s": solve_s, "clock": clock,
             "targets_s": time.perf_counter() - t0, "env": environment(spec["fft"], spec["backend"])}
     return result, info
 
@@ -303,6 +304,8 @@ class DaskExecutor:
                 _check_environment(job, info, expected[job.asset])
                 job.timing["solver_s"] += info["solve_s"]
                 job.timing["targets_s"] += info["targets_s"]
+                for name, seconds in info["clock"].items():
+                    job.timing[name] = job.timing.get(name, 0.0) + seconds
                 job.commit(index, result, worker=info["worker"])
                 del pending[future.key]  # frees the result on its worker
         finally:

@@ -31,7 +31,7 @@ from swishbench.pipeline.bake.bakefile import bake_path
 from swishbench.pipeline.bake.asset import AssetSetup
 from swishbench.pipeline.bake.poses import PoseSet, sample_poses
 from swishbench.pipeline.bake.simulate import (FLAG_NOT_FINITE, FLAG_NOT_SETTLED, FLAG_PENETRATING, BatchResult,
-                                          concat_results, run_protocol, targets)
+                                          PROTOCOL_CLOCK, concat_results, run_protocol, targets)
 
 # progress(asset, poses done, poses total, poses committed per worker name)
 Progress = Callable[[str, int, int, dict], None]
@@ -54,6 +54,9 @@ class BakeReport:
     max_residual_mps: float = 0.0
     # dask: solver_s and targets_s are summed over the workers (they may exceed wall_s)
     solver_s: float = 0.0  # time in the transition protocol (solver steps + host kinematics)
+    # the protocol's split (simulate.PROTOCOL_CLOCK): kinematics computed (mostly hidden behind
+    # the steps), the part waited for, the solver's frames, the state's copies
+    solver_split: dict = field(default_factory=dict)
     targets_s: float = 0.0  # offsets, normal maps, checks; local: the part not hidden behind the next solve
     write_s: float = 0.0  # shards and the final file
     executor: str = "local"
@@ -209,8 +212,9 @@ class BakeJob:
         self.timing["write_s"] += time.perf_counter() - t_assemble
         report.wall_s = time.perf_counter() - self.t0
         report.baked_poses = self.baked
-        for name, seconds in self.timing.items():  # solver_s, targets_s, write_s
-            setattr(report, name, seconds)
+        for name in ("solver_s", "targets_s", "write_s"):
+            setattr(report, name, self.timing[name])
+        report.solver_split = {k: self.timing[k] for k in PROTOCOL_CLOCK if k in self.timing}
         report.executor, report.worker_poses = self.executor, dict(self.worker_poses)
         self.report = report
         return report
@@ -283,7 +287,7 @@ class LocalExecutor:
             for index in job.missing:
                 lo, hi = job.batches[index]
                 t_sim = time.perf_counter()
-                x, v = run_protocol(setup, solver, angles[lo:hi])
+                x, v = run_protocol(setup, solver, angles[lo:hi], clock=job.timing)
                 job.timing["solver_s"] += time.perf_counter() - t_sim
                 if pending is not None:
                     commit_pending()

@@ -9,6 +9,7 @@ map, the settle residual (max vertex speed) and the penetration depth, with flag
 
 from __future__ import annotations
 
+import time
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -30,12 +31,24 @@ def smoothstep(s: np.ndarray) -> np.ndarray:
     return s * s * (3.0 - 2.0 * s)
 
 
-def run_protocol(setup: AssetSetup, solver, angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+# Where a protocol's wall time goes (seconds, summed by run_protocol into ``clock``).
+PROTOCOL_CLOCK = ("kinematics_s", "kinematics_wait_s", "steps_s", "state_s")
+
+
+def run_protocol(setup: AssetSetup, solver, angles: np.ndarray,
+                 clock: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Simulate poses (B, 4, 2) from neutral to target and settle.
 
     Returns the final positions x (B, Nsim, 3) [m] and the velocity over the last frame
     (B, Nsim, 3) [m/s]: the displacement of the last frame over its duration, which (unlike
     the last substep's velocity) does not count contact jitter of a few micrometres as motion.
+
+    ``clock`` (a dict) gets the split of the wall time added to its PROTOCOL_CLOCK keys:
+    ``kinematics_s`` the host kinematics computed (on a thread, ahead of the solver: hidden
+    unless waited for), ``kinematics_wait_s`` the part the solver waited for, ``steps_s``
+    the solver's frames (a device solver's copies of the kinematics, its launches and the
+    waits for its device), ``state_s`` the state's copies in and out (begin, the positions
+    before the last frame, end).
     """
     proto, n_sub = setup.config.protocol, setup.config.solver.substeps
     batch = len(angles)
@@ -46,7 +59,19 @@ def run_protocol(setup: AssetSetup, solver, angles: np.ndarray) -> tuple[np.ndar
     frames = proto.transition_frames + proto.settle_frames
     base, settle = setup.config.solver.damping, proto.settle_damping
 
+    clock = {} if clock is None else clock
+    for key in PROTOCOL_CLOCK:
+        clock.setdefault(key, 0.0)
+    computed = []  # seconds of each kinematics_of call (appended on the ahead thread)
+
     def kinematics_of(frame):
+        t0 = time.perf_counter()
+        try:
+            return kinematics_at(frame)
+        finally:
+            computed.append(time.perf_counter() - t0)
+
+    def kinematics_at(frame):
         """(kinematics, damping) of one frame: computed on the host, ahead of the solver."""
         if frame < proto.transition_frames:
             blend = smoothstep((frame + frac) / proto.transition_frames)  # (S+1,)
@@ -64,15 +89,27 @@ def run_protocol(setup: AssetSetup, solver, angles: np.ndarray) -> tuple[np.ndar
     # before the last frame (for the velocity) and at the end.
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="kinematics-ahead") as ahead:
         upcoming = ahead.submit(kinematics_of, 0)
+        t0 = time.perf_counter()
         solver.begin(x, v)
+        t1 = time.perf_counter()
+        clock["state_s"] += t1 - t0
         for frame in range(frames):
             kin, damping = upcoming.result()
+            t2 = time.perf_counter()
+            clock["kinematics_wait_s"] += t2 - t1
             if frame + 1 < frames:
                 upcoming = ahead.submit(kinematics_of, frame + 1)
             if frame == frames - 1:
                 x_before = solver.positions()
+                t3 = time.perf_counter()
+                clock["state_s"] += t3 - t2
+                t2 = t3
             solver.step(kin, damping)
+            t1 = time.perf_counter()
+            clock["steps_s"] += t1 - t2
         x, v = solver.end()
+        clock["state_s"] += time.perf_counter() - t1
+    clock["kinematics_s"] += sum(computed)
     return x, (x - x_before) * setup.config.solver.fps
 
 
