@@ -57,7 +57,7 @@ if has cpuscale; then
     NUMBA_NUM_THREADS=$k timeout "${CPUSCALE_TIMEOUT:-150}" python -m swishbench run cpu93.toml --artifacts /tmp/swcache \
       --backends "numba cpu" --players "${CPUSCALE_PLAYERS:-1,93,1024}" --json "$out/cpu93_numba_${k}threads.json" \
       > "$out/cpu93_numba_${k}threads.txt" 2>&1
-    echo "== $k threads"; grep -E "^\| *(frame|inference|deform)" "$out/cpu93_numba_${k}threads.txt" | head -9
+    echo "== $k threads"; grep -E "inference|Mesh deform|Whole frame \(with" "$out/cpu93_numba_${k}threads.txt" | head -9
   done
 fi
 if has newton; then
