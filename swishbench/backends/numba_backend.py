@@ -97,6 +97,24 @@ def serial_kernels(model, layout, serial, below_flops: float) -> list[str]:
                           f"({', '.join(KERNELS)}), got {serial!r}")
 
 
+def decode_split(cols: int, players: int, n_threads: int, max_tile: int, lanes: int = 16) -> tuple[int, int]:
+    """pca_decode's tasks: (tile of columns, player chunks) for ``n_threads``.
+
+    Tiles of at most ``max_tile`` columns (the basis tile stays in cache over a task's
+    players), of equal width (a multiple of ``lanes``), and a number of tasks (tiles x
+    player chunks) that is a multiple of the thread count, so no thread waits on another's
+    extra task: with 2 threads and 3075 columns, 1024-column tiles made 4 tasks, the last of
+    3 columns, and one thread did twice the work (decode 2.85 against 1.75 us per player at
+    93 players on the dev VM). A player's offsets do not depend on the split.
+    """
+    n_tiles = -(-cols // max_tile)
+    chunks = max(1, min(players, -(-n_threads // n_tiles)))
+    tasks = -(-(n_tiles * chunks) // n_threads) * n_threads
+    n_tiles = max(n_tiles, -(-tasks // chunks))
+    tile = min(cols, -(-(-(-cols // n_tiles)) // lanes) * lanes)
+    return tile, chunks
+
+
 class NumbaRuntime(HostRuntime):
     """Swish's runtime stages as numba kernels (:mod:`swishbench.kernels.runtime_numba`),
     on host buffers of float64 or float32, parallel over players.
@@ -208,9 +226,8 @@ class NumbaRuntime(HostRuntime):
         track("mesh weld-id face lists", self._adj_t.nbytes + self._over_ids.nbytes + self._over_faces.nbytes, 1,
               "deform")
         track("mesh transposed rest positions and skin weights", self._rest_t.nbytes + self._skin_t.nbytes, 1, "deform")
-        cols = self._basis.shape[1]
-        self._tile = min(self.PCA_TILE_BYTES // np.dtype(dt).itemsize, cols)
-        self._player_chunks = min(p, -(-n_threads // -(-cols // self._tile)))  # tasks >= threads
+        self._tile, self._player_chunks = decode_split(self._basis.shape[1], p, n_threads,
+                                                       self.PCA_TILE_BYTES // np.dtype(dt).itemsize)
         chunks = min(p, n_threads)
         self._deform_scratch = (np.zeros((chunks, 3, n)), np.zeros((chunks, 3, n)), np.zeros((chunks, 3, n_faces + 1)),
                                 np.zeros((chunks, 3, n_ids)), np.zeros((chunks, 5, 3, 3)), np.zeros((chunks, 5, 3)))
