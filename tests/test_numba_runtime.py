@@ -93,6 +93,38 @@ def test_a_players_result_does_not_depend_on_batch_or_threads(dtype):
         np.testing.assert_array_equal(part[name], full[name][11:16], err_msg=name)
 
 
+@pytest.mark.parametrize("cols, players, threads, max_tile", [
+    (3075, 93, 2, 1024), (3075, 93, 16, 1024), (3075, 1, 2, 1024), (3075, 2, 16, 1024), (84, 93, 2, 1024),
+    (12000, 93, 2, 512), (3075, 93, 3, 1024), (1, 1, 1, 1024), (12288, 1024, 7, 1024)])
+def test_decode_tasks_are_balanced_tiles_a_multiple_of_the_threads(cols, players, threads, max_tile):
+    from swishbench.backends.numba_backend import decode_split
+
+    tile, chunks = decode_split(cols, players, threads, max_tile)
+    n_tiles = -(-cols // tile)
+    assert 1 <= chunks <= players and 1 <= tile <= cols
+    assert tile <= max_tile + 15 and (tile % 16 == 0 or tile == cols)
+    # no sliver of a last tile: the tiles' equal widths lose at most the rounding to 16 lanes each
+    assert cols - (n_tiles - 1) * tile >= min(tile // 2, tile - 16 * n_tiles) or n_tiles == 1
+    if players * n_tiles >= threads:
+        assert (n_tiles * chunks) % threads == 0 or n_tiles * chunks > 4 * threads
+
+
+def test_decode_split_does_not_change_a_bit():
+    """pca_decode at every task split writes the same offsets (a column's sum runs in component order)."""
+    from swishbench.kernels import runtime_numba as kn
+
+    rng = np.random.default_rng(11)
+    w, basis, mean = rng.normal(size=(9, 21)), rng.normal(size=(21, 700)), rng.normal(size=700)
+    outs = []
+    for tile, chunks in ((700, 1), (64, 3), (16, 9), (336, 2)):
+        out = np.full((9, 700), np.nan)
+        kn.pca_decode(w, mean, basis, out, tile, chunks)
+        outs.append(out)
+    for out in outs[1:]:
+        np.testing.assert_array_equal(out, outs[0])
+    np.testing.assert_allclose(outs[0], mean + w @ basis, rtol=1e-12, atol=1e-12)
+
+
 @pytest.mark.parametrize("dtype", ["float64", "float32"])
 @pytest.mark.parametrize("players, mesh", [(1, "tiny"), (13, "1k"), (37, "4k")])
 def test_serial_twins_write_the_same_bits_as_the_parallel_kernels(dtype, players, mesh):
