@@ -1,10 +1,12 @@
-"""What the thread pools' wait policy costs: the same scene under OMP_WAIT_POLICY=PASSIVE
-(what `swishbench run` sets: idle workers sleep, every parallel stage wakes them) and
-ACTIVE (idle workers spin: no wake-up, but the cores are never free for another pool).
+"""What the thread pools' wait policy costs: the same scene under OMP_WAIT_POLICY=PASSIVE with
+GOMP_SPINCOUNT=0 (idle workers sleep at once: every parallel stage wakes them), PASSIVE with
+a bounded spin (what `swishbench run` sets: idle workers spin GOMP_SPINCOUNT=20000 iterations,
+under a millisecond, then sleep) and ACTIVE (idle workers spin: no wake-up, but the cores are
+never free for another pool).
 
 The policy is read when the OpenMP runtime starts, so each run is its own process:
 `swishbench run SCENE --backends COLUMNS --json ...` under each policy, alternating
-(PASSIVE, ACTIVE, PASSIVE, ...) so drift on a shared machine hits both alike. Writes the
+(sleep, spin, active, sleep, ...) so drift on a shared machine hits both alike. Writes the
 per-step medians of every run and their median over runs:
 
     python benchmarks/wait_policy.py [--scene default_scene.toml] [--backends numba:cpu] [--runs 3]
@@ -23,10 +25,19 @@ from pathlib import Path
 import numpy as np
 
 
+# policy label -> the environment of its runs
+POLICIES = {
+    "PASSIVE, no spin": {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": "0"},
+    "PASSIVE, spin 20000": {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": "20000"},
+    "ACTIVE": {"OMP_WAIT_POLICY": "ACTIVE"},
+}
+
+
 def one_run(scene: str, backends: str, policy: str, players: str | None) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "run.json"
-        env = dict(os.environ, OMP_WAIT_POLICY=policy)
+        env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")}
+        env.update(POLICIES[policy])
         cmd = [sys.executable, "-m", "swishbench", "run", scene, "--backends", backends, "--json", str(out)]
         if players:
             cmd += ["--players", players]
@@ -49,22 +60,23 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--out", type=Path, default=Path("results/wait_policy_dev-2core.json"))
     args = ap.parse_args()
-    runs = {"PASSIVE": [], "ACTIVE": []}
+    runs = {policy: [] for policy in POLICIES}
     for i in range(args.runs):
-        for policy in ("PASSIVE", "ACTIVE"):
+        for policy in POLICIES:
             runs[policy].append(one_run(args.scene, args.backends, policy, args.players))
             print(f"run {i + 1}/{args.runs} {policy} done", flush=True)
     summary = {}
     for policy, results in runs.items():
         steps = results[0]["steps"]
         summary[policy] = {step: float(np.median([r["steps"][step]["median_us"] for r in results])) for step in steps}
-    print(f"{'step':48s} {'PASSIVE us':>12s} {'ACTIVE us':>12s} {'ACTIVE/PASSIVE':>15s}")
-    for step in summary["PASSIVE"]:
-        p, a = summary["PASSIVE"][step], summary["ACTIVE"][step]
-        print(f"{step:48s} {p:12.1f} {a:12.1f} {a / p:15.2f}")
+    names = list(POLICIES)
+    print(f"{'step (median us)':40s}" + "".join(f"{n:>22s}" for n in names))
+    for step in summary[names[0]]:
+        print(f"{step:40s}" + "".join(f"{summary[n][step]:22.1f}" for n in names))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps({"scene": args.scene, "backends": args.backends, "runs": runs,
-                                    "median_us": summary, "machine": runs["PASSIVE"][0]["machine"]}, indent=1))
+                                    "policies": POLICIES, "median_us": summary,
+                                    "machine": runs[names[0]][0]["machine"]}, indent=1))
     print(f"wrote {args.out}")
 
 

@@ -76,12 +76,14 @@ def git_commit(path: str | os.PathLike | None = None) -> dict | None:
 def thread_pools() -> dict:
     """The thread pools of the frameworks loaded now and how their idle threads wait.
 
-    numba's ``omp`` layer follows ``OMP_WAIT_POLICY``: PASSIVE (what ``swishbench run``
-    sets) makes idle workers sleep, so every parallel stage pays a wake-up; ACTIVE keeps
-    them spinning, which is faster alone and steals cores from any other pool."""
+    numba's ``omp`` layer follows ``OMP_WAIT_POLICY`` and ``GOMP_SPINCOUNT``: PASSIVE makes
+    idle workers sleep, so every parallel stage pays a wake-up, unless they spin a while
+    first (``swishbench run`` sets a bounded spin, GOMP_SPINCOUNT=20000); ACTIVE keeps them
+    spinning, which is faster alone and steals cores from any other pool."""
     import sys
 
-    out = {"OMP_WAIT_POLICY": os.environ.get("OMP_WAIT_POLICY"), "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS"),
+    out = {"OMP_WAIT_POLICY": os.environ.get("OMP_WAIT_POLICY"), "GOMP_SPINCOUNT": os.environ.get("GOMP_SPINCOUNT"),
+           "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS"),
            "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS"),
            "NUMBA_NUM_THREADS": os.environ.get("NUMBA_NUM_THREADS")}
     numba = sys.modules.get("numba")

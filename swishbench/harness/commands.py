@@ -56,7 +56,14 @@ def _write_json(path: Path, data: dict, schema: dict) -> None:
 # to 1.6 ms per player next to torch, and numpy's deform was 7x slower with two OpenBLAS
 # threads than with one. So, unless the user set them: OpenMP threads sleep when idle,
 # and numpy's BLAS runs one thread (the reference's speed is not the point of a run).
-THREAD_ENV = {"OMP_WAIT_POLICY": "PASSIVE", "OPENBLAS_NUM_THREADS": "1"}
+# But a sleeping pool is woken by every parallel region: on the dev VM that cost 60-100 us a
+# region (an empty numba prange after a 50 us gap: 77 us PASSIVE, 1.1 us spinning), several
+# per frame. So idle threads spin a short while before they sleep, as a game engine's job
+# system does: GOMP_SPINCOUNT=20000 kept a region after a 300 us gap at 1.1 us, and let the
+# threads sleep after 600 us (libgomp: numba's omp layer and torch's CPU ops); a frame's
+# stages run back to back on an awake pool, and another backend's pool gets the cores
+# back within a millisecond.
+THREAD_ENV = {"OMP_WAIT_POLICY": "PASSIVE", "GOMP_SPINCOUNT": "20000", "OPENBLAS_NUM_THREADS": "1"}
 
 
 def apply_thread_env() -> dict:
