@@ -74,3 +74,23 @@ def test_held_queue_device_time_is_below_the_latency_and_the_thread_time_exclude
     device, latency = np.median(held.device_s), np.median(idle.latency_s)
     assert 0 < device < latency
     assert np.median(held.thread_s) < latency  # issuing a graph replay costs less than waiting for it
+
+
+@pytest.mark.skipif("warp" not in CUDA, reason="warp without CUDA")
+@pytest.mark.parametrize("native", [True, False])
+def test_pinned_ring_upload_lands_every_frame(native):
+    """The warp pinned ring, through warp's native memcpy (the fast path) or wp.copy: back to
+    back uploads (more than the ring's slots), each read back after its own copy."""
+    import warp as wp
+
+    from swishbench.backends.warp_backend import PinnedUpload
+
+    target = wp.zeros((93, 32), dtype=wp.float32, device="cuda")
+    upload = PinnedUpload(wp, target, raw=native)
+    assert (upload.memcpy_h2d is not None) == native
+    rng = np.random.default_rng(24)
+    frames = [rng.normal(size=(93, 32)) for _ in range(len(upload.slots) + 5)]
+    for k, host in enumerate(frames):
+        upload(host)
+        if k % 7 == 0 or k == len(frames) - 1:
+            np.testing.assert_array_equal(target.numpy(), host.astype(np.float32), err_msg=f"frame {k}")

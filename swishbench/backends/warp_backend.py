@@ -12,6 +12,8 @@ GEMMs (option ``tiles``: ``wp.tile_matmul`` over blocks of players).
 
 from __future__ import annotations
 
+import importlib
+
 import time
 import warnings
 
@@ -118,7 +120,7 @@ class PinnedUpload:
     # to 64, within 4 MiB of pinned memory per buffer).
     MAX_SLOTS, RING_BYTES = 64, 4 << 20
 
-    def __init__(self, wp, target):
+    def __init__(self, wp, target, raw: bool = True):
         self.wp, self.target = wp, target
         self.cuda = target.device.is_cuda
         n = max(2, min(self.MAX_SLOTS, self.RING_BYTES // max(1, target.capacity)))
@@ -128,6 +130,12 @@ class PinnedUpload:
         self.events = [None] * len(self.slots)
         self.next = 0
         self.direct = None if self.cuda else target.numpy()
+        # wp.copy checks shapes, devices, strides and capture state on every call (generic
+        # work, the same every frame here); a ring slot and the target are fixed, contiguous
+        # and of one size, so the copy can go straight to warp's native memcpy once they
+        # were checked here (falls back to wp.copy where this warp has no such entry).
+        self.memcpy_h2d = _native_h2d(wp) if (self.cuda and raw) else None
+        self.nbytes_copy = target.capacity
 
     def __call__(self, host) -> None:
         if self.direct is not None:
@@ -138,14 +146,35 @@ class PinnedUpload:
         if self.events[i] is not None:
             wp.synchronize_event(self.events[i])
         np.copyto(self.views[i], host, casting="unsafe")
-        wp.copy(self.target, self.slots[i])
+        device = self.target.device
+        stream = device.stream
+        if self.memcpy_h2d is None or stream.is_capturing:
+            wp.copy(self.target, self.slots[i])
+        elif not self.memcpy_h2d(device.context, self.target.ptr, self.slots[i].ptr, self.nbytes_copy,
+                                 stream.cuda_stream):
+            raise RuntimeError(f"warp runtime: host-to-device copy of {self.nbytes_copy} bytes failed on {device}")
         if self.events[i] is None:
-            self.events[i] = wp.Event(self.target.device)
-        wp.get_stream(self.target.device).record_event(self.events[i])
+            self.events[i] = wp.Event(device)
+        stream.record_event(self.events[i])
 
     @property
     def nbytes(self) -> int:
         return sum(a.capacity for a in self.slots)
+
+
+def _native_h2d(wp):
+    """warp's native asynchronous host-to-device memcpy (context, dst, src, bytes, stream) ->
+    bool, what wp.copy calls after its checks; None where this warp version names it otherwise."""
+    for where in ("_src.context", "context"):
+        try:
+            runtime = importlib.import_module(f"warp.{where}").runtime
+        except (ImportError, AttributeError):
+            continue
+        core = getattr(runtime, "core", None)
+        for name in ("wp_memcpy_h2d", "memcpy_h2d"):
+            if hasattr(core, name):
+                return getattr(core, name)
+    return None
 
 
 def _free_memory(device) -> int | None:
