@@ -42,9 +42,8 @@ def project_constraints(x, lam, model, colour, alpha_tilde):
 
 
 def _friction(x, moved, normal, depth, contact, mu):
-    """Remove tangential slip (``moved``: displacement relative to the collider) up to mu*depth."""
-    if mu == 0.0:  # frictionless (the pin push-out): the update below would subtract exact zeros
-        return
+    """Remove tangential slip (``moved``: displacement relative to the collider) up to mu*depth
+    (callers skip it when mu == 0: the update would subtract exact zeros)."""
     tangential = moved - _dot(moved, normal)[..., None] * normal
     slip = np.sqrt(_dot(tangential, tangential))
     limit = mu * depth
@@ -65,6 +64,8 @@ def collide_capsule(x, x_prev, free, cap_prev, cap, radius, thickness, mu):
     normal = np.where((dist > 1e-12)[..., None], d / np.maximum(dist, 1e-12)[..., None], fallback)
     depth = np.where(contact, reach - dist, 0.0)
     x += np.where(contact[..., None], depth[..., None] * normal, 0.0)
+    if mu == 0.0:  # frictionless (the pin push-out): no slip to remove
+        return
     q_prev = cap_prev[:, None, 0] + s[..., None] * (cap_prev[:, None, 1] - cap_prev[:, None, 0])
     moved = (x - x_prev) - (q - q_prev)
     _friction(x, moved, normal, depth, contact, mu)
@@ -92,6 +93,8 @@ def collide_box(x, x_prev, free, c_prev, R_prev, c, R, half, thickness, mu):
     depth = np.where(contact, depth_raw, 0.0)
     normal = sum(n_loc[..., k : k + 1] * R[:, None, :, k] for k in range(3))
     x += np.where(contact[..., None], depth[..., None] * normal, 0.0)
+    if mu == 0.0:  # frictionless (the pin push-out): no slip to remove
+        return
     # Where the contact point was a substep ago, carried by the box's motion.
     rel = x - c[:, None]
     loc_after = np.stack([_dot(rel, R[:, None, :, k]) for k in range(3)], -1)
