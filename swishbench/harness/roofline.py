@@ -215,13 +215,17 @@ def cpu_rates(threads: int = 1, dtypes=("float32", "float64"), fork_join: bool =
     caches = cpu_cache_bytes()
     cache_set = min(caches["l2_per_core"] // 4, 256 << 10) * threads  # source bytes; dst the same
     dram_set = max(4 * caches["llc"], 256 << 20) if caches["llc"] <= (256 << 20) else 512 << 20
+    # The parallel-region floor first: the BLAS raised to `threads` for the GEMM rate keeps
+    # its workers spinning a while after the product, and on 2 cores they took the CPU from
+    # numba's workers (an empty region read 500-800 us after the GEMM, 2 us before it).
+    launch = numba_fork_join_s(threads) if fork_join else None
     out = {
         "device": "cpu", "threads": threads,
         "copy_cache_bytes_per_s": _parallel_copy(threads, cache_set, 5),
         "copy_dram_bytes_per_s": _parallel_copy(threads, dram_set, 3),
         "cache_limit_bytes": int(caches["l2_per_core"] * threads),
         "flops_per_s": {dt: _gemm_rate(dt, threads) for dt in dtypes},
-        "launch_latency_s": numba_fork_join_s(threads) if fork_join else None,
+        "launch_latency_s": launch,
         "how": (f"numpy copies on {threads} thread(s): {cache_set >> 10} KiB (cache) and {dram_set >> 20} MiB "
                 "(DRAM) of source, best of 3-5; square matrix products (numpy BLAS for float32/float64, torch "
                 "for half types) limited to the same threads; launch latency: median empty numba parallel region"),
