@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import time
 
 import numpy as np
@@ -183,6 +184,7 @@ class NumbaRuntime(HostRuntime):
         self._frame_args = None
         self.compile_times: dict[str, float] = {}
         self._warm_up()
+        self._stage_calls = self._bind_stages()
         if self._one_call_frame:
             b = self.buffers
             self._frame_args = self._frame_arguments(b["rotations"], b["weights"], self._scratch, self._z,
@@ -360,25 +362,68 @@ class NumbaRuntime(HostRuntime):
         return out
 
     # -- stages ----------------------------------------------------------------------
+    def _bind_stages(self) -> dict:
+        """Each stage of the layout as one callable with its arguments bound (the buffers live
+        as long as the runtime). At one player a stage is ~2 us of work, and gathering its ~15
+        arguments anew through the stage method cost ~0.7 us more (dev VM)."""
+        b, k, calls = self.buffers, self._kernels, {}
+        stages = self.layout.stages
+        if "inference" in stages:
+            calls["inference"] = functools.partial(
+                k["inference"], b["rotations"], b["weights"], self.drama, *self._feat, self._wts, self._biases,
+                self._act, float(self.model.weight_scale), self._scratch, self._z)
+        if "deform" in stages:
+            rotations, weights = self.inputs("deform")
+            decode = functools.partial(k["pca_decode"], weights, self._mean, self._basis, self._offsets_flat,
+                                       self._tile, min(self._player_chunks, len(weights)))
+            skin = functools.partial(k["skin_normals"], rotations, b["offsets"], self._rest_t, self._skin_t,
+                                     self._heights, self._faces_t, self._adj_t, self._over_ids, self._over_faces,
+                                     self._weld, b["positions"], b["normals"], *self._deform_scratch)
+
+            def deform():
+                decode()
+                skin()
+
+            calls["deform"] = deform
+        if "select" in stages:
+            calls["select"] = functools.partial(k["select"], self.inputs("select")[1], self._keys, b["index"])
+        if "unpack" in stages:
+            unpack = functools.partial(k["unpack"], b["index"], self._decoded, self._vq_indices, self.decay,
+                                       self._textures_rows)
+
+            def unpack_checked():
+                bad = unpack()
+                if bad >= 0:
+                    raise SwishbenchError(f"unpack: player {bad}: map index {b['index'][bad]} is outside the "
+                                          f"database [0, {len(self._vq_indices) - 1}]")
+
+            calls["unpack"] = unpack_checked
+        for stage, call in calls.items():  # option threads: the pool's size around the call
+            if not (self._threads is None or self._serial.issuperset(self.STAGE_KERNELS[stage])):
+                calls[stage] = functools.partial(self._threaded, call, *self.STAGE_KERNELS[stage])
+        return calls
+
+    def _stage(self, stage):
+        call = self._stage_calls.get(stage)
+        if call is None:  # not in this layout: the buffer it would write is missing
+            raise self.missing_buffer({"inference": "weights", "deform": "positions", "select": "index",
+                                       "unpack": "textures"}[stage])
+        call()
+
+    def stage_sequence(self):
+        return [(s, self._stage_calls[s]) for s in self.layout.stages]
+
     def inference(self):
-        b = self.buffers
-        self._threaded(lambda: self._inference(self.buffer("rotations"), b["weights"], self._scratch, self._z),
-                       "inference")
+        self._stage("inference")
 
     def deform(self):
-        b = self.buffers
-        rotations, weights = self.inputs("deform")
-        self._threaded(lambda: self._deform(weights, rotations, self._offsets_flat, self.buffer("offsets"),
-                                            b["positions"], b["normals"], self._deform_scratch),
-                       "pca_decode", "skin_normals")
+        self._stage("deform")
 
     def select(self):
-        weights = self.inputs("select")[1]
-        self._threaded(lambda: self._select(weights, self.buffer("index")), "select")
+        self._stage("select")
 
     def unpack(self):
-        self.buffer("textures")
-        self._threaded(lambda: self._unpack(self.buffers["index"], self._textures_rows), "unpack")
+        self._stage("unpack")
 
 
 class NumbaBackend(Backend):
