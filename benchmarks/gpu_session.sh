@@ -31,12 +31,12 @@ if has runtime; then
     --out "$out/runtime_stages_gpu.json" 2>&1 | tail -25
 fi
 if has bake; then
-  for b in warp torch; do
+  for b in ${BAKE_BACKENDS:-warp torch}; do
     python -m swishbench bake production.toml --backend "$b" --device cuda --out "/tmp/bake_$b" --force \
       > "$out/bake_production_$b.txt" 2>&1
     tail -22 "$out/bake_production_$b.txt"
   done
-  python -c "
+  [ -f /tmp/bake_warp/default_body.h5 ] && [ -f /tmp/bake_torch/default_body.h5 ] && python -c "
 import h5py, numpy as np
 a, b = h5py.File('/tmp/bake_warp/default_body.h5'), h5py.File('/tmp/bake_torch/default_body.h5')
 d = np.abs(a['sim/positions'][()].astype(float) - b['sim/positions'][()]).max(axis=(1, 2))
