@@ -269,10 +269,13 @@ def _user_errors(err: ValidationError) -> list[tuple[tuple, dict]]:
     """(location without union branches, error): a union branch that failed on the value as
     a whole (e.g. backends = 'auto' for a list of columns) is left out where another branch
     got further into it."""
+    def branch(part) -> bool:
+        return isinstance(part, str) and _UNION_BRANCH.match(part) is not None
+
     out = []
     for e in err.errors():
-        loc = tuple(p for p in e["loc"] if not (isinstance(p, str) and _UNION_BRANCH.match(p)))
-        out.append((loc, e, bool(e["loc"]) and isinstance(e["loc"][-1], str) and bool(_UNION_BRANCH.match(e["loc"][-1]))))
+        whole = bool(e["loc"]) and branch(e["loc"][-1])  # the branch failed on the value itself
+        out.append((tuple(p for p in e["loc"] if not branch(p)), e, whole))
     deeper = [loc for loc, _, whole in out if not whole]
     return [(loc, e) for loc, e, whole in out
             if not (whole and any(len(d) > len(loc) and d[:len(loc)] == loc for d in deeper))]

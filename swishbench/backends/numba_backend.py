@@ -116,6 +116,15 @@ def decode_split(cols: int, players: int, n_threads: int, max_tile: int, lanes: 
     return tile, chunks
 
 
+def _in_turn(calls):
+    """One call that makes ``calls`` one after the other."""
+    def run():
+        for call in calls:
+            call()
+
+    return run
+
+
 class NumbaRuntime(HostRuntime):
     """Swish's runtime stages as numba kernels (:mod:`swishbench.kernels.runtime_numba`),
     on host buffers of float64 or float32, parallel over players.
@@ -184,12 +193,16 @@ class NumbaRuntime(HostRuntime):
         self._frame_args = None
         self.compile_times: dict[str, float] = {}
         self._warm_up()
-        self._stage_calls = self._bind_stages()
+        b, stages = self.buffers, self.layout.stages
+        kernel_calls = self._bind_kernels(
+            b.get("rotations"), b.get("weights"), getattr(self, "_scratch", None), getattr(self, "_z", None),
+            self.inputs("deform") if "deform" in stages else None, getattr(self, "_offsets_flat", None),
+            b.get("offsets"), b.get("positions"), b.get("normals"), getattr(self, "_deform_scratch", None),
+            self.inputs("select")[1] if "select" in stages else None, b.get("index"),
+            getattr(self, "_textures_rows", None))
+        self._stage_calls = self._stage_callables(kernel_calls)
         if self._one_call_frame:
-            b = self.buffers
-            self._frame_args = self._frame_arguments(b["rotations"], b["weights"], self._scratch, self._z,
-                                                     self._offsets_flat, b["offsets"], b["positions"], b["normals"],
-                                                     self._deform_scratch, b["index"], self._textures_rows)
+            self._frame_args = self._frame_arguments(kernel_calls)
 
     def _setup_inference(self, n_threads):
         p, dt = self.players, self.np_dtype
@@ -256,42 +269,71 @@ class NumbaRuntime(HostRuntime):
         finally:
             set_num_threads(before)
 
-    def _inference(self, rotations, weights, scratch, z):
-        self._kernels["inference"](rotations, weights, self.drama, *self._feat, self._wts, self._biases, self._act,
-                          float(self.model.weight_scale), scratch, z)
+    def _bind_kernels(self, rotations, weights, scratch, z, deform_inputs, offsets_flat, offsets, positions, normals,
+                      deform_scratch, select_weights, index, texture_rows) -> dict:
+        """The kernels of the layout's stages as callables with their arguments bound, on the
+        runtime's buffers or (warm-up) on one dummy player's: kernel name -> functools.partial.
+        ``deform_inputs``: the (rotations, weights) rows the deform reads; ``select_weights``:
+        those select reads."""
+        k, stages, calls = self._kernels, self.layout.stages, {}
+        if "inference" in stages:
+            calls["inference"] = functools.partial(
+                k["inference"], rotations, weights, self.drama, *self._feat, self._wts, self._biases, self._act,
+                float(self.model.weight_scale), scratch, z)
+        if "deform" in stages:
+            rot, w = deform_inputs
+            calls["pca_decode"] = functools.partial(k["pca_decode"], w, self._mean, self._basis, offsets_flat,
+                                                    self._tile, min(self._player_chunks, len(w)))
+            calls["skin_normals"] = functools.partial(
+                k["skin_normals"], rot, offsets, self._rest_t, self._skin_t, self._heights, self._faces_t,
+                self._adj_t, self._over_ids, self._over_faces, self._weld, positions, normals, *deform_scratch)
+        if "select" in stages:
+            calls["select"] = functools.partial(k["select"], select_weights, self._keys, index)
+        if "unpack" in stages:
+            calls["unpack"] = functools.partial(k["unpack"], index, self._decoded, self._vq_indices, self.decay,
+                                                texture_rows)
+        return calls
 
-    def _deform(self, weights, rotations, offsets_flat, offsets, positions, normals, scratch):
-        self._kernels["pca_decode"](weights, self._mean, self._basis, offsets_flat, self._tile,
-                           min(self._player_chunks, len(weights)))
-        self._kernels["skin_normals"](rotations, offsets, self._rest_t, self._skin_t, self._heights, self._faces_t,
-                             self._adj_t, self._over_ids, self._over_faces, self._weld, positions, normals, *scratch)
+    def _stage_callables(self, kernel_calls: dict) -> dict:
+        """Each stage of the layout as one call of its bound kernels (at one player a stage is
+        ~2 us of work, and gathering its ~15 arguments anew each call cost ~0.7 us more on the
+        dev VM), unpack's index checked, in the pool size of option threads."""
+        calls = {}
+        for stage in self.layout.stages:
+            kernels = [kernel_calls[name] for name in self.STAGE_KERNELS[stage]]
+            if stage == "unpack":
+                call = self._checked_unpack(kernels[0])
+            elif len(kernels) == 1:
+                call = kernels[0]
+            else:
+                call = _in_turn(kernels)
+            if not (self._threads is None or self._serial.issuperset(self.STAGE_KERNELS[stage])):
+                call = functools.partial(self._threaded, call, *self.STAGE_KERNELS[stage])
+            calls[stage] = call
+        return calls
 
-    def _select(self, weights, index):
-        self._kernels["select"](weights, self._keys, index)
+    def _checked_unpack(self, unpack):
+        def run():
+            self._check_unpack(unpack(), unpack.args[0])
 
-    def _unpack(self, index, texture_rows):
-        bad = self._kernels["unpack"](index, self._decoded, self._vq_indices, self.decay, texture_rows)
+        return run
+
+    def _check_unpack(self, bad: int, index) -> None:
         if bad >= 0:
             raise SwishbenchError(f"unpack: player {bad}: map index {index[bad]} is outside the database "
                                   f"[0, {len(self._vq_indices) - 1}]")
 
-    def _frame_arguments(self, rotations, weights, scratch, z, offsets_flat, offsets, positions, normals,
-                         deform_scratch, index, texture_rows) -> tuple:
-        """frame_serial's arguments: each stage's, in the order its kernels take them."""
-        return (rotations, weights, self.drama, *self._feat, self._wts, self._biases, self._act,
-                float(self.model.weight_scale), scratch, z,
-                self._mean, self._basis, offsets_flat, self._tile, min(self._player_chunks, len(weights)),
-                offsets, self._rest_t, self._skin_t, self._heights, self._faces_t, self._adj_t, self._over_ids,
-                self._over_faces, self._weld, positions, normals, *deform_scratch,
-                self._keys, index, self._decoded, self._vq_indices, self.decay, texture_rows)
+    @staticmethod
+    def _frame_arguments(kernel_calls: dict) -> tuple:
+        """frame_serial's arguments: the bound kernels' in stage order, each after the first
+        without its leading array (the rotations or weights or index the previous one took)."""
+        order = ("inference", "pca_decode", "skin_normals", "select", "unpack")
+        return kernel_calls["inference"].args + sum((kernel_calls[name].args[1:] for name in order[1:]), ())
 
     def frame(self):
         if self._frame_args is None:
             return super().frame()
-        bad = self._k.frame_serial(*self._frame_args)
-        if bad >= 0:
-            raise SwishbenchError(f"unpack: player {bad}: map index {self.buffers['index'][bad]} is outside the "
-                                  f"database [0, {len(self._vq_indices) - 1}]")
+        self._check_unpack(self._k.frame_serial(*self._frame_args), self.buffers["index"])
 
     def _warm_up(self):
         """Compile (or load from numba's cache) each kernel: one call on one dummy player."""
@@ -300,27 +342,20 @@ class NumbaRuntime(HostRuntime):
         rot[:, :, 0] = 1.0
         weights = np.zeros((1, m.components), dt)
         offsets = np.zeros((1, len(m.rest), 3), dt)
-        positions, normals = np.zeros_like(offsets), np.zeros_like(offsets)
-        index = np.zeros(1, np.int64)
         textures = np.zeros((1,) + tuple(m.map_shape) + (2,), dt)
-        z = np.zeros((1, 12))
-        steps = {
-            "inference": lambda: self._inference(rot, weights, np.zeros((1,) + self._scratch.shape[1:], dt), z),
-            "deform": lambda: self._deform(weights, rot, offsets.reshape(1, -1), offsets, positions, normals,
-                                           tuple(a[:1] for a in self._deform_scratch)),
-            "select": lambda: self._select(weights, index),
-            "unpack": lambda: self._unpack(index, textures.reshape(1, textures.shape[1], -1)),
-        }
-        for stage in self.layout.stages:
+        scratch = np.zeros((1,) + self._scratch.shape[1:], dt) if hasattr(self, "_scratch") else None
+        deform_scratch = tuple(a[:1] for a in self._deform_scratch) if hasattr(self, "_deform_scratch") else None
+        kernel_calls = self._bind_kernels(rot, weights, scratch, np.zeros((1, 12)), (rot, weights),
+                                          offsets.reshape(1, -1), offsets, np.zeros_like(offsets),
+                                          np.zeros_like(offsets), deform_scratch, weights, np.zeros(1, np.int64),
+                                          textures.reshape(1, textures.shape[1], -1))
+        for stage, call in self._stage_callables(kernel_calls).items():
             t0 = time.perf_counter()
-            self._threaded(steps[stage], *self.STAGE_KERNELS[stage])
+            call()
             self.compile_times[stage] = time.perf_counter() - t0
         if self._one_call_frame:
             t0 = time.perf_counter()
-            self._k.frame_serial(*self._frame_arguments(
-                rot, weights, np.zeros((1,) + self._scratch.shape[1:], dt), z, offsets.reshape(1, -1), offsets,
-                positions, normals, tuple(a[:1] for a in self._deform_scratch), index,
-                textures.reshape(1, textures.shape[1], -1)))
+            self._k.frame_serial(*self._frame_arguments(kernel_calls))
             self.compile_times["frame"] = time.perf_counter() - t0
 
     def set_rotations(self, rotations):
@@ -362,47 +397,6 @@ class NumbaRuntime(HostRuntime):
         return out
 
     # -- stages ----------------------------------------------------------------------
-    def _bind_stages(self) -> dict:
-        """Each stage of the layout as one callable with its arguments bound (the buffers live
-        as long as the runtime). At one player a stage is ~2 us of work, and gathering its ~15
-        arguments anew through the stage method cost ~0.7 us more (dev VM)."""
-        b, k, calls = self.buffers, self._kernels, {}
-        stages = self.layout.stages
-        if "inference" in stages:
-            calls["inference"] = functools.partial(
-                k["inference"], b["rotations"], b["weights"], self.drama, *self._feat, self._wts, self._biases,
-                self._act, float(self.model.weight_scale), self._scratch, self._z)
-        if "deform" in stages:
-            rotations, weights = self.inputs("deform")
-            decode = functools.partial(k["pca_decode"], weights, self._mean, self._basis, self._offsets_flat,
-                                       self._tile, min(self._player_chunks, len(weights)))
-            skin = functools.partial(k["skin_normals"], rotations, b["offsets"], self._rest_t, self._skin_t,
-                                     self._heights, self._faces_t, self._adj_t, self._over_ids, self._over_faces,
-                                     self._weld, b["positions"], b["normals"], *self._deform_scratch)
-
-            def deform():
-                decode()
-                skin()
-
-            calls["deform"] = deform
-        if "select" in stages:
-            calls["select"] = functools.partial(k["select"], self.inputs("select")[1], self._keys, b["index"])
-        if "unpack" in stages:
-            unpack = functools.partial(k["unpack"], b["index"], self._decoded, self._vq_indices, self.decay,
-                                       self._textures_rows)
-
-            def unpack_checked():
-                bad = unpack()
-                if bad >= 0:
-                    raise SwishbenchError(f"unpack: player {bad}: map index {b['index'][bad]} is outside the "
-                                          f"database [0, {len(self._vq_indices) - 1}]")
-
-            calls["unpack"] = unpack_checked
-        for stage, call in calls.items():  # option threads: the pool's size around the call
-            if not (self._threads is None or self._serial.issuperset(self.STAGE_KERNELS[stage])):
-                calls[stage] = functools.partial(self._threaded, call, *self.STAGE_KERNELS[stage])
-        return calls
-
     def _stage(self, stage):
         call = self._stage_calls.get(stage)
         if call is None:  # not in this layout: the buffer it would write is missing

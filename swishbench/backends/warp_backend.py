@@ -13,7 +13,6 @@ GEMMs (option ``tiles``: ``wp.tile_matmul`` over blocks of players).
 from __future__ import annotations
 
 import importlib
-
 import time
 import warnings
 

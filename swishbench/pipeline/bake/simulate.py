@@ -87,28 +87,28 @@ def run_protocol(setup: AssetSetup, solver, angles: np.ndarray,
     # solver waits on its device with the GIL released).
     # A device solver keeps x, v on its device from begin() to end(); the host sees them
     # before the last frame (for the velocity) and at the end.
+    def lap(key):  # the time since the previous lap goes to clock[key]
+        now = time.perf_counter()
+        clock[key] += now - last[0]
+        last[0] = now
+
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="kinematics-ahead") as ahead:
         upcoming = ahead.submit(kinematics_of, 0)
-        t0 = time.perf_counter()
+        last = [time.perf_counter()]
         solver.begin(x, v)
-        t1 = time.perf_counter()
-        clock["state_s"] += t1 - t0
+        lap("state_s")
         for frame in range(frames):
             kin, damping = upcoming.result()
-            t2 = time.perf_counter()
-            clock["kinematics_wait_s"] += t2 - t1
+            lap("kinematics_wait_s")
             if frame + 1 < frames:
                 upcoming = ahead.submit(kinematics_of, frame + 1)
             if frame == frames - 1:
                 x_before = solver.positions()
-                t3 = time.perf_counter()
-                clock["state_s"] += t3 - t2
-                t2 = t3
+                lap("state_s")
             solver.step(kin, damping)
-            t1 = time.perf_counter()
-            clock["steps_s"] += t1 - t2
+            lap("steps_s")
         x, v = solver.end()
-        clock["state_s"] += time.perf_counter() - t1
+        lap("state_s")
     clock["kinematics_s"] += sum(computed)
     return x, (x - x_before) * setup.config.solver.fps
 
