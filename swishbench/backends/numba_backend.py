@@ -49,23 +49,6 @@ OPTIONS = {
 }
 
 
-def _weld_face_lists(face_ids: np.ndarray, n_ids: int, depth: int = 8):
-    """The faces of each weld id, ascending: ``adj`` (min(max faces, depth), ids) padded
-    with F (a face whose normal is 0), then ``(over_ids, over_faces)``, the faces past
-    ``depth`` of the ids that have more, sorted by id."""
-    n_faces = len(face_ids)
-    ids = face_ids.ravel()
-    order = np.argsort(ids, kind="stable")  # by id, then ascending face
-    counts = np.bincount(ids, minlength=n_ids)
-    start = np.concatenate([[0], np.cumsum(counts)])
-    rank = np.arange(len(ids)) - start[ids[order]]  # position of each entry within its id
-    faces = order // 3
-    near = rank < depth
-    adj = np.full((max(1, min(int(counts.max()), depth)), n_ids), n_faces, np.uint32)
-    adj[rank[near], ids[order][near]] = faces[near]
-    return adj, np.ascontiguousarray(ids[order][~near], np.uint32), np.ascontiguousarray(faces[~near], np.uint32)
-
-
 KERNELS = ("inference", "pca_decode", "skin_normals", "select", "unpack")
 
 
@@ -219,33 +202,31 @@ class NumbaRuntime(HostRuntime):
                                 n_blocks, "inference")
 
     def _setup_deform(self, n_threads):
-        """PCA in the runtime dtype, mesh and skinning in float64."""
+        """PCA, skinning and normals in the runtime dtype; the FK in float64."""
         m, dt, track = self.model, self.np_dtype, self.allocations.record
         p = self.layout.mesh
         self._offsets_flat = self.buffers["offsets"].reshape(p, -1)
         self._mean = np.ascontiguousarray(m.pca_mean, dtype=dt)
         self._basis = np.ascontiguousarray(m.pca_basis, dtype=dt)
-        self._rest_t = np.ascontiguousarray(np.asarray(m.rest, dtype=np.float64).T)
-        self._skin_t = np.ascontiguousarray(np.asarray(m.skin_weights, dtype=np.float64).T)
+        self._rest_t = np.ascontiguousarray(np.asarray(m.rest, dtype=dt).T)
+        self._skin_t = np.ascontiguousarray(np.asarray(m.skin_weights, dtype=dt).T)
         self._heights = np.ascontiguousarray(m.joint_heights, dtype=np.float64)
         if self._heights.shape != (5,) or self._skin_t.shape[0] != 5:
             raise SwishbenchError("numba runtime: the rig must be the 5-joint spine chain (pelvis + 4 spine joints)")
         # Unsigned indices: numba wraps a negative signed index around (a branch per
         # access), which keeps the gathers from vectorising; unsigned ones have no such path.
-        self._faces = np.ascontiguousarray(m.faces, dtype=np.uint32)
+        faces = np.asarray(m.faces, dtype=np.uint32)
         self._weld = np.ascontiguousarray(m.weld, dtype=np.uint32)
-        n, n_faces, n_ids = len(m.rest), len(self._faces), int(self._weld.max()) + 1
-        adj, self._over_ids, self._over_faces = _weld_face_lists(self._weld[self._faces], n_ids)
-        self._adj_t = np.ascontiguousarray(adj.T)  # (ids, depth): one id's faces contiguous
-        self._faces_t = np.ascontiguousarray(self._faces.T)  # (3, F): one corner a row
-        track("mesh weld-id face lists", self._adj_t.nbytes + self._over_ids.nbytes + self._over_faces.nbytes, 1,
-              "deform")
+        n, n_faces, n_ids = len(m.rest), len(faces), int(self._weld.max()) + 1
+        self._faces_t = np.ascontiguousarray(faces.T)  # (3, F): one corner a row
+        self._weld_t = np.ascontiguousarray(self._weld[faces].T)  # the corners' weld ids, likewise
+        track("mesh faces and their corners' weld ids", self._faces_t.nbytes + self._weld_t.nbytes, 1, "deform")
         track("mesh transposed rest positions and skin weights", self._rest_t.nbytes + self._skin_t.nbytes, 1, "deform")
         self._tile, self._player_chunks = decode_split(self._basis.shape[1], p, n_threads,
                                                        self.PCA_TILE_BYTES // np.dtype(dt).itemsize)
         chunks = min(p, n_threads)
-        self._deform_scratch = (np.zeros((chunks, 3, n)), np.zeros((chunks, 3, n)), np.zeros((chunks, 3, n_faces + 1)),
-                                np.zeros((chunks, 3, n_ids)), np.zeros((chunks, 5, 3, 3)), np.zeros((chunks, 5, 3)))
+        self._deform_scratch = (np.zeros((chunks, 3, n), dt), np.zeros((chunks, 3, n), dt),
+                                np.zeros((chunks, 3, n_ids), dt), np.zeros((chunks, 5, 3, 3)), np.zeros((chunks, 5, 3)))
         track("deform scratch (per thread)", sum(a[0].nbytes for a in self._deform_scratch), chunks, "deform")
 
     def _setup_unpack(self):
@@ -286,7 +267,7 @@ class NumbaRuntime(HostRuntime):
                                                     self._tile, min(self._player_chunks, len(w)))
             calls["skin_normals"] = functools.partial(
                 k["skin_normals"], rot, offsets, self._rest_t, self._skin_t, self._heights, self._faces_t,
-                self._adj_t, self._over_ids, self._over_faces, self._weld, positions, normals, *deform_scratch)
+                self._weld_t, self._weld, positions, normals, *deform_scratch)
         if "select" in stages:
             calls["select"] = functools.partial(k["select"], select_weights, self._keys, index)
         if "unpack" in stages:
@@ -390,8 +371,8 @@ class NumbaRuntime(HostRuntime):
     def compute_precision(self):
         dt = self.dtype
         out = {s: dt for s in self.layout.stages}
-        if "deform" in out and dt != "float64":  # see runtime_numba: quaternions, skinning, normals in float64
-            out["deform"] = f"{dt} PCA decode; float64 FK, skinning, normals"
+        if "deform" in out and dt != "float64":  # see runtime_numba.skin_normals: the FK in float64
+            out["deform"] = f"{dt} PCA decode, skinning, normals; float64 FK"
         if "inference" in out and dt != "float64":
             out["inference"] = f"{dt} network; float64 features"
         return out

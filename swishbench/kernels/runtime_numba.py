@@ -365,47 +365,56 @@ def pca_decode(weights, mean, basis, offsets, tile, player_chunks):
 
 
 @njit(cache=True, parallel=True, fastmath=_CONTRACT, error_model="numpy")
-def skin_normals(rot, offsets, rest_t, skin_t, heights, faces_t, adj_t, over_ids, over_faces, weld, positions,
-                 normals, xyz, posed, face_n, unit, R, t):
+def skin_normals(rot, offsets, rest_t, skin_t, heights, faces_t, weld_t, weld, positions, normals, xyz, posed,
+                 unit, R, t):
     """positions, normals (P, N, 3) from offsets (P, N, 3) and rotations (P, 4, 4).
 
     Linear blend skinning by the FK of each player's pose (``rest_t`` (3, N) and
     ``skin_t`` (5, N) are the rest positions and skin weights, transposed), then
-    area-weighted vertex normals: face normals (edge cross products), summed per weld id
-    over its faces in ascending order (gathered, not scattered: no write conflicts),
-    normalised, and copied to each vertex of the id. ``faces_t`` (3, F) holds the faces'
-    corners, one row per corner (unit-stride reads); an id's faces are ``adj_t[g, :]``
-    (padded with F, whose face normal is kept 0), summed in a register, followed by the
-    pairs ``over_ids[e], over_faces[e]`` (faces past the padded depth, sorted by id).
-    Indices are unsigned (no wrap-around branch per gather). Contiguous ranges of
-    players run in parallel, one per chunk of the float64 scratch: ``xyz``, ``posed``
-    (chunks, 3, N) rest+offset and skinned positions, ``face_n`` (chunks, 3, F + 1),
-    ``unit`` (chunks, 3, weld ids), ``R`` (chunks, 5, 3, 3) and ``t`` (chunks, 5, 3).
+    area-weighted vertex normals: each face's normal (edge cross product) added to the weld
+    ids of its three corners, in face order (so each id sums its faces in ascending order,
+    as the reference does), normalised, and copied to each vertex of the id. ``faces_t``
+    (3, F) holds the faces' corners and ``weld_t`` (3, F) their weld ids, one row per
+    corner (unit-stride reads); indices are unsigned (no wrap-around branch per gather).
+
+    The skinning and normals run in the scratch's dtype, which the runtime makes its own:
+    float32 halves the working set of a player (~150 KB of the L2) and doubles the SIMD
+    lanes of the skinning and normalising (1-thread deform 15 -> 11.4 us per player at 93
+    players on the dev VM), at ~3e-7 m and ~4e-6 in the normals from float64, a hundredth
+    of the float32 tolerance. The FK (``R``, ``t``) stays float64: it is 5 joints. One
+    thread adds a face to its ids, so the scatter has no write conflicts: contiguous ranges
+    of players run in parallel, one per chunk of the scratch: ``xyz``, ``posed`` (chunks,
+    3, N) rest+offset and skinned positions, ``unit`` (chunks, 3, weld ids), ``R``
+    (chunks, 5, 3, 3) and ``t`` (chunks, 5, 3).
     """
     p_total, n = positions.shape[0], positions.shape[1]
-    n_faces, n_ids, depth = faces_t.shape[1], unit.shape[2], adj_t.shape[1]
+    n_faces, n_ids = faces_t.shape[1], unit.shape[2]
     c0, c1, c2 = faces_t[0], faces_t[1], faces_t[2]
+    w0, w1, w2 = weld_t[0], weld_t[1], weld_t[2]
     chunks = xyz.shape[0]
+    fl = xyz.dtype.type  # the compute dtype
+    zero, one, tiny = fl(0.0), fl(1.0), fl(1e-30)
     s0, s1, s2, s3, s4 = skin_t[0], skin_t[1], skin_t[2], skin_t[3], skin_t[4]
     for ch in prange(chunks):
         p0 = ch * p_total // chunks
         p1 = (ch + 1) * p_total // chunks
         xs, ys, zs = xyz[ch, 0], xyz[ch, 1], xyz[ch, 2]
-        Rc, tc, fn, un = R[ch], t[ch], face_n[ch], unit[ch]
+        Rc, tc = R[ch], t[ch]
+        ux, uy, uz = unit[ch, 0], unit[ch, 1], unit[ch, 2]
         for p in range(p0, p1):
             _skinning_transforms(rot[p], heights, Rc, tc)
             off = offsets[p]
             for v in range(n):
-                xs[v] = rest_t[0, v] + float(off[v, 0])
-                ys[v] = rest_t[1, v] + float(off[v, 1])
-                zs[v] = rest_t[2, v] + float(off[v, 2])
+                xs[v] = rest_t[0, v] + fl(off[v, 0])
+                ys[v] = rest_t[1, v] + fl(off[v, 1])
+                zs[v] = rest_t[2, v] + fl(off[v, 2])
             # posed_a = sum_j s_j (R_j[a] . x + t_j[a]), one output component per pass
             for a in range(3):
-                c00, c01, c02, c03 = Rc[0, a, 0], Rc[0, a, 1], Rc[0, a, 2], tc[0, a]
-                c10, c11, c12, c13 = Rc[1, a, 0], Rc[1, a, 1], Rc[1, a, 2], tc[1, a]
-                c20, c21, c22, c23 = Rc[2, a, 0], Rc[2, a, 1], Rc[2, a, 2], tc[2, a]
-                c30, c31, c32, c33 = Rc[3, a, 0], Rc[3, a, 1], Rc[3, a, 2], tc[3, a]
-                c40, c41, c42, c43 = Rc[4, a, 0], Rc[4, a, 1], Rc[4, a, 2], tc[4, a]
+                c00, c01, c02, c03 = fl(Rc[0, a, 0]), fl(Rc[0, a, 1]), fl(Rc[0, a, 2]), fl(tc[0, a])
+                c10, c11, c12, c13 = fl(Rc[1, a, 0]), fl(Rc[1, a, 1]), fl(Rc[1, a, 2]), fl(tc[1, a])
+                c20, c21, c22, c23 = fl(Rc[2, a, 0]), fl(Rc[2, a, 1]), fl(Rc[2, a, 2]), fl(tc[2, a])
+                c30, c31, c32, c33 = fl(Rc[3, a, 0]), fl(Rc[3, a, 1]), fl(Rc[3, a, 2]), fl(tc[3, a])
+                c40, c41, c42, c43 = fl(Rc[4, a, 0]), fl(Rc[4, a, 1]), fl(Rc[4, a, 2]), fl(tc[4, a])
                 out = posed[ch, a]
                 for v in range(n):
                     x, y, z = xs[v], ys[v], zs[v]
@@ -418,32 +427,28 @@ def skin_normals(rot, offsets, rest_t, skin_t, heights, faces_t, adj_t, over_ids
             pos = positions[p]
             for v in range(n):
                 pos[v, 0], pos[v, 1], pos[v, 2] = px[v], py[v], pz[v]
-            fx, fy, fz = fn[0], fn[1], fn[2]
+            for g in range(n_ids):
+                ux[g], uy[g], uz[g] = zero, zero, zero
             for f in range(n_faces):
                 i0, i1, i2 = c0[f], c1[f], c2[f]
-                ux, uy, uz = px[i1] - px[i0], py[i1] - py[i0], pz[i1] - pz[i0]
-                vx, vy, vz = px[i2] - px[i0], py[i2] - py[i0], pz[i2] - pz[i0]
-                fx[f], fy[f], fz[f] = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
-            fx[n_faces], fy[n_faces], fz[n_faces] = 0.0, 0.0, 0.0
-            ux, uy, uz = un[0], un[1], un[2]
-            for g in range(n_ids):  # in ascending face order, as the reference sums
-                row = adj_t[g]
-                f = row[0]
-                sx, sy, sz = fx[f], fy[f], fz[f]
-                for d in range(1, depth):
-                    f = row[d]
-                    sx += fx[f]
-                    sy += fy[f]
-                    sz += fz[f]
-                ux[g], uy[g], uz[g] = sx, sy, sz
-            for e in range(over_ids.shape[0]):
-                g, f = over_ids[e], over_faces[e]
-                ux[g] += fx[f]
-                uy[g] += fy[f]
-                uz[g] += fz[f]
+                ax, ay, az = px[i1] - px[i0], py[i1] - py[i0], pz[i1] - pz[i0]
+                bx, by, bz = px[i2] - px[i0], py[i2] - py[i0], pz[i2] - pz[i0]
+                nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+                g = w0[f]
+                ux[g] += nx
+                uy[g] += ny
+                uz[g] += nz
+                g = w1[f]
+                ux[g] += nx
+                uy[g] += ny
+                uz[g] += nz
+                g = w2[f]
+                ux[g] += nx
+                uy[g] += ny
+                uz[g] += nz
             for g in range(n_ids):
                 nx, ny, nz = ux[g], uy[g], uz[g]
-                inv = 1.0 / max(math.sqrt(nx * nx + ny * ny + nz * nz), 1e-30)
+                inv = one / max(math.sqrt(nx * nx + ny * ny + nz * nz), tiny)
                 ux[g], uy[g], uz[g] = nx * inv, ny * inv, nz * inv
             nrm = normals[p]
             for v in range(n):
@@ -545,8 +550,8 @@ unpack_serial = _serial_twin(unpack)
 
 @njit(cache=True, error_model="numpy")
 def frame_serial(rot, weights, drama, fmin, fmax, fmean, fstd, wts, biases, act, scale, scratch, z,
-                 mean, basis, offsets_flat, tile, player_chunks, offsets, rest_t, skin_t, heights, faces_t, adj_t,
-                 over_ids, over_faces, weld, positions, normals, xyz, posed, face_n, unit, R, t,
+                 mean, basis, offsets_flat, tile, player_chunks, offsets, rest_t, skin_t, heights, faces_t, weld_t,
+                 weld, positions, normals, xyz, posed, unit, R, t,
                  keys, index, decoded, vq_indices, decay, textures):
     """A whole frame of a small batch (every player every stage) in one compiled call: the
     five serial twins in stage order, as the stages call them. At one player most of a
@@ -555,8 +560,8 @@ def frame_serial(rot, weights, drama, fmin, fmax, fmean, fstd, wts, biases, act,
     around it. Same kernels, so the same bits. Returns unpack's code (-1, or a bad player)."""
     inference_serial(rot, weights, drama, fmin, fmax, fmean, fstd, wts, biases, act, scale, scratch, z)
     pca_decode_serial(weights, mean, basis, offsets_flat, tile, player_chunks)
-    skin_normals_serial(rot, offsets, rest_t, skin_t, heights, faces_t, adj_t, over_ids, over_faces, weld, positions,
-                        normals, xyz, posed, face_n, unit, R, t)
+    skin_normals_serial(rot, offsets, rest_t, skin_t, heights, faces_t, weld_t, weld, positions, normals, xyz, posed,
+                        unit, R, t)
     select_serial(weights, keys, index)
     return unpack_serial(index, decoded, vq_indices, decay, textures)
 
