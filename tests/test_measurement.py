@@ -42,6 +42,41 @@ def test_roofline_counts_follow_the_reference_arithmetic():
     assert blend[1] > work["unpack"][1] and blend[0] > work["unpack"][0]  # blending reads the previous texture
 
 
+def test_cpu_rates_take_each_probe_once_a_run_per_thread_count(monkeypatch):
+    calls = []
+
+    def copy(threads, total_bytes, reps, buffers=None):
+        calls.append(("copy", threads, total_bytes, buffers is not None))
+        return 1e9 * threads
+
+    def gemm(dtype, threads):
+        calls.append(("gemm", dtype, threads))
+        return 1e10 * threads
+
+    monkeypatch.setattr(roofline, "_parallel_copy", copy)
+    monkeypatch.setattr(roofline, "_gemm_rate", gemm)
+    monkeypatch.setattr(roofline, "copy_buffers", lambda n: (np.ones(1), np.ones(1)))
+    measured = {}
+    a = roofline.cpu_rates(2, ("float32",), measured=measured)
+    b = roofline.cpu_rates(2, ("float32", "float64"), measured=measured)  # another backend, same threads
+    c = roofline.cpu_rates(1, ("float32",), measured=measured)
+    assert a["copy_dram_bytes_per_s"] == b["copy_dram_bytes_per_s"] == 2e9 and c["copy_dram_bytes_per_s"] == 1e9
+    assert b["flops_per_s"] == {"float32": 2e10, "float64": 2e10} and c["flops_per_s"] == {"float32": 1e10}
+    assert sorted(calls) == sorted([("copy", 2, calls[0][2], False), ("copy", 2, calls[1][2], True),
+                                    ("gemm", "float32", 2), ("gemm", "float64", 2),
+                                    ("copy", 1, calls[0][2] // 2, False), ("copy", 1, calls[1][2], True),
+                                    ("gemm", "float32", 1)])
+    assert any(k[0] == "buffers" for k in measured)  # the DRAM buffers, shared by both thread counts
+    roofline.release_buffers(measured)
+    assert not any(k[0] == "buffers" for k in measured) and ("copy_dram", 2) in measured
+
+
+def test_copy_buffers_are_touched_and_non_zero():
+    src, dst = roofline.copy_buffers(1 << 16)
+    assert src.nbytes == dst.nbytes == 1 << 16 and (src == 1.5).all() and (dst == src).all()
+    assert roofline._parallel_copy(2, 1 << 16, 2, buffers=(src, dst)) > 0
+
+
 def test_cost_fit_recovers_fixed_and_marginal_cost():
     players = [1, 22, 93, 1024]
     fit = cost_fit.fit(players, [40.0 + 0.5 * p for p in players])

@@ -38,9 +38,11 @@ def snapshot() -> dict:
     blocks are released first, so that what is counted is what is alive."""
     import gc
 
-    gc.collect()
     out: dict[str, int] = {}
-    torch = _torch_cuda()
+    torch, wp = _torch_cuda(), _warp_cuda()
+    if torch is None and wp is None:
+        return out  # no device memory to count: skip the collection (~0.1 s a snapshot)
+    gc.collect()
     if torch is not None:
         torch.cuda.synchronize()
         torch.cuda.empty_cache()
@@ -49,7 +51,6 @@ def snapshot() -> dict:
                    torch_reserved=int(torch.cuda.memory_reserved()),
                    torch_peak=int(torch.cuda.max_memory_allocated()))
         torch.cuda.reset_peak_memory_stats()
-    wp = _warp_cuda()
     if wp is not None:
         wp.synchronize()
         device = wp.get_device("cuda:0")

@@ -114,12 +114,39 @@ def cpu_cache_bytes() -> dict[str, int]:
     return {"l2_per_core": sizes.get(2, 1 << 20), "llc": sizes.get(max(sizes), 32 << 20) if sizes else 32 << 20}
 
 
-def _parallel_copy(threads: int, total_bytes: int, reps: int) -> float:
+def copy_buffers(total_bytes: int) -> tuple[np.ndarray, np.ndarray]:
+    """A non-zero source and a destination of ``total_bytes`` each, for :func:`_parallel_copy`
+    (a copy's speed does not depend on the values), both touched.
+
+    Allocated without numpy's transparent-huge-page advice: where the kernel compacts
+    memory for advised regions on first touch (``defrag`` madvise, as on the dev VM, which
+    then got no huge page anyway), a 512 MiB fill took 1.7-4.8 s with the advice and 0.18 s
+    without."""
+    from numpy._core import multiarray
+
+    get, put = (getattr(multiarray, f"_{op}_madvise_hugepage", None) for op in ("get", "set"))
+    before = get() if get else None
+    if put:
+        put(False)
+    try:
+        src = np.full(max(1, total_bytes // 8), 1.5)
+        dst = np.empty_like(src)
+        np.copyto(dst, src)
+    finally:
+        if put and before is not None:
+            put(before)
+    return src, dst
+
+
+def _parallel_copy(threads: int, total_bytes: int, reps: int, buffers=None) -> float:
     """Copy bandwidth (bytes read + written per second) of ``threads`` threads, each copying
-    its own chunk (numpy releases the GIL), the chunks together ``total_bytes`` of source."""
+    its own chunk (numpy releases the GIL), the chunks together ``total_bytes`` of source.
+    ``buffers``: a (source, destination) pair of at least that size, to reuse (first-touch
+    page faults of a fresh 512 MiB took 0.2-5 s on the dev VM, more than the probe)."""
     per = max(1, total_bytes // threads // 8)
-    srcs = [np.full(per, 1.5 + i) for i in range(threads)]  # non-zero; a copy's speed does not depend on values
-    dsts = [np.empty_like(a) for a in srcs]
+    src, dst = buffers if buffers is not None else copy_buffers(per * threads * 8)
+    srcs = [src[i * per:(i + 1) * per] for i in range(threads)]
+    dsts = [dst[i * per:(i + 1) * per] for i in range(threads)]
     pool = ThreadPoolExecutor(threads) if threads > 1 else None
     # Small copies are repeated inside each task, so a task lasts far longer than a thread hand-off.
     inner = max(1, (64 << 20) // (per * 8))
@@ -209,28 +236,50 @@ def _numba_empty_region():
     return _numba_empty_region.kernel
 
 
-def cpu_rates(threads: int = 1, dtypes=("float32", "float64"), fork_join: bool = False) -> dict:
+def cpu_rates(threads: int = 1, dtypes=("float32", "float64"), fork_join: bool = False,
+              measured: dict | None = None) -> dict:
     """This CPU with ``threads`` threads: copy bandwidth for a cache-resident and a DRAM
-    working set, GEMM rates per dtype, and (``fork_join``) numba's parallel-region floor."""
+    working set, GEMM rates per dtype, and (``fork_join``) numba's parallel-region floor.
+
+    ``measured``: probes already taken in this run, keyed by (probe, threads[, dtype]), read
+    and filled here, so backends of one thread count share them, and the DRAM probe's
+    buffers, which every thread count reuses (:func:`release_buffers` drops them). The
+    default scene's five columns took the DRAM copy five times, each with fresh buffers:
+    13 of a warm run's 23 s on the dev VM."""
+    memo = {} if measured is None else measured
+
+    def probe(key, fn):
+        if key not in memo:
+            memo[key] = fn()
+        return memo[key]
+
     caches = cpu_cache_bytes()
     cache_set = min(caches["l2_per_core"] // 4, 256 << 10) * threads  # source bytes; dst the same
     dram_set = max(4 * caches["llc"], 256 << 20) if caches["llc"] <= (256 << 20) else 512 << 20
     # The parallel-region floor first: the BLAS raised to `threads` for the GEMM rate keeps
     # its workers spinning a while after the product, and on 2 cores they took the CPU from
     # numba's workers (an empty region read 500-800 us after the GEMM, 2 us before it).
-    launch = numba_fork_join_s(threads) if fork_join else None
+    launch = probe(("launch", threads), lambda: numba_fork_join_s(threads)) if fork_join else None
     out = {
         "device": "cpu", "threads": threads,
-        "copy_cache_bytes_per_s": _parallel_copy(threads, cache_set, 5),
-        "copy_dram_bytes_per_s": _parallel_copy(threads, dram_set, 3),
+        "copy_cache_bytes_per_s": probe(("copy_cache", threads), lambda: _parallel_copy(threads, cache_set, 5)),
+        "copy_dram_bytes_per_s": probe(("copy_dram", threads), lambda: _parallel_copy(
+            threads, dram_set, 3, buffers=probe(("buffers", dram_set), lambda: copy_buffers(dram_set)))),
         "cache_limit_bytes": int(caches["l2_per_core"] * threads),
-        "flops_per_s": {dt: _gemm_rate(dt, threads) for dt in dtypes},
+        "flops_per_s": {dt: probe(("gemm", threads, dt), lambda dt=dt: _gemm_rate(dt, threads)) for dt in dtypes},
         "launch_latency_s": launch,
         "how": (f"numpy copies on {threads} thread(s): {cache_set >> 10} KiB (cache) and {dram_set >> 20} MiB "
                 "(DRAM) of source, best of 3-5; square matrix products (numpy BLAS for float32/float64, torch "
-                "for half types) limited to the same threads; launch latency: median empty numba parallel region"),
+                "for half types) limited to the same threads; launch latency: median empty numba parallel region; "
+                "each probe taken once a run per thread count"),
     }
     return out
+
+
+def release_buffers(measured: dict) -> None:
+    """Drop the probe buffers that :func:`cpu_rates` keeps in ``measured`` (its rates stay)."""
+    for key in [k for k in measured if k[0] == "buffers"]:
+        del measured[key]
 
 
 def cuda_rates() -> dict | None:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import datetime
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from swishbench.backends.base import CapabilityError
@@ -128,6 +128,7 @@ class SceneData:
     limits: object
     rates: dict
     accuracy: dict
+    probes: dict = field(default_factory=dict)  # roofline.cpu_rates's probes, shared by its calls
 
 
 def load_scene_data(p: Prepared, arts: dict, rates: dict | None = None) -> SceneData:
@@ -192,7 +193,7 @@ def rates_for(data: SceneData, where: str, options: dict) -> tuple[str, dict | N
     key = f"cpu:{threads}:{backend}"
     if key not in data.rates:
         dtypes = ("float32", "float64") + (("float16", "bfloat16") if backend == "torch" else ())
-        data.rates[key] = roofline.cpu_rates(threads, dtypes, fork_join=backend == "numba")
+        data.rates[key] = roofline.cpu_rates(threads, dtypes, fork_join=backend == "numba", measured=data.probes)
     return key, data.rates[key]
 
 
@@ -250,6 +251,7 @@ def measure_scene(p: Prepared, data: SceneData, scene: Scene | None = None, prog
             "timer_overhead_us": col.timer_overhead, "host_peak_bytes": col.host_peak_bytes,
             "overlap": sides, "notes": backend_notes(col, sides),
         })
+    roofline.release_buffers(data.probes)
     return results
 
 
