@@ -182,3 +182,31 @@ def test_a_protocol_kept_on_the_solver_writes_the_per_frame_bits(backend):
     np.testing.assert_array_equal(x, x_ref)
     np.testing.assert_array_equal(v, v_ref)
     assert np.abs(v).max() > 0 and np.isfinite(x).all()
+
+
+@pytest.mark.parametrize("asset", ["default_body", "default_backplate", "default_flak"])
+def test_compiled_push_out_is_numpy_bit_for_bit(asset):
+    """The kinematics' push-out (numba where installed) moves points exactly as numpy does:
+    every sim vertex skinned to random poses, many inside capsules and boxes."""
+    pytest.importorskip("numba")
+    from swishbench.pipeline.bake.colliders import push_out, push_out_numpy
+    from swishbench.pipeline.bake.poses import sample_poses
+    from swishbench.rig import skin
+
+    cfg = tiny_config(bake={"assets": [asset]})
+    setup = AssetSetup.build(cfg, asset)
+    angles = sample_poses(cfg.poses, setup.limits).angles[:7]
+    R, t = setup.transforms(angles)
+    posed = setup.collider_rig.pose(R, t)
+    rng = np.random.default_rng(3)
+    points = skin(setup.sim.rest, setup.sim_weights, R, t) + rng.normal(0.0, 0.02, (len(angles), len(setup.sim.rest), 3))
+    want, got = points.copy(), np.full_like(points, np.nan)
+    got[...] = points
+    push_out_numpy(want, setup.colliders, posed, cfg.solver.thickness)
+    push_out(got, setup.colliders, posed, cfg.solver.thickness)
+    moved = (want != points).any(-1)
+    assert moved.sum() > 100, "the case must push points out"
+    np.testing.assert_array_equal(got, want)
+    if len(setup.colliders.box_half):
+        inside_box = signed_distance(points, setup.colliders, posed) < 0
+        assert inside_box.any()

@@ -173,3 +173,26 @@ def frame(x, v, inv_mass, pinned, cons, rest_length, alpha_tilde, offsets, cap_r
                      cap_r, box_half, pins_seq[s + 1, b], caps_seq[s, b], caps_seq[s + 1, b],
                      boxc_seq[s, b], boxR_seq[s, b], boxc_seq[s + 1, b], boxR_seq[s + 1, b],
                      dt, damp, gravity[0], gravity[1], gravity[2], iterations, thickness, mu)
+
+
+@njit(cache=True, nogil=True)
+def push_out(points, radii, box_half, capsules, box_centers, box_rot, thickness):
+    """The frictionless push-out of ``colliders.push_out``: points (B, N, 3) in place, off
+    every posed capsule (B, Cc, 2, 3) and box (centres (B, Cb, 3), rotations (B, Cb, 3, 3)),
+    capsules first, each in order. The collisions are the solver's own (frictionless: the
+    friction terms move a point by exact zeros), so the bits are numpy's.
+
+    Serial and ``nogil``: the bake's kinematics call it from its thread pool, one chunk of
+    poses per thread. In numpy this push-out was 83 % of the kinematics (163 of 197 ms a
+    frame of 17 x 256 production poses on one dev-VM thread), and the GPU bake waited on it.
+    """
+    n = points.shape[1]
+    free = np.ones(n)
+    for b in range(points.shape[0]):
+        x = points[b]
+        before = x.copy()
+        for k in range(radii.shape[0]):
+            _collide_capsule(x, before, free, capsules[b, k], capsules[b, k], radii[k], thickness, 0.0)
+        for k in range(box_half.shape[0]):
+            _collide_box(x, before, free, box_centers[b, k], box_rot[b, k], box_centers[b, k], box_rot[b, k],
+                         box_half[k], thickness, 0.0)
