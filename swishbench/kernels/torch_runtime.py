@@ -375,25 +375,6 @@ def unpack(textures: torch.Tensor, index: torch.Tensor, c: Constants, decay: flo
     nby, nbx = c.vq_indices.shape[1:]
     specs = _specs(c, p) if ws is None else None
     blk = torch.index_select(c.vq_indices, 0, index, out=_get(ws, specs, "blk", textures.device))
-    if textures.device.type == "cpu" and nby * b == h and nbx * b == w:
-        # On the CPU, one block row at a time: gather that row of every player's blocks (b x 2
-        # contiguous values each, from a strided view of the codebook) and blend it straight
-        # into the texture rows it covers, with the same two operations as below (the same
-        # bits; they also promote a half codebook into float32 textures, which lerp_ refuses).
-        # The gathered rows stay in cache, where whole blocks gathered and then blended through
-        # a permuted view did not (93 players on the dev VM: 5.1 -> 3.1-3.7 us per player). On
-        # a GPU the 3b + 1 launches would cost more than that saves: it keeps the whole blocks.
-        rows = _get(ws, specs, "blocks", textures.device).view(-1)[:p * nby * nbx * b * 2].view(p * nby * nbx, b * 2)
-        code_rows = c.codebook.view(c.codebook.shape[0], b, b * 2)
-        dst = textures.view(p, nby, b, nbx, b * 2)
-        for yy in range(b):
-            torch.index_select(code_rows[:, yy], 0, blk.view(-1), out=rows)
-            src = rows.view(p, nby, nbx, b * 2)
-            if decay == 0.0:
-                dst[:, :, yy].copy_(src)
-            else:
-                dst[:, :, yy].mul_(decay).add_(src, alpha=1.0 - decay)
-        return
     blocks = torch.index_select(c.codebook, 0, blk.view(-1), out=_get(ws, specs, "blocks", textures.device))
     src = blocks.view(p, nby, nbx, b, b, 2).permute(0, 1, 3, 2, 4, 5)  # (P, nby, b, nbx, b, 2)
     if nby * b == h and nbx * b == w:
