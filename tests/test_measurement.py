@@ -42,6 +42,18 @@ def test_roofline_counts_follow_the_reference_arithmetic():
     assert blend[1] > work["unpack"][1] and blend[0] > work["unpack"][0]  # blending reads the previous texture
 
 
+def test_roofline_has_an_l3_tier_between_the_l2s_and_dram():
+    rates = dict(RATES, copy_llc_bytes_per_s=40e9, llc_limit_bytes=64 << 20)
+    work = {"l2": (5e5, 1.0), "l3": (6e6, 1.0), "dram": (1e8, 1.0)}
+    tiers = {k: roofline.fractions(work, k, 1000.0, rates, "float32") for k in work}
+    assert {k: v["working_set"] for k, v in tiers.items()} == {"l2": "cache", "l3": "llc", "dram": "dram"}
+    assert tiers["l3"]["peak_copy_bytes_per_s"] == 40e9 and tiers["l3"]["bandwidth_fraction"] == pytest.approx(0.15)
+    # 6 MB in 200 us: over DRAM's 10 GB/s, within the L3's 40
+    assert roofline.fractions(work, "l3", 200.0, rates, "float32")["valid"]
+    no_l3 = roofline.fractions(work, "l3", 200.0, RATES, "float32")
+    assert no_l3["working_set"] == "dram" and not no_l3["valid"]
+
+
 def test_cpu_rates_take_each_probe_once_a_run_per_thread_count(monkeypatch):
     calls = []
 
@@ -56,16 +68,19 @@ def test_cpu_rates_take_each_probe_once_a_run_per_thread_count(monkeypatch):
     monkeypatch.setattr(roofline, "_parallel_copy", copy)
     monkeypatch.setattr(roofline, "_gemm_rate", gemm)
     monkeypatch.setattr(roofline, "copy_buffers", lambda n: (np.ones(1), np.ones(1)))
+    monkeypatch.setattr(roofline, "cpu_cache_bytes", lambda: {"l2_per_core": 2 << 20, "llc": 256 << 20})
     measured = {}
     a = roofline.cpu_rates(2, ("float32",), measured=measured)
     b = roofline.cpu_rates(2, ("float32", "float64"), measured=measured)  # another backend, same threads
     c = roofline.cpu_rates(1, ("float32",), measured=measured)
     assert a["copy_dram_bytes_per_s"] == b["copy_dram_bytes_per_s"] == 2e9 and c["copy_dram_bytes_per_s"] == 1e9
     assert b["flops_per_s"] == {"float32": 2e10, "float64": 2e10} and c["flops_per_s"] == {"float32": 1e10}
-    assert sorted(calls) == sorted([("copy", 2, calls[0][2], False), ("copy", 2, calls[1][2], True),
+    cache, dram, llc = 512 << 10, 1 << 30, 32 << 20  # source bytes (cache: of the 2-thread probe)
+    assert sorted(calls) == sorted([("copy", 2, cache, False), ("copy", 2, dram, True), ("copy", 2, llc, False),
                                     ("gemm", "float32", 2), ("gemm", "float64", 2),
-                                    ("copy", 1, calls[0][2] // 2, False), ("copy", 1, calls[1][2], True),
+                                    ("copy", 1, cache // 2, False), ("copy", 1, dram, True), ("copy", 1, llc, False),
                                     ("gemm", "float32", 1)])
+    assert a["llc_limit_bytes"] == 2 * llc and a["copy_llc_bytes_per_s"] == 2e9
     assert any(k[0] == "buffers" for k in measured)  # the DRAM buffers, shared by both thread counts
     roofline.release_buffers(measured)
     assert not any(k[0] == "buffers" for k in measured) and ("copy_dram", 2) in measured

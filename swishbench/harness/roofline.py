@@ -15,8 +15,9 @@ output written once, multiply-adds as 2 FLOPs, counted against the reference's a
 - unpack: per texel channel, dequantise 2 and blend 3 (1 with decay 0: copy).
 
 **Peaks** (:func:`cpu_rates`, :func:`cuda_rates`) are measured for the working set the
-stage has (cache-resident or DRAM: a stage whose bytes fit the last-level cache is
-compared with the cache's bandwidth, since DRAM's would give fractions above 100 %),
+stage has (on a CPU: the L2s, the L3 where it is much larger than them, or DRAM; on a
+GPU: its L2 or DRAM. A stage whose bytes fit a cache is compared with that cache's
+bandwidth, since DRAM's would give fractions above 100 %),
 with the threads its backend runs (numba's pool, torch's, one for numpy and Warp's CPU),
 and for the stage's compute precision (float64, float32, float16 and bfloat16 GEMMs).
 A fraction above 100 % (beyond a 5 % allowance for timer noise) means a count or a peak
@@ -271,8 +272,15 @@ def cpu_rates(threads: int = 1, dtypes=("float32", "float64"), fork_join: bool =
         "how": (f"numpy copies on {threads} thread(s): {cache_set >> 10} KiB (cache) and {dram_set >> 20} MiB "
                 "(DRAM) of source, best of 3-5; square matrix products (numpy BLAS for float32/float64, torch "
                 "for half types) limited to the same threads; launch latency: median empty numba parallel region; "
-                "each probe taken once a run per thread count"),
+                "each probe taken once a run per thread count; an L3 copy where the L3 is much larger than the L2s"),
     }
+    # A middle tier where the last-level cache is much larger than the cores' L2: without
+    # it, working sets of a few MB (unpack's textures at 93 players: 6 MB) were held to the
+    # DRAM copy rate and read "over the peak" (they stay in the L3).
+    llc_set = min(caches["llc"] // 4, 32 << 20)
+    if llc_set >= 4 * cache_set:
+        out["copy_llc_bytes_per_s"] = probe(("copy_llc", threads), lambda: _parallel_copy(threads, llc_set, 3))
+        out["llc_limit_bytes"] = int(2 * llc_set)  # the probe's source and destination
     return out
 
 
@@ -378,10 +386,15 @@ def fractions(work: dict[str, tuple[float, float]], stage: str, median_us: float
         return {}
     b, fl = work[stage]
     t = median_us * 1e-6
-    cache = b <= rates["cache_limit_bytes"]
-    copy = rates["copy_cache_bytes_per_s" if cache else "copy_dram_bytes_per_s"]
+    if b <= rates["cache_limit_bytes"]:
+        tier = "cache"
+    elif rates.get("copy_llc_bytes_per_s") and b <= rates.get("llc_limit_bytes", 0):
+        tier = "llc"
+    else:
+        tier = "dram"
+    copy = rates[f"copy_{tier}_bytes_per_s"]
     peak = (rates["flops_per_s"] or {}).get(_precision(precision))
-    out = {"bytes": b, "flops": fl, "working_set": "cache" if cache else "dram", "peak_copy_bytes_per_s": copy,
+    out = {"bytes": b, "flops": fl, "working_set": tier, "peak_copy_bytes_per_s": copy,
            "peak_flops_per_s": peak, "precision": _precision(precision),
            "bandwidth_fraction": b / t / copy, "compute_fraction": fl / t / peak if peak else None}
     latency = rates.get("graph_node_latency_s" if mode == "graph" else "launch_latency_s")

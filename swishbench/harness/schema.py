@@ -57,7 +57,7 @@ STAGE = {
                        "additionalProperties": False},
         "roofline": {"type": "object", "properties": {
             "bytes": _num, "flops": _num, "bandwidth_fraction": _num, "compute_fraction": _num_or_null,
-            "working_set": {"enum": ["cache", "dram"]}, "valid": {"type": "boolean"}, "floor_us": _num,
+            "working_set": {"enum": ["cache", "llc", "dram"]}, "valid": {"type": "boolean"}, "floor_us": _num,
             "launches": _int, "rates": {"type": "string", "description": "key of the run's rates"}}},
     },
 }
