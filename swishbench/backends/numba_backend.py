@@ -217,7 +217,7 @@ class NumbaRuntime(HostRuntime):
         # access), which keeps the gathers from vectorising; unsigned ones have no such path.
         faces = np.asarray(m.faces, dtype=np.uint32)
         self._weld = np.ascontiguousarray(m.weld, dtype=np.uint32)
-        n, n_faces, n_ids = len(m.rest), len(faces), int(self._weld.max()) + 1
+        n, n_ids = len(m.rest), int(self._weld.max()) + 1
         self._faces_t = np.ascontiguousarray(faces.T)  # (3, F): one corner a row
         self._weld_t = np.ascontiguousarray(self._weld[faces].T)  # the corners' weld ids, likewise
         track("mesh faces and their corners' weld ids", self._faces_t.nbytes + self._weld_t.nbytes, 1, "deform")
