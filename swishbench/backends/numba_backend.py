@@ -308,8 +308,8 @@ class NumbaRuntime(HostRuntime):
     def _frame_arguments(kernel_calls: dict) -> tuple:
         """frame_serial's arguments: the bound kernels' in stage order, each after the first
         without its leading array (the rotations or weights or index the previous one took)."""
-        order = ("inference", "pca_decode", "skin_normals", "select", "unpack")
-        return kernel_calls["inference"].args + sum((kernel_calls[name].args[1:] for name in order[1:]), ())
+        first, *rest = KERNELS  # stage order
+        return kernel_calls[first].args + sum((kernel_calls[name].args[1:] for name in rest), ())
 
     def frame(self):
         if self._frame_args is None:

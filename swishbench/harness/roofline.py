@@ -239,8 +239,9 @@ def _numba_empty_region():
 
 def cpu_rates(threads: int = 1, dtypes=("float32", "float64"), fork_join: bool = False,
               measured: dict | None = None) -> dict:
-    """This CPU with ``threads`` threads: copy bandwidth for a cache-resident and a DRAM
-    working set, GEMM rates per dtype, and (``fork_join``) numba's parallel-region floor.
+    """This CPU with ``threads`` threads: copy bandwidth for an L2-resident, an L3-resident
+    (where the L3 is much larger than the L2s) and a DRAM working set, GEMM rates per dtype,
+    and (``fork_join``) numba's parallel-region floor.
 
     ``measured``: probes already taken in this run, keyed by (probe, threads[, dtype]), read
     and filled here, so backends of one thread count share them, and the DRAM probe's
@@ -272,7 +273,7 @@ def cpu_rates(threads: int = 1, dtypes=("float32", "float64"), fork_join: bool =
         "how": (f"numpy copies on {threads} thread(s): {cache_set >> 10} KiB (cache) and {dram_set >> 20} MiB "
                 "(DRAM) of source, best of 3-5; square matrix products (numpy BLAS for float32/float64, torch "
                 "for half types) limited to the same threads; launch latency: median empty numba parallel region; "
-                "each probe taken once a run per thread count; an L3 copy where the L3 is much larger than the L2s"),
+                "each probe taken once a run per thread count"),
     }
     # A middle tier where the last-level cache is much larger than the cores' L2: without
     # it, working sets of a few MB (unpack's textures at 93 players: 6 MB) were held to the
@@ -281,6 +282,7 @@ def cpu_rates(threads: int = 1, dtypes=("float32", "float64"), fork_join: bool =
     if llc_set >= 4 * cache_set:
         out["copy_llc_bytes_per_s"] = probe(("copy_llc", threads), lambda: _parallel_copy(threads, llc_set, 3))
         out["llc_limit_bytes"] = int(2 * llc_set)  # the probe's source and destination
+        out["how"] += f"; L3: {llc_set >> 20} MiB of source"
     return out
 
 
