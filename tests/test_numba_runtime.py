@@ -254,6 +254,57 @@ def test_high_valence_vertices_normals_match_the_reference():
         np.testing.assert_allclose(rt.read("normals"), nrm, rtol=0, atol=TOLERANCES[dtype]["normals"])
 
 
+def _sharing_weld_ids(model):
+    """The model with a face's two corners on one weld id (its normal added twice to it)
+    and a high-valence fan: the lanes' scatter must add in the scalar order."""
+    weld = model.weld.copy()
+    f = model.faces[0]
+    weld[f[1]] = weld[f[0]]
+    return dataclasses.replace(model, weld=weld)
+
+
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+@pytest.mark.parametrize("mesh, players, threads", [("tiny", 1, None), ("tiny", 17, None), ("tiny", 40, 2),
+                                                    ("tiny", 40, 1), ("4k", 37, None)])
+def test_lanes_deform_writes_the_per_player_bits(dtype, mesh, players, threads):
+    from swishbench.kernels import runtime_numba as kernels
+
+    model = _sharing_weld_ids(random_model(mesh, seed=12))
+    rng = np.random.default_rng(12)
+    q = random_rotations(players, rng)
+    tex = random_textures(players, model, rng)
+    out = {}
+    for lanes in (True, False):
+        options = {"serial": False, "lanes": lanes} | ({"threads": threads} if threads else {})
+        rt = numba_runtime(model, dtype, players, drama=1.2, decay=0.25, options=options)
+        assert (rt._kernels["skin_normals"] is kernels.skin_normals_lanes) == lanes
+        out[lanes] = run_frame(rt, q, tex)
+    for name in OUTPUTS:
+        assert np.isfinite(out[True][name]).all(), name  # every lane's vertex written, the tail's too
+        np.testing.assert_array_equal(out[True][name], out[False][name], err_msg=name)
+    w = ref.inference(q, model, 1.2)
+    pos, nrm = ref.deform(w, q, model)
+    np.testing.assert_allclose(out[True]["positions"], pos, rtol=0, atol=TOLERANCES[dtype]["positions"])
+    np.testing.assert_allclose(out[True]["normals"], nrm, rtol=0, atol=TOLERANCES[dtype]["normals"])
+
+
+def test_lanes_auto_only_where_every_thread_gets_a_block():
+    from swishbench.kernels import runtime_numba as kernels
+
+    model = random_model("4k", seed=4)
+    lanes = kernels.LANES
+
+    def picks(players, **options):
+        rt = numba_runtime(model, "float32", players, options=options)
+        return rt._kernels["skin_normals"] is kernels.skin_normals_lanes
+
+    assert picks(2 * lanes, threads=2) and not picks(2 * lanes - 1, threads=2)
+    assert picks(lanes, threads=1) and not picks(lanes, threads=1, lanes=False)
+    assert not picks(2 * lanes, threads=2, serial=True)  # on the calling thread: the per-player kernel
+    with pytest.raises(SwishbenchError, match="option lanes must be 'auto', true or false"):
+        picks(2 * lanes, lanes="yes")
+
+
 def test_index_outside_the_database_is_a_clear_error():
     model = random_model("tiny")
     rt = numba_runtime(model, "float32", 4)

@@ -46,6 +46,9 @@ OPTIONS = {
     "inference_block": "players per inference block, whose activations share one pass over the network "
                        "weights (default: up to 16, a multiple of the thread count of blocks); results do "
                        "not depend on it",
+    "lanes": "'auto' (default): the deform's normals take blocks of 16 players as SIMD lanes "
+             "(runtime_numba.skin_normals_lanes) where its kernel is parallel and every thread gets a block; "
+             "true / false: always / never where it is parallel; results do not depend on it",
 }
 
 
@@ -224,10 +227,30 @@ class NumbaRuntime(HostRuntime):
         track("mesh transposed rest positions and skin weights", self._rest_t.nbytes + self._skin_t.nbytes, 1, "deform")
         self._tile, self._player_chunks = decode_split(self._basis.shape[1], p, n_threads,
                                                        self.PCA_TILE_BYTES // np.dtype(dt).itemsize)
-        chunks = min(p, n_threads)
-        self._deform_scratch = (np.zeros((chunks, 3, n), dt), np.zeros((chunks, 3, n), dt),
-                                np.zeros((chunks, 3, n_ids), dt), np.zeros((chunks, 5, 3, 3)), np.zeros((chunks, 5, 3)))
+        if self._lanes_deform(p, n_threads):
+            lanes = self._k.LANES
+            self._kernels["skin_normals"] = self._k.skin_normals_lanes
+            chunks = min(-(-p // lanes), n_threads)
+            self._deform_scratch = (np.zeros((chunks, 3, n), dt), np.zeros((chunks, lanes, 3, n), dt),
+                                    np.zeros((chunks, 3, n, lanes), dt), np.zeros((chunks, 3, n_ids, lanes), dt),
+                                    np.zeros((chunks, 5, 3, 3)), np.zeros((chunks, 5, 3)))
+        else:
+            chunks = min(p, n_threads)
+            self._deform_scratch = (np.zeros((chunks, 3, n), dt), np.zeros((chunks, 3, n), dt),
+                                    np.zeros((chunks, 3, n_ids), dt), np.zeros((chunks, 5, 3, 3)),
+                                    np.zeros((chunks, 5, 3)))
         track("deform scratch (per thread)", sum(a[0].nbytes for a in self._deform_scratch), chunks, "deform")
+
+    def _lanes_deform(self, players: int, n_threads: int) -> bool:
+        """Option lanes: whether the deform's skinning and normals run as skin_normals_lanes."""
+        lanes = self.options.get("lanes", "auto")
+        if lanes not in ("auto", True, False):
+            raise SwishbenchError(f"numba runtime: option lanes must be 'auto', true or false, got {lanes!r}")
+        if "skin_normals" in self._serial or lanes is False:
+            return False
+        # auto: a thread with less than a block would compute empty lanes (22 players on 2
+        # threads: 6.7 -> 7.2 us a player on the dev VM); from a block a thread, 93: 6.4 -> 4.6
+        return lanes is True or players >= self._k.LANES * n_threads
 
     def _setup_unpack(self):
         m, dt = self.model, self.np_dtype

@@ -41,6 +41,8 @@ from llvmlite import ir
 from numba import config, get_num_threads, njit, prange, types
 from numba.extending import intrinsic, overload
 
+from swishbench.kernels.simd_numba import LANES, face_normal_add, lanes_to_vertices, rows_to_lanes
+
 ACTIVATIONS = {"elu": 0, "relu": 1, "gelu": 2, "tanh": 3, "silu": 4}
 _CONTRACT = {"contract"}
 _REDUCE = {"contract", "reassoc"}
@@ -364,6 +366,37 @@ def pca_decode(weights, mean, basis, offsets, tile, player_chunks):
             k += 1
 
 
+@njit(cache=True, fastmath=_CONTRACT, error_model="numpy", inline="always")
+def _skin_player(q, off, rest_t, skin_t, heights, R, t, xyz, posed):
+    """One player's linear blend skinning: posed (3, N) of rest + offsets ``off`` (N, 3) by
+    the FK of its rotations q (4, 4) (``R``, ``t`` float64 scratch), in posed's dtype;
+    ``xyz`` (3, N) scratch."""
+    fl = xyz.dtype.type
+    n = off.shape[0]
+    s0, s1, s2, s3, s4 = skin_t[0], skin_t[1], skin_t[2], skin_t[3], skin_t[4]
+    _skinning_transforms(q, heights, R, t)
+    xs, ys, zs = xyz[0], xyz[1], xyz[2]
+    for v in range(n):
+        xs[v] = rest_t[0, v] + fl(off[v, 0])
+        ys[v] = rest_t[1, v] + fl(off[v, 1])
+        zs[v] = rest_t[2, v] + fl(off[v, 2])
+    # posed_a = sum_j s_j (R_j[a] . x + t_j[a]), one output component per pass
+    for a in range(3):
+        c00, c01, c02, c03 = fl(R[0, a, 0]), fl(R[0, a, 1]), fl(R[0, a, 2]), fl(t[0, a])
+        c10, c11, c12, c13 = fl(R[1, a, 0]), fl(R[1, a, 1]), fl(R[1, a, 2]), fl(t[1, a])
+        c20, c21, c22, c23 = fl(R[2, a, 0]), fl(R[2, a, 1]), fl(R[2, a, 2]), fl(t[2, a])
+        c30, c31, c32, c33 = fl(R[3, a, 0]), fl(R[3, a, 1]), fl(R[3, a, 2]), fl(t[3, a])
+        c40, c41, c42, c43 = fl(R[4, a, 0]), fl(R[4, a, 1]), fl(R[4, a, 2]), fl(t[4, a])
+        out = posed[a]
+        for v in range(n):
+            x, y, z = xs[v], ys[v], zs[v]
+            out[v] = (s0[v] * (c00 * x + c01 * y + c02 * z + c03)
+                      + s1[v] * (c10 * x + c11 * y + c12 * z + c13)
+                      + s2[v] * (c20 * x + c21 * y + c22 * z + c23)
+                      + s3[v] * (c30 * x + c31 * y + c32 * z + c33)
+                      + s4[v] * (c40 * x + c41 * y + c42 * z + c43))
+
+
 @njit(cache=True, parallel=True, fastmath=_CONTRACT, error_model="numpy")
 def skin_normals(rot, offsets, rest_t, skin_t, heights, faces_t, weld_t, weld, positions, normals, xyz, posed,
                  unit, R, t):
@@ -386,6 +419,9 @@ def skin_normals(rot, offsets, rest_t, skin_t, heights, faces_t, weld_t, weld, p
     of players run in parallel, one per chunk of the scratch: ``xyz``, ``posed`` (chunks,
     3, N) rest+offset and skinned positions, ``unit`` (chunks, 3, weld ids), ``R``
     (chunks, 5, 3, 3) and ``t`` (chunks, 5, 3).
+
+    Batches of at least :data:`~swishbench.kernels.simd_numba.LANES` players a thread take
+    :func:`skin_normals_lanes` instead (the same bits).
     """
     p_total, n = positions.shape[0], positions.shape[1]
     n_faces, n_ids = faces_t.shape[1], unit.shape[2]
@@ -394,35 +430,12 @@ def skin_normals(rot, offsets, rest_t, skin_t, heights, faces_t, weld_t, weld, p
     chunks = xyz.shape[0]
     fl = xyz.dtype.type  # the compute dtype
     zero, one, tiny = fl(0.0), fl(1.0), fl(1e-30)
-    s0, s1, s2, s3, s4 = skin_t[0], skin_t[1], skin_t[2], skin_t[3], skin_t[4]
     for ch in prange(chunks):
         p0 = ch * p_total // chunks
         p1 = (ch + 1) * p_total // chunks
-        xs, ys, zs = xyz[ch, 0], xyz[ch, 1], xyz[ch, 2]
-        Rc, tc = R[ch], t[ch]
         ux, uy, uz = unit[ch, 0], unit[ch, 1], unit[ch, 2]
         for p in range(p0, p1):
-            _skinning_transforms(rot[p], heights, Rc, tc)
-            off = offsets[p]
-            for v in range(n):
-                xs[v] = rest_t[0, v] + fl(off[v, 0])
-                ys[v] = rest_t[1, v] + fl(off[v, 1])
-                zs[v] = rest_t[2, v] + fl(off[v, 2])
-            # posed_a = sum_j s_j (R_j[a] . x + t_j[a]), one output component per pass
-            for a in range(3):
-                c00, c01, c02, c03 = fl(Rc[0, a, 0]), fl(Rc[0, a, 1]), fl(Rc[0, a, 2]), fl(tc[0, a])
-                c10, c11, c12, c13 = fl(Rc[1, a, 0]), fl(Rc[1, a, 1]), fl(Rc[1, a, 2]), fl(tc[1, a])
-                c20, c21, c22, c23 = fl(Rc[2, a, 0]), fl(Rc[2, a, 1]), fl(Rc[2, a, 2]), fl(tc[2, a])
-                c30, c31, c32, c33 = fl(Rc[3, a, 0]), fl(Rc[3, a, 1]), fl(Rc[3, a, 2]), fl(tc[3, a])
-                c40, c41, c42, c43 = fl(Rc[4, a, 0]), fl(Rc[4, a, 1]), fl(Rc[4, a, 2]), fl(tc[4, a])
-                out = posed[ch, a]
-                for v in range(n):
-                    x, y, z = xs[v], ys[v], zs[v]
-                    out[v] = (s0[v] * (c00 * x + c01 * y + c02 * z + c03)
-                              + s1[v] * (c10 * x + c11 * y + c12 * z + c13)
-                              + s2[v] * (c20 * x + c21 * y + c22 * z + c23)
-                              + s3[v] * (c30 * x + c31 * y + c32 * z + c33)
-                              + s4[v] * (c40 * x + c41 * y + c42 * z + c43))
+            _skin_player(rot[p], offsets[p], rest_t, skin_t, heights, R[ch], t[ch], xyz[ch], posed[ch])
             px, py, pz = posed[ch, 0], posed[ch, 1], posed[ch, 2]
             pos = positions[p]
             for v in range(n):
@@ -454,6 +467,70 @@ def skin_normals(rot, offsets, rest_t, skin_t, heights, faces_t, weld_t, weld, p
             for v in range(n):
                 g = weld[v]
                 nrm[v, 0], nrm[v, 1], nrm[v, 2] = ux[g], uy[g], uz[g]
+
+
+@njit(cache=True, parallel=True, fastmath=_CONTRACT, error_model="numpy")
+def skin_normals_lanes(rot, offsets, rest_t, skin_t, heights, faces_t, weld_t, weld, positions, normals, xyz,
+                       rows, posed, unit, R, t):
+    """:func:`skin_normals` with the normals of ``LANES`` players at once, the same bits.
+
+    In skin_normals a face costs ~11 cycles a player: 24 scalar loads and 9 stores, the
+    gathers not vectorised. Here a block of LANES players is skinned one player at a time as
+    there (vectorised over vertices) into ``rows`` (chunks, LANES, 3, N), transposed to
+    ``posed`` (chunks, 3, N, LANES) (one vertex's lanes contiguous), and each face then
+    loads, crosses and adds whole vectors of lanes (:mod:`simd_numba`): the face pass
+    7.1 -> 1.4 us a player on one dev-VM thread. ``unit`` (chunks, 3, ids, LANES) holds the
+    sums; positions and normals go back to (P, N, 3) by transposes. Blocks (of LANES
+    players; the last one's missing lanes repeat its last player and are not written) are
+    split over the chunks in contiguous ranges.
+    """
+    p_total, n = positions.shape[0], positions.shape[1]
+    n_faces, n_ids = faces_t.shape[1], unit.shape[2]
+    c0, c1, c2 = faces_t[0], faces_t[1], faces_t[2]
+    w0, w1, w2 = weld_t[0], weld_t[1], weld_t[2]
+    chunks = xyz.shape[0]
+    fl = xyz.dtype.type
+    zero, one, tiny = fl(0.0), fl(1.0), fl(1e-30)
+    n_blocks = (p_total + LANES - 1) // LANES
+    n_full = n - n % LANES  # vertices in whole LANES-wide transposes
+    for ch in prange(chunks):
+        b0 = ch * n_blocks // chunks
+        b1 = (ch + 1) * n_blocks // chunks
+        lanes_rows, lanes_posed, sums = rows[ch], posed[ch], unit[ch]
+        flat_sums = sums.reshape(-1)
+        for blk in range(b0, b1):
+            pa = blk * LANES
+            n_players = min(LANES, p_total - pa)
+            for lane in range(LANES):
+                p = pa + min(lane, n_players - 1)
+                _skin_player(rot[p], offsets[p], rest_t, skin_t, heights, R[ch], t[ch], xyz[ch], lanes_rows[lane])
+            for c in range(3):
+                for v0 in range(0, n_full, LANES):
+                    rows_to_lanes(lanes_rows, lanes_posed, c, v0)
+                for v in range(n_full, n):
+                    for lane in range(LANES):
+                        lanes_posed[c, v, lane] = lanes_rows[lane, c, v]
+            for i in range(flat_sums.size):  # one flat loop: a memset, not 48 scalar stores an id
+                flat_sums[i] = zero
+            for f in range(n_faces):
+                face_normal_add(lanes_posed, sums, c0[f], c1[f], c2[f], w0[f], w1[f], w2[f])
+            ux, uy, uz = sums[0], sums[1], sums[2]
+            for g in range(n_ids):
+                xg, yg, zg = ux[g], uy[g], uz[g]
+                for lane in range(LANES):
+                    nx, ny, nz = xg[lane], yg[lane], zg[lane]
+                    inv = one / max(math.sqrt(nx * nx + ny * ny + nz * nz), tiny)
+                    xg[lane], yg[lane], zg[lane] = nx * inv, ny * inv, nz * inv
+            for v0 in range(0, n_full, LANES):
+                lanes_to_vertices(lanes_posed, weld, False, v0, positions, pa, n_players)
+                lanes_to_vertices(sums, weld, True, v0, normals, pa, n_players)
+            for lane in range(n_players):
+                pos, nrm = positions[pa + lane], normals[pa + lane]
+                for v in range(n_full, n):
+                    g = weld[v]
+                    for c in range(3):
+                        pos[v, c] = lanes_posed[c, v, lane]
+                        nrm[v, c] = sums[c, g, lane]
 
 
 # ----------------------------------------------------------------------------- select
