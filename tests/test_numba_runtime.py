@@ -372,6 +372,8 @@ def test_prepare_compiles_what_the_runtime_will_pick():
         assert (ser if name in picked else par).signatures, f"{name}: not compiled by prepare"
     rt = numba_runtime(model, "float32", 300, decay=0.25, layout=layout)
     assert sorted(rt.serial_kernels()) == sorted(picked)
+    assert rt._kernels["skin_normals"] is K.skin_normals_lanes  # 200 deformed players: lanes
+    assert K.skin_normals_lanes.signatures, "skin_normals_lanes: not compiled by prepare"
     with pytest.raises(SwishbenchError, match="list of kernels"):
         numba_runtime(model, "float32", 1, options={"serial": ["inference", "nope"]})
 

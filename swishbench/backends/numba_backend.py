@@ -102,6 +102,18 @@ def decode_split(cols: int, players: int, n_threads: int, max_tile: int, lanes: 
     return tile, chunks
 
 
+def lanes_deform(lanes, serial, players: int, n_threads: int, lanes_width: int) -> bool:
+    """Option lanes ('auto', true, false): whether the deform's skinning and normals run as
+    runtime_numba.skin_normals_lanes, given the kernels run serially and the pool size."""
+    if lanes not in ("auto", True, False):
+        raise SwishbenchError(f"numba runtime: option lanes must be 'auto', true or false, got {lanes!r}")
+    if "skin_normals" in serial or lanes is False:
+        return False
+    # auto: a thread with less than a block would compute empty lanes (22 players on 2
+    # threads: 6.7 -> 7.2 us a player on the dev VM); from a block a thread, 93: 6.4 -> 4.6
+    return lanes is True or players >= lanes_width * n_threads
+
+
 def _in_turn(calls):
     """One call that makes ``calls`` one after the other."""
     def run():
@@ -242,15 +254,7 @@ class NumbaRuntime(HostRuntime):
         track("deform scratch (per thread)", sum(a[0].nbytes for a in self._deform_scratch), chunks, "deform")
 
     def _lanes_deform(self, players: int, n_threads: int) -> bool:
-        """Option lanes: whether the deform's skinning and normals run as skin_normals_lanes."""
-        lanes = self.options.get("lanes", "auto")
-        if lanes not in ("auto", True, False):
-            raise SwishbenchError(f"numba runtime: option lanes must be 'auto', true or false, got {lanes!r}")
-        if "skin_normals" in self._serial or lanes is False:
-            return False
-        # auto: a thread with less than a block would compute empty lanes (22 players on 2
-        # threads: 6.7 -> 7.2 us a player on the dev VM); from a block a thread, 93: 6.4 -> 4.6
-        return lanes is True or players >= self._k.LANES * n_threads
+        return lanes_deform(self.options.get("lanes", "auto"), self._serial, players, n_threads, self._k.LANES)
 
     def _setup_unpack(self):
         m, dt = self.model, self.np_dtype
@@ -451,6 +455,10 @@ class NumbaBackend(Backend):
         lay = layout or Layout.full(players)
         opts = dict(options or {})
         opts["serial"] = serial_kernels(model, lay, opts.get("serial", "auto"), NumbaRuntime.SERIAL_BELOW_FLOPS)
+        from swishbench.kernels.runtime_numba import LANES, thread_count
+
+        opts["lanes"] = lanes_deform(opts.get("lanes", "auto"), opts["serial"], lay.mesh,
+                                     opts.get("threads") or thread_count(), LANES)
         small = Layout(1, int(lay.mesh > 0), int(lay.normals > 0))
         return NumbaRuntime(self, model, device, dtype, 1, drama=drama, decay=decay, options=opts,
                             layout=small).compile_seconds()
