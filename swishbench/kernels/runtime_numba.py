@@ -308,8 +308,12 @@ def lanes_to_vertices(typingctx, lanes, ids, by_id, v0, out, p0, n_players):
     """``out[p0 + l, v0 + j, :] = lanes[:, r_j, l]`` for lanes l < n_players and j < LANES,
     where r_j = ids[v0 + j] if by_id else v0 + j: lanes (3, rows, LANES), out (P, N, 3).
 
-    Three LANES x LANES transposes, then each player's 3 * LANES values interleaved into
-    one contiguous store (its vertices v0..v0 + LANES - 1, xyz each)."""
+    A player's output here is 3 * LANES contiguous values, element 3 j + c = lanes[c, r_j,
+    l]: the 3 * LANES source vectors taken in that order (vertex-major) are a (3 LANES) x
+    LANES matrix whose transpose is the output, i.e. three LANES x LANES transposes whose
+    rows a player stores as they are: no interleaving shuffles (a third fewer than
+    transposing each component and interleaving: positions out 0.97 -> 0.65 us a player on
+    one dev-VM thread)."""
     if not (_float_arrays(lanes, out) and isinstance(ids, types.Array)):
         return None
 
@@ -325,17 +329,13 @@ def lanes_to_vertices(typingctx, lanes, ids, by_id, v0, out, p0, n_players):
             v = builder.add(v0, a.const(j))
             g = builder.load(builder.gep(ia.data, [v], inbounds=True))
             rows.append(builder.select(by_id, context.cast(builder, g, sig.args[1].dtype, types.intp), v))
-        comps = [_transpose(builder, [a.load(la, a.lanes_offset(n_rows, c, r), vty) for r in rows])
-                 for c in range(3)]  # comps[c][l]: vertex j -> lanes[c, r_j, l]
-        first_two = _mask(range(2 * LANES))
-        third = _mask(list(range(LANES)) * 2)
-        xyz = _mask((e % 3) * LANES + e // 3 for e in range(3 * LANES))  # element e: component e % 3
+        src = [a.load(la, a.lanes_offset(n_rows, e % 3, rows[e // 3]), vty) for e in range(3 * LANES)]
+        blocks = [_transpose(builder, src[b * LANES:(b + 1) * LANES]) for b in range(3)]
         for lane in range(LANES):
             with builder.if_then(builder.icmp_signed("<", a.const(lane), n_players)):
-                xy = builder.shuffle_vector(comps[0][lane], comps[1][lane], first_two)
-                zz = builder.shuffle_vector(comps[2][lane], comps[2][lane], third)
                 start = builder.mul(builder.add(builder.mul(builder.add(p0, a.const(lane)), n_out), v0), a.const(3))
-                a.store(builder.shuffle_vector(xy, zz, xyz), oa, start)
+                for b in range(3):
+                    a.store(blocks[b][lane], oa, builder.add(start, a.const(b * LANES)))
         return context.get_dummy_value()
 
     return types.none(lanes, ids, by_id, v0, out, p0, n_players), codegen
@@ -691,13 +691,12 @@ def skin_normals_lanes(rot, offsets, rest_t, skin_t, heights, faces_t, weld_t, w
                 flat_sums[i] = zero
             for f in range(n_faces):
                 face_normal_add(lanes_posed, sums, c0[f], c1[f], c2[f], w0[f], w1[f], w2[f])
-            ux, uy, uz = sums[0], sums[1], sums[2]
-            for g in range(n_ids):
-                xg, yg, zg = ux[g], uy[g], uz[g]
-                for lane in range(LANES):
-                    nx, ny, nz = xg[lane], yg[lane], zg[lane]
-                    inv = one / max(math.sqrt(nx * nx + ny * ny + nz * nz), tiny)
-                    xg[lane], yg[lane], zg[lane] = nx * inv, ny * inv, nz * inv
+            # one flat loop over ids x lanes (a 16-trip inner loop would be unrolled to scalars)
+            ux, uy, uz = sums[0].reshape(-1), sums[1].reshape(-1), sums[2].reshape(-1)
+            for i in range(ux.size):
+                nx, ny, nz = ux[i], uy[i], uz[i]
+                inv = one / max(math.sqrt(nx * nx + ny * ny + nz * nz), tiny)
+                ux[i], uy[i], uz[i] = nx * inv, ny * inv, nz * inv
             for v0 in range(0, n_full, LANES):
                 lanes_to_vertices(lanes_posed, weld, False, v0, positions, pa, n_players)
                 lanes_to_vertices(sums, weld, True, v0, normals, pa, n_players)
