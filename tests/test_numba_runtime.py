@@ -135,7 +135,10 @@ def test_serial_twins_write_the_same_bits_as_the_parallel_kernels(dtype, players
     q, tex = random_rotations(players, rng), random_textures(players, model, rng)
     runs = {mode: numba_runtime(model, dtype, players, drama=1.3, decay=0.25, options={"serial": mode})
             for mode in (True, False, "auto")}
-    assert runs[True].launches("deform") == 0 and runs[False].launches("deform") == 2
+    # parallel: pca_decode + skin_normals, or deform_lanes from 16 players a thread
+    parallel = runs[False]
+    assert runs[True].launches("deform") == 0
+    assert parallel.launches("deform") == len(parallel.stage_kernels("deform"))
     out = {mode: run_frame(rt, q, tex) for mode, rt in runs.items()}
     for name in OUTPUTS:
         np.testing.assert_array_equal(out[True][name], out[False][name], err_msg=f"{name} serial vs parallel")
@@ -186,7 +189,8 @@ def test_serial_auto_picks_the_calling_thread_for_small_work_only():
     assert set(numba_runtime(model, "float32", 1).serial_kernels()) == {"inference", "pca_decode", "skin_normals",
                                                                         "select", "unpack"}
     big = numba_runtime(model, "float32", 1024)
-    assert big.serial_kernels() == [] and big.launches("deform") == 2
+    assert big.serial_kernels() == [] and big.launches("deform") == 1  # deform_lanes: one parallel region
+    assert numba_runtime(model, "float32", 1024, options={"lanes": False}).launches("deform") == 2
     with pytest.raises(SwishbenchError, match="serial"):
         numba_runtime(model, "float32", 1, options={"serial": "sometimes"})
 
@@ -267,8 +271,6 @@ def _sharing_weld_ids(model):
 @pytest.mark.parametrize("mesh, players, threads", [("tiny", 1, None), ("tiny", 17, None), ("tiny", 40, 2),
                                                     ("tiny", 40, 1), ("4k", 37, None)])
 def test_lanes_deform_writes_the_per_player_bits(dtype, mesh, players, threads):
-    from swishbench.kernels import runtime_numba as kernels
-
     model = _sharing_weld_ids(random_model(mesh, seed=12))
     rng = np.random.default_rng(12)
     q = random_rotations(players, rng)
@@ -277,9 +279,10 @@ def test_lanes_deform_writes_the_per_player_bits(dtype, mesh, players, threads):
     for lanes in (True, False):
         options = {"serial": False, "lanes": lanes} | ({"threads": threads} if threads else {})
         rt = numba_runtime(model, dtype, players, drama=1.2, decay=0.25, options=options)
-        assert (rt._kernels["skin_normals"] is kernels.skin_normals_lanes) == lanes
-        out[lanes] = run_frame(rt, q, tex)
-    for name in OUTPUTS:
+        assert (rt.stage_kernels("deform") == ("deform_lanes",)) == lanes
+        rt.buffers["offsets"][...] = np.nan
+        out[lanes] = run_frame(rt, q, tex) | {"offsets": rt.read("offsets")}
+    for name in OUTPUTS + ("offsets",):
         assert np.isfinite(out[True][name]).all(), name  # every lane's vertex written, the tail's too
         np.testing.assert_array_equal(out[True][name], out[False][name], err_msg=name)
     w = ref.inference(q, model, 1.2)
@@ -296,7 +299,7 @@ def test_lanes_auto_only_where_every_thread_gets_a_block():
 
     def picks(players, **options):
         rt = numba_runtime(model, "float32", players, options=options)
-        return rt._kernels["skin_normals"] is kernels.skin_normals_lanes
+        return rt.stage_kernels("deform") == ("deform_lanes",)
 
     assert picks(2 * lanes, threads=2) and not picks(2 * lanes - 1, threads=2)
     assert picks(lanes, threads=1) and not picks(lanes, threads=1, lanes=False)
@@ -372,8 +375,8 @@ def test_prepare_compiles_what_the_runtime_will_pick():
         assert (ser if name in picked else par).signatures, f"{name}: not compiled by prepare"
     rt = numba_runtime(model, "float32", 300, decay=0.25, layout=layout)
     assert sorted(rt.serial_kernels()) == sorted(picked)
-    assert rt._kernels["skin_normals"] is K.skin_normals_lanes  # 200 deformed players: lanes
-    assert K.skin_normals_lanes.signatures, "skin_normals_lanes: not compiled by prepare"
+    assert rt.stage_kernels("deform") == ("deform_lanes",)  # 200 deformed players: lanes
+    assert K.deform_lanes.signatures, "deform_lanes: not compiled by prepare"
     with pytest.raises(SwishbenchError, match="list of kernels"):
         numba_runtime(model, "float32", 1, options={"serial": ["inference", "nope"]})
 

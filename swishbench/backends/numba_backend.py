@@ -46,8 +46,8 @@ OPTIONS = {
     "inference_block": "players per inference block, whose activations share one pass over the network "
                        "weights (default: up to 16, a multiple of the thread count of blocks); results do "
                        "not depend on it",
-    "lanes": "'auto' (default): the deform's normals take blocks of 16 players as SIMD lanes "
-             "(runtime_numba.skin_normals_lanes) where its kernel is parallel and every thread gets a block; "
+    "lanes": "'auto' (default): the deform takes blocks of 16 players as SIMD lanes "
+             "(runtime_numba.deform_lanes) where its kernel is parallel and every thread gets a block; "
              "true / false: always / never where it is parallel; results do not depend on it",
 }
 
@@ -103,8 +103,8 @@ def decode_split(cols: int, players: int, n_threads: int, max_tile: int, lanes: 
 
 
 def lanes_deform(lanes, serial, players: int, n_threads: int, lanes_width: int) -> bool:
-    """Option lanes ('auto', true, false): whether the deform's skinning and normals run as
-    runtime_numba.skin_normals_lanes, given the kernels run serially and the pool size."""
+    """Option lanes ('auto', true, false): whether the deform runs as runtime_numba.deform_lanes,
+    given the kernels run serially and the pool size."""
     if lanes not in ("auto", True, False):
         raise SwishbenchError(f"numba runtime: option lanes must be 'auto', true or false, got {lanes!r}")
     if "skin_normals" in serial or lanes is False:
@@ -163,6 +163,7 @@ class NumbaRuntime(HostRuntime):
         serial = set(serial_kernels(m, self.layout, self.options.get("serial", "auto"), self.SERIAL_BELOW_FLOPS))
         self._serial = frozenset(serial)
         self._kernels = {name: pair[1] if name in serial else pair[0] for name, pair in kernels.SERIAL.items()}
+        self._stage_kernels = dict(self.STAGE_KERNELS)  # the deform's may become deform_lanes
         n_threads = threads or kernels.thread_count()
         runs = self.layout.runs
 
@@ -240,12 +241,14 @@ class NumbaRuntime(HostRuntime):
         self._tile, self._player_chunks = decode_split(self._basis.shape[1], p, n_threads,
                                                        self.PCA_TILE_BYTES // np.dtype(dt).itemsize)
         if self._lanes_deform(p, n_threads):
-            lanes = self._k.LANES
-            self._kernels["skin_normals"] = self._k.skin_normals_lanes
+            lanes, k = self._k.LANES, self._basis.shape[0]
+            self._kernels["deform_lanes"] = self._k.deform_lanes
+            self._stage_kernels["deform"] = ("deform_lanes",)
             chunks = min(-(-p // lanes), n_threads)
-            self._deform_scratch = (np.zeros((chunks, 3, n), dt), np.zeros((chunks, lanes, 3, n), dt),
-                                    np.zeros((chunks, 3, n, lanes), dt), np.zeros((chunks, 3, n_ids, lanes), dt),
-                                    np.zeros((chunks, 5, 3, 3)), np.zeros((chunks, 5, 3)))
+            self._deform_scratch = (np.zeros((chunks, k, lanes), dt), np.zeros((chunks, n, 3, lanes), dt),
+                                    np.zeros((chunks, 3, 5, 4, lanes), dt), np.zeros((chunks, 3, n, lanes), dt),
+                                    np.zeros((chunks, 3, n_ids, lanes), dt), np.zeros((chunks, 5, 3, 3)),
+                                    np.zeros((chunks, 5, 3)))
         else:
             chunks = min(p, n_threads)
             self._deform_scratch = (np.zeros((chunks, 3, n), dt), np.zeros((chunks, 3, n), dt),
@@ -288,7 +291,12 @@ class NumbaRuntime(HostRuntime):
             calls["inference"] = functools.partial(
                 k["inference"], rotations, weights, self.drama, *self._feat, self._wts, self._biases, self._act,
                 float(self.model.weight_scale), scratch, z)
-        if "deform" in stages:
+        if "deform_lanes" in self._stage_kernels.get("deform", ()):
+            rot, w = deform_inputs
+            calls["deform_lanes"] = functools.partial(
+                k["deform_lanes"], rot, w, self._mean, self._basis, offsets, self._rest_t, self._skin_t, self._heights,
+                self._faces_t, self._weld_t, self._weld, positions, normals, *deform_scratch)
+        elif "deform" in stages:
             rot, w = deform_inputs
             calls["pca_decode"] = functools.partial(k["pca_decode"], w, self._mean, self._basis, offsets_flat,
                                                     self._tile, min(self._player_chunks, len(w)))
@@ -308,15 +316,15 @@ class NumbaRuntime(HostRuntime):
         dev VM), unpack's index checked, in the pool size of option threads."""
         calls = {}
         for stage in self.layout.stages:
-            kernels = [kernel_calls[name] for name in self.STAGE_KERNELS[stage]]
+            kernels = [kernel_calls[name] for name in self._stage_kernels[stage]]
             if stage == "unpack":
                 call = self._checked_unpack(kernels[0])
             elif len(kernels) == 1:
                 call = kernels[0]
             else:
                 call = _in_turn(kernels)
-            if not (self._threads is None or self._serial.issuperset(self.STAGE_KERNELS[stage])):
-                call = functools.partial(self._threaded, call, *self.STAGE_KERNELS[stage])
+            if not (self._threads is None or self._serial.issuperset(self._stage_kernels[stage])):
+                call = functools.partial(self._threaded, call, *self._stage_kernels[stage])
             calls[stage] = call
         return calls
 
@@ -384,6 +392,11 @@ class NumbaRuntime(HostRuntime):
     STAGE_KERNELS = {"inference": ("inference",), "deform": ("pca_decode", "skin_normals"), "select": ("select",),
                      "unpack": ("unpack",)}
 
+    def stage_kernels(self, stage) -> tuple[str, ...]:
+        """The kernels a stage runs, in order (the deform: pca_decode and skin_normals, or
+        deform_lanes; see option lanes)."""
+        return self._stage_kernels[stage]
+
     def serial_kernels(self) -> list[str]:
         """The kernels this runtime runs on the calling thread (see option serial)."""
         return [k for k in self._kernels if k in self._serial]
@@ -393,7 +406,7 @@ class NumbaRuntime(HostRuntime):
         if not self.layout.runs(stage) or stage not in self.STAGE_KERNELS:
             return None
         serial = self._serial
-        return sum(k not in serial for k in self.STAGE_KERNELS[stage])
+        return sum(k not in serial for k in self._stage_kernels[stage])
 
     def compute_precision(self):
         dt = self.dtype

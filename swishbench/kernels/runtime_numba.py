@@ -25,10 +25,10 @@ Every player is computed by the same sequence of operations either way, so the t
 write the same bits (tests/test_numba_runtime.py). A twin is compiled on its first call
 only, so a runtime that never picks it never compiles it.
 
-SIMD lanes: from 16 players a thread the skinning and normals run as
-:func:`skin_normals_lanes`, which computes the face normals of LANES players at once with
-explicit vector IR (section "explicit SIMD"), again with each player's own sequence of
-operations: the same bits as :func:`skin_normals`.
+SIMD lanes: from 16 players a thread the deform runs as :func:`deform_lanes`, which
+computes the decode, skinning and normals of LANES players at once with explicit vector IR
+(section "explicit SIMD"), again with each player's own sequence of operations: the same
+bits as :func:`pca_decode` then :func:`skin_normals`.
 
 Activations are computed branch-free so the loops vectorise: ``exp``/``expm1`` by a
 polynomial with exact power-of-two scaling (:func:`_expm1`: about 1 ulp in float64,
@@ -44,6 +44,7 @@ import types as pytypes
 import numpy as np
 from llvmlite import ir
 from numba import config, get_num_threads, njit, prange, types
+from numba.core import cgutils
 from numba.extending import intrinsic, overload
 
 ACTIVATIONS = {"elu": 0, "relu": 1, "gelu": 2, "tanh": 3, "silu": 4}
@@ -233,6 +234,21 @@ class _Arrays:
         b = self.builder
         return b.mul(b.add(b.mul(self.const(c), rows), i), self.const(LANES))
 
+    def scalar(self, arr, offset):
+        return self.builder.load(self.builder.gep(arr.data, [offset], inbounds=True))
+
+    def splat(self, value, width=LANES):
+        """A vector of ``width`` copies of a scalar."""
+        vty = ir.VectorType(value.type, width)
+        one = self.builder.insert_element(ir.Constant(vty, ir.Undefined), value, ir.Constant(ir.IntType(32), 0))
+        return self.builder.shuffle_vector(one, ir.Constant(vty, ir.Undefined), _mask([0] * width))
+
+    def mul(self, u, v):
+        return self.builder.fmul(u, v, flags=_FLAGS)
+
+    def add(self, u, v):
+        return self.builder.fadd(u, v, flags=_FLAGS)
+
 
 def _transpose(builder, rows):
     """The transpose of a square block given as its rows (vectors of len(rows)): log2(n)
@@ -248,6 +264,95 @@ def _transpose(builder, rows):
                 rows[i], rows[i + half] = builder.shuffle_vector(ri, rj, lo), builder.shuffle_vector(ri, rj, hi)
         half //= 2
     return rows
+
+
+def _float_array(a, ndim) -> bool:
+    return isinstance(a, types.Array) and a.ndim == ndim and a.layout == "C" and isinstance(a.dtype, types.Float)
+
+
+@intrinsic
+def decode_lanes(typingctx, wt, basis, mean, acc):
+    """``acc[c, :] = mean[c] + sum_k wt[k, :] * basis[k, c]`` for every column c: the PCA
+    decode of LANES players at once, wt (K, LANES) their weights, acc (C, LANES).
+
+    Each lane sums its components in order, one fused multiply-add each, as
+    :func:`pca_decode` does for a player (the same bits). Components go 8 at a time: their
+    8 weight vectors stay in registers over a pass through the columns, and each column's
+    basis value is one broadcast operand."""
+    if not (_float_array(wt, 2) and _float_array(basis, 2) and _float_array(mean, 1) and _float_array(acc, 2)
+            and wt.dtype == basis.dtype == mean.dtype == acc.dtype):
+        return None
+
+    def codegen(context, builder, sig, args):
+        a = _Arrays(context, builder, sig, args)
+        wa, ba, ma, aa = (a.array(k) for k in range(4))
+        vty = a.vector_type(0)
+        k_total, cols = a.dim(wa, 0), a.dim(ba, 1)
+        lanes = a.const(LANES)
+
+        def passes(k0, width):
+            """One pass over the columns with components k0 .. k0 + width - 1."""
+            ws = [a.load(wa, builder.mul(builder.add(k0, a.const(i)), lanes), vty) for i in range(width)]
+            first = builder.icmp_signed("==", k0, a.const(0))
+            with cgutils.for_range(builder, cols) as loop:
+                col = loop.index
+                out = builder.mul(col, lanes)
+                acc = builder.select(first, a.splat(a.scalar(ma, col)), a.load(aa, out, vty))
+                for i in range(width):
+                    row = builder.mul(builder.add(k0, a.const(i)), cols)
+                    acc = a.add(acc, a.mul(ws[i], a.splat(a.scalar(ba, builder.add(row, col)))))
+                a.store(acc, aa, out)
+
+        n8 = builder.mul(builder.sdiv(k_total, a.const(8)), a.const(8))
+        with cgutils.for_range_slice(builder, a.const(0), n8, a.const(8)) as (k0, _):
+            passes(k0, 8)
+        with cgutils.for_range_slice(builder, n8, k_total, a.const(1)) as (k0, _):
+            passes(k0, 1)
+        return context.get_dummy_value()
+
+    return types.none(wt, basis, mean, acc), codegen
+
+
+@intrinsic
+def skin_lanes(typingctx, offsets, rest_t, skin_t, coef, posed):
+    """Linear blend skinning of LANES players at once: ``posed[a, v, :] = sum_j
+    skin_t[j, v] (C[a, j, :3] . x + C[a, j, 3])`` with x = rest_t[:, v] + offsets[v, :, :]:
+    offsets (N, 3, LANES), coef (3, 5, 4, LANES) each lane's FK rows and translations in
+    the compute dtype, posed (3, N, LANES). The operations, their order and operands are
+    :func:`_skin_player`'s, lane by lane (the same bits). One pass per output component:
+    its 20 coefficient vectors stay in registers over the vertices."""
+    if not (_float_array(offsets, 3) and _float_array(rest_t, 2) and _float_array(skin_t, 2)
+            and _float_array(coef, 4) and _float_array(posed, 3)
+            and offsets.dtype == rest_t.dtype == skin_t.dtype == coef.dtype == posed.dtype):
+        return None
+
+    def codegen(context, builder, sig, args):
+        a = _Arrays(context, builder, sig, args)
+        oa, ra, sa, ca, pa = (a.array(k) for k in range(5))
+        vty = a.vector_type(0)
+        n = a.dim(pa, 1)
+        lanes = a.const(LANES)
+        for comp in range(3):
+            c = [[a.load(ca, a.const(((comp * 5 + j) * 4 + i) * LANES), vty) for i in range(4)] for j in range(5)]
+            with cgutils.for_range(builder, n) as loop:
+                v = loop.index
+                xyz = []
+                for d in range(3):
+                    rest = a.splat(a.scalar(ra, builder.add(builder.mul(a.const(d), n), v)))
+                    off = a.load(oa, builder.mul(builder.add(builder.mul(v, a.const(3)), a.const(d)), lanes), vty)
+                    xyz.append(a.add(rest, off))
+                x, y, z = xyz
+                out = None
+                for j in range(5):
+                    cj = c[j]
+                    t = a.add(a.add(a.add(a.mul(cj[0], x), a.mul(cj[1], y)), a.mul(cj[2], z)), cj[3])
+                    sj = a.splat(a.scalar(sa, builder.add(builder.mul(a.const(j), n), v)))
+                    term = a.mul(sj, t)
+                    out = term if out is None else a.add(out, term)
+                a.store(out, pa, builder.mul(builder.add(builder.mul(a.const(comp), n), v), lanes))
+        return context.get_dummy_value()
+
+    return types.none(offsets, rest_t, skin_t, coef, posed), codegen
 
 
 @intrinsic
@@ -283,30 +388,10 @@ def face_normal_add(typingctx, posed, sums, i0, i1, i2, g0, g1, g2):
 
 
 @intrinsic
-def rows_to_lanes(typingctx, rows, lanes, c, v0):
-    """``lanes[c, v0:v0 + LANES, :] = rows[:, c, v0:v0 + LANES].T``: rows (LANES, 3, N), one
-    player's component rows a lane; lanes (3, N, LANES). One LANES x LANES transpose."""
-    if not _float_arrays(rows, lanes):
-        return None
-
-    def codegen(context, builder, sig, args):
-        a = _Arrays(context, builder, sig, args)
-        ra, la, vty = a.array(0), a.array(1), a.vector_type(0)
-        c, v0, n_rows, n_lanes = a.index(2), a.index(3), a.dim(ra, 2), a.dim(la, 1)
-        src = [a.load(ra, builder.add(builder.mul(builder.add(a.const(3 * lane), c), n_rows), v0), vty)
-               for lane in range(LANES)]
-        for j, col in enumerate(_transpose(builder, src)):
-            row = builder.add(builder.mul(c, n_lanes), builder.add(v0, a.const(j)))
-            a.store(col, la, builder.mul(row, a.const(LANES)))
-        return context.get_dummy_value()
-
-    return types.none(rows, lanes, c, v0), codegen
-
-
-@intrinsic
-def lanes_to_vertices(typingctx, lanes, ids, by_id, v0, out, p0, n_players):
+def lanes_to_vertices(typingctx, lanes, vertex_major, ids, by_id, v0, out, p0, n_players):
     """``out[p0 + l, v0 + j, :] = lanes[:, r_j, l]`` for lanes l < n_players and j < LANES,
-    where r_j = ids[v0 + j] if by_id else v0 + j: lanes (3, rows, LANES), out (P, N, 3).
+    where r_j = ids[v0 + j] if by_id else v0 + j: lanes (3, rows, LANES), or (rows, 3,
+    LANES) if vertex_major; out (P, N, 3).
 
     A player's output here is 3 * LANES contiguous values, element 3 j + c = lanes[c, r_j,
     l]: the 3 * LANES source vectors taken in that order (vertex-major) are a (3 LANES) x
@@ -319,17 +404,23 @@ def lanes_to_vertices(typingctx, lanes, ids, by_id, v0, out, p0, n_players):
 
     def codegen(context, builder, sig, args):
         a = _Arrays(context, builder, sig, args)
-        la, ia, oa = a.array(0), a.array(1), a.array(4)
+        la, ia, oa = a.array(0), a.array(2), a.array(5)
         vty = a.vector_type(0)
-        by_id = context.cast(builder, args[2], sig.args[2], types.boolean)
-        v0, p0, n_players = a.index(3), a.index(5), a.index(6)
+        vertex_major = context.cast(builder, args[1], sig.args[1], types.boolean)
+        by_id = context.cast(builder, args[3], sig.args[3], types.boolean)
+        v0, p0, n_players = a.index(4), a.index(6), a.index(7)
         n_rows, n_out = a.dim(la, 1), a.dim(oa, 1)
         rows = []
         for j in range(LANES):
             v = builder.add(v0, a.const(j))
             g = builder.load(builder.gep(ia.data, [v], inbounds=True))
-            rows.append(builder.select(by_id, context.cast(builder, g, sig.args[1].dtype, types.intp), v))
-        src = [a.load(la, a.lanes_offset(n_rows, e % 3, rows[e // 3]), vty) for e in range(3 * LANES)]
+            rows.append(builder.select(by_id, context.cast(builder, g, sig.args[2].dtype, types.intp), v))
+
+        def offset(c, r):
+            vm = builder.mul(builder.add(builder.mul(r, a.const(3)), a.const(c)), a.const(LANES))
+            return builder.select(vertex_major, vm, a.lanes_offset(n_rows, c, r))
+
+        src = [a.load(la, offset(e % 3, rows[e // 3]), vty) for e in range(3 * LANES)]
         blocks = [_transpose(builder, src[b * LANES:(b + 1) * LANES]) for b in range(3)]
         for lane in range(LANES):
             with builder.if_then(builder.icmp_signed("<", a.const(lane), n_players)):
@@ -338,7 +429,7 @@ def lanes_to_vertices(typingctx, lanes, ids, by_id, v0, out, p0, n_players):
                     a.store(blocks[b][lane], oa, builder.add(start, a.const(b * LANES)))
         return context.get_dummy_value()
 
-    return types.none(lanes, ids, by_id, v0, out, p0, n_players), codegen
+    return types.none(lanes, vertex_major, ids, by_id, v0, out, p0, n_players), codegen
 
 
 # ----------------------------------------------------------------------------- quaternions
@@ -597,8 +688,8 @@ def skin_normals(rot, offsets, rest_t, skin_t, heights, faces_t, weld_t, weld, p
     3, N) rest+offset and skinned positions, ``unit`` (chunks, 3, weld ids), ``R``
     (chunks, 5, 3, 3) and ``t`` (chunks, 5, 3).
 
-    Batches of at least :data:`LANES` players a thread take
-    :func:`skin_normals_lanes` instead (the same bits).
+    Batches of at least :data:`LANES` players a thread take :func:`deform_lanes` instead
+    (the same bits).
     """
     p_total, n = positions.shape[0], positions.shape[1]
     n_faces, n_ids = faces_t.shape[1], unit.shape[2]
@@ -647,46 +738,56 @@ def skin_normals(rot, offsets, rest_t, skin_t, heights, faces_t, weld_t, weld, p
 
 
 @njit(cache=True, parallel=True, fastmath=_CONTRACT, error_model="numpy")
-def skin_normals_lanes(rot, offsets, rest_t, skin_t, heights, faces_t, weld_t, weld, positions, normals, xyz,
-                       rows, posed, unit, R, t):
-    """:func:`skin_normals` with the normals of ``LANES`` players at once, the same bits.
+def deform_lanes(rot, weights, mean, basis, offsets, rest_t, skin_t, heights, faces_t, weld_t, weld, positions,
+                 normals, wt, acc, coef, posed, unit, R, t):
+    """The whole deform (:func:`pca_decode` then :func:`skin_normals`) of ``LANES`` players
+    at once, the same bits.
 
-    In skin_normals a face costs ~11 cycles a player: 24 scalar loads and 9 stores, the
-    gathers not vectorised. Here a block of LANES players is skinned one player at a time as
-    there (vectorised over vertices) into ``rows`` (chunks, LANES, 3, N), transposed to
-    ``posed`` (chunks, 3, N, LANES) (one vertex's lanes contiguous), and each face then
-    loads, crosses and adds whole vectors of lanes (explicit SIMD, above): the face pass
-    7.1 -> 1.4 us a player on one dev-VM thread. ``unit`` (chunks, 3, ids, LANES) holds the
-    sums; positions and normals go back to (P, N, 3) by transposes. Blocks (of LANES
-    players; the last one's missing lanes repeat its last player and are not written) are
-    split over the chunks in contiguous ranges.
+    Per player, a face costs ~11 cycles in skin_normals: 24 scalar loads and 9 stores, the
+    gathers not vectorised. Here a block of LANES players is one vector a value (explicit
+    SIMD, above): the PCA decode into ``acc`` (chunks, N, 3, LANES) (their weights
+    transposed into ``wt`` (chunks, K, LANES)), written out to ``offsets``; their FK rows
+    into ``coef`` (chunks, 3, 5, 4, LANES); the skinning into ``posed`` (chunks, 3, N,
+    LANES); each face then loads, crosses and adds whole vectors of lanes into ``unit``
+    (chunks, 3, ids, LANES), and positions and normals go back to (P, N, 3) by transposes.
+    Blocks (the last one's missing lanes repeat its last player and are not written) are
+    split over the chunks in contiguous ranges; ``R``, ``t`` (chunks, 5, 3, 3), (chunks, 5,
+    3) are the float64 FK scratch.
     """
     p_total, n = positions.shape[0], positions.shape[1]
-    n_faces, n_ids = faces_t.shape[1], unit.shape[2]
+    n_faces, k_total = faces_t.shape[1], weights.shape[1]
     c0, c1, c2 = faces_t[0], faces_t[1], faces_t[2]
     w0, w1, w2 = weld_t[0], weld_t[1], weld_t[2]
-    chunks = xyz.shape[0]
-    fl = xyz.dtype.type
+    chunks = posed.shape[0]
+    fl = posed.dtype.type
     zero, one, tiny = fl(0.0), fl(1.0), fl(1e-30)
     n_blocks = (p_total + LANES - 1) // LANES
     n_full = n - n % LANES  # vertices in whole LANES-wide transposes
     for ch in prange(chunks):
         b0 = ch * n_blocks // chunks
         b1 = (ch + 1) * n_blocks // chunks
-        lanes_rows, lanes_posed, sums = rows[ch], posed[ch], unit[ch]
+        lanes_acc, lanes_posed, sums, lanes_coef, lanes_wt = acc[ch], posed[ch], unit[ch], coef[ch], wt[ch]
+        acc_cols = lanes_acc.reshape(3 * n, LANES)
         flat_sums = sums.reshape(-1)
+        Rc, tc = R[ch], t[ch]
         for blk in range(b0, b1):
             pa = blk * LANES
             n_players = min(LANES, p_total - pa)
             for lane in range(LANES):
                 p = pa + min(lane, n_players - 1)
-                _skin_player(rot[p], offsets[p], rest_t, skin_t, heights, R[ch], t[ch], xyz[ch], lanes_rows[lane])
-            for c in range(3):
-                for v0 in range(0, n_full, LANES):
-                    rows_to_lanes(lanes_rows, lanes_posed, c, v0)
-                for v in range(n_full, n):
-                    for lane in range(LANES):
-                        lanes_posed[c, v, lane] = lanes_rows[lane, c, v]
+                for k in range(k_total):
+                    lanes_wt[k, lane] = weights[p, k]
+                _skinning_transforms(rot[p], heights, Rc, tc)
+                for a in range(3):
+                    for j in range(5):
+                        lanes_coef[a, j, 0, lane] = fl(Rc[j, a, 0])
+                        lanes_coef[a, j, 1, lane] = fl(Rc[j, a, 1])
+                        lanes_coef[a, j, 2, lane] = fl(Rc[j, a, 2])
+                        lanes_coef[a, j, 3, lane] = fl(tc[j, a])
+            decode_lanes(lanes_wt, basis, mean, acc_cols)
+            for v0 in range(0, n_full, LANES):
+                lanes_to_vertices(lanes_acc, True, weld, False, v0, offsets, pa, n_players)
+            skin_lanes(lanes_acc, rest_t, skin_t, lanes_coef, lanes_posed)
             for i in range(flat_sums.size):  # one flat loop: a memset, not 48 scalar stores an id
                 flat_sums[i] = zero
             for f in range(n_faces):
@@ -698,13 +799,14 @@ def skin_normals_lanes(rot, offsets, rest_t, skin_t, heights, faces_t, weld_t, w
                 inv = one / max(math.sqrt(nx * nx + ny * ny + nz * nz), tiny)
                 ux[i], uy[i], uz[i] = nx * inv, ny * inv, nz * inv
             for v0 in range(0, n_full, LANES):
-                lanes_to_vertices(lanes_posed, weld, False, v0, positions, pa, n_players)
-                lanes_to_vertices(sums, weld, True, v0, normals, pa, n_players)
+                lanes_to_vertices(lanes_posed, False, weld, False, v0, positions, pa, n_players)
+                lanes_to_vertices(sums, False, weld, True, v0, normals, pa, n_players)
             for lane in range(n_players):
-                pos, nrm = positions[pa + lane], normals[pa + lane]
+                off, pos, nrm = offsets[pa + lane], positions[pa + lane], normals[pa + lane]
                 for v in range(n_full, n):
                     g = weld[v]
                     for c in range(3):
+                        off[v, c] = lanes_acc[v, c, lane]
                         pos[v, c] = lanes_posed[c, v, lane]
                         nrm[v, c] = sums[c, g, lane]
 
