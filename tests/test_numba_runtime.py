@@ -291,7 +291,7 @@ def test_lanes_deform_writes_the_per_player_bits(dtype, mesh, players, threads):
     np.testing.assert_allclose(out[True]["normals"], nrm, rtol=0, atol=TOLERANCES[dtype]["normals"])
 
 
-def test_lanes_auto_only_where_every_thread_gets_a_block():
+def test_lanes_auto_from_one_full_block():
     from swishbench.kernels import runtime_numba as kernels
 
     model = random_model("4k", seed=4)
@@ -301,8 +301,9 @@ def test_lanes_auto_only_where_every_thread_gets_a_block():
         rt = numba_runtime(model, "float32", players, options=options)
         return rt.stage_kernels("deform") == ("deform_lanes",)
 
-    assert picks(2 * lanes, threads=2) and not picks(2 * lanes - 1, threads=2)
+    assert picks(lanes, threads=2) and not picks(lanes - 1, threads=2)
     assert picks(lanes, threads=1) and not picks(lanes, threads=1, lanes=False)
+    assert picks(lanes - 1, threads=1, lanes=True)
     assert not picks(2 * lanes, threads=2, serial=True)  # on the calling thread: the per-player kernel
     with pytest.raises(SwishbenchError, match="option lanes must be 'auto', true or false"):
         picks(2 * lanes, lanes="yes")

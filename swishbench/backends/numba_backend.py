@@ -47,7 +47,7 @@ OPTIONS = {
                        "weights (default: up to 16, a multiple of the thread count of blocks); results do "
                        "not depend on it",
     "lanes": "'auto' (default): the deform takes blocks of 16 players as SIMD lanes "
-             "(runtime_numba.deform_lanes) where its kernel is parallel and every thread gets a block; "
+             "(runtime_numba.deform_lanes) where its kernels are parallel and it deforms 16 players or more; "
              "true / false: always / never where it is parallel; results do not depend on it",
 }
 
@@ -102,16 +102,17 @@ def decode_split(cols: int, players: int, n_threads: int, max_tile: int, lanes: 
     return tile, chunks
 
 
-def lanes_deform(lanes, serial, players: int, n_threads: int, lanes_width: int) -> bool:
+def lanes_deform(lanes, serial, players: int, lanes_width: int) -> bool:
     """Option lanes ('auto', true, false): whether the deform runs as runtime_numba.deform_lanes,
-    given the kernels run serially and the pool size."""
+    given the kernels that run serially and the players it deforms."""
     if lanes not in ("auto", True, False):
         raise SwishbenchError(f"numba runtime: option lanes must be 'auto', true or false, got {lanes!r}")
     if "skin_normals" in serial or lanes is False:
         return False
-    # auto: a thread with less than a block would compute empty lanes (22 players on 2
-    # threads: 6.7 -> 7.2 us a player on the dev VM); from a block a thread, 93: 6.4 -> 4.6
-    return lanes is True or players >= lanes_width * n_threads
+    # auto: from one full block. Deform per player on 2 dev-VM threads, per-player kernels ->
+    # lanes: 8 players 16.2 -> 16.4 us, 16 (one block, one thread busy) 13.3 -> 9.8, 19 9.2 ->
+    # 8.3, 24 12.6 -> 7.2, 32 16.4 -> 7.3, 93 9.2 -> 5.2
+    return lanes is True or players >= lanes_width
 
 
 def _in_turn(calls):
@@ -240,7 +241,7 @@ class NumbaRuntime(HostRuntime):
         track("mesh transposed rest positions and skin weights", self._rest_t.nbytes + self._skin_t.nbytes, 1, "deform")
         self._tile, self._player_chunks = decode_split(self._basis.shape[1], p, n_threads,
                                                        self.PCA_TILE_BYTES // np.dtype(dt).itemsize)
-        if self._lanes_deform(p, n_threads):
+        if self._lanes_deform(p):
             lanes, k = self._k.LANES, self._basis.shape[0]
             self._kernels["deform_lanes"] = self._k.deform_lanes
             self._stage_kernels["deform"] = ("deform_lanes",)
@@ -256,8 +257,8 @@ class NumbaRuntime(HostRuntime):
                                     np.zeros((chunks, 5, 3)))
         track("deform scratch (per thread)", sum(a[0].nbytes for a in self._deform_scratch), chunks, "deform")
 
-    def _lanes_deform(self, players: int, n_threads: int) -> bool:
-        return lanes_deform(self.options.get("lanes", "auto"), self._serial, players, n_threads, self._k.LANES)
+    def _lanes_deform(self, players: int) -> bool:
+        return lanes_deform(self.options.get("lanes", "auto"), self._serial, players, self._k.LANES)
 
     def _setup_unpack(self):
         m, dt = self.model, self.np_dtype
@@ -468,10 +469,9 @@ class NumbaBackend(Backend):
         lay = layout or Layout.full(players)
         opts = dict(options or {})
         opts["serial"] = serial_kernels(model, lay, opts.get("serial", "auto"), NumbaRuntime.SERIAL_BELOW_FLOPS)
-        from swishbench.kernels.runtime_numba import LANES, thread_count
+        from swishbench.kernels.runtime_numba import LANES
 
-        opts["lanes"] = lanes_deform(opts.get("lanes", "auto"), opts["serial"], lay.mesh,
-                                     opts.get("threads") or thread_count(), LANES)
+        opts["lanes"] = lanes_deform(opts.get("lanes", "auto"), opts["serial"], lay.mesh, LANES)
         small = Layout(1, int(lay.mesh > 0), int(lay.normals > 0))
         return NumbaRuntime(self, model, device, dtype, 1, drama=drama, decay=decay, options=opts,
                             layout=small).compile_seconds()
