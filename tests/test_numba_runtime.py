@@ -270,7 +270,7 @@ def _sharing_weld_ids(model):
 @pytest.mark.parametrize("dtype", ["float64", "float32"])
 @pytest.mark.parametrize("mesh, players, threads", [("tiny", 1, None), ("tiny", 17, None), ("tiny", 40, 2),
                                                     ("tiny", 40, 1), ("4k", 37, None)])
-def test_lanes_deform_writes_the_per_player_bits(dtype, mesh, players, threads):
+def test_lanes_write_the_per_player_bits(dtype, mesh, players, threads):
     model = _sharing_weld_ids(random_model(mesh, seed=12))
     rng = np.random.default_rng(12)
     q = random_rotations(players, rng)
@@ -280,6 +280,7 @@ def test_lanes_deform_writes_the_per_player_bits(dtype, mesh, players, threads):
         options = {"serial": False, "lanes": lanes} | ({"threads": threads} if threads else {})
         rt = numba_runtime(model, dtype, players, drama=1.2, decay=0.25, options=options)
         assert (rt.stage_kernels("deform") == ("deform_lanes",)) == lanes
+        assert (rt.stage_kernels("inference") == ("inference_lanes",)) == lanes
         rt.buffers["offsets"][...] = np.nan
         out[lanes] = run_frame(rt, q, tex) | {"offsets": rt.read("offsets")}
     for name in OUTPUTS + ("offsets",):
@@ -305,8 +306,13 @@ def test_lanes_auto_from_one_full_block():
     assert picks(lanes, threads=1) and not picks(lanes, threads=1, lanes=False)
     assert picks(lanes - 1, threads=1, lanes=True)
     assert not picks(2 * lanes, threads=2, serial=True)  # on the calling thread: the per-player kernel
-    with pytest.raises(SwishbenchError, match="option lanes must be 'auto', true or false"):
+    with pytest.raises(SwishbenchError, match="option lanes must be 'auto', true, false or a list of stages"):
         picks(2 * lanes, lanes="yes")
+    with pytest.raises(SwishbenchError, match="option lanes lists stages of"):
+        picks(2 * lanes, lanes=["deform", "unpack"])
+    rt = numba_runtime(model, "float32", 2 * lanes, options={"lanes": ["inference"], "serial": False})  # one stage
+    assert rt.stage_kernels("inference") == ("inference_lanes",)
+    assert rt.stage_kernels("deform") == ("pca_decode", "skin_normals")
 
 
 def test_index_outside_the_database_is_a_clear_error():
@@ -348,7 +354,9 @@ def test_allocations_are_recorded_in_the_runtime_dtype():
         assert names["Vertex offsets (per player)"].single_bytes == n * 3 * size
         assert names["Normal output (per player)"].single_bytes == model.map_shape[0] * model.map_shape[1] * 2 * size
         assert names["PCA weights (per player)"].single_bytes == model.components * size
-        assert "deform scratch (per thread)" in names and "inference scratch (per block of players)" in names
+        assert "deform scratch (per thread)" in names and "inference scratch (per thread)" in names  # lanes
+        blocks = numba_runtime(model, dtype, 93, options={"lanes": False})
+        assert "inference scratch (per block of players)" in {a.name for a in blocks.allocations.entries}
         assert rt.buffers["weights"].dtype == np.dtype(dtype)
 
 
@@ -377,7 +385,9 @@ def test_prepare_compiles_what_the_runtime_will_pick():
     rt = numba_runtime(model, "float32", 300, decay=0.25, layout=layout)
     assert sorted(rt.serial_kernels()) == sorted(picked)
     assert rt.stage_kernels("deform") == ("deform_lanes",)  # 200 deformed players: lanes
+    assert rt.stage_kernels("inference") == ("inference_lanes",)
     assert K.deform_lanes.signatures, "deform_lanes: not compiled by prepare"
+    assert K.inference_lanes.signatures, "inference_lanes: not compiled by prepare"
     with pytest.raises(SwishbenchError, match="list of kernels"):
         numba_runtime(model, "float32", 1, options={"serial": ["inference", "nope"]})
 

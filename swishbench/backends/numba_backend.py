@@ -44,11 +44,12 @@ OPTIONS = {
               "thread, without waking the pool; true: every kernel there; false: every kernel parallel; or "
               "a list of kernel names; results do not depend on it",
     "inference_block": "players per inference block, whose activations share one pass over the network "
-                       "weights (default: up to 16, a multiple of the thread count of blocks); results do "
-                       "not depend on it",
-    "lanes": "'auto' (default): the deform takes blocks of 16 players as SIMD lanes "
-             "(runtime_numba.deform_lanes) where its kernels are parallel and it deforms 16 players or more; "
-             "true / false: always / never where it is parallel; results do not depend on it",
+                       "weights (default: up to 16, a multiple of the thread count of blocks); given, "
+                       "inference runs this block kernel, not lanes; results do not depend on it",
+    "lanes": "'auto' (default): inference and the deform take blocks of 16 players as SIMD lanes "
+             "(runtime_numba.inference_lanes, deform_lanes) where their kernels are parallel and they have "
+             "16 players or more; true / false: always / never where parallel; or a list of those stages "
+             "('inference', 'deform'); results do not depend on it",
 }
 
 
@@ -102,12 +103,23 @@ def decode_split(cols: int, players: int, n_threads: int, max_tile: int, lanes: 
     return tile, chunks
 
 
-def lanes_deform(lanes, serial, players: int, lanes_width: int) -> bool:
-    """Option lanes ('auto', true, false): whether the deform runs as runtime_numba.deform_lanes,
-    given the kernels that run serially and the players it deforms."""
-    if lanes not in ("auto", True, False):
-        raise SwishbenchError(f"numba runtime: option lanes must be 'auto', true or false, got {lanes!r}")
-    if "skin_normals" in serial or lanes is False:
+LANES_STAGES = {"inference": "inference", "skin_normals": "deform"}  # kernel -> its stage
+
+
+def lanes_picked(lanes, serial, kernel: str, players: int, lanes_width: int) -> bool:
+    """Option lanes: whether the stage of ``kernel`` ('inference' or 'skin_normals') runs its
+    players as SIMD lanes (runtime_numba.inference_lanes, deform_lanes), given the kernels
+    that run serially and the players of the stage. lanes: 'auto', true, false, or a list of
+    the stages that take lanes."""
+    stages = set(LANES_STAGES.values())
+    if isinstance(lanes, (list, tuple)):
+        if not set(lanes) <= stages:
+            raise SwishbenchError(f"numba runtime: option lanes lists stages of {sorted(stages)} only, got {lanes!r}")
+        lanes = LANES_STAGES[kernel] in lanes
+    elif lanes not in ("auto", True, False):
+        raise SwishbenchError(f"numba runtime: option lanes must be 'auto', true, false or a list of stages "
+                              f"({', '.join(sorted(stages))}), got {lanes!r}")
+    if kernel in serial or lanes is False:
         return False
     # auto: from one full block. Deform per player on 2 dev-VM threads, per-player kernels ->
     # lanes: 8 players 16.2 -> 16.4 us, 16 (one block, one thread busy) 13.3 -> 9.8, 19 9.2 ->
@@ -207,6 +219,17 @@ class NumbaRuntime(HostRuntime):
     def _setup_inference(self, n_threads):
         p, dt = self.players, self.np_dtype
         widths = [self._wts[0].shape[0]] + [w.shape[1] for w in self._wts]
+        if self.options.get("inference_block") is None and self._lanes(p, "inference"):
+            # players as SIMD lanes: one (chunks, width, LANES) array per layer boundary
+            lanes = self._k.LANES
+            chunks = min(-(-p // lanes), n_threads)
+            self._kernels["inference_lanes"] = self._k.inference_lanes
+            self._stage_kernels["inference"] = ("inference_lanes",)
+            self._scratch = tuple(np.zeros((chunks, w, lanes), dt) for w in widths)
+            self._z = np.zeros((chunks, 12))
+            self.allocations.record("inference scratch (per thread)",
+                                    sum(a[0].nbytes for a in self._scratch) + self._z[0].nbytes, chunks, "inference")
+            return
         block = self.options.get("inference_block")
         if block is None:  # at most INFERENCE_BLOCK players, a multiple of n_threads blocks
             block = -(-p // (n_threads * -(-p // (n_threads * self.INFERENCE_BLOCK))))
@@ -241,7 +264,7 @@ class NumbaRuntime(HostRuntime):
         track("mesh transposed rest positions and skin weights", self._rest_t.nbytes + self._skin_t.nbytes, 1, "deform")
         self._tile, self._player_chunks = decode_split(self._basis.shape[1], p, n_threads,
                                                        self.PCA_TILE_BYTES // np.dtype(dt).itemsize)
-        if self._lanes_deform(p):
+        if self._lanes(p, "skin_normals"):
             lanes, k = self._k.LANES, self._basis.shape[0]
             self._kernels["deform_lanes"] = self._k.deform_lanes
             self._stage_kernels["deform"] = ("deform_lanes",)
@@ -257,8 +280,8 @@ class NumbaRuntime(HostRuntime):
                                     np.zeros((chunks, 5, 3)))
         track("deform scratch (per thread)", sum(a[0].nbytes for a in self._deform_scratch), chunks, "deform")
 
-    def _lanes_deform(self, players: int) -> bool:
-        return lanes_deform(self.options.get("lanes", "auto"), self._serial, players, self._k.LANES)
+    def _lanes(self, players: int, kernel: str) -> bool:
+        return lanes_picked(self.options.get("lanes", "auto"), self._serial, kernel, players, self._k.LANES)
 
     def _setup_unpack(self):
         m, dt = self.model, self.np_dtype
@@ -289,8 +312,9 @@ class NumbaRuntime(HostRuntime):
         those select reads."""
         k, stages, calls = self._kernels, self.layout.stages, {}
         if "inference" in stages:
-            calls["inference"] = functools.partial(
-                k["inference"], rotations, weights, self.drama, *self._feat, self._wts, self._biases, self._act,
+            name = self._stage_kernels["inference"][0]
+            calls[name] = functools.partial(
+                k[name], rotations, weights, self.drama, *self._feat, self._wts, self._biases, self._act,
                 float(self.model.weight_scale), scratch, z)
         if "deform_lanes" in self._stage_kernels.get("deform", ()):
             rot, w = deform_inputs
@@ -360,7 +384,11 @@ class NumbaRuntime(HostRuntime):
         weights = np.zeros((1, m.components), dt)
         offsets = np.zeros((1, len(m.rest), 3), dt)
         textures = np.zeros((1,) + tuple(m.map_shape) + (2,), dt)
-        scratch = np.zeros((1,) + self._scratch.shape[1:], dt) if hasattr(self, "_scratch") else None
+        scratch = getattr(self, "_scratch", None)
+        if isinstance(scratch, tuple):  # inference_lanes: one array per layer boundary
+            scratch = tuple(a[:1] for a in scratch)
+        elif scratch is not None:
+            scratch = np.zeros((1,) + scratch.shape[1:], dt)
         deform_scratch = tuple(a[:1] for a in self._deform_scratch) if hasattr(self, "_deform_scratch") else None
         kernel_calls = self._bind_kernels(rot, weights, scratch, np.zeros((1, 12)), (rot, weights),
                                           offsets.reshape(1, -1), offsets, np.zeros_like(offsets),
@@ -471,7 +499,9 @@ class NumbaBackend(Backend):
         opts["serial"] = serial_kernels(model, lay, opts.get("serial", "auto"), NumbaRuntime.SERIAL_BELOW_FLOPS)
         from swishbench.kernels.runtime_numba import LANES
 
-        opts["lanes"] = lanes_deform(opts.get("lanes", "auto"), opts["serial"], lay.mesh, LANES)
+        sizes = {"inference": lay.players, "skin_normals": lay.mesh}
+        opts["lanes"] = [LANES_STAGES[k] for k, size in sizes.items()
+                         if lanes_picked(opts.get("lanes", "auto"), opts["serial"], k, size, LANES)]
         small = Layout(1, int(lay.mesh > 0), int(lay.normals > 0))
         return NumbaRuntime(self, model, device, dtype, 1, drama=drama, decay=decay, options=opts,
                             layout=small).compile_seconds()

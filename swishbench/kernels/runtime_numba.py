@@ -544,6 +544,45 @@ def inference(rot, out, drama, fmin, fmax, fmean, fstd, wts, biases, act, scale,
                 out[p0 + b, o] = src[b, o] * scale
 
 
+@njit(cache=True, parallel=True, fastmath=_CONTRACT, error_model="numpy")
+def inference_lanes(rot, out, drama, fmin, fmax, fmean, fstd, wts, biases, act, scale, acts, z):
+    """:func:`inference` of ``LANES`` players at once, the same bits.
+
+    A layer of a block of LANES players is the PCA decode's product (:func:`decode_lanes`:
+    ``acts[k + 1][o, :] = bias[o] + sum_i acts[k][i, :] * wt[i, o]``, inputs summed in
+    order with one fused multiply-add each, as :func:`_layer`), its activation one flat
+    vectorised loop. ``acts``: one (chunks, width, LANES) array per layer boundary (the
+    features, each hidden layer, the output), ``z`` (chunks, 12) float64 features.
+    Blocks (the last one's missing lanes repeat its last player and are not written) are
+    split over the chunks in contiguous ranges.
+    """
+    p_total = rot.shape[0]
+    chunks = z.shape[0]
+    layers = len(wts)
+    n_blocks = (p_total + LANES - 1) // LANES
+    for ch in prange(chunks):
+        b0 = ch * n_blocks // chunks
+        b1 = (ch + 1) * n_blocks // chunks
+        feats = acts[0][ch]
+        for blk in range(b0, b1):
+            pa = blk * LANES
+            n_players = min(LANES, p_total - pa)
+            for lane in range(LANES):
+                _features(rot[pa + min(lane, n_players - 1)], drama, fmin, fmax, fmean, fstd, z[ch])
+                for k in range(12):
+                    feats[k, lane] = z[ch, k]
+            for k in range(layers):
+                dst = acts[k + 1][ch]
+                decode_lanes(acts[k][ch], wts[k], biases[k], dst)
+                if k < layers - 1:
+                    flat = dst.reshape(1, -1)
+                    _activate(flat, 1, flat.shape[1], act)
+            res = acts[layers][ch]
+            for lane in range(n_players):
+                for o in range(out.shape[1]):
+                    out[pa + lane, o] = res[o, lane] * scale
+
+
 # ----------------------------------------------------------------------------- deform
 @njit(cache=True, error_model="numpy", inline="always")
 def _skinning_transforms(q, heights, R, t):
