@@ -269,7 +269,7 @@ class NumbaRuntime(HostRuntime):
             self._kernels["deform_lanes"] = self._k.deform_lanes
             self._stage_kernels["deform"] = ("deform_lanes",)
             chunks = min(-(-p // lanes), n_threads)
-            self._deform_scratch = (np.zeros((chunks, 2, k, lanes), dt), np.zeros((chunks, 2, n, 3, lanes), dt),
+            self._deform_scratch = (np.zeros((chunks, k, lanes), dt), np.zeros((chunks, n, 3, lanes), dt),
                                     np.zeros((chunks, 3, 5, 4, lanes), dt), np.zeros((chunks, 3, n, lanes), dt),
                                     np.zeros((chunks, 3, n_ids, lanes), dt), np.zeros((chunks, 5, 3, 3)),
                                     np.zeros((chunks, 5, 3)))

@@ -270,48 +270,6 @@ def _float_array(a, ndim) -> bool:
     return isinstance(a, types.Array) and a.ndim == ndim and a.layout == "C" and isinstance(a.dtype, types.Float)
 
 
-def _decode_codegen(context, builder, sig, args, blocks):
-    """decode_lanes' IR for ``blocks`` blocks of lanes: arguments (wt_1..wt_b, basis, mean,
-    acc_1..acc_b). The blocks share each basis broadcast: two FMAs per broadcast load with
-    two blocks, against one."""
-    a = _Arrays(context, builder, sig, args)
-    was = [a.array(k) for k in range(blocks)]
-    ba, ma = a.array(blocks), a.array(blocks + 1)
-    aas = [a.array(blocks + 2 + k) for k in range(blocks)]
-    vty = a.vector_type(0)
-    k_total, cols = a.dim(was[0], 0), a.dim(ba, 1)
-    lanes = a.const(LANES)
-
-    def passes(k0, width):
-        """One pass over the columns with components k0 .. k0 + width - 1."""
-        ws = [[a.load(wa, builder.mul(builder.add(k0, a.const(i)), lanes), vty) for i in range(width)] for wa in was]
-        first = builder.icmp_signed("==", k0, a.const(0))
-        with cgutils.for_range(builder, cols) as loop:
-            col = loop.index
-            out = builder.mul(col, lanes)
-            mean = a.splat(a.scalar(ma, col))
-            accs = [builder.select(first, mean, a.load(aa, out, vty)) for aa in aas]
-            for i in range(width):
-                row = builder.mul(builder.add(k0, a.const(i)), cols)
-                b = a.splat(a.scalar(ba, builder.add(row, col)))
-                accs = [a.add(acc, a.mul(w[i], b)) for acc, w in zip(accs, ws)]
-            for acc, aa in zip(accs, aas):
-                a.store(acc, aa, out)
-
-    n8 = builder.mul(builder.sdiv(k_total, a.const(8)), a.const(8))
-    with cgutils.for_range_slice(builder, a.const(0), n8, a.const(8)) as (k0, _):
-        passes(k0, 8)
-    with cgutils.for_range_slice(builder, n8, k_total, a.const(1)) as (k0, _):
-        passes(k0, 1)
-    return context.get_dummy_value()
-
-
-def _decode_types(wts, basis, mean, accs) -> bool:
-    arrays = (*wts, basis, *accs)
-    return (all(_float_array(x, 2) for x in arrays) and _float_array(mean, 1)
-            and all(x.dtype == mean.dtype for x in arrays))
-
-
 @intrinsic
 def decode_lanes(typingctx, wt, basis, mean, acc):
     """``acc[c, :] = mean[c] + sum_k wt[k, :] * basis[k, c]`` for every column c: the PCA
@@ -321,18 +279,38 @@ def decode_lanes(typingctx, wt, basis, mean, acc):
     :func:`pca_decode` does for a player (the same bits). Components go 8 at a time: their
     8 weight vectors stay in registers over a pass through the columns, and each column's
     basis value is one broadcast operand."""
-    if not _decode_types((wt,), basis, mean, (acc,)):
+    if not (_float_array(wt, 2) and _float_array(basis, 2) and _float_array(mean, 1) and _float_array(acc, 2)
+            and wt.dtype == basis.dtype == mean.dtype == acc.dtype):
         return None
-    return types.none(wt, basis, mean, acc), lambda c, b, sig, args: _decode_codegen(c, b, sig, args, 1)
 
+    def codegen(context, builder, sig, args):
+        a = _Arrays(context, builder, sig, args)
+        wa, ba, ma, aa = (a.array(k) for k in range(4))
+        vty = a.vector_type(0)
+        k_total, cols = a.dim(wa, 0), a.dim(ba, 1)
+        lanes = a.const(LANES)
 
-@intrinsic
-def decode_lanes2(typingctx, wt0, wt1, basis, mean, acc0, acc1):
-    """:func:`decode_lanes` of two blocks at once (their 16 weight vectors in registers,
-    each broadcast basis value used by both): the same bits as two calls."""
-    if not _decode_types((wt0, wt1), basis, mean, (acc0, acc1)):
-        return None
-    return types.none(wt0, wt1, basis, mean, acc0, acc1), lambda c, b, sig, args: _decode_codegen(c, b, sig, args, 2)
+        def passes(k0, width):
+            """One pass over the columns with components k0 .. k0 + width - 1."""
+            ws = [a.load(wa, builder.mul(builder.add(k0, a.const(i)), lanes), vty) for i in range(width)]
+            first = builder.icmp_signed("==", k0, a.const(0))
+            with cgutils.for_range(builder, cols) as loop:
+                col = loop.index
+                out = builder.mul(col, lanes)
+                acc = builder.select(first, a.splat(a.scalar(ma, col)), a.load(aa, out, vty))
+                for i in range(width):
+                    row = builder.mul(builder.add(k0, a.const(i)), cols)
+                    acc = a.add(acc, a.mul(ws[i], a.splat(a.scalar(ba, builder.add(row, col)))))
+                a.store(acc, aa, out)
+
+        n8 = builder.mul(builder.sdiv(k_total, a.const(8)), a.const(8))
+        with cgutils.for_range_slice(builder, a.const(0), n8, a.const(8)) as (k0, _):
+            passes(k0, 8)
+        with cgutils.for_range_slice(builder, n8, k_total, a.const(1)) as (k0, _):
+            passes(k0, 1)
+        return context.get_dummy_value()
+
+    return types.none(wt, basis, mean, acc), codegen
 
 
 @intrinsic
@@ -806,9 +784,8 @@ def deform_lanes(rot, weights, mean, basis, offsets, rest_t, skin_t, heights, fa
 
     Per player, a face costs ~11 cycles in skin_normals: 24 scalar loads and 9 stores, the
     gathers not vectorised. Here a block of LANES players is one vector a value (explicit
-    SIMD, above): the PCA decode into ``acc`` (chunks, 2, N, 3, LANES) (their weights
-    transposed into ``wt`` (chunks, 2, K, LANES); two blocks at a time share the basis
-    broadcasts), written out to ``offsets``; their FK rows
+    SIMD, above): the PCA decode into ``acc`` (chunks, N, 3, LANES) (their weights
+    transposed into ``wt`` (chunks, K, LANES)), written out to ``offsets``; their FK rows
     into ``coef`` (chunks, 3, 5, 4, LANES); the skinning into ``posed`` (chunks, 3, N,
     LANES); each face then loads, crosses and adds whole vectors of lanes into ``unit``
     (chunks, 3, ids, LANES), and positions and normals go back to (P, N, 3) by transposes.
@@ -828,61 +805,49 @@ def deform_lanes(rot, weights, mean, basis, offsets, rest_t, skin_t, heights, fa
     for ch in prange(chunks):
         b0 = ch * n_blocks // chunks
         b1 = (ch + 1) * n_blocks // chunks
-        lanes_posed, sums, lanes_coef = posed[ch], unit[ch], coef[ch]
-        acc_cols0, acc_cols1 = acc[ch, 0].reshape(3 * n, LANES), acc[ch, 1].reshape(3 * n, LANES)
+        lanes_acc, lanes_posed, sums, lanes_coef, lanes_wt = acc[ch], posed[ch], unit[ch], coef[ch], wt[ch]
+        acc_cols = lanes_acc.reshape(3 * n, LANES)
         flat_sums = sums.reshape(-1)
         Rc, tc = R[ch], t[ch]
-        blk = b0
-        while blk < b1:
-            pair = min(2, b1 - blk)  # two blocks share the decode's basis broadcasts
-            for h in range(pair):
-                pa = (blk + h) * LANES
-                n_players = min(LANES, p_total - pa)
-                for lane in range(LANES):
-                    p = pa + min(lane, n_players - 1)
-                    for k in range(k_total):
-                        wt[ch, h, k, lane] = weights[p, k]
-            if pair == 2:
-                decode_lanes2(wt[ch, 0], wt[ch, 1], basis, mean, acc_cols0, acc_cols1)
-            else:
-                decode_lanes(wt[ch, 0], basis, mean, acc_cols0)
-            for h in range(pair):
-                pa = (blk + h) * LANES
-                n_players = min(LANES, p_total - pa)
-                lanes_acc = acc[ch, h]
-                for lane in range(LANES):
-                    _skinning_transforms(rot[pa + min(lane, n_players - 1)], heights, Rc, tc)
-                    for a in range(3):
-                        for j in range(5):
-                            lanes_coef[a, j, 0, lane] = fl(Rc[j, a, 0])
-                            lanes_coef[a, j, 1, lane] = fl(Rc[j, a, 1])
-                            lanes_coef[a, j, 2, lane] = fl(Rc[j, a, 2])
-                            lanes_coef[a, j, 3, lane] = fl(tc[j, a])
-                for v0 in range(0, n_full, LANES):
-                    lanes_to_vertices(lanes_acc, True, weld, False, v0, offsets, pa, n_players)
-                skin_lanes(lanes_acc, rest_t, skin_t, lanes_coef, lanes_posed)
-                for i in range(flat_sums.size):  # one flat loop: a memset, not 48 scalar stores an id
-                    flat_sums[i] = zero
-                for f in range(n_faces):
-                    face_normal_add(lanes_posed, sums, c0[f], c1[f], c2[f], w0[f], w1[f], w2[f])
-                # one flat loop over ids x lanes (a 16-trip inner loop would be unrolled to scalars)
-                ux, uy, uz = sums[0].reshape(-1), sums[1].reshape(-1), sums[2].reshape(-1)
-                for i in range(ux.size):
-                    nx, ny, nz = ux[i], uy[i], uz[i]
-                    inv = one / max(math.sqrt(nx * nx + ny * ny + nz * nz), tiny)
-                    ux[i], uy[i], uz[i] = nx * inv, ny * inv, nz * inv
-                for v0 in range(0, n_full, LANES):
-                    lanes_to_vertices(lanes_posed, False, weld, False, v0, positions, pa, n_players)
-                    lanes_to_vertices(sums, False, weld, True, v0, normals, pa, n_players)
-                for lane in range(n_players):
-                    off, pos, nrm = offsets[pa + lane], positions[pa + lane], normals[pa + lane]
-                    for v in range(n_full, n):
-                        g = weld[v]
-                        for c in range(3):
-                            off[v, c] = lanes_acc[v, c, lane]
-                            pos[v, c] = lanes_posed[c, v, lane]
-                            nrm[v, c] = sums[c, g, lane]
-            blk += pair
+        for blk in range(b0, b1):
+            pa = blk * LANES
+            n_players = min(LANES, p_total - pa)
+            for lane in range(LANES):
+                p = pa + min(lane, n_players - 1)
+                for k in range(k_total):
+                    lanes_wt[k, lane] = weights[p, k]
+                _skinning_transforms(rot[p], heights, Rc, tc)
+                for a in range(3):
+                    for j in range(5):
+                        lanes_coef[a, j, 0, lane] = fl(Rc[j, a, 0])
+                        lanes_coef[a, j, 1, lane] = fl(Rc[j, a, 1])
+                        lanes_coef[a, j, 2, lane] = fl(Rc[j, a, 2])
+                        lanes_coef[a, j, 3, lane] = fl(tc[j, a])
+            decode_lanes(lanes_wt, basis, mean, acc_cols)
+            for v0 in range(0, n_full, LANES):
+                lanes_to_vertices(lanes_acc, True, weld, False, v0, offsets, pa, n_players)
+            skin_lanes(lanes_acc, rest_t, skin_t, lanes_coef, lanes_posed)
+            for i in range(flat_sums.size):  # one flat loop: a memset, not 48 scalar stores an id
+                flat_sums[i] = zero
+            for f in range(n_faces):
+                face_normal_add(lanes_posed, sums, c0[f], c1[f], c2[f], w0[f], w1[f], w2[f])
+            # one flat loop over ids x lanes (a 16-trip inner loop would be unrolled to scalars)
+            ux, uy, uz = sums[0].reshape(-1), sums[1].reshape(-1), sums[2].reshape(-1)
+            for i in range(ux.size):
+                nx, ny, nz = ux[i], uy[i], uz[i]
+                inv = one / max(math.sqrt(nx * nx + ny * ny + nz * nz), tiny)
+                ux[i], uy[i], uz[i] = nx * inv, ny * inv, nz * inv
+            for v0 in range(0, n_full, LANES):
+                lanes_to_vertices(lanes_posed, False, weld, False, v0, positions, pa, n_players)
+                lanes_to_vertices(sums, False, weld, True, v0, normals, pa, n_players)
+            for lane in range(n_players):
+                off, pos, nrm = offsets[pa + lane], positions[pa + lane], normals[pa + lane]
+                for v in range(n_full, n):
+                    g = weld[v]
+                    for c in range(3):
+                        off[v, c] = lanes_acc[v, c, lane]
+                        pos[v, c] = lanes_posed[c, v, lane]
+                        nrm[v, c] = sums[c, g, lane]
 
 
 # ----------------------------------------------------------------------------- select
