@@ -183,8 +183,11 @@ def _gemm_rate(dtype: str, threads: int) -> float | None:
 
             threadpool_limits = lambda **_: contextlib.nullcontext()  # noqa: E731
         x = np.random.default_rng(1).random((n, n)).astype(dtype)
+        # Best of 10 (~0.1 s on 2 cores): on the dev VM the rate read 287-301 GFLOP/s with
+        # stretches of ~0.3 s at 133 within one second; best of 4 fell in one (92 and 189-192
+        # in three runs of one hour), and the roofline's fractions moved by 2x with it.
         with threadpool_limits(limits=threads, user_api="blas"):
-            return 2.0 * n ** 3 / _best(lambda: x @ x, 4)
+            return 2.0 * n ** 3 / _best(lambda: x @ x, 10)
     import sys
 
     torch = sys.modules.get("torch")
@@ -271,8 +274,8 @@ def cpu_rates(threads: int = 1, dtypes=("float32", "float64"), fork_join: bool =
         "flops_per_s": {dt: probe(("gemm", threads, dt), lambda dt=dt: _gemm_rate(dt, threads)) for dt in dtypes},
         "launch_latency_s": launch,
         "how": (f"numpy copies on {threads} thread(s): {cache_set >> 10} KiB (cache) and {dram_set >> 20} MiB "
-                "(DRAM) of source, best of 3-5; square matrix products (numpy BLAS for float32/float64, torch "
-                "for half types) limited to the same threads; launch latency: median empty numba parallel region; "
+                "(DRAM) of source, best of 3-5; square matrix products (numpy BLAS for float32/float64, best of "
+                "10; torch for half types) limited to the same threads; launch latency: median empty numba parallel region; "
                 "each probe taken once a run per thread count"),
     }
     # A middle tier where the last-level cache is much larger than the cores' L2: without
