@@ -7,10 +7,10 @@ number of players or on the thread count: every kernel computes one player with 
 sequence of floating-point operations wherever it lands.
 
 Precision: buffers (weights, offsets, positions, normals, textures) are of the runtime
-dtype. Per-joint quaternion work (normalisation, drama, features, FK), the skinning, the
-normals run in float64 and are rounded once into the buffer; the network (matrix
-products and activations), the PCA decode, the key distances and the texture blend run
-in the runtime dtype.
+dtype. Per-joint quaternion work (normalisation, drama, features, FK) runs in float64 and
+is rounded once where it meets the buffers; the network (matrix products and
+activations), the PCA decode, the skinning, the normals, the key distances and the
+texture blend run in the runtime dtype.
 
 Floating-point flags: kernels use ``fastmath={"contract"}`` (fused multiply-add allowed,
 no reassociation, NaN/inf semantics kept), except :func:`select`, whose per-key distance
@@ -25,10 +25,10 @@ Every player is computed by the same sequence of operations either way, so the t
 write the same bits (tests/test_numba_runtime.py). A twin is compiled on its first call
 only, so a runtime that never picks it never compiles it.
 
-SIMD lanes: from 16 players a thread the deform runs as :func:`deform_lanes`, which
-computes the decode, skinning and normals of LANES players at once with explicit vector IR
+SIMD lanes: from 16 players, inference and the deform run as :func:`inference_lanes` and
+:func:`deform_lanes`, which compute LANES players at once with explicit vector IR
 (section "explicit SIMD"), again with each player's own sequence of operations: the same
-bits as :func:`pca_decode` then :func:`skin_normals`.
+bits as :func:`inference`, and :func:`pca_decode` then :func:`skin_normals`.
 
 Activations are computed branch-free so the loops vectorise: ``exp``/``expm1`` by a
 polynomial with exact power-of-two scaling (:func:`_expm1`: about 1 ulp in float64,
@@ -179,6 +179,7 @@ def _activate(h, rows, cols, act):
 # array, and the model's face and weld indices are validated on load). They live in this file
 # because numba's on-disk cache notices changes to a kernel's own source file only: a kernel
 # calling an intrinsic of another module would keep stale machine code when that module changed.
+
 #: players a block computes together: 16 float32 are one AVX-512 register, two AVX2 ones
 LANES = 16
 _FLAGS = ("contract",)  # the scalar kernels' fastmath={"contract"}
