@@ -103,28 +103,34 @@ def decode_split(cols: int, players: int, n_threads: int, max_tile: int, lanes: 
     return tile, chunks
 
 
-LANES_STAGES = {"inference": "inference", "skin_normals": "deform"}  # kernel -> its stage
+LANES_KERNELS = {"inference": "inference", "deform": "skin_normals"}  # stage -> kernel whose serial choice it follows
 
 
-def lanes_picked(lanes, serial, kernel: str, players: int, lanes_width: int) -> bool:
-    """Option lanes: whether the stage of ``kernel`` ('inference' or 'skin_normals') runs its
-    players as SIMD lanes (runtime_numba.inference_lanes, deform_lanes), given the kernels
-    that run serially and the players of the stage. lanes: 'auto', true, false, or a list of
-    the stages that take lanes."""
-    stages = set(LANES_STAGES.values())
+def lanes_stages(lanes, serial, layout, width: int) -> frozenset[str]:
+    """Option lanes: the stages that run their players as SIMD lanes of ``width``
+    (runtime_numba.inference_lanes, deform_lanes), given the kernels that run serially and
+    the layout's players. lanes: 'auto' (stages with a full block of players), true, false,
+    or a list of the stages that take lanes."""
+    stages = set(LANES_KERNELS)
     if isinstance(lanes, (list, tuple)):
         if not set(lanes) <= stages:
             raise SwishbenchError(f"numba runtime: option lanes lists stages of {sorted(stages)} only, got {lanes!r}")
-        lanes = LANES_STAGES[kernel] in lanes
-    elif lanes not in ("auto", True, False):
+        wanted = set(lanes)
+    elif lanes in ("auto", True, False):
+        # auto: from one full block. Deform per player on 2 dev-VM threads, per-player kernels
+        # -> lanes: 8 players 16.2 -> 16.4 us, 16 (one block, one thread busy) 13.3 -> 9.8, 19
+        # 9.2 -> 8.3, 24 12.6 -> 7.2, 32 16.4 -> 7.3, 93 9.2 -> 5.2
+        size = {"inference": layout.players, "deform": layout.mesh}
+        wanted = set() if lanes is False else {s for s in stages if lanes is True or size[s] >= width}
+    else:
         raise SwishbenchError(f"numba runtime: option lanes must be 'auto', true, false or a list of stages "
                               f"({', '.join(sorted(stages))}), got {lanes!r}")
-    if kernel in serial or lanes is False:
-        return False
-    # auto: from one full block. Deform per player on 2 dev-VM threads, per-player kernels ->
-    # lanes: 8 players 16.2 -> 16.4 us, 16 (one block, one thread busy) 13.3 -> 9.8, 19 9.2 ->
-    # 8.3, 24 12.6 -> 7.2, 32 16.4 -> 7.3, 93 9.2 -> 5.2
-    return lanes is True or players >= lanes_width
+    return frozenset(s for s in wanted if LANES_KERNELS[s] not in serial)
+
+
+def lane_chunks(players: int, n_threads: int, width: int) -> int:
+    """Chunks of a lanes kernel's scratch: one a thread, at most one a block of players."""
+    return min(-(-players // width), n_threads)
 
 
 def _in_turn(calls):
@@ -176,7 +182,8 @@ class NumbaRuntime(HostRuntime):
         serial = set(serial_kernels(m, self.layout, self.options.get("serial", "auto"), self.SERIAL_BELOW_FLOPS))
         self._serial = frozenset(serial)
         self._kernels = {name: pair[1] if name in serial else pair[0] for name, pair in kernels.SERIAL.items()}
-        self._stage_kernels = dict(self.STAGE_KERNELS)  # the deform's may become deform_lanes
+        self._stage_kernels = dict(self.STAGE_KERNELS)  # inference's and the deform's may take lanes
+        self._lanes = lanes_stages(self.options.get("lanes", "auto"), self._serial, self.layout, kernels.LANES)
         n_threads = threads or kernels.thread_count()
         runs = self.layout.runs
 
@@ -219,10 +226,10 @@ class NumbaRuntime(HostRuntime):
     def _setup_inference(self, n_threads):
         p, dt = self.players, self.np_dtype
         widths = [self._wts[0].shape[0]] + [w.shape[1] for w in self._wts]
-        if self.options.get("inference_block") is None and self._lanes(p, "inference"):
+        if self.options.get("inference_block") is None and "inference" in self._lanes:
             # players as SIMD lanes: one (chunks, width, LANES) array per layer boundary
             lanes = self._k.LANES
-            chunks = min(-(-p // lanes), n_threads)
+            chunks = lane_chunks(p, n_threads, lanes)
             self._kernels["inference_lanes"] = self._k.inference_lanes
             self._stage_kernels["inference"] = ("inference_lanes",)
             self._scratch = tuple(np.zeros((chunks, w, lanes), dt) for w in widths)
@@ -264,11 +271,11 @@ class NumbaRuntime(HostRuntime):
         track("mesh transposed rest positions and skin weights", self._rest_t.nbytes + self._skin_t.nbytes, 1, "deform")
         self._tile, self._player_chunks = decode_split(self._basis.shape[1], p, n_threads,
                                                        self.PCA_TILE_BYTES // np.dtype(dt).itemsize)
-        if self._lanes(p, "skin_normals"):
+        if "deform" in self._lanes:
             lanes, k = self._k.LANES, self._basis.shape[0]
             self._kernels["deform_lanes"] = self._k.deform_lanes
             self._stage_kernels["deform"] = ("deform_lanes",)
-            chunks = min(-(-p // lanes), n_threads)
+            chunks = lane_chunks(p, n_threads, lanes)
             self._deform_scratch = (np.zeros((chunks, k, lanes), dt), np.zeros((chunks, n, 3, lanes), dt),
                                     np.zeros((chunks, 3, 5, 4, lanes), dt), np.zeros((chunks, 3, n, lanes), dt),
                                     np.zeros((chunks, 3, n_ids, lanes), dt), np.zeros((chunks, 5, 3, 3)),
@@ -279,9 +286,6 @@ class NumbaRuntime(HostRuntime):
                                     np.zeros((chunks, 3, n_ids), dt), np.zeros((chunks, 5, 3, 3)),
                                     np.zeros((chunks, 5, 3)))
         track("deform scratch (per thread)", sum(a[0].nbytes for a in self._deform_scratch), chunks, "deform")
-
-    def _lanes(self, players: int, kernel: str) -> bool:
-        return lanes_picked(self.options.get("lanes", "auto"), self._serial, kernel, players, self._k.LANES)
 
     def _setup_unpack(self):
         m, dt = self.model, self.np_dtype
@@ -499,9 +503,7 @@ class NumbaBackend(Backend):
         opts["serial"] = serial_kernels(model, lay, opts.get("serial", "auto"), NumbaRuntime.SERIAL_BELOW_FLOPS)
         from swishbench.kernels.runtime_numba import LANES
 
-        sizes = {"inference": lay.players, "skin_normals": lay.mesh}
-        opts["lanes"] = [LANES_STAGES[k] for k, size in sizes.items()
-                         if lanes_picked(opts.get("lanes", "auto"), opts["serial"], k, size, LANES)]
+        opts["lanes"] = sorted(lanes_stages(opts.get("lanes", "auto"), opts["serial"], lay, LANES))
         small = Layout(1, int(lay.mesh > 0), int(lay.normals > 0))
         return NumbaRuntime(self, model, device, dtype, 1, drama=drama, decay=decay, options=opts,
                             layout=small).compile_seconds()

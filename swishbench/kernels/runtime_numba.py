@@ -185,10 +185,14 @@ LANES = 16
 _FLAGS = ("contract",)  # the scalar kernels' fastmath={"contract"}
 
 
+def _float_array(a, ndim) -> bool:
+    """A C-contiguous float array of ``ndim`` dimensions (what the intrinsics index flat)."""
+    return isinstance(a, types.Array) and a.ndim == ndim and a.layout == "C" and isinstance(a.dtype, types.Float)
+
+
 def _float_arrays(*arrays) -> bool:
-    """C-contiguous 3-d float arrays of one dtype (what the intrinsics index flat)."""
-    return all(isinstance(a, types.Array) and a.ndim == 3 and a.layout == "C" and a.dtype == arrays[0].dtype
-               and isinstance(a.dtype, types.Float) for a in arrays)
+    """C-contiguous 3-d float arrays of one dtype."""
+    return all(_float_array(a, 3) and a.dtype == arrays[0].dtype for a in arrays)
 
 
 def _mask(ks) -> ir.Constant:
@@ -250,6 +254,9 @@ class _Arrays:
     def add(self, u, v):
         return self.builder.fadd(u, v, flags=_FLAGS)
 
+    def sub(self, u, v):
+        return self.builder.fsub(u, v, flags=_FLAGS)
+
 
 def _transpose(builder, rows):
     """The transpose of a square block given as its rows (vectors of len(rows)): log2(n)
@@ -265,10 +272,6 @@ def _transpose(builder, rows):
                 rows[i], rows[i + half] = builder.shuffle_vector(ri, rj, lo), builder.shuffle_vector(ri, rj, hi)
         half //= 2
     return rows
-
-
-def _float_array(a, ndim) -> bool:
-    return isinstance(a, types.Array) and a.ndim == ndim and a.layout == "C" and isinstance(a.dtype, types.Float)
 
 
 @intrinsic
@@ -370,19 +373,14 @@ def face_normal_add(typingctx, posed, sums, i0, i1, i2, g0, g1, g2):
         corner, ids = [a.index(k) for k in (2, 3, 4)], [a.index(k) for k in (5, 6, 7)]
         x = [[a.load(pa, a.lanes_offset(a.dim(pa, 1), c, i), vty) for c in range(3)] for i in corner]
 
-        def sub(u, v):
-            return builder.fsub(u, v, flags=_FLAGS)
-
-        def mul(u, v):
-            return builder.fmul(u, v, flags=_FLAGS)
-
+        sub, mul = a.sub, a.mul
         ax, ay, az = (sub(x[1][c], x[0][c]) for c in range(3))
         bx, by, bz = (sub(x[2][c], x[0][c]) for c in range(3))
         normal = (sub(mul(ay, bz), mul(az, by)), sub(mul(az, bx), mul(ax, bz)), sub(mul(ax, by), mul(ay, bx)))
         for g in ids:
             for c in range(3):
                 off = a.lanes_offset(a.dim(sa, 1), c, g)
-                a.store(builder.fadd(a.load(sa, off, vty), normal[c], flags=_FLAGS), sa, off)
+                a.store(a.add(a.load(sa, off, vty), normal[c]), sa, off)
         return context.get_dummy_value()
 
     return types.none(posed, sums, i0, i1, i2, g0, g1, g2), codegen
