@@ -51,6 +51,28 @@ def test_drama_one_is_the_identity_and_matches_numpy_float64():
 
 
 @pytest.mark.parametrize("dtype", ["float64", "float32"])
+@pytest.mark.parametrize("map_shape, block", [((64, 64), 4), ((30, 22), 4), ((13, 9), 2), ((24, 40), 8)])
+@pytest.mark.parametrize("decay", [0.0, 0.25])
+def test_unpack_every_block_shape_matches_the_reference(dtype, map_shape, block, decay):
+    # rows of 8 values take the vector blend; partial last blocks and other widths the loop
+    model = random_model("tiny", map_shape=map_shape, block=block, seed=5)
+    rng = np.random.default_rng(5)
+    players = 5
+    index = rng.integers(0, len(model.db_keys), size=players)
+    previous = random_textures(players, model, rng)
+    rt = numba_runtime(model, dtype, players, decay=decay)
+    rt.poison()
+    rt.write("index", index)
+    if decay:
+        rt.write("textures", previous)
+    rt.unpack()
+    got = rt.read("textures")
+    assert np.isfinite(got).all()
+    want = ref.unpack(index, model, previous, decay)
+    np.testing.assert_allclose(got, want, rtol=0, atol=TOLERANCES[dtype]["textures"])
+
+
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
 @pytest.mark.parametrize("mesh", ["tiny", "4k"])
 def test_poisoned_outputs_are_fully_written(dtype, mesh):
     model = random_model(mesh, seed=3)

@@ -283,7 +283,7 @@ class NumbaRuntime(HostRuntime):
         else:
             chunks = min(p, n_threads)
             self._deform_scratch = (np.zeros((chunks, 3, n), dt), np.zeros((chunks, 3, n), dt),
-                                    np.zeros((chunks, 3, n_ids), dt), np.zeros((chunks, 5, 3, 3)),
+                                    np.zeros((chunks, n_ids, 4), dt), np.zeros((chunks, 5, 3, 3)),
                                     np.zeros((chunks, 5, 3)))
         track("deform scratch (per thread)", sum(a[0].nbytes for a in self._deform_scratch), chunks, "deform")
 

@@ -242,6 +242,18 @@ class _Arrays:
     def scalar(self, arr, offset):
         return self.builder.load(self.builder.gep(arr.data, [offset], inbounds=True))
 
+    def load_first(self, arr, offset, vty, count):
+        """The ``count`` elements at ``offset`` in a vector of ``vty``, the rest zero: a
+        masked load (one instruction under AVX-512), which reads nothing past them."""
+        mty = ir.VectorType(ir.IntType(1), vty.count)
+        suffix = f"v{vty.count}{'f32' if isinstance(vty.element, ir.FloatType) else 'f64'}.p0"
+        ptr = self._ptr(arr, offset, vty)
+        fn = cgutils.get_or_insert_function(
+            self.builder.module, ir.FunctionType(vty, [ptr.type, ir.IntType(32), mty, vty]), "llvm.masked.load." + suffix)
+        mask = ir.Constant(mty, [int(i < count) for i in range(vty.count)])
+        align = ir.Constant(ir.IntType(32), self.context.get_abi_alignment(vty.element))
+        return self.builder.call(fn, [ptr, align, mask, ir.Constant(vty, None)])
+
     def splat(self, value, width=LANES):
         """A vector of ``width`` copies of a scalar."""
         vty = ir.VectorType(value.type, width)
@@ -387,6 +399,68 @@ def face_normal_add(typingctx, posed, sums, i0, i1, i2, g0, g1, g2):
 
 
 @intrinsic
+def face_normal_add_xyz(typingctx, positions, sums, i0, i1, i2, g0, g1, g2):
+    """One player's face (i0, i1, i2): its edge cross product ``(p1 - p0) x (p2 - p0)``
+    added to the sums of ids g0, g1 then g2 (in that order, as :func:`face_normal_add`):
+    ``positions`` (N, 3), ``sums`` (ids, 4) (the fourth column collects zeros).
+
+    A corner is one masked 4-wide load and the cross product two shuffles of each edge,
+    lane c computing component c as the scalar code does (the same bits, tested): 12 loads
+    and 3 stores a face where scalar code takes 24 loads and 9 stores (one player's 1920
+    faces 6.4 -> 3.8 us on one dev-VM thread, float32)."""
+    if not (_float_array(positions, 2) and _float_array(sums, 2) and positions.dtype == sums.dtype):
+        return None
+
+    def codegen(context, builder, sig, args):
+        a = _Arrays(context, builder, sig, args)
+        pa, sa, vty = a.array(0), a.array(1), a.vector_type(0, 4)
+        corner, ids = [a.index(k) for k in (2, 3, 4)], [a.index(k) for k in (5, 6, 7)]
+        p0, p1, p2 = (a.load_first(pa, builder.mul(i, a.const(3)), vty, 3) for i in corner)
+        edge_a, edge_b = a.sub(p1, p0), a.sub(p2, p0)
+        undef = ir.Constant(vty, ir.Undefined)
+
+        def rotate(v, order):  # (v[order[0]], v[order[1]], v[order[2]], v[3])
+            return builder.shuffle_vector(v, undef, _mask(list(order) + [3]))
+
+        yzx, zxy = (1, 2, 0), (2, 0, 1)
+        normal = a.sub(a.mul(rotate(edge_a, yzx), rotate(edge_b, zxy)),
+                       a.mul(rotate(edge_a, zxy), rotate(edge_b, yzx)))
+        for g in ids:
+            off = builder.mul(g, a.const(4))
+            a.store(a.add(a.load(sa, off, vty), normal), sa, off)
+        return context.get_dummy_value()
+
+    return types.none(positions, sums, i0, i1, i2, g0, g1, g2), codegen
+
+
+@intrinsic
+def rows_by_component(typingctx, sums, g0, by_component):
+    """``by_component[c, g0 + j] = sums[g0 + j, c]`` for c < 3 and j < LANES: sums (ids, 4)
+    of :func:`face_normal_add_xyz` to (3, columns) rows, where the normalising loop
+    vectorises (one loop over 1000 ids: 1.8 us in place in (ids, 4) rows, 0.4 us in rows
+    by component, dev VM). Four LANES-wide loads, and each row is two shuffles of their
+    pairs and one of the halves."""
+    if not (_float_array(sums, 2) and _float_array(by_component, 2) and sums.dtype == by_component.dtype):
+        return None
+
+    def codegen(context, builder, sig, args):
+        a = _Arrays(context, builder, sig, args)
+        sa, ba, vty = a.array(0), a.array(2), a.vector_type(0)
+        g0 = a.index(1)
+        per = LANES // 4  # ids a vector holds
+        src = [a.load(sa, builder.mul(builder.add(g0, a.const(per * i)), a.const(4)), vty) for i in range(4)]
+        cols = a.dim(ba, 1)
+        for c in range(3):
+            pair = _mask(list(range(c, 2 * LANES, 4)))
+            lo, hi = builder.shuffle_vector(src[0], src[1], pair), builder.shuffle_vector(src[2], src[3], pair)
+            row = builder.shuffle_vector(lo, hi, _mask(range(LANES)))
+            a.store(row, ba, builder.add(builder.mul(a.const(c), cols), g0))
+        return context.get_dummy_value()
+
+    return types.none(sums, g0, by_component), codegen
+
+
+@intrinsic
 def lanes_to_vertices(typingctx, lanes, vertex_major, ids, by_id, v0, out, p0, n_players):
     """``out[p0 + l, v0 + j, :] = lanes[:, r_j, l]`` for lanes l < n_players and j < LANES,
     where r_j = ids[v0 + j] if by_id else v0 + j: lanes (3, rows, LANES), or (rows, 3,
@@ -429,6 +503,39 @@ def lanes_to_vertices(typingctx, lanes, vertex_major, ids, by_id, v0, out, p0, n
         return context.get_dummy_value()
 
     return types.none(lanes, vertex_major, ids, by_id, v0, out, p0, n_players), codegen
+
+
+#: values in a row of one normal-map block, for the vector copy and blend (b = 4: 4 texels x 2)
+RUN = 8
+
+
+@intrinsic
+def run_blend(typingctx, src, s0, dst, d0, keep, decay, blend):
+    """``dst[d0:d0 + RUN] = keep * src[s0:s0 + RUN] + decay * dst[d0:d0 + RUN]`` if blend,
+    else a copy of the source: 1-D arrays of one float dtype, keep and decay of theirs.
+
+    One vector load, multiply-add and store for a block's row, lane by lane the operations of
+    unpack's scalar blend (the same bits): written as a loop of RUN it compiles to RUN scalar
+    copies (LLVM cannot prove the source and the texture apart), store-bound at ~8 cycles a
+    row."""
+    if not (_float_array(src, 1) and _float_array(dst, 1) and src.dtype == dst.dtype
+            and keep == dst.dtype and decay == dst.dtype):
+        return None
+
+    def codegen(context, builder, sig, args):
+        a = _Arrays(context, builder, sig, args)
+        sa, da, vty = a.array(0), a.array(2), a.vector_type(0, RUN)
+        s0, d0 = a.index(1), a.index(3)
+        value = a.load(sa, s0, vty)
+        with builder.if_then(context.cast(builder, args[6], sig.args[6], types.boolean)):
+            keep, decay = a.splat(args[4], RUN), a.splat(args[5], RUN)
+            mixed = a.add(a.mul(keep, value), a.mul(decay, a.load(da, d0, vty)))
+            a.store(mixed, da, d0)
+        with builder.if_then(builder.not_(context.cast(builder, args[6], sig.args[6], types.boolean))):
+            a.store(value, da, d0)
+        return context.get_dummy_value()
+
+    return types.none(src, s0, dst, d0, keep, decay, blend), codegen
 
 
 # ----------------------------------------------------------------------------- quaternions
@@ -712,7 +819,8 @@ def skin_normals(rot, offsets, rest_t, skin_t, heights, faces_t, weld_t, weld, p
     ``skin_t`` (5, N) are the rest positions and skin weights, transposed), then
     area-weighted vertex normals: each face's normal (edge cross product) added to the weld
     ids of its three corners, in face order (so each id sums its faces in ascending order,
-    as the reference does), normalised, and copied to each vertex of the id. ``faces_t``
+    as the reference does; :func:`face_normal_add_xyz`, from the positions just written),
+    normalised, and copied to each vertex of the id. ``faces_t``
     (3, F) holds the faces' corners and ``weld_t`` (3, F) their weld ids, one row per
     corner (unit-stride reads); indices are unsigned (no wrap-around branch per gather).
 
@@ -723,14 +831,14 @@ def skin_normals(rot, offsets, rest_t, skin_t, heights, faces_t, weld_t, weld, p
     of the float32 tolerance. The FK (``R``, ``t``) stays float64: it is 5 joints. One
     thread adds a face to its ids, so the scatter has no write conflicts: contiguous ranges
     of players run in parallel, one per chunk of the scratch: ``xyz``, ``posed`` (chunks,
-    3, N) rest+offset and skinned positions, ``unit`` (chunks, 3, weld ids), ``R``
+    3, N) rest+offset and skinned positions, ``unit`` (chunks, weld ids, 4), ``R``
     (chunks, 5, 3, 3) and ``t`` (chunks, 5, 3).
 
     Batches of at least :data:`LANES` players a thread take :func:`deform_lanes` instead
     (the same bits).
     """
     p_total, n = positions.shape[0], positions.shape[1]
-    n_faces, n_ids = faces_t.shape[1], unit.shape[2]
+    n_faces, n_ids = faces_t.shape[1], unit.shape[1]
     c0, c1, c2 = faces_t[0], faces_t[1], faces_t[2]
     w0, w1, w2 = weld_t[0], weld_t[1], weld_t[2]
     chunks = xyz.shape[0]
@@ -739,32 +847,25 @@ def skin_normals(rot, offsets, rest_t, skin_t, heights, faces_t, weld_t, weld, p
     for ch in prange(chunks):
         p0 = ch * p_total // chunks
         p1 = (ch + 1) * p_total // chunks
-        ux, uy, uz = unit[ch, 0], unit[ch, 1], unit[ch, 2]
+        sums = unit[ch]
+        flat_sums = sums.reshape(-1)
         for p in range(p0, p1):
             _skin_player(rot[p], offsets[p], rest_t, skin_t, heights, R[ch], t[ch], xyz[ch], posed[ch])
             px, py, pz = posed[ch, 0], posed[ch, 1], posed[ch, 2]
             pos = positions[p]
             for v in range(n):
                 pos[v, 0], pos[v, 1], pos[v, 2] = px[v], py[v], pz[v]
-            for g in range(n_ids):
-                ux[g], uy[g], uz[g] = zero, zero, zero
+            for i in range(flat_sums.shape[0]):
+                flat_sums[i] = zero
             for f in range(n_faces):
-                i0, i1, i2 = c0[f], c1[f], c2[f]
-                ax, ay, az = px[i1] - px[i0], py[i1] - py[i0], pz[i1] - pz[i0]
-                bx, by, bz = px[i2] - px[i0], py[i2] - py[i0], pz[i2] - pz[i0]
-                nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
-                g = w0[f]
-                ux[g] += nx
-                uy[g] += ny
-                uz[g] += nz
-                g = w1[f]
-                ux[g] += nx
-                uy[g] += ny
-                uz[g] += nz
-                g = w2[f]
-                ux[g] += nx
-                uy[g] += ny
-                uz[g] += nz
+                face_normal_add_xyz(pos, sums, c0[f], c1[f], c2[f], w0[f], w1[f], w2[f])
+            # the sums by component, in posed's rows (free once the positions are out)
+            ux, uy, uz = px[:n_ids], py[:n_ids], pz[:n_ids]
+            g_full = n_ids - n_ids % LANES
+            for g in range(0, g_full, LANES):
+                rows_by_component(sums, g, posed[ch])
+            for g in range(g_full, n_ids):
+                ux[g], uy[g], uz[g] = sums[g, 0], sums[g, 1], sums[g, 2]
             for g in range(n_ids):
                 nx, ny, nz = ux[g], uy[g], uz[g]
                 inv = one / max(math.sqrt(nx * nx + ny * ny + nz * nz), tiny)
@@ -888,35 +989,31 @@ def unpack(index, decoded, vq_indices, decay, textures):
             return p
     keep = textures.dtype.type(1.0 - decay)
     dec = textures.dtype.type(decay)
-    full = min(nbx, w2 // run)  # blocks whose row lies entirely inside the texture
+    blend = decay != 0.0
+    full = min(nbx, w2 // run) if run == RUN else 0  # blocks whose row run_blend takes
     covered = min(w2, nbx * run)
+    flat = decoded.reshape(-1)
     for p in prange(p_total):
         k = index[p]
-        # A texture row's decoded blocks go to ``line`` first and are blended in one pass
-        # over the row: LLVM vectorises that loop, not the blend of one 8-value run (whose
-        # loads it cannot prove apart from the stores); 3.8 -> 2.7 us a 64 x 64 map on the
-        # dev VM, the same bits. Decay 0 copies the runs straight into the texture.
+        # Full rows of RUN values: one vector blend each (run_blend; a 64 x 64 map 2.4 ->
+        # ~0.8 us in-kernel on the dev VM). Other widths and a texture's partial last block:
+        # the row's blocks go to ``line`` first and are blended in one pass over the row
+        # (a loop LLVM vectorises), the same bits.
         line = np.empty(w2, textures.dtype)
         for by in range(nby):
             for yy in range(min(bh, h - by * bh)):
                 row = textures[p, by * bh + yy]
-                out = row if decay == 0.0 else line
                 codes = vq_indices[k, by]
-                start = 0
-                if run == 8:
-                    start = full
-                    for bx in range(full):
-                        src = decoded[codes[bx], yy]
-                        x0 = 8 * bx
-                        for j in range(8):
-                            out[x0 + j] = src[j]
-                for bx in range(start, nbx):
+                for bx in range(full):
+                    run_blend(flat, (codes[bx] * bh + yy) * RUN, row, RUN * bx, keep, dec, blend)
+                out = line if blend else row
+                for bx in range(full, nbx):
                     src = decoded[codes[bx], yy]
                     x0 = run * bx
                     for j in range(min(run, w2 - x0)):
                         out[x0 + j] = src[j]
-                if decay != 0.0:
-                    for x in range(covered):
+                if blend:
+                    for x in range(full * run, covered):
                         row[x] = keep * line[x] + dec * row[x]
     return -1
 
