@@ -221,7 +221,7 @@ class NumbaRuntime(HostRuntime):
             getattr(self, "_textures_rows", None))
         self._stage_calls = self._stage_callables(kernel_calls)
         if self._one_call_frame:
-            self._frame_args = self._frame_arguments(kernel_calls)
+            self._frame_args = self._k.frame_args(*self._frame_arguments(kernel_calls))
 
     def _setup_inference(self, n_threads):
         p, dt = self.players, self.np_dtype
@@ -378,7 +378,7 @@ class NumbaRuntime(HostRuntime):
     def frame(self):
         if self._frame_args is None:
             return super().frame()
-        self._check_unpack(self._k.frame_serial(*self._frame_args), self.buffers["index"])
+        self._check_unpack(self._k.frame_serial(self._frame_args), self.buffers["index"])
 
     def _warm_up(self):
         """Compile (or load from numba's cache) each kernel: one call on one dummy player."""
@@ -404,7 +404,7 @@ class NumbaRuntime(HostRuntime):
             self.compile_times[stage] = time.perf_counter() - t0
         if self._one_call_frame:
             t0 = time.perf_counter()
-            self._k.frame_serial(*self._frame_arguments(kernel_calls))
+            self._k.frame_serial(self._k.frame_args(*self._frame_arguments(kernel_calls)))
             self.compile_times["frame"] = time.perf_counter() - t0
 
     def set_rotations(self, rotations):

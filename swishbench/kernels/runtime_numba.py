@@ -45,6 +45,7 @@ import numpy as np
 from llvmlite import ir
 from numba import config, get_num_threads, njit, prange, types
 from numba.core import cgutils
+from numba.experimental import structref
 from numba.extending import intrinsic, overload
 
 ACTIVATIONS = {"elu": 0, "relu": 1, "gelu": 2, "tanh": 3, "silu": 4}
@@ -1041,22 +1042,53 @@ select_serial = _serial_twin(select)
 unpack_serial = _serial_twin(unpack)
 
 
+#: frame_serial's inputs, in stage order (each kernel's arguments, less the leading array it
+#: shares with the kernel before it)
+FRAME_FIELDS = ("rot", "weights", "drama", "fmin", "fmax", "fmean", "fstd", "wts", "biases", "act", "scale", "scratch",
+                "z", "mean", "basis", "offsets_flat", "tile", "player_chunks", "offsets", "rest_t", "skin_t", "heights",
+                "faces_t", "weld_t", "weld", "positions", "normals", "xyz", "posed", "unit", "R", "t",
+                "keys", "index", "decoded", "vq_indices", "decay", "textures")
+
+
+@structref.register
+class FrameArgsType(types.StructRef):
+    def preprocess_fields(self, fields):
+        return tuple((name, types.unliteral(t)) for name, t in fields)
+
+
+class FrameArgs(structref.StructRefProxy):
+    """frame_serial's inputs as one object (a numba structref): the runtime builds it once,
+    and a call unboxes one pointer instead of ~30 arrays (numba's dispatch of frame_serial
+    2.5 -> 0.6 us a call on the dev VM, at one player a tenth of the frame). Built by
+    :func:`frame_args` (cached), not by this class, whose constructor compiles anew in
+    every process."""
+
+
+structref.define_constructor(FrameArgs, FrameArgsType, FRAME_FIELDS)
+structref.define_boxing(FrameArgsType, FrameArgs)
+
+
+@njit(cache=True)
+def frame_args(*args):
+    """A :class:`FrameArgs` of :data:`FRAME_FIELDS`, in that order."""
+    return FrameArgs(*args)
+
+
 @njit(cache=True, error_model="numpy")
-def frame_serial(rot, weights, drama, fmin, fmax, fmean, fstd, wts, biases, act, scale, scratch, z,
-                 mean, basis, offsets_flat, tile, player_chunks, offsets, rest_t, skin_t, heights, faces_t, weld_t,
-                 weld, positions, normals, xyz, posed, unit, R, t,
-                 keys, index, decoded, vq_indices, decay, textures):
+def frame_serial(a):
     """A whole frame of a small batch (every player every stage) in one compiled call: the
-    five serial twins in stage order, as the stages call them. At one player most of a
-    stage-by-stage frame is not arithmetic: each of the five calls pays numba's dispatch
-    (~0.9 us a call and ~0.1 us an array argument on the dev VM) and the runtime's Python
-    around it. Same kernels, so the same bits. Returns unpack's code (-1, or a bad player)."""
-    inference_serial(rot, weights, drama, fmin, fmax, fmean, fstd, wts, biases, act, scale, scratch, z)
-    pca_decode_serial(weights, mean, basis, offsets_flat, tile, player_chunks)
-    skin_normals_serial(rot, offsets, rest_t, skin_t, heights, faces_t, weld_t, weld, positions, normals, xyz, posed,
-                        unit, R, t)
-    select_serial(weights, keys, index)
-    return unpack_serial(index, decoded, vq_indices, decay, textures)
+    five serial twins in stage order, as the stages call them, on :class:`FrameArgs` a. At
+    one player most of a stage-by-stage frame is not arithmetic: each of the five calls
+    pays numba's dispatch (~0.9 us a call and ~0.1 us an array argument on the dev VM) and
+    the runtime's Python around it. Same kernels, so the same bits. Returns unpack's code
+    (-1, or a bad player)."""
+    inference_serial(a.rot, a.weights, a.drama, a.fmin, a.fmax, a.fmean, a.fstd, a.wts, a.biases, a.act, a.scale,
+                     a.scratch, a.z)
+    pca_decode_serial(a.weights, a.mean, a.basis, a.offsets_flat, a.tile, a.player_chunks)
+    skin_normals_serial(a.rot, a.offsets, a.rest_t, a.skin_t, a.heights, a.faces_t, a.weld_t, a.weld, a.positions,
+                        a.normals, a.xyz, a.posed, a.unit, a.R, a.t)
+    select_serial(a.weights, a.keys, a.index)
+    return unpack_serial(a.index, a.decoded, a.vq_indices, a.decay, a.textures)
 
 
 #: kernel name -> (parallel kernel, serial twin)
