@@ -462,6 +462,36 @@ def rows_by_component(typingctx, sums, g0, by_component):
 
 
 @intrinsic
+def rest_plus_offsets(typingctx, offsets, rest_t, xyz, v0):
+    """``xyz[c, v0 + j] = rest_t[c, v0 + j] + offsets[3 (v0 + j) + c]`` for c < 3 and j <
+    LANES: one player's offsets (N, 3) flat, split by component. Three LANES-wide loads,
+    each component two shuffles of them (a scalar loop of 3 strided loads a vertex: 0.87 us
+    for 1025 vertices on the dev VM)."""
+    if not (_float_array(offsets, 1) and _float_array(rest_t, 2) and _float_array(xyz, 2)
+            and offsets.dtype == rest_t.dtype == xyz.dtype):
+        return None
+
+    def codegen(context, builder, sig, args):
+        a = _Arrays(context, builder, sig, args)
+        oa, ra, xa, vty = a.array(0), a.array(1), a.array(2), a.vector_type(0)
+        v0 = a.index(3)
+        start = builder.mul(v0, a.const(3))
+        src = [a.load(oa, builder.add(start, a.const(LANES * i)), vty) for i in range(3)]
+        n_rest, n_xyz = a.dim(ra, 1), a.dim(xa, 1)
+        for c in range(3):
+            picks = list(range(c, 3 * LANES, 3))  # element e of the three vectors
+            head = [e for e in picks if e < 2 * LANES]
+            first = builder.shuffle_vector(src[0], src[1], _mask(head + [0] * (LANES - len(head))))
+            comp = builder.shuffle_vector(first, src[2], _mask(
+                list(range(len(head))) + [LANES + e - 2 * LANES for e in picks[len(head):]]))
+            rest = a.load(ra, builder.add(builder.mul(a.const(c), n_rest), v0), vty)
+            a.store(a.add(rest, comp), xa, builder.add(builder.mul(a.const(c), n_xyz), v0))
+        return context.get_dummy_value()
+
+    return types.none(offsets, rest_t, xyz, v0), codegen
+
+
+@intrinsic
 def lanes_to_vertices(typingctx, lanes, vertex_major, ids, by_id, v0, out, p0, n_players):
     """``out[p0 + l, v0 + j, :] = lanes[:, r_j, l]`` for lanes l < n_players and j < LANES,
     where r_j = ids[v0 + j] if by_id else v0 + j: lanes (3, rows, LANES), or (rows, 3,
@@ -790,7 +820,11 @@ def _skin_player(q, off, rest_t, skin_t, heights, R, t, xyz, posed):
     s0, s1, s2, s3, s4 = skin_t[0], skin_t[1], skin_t[2], skin_t[3], skin_t[4]
     _skinning_transforms(q, heights, R, t)
     xs, ys, zs = xyz[0], xyz[1], xyz[2]
-    for v in range(n):
+    n_full = n - n % LANES
+    flat = off.reshape(-1)
+    for v in range(0, n_full, LANES):
+        rest_plus_offsets(flat, rest_t, xyz, v)
+    for v in range(n_full, n):
         xs[v] = rest_t[0, v] + fl(off[v, 0])
         ys[v] = rest_t[1, v] + fl(off[v, 1])
         zs[v] = rest_t[2, v] + fl(off[v, 2])
