@@ -40,6 +40,16 @@ def test_roofline_counts_follow_the_reference_arithmetic():
     assert work["deform"][1] == pytest.approx(expect)
     blend = roofline.stage_work(m, ap, "float32", decay=0.5)["unpack"]
     assert blend[1] > work["unpack"][1] and blend[0] > work["unpack"][0]  # blending reads the previous texture
+    # ... in place: the bytes it moves double, its footprint does not
+    assert blend[2] == work["unpack"][2] == work["unpack"][0] < blend[0]
+    assert work["deform"][2] == work["deform"][0]
+
+
+def test_roofline_tier_follows_the_footprint_not_the_bytes_moved():
+    # 1.5 MB moved in place over a 0.75 MB footprint: the 1 MiB cache tier
+    work = {"in_place": (1.5e6, 1.0, 0.75e6), "moved": (1.5e6, 1.0)}
+    assert roofline.fractions(work, "in_place", 100.0, RATES, "float32")["working_set"] == "cache"
+    assert roofline.fractions(work, "moved", 100.0, RATES, "float32")["working_set"] == "dram"
 
 
 def test_roofline_has_an_l3_tier_between_the_l2s_and_dram():

@@ -16,7 +16,7 @@ output written once, multiply-adds as 2 FLOPs, counted against the reference's a
 
 **Peaks** (:func:`cpu_rates`, :func:`cuda_rates`) are measured for the working set the
 stage has (on a CPU: the L2s, the L3 where it is much larger than them, or DRAM; on a
-GPU: its L2 or DRAM. A stage whose bytes fit a cache is compared with that cache's
+GPU: its L2 or DRAM. A stage whose footprint fits a cache is compared with that cache's
 bandwidth, since DRAM's would give fractions above 100 %),
 with the threads its backend runs (numba's pool, torch's, one for numpy and Warp's CPU),
 and for the stage's compute precision (float64, float32, float16 and bfloat16 GEMMs).
@@ -46,8 +46,12 @@ NORMAL_FLOPS_PER_FACE, NORMAL_FLOPS_PER_VERTEX = 24.0, 9.0
 FEATURE_FLOPS_PER_JOINT, FK_FLOPS_PER_PLAYER = 40.0, 400.0
 
 
-def stage_work(model, ap: AssetPlayers, dtype: str, decay: float = 0.25) -> dict[str, tuple[float, float]]:
-    """stage -> (bytes, FLOPs) for one asset's players, buffers in ``dtype``."""
+def stage_work(model, ap: AssetPlayers, dtype: str, decay: float = 0.25) -> dict[str, tuple[float, float, float]]:
+    """stage -> (bytes, FLOPs, footprint bytes) for one asset's players, buffers in ``dtype``.
+
+    The footprint (distinct bytes touched) picks the cache tier; it is the bytes moved except
+    where a stage reads and writes one buffer: unpack's blend reads the previous texture and
+    writes it in place (at 93 players 6.2 MB moved in a 3.1 MB footprint, which the L2s hold)."""
     s = _ITEMSIZE[dtype]
     lay = ap.layout
     k, n, f = model.components, len(model.rest), len(model.faces)
@@ -71,19 +75,19 @@ def stage_work(model, ap: AssetPlayers, dtype: str, decay: float = 0.25) -> dict
         "unpack": (pn * ((2 if decay else 1) * h * w * 2 * s + blocks * model.vq_indices.itemsize)
                    + model.vq_codebook.nbytes, pn * h * w * per_texel),
     }
-    return {st: v for st, v in work.items() if lay.runs(st)}
+    footprint = {"unpack": pn * (h * w * 2 * s + blocks * model.vq_indices.itemsize) + model.vq_codebook.nbytes}
+    return {st: (b, fl, footprint.get(st, b)) for st, (b, fl) in work.items() if lay.runs(st)}
 
 
-def scene_work(models: dict, players: list[AssetPlayers], dtype: str, decay: float = 0.25) -> dict[str, tuple[float, float]]:
-    out: dict[str, list[float]] = {}
+def scene_work(models: dict, players: list[AssetPlayers], dtype: str,
+               decay: float = 0.25) -> dict[str, tuple[float, float, float]]:
+    """:func:`stage_work` summed over the scene's assets, and the frame (the stages together)."""
+    out: dict[str, np.ndarray] = {}
     for ap in players:
-        for st, (b, fl) in stage_work(models[ap.asset], ap, dtype, decay).items():
-            acc = out.setdefault(st, [0.0, 0.0])
-            acc[0] += b
-            acc[1] += fl
-    work = {st: (v[0], v[1]) for st, v in out.items()}
-    work["frame"] = (sum(b for b, _ in work.values()), sum(f for _, f in work.values()))  # the stages together
-    return work
+        for st, counts in stage_work(models[ap.asset], ap, dtype, decay).items():
+            out[st] = out.get(st, np.zeros(3)) + counts
+    out["frame"] = sum(out.values(), np.zeros(3))
+    return {st: tuple(float(x) for x in v) for st, v in out.items()}
 
 
 # ----------------------------------------------------------------------------- machine rates
@@ -267,25 +271,26 @@ def cpu_rates(threads: int = 1, dtypes=("float32", "float64"), fork_join: bool =
     launch = probe(("launch", threads), lambda: numba_fork_join_s(threads)) if fork_join else None
     out = {
         "device": "cpu", "threads": threads,
-        "copy_cache_bytes_per_s": probe(("copy_cache", threads), lambda: _parallel_copy(threads, cache_set, 5)),
+        # best of 10: on the dev VM the same probe read 83-145 GB/s within a minute
+        "copy_cache_bytes_per_s": probe(("copy_cache", threads), lambda: _parallel_copy(threads, cache_set, 10)),
         "copy_dram_bytes_per_s": probe(("copy_dram", threads), lambda: _parallel_copy(
             threads, dram_set, 3, buffers=probe(("buffers", dram_set), lambda: copy_buffers(dram_set)))),
         "cache_limit_bytes": int(caches["l2_per_core"] * threads),
         "flops_per_s": {dt: probe(("gemm", threads, dt), lambda dt=dt: _gemm_rate(dt, threads)) for dt in dtypes},
         "launch_latency_s": launch,
-        "how": (f"numpy copies on {threads} thread(s): {cache_set >> 10} KiB (cache) and {dram_set >> 20} MiB "
-                "(DRAM) of source, best of 3-5; square matrix products (numpy BLAS for float32/float64, best of "
+        "how": (f"numpy copies on {threads} thread(s): {cache_set >> 10} KiB (cache, best of 10) and "
+                f"{dram_set >> 20} MiB (DRAM, best of 3) of source; square matrix products (numpy BLAS for float32/float64, best of "
                 "10; torch for half types) limited to the same threads; launch latency: median empty numba parallel region; "
                 "each probe taken once a run per thread count"),
     }
     # A middle tier where the last-level cache is much larger than the cores' L2: without
-    # it, working sets of a few MB (unpack's textures at 93 players: 6 MB) were held to the
+    # it, working sets of a few MB (93 players' textures and decoded offsets) were held to the
     # DRAM copy rate and read "over the peak" (they stay in the L3).
     llc_set = min(caches["llc"] // 4, 32 << 20)
     if llc_set >= 4 * cache_set:
-        out["copy_llc_bytes_per_s"] = probe(("copy_llc", threads), lambda: _parallel_copy(threads, llc_set, 3))
+        out["copy_llc_bytes_per_s"] = probe(("copy_llc", threads), lambda: _parallel_copy(threads, llc_set, 5))
         out["llc_limit_bytes"] = int(2 * llc_set)  # the probe's source and destination
-        out["how"] += f"; L3: {llc_set >> 20} MiB of source"
+        out["how"] += f"; L3: {llc_set >> 20} MiB of source, best of 5"
     return out
 
 
@@ -389,11 +394,12 @@ def fractions(work: dict[str, tuple[float, float]], stage: str, median_us: float
     launch floor, and whether the fractions are believable (<= 100 %)."""
     if stage not in work or rates is None or median_us <= 0:
         return {}
-    b, fl = work[stage]
+    b, fl, *footprint = work[stage]  # (bytes, FLOPs[, footprint]): the footprint picks the tier
+    held = footprint[0] if footprint else b
     t = median_us * 1e-6
-    if b <= rates["cache_limit_bytes"]:
+    if held <= rates["cache_limit_bytes"]:
         tier = "cache"
-    elif rates.get("copy_llc_bytes_per_s") and b <= rates.get("llc_limit_bytes", 0):
+    elif rates.get("copy_llc_bytes_per_s") and held <= rates.get("llc_limit_bytes", 0):
         tier = "llc"
     else:
         tier = "dram"
