@@ -461,6 +461,19 @@ def rows_by_component(typingctx, sums, g0, by_component):
     return types.none(sums, g0, by_component), codegen
 
 
+def _pick(builder, vectors, elements):
+    """The vector of ``elements`` (indices into the concatenation of three equal-length
+    ``vectors``) by two shufflevectors: the first two vectors' picks, then the third's."""
+    width = len(elements)
+    head = [e for e in elements if e < 2 * width]
+    first = builder.shuffle_vector(vectors[0], vectors[1], _mask(
+        [e if e < 2 * width else 0 for e in elements]))
+    if len(head) == width:
+        return first
+    return builder.shuffle_vector(first, vectors[2], _mask(
+        [i if e < 2 * width else width + e - 2 * width for i, e in enumerate(elements)]))
+
+
 @intrinsic
 def rest_plus_offsets(typingctx, offsets, rest_t, xyz, v0):
     """``xyz[c, v0 + j] = rest_t[c, v0 + j] + offsets[3 (v0 + j) + c]`` for c < 3 and j <
@@ -479,16 +492,37 @@ def rest_plus_offsets(typingctx, offsets, rest_t, xyz, v0):
         src = [a.load(oa, builder.add(start, a.const(LANES * i)), vty) for i in range(3)]
         n_rest, n_xyz = a.dim(ra, 1), a.dim(xa, 1)
         for c in range(3):
-            picks = list(range(c, 3 * LANES, 3))  # element e of the three vectors
-            head = [e for e in picks if e < 2 * LANES]
-            first = builder.shuffle_vector(src[0], src[1], _mask(head + [0] * (LANES - len(head))))
-            comp = builder.shuffle_vector(first, src[2], _mask(
-                list(range(len(head))) + [LANES + e - 2 * LANES for e in picks[len(head):]]))
+            comp = _pick(builder, src, list(range(c, 3 * LANES, 3)))  # element e of the three vectors
             rest = a.load(ra, builder.add(builder.mul(a.const(c), n_rest), v0), vty)
             a.store(a.add(rest, comp), xa, builder.add(builder.mul(a.const(c), n_xyz), v0))
         return context.get_dummy_value()
 
     return types.none(offsets, rest_t, xyz, v0), codegen
+
+
+@intrinsic
+def rows_to_vertices(typingctx, rows, v0, out):
+    """``out[3 (v0 + j) + c] = rows[c, v0 + j]`` for c < 3 and j < LANES: one player's
+    positions (3, N) by component to (N, 3) flat. Three LANES-wide loads, each output
+    vector two shuffles of them, three contiguous stores (a scalar loop: 0.5 us for 1025
+    vertices on the dev VM)."""
+    if not (_float_array(rows, 2) and _float_array(out, 1) and rows.dtype == out.dtype):
+        return None
+
+    def codegen(context, builder, sig, args):
+        a = _Arrays(context, builder, sig, args)
+        ra, oa, vty = a.array(0), a.array(2), a.vector_type(0)
+        v0 = a.index(1)
+        n_rows = a.dim(ra, 1)
+        src = [a.load(ra, builder.add(builder.mul(a.const(c), n_rows), v0), vty) for c in range(3)]
+        start = builder.mul(v0, a.const(3))
+        for i in range(3):
+            # output element e = 3 j + c is element LANES c + j of the three rows
+            picks = [LANES * (e % 3) + e // 3 for e in range(LANES * i, LANES * (i + 1))]
+            a.store(_pick(builder, src, picks), oa, builder.add(start, a.const(LANES * i)))
+        return context.get_dummy_value()
+
+    return types.none(rows, v0, out), codegen
 
 
 @intrinsic
@@ -888,7 +922,11 @@ def skin_normals(rot, offsets, rest_t, skin_t, heights, faces_t, weld_t, weld, p
             _skin_player(rot[p], offsets[p], rest_t, skin_t, heights, R[ch], t[ch], xyz[ch], posed[ch])
             px, py, pz = posed[ch, 0], posed[ch, 1], posed[ch, 2]
             pos = positions[p]
-            for v in range(n):
+            flat_pos = pos.reshape(-1)
+            n_full = n - n % LANES
+            for v in range(0, n_full, LANES):
+                rows_to_vertices(posed[ch], v, flat_pos)
+            for v in range(n_full, n):
                 pos[v, 0], pos[v, 1], pos[v, 2] = px[v], py[v], pz[v]
             for i in range(flat_sums.shape[0]):
                 flat_sums[i] = zero
