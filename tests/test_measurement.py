@@ -100,6 +100,7 @@ def test_copy_buffers_are_touched_and_non_zero():
     src, dst = roofline.copy_buffers(1 << 16)
     assert src.nbytes == dst.nbytes == 1 << 16 and (src == 1.5).all() and (dst == src).all()
     assert roofline._parallel_copy(2, 1 << 16, 2, buffers=(src, dst)) > 0
+    assert (src == 1.5).all()  # the in-place pattern (x *= 1) leaves the reused buffers as they were
 
 
 def test_cost_fit_recovers_fixed_and_marginal_cost():

@@ -17,7 +17,8 @@ output written once, multiply-adds as 2 FLOPs, counted against the reference's a
 **Peaks** (:func:`cpu_rates`, :func:`cuda_rates`) are measured for the working set the
 stage has (on a CPU: the L2s, the L3 where it is much larger than them, or DRAM; on a
 GPU: its L2 or DRAM. A stage whose footprint fits a cache is compared with that cache's
-bandwidth, since DRAM's would give fractions above 100 %),
+bandwidth, since DRAM's would give fractions above 100 %; on a CPU the faster of a copy and
+an in-place update),
 with the threads its backend runs (numba's pool, torch's, one for numpy and Warp's CPU),
 and for the stage's compute precision (float64, float32, float16 and bfloat16 GEMMs).
 A fraction above 100 % (beyond a 5 % allowance for timer noise) means a count or a peak
@@ -144,8 +145,12 @@ def copy_buffers(total_bytes: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _parallel_copy(threads: int, total_bytes: int, reps: int, buffers=None) -> float:
-    """Copy bandwidth (bytes read + written per second) of ``threads`` threads, each copying
-    its own chunk (numpy releases the GIL), the chunks together ``total_bytes`` of source.
+    """Bandwidth (bytes read + written per second) of ``threads`` threads, each on its own
+    chunk (numpy releases the GIL), the chunks together ``total_bytes`` of source: the
+    faster of a copy and an in-place update of the source (``x *= 1``). A copy also reads
+    each destination line before writing it (read-for-ownership), so a stage that updates
+    its buffer in place, as unpack's blend does, moved bytes faster than the copy probe
+    (1024 players on the dev VM: 76 GB/s against an L3 copy rate of 55; the update's 112).
     ``buffers``: a (source, destination) pair of at least that size, to reuse (first-touch
     page faults of a fresh 512 MiB took 0.2-5 s on the dev VM, more than the probe)."""
     per = max(1, total_bytes // threads // 8)
@@ -156,19 +161,26 @@ def _parallel_copy(threads: int, total_bytes: int, reps: int, buffers=None) -> f
     # Small copies are repeated inside each task, so a task lasts far longer than a thread hand-off.
     inner = max(1, (64 << 20) // (per * 8))
 
-    def task(i):
+    def copy(i):
         for _ in range(inner):
             np.copyto(dsts[i], srcs[i])
 
-    def run():
-        if pool is None:
-            task(0)
-        else:
-            list(pool.map(task, range(threads)))
+    def update(i):
+        for _ in range(inner):
+            np.multiply(srcs[i], 1.0, out=srcs[i])
+
+    def timed(task):
+        def run():
+            if pool is None:
+                task(0)
+            else:
+                list(pool.map(task, range(threads)))
+
+        run()
+        return _best(run, reps)
 
     try:
-        run()
-        best = _best(run, reps)
+        best = min(timed(copy), timed(update))
     finally:
         if pool is not None:
             pool.shutdown()
@@ -278,7 +290,8 @@ def cpu_rates(threads: int = 1, dtypes=("float32", "float64"), fork_join: bool =
         "cache_limit_bytes": int(caches["l2_per_core"] * threads),
         "flops_per_s": {dt: probe(("gemm", threads, dt), lambda dt=dt: _gemm_rate(dt, threads)) for dt in dtypes},
         "launch_latency_s": launch,
-        "how": (f"numpy copies on {threads} thread(s): {cache_set >> 10} KiB (cache, best of 10) and "
+        "how": (f"numpy copies or in-place updates, the faster, on {threads} thread(s): {cache_set >> 10} KiB "
+                "(cache, best of 10) and "
                 f"{dram_set >> 20} MiB (DRAM, best of 3) of source; square matrix products (numpy BLAS for float32/float64, best of "
                 "10; torch for half types) limited to the same threads; launch latency: median empty numba parallel region; "
                 "each probe taken once a run per thread count"),
