@@ -368,12 +368,14 @@ class NumbaRuntime(HostRuntime):
             raise SwishbenchError(f"unpack: player {bad}: map index {index[bad]} is outside the database "
                                   f"[0, {len(self._vq_indices) - 1}]")
 
-    @staticmethod
-    def _frame_arguments(kernel_calls: dict) -> tuple:
-        """frame_serial's arguments: the bound kernels' in stage order, each after the first
-        without its leading array (the rotations or weights or index the previous one took)."""
+    def _frame_arguments(self, kernel_calls: dict) -> tuple:
+        """frame_serial's inputs (runtime_numba.FRAME_FIELDS, for frame_args): the bound
+        kernels' arguments in stage order, each after the first without its leading array
+        (the rotations or weights or index the previous one took)."""
         first, *rest = KERNELS  # stage order
-        return kernel_calls[first].args + sum((kernel_calls[name].args[1:] for name in rest), ())
+        args = kernel_calls[first].args + sum((kernel_calls[name].args[1:] for name in rest), ())
+        assert len(args) == len(self._k.FRAME_FIELDS), "frame_serial's fields and the kernels' arguments differ"
+        return args
 
     def frame(self):
         if self._frame_args is None:

@@ -28,7 +28,12 @@ only, so a runtime that never picks it never compiles it.
 SIMD lanes: from 16 players, inference and the deform run as :func:`inference_lanes` and
 :func:`deform_lanes`, which compute LANES players at once with explicit vector IR
 (section "explicit SIMD"), again with each player's own sequence of operations: the same
-bits as :func:`inference`, and :func:`pca_decode` then :func:`skin_normals`.
+bits as :func:`inference`, and :func:`pca_decode` then :func:`skin_normals`. Below 16,
+the per-player kernels take explicit vectors where scalar code is bound by its loads and
+stores: a face's corners as 4-wide (x, y, z) vectors (:func:`face_normal_add_xyz`), a
+player's (N, 3) rows split by component and back (:func:`rest_plus_offsets`,
+:func:`rows_to_vertices`, :func:`rows_by_component`), and a normal-map block's row as one
+vector blend (:func:`run_blend`), each lane doing the scalar code's operations.
 
 Activations are computed branch-free so the loops vectorise: ``exp``/``expm1`` by a
 polynomial with exact power-of-two scaling (:func:`_expm1`: about 1 ulp in float64,
