@@ -70,6 +70,12 @@ def test_unpack_every_block_shape_matches_the_reference(dtype, map_shape, block,
     assert np.isfinite(got).all()
     want = ref.unpack(index, model, previous, decay)
     np.testing.assert_allclose(got, want, rtol=0, atol=TOLERANCES[dtype]["textures"])
+    # bit for bit the scalar blend in the dtype: both products rounded, then their sum
+    dt = np.dtype(dtype).type
+    h, w = map_shape
+    decoded = np.stack([ref.decode_map(int(k), model.vq_codebook, model.vq_indices, h, w) for k in index]).astype(dt)
+    exact = decoded if not decay else dt(1.0 - decay) * decoded + dt(decay) * previous.astype(dt)
+    assert np.array_equal(got, exact)
 
 
 @pytest.mark.parametrize("dtype", ["float64", "float32"])

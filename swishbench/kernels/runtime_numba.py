@@ -599,7 +599,9 @@ def run_blend(typingctx, src, s0, dst, d0, keep, decay, blend):
         value = a.load(sa, s0, vty)
         with builder.if_then(context.cast(builder, args[6], sig.args[6], types.boolean)):
             keep, decay = a.splat(args[4], RUN), a.splat(args[5], RUN)
-            mixed = a.add(a.mul(keep, value), a.mul(decay, a.load(da, d0, vty)))
+            # no contract flag: unpack is compiled without it, so its scalar blend rounds
+            # both products (a fused multiply-add here would differ by an ulp)
+            mixed = builder.fadd(builder.fmul(keep, value), builder.fmul(decay, a.load(da, d0, vty)))
             a.store(mixed, da, d0)
         with builder.if_then(builder.not_(context.cast(builder, args[6], sig.args[6], types.boolean))):
             a.store(value, da, d0)
