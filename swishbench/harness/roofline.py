@@ -401,7 +401,7 @@ def _precision(label: str | None) -> str:
     return (label or "float32").split()[0]
 
 
-def fractions(work: dict[str, tuple[float, float]], stage: str, median_us: float, rates: dict | None,
+def fractions(work: dict[str, tuple[float, ...]], stage: str, median_us: float, rates: dict | None,
               precision: str | None = None, launches: int | None = None, mode: str = "host") -> dict:
     """The stage's bytes and FLOPs against the peaks of its working set and precision, its
     launch floor, and whether the fractions are believable (<= 100 %)."""

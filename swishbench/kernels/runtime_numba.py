@@ -470,10 +470,9 @@ def _pick(builder, vectors, elements):
     """The vector of ``elements`` (indices into the concatenation of three equal-length
     ``vectors``) by two shufflevectors: the first two vectors' picks, then the third's."""
     width = len(elements)
-    head = [e for e in elements if e < 2 * width]
     first = builder.shuffle_vector(vectors[0], vectors[1], _mask(
         [e if e < 2 * width else 0 for e in elements]))
-    if len(head) == width:
+    if all(e < 2 * width for e in elements):
         return first
     return builder.shuffle_vector(first, vectors[2], _mask(
         [i if e < 2 * width else width + e - 2 * width for i, e in enumerate(elements)]))
@@ -597,13 +596,14 @@ def run_blend(typingctx, src, s0, dst, d0, keep, decay, blend):
         sa, da, vty = a.array(0), a.array(2), a.vector_type(0, RUN)
         s0, d0 = a.index(1), a.index(3)
         value = a.load(sa, s0, vty)
-        with builder.if_then(context.cast(builder, args[6], sig.args[6], types.boolean)):
+        on = context.cast(builder, args[6], sig.args[6], types.boolean)
+        with builder.if_then(on):
             keep, decay = a.splat(args[4], RUN), a.splat(args[5], RUN)
             # no contract flag: unpack is compiled without it, so its scalar blend rounds
             # both products (a fused multiply-add here would differ by an ulp)
             mixed = builder.fadd(builder.fmul(keep, value), builder.fmul(decay, a.load(da, d0, vty)))
             a.store(mixed, da, d0)
-        with builder.if_then(builder.not_(context.cast(builder, args[6], sig.args[6], types.boolean))):
+        with builder.if_then(builder.not_(on)):
             a.store(value, da, d0)
         return context.get_dummy_value()
 
@@ -920,6 +920,7 @@ def skin_normals(rot, offsets, rest_t, skin_t, heights, faces_t, weld_t, weld, p
     chunks = xyz.shape[0]
     fl = xyz.dtype.type  # the compute dtype
     zero, one, tiny = fl(0.0), fl(1.0), fl(1e-30)
+    n_full, g_full = n - n % LANES, n_ids - n_ids % LANES  # vertices and ids in whole vectors
     for ch in prange(chunks):
         p0 = ch * p_total // chunks
         p1 = (ch + 1) * p_total // chunks
@@ -930,7 +931,6 @@ def skin_normals(rot, offsets, rest_t, skin_t, heights, faces_t, weld_t, weld, p
             px, py, pz = posed[ch, 0], posed[ch, 1], posed[ch, 2]
             pos = positions[p]
             flat_pos = pos.reshape(-1)
-            n_full = n - n % LANES
             for v in range(0, n_full, LANES):
                 rows_to_vertices(posed[ch], v, flat_pos)
             for v in range(n_full, n):
@@ -941,7 +941,6 @@ def skin_normals(rot, offsets, rest_t, skin_t, heights, faces_t, weld_t, weld, p
                 face_normal_add_xyz(pos, sums, c0[f], c1[f], c2[f], w0[f], w1[f], w2[f])
             # the sums by component, in posed's rows (free once the positions are out)
             ux, uy, uz = px[:n_ids], py[:n_ids], pz[:n_ids]
-            g_full = n_ids - n_ids % LANES
             for g in range(0, g_full, LANES):
                 rows_by_component(sums, g, posed[ch])
             for g in range(g_full, n_ids):
