@@ -189,7 +189,7 @@ def test_fused_stages(wp, fused, dtype, players, mesh):
 @pytest.mark.parametrize("dtype", DTYPES)
 def test_fused_frame(wp, fused, dtype, players, mesh):
     case = Case(wp, fused, "frame", dtype, players, mesh)
-    assert case.plan.launches() == 4, f"launches={case.plan.launches()}, but should be 4 [{case.id}]"
+    assert case.plan.launches() == 5, f"launches={case.plan.launches()}, but should be 5 [{case.id}]"
     case.plan.run_frame()
     wp.synchronize_device(DEVICE)
     case.check_frame()
@@ -229,19 +229,49 @@ def test_fused_cooperative_lanes(wp, fused, cpu_blocks, dtype, players, mesh):
     case.check_frame()
 
 
-def test_merged_frame_equals_stages(wp, fused):
-    """The merged select + unpack launch writes what select then unpack write, bit for bit."""
+def test_frame_equals_stages(wp, fused):
+    """The frame writes what the stages write one by one, bit for bit."""
     case = Case(wp, fused, "merged", "float32", 93, "tiny")
     case.plan.run_frame()
-    merged = {name: case.read(name) for name in ("weights", "positions", "normals", "index", "textures")}
+    frame = {name: case.read(name) for name in ("weights", "positions", "normals", "index", "textures")}
     case.poison()
     case.write("textures", case.textures)
     for stage in STAGES:
         case.plan.run(stage)
-    for name, value in merged.items():
+    for name, value in frame.items():
         np.testing.assert_array_equal(case.read(name), value, err_msg=f"{name} [{case.id}]")
     owners = {stage: len(launches) for stage, launches in case.plan.frame}
-    assert owners == {"inference": 1, "deform": 2, "select": 1, "unpack": 0}, f"frame={owners}"
+    assert owners == {"inference": 1, "deform": 2, "select": 1, "unpack": 1}, f"frame={owners}"
+
+
+@pytest.mark.parametrize("rows, ppt", ((8, 4), (3, 2), (1, 1)))
+@pytest.mark.parametrize("lanes", (False, True), ids=("one-lane", "lanes"))
+@pytest.mark.parametrize("dtype", ("float64", "float32"))
+def test_block_shapes_match_the_reference(wp, fused, dtype, lanes, rows, ppt):
+    """Players a block of the inference kernel and players a thread of the skinning kernel
+    (chosen by size in a run: fused.mlp_rows, fused.deform_ppt) at every shape, over player
+    counts that leave partial blocks, with one lane a block and with THREADS lanes."""
+    before = wp.config.enable_cpu_blocks
+    wp.config.enable_cpu_blocks = lanes
+    try:
+        case = Case(wp, fused, f"shape-r{rows}-t{ppt}-{lanes}", dtype, 37, "1k",
+                    block_dim=fused.THREADS if lanes else None)
+        case.plan = fused.FusedPlan(wp, case.device, dtype, case.model, case.layout, case.buffers, drama=DRAMA,
+                                    decay=DECAY, block_dim=case.plan.block_dim, mlp_rows=rows, deform_ppt=ppt)
+        assert case.plan.k["inference"].rows == rows and case.plan.k["deform"].ppt == ppt
+        case.plan.run("inference")
+        case.check_weights()
+        case.write("weights", case.want["weights"])
+        case.plan.run("deform")
+        case.check_deform()
+    finally:
+        wp.config.enable_cpu_blocks = before
+
+
+def test_block_shapes_follow_the_player_count(fused):
+    assert fused.mlp_rows(1) == fused.mlp_rows(fused.MLP_ONE_ROW_PLAYERS) == 1
+    assert fused.mlp_rows(fused.MLP_ONE_ROW_PLAYERS + 1) == fused.MLP_ROWS
+    assert fused.deform_ppt(93) == 1 and fused.deform_ppt(fused.DEFORM_PPT_PLAYERS + 1) == fused.DEFORM_PPT
 
 
 def test_skin_grid_orders_agree(wp, fused):
@@ -315,6 +345,13 @@ def test_weld_adjacency_matches_reference_normals(fused):
     np.testing.assert_allclose(got, vertex_normals(x, model.faces, model.weld), atol=1e-12)
     seam = model.weld != np.arange(len(model.weld))
     np.testing.assert_array_equal(got[seam], got[model.weld[seam]])
+    # The padded rows hold the same triples in the same order, then (0, 0, 0).
+    adj = fused.padded_adjacency(model.faces, model.weld)
+    counts = np.diff(start)
+    assert adj.shape == (len(counts), fused._round_up(counts.max(), fused.MAXF_ALIGN), 3)
+    for u in (0, int(np.argmax(counts)), len(counts) - 1):
+        np.testing.assert_array_equal(adj[u, : counts[u]], corners[start[u] : start[u + 1]])
+        assert not adj[u, counts[u] :].any()
 
 
 def test_allocations_and_plan_shape(wp, fused):
@@ -326,7 +363,8 @@ def test_allocations_and_plan_shape(wp, fused):
     assert {s: len(v) for s, v in plan.stages.items()} == {"inference": 1, "deform": 2, "select": 1, "unpack": 1}
     normals_only = Case(wp, fused, "alloc", "float32", 7, "tiny", (0, 7)).plan
     assert set(normals_only.allocations) == {"mlp", "keys", "db"}, normals_only.allocations
-    assert normals_only.launches() == 2
+    assert normals_only.launches() == 3
+    assert set(normals_only.k) == {"inference", "select", "unpack"}, "only the layout's kernels are built"
 
 
 def test_wide_textures_where_the_filter_needs_them(wp, fused):

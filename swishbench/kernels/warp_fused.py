@@ -3,77 +3,50 @@
 #
 # The runtime frame of :mod:`swishbench.kernels.warp_runtime` (13 launches: features,
 # one tiled GEMM per dense layer, PCA decode, forward kinematics, skinning, zeroing,
-# face normals with atomics, vertex normals, key distances, nearest key, unpack) is
-# launch-bound on a GPU: on an H100, one CUDA graph of 13 launches takes ~94 us at 93
-# players, ~7 us a launch, while the work would take a few us. This plan runs the
-# same stages (same definitions as the float64 oracle
-# :mod:`swishbench.kernels.runtime_numpy`) in 4 launches a frame:
+# face normals with atomics, vertex normals, key distances, nearest key, unpack) costs
+# ~98 us a frame at 93 players on an H100. This plan runs the same stages (same
+# definitions as the float64 oracle :mod:`swishbench.kernels.runtime_numpy`) in 5
+# launches, written for latency: at 93 players a frame is a few us of work, and what
+# costs is a thread waiting on a chain of dependent memory reads. So every kernel gives
+# a thread one item, and every inner loop has a compile-time trip count and is unrolled
+# (wp.static), so that a thread issues all of an item's loads before it needs the first:
 #
-#   1 infer          inference  one block of MLP_PLAYERS players: features of the
-#                               (dramatised) pose computed by the threads into a
-#                               shared tile, then every dense layer as
-#                               wp.tile_matmul on shared weight tiles (a whole layer
-#                               a load when it fits in MLP_CHUNK_BYTES), the hidden
-#                               activations kept in shared tiles, PCA weights stored.
-#   2 skin           deform     one block of DEFORM_PLAYERS x DEFORM_VERTS: PCA decode
-#                               of the block as one tile GEMM (basis chunk read once
-#                               for DEFORM_PLAYERS players), forward kinematics of the
-#                               block's players into a shared tile (one thread per
-#                               (player, joint)), then blended LBS per (player,
-#                               vertex); writes offsets and positions.
-#   3 normals        deform     one thread per (player, vertex): gathers the area-
-#                               weighted face normals of its weld id from a CSR
-#                               adjacency built on the host; no atomics, no zeroing
-#                               launch, bit-identical normals on both sides of a seam.
-#   4 select_unpack  select     one block per (player, chunk of TEXELS_PER_BLOCK
-#                               texels): nearest key (one thread per key, then two
-#                               block reductions: min distance, then lowest index at
-#                               that distance) and the VQ decode + temporal blend of
-#                               the chunk. Every chunk recomputes its player's select
-#                               (128 x 32 FMAs: ~1/8 of the chunk's unpack work), so
-#                               no launch boundary is needed between select and unpack.
+#   1 infer    inference  one block of ``rows`` players (1 at <= MLP_ONE_ROW_PLAYERS players,
+#                         else MLP_ROWS), a thread a hidden unit: features of the
+#                         (dramatised) pose into a shared tile, then each dense layer
+#                         reads its weights straight from global memory (L2-resident,
+#                         coalesced across the units) against the previous layer's
+#                         activations in shared memory (ping-pong rows).
+#   2 skin     deform     one block of PLAYER_LANES x ``ppt`` players x DEFORM_VERTS
+#                         vertices, a thread one vertex of ``ppt`` players: forward
+#                         kinematics of the block's players into a shared tile, PCA
+#                         decode (the vertex's K x 3 basis values read once for its
+#                         players), blended LBS; writes offsets and positions.
+#   3 normals  deform     one thread per (player, vertex): the area-weighted normals of
+#                         the faces of its weld id, from a padded adjacency (MAXF
+#                         corner triples an id, zero-area padding), no atomics, the same
+#                         normal on both sides of a seam.
+#   4 select   select     one block per player, a lane per key: squared distances, then
+#                         two block reductions (minimum, then lowest index at it).
+#   5 unpack   unpack     one thread per (player, texel): VQ decode + temporal blend.
 #
-# Stage by stage (:attr:`FusedPlan.stages`, each stage timeable alone) select and
-# unpack are the same kernel in one mode each (select: one block per player writes
-# the index; unpack: reads it); :attr:`FusedPlan.frame` merges them into launch 4,
-# owned by the "select" stage ("unpack" is empty in the frame).
+# Stages run alone from :attr:`FusedPlan.stages`; :attr:`FusedPlan.frame` is the same
+# launches in order, and :meth:`FusedPlan.run_frame_forked` puts select + unpack on a
+# second stream beside skin + normals (both only depend on infer).
 #
-# Design figures (1025-vertex mesh, 1920 faces, K = 32, MLP 12-128-128-32 elu, 128 keys,
-# 64 x 64 x 2 maps, 4 x 4 VQ blocks; float32; tile kernels run THREADS = 128 a block):
+# History (H100, `swishbench run swish93.toml`, 93 players, 2026-12-21): the previous plan
+# (4 launches: the MLP and the decode as wp.tile_matmul on cuBLASDx, select recomputed in
+# every unpack block of 1024 texels, 8 texels a thread, CSR normals with a runtime-bound
+# loop) took 66.6 us a frame (inference 24.6, deform 16.4, select 8.6, unpack 11.4 us alone)
+# and 167 s to compile (cuBLASDx LTO): each thread walked a serial chain of L2 reads.
 #
-#   launch         blocks (threads) at P = 93 | 1024 | 16384      DRAM bytes at 93 (16384)   FLOPs at 93
-#   infer          6 (768) | 64 (8192) | 1024 (131k)              0.1 MB (3 MB); weights     4.1 M
-#                                                                 88 KB/block from L2
-#   skin           198 (25k) | 2112 (270k) | 33.8k (4.3 M)        2.7 MB (407 MB); basis     30 M
-#                                                                 12 KB/block from L2
-#   normals        P x N threads: 95k | 1.05 M | 16.8 M           2.4 MB (403 MB)            11 M
-#   select_unpack  P x 4 = 372 (48k) | 4096 (524k) | 65.5k (8.4 M)  6.1 MB (1074 MB); keys   7.6 M
-#                                                                 16 KB/block from L1/L2
-#
-# A frame moves ~11 MB at 93 players (~4 us at 3 TB/s) and ~1.9 GB at 16384 (~0.63 ms,
-# bandwidth-bound: offsets/positions/normals 36 KB and texture read + write 64 KB per
-# player; the decode's basis (394 KB) is read from L2 once per DEFORM_PLAYERS players and
-# vertex chunk, so its traffic is amortised over players). At 93 players the frame is
-# latency-bound: expected on an H100 in a CUDA graph, ~2 us of launch cost a kernel plus
-# infer ~4-6 us (a serial chain of 3 dense layers, each a shared-tile weight load and a
-# GEMM, on 6 SMs), skin ~2-3 us, normals ~2 us, select_unpack ~2-3 us: ~15-20 us a frame
-# against 94 us for the 13 launches (an estimate: not yet measured on a GPU). skin ->
-# normals and select_unpack only depend on infer: :meth:`FusedPlan.run_frame_forked`
-# captures them on two streams, so that they overlap.
-#
-# Shared memory a block (sm_90 compile metadata, Warp 1.19.0): infer 111 KB (float32,
-# whole-layer weight tiles), 66 KB (float16), 99 KB (float64, 32-row weight chunks);
-# skin 24 / 16 / 47 KB; select_unpack and normals ~0. On Warp's CPU device (one thread)
-# the plan is slower than the 13 launches (93 players, 1k mesh, float32: 23 ms against
-# 14 ms a frame: select is recomputed per texel chunk and the tile GEMMs run scalar):
-# it is a CUDA plan.
-#
-# Kernels are built per runtime dtype and padded MLP/PCA widths by :func:`fused_kernels`
-# (closures over the storage dtype S and the compute dtype C: float16 buffers compute in
-# float32), one Warp module per build. Tile kernels run blocks of THREADS threads on
-# CUDA; on Warp's CPU device a block is one thread unless wp.config.enable_cpu_blocks is
-# set (the tests use both, so the cooperative loops are checked with many lanes too).
-# Importing this module imports warp; only the warp backend imports it.
+# Kernels are built per storage dtype and per compile-time size (hidden width and rows;
+# K, players a thread and MAXF; K; the texture dtype) by the ``*_kernels`` functions, one
+# small Warp module per build, so a process compiles only what its plans use. Tile
+# kernels run blocks of THREADS threads on CUDA; on Warp's CPU device a block is one
+# thread unless wp.config.enable_cpu_blocks is set (the tests use both, so the lane loops
+# and barriers are checked with many lanes too). Importing this module imports warp; only
+# the warp backend imports it.
 ###########################################################################
 
 import time
@@ -87,19 +60,16 @@ from swishbench.kernels.warp_runtime import ACTIVATIONS, DTYPES, N_SPINE, rotati
 N_FEATURES = 3 * N_SPINE  # SwishNet inputs: a rotation vector per spine joint
 MIN_NORMAL_LENGTH = 1e-30  # vertex normals: n / max(|n|, this)
 
-THREADS = 128  # threads a block on CUDA, every launch of the plan
+THREADS = 128  # threads a block on CUDA, every tiled launch of the plan
 FEATURES_PAD = 16  # first layer's inputs, zero-padded
-MLP_PLAYERS = 16  # players a block of the inference kernel
 MLP_ALIGN = 32  # hidden widths are padded to a multiple of this
-MLP_CHUNK_BYTES = 64 * 1024  # a layer's weights load as one shared tile up to this, else MLP_ALIGN rows a load
-K_ALIGN = 16  # PCA width padded to a multiple of this (zero weights, zero basis rows)
-DEFORM_PLAYERS = 16  # players a block of the skinning kernel: basis reads amortised over them
-DEFORM_VERTS = 32  # vertices a block of the skinning kernel
-DEFORM_COLS = 3 * DEFORM_VERTS  # offset floats a block of the skinning kernel
-TEXELS_PER_BLOCK = 1024  # texels a block of the select/unpack kernel
-
-SELECT = 1  # select_unpack modes (bits)
-UNPACK = 2
+MLP_ROWS = 8  # players a block of the inference kernel above MLP_ONE_ROW_PLAYERS
+MLP_ONE_ROW_PLAYERS = 256  # up to this many players, one a block: more SMs, each reads the 88 KB of weights
+PLAYER_LANES = 4  # player lanes a block of the skinning kernel
+DEFORM_VERTS = 32  # vertices a block of the skinning kernel (PLAYER_LANES x DEFORM_VERTS = THREADS)
+DEFORM_PPT_PLAYERS = 512  # above this many players, DEFORM_PPT players a thread: basis reads amortised
+DEFORM_PPT = 4
+MAXF_ALIGN = 4  # a weld id's corner triples, padded to a multiple of this
 
 _KERNELS = {}
 
@@ -108,51 +78,57 @@ def _round_up(n, multiple):
     return -(-int(n) // multiple) * multiple
 
 
-def module_name(dtype, hidden, components, rows, chunk):
-    return f"swishbench_warp_fused_{dtype}_h{hidden}_k{components}_r{rows}_c{chunk}"
+def mlp_rows(players):
+    """Players a block of the inference kernel, by the players it runs."""
+    return 1 if players <= MLP_ONE_ROW_PLAYERS else MLP_ROWS
 
 
-def default_chunk(dtype, hidden):
-    """Weight rows a tile load of the inference kernel: a whole hidden layer when it fits
-    in MLP_CHUNK_BYTES (one load, one GEMM a layer), else MLP_ALIGN rows."""
-    itemsize = {"float64": 8, "float32": 4, "float16": 2}[dtype]
-    return hidden if hidden * hidden * itemsize <= MLP_CHUNK_BYTES else MLP_ALIGN
+def deform_ppt(players):
+    """Players a thread of the skinning kernel, by the players it deforms."""
+    return 1 if players <= DEFORM_PPT_PLAYERS else DEFORM_PPT
 
 
-def fused_kernels(dtype, hidden, components, rows=MLP_PLAYERS, chunk=None):
-    """The fused kernels of one storage dtype, padded hidden width, padded PCA width,
-    players a block of the inference kernel and weight rows a tile load (default
-    :func:`default_chunk`), built once per process. ``hidden`` must be a multiple of ``chunk``."""
-    chunk = int(chunk or default_chunk(dtype, hidden))
-    if hidden % chunk:
-        raise ValueError(f"warp fused plan: hidden width {hidden} is not a multiple of the weight chunk {chunk}")
-    key = (dtype, int(hidden), int(components), int(rows), chunk)
+def _cached(key, build):
     if key not in _KERNELS:
-        _KERNELS[key] = _build(*key)
+        _KERNELS[key] = build(*key[1:])
     return _KERNELS[key]
 
 
-def _build(dtype, HIDDEN, KPAD, ROWS, CHUNK):
+def infer_kernels(dtype, hidden, rows):
+    """The inference kernel of one storage dtype, padded hidden width and rows a block."""
+    return _cached(("infer", dtype, int(hidden), int(rows)), _build_infer)
+
+
+def deform_kernels(dtype, components, ppt, max_faces):
+    """skin and normals of one storage dtype, K, players a thread and corner triples an id."""
+    return _cached(("deform", dtype, int(components), int(ppt), int(max_faces)), _build_deform)
+
+
+def select_kernels(dtype, components):
+    """The select kernel of one storage dtype and K."""
+    return _cached(("select", dtype, int(components)), _build_select)
+
+
+def unpack_kernels(dtype, texture_dtype):
+    """The unpack kernel of one runtime dtype, writing textures stored in ``texture_dtype``
+    (the storage dtype, or the compute dtype where the temporal filter needs it)."""
+    return _cached(("unpack", dtype, texture_dtype), _build_unpack)
+
+
+# ----------------------------------------------------------------------------- 1 infer
+def _build_infer(dtype, HIDDEN, ROWS):
     S, C = DTYPES[dtype]
-    module = module_name(dtype, HIDDEN, KPAD, ROWS, CHUNK)
+    module = f"swishbench_warp_fused_infer_{dtype}_h{HIDDEN}_r{ROWS}"
     h = rotation_helpers(C, module)
     V3 = h.V3
-    load_quat, quat_log, quat_matrix, activate = h.load_quat, h.quat_log, h.quat_matrix, h.activate
-    M34 = wp.types.matrix(shape=(3, 4), dtype=C)  # skinning transform [R | t]
+    VR = wp.types.vector(length=ROWS, dtype=C)
+    ROWS2 = 2 * ROWS
+    load_quat, quat_log, activate = h.load_quat, h.quat_log, h.activate
 
-    # ------------------------------------------------------------------ helpers
     @wp.func(module=module)
-    def joint_features(
-        rot: wp.array3d(dtype=C),
-        p: int,
-        j: int,
-        drama: C,
-        use_drama: int,
-        f_min: wp.array(dtype=C),
-        f_max: wp.array(dtype=C),
-        f_mean: wp.array(dtype=C),
-        f_std: wp.array(dtype=C),
-    ):
+    def joint_features(rot: wp.array3d(dtype=C), p: int, j: int, drama: C, use_drama: int,
+                       f_min: wp.array(dtype=C), f_max: wp.array(dtype=C), f_mean: wp.array(dtype=C),
+                       f_std: wp.array(dtype=C)):  # fmt: skip
         """Joint j's 3 network inputs: its rotation vector times the drama factor (never
         re-wrapped through a quaternion: runtime_numpy.features), clamped to the training
         range, normalised."""
@@ -165,6 +141,108 @@ def _build(dtype, HIDDEN, KPAD, ROWS, CHUNK):
             v = wp.min(wp.max(f[c], f_min[k]), f_max[k])
             out[c] = (v - f_mean[k]) / f_std[k]
         return out
+
+    @wp.kernel(enable_backward=False, module=module)
+    def infer(
+        rot: wp.array3d(dtype=C),
+        drama: C,
+        use_drama: int,
+        f_min: wp.array(dtype=C),
+        f_max: wp.array(dtype=C),
+        f_mean: wp.array(dtype=C),
+        f_std: wp.array(dtype=C),
+        w_in: wp.array2d(dtype=S),
+        b_in: wp.array2d(dtype=C),
+        w_hidden: wp.array2d(dtype=S),
+        b_hidden: wp.array2d(dtype=C),
+        n_hidden: int,
+        w_out: wp.array2d(dtype=S),
+        b_out: wp.array2d(dtype=C),
+        n_out: int,
+        code: int,
+        scale: C,
+        weights: wp.array2d(dtype=S),
+        players: int,
+    ):
+        """PCA weights of ROWS players: features, every dense layer, weight_scale.
+
+        Weights are (in, out), zero-padded: w_in (FEATURES_PAD, HIDDEN), w_hidden
+        (n_hidden * HIDDEN, HIDDEN) stacked, w_out (HIDDEN, n_out); biases (rows, width).
+        A layer's sums run over its inputs in order, then add the bias (as x @ W + b)."""
+        blk, lane = wp.tid()
+        threads = wp.block_dim()
+        base = blk * ROWS
+
+        z = wp.tile_zeros(shape=(ROWS, FEATURES_PAD), dtype=C, storage="shared")
+        for step in range((ROWS * N_SPINE + threads - 1) // threads):
+            item = step * threads + lane
+            row = item // N_SPINE
+            j = item % N_SPINE
+            ok = item < ROWS * N_SPINE and base + row < players
+            f = V3()
+            if ok:
+                f = joint_features(rot, base + row, j, drama, use_drama, f_min, f_max, f_mean, f_std)
+            for c in range(3):
+                wp.tile_scatter_masked(z, row, 3 * j + c, f[c], ok)
+
+        # Activations: rows [0, ROWS) and [ROWS, 2 ROWS) alternate as a layer's input and
+        # output, so a layer never overwrites what another lane still reads.
+        act = wp.tile_zeros(shape=(ROWS2, HIDDEN), dtype=C, storage="shared")
+        for step in range((HIDDEN + threads - 1) // threads):
+            u = step * threads + lane
+            acc = VR()
+            if u < HIDDEN:
+                for i in range(wp.static(N_FEATURES)):
+                    wi = C(w_in[i, u])
+                    for r in range(wp.static(ROWS)):
+                        acc[r] = acc[r] + wp.tile_extract(z, r, i) * wi
+                for r in range(wp.static(ROWS)):
+                    acc[r] = activate(acc[r] + b_in[0, u], code)
+            for r in range(wp.static(ROWS)):
+                wp.tile_scatter_masked(act, r, u, acc[r], u < HIDDEN)
+
+        src = int(0)
+        for layer in range(n_hidden):
+            dst = ROWS - src
+            for step in range((HIDDEN + threads - 1) // threads):
+                u = step * threads + lane
+                acc = VR()
+                if u < HIDDEN:
+                    for i in range(wp.static(HIDDEN)):
+                        wi = C(w_hidden[layer * HIDDEN + i, u])
+                        for r in range(wp.static(ROWS)):
+                            acc[r] = acc[r] + wp.tile_extract(act, src + r, i) * wi
+                    for r in range(wp.static(ROWS)):
+                        acc[r] = activate(acc[r] + b_hidden[layer, u], code)
+                for r in range(wp.static(ROWS)):
+                    wp.tile_scatter_masked(act, dst + r, u, acc[r], u < HIDDEN)
+            src = dst
+
+        for step in range((n_out + threads - 1) // threads):
+            k = step * threads + lane
+            if k < n_out:
+                acc = VR()
+                for i in range(wp.static(HIDDEN)):
+                    wi = C(w_out[i, k])
+                    for r in range(wp.static(ROWS)):
+                        acc[r] = acc[r] + wp.tile_extract(act, src + r, i) * wi
+                for r in range(wp.static(ROWS)):
+                    if base + r < players:
+                        weights[base + r, k] = S((acc[r] + b_out[0, k]) * scale)
+
+    return SimpleNamespace(dtype=dtype, S=S, C=C, hidden=HIDDEN, rows=ROWS, module=infer.module, infer=infer)
+
+
+# ----------------------------------------------------------------------------- 2, 3 deform
+def _build_deform(dtype, K, PPT, MAXF):
+    S, C = DTYPES[dtype]
+    module = f"swishbench_warp_fused_deform_{dtype}_k{K}_t{PPT}_f{MAXF}"
+    h = rotation_helpers(C, module)
+    V3 = h.V3
+    load_quat, quat_matrix = h.load_quat, h.quat_matrix
+    M34 = wp.types.matrix(shape=(3, 4), dtype=C)  # skinning transform [R | t]
+    VO = wp.types.vector(length=3 * PPT, dtype=C)  # a vertex's offsets for PPT players
+    PG = PLAYER_LANES * PPT  # players a block
 
     @wp.func(module=module)
     def joint_transform(rot: wp.array3d(dtype=C), heights: wp.array(dtype=C), p: int, joint: int):
@@ -185,88 +263,6 @@ def _build(dtype, HIDDEN, KPAD, ROWS, CHUNK):
             rot_w[2, 0], rot_w[2, 1], rot_w[2, 2], t[2],
         )  # fmt: skip
 
-    @wp.func(module=module)
-    def key_distance(w: wp.array2d(dtype=S), keys_t: wp.array2d(dtype=C), p: int, m: int):
-        """Squared distance of player p's weights to key m (keys stored (K, keys): a warp's
-        lanes, one key each, read consecutive addresses)."""
-        d = C(0.0)
-        for k in range(keys_t.shape[0]):
-            diff = C(w[p, k]) - keys_t[k, m]
-            d += diff * diff
-        return d
-
-    # ------------------------------------------------------------------ 1 infer
-    @wp.kernel(enable_backward=False, module=module)
-    def infer(
-        rot: wp.array3d(dtype=C),
-        drama: C,
-        use_drama: int,
-        f_min: wp.array(dtype=C),
-        f_max: wp.array(dtype=C),
-        f_mean: wp.array(dtype=C),
-        f_std: wp.array(dtype=C),
-        w_in: wp.array2d(dtype=S),
-        b_in: wp.array2d(dtype=C),
-        w_hidden: wp.array2d(dtype=S),
-        b_hidden: wp.array2d(dtype=C),
-        n_hidden: int,
-        w_out: wp.array2d(dtype=S),
-        b_out: wp.array2d(dtype=C),
-        code: int,
-        scale: C,
-        weights: wp.array2d(dtype=S),
-        players: int,
-    ):
-        """PCA weights of ROWS players: features, every dense layer, weight_scale.
-
-        Weights are (in, out), zero-padded: w_in (FEATURES_PAD, HIDDEN), w_hidden
-        (n_hidden * HIDDEN, HIDDEN) stacked, w_out (HIDDEN, KPAD); biases (rows, width)."""
-        blk, lane = wp.tid()
-        threads = wp.block_dim()
-        base = blk * ROWS
-        z = wp.tile_zeros(shape=(ROWS, FEATURES_PAD), dtype=C, storage="shared")
-        for step in range((ROWS * N_SPINE + threads - 1) // threads):
-            item = step * threads + lane
-            row = item // N_SPINE
-            j = item % N_SPINE
-            ok = item < ROWS * N_SPINE and base + row < players
-            f = V3()
-            if ok:
-                f = joint_features(rot, base + row, j, drama, use_drama, f_min, f_max, f_mean, f_std)
-            for c in range(3):
-                wp.tile_scatter_masked(z, row, 3 * j + c, f[c], ok)
-
-        # Weights load straight into shared tiles in their storage dtype (tile_matmul takes
-        # operands of any float dtype and accumulates in the output's); the chunk loops run
-        # over a runtime bound so that they are not unrolled: one shared chunk is reused.
-        # A tile variable reassigned in a loop must keep its shape, hence a name per layer.
-        chunks = w_hidden.shape[1] // CHUNK
-        h = wp.tile_zeros(shape=(ROWS, HIDDEN), dtype=C, storage="shared")
-        acc = wp.tile_zeros(shape=(ROWS, HIDDEN), dtype=C, storage="shared")
-        w1 = wp.tile_load(w_in, shape=(FEATURES_PAD, HIDDEN), storage="shared")
-        wp.tile_matmul(z, w1, acc)
-        bias1 = wp.tile_load(b_in, shape=(1, HIDDEN), storage="shared")
-        wp.tile_assign(h, wp.tile_map(activate, acc + wp.tile_broadcast(bias1, shape=(ROWS, HIDDEN)), code))
-
-        for layer in range(n_hidden):
-            for kc in range(chunks):
-                ah = wp.tile_view(h, offset=(0, kc * CHUNK), shape=(ROWS, CHUNK))
-                wh = wp.tile_load(w_hidden, shape=(CHUNK, HIDDEN), offset=(layer * HIDDEN + kc * CHUNK, 0),
-                                  storage="shared")
-                wp.tile_matmul(ah, wh, acc, beta=wp.where(kc == 0, C(0.0), C(1.0)))
-            biash = wp.tile_load(b_hidden, shape=(1, HIDDEN), offset=(layer, 0), storage="shared")
-            wp.tile_assign(h, wp.tile_map(activate, acc + wp.tile_broadcast(biash, shape=(ROWS, HIDDEN)), code))
-
-        out = wp.tile_zeros(shape=(ROWS, KPAD), dtype=C, storage="shared")
-        for kc in range(chunks):
-            ao = wp.tile_view(h, offset=(0, kc * CHUNK), shape=(ROWS, CHUNK))
-            wo = wp.tile_load(w_out, shape=(CHUNK, KPAD), offset=(kc * CHUNK, 0), storage="shared")
-            wp.tile_matmul(ao, wo, out)
-        biaso = wp.tile_load(b_out, shape=(1, KPAD), storage="shared")
-        result = (out + wp.tile_broadcast(biaso, shape=(ROWS, KPAD))) * scale
-        wp.tile_store(weights, wp.tile_astype(result, dtype=S), offset=(base, 0))
-
-    # ------------------------------------------------------------------ 2 skin
     @wp.kernel(enable_backward=False, module=module)
     def skin(
         weights: wp.array2d(dtype=S),
@@ -280,14 +276,13 @@ def _build(dtype, HIDDEN, KPAD, ROWS, CHUNK):
         positions: wp.array3d(dtype=C),
         players_fast: int,
     ):
-        """Decode + forward kinematics + blended LBS of DEFORM_PLAYERS x DEFORM_VERTS.
+        """Decode + forward kinematics + blended LBS of PG players x DEFORM_VERTS vertices.
 
-        offsets = mean + weights @ basis (one tile GEMM: the basis chunk (KPAD,
-        3 DEFORM_VERTS) is read once for the block's players); positions = (sum_j
-        w_vj [R_j | t_j]) (rest + offset); rotations and positions are stored in the
-        compute precision (backends.base.WIDE_BUFFERS), the normals read them as written.
-        ``players_fast``: the grid is (vertex chunks, player chunks), so that consecutive
-        blocks share a basis chunk (L1/L2 hits); else (player chunks, vertex chunks)."""
+        offsets = mean + weights @ basis (the sum over K in order, then the mean);
+        positions = (sum_j w_vj [R_j | t_j]) (rest + offset). Rotations and positions are
+        stored in the compute precision (backends.base.WIDE_BUFFERS). ``players_fast``: the
+        grid is (vertex chunks, player chunks), so that consecutive blocks share basis
+        columns (L1/L2 hits); else (player chunks, vertex chunks)."""
         g0, g1, lane = wp.tid()
         bp = g0
         bv = g1
@@ -297,64 +292,69 @@ def _build(dtype, HIDDEN, KPAD, ROWS, CHUNK):
         threads = wp.block_dim()
         players = positions.shape[0]
         n_vert = positions.shape[1]
-        p0 = bp * DEFORM_PLAYERS
+        p0 = bp * PG
         v0 = bv * DEFORM_VERTS
 
-        fk = wp.tile_zeros(shape=(DEFORM_PLAYERS, N_SPINE), dtype=M34, storage="shared")
-        for step in range((DEFORM_PLAYERS * N_SPINE + threads - 1) // threads):
+        fk = wp.tile_zeros(shape=(PG, N_SPINE), dtype=M34, storage="shared")
+        for step in range((PG * N_SPINE + threads - 1) // threads):
             item = step * threads + lane
             row = item // N_SPINE
             j = item % N_SPINE
-            ok = item < DEFORM_PLAYERS * N_SPINE and p0 + row < players
+            ok = item < PG * N_SPINE and p0 + row < players
             T = M34()
             if ok:
                 T = joint_transform(rot, heights, p0 + row, j + 1)
             wp.tile_scatter_masked(fk, row, j, T, ok)
 
-        w = wp.tile_load(weights, shape=(DEFORM_PLAYERS, KPAD), offset=(p0, 0), storage="shared")
-        b = wp.tile_load(basis, shape=(KPAD, DEFORM_COLS), offset=(0, 3 * v0), storage="shared")
-        off = wp.tile_zeros(shape=(DEFORM_PLAYERS, DEFORM_COLS), dtype=C, storage="shared")
-        wp.tile_matmul(w, b, off)  # storage-dtype operands, compute-dtype accumulation
-
-        # Lanes run along vertices: a warp is one player, so its reads of fk broadcast.
-        for step in range((DEFORM_PLAYERS * DEFORM_VERTS + threads - 1) // threads):
-            item = step * threads + lane
-            row = item // DEFORM_VERTS
-            col = item % DEFORM_VERTS
-            p = p0 + row
-            v = v0 + col
-            if item < DEFORM_PLAYERS * DEFORM_VERTS and p < players and v < n_vert:
+        # Lanes run along vertices: a warp is one player lane, so its weight reads broadcast.
+        for step in range((PLAYER_LANES * DEFORM_VERTS + threads - 1) // threads):
+            slot = step * threads + lane
+            pl = slot // DEFORM_VERTS
+            v = v0 + slot % DEFORM_VERTS
+            if slot < PLAYER_LANES * DEFORM_VERTS and v < n_vert:
+                acc = VO()
+                for k in range(wp.static(K)):
+                    b0 = C(basis[k, 3 * v])
+                    b1 = C(basis[k, 3 * v + 1])
+                    b2 = C(basis[k, 3 * v + 2])
+                    for q in range(wp.static(PPT)):
+                        wk = C(weights[wp.min(p0 + pl + PLAYER_LANES * q, players - 1), k])
+                        acc[3 * q] = acc[3 * q] + wk * b0
+                        acc[3 * q + 1] = acc[3 * q + 1] + wk * b1
+                        acc[3 * q + 2] = acc[3 * q + 2] + wk * b2
                 w0 = skin_weights[v, 0]  # pelvis: the identity
-                T = M34(w0, C(0.0), C(0.0), C(0.0), C(0.0), w0, C(0.0), C(0.0), C(0.0), C(0.0), w0, C(0.0))
-                for j in range(N_SPINE):
-                    T = T + skin_weights[v, j + 1] * wp.tile_extract(fk, row, j)
-                x = V3()
-                for c in range(3):
-                    o = mean[3 * v + c] + wp.tile_extract(off, row, 3 * col + c)
-                    offsets[p, v, c] = S(o)
-                    x[c] = rest[v, c] + o
-                for c in range(3):
-                    positions[p, v, c] = ((T[c, 0] * x[0] + T[c, 1] * x[1]) + T[c, 2] * x[2]) + T[c, 3]
+                for q in range(wp.static(PPT)):
+                    row = pl + PLAYER_LANES * q
+                    p = p0 + row
+                    if p < players:
+                        T = M34(w0, C(0.0), C(0.0), C(0.0), C(0.0), w0, C(0.0), C(0.0), C(0.0), C(0.0), w0, C(0.0))
+                        for j in range(N_SPINE):
+                            T = T + skin_weights[v, j + 1] * wp.tile_extract(fk, row, j)
+                        x = V3()
+                        for c in range(3):
+                            o = mean[3 * v + c] + acc[3 * q + c]
+                            offsets[p, v, c] = S(o)
+                            x[c] = rest[v, c] + o
+                        for c in range(3):
+                            positions[p, v, c] = ((T[c, 0] * x[0] + T[c, 1] * x[1]) + T[c, 2] * x[2]) + T[c, 3]
 
-    # ------------------------------------------------------------------ 3 normals
     @wp.kernel(enable_backward=False, module=module)
     def normals(
         positions: wp.array3d(dtype=C),
         weld: wp.array(dtype=wp.int32),
-        adj_start: wp.array(dtype=wp.int32),
-        adj_faces: wp.array2d(dtype=wp.int32),
+        adj: wp.array3d(dtype=wp.int32),
         out: wp.array3d(dtype=S),
     ):
         """Unit vertex normal of (player, vertex): the sum of the area-weighted normals of
-        the faces of its weld id (CSR: adj_faces[adj_start[u]:adj_start[u + 1]] holds
-        their corners, a face once per corner of that id, as the reference)."""
+        the faces of its weld id (adj[u] holds their corners, a face once per corner of
+        that id, as the reference; padded with (0, 0, 0), which adds exactly zero)."""
         p, v = wp.tid()
         u = weld[v]
         n = V3()
-        for e in range(adj_start[u], adj_start[u + 1]):
-            i0 = adj_faces[e, 0]
-            i1 = adj_faces[e, 1]
-            i2 = adj_faces[e, 2]
+        for e in range(wp.static(MAXF)):
+            i0 = adj[u, e, 0]
+            i1 = adj[u, e, 1]
+            i2 = adj[u, e, 2]
             a = V3(positions[p, i0, 0], positions[p, i0, 1], positions[p, i0, 2])
             e1 = V3(positions[p, i1, 0], positions[p, i1, 1], positions[p, i1, 2]) - a
             e2 = V3(positions[p, i2, 0], positions[p, i2, 1], positions[p, i2, 2]) - a
@@ -363,88 +363,77 @@ def _build(dtype, HIDDEN, KPAD, ROWS, CHUNK):
         for c in range(3):
             out[p, v, c] = S(n[c] / length)
 
-    # ------------------------------------------------------------------ 4 select_unpack
-    def select_unpack_kernel(T):
-        """select_unpack for textures stored in T (S, or C where the temporal filter needs
-        float32 texels: backends.base.filter_resolves)."""
-        unpack_texel = texel_unpacker(C, T, module)
+    return SimpleNamespace(dtype=dtype, S=S, C=C, ppt=PPT, players=PG, max_faces=MAXF, module=skin.module,
+                           skin=skin, normals=normals)
 
-        @wp.kernel(enable_backward=False, module=module if T is S else "unique")
-        def select_unpack(
-            weights: wp.array2d(dtype=S),
-            keys_t: wp.array2d(dtype=C),
-            index: wp.array(dtype=wp.int32),
-            mode: int,
-            codebook: wp.array4d(dtype=wp.uint8),
-            codes: wp.array(dtype=wp.uint8),
-            code_bytes: int,
-            n_maps: int,
-            n_by: int,
-            n_bx: int,
-            textures: wp.array4d(dtype=T),
-            decay: C,
-        ):
-            """Nearest key of player p (mode & SELECT; chunk 0 writes ``index``, else it is
-            read) and VQ decode + temporal blend of texels [chunk, chunk + 1) *
-            TEXELS_PER_BLOCK of its map, in place (mode & UNPACK; the per-stage plan's
-            texel body, warp_runtime.texel_unpacker).
 
-            Ties go to the lowest key index: each lane keeps its first best key (strict <),
-            then the block takes the minimum distance and the lowest index at it. ``codes``
-            are the block indices (maps, H/b, W/b) as raw little-endian bytes, ``code_bytes``
-            (1 or 2) each."""
-            p, chunk, lane = wp.tid()
-            threads = wp.block_dim()
-            n_keys = keys_t.shape[1]
+# ----------------------------------------------------------------------------- 4 select
+def _build_select(dtype, K):
+    S, C = DTYPES[dtype]
+    module = f"swishbench_warp_fused_select_{dtype}_k{K}"
 
-            # Select (a loop of no keys when not selecting: the block reductions stay
-            # unconditional, as every thread must reach them).
-            best_d = C(wp.inf)
-            best_m = n_keys
-            if mode & SELECT != 0:
-                for m in range(lane, n_keys, threads):
-                    d = key_distance(weights, keys_t, p, m)
-                    if d < best_d:
-                        best_d = d
-                        best_m = m
-            d_min = wp.tile_extract(wp.tile_min(wp.tile(best_d)), 0)
-            candidate = n_keys
-            if best_d == d_min:
-                candidate = best_m
-            k = wp.tile_extract(wp.tile_min(wp.tile(candidate)), 0)
-            if mode & SELECT != 0:
-                if k >= n_keys:  # no finite distance (poisoned weights): a visible mark
-                    k = -1
-                if chunk == 0 and lane == 0:
-                    index[p] = wp.int32(k)
-            else:
-                k = int(index[p])
+    @wp.kernel(enable_backward=False, module=module)
+    def select(weights: wp.array2d(dtype=S), keys_t: wp.array2d(dtype=C), index: wp.array(dtype=wp.int32)):
+        """Nearest key of player p: a lane per key (keys stored (K, keys): a warp's lanes
+        read consecutive addresses), the squared distance summed over K in order.
 
-            if mode & UNPACK != 0:
-                height = textures.shape[1]
-                width = textures.shape[2]
-                for step in range((TEXELS_PER_BLOCK + threads - 1) // threads):
-                    texel = chunk * TEXELS_PER_BLOCK + step * threads + lane
-                    if step * threads + lane < TEXELS_PER_BLOCK and texel < height * width:
-                        unpack_texel(textures, p, texel // width, texel % width, k, codebook, codes, code_bytes,
-                                     n_maps, n_by, n_bx, decay)
+        Ties go to the lowest key index: each lane keeps its first best key (strict <),
+        then the block takes the minimum distance and the lowest index at it. No finite
+        distance (non-finite weights) selects nothing: index -1, a visible mark."""
+        p, lane = wp.tid()
+        threads = wp.block_dim()
+        n_keys = keys_t.shape[1]
+        best_d = C(wp.inf)
+        best_m = n_keys
+        for m in range(lane, n_keys, threads):
+            d = C(0.0)
+            for k in range(wp.static(K)):
+                diff = C(weights[p, k]) - keys_t[k, m]
+                d += diff * diff
+            if d < best_d:
+                best_d = d
+                best_m = m
+        d_min = wp.tile_extract(wp.tile_min(wp.tile(best_d)), 0)
+        candidate = n_keys
+        if best_d == d_min:
+            candidate = best_m
+        k = wp.tile_extract(wp.tile_min(wp.tile(candidate)), 0)
+        if k >= n_keys:
+            k = -1
+        if lane == 0:
+            index[p] = wp.int32(k)
 
-        return select_unpack
+    return SimpleNamespace(dtype=dtype, S=S, C=C, module=select.module, select=select)
 
-    select_unpack = select_unpack_kernel(S)
-    _wide = {}
 
-    def select_unpack_for(texture_dtype):
-        if texture_dtype is S:
-            return select_unpack
-        if "k" not in _wide:
-            _wide["k"] = select_unpack_kernel(C)
-        return _wide["k"]
+# ----------------------------------------------------------------------------- 5 unpack
+def _build_unpack(dtype, T):
+    S, C = DTYPES[dtype]
+    module = f"swishbench_warp_fused_unpack_{dtype}_{T.__name__}"
+    unpack_texel = texel_unpacker(C, T, module)
 
-    return SimpleNamespace(
-        dtype=dtype, S=S, C=C, hidden=HIDDEN, components=KPAD, rows=ROWS, chunk=CHUNK, module=infer.module,
-        infer=infer, skin=skin, normals=normals, select_unpack=select_unpack, select_unpack_for=select_unpack_for,
-    )  # fmt: skip
+    @wp.kernel(enable_backward=False, module=module)
+    def unpack(
+        index: wp.array(dtype=wp.int32),
+        codebook: wp.array4d(dtype=wp.uint8),
+        codes: wp.array(dtype=wp.uint8),
+        code_bytes: int,
+        n_maps: int,
+        n_by: int,
+        n_bx: int,
+        textures: wp.array4d(dtype=T),
+        decay: C,
+    ):
+        """Texel of player p from its selected map, VQ-decoded and blended in place
+        (warp_runtime.texel_unpacker: the per-stage plan's texel body). ``codes`` are the
+        block indices (maps, H/b, W/b) as raw little-endian bytes, ``code_bytes`` (1 or 2)
+        each."""
+        p, texel = wp.tid()
+        width = textures.shape[2]
+        unpack_texel(textures, p, texel // width, texel % width, int(index[p]), codebook, codes, code_bytes, n_maps,
+                     n_by, n_bx, decay)
+
+    return SimpleNamespace(dtype=dtype, S=S, C=C, module=unpack.module, unpack=unpack)
 
 
 # ----------------------------------------------------------------------------- host side
@@ -463,13 +452,27 @@ def weld_adjacency(faces, weld):
     return start, np.ascontiguousarray(corners, dtype=np.int32)
 
 
-def padded_mlp(model, hidden, components):
+def padded_adjacency(faces, weld):
+    """:func:`weld_adjacency` as one row a weld id: (ids, MAXF, 3) corner triples in CSR
+    order, padded to MAXF (the largest count, rounded up to MAXF_ALIGN) with (0, 0, 0),
+    whose cross product is exactly zero, so the normals kernel's loop has a compile-time
+    trip count."""
+    start, corners = weld_adjacency(faces, weld)
+    counts = np.diff(start)
+    maxf = _round_up(max(int(counts.max()), 1), MAXF_ALIGN)
+    adj = np.zeros((len(counts), maxf, 3), dtype=np.int32)
+    slot = np.arange(len(corners)) - np.repeat(start[:-1], counts)
+    adj[np.repeat(np.arange(len(counts)), counts), slot] = corners
+    return adj
+
+
+def padded_mlp(model, hidden):
     """SwishNet's layers as zero-padded (in, out) matrices and bias rows.
 
     Returns w_in (FEATURES_PAD, hidden), b_in (1, hidden), w_hidden (max(1, L-1) *
-    hidden, hidden), b_hidden (max(1, L-1), hidden), n_hidden (L-1), w_out (hidden,
-    components), b_out (1, components) for L hidden layers. Padded units have zero
-    weights in and out, so they never change a result."""
+    hidden, hidden), b_hidden (max(1, L-1), hidden), n_hidden (L-1), w_out (hidden, K),
+    b_out (1, K) for L hidden layers. Padded units have zero weights in and out, so they
+    never change a result."""
     weights, biases = model.net_weights, model.net_biases
     n_hidden = len(weights) - 2
     w_in = np.zeros((FEATURES_PAD, hidden))
@@ -482,36 +485,36 @@ def padded_mlp(model, hidden, components):
         W = weights[i + 1]
         w_hidden[i * hidden : i * hidden + W.shape[1], : W.shape[0]] = W.T
         b_hidden[i, : len(biases[i + 1])] = biases[i + 1]
-    w_out = np.zeros((hidden, components))
-    w_out[: weights[-1].shape[1], : weights[-1].shape[0]] = weights[-1].T
-    b_out = np.zeros((1, components))
-    b_out[0, : len(biases[-1])] = biases[-1]
+    w_out = np.zeros((hidden, weights[-1].shape[0]))
+    w_out[: weights[-1].shape[1]] = weights[-1].T
+    b_out = np.asarray(biases[-1], dtype=np.float64)[None, :]
     return w_in, b_in, w_hidden, b_hidden, n_hidden, w_out, b_out
 
 
 class FusedPlan:
-    """The runtime frame as 4 recorded launches over a runtime's buffers.
+    """The runtime frame as 5 recorded launches over a runtime's buffers.
 
     ``buffers`` are the runtime's per-player arrays (the contract's names, those
     ``layout.buffers()`` lists, storage dtype; ``index`` int32): ``rotations`` (P, 4, 4),
     ``weights`` (P, K), ``offsets``/``positions``/``normals`` (Pm, N, 3) [m], ``index``
     (Pn,), ``textures`` (Pn, H, W, 2). The plan uploads the model's constants in its own
-    layouts (padded MLP, transposed keys, CSR adjacency) and, for float16, a float32
-    positions workspace; :attr:`allocations` lists them (ALLOCATION_NAMES keys -> bytes),
-    :attr:`per_player` says which of them are per-player (key -> players).
+    layouts (padded MLP, transposed keys, padded adjacency); :attr:`allocations` lists
+    them (ALLOCATION_NAMES keys -> bytes), :attr:`per_player` says which of them are
+    per-player (key -> players; none today).
 
     :attr:`stages` maps each stage of the layout to its launch callables (each stage runs
     alone: select writes ``index``, unpack reads it); :attr:`frame` is the frame as
-    (stage, launches) steps, where "select" owns the merged select + unpack launch and
-    "unpack" has none when both run. ``drama`` must be validated by the caller.
+    (stage, launches) steps. Only the kernels of the layout's stages are built and
+    compiled. ``drama`` must be validated by the caller.
 
     Tuning (defaults are the design's): ``block_dim`` threads a block (THREADS on CUDA, 1
-    on CPU), ``mlp_players`` players a block of the inference kernel, ``mlp_chunk`` weight
-    rows a tile load (:func:`default_chunk`), ``players_fast`` the skinning grid order.
+    on CPU), ``mlp_rows`` players a block of the inference kernel (:func:`mlp_rows`),
+    ``deform_ppt`` players a thread of the skinning kernel (:func:`deform_ppt`),
+    ``players_fast`` the skinning grid order.
     """
 
     def __init__(self, wp, device, dtype, model, layout, buffers, drama=1.0, decay=0.0, block_dim=None,
-                 mlp_players=MLP_PLAYERS, mlp_chunk=None, players_fast=True):
+                 mlp_rows=None, deform_ppt=None, players_fast=True):
         if dtype not in DTYPES:
             raise ValueError(f"warp fused plan: dtype '{dtype}' is not supported; dtypes: {', '.join(DTYPES)}")
         if model.activation not in ACTIVATIONS or model.activation == "linear":
@@ -523,31 +526,46 @@ class FusedPlan:
         self.drama, self.decay = float(drama), float(decay)
         self.block_dim = int(block_dim or (THREADS if self.dev.is_cuda else 1))
         self.players_fast = bool(players_fast)
-        hidden = _round_up(max(W.shape[0] for W in model.net_weights[:-1]), MLP_ALIGN)
-        self.k = fused_kernels(dtype, hidden, _round_up(model.components, K_ALIGN), mlp_players, mlp_chunk)
-        t0 = time.perf_counter()
-        wp.load_module(self.k.module, device=self.dev, block_dim=self.block_dim)
-        self.compile_seconds = time.perf_counter() - t0
-
         self.buffers = buffers
-        self._loaded = set()
         self.allocations, self.per_player = {}, {}
         self._const = self._upload()
+        self.k = self._kernels(mlp_rows, deform_ppt)
+        t0 = time.perf_counter()
+        for kernels in self.k.values():
+            wp.load_module(kernels.module, device=self.dev, block_dim=self.block_dim)
+        self.compile_seconds = time.perf_counter() - t0
         self.stages = {stage: self._record(stage) for stage in layout.stages}
-        self.frame = self._record_frame()
+        self.frame = [(stage, self.stages[stage]) for stage in layout.stages]
 
-    # -- constants and workspace -------------------------------------------------------
+    # -- kernels, constants ------------------------------------------------------------
+    def _kernels(self, rows, ppt):
+        """The kernel sets of the layout's stages, by compile-time size."""
+        lay, m, dt = self.layout, self.model, self.dtype
+        k = {}
+        if lay.runs("inference"):
+            hidden = _round_up(max(W.shape[0] for W in m.net_weights[:-1]), MLP_ALIGN)
+            k["inference"] = infer_kernels(dt, hidden, rows or mlp_rows(lay.count("inference")))
+        if lay.runs("deform"):
+            k["deform"] = deform_kernels(dt, m.components, ppt or deform_ppt(lay.count("deform")),
+                                         self._const["adj"].shape[1])
+        if lay.runs("select"):
+            k["select"] = select_kernels(dt, m.components)
+        if lay.runs("unpack"):
+            k["unpack"] = unpack_kernels(dt, self.buffers["textures"].dtype)
+        return k
+
     def _array(self, key, a, dtype):
         arr = self._wp.array(np.ascontiguousarray(a), dtype=dtype, device=self.dev)
         self.allocations[key] = self.allocations.get(key, 0) + arr.capacity
         return arr
 
     def _upload(self):
-        m, lay, k = self.model, self.layout, self.k
-        S, C = k.S, k.C
+        m, lay = self.model, self.layout
+        S, C = DTYPES[self.dtype]
         c = {}
         if lay.runs("inference"):
-            w_in, b_in, w_hid, b_hid, n_hidden, w_out, b_out = padded_mlp(m, k.hidden, k.components)
+            hidden = _round_up(max(W.shape[0] for W in m.net_weights[:-1]), MLP_ALIGN)
+            w_in, b_in, w_hid, b_hid, n_hidden, w_out, b_out = padded_mlp(m, hidden)
             c.update({name: self._array("mlp", a, S) for name, a in
                       (("w_in", w_in), ("w_hidden", w_hid), ("w_out", w_out))})
             c.update({name: self._array("mlp", a, C) for name, a in (("b_in", b_in), ("b_hidden", b_hid),
@@ -558,11 +576,10 @@ class FusedPlan:
         if lay.runs("deform"):
             c["basis"] = self._array("basis", m.pca_basis, S)
             c["mean"] = self._array("basis", m.pca_mean, C)
-            start, corners = weld_adjacency(m.faces, m.weld)
             c.update(rest=self._array("mesh", m.rest, C), skin_weights=self._array("mesh", m.skin_weights, C),
                      heights=self._array("mesh", m.joint_heights, C),
                      weld=self._array("mesh", np.asarray(m.weld, dtype=np.int32), wp.int32),
-                     adj_start=self._array("mesh", start, wp.int32), adj_faces=self._array("mesh", corners, wp.int32))
+                     adj=self._array("mesh", padded_adjacency(m.faces, m.weld), wp.int32))
         if lay.runs("select"):
             c["keys_t"] = self._array("keys", np.asarray(m.db_keys).T, C)
         if lay.runs("unpack"):
@@ -584,62 +601,34 @@ class FusedPlan:
         return self._wp.launch(kernel, dim=dim, inputs=inputs, device=self.dev, block_dim=self.block_dim,
                                record_cmd=True).launch
 
-    def _record(self, stage, mode=None):
-        k, c, m, lay = self.k, self._const, self.model, self.layout
-        b = self.buffers
-        span = lay.span(stage)
+    def _record(self, stage):
+        c, m, lay, b = self._const, self.model, self.layout, self.buffers
+        k = self.k[stage]
+        span, p = lay.span(stage), lay.count(stage)
         C = k.C
         if stage == "inference":
-            p = lay.count(stage)
             return [self._tiled(k.infer, (-(-p // k.rows),), [
                 b["rotations"], C(self.drama), int(self.drama != 1.0), c["f_min"], c["f_max"], c["f_mean"],
                 c["f_std"], c["w_in"], c["b_in"], c["w_hidden"], c["b_hidden"], c["n_hidden"], c["w_out"],
-                c["b_out"], ACTIVATIONS[m.activation], C(m.weight_scale), b["weights"], p])]
+                c["b_out"], m.components, ACTIVATIONS[m.activation], C(m.weight_scale), b["weights"], p])]
         if stage == "deform":
-            p, n = lay.count(stage), len(m.rest)
-            grid = (-(-p // DEFORM_PLAYERS), -(-n // DEFORM_VERTS))
+            n = len(m.rest)
+            grid = (-(-p // k.players), -(-n // DEFORM_VERTS))
             return [
                 self._tiled(k.skin, grid[::-1] if self.players_fast else grid, [
                     b["weights"][span], b["rotations"][span], c["basis"], c["mean"], c["heights"], c["rest"],
                     c["skin_weights"], b["offsets"], b["positions"], int(self.players_fast)]),
-                self._plain(k.normals, (p, n), [b["positions"], c["weld"], c["adj_start"], c["adj_faces"],
-                                                 b["normals"]]),
+                self._plain(k.normals, (p, n), [b["positions"], c["weld"], c["adj"], b["normals"]]),
             ]
-        if stage in ("select", "unpack"):
-            mode = mode or (SELECT if stage == "select" else UNPACK)
-            p = lay.count(stage)
+        if stage == "select":
+            return [self._tiled(k.select, (p,), [b["weights"][span], c["keys_t"], b["index"]])]
+        if stage == "unpack":
             h, w = m.map_shape
-            chunks = -(-(h * w) // TEXELS_PER_BLOCK) if mode & UNPACK else 1
-            code_bytes, n_maps, n_by, n_bx = c.get("code_shape", (1, 0, 0, 0))
-            weights = b["weights"][span] if mode & SELECT else self._placeholder("weights", k.S, 2)
-            keys_t = c["keys_t"] if mode & SELECT else self._placeholder("keys_t", C, 2)
-            textures = b["textures"] if mode & UNPACK else self._placeholder("textures", k.S, 4)
-            kernel = k.select_unpack_for(textures.dtype)
-            if kernel is not k.select_unpack and kernel.module not in self._loaded:
-                self._wp.load_module(kernel.module, device=self.dev, block_dim=self.block_dim)
-                self._loaded.add(kernel.module)
-            codebook = c["codebook"] if mode & UNPACK else self._placeholder("codebook", wp.uint8, 4)
-            codes = c["codes"] if mode & UNPACK else self._placeholder("codes", wp.uint8, 1)
-            return [self._tiled(kernel, (p, chunks), [
-                weights, keys_t, b["index"], mode, codebook, codes, code_bytes, n_maps, n_by, n_bx, textures,
+            code_bytes, n_maps, n_by, n_bx = c["code_shape"]
+            return [self._plain(k.unpack, (p, h * w), [
+                b["index"], c["codebook"], c["codes"], code_bytes, n_maps, n_by, n_bx, b["textures"],
                 C(self.decay)])]
         raise ValueError(f"warp fused plan: unknown stage '{stage}'")
-
-    def _placeholder(self, name, dtype, ndim):
-        """A one-element array for an argument a mode never reads (its stage may not have
-        allocated the real one in a partial layout)."""
-        key = f"_placeholder_{name}"
-        if key not in self._const:
-            self._const[key] = self._wp.zeros((1,) * ndim, dtype=dtype, device=self.dev)
-        return self._const[key]
-
-    def _record_frame(self):
-        lay = self.layout
-        if not (lay.runs("select") and lay.runs("unpack")):
-            return [(stage, self.stages[stage]) for stage in lay.stages]
-        merged = self._record("select", mode=SELECT | UNPACK)
-        return [(stage, merged if stage == "select" else [] if stage == "unpack" else self.stages[stage])
-                for stage in lay.stages]
 
     # -- running -------------------------------------------------------------------------
     def run(self, stage):
@@ -648,14 +637,14 @@ class FusedPlan:
             launch()
 
     def run_frame(self):
-        """Launch the whole frame (:attr:`frame`: select and unpack merged)."""
+        """Launch the whole frame (:attr:`frame`)."""
         for _, launches in self.frame:
             for launch in launches:
                 launch()
 
     def run_frame_forked(self, side):
         """The frame as its dependency graph, on CUDA: inference, then deform on the
-        current stream beside select (+ unpack) on stream ``side``, joined before returning.
+        current stream beside select + unpack on stream ``side``, joined before returning.
         Captured in a CUDA graph, the two branches overlap; the frame's critical path is
         then inference -> skin -> normals."""
         wp, steps = self._wp, dict(self.frame)
