@@ -55,12 +55,18 @@ def profile(frame, reps):
             "frame_busy_us": float(np.median(busy)) if busy else None}
 
 
-def _graph(wp, dev, issue):
+def _graph(wp, dev, issue, *keep):
+    """``issue`` captured as one CUDA graph; a replay callable that also keeps ``keep``
+    (the arrays the graph reads) alive: a graph holds raw pointers, not the arrays."""
     issue()
     wp.synchronize_device(dev)
     with wp.ScopedCapture(device=dev) as capture:
         issue()
-    return lambda: wp.capture_launch(capture.graph)
+
+    def replay(graph=capture.graph, keep=keep):
+        wp.capture_launch(graph)
+
+    return replay
 
 
 def plan_frame(rt, block_dim, rows, ppt):
@@ -70,7 +76,7 @@ def plan_frame(rt, block_dim, rows, ppt):
     wp = rt._wp
     plan = FusedPlan(wp, rt._dev, rt.dtype, rt.model, rt.layout, rt.buffers, drama=rt.drama, decay=rt.decay,
                      block_dim=block_dim, mlp_rows=rows, deform_ppt=ppt)
-    return _graph(wp, rt._dev, plan.run_frame)
+    return _graph(wp, rt._dev, plan.run_frame, plan)
 
 
 def floors(rt, players):
@@ -98,7 +104,8 @@ def floors(rt, players):
     for bd in (128, 256):
         out.append((f"empty/{bd}", _graph(wp, dev, lambda bd=bd: wp.launch(touch, dim=(players, texels), inputs=[tex],
                                                                               device=dev, block_dim=bd))))
-    out.append(("copy/256", _graph(wp, dev, lambda: wp.launch(copy, dim=n, inputs=[a, b], device=dev, block_dim=256))))
+    out.append(("copy/256", _graph(wp, dev, lambda: wp.launch(copy, dim=n, inputs=[a, b], device=dev, block_dim=256),
+                                   a, b)))
     return out
 
 

@@ -268,6 +268,20 @@ def test_block_shapes_match_the_reference(wp, fused, dtype, lanes, rows, ppt):
         wp.config.enable_cpu_blocks = before
 
 
+def test_inference_with_a_lane_per_part_of_each_sum(wp, fused, cpu_blocks):
+    """The inference kernel's CUDA block (fused.HIDDEN_PARTS lanes a hidden unit) on CPU
+    lanes: every part written and added once."""
+    case = Case(wp, fused, "parts", "float32", 37, "tiny")
+    threads = fused.infer_kernels("float32", 128, case.model.components, 8).threads
+    assert threads == fused.HIDDEN_PARTS * 128
+    for rows in (1, 8):
+        case.poison()
+        case.write("rotations", case.rotations)
+        fused.FusedPlan(wp, case.device, "float32", case.model, case.layout, case.buffers, drama=DRAMA, decay=DECAY,
+                        block_dim=threads, mlp_rows=rows).run("inference")
+        case.check_weights()
+
+
 def test_block_shapes_follow_the_player_count(fused):
     assert fused.mlp_rows(1) == fused.mlp_rows(fused.MLP_ONE_ROW_PLAYERS) == 1
     assert fused.mlp_rows(fused.MLP_ONE_ROW_PLAYERS + 1) == fused.MLP_ROWS

@@ -12,11 +12,12 @@
 # (wp.static), so that a thread issues all of an item's loads before it needs the first:
 #
 #   1 infer    inference  one block of ``rows`` players (1 at <= MLP_ONE_ROW_PLAYERS players,
-#                         else MLP_ROWS), a thread a hidden unit: features of the
-#                         (dramatised) pose into a shared tile, then each dense layer
-#                         reads its weights straight from global memory (L2-resident,
-#                         coalesced across the units) against the previous layer's
-#                         activations in shared memory (ping-pong rows).
+#                         else MLP_ROWS): features of the (dramatised) pose into a shared
+#                         tile, then each dense layer with its weights read straight from
+#                         global memory (L2-resident, coalesced across units) against the
+#                         previous layer's activations in shared memory (ping-pong rows);
+#                         each sum split in parts (HIDDEN_PARTS, OUT_PARTS), a lane a part
+#                         (512 lanes a block on CUDA), so a lane's chain of reads is short.
 #   2 skin     deform     one block of PLAYER_LANES x ``ppt`` players x DEFORM_VERTS
 #                         vertices, a thread one vertex of ``ppt`` players: forward
 #                         kinematics of the block's players into a shared tile, PCA
@@ -60,7 +61,10 @@ from swishbench.kernels.warp_runtime import ACTIVATIONS, DTYPES, N_SPINE, rotati
 N_FEATURES = 3 * N_SPINE  # SwishNet inputs: a rotation vector per spine joint
 MIN_NORMAL_LENGTH = 1e-30  # vertex normals: n / max(|n|, this)
 
-THREADS = 128  # threads a block on CUDA, every tiled launch of the plan
+THREADS = 128  # threads a block on CUDA (the inference kernel: a lane per part of a sum, up to MAX_THREADS)
+MAX_THREADS = 1024
+HIDDEN_PARTS = 4  # inference: a hidden unit's sum in this many parts, on as many lanes
+OUT_PARTS = 16  # inference: an output's sum in this many parts (HIDDEN is a multiple of MLP_ALIGN = 32)
 FEATURES_PAD = 16  # first layer's inputs, zero-padded
 MLP_ALIGN = 32  # hidden widths are padded to a multiple of this
 MLP_ROWS = 8  # players a block of the inference kernel above MLP_ONE_ROW_PLAYERS
@@ -94,9 +98,9 @@ def _cached(key, build):
     return _KERNELS[key]
 
 
-def infer_kernels(dtype, hidden, rows):
-    """The inference kernel of one storage dtype, padded hidden width and rows a block."""
-    return _cached(("infer", dtype, int(hidden), int(rows)), _build_infer)
+def infer_kernels(dtype, hidden, components, rows):
+    """The inference kernel of one storage dtype, padded hidden width, K and rows a block."""
+    return _cached(("infer", dtype, int(hidden), int(components), int(rows)), _build_infer)
 
 
 def deform_kernels(dtype, components, ppt, max_faces):
@@ -116,13 +120,15 @@ def unpack_kernels(dtype, texture_dtype):
 
 
 # ----------------------------------------------------------------------------- 1 infer
-def _build_infer(dtype, HIDDEN, ROWS):
+def _build_infer(dtype, HIDDEN, K, ROWS):
     S, C = DTYPES[dtype]
-    module = f"swishbench_warp_fused_infer_{dtype}_h{HIDDEN}_r{ROWS}"
+    module = f"swishbench_warp_fused_infer_{dtype}_h{HIDDEN}_k{K}_r{ROWS}"
     h = rotation_helpers(C, module)
     V3 = h.V3
     VR = wp.types.vector(length=ROWS, dtype=C)
     ROWS2 = 2 * ROWS
+    HPROWS = HIDDEN_PARTS * ROWS
+    OPROWS = OUT_PARTS * ROWS
     load_quat, quat_log, activate = h.load_quat, h.quat_log, h.activate
 
     @wp.func(module=module)
@@ -158,7 +164,6 @@ def _build_infer(dtype, HIDDEN, ROWS):
         n_hidden: int,
         w_out: wp.array2d(dtype=S),
         b_out: wp.array2d(dtype=C),
-        n_out: int,
         code: int,
         scale: C,
         weights: wp.array2d(dtype=S),
@@ -167,8 +172,8 @@ def _build_infer(dtype, HIDDEN, ROWS):
         """PCA weights of ROWS players: features, every dense layer, weight_scale.
 
         Weights are (in, out), zero-padded: w_in (FEATURES_PAD, HIDDEN), w_hidden
-        (n_hidden * HIDDEN, HIDDEN) stacked, w_out (HIDDEN, n_out); biases (rows, width).
-        A layer's sums run over its inputs in order, then add the bias (as x @ W + b)."""
+        (n_hidden * HIDDEN, HIDDEN) stacked, w_out (HIDDEN, K); biases (rows, width).
+        A sum runs over its inputs in parts, adds the parts in order, then the bias."""
         blk, lane = wp.tid()
         threads = wp.block_dim()
         base = blk * ROWS
@@ -201,36 +206,65 @@ def _build_infer(dtype, HIDDEN, ROWS):
             for r in range(wp.static(ROWS)):
                 wp.tile_scatter_masked(act, r, u, acc[r], u < HIDDEN)
 
+        # Each sum is split in parts (HIDDEN_PARTS a hidden unit, OUT_PARTS an output) on as
+        # many lanes, so that a lane's chain of weight reads is short; a second pass adds
+        # the parts in order, then the bias.
+        hpart = wp.tile_zeros(shape=(HPROWS, HIDDEN), dtype=C, storage="shared")
         src = int(0)
         for layer in range(n_hidden):
             dst = ROWS - src
+            for step in range((HIDDEN_PARTS * HIDDEN + threads - 1) // threads):
+                item = step * threads + lane
+                q = wp.min(item // HIDDEN, HIDDEN_PARTS - 1)
+                u = item % HIDDEN
+                acc = VR()
+                if item < HIDDEN_PARTS * HIDDEN:
+                    for ii in range(wp.static(HIDDEN // HIDDEN_PARTS)):
+                        i = q * (HIDDEN // HIDDEN_PARTS) + ii
+                        wi = C(w_hidden[layer * HIDDEN + i, u])
+                        for r in range(wp.static(ROWS)):
+                            acc[r] = acc[r] + wp.tile_extract(act, src + r, i) * wi
+                for r in range(wp.static(ROWS)):
+                    wp.tile_scatter_masked(hpart, q * ROWS + r, u, acc[r], item < HIDDEN_PARTS * HIDDEN)
             for step in range((HIDDEN + threads - 1) // threads):
                 u = step * threads + lane
                 acc = VR()
                 if u < HIDDEN:
-                    for i in range(wp.static(HIDDEN)):
-                        wi = C(w_hidden[layer * HIDDEN + i, u])
-                        for r in range(wp.static(ROWS)):
-                            acc[r] = acc[r] + wp.tile_extract(act, src + r, i) * wi
                     for r in range(wp.static(ROWS)):
-                        acc[r] = activate(acc[r] + b_hidden[layer, u], code)
+                        total = C(0.0)
+                        for q in range(wp.static(HIDDEN_PARTS)):
+                            total = total + wp.tile_extract(hpart, q * ROWS + r, u)
+                        acc[r] = activate(total + b_hidden[layer, u], code)
                 for r in range(wp.static(ROWS)):
                     wp.tile_scatter_masked(act, dst + r, u, acc[r], u < HIDDEN)
             src = dst
 
-        for step in range((n_out + threads - 1) // threads):
-            k = step * threads + lane
-            if k < n_out:
-                acc = VR()
-                for i in range(wp.static(HIDDEN)):
+        opart = wp.tile_zeros(shape=(OPROWS, K), dtype=C, storage="shared")
+        for step in range((OUT_PARTS * K + threads - 1) // threads):
+            item = step * threads + lane
+            q = wp.min(item // K, OUT_PARTS - 1)
+            k = item % K
+            acc = VR()
+            if item < OUT_PARTS * K:
+                for ii in range(wp.static(HIDDEN // OUT_PARTS)):
+                    i = q * (HIDDEN // OUT_PARTS) + ii
                     wi = C(w_out[i, k])
                     for r in range(wp.static(ROWS)):
                         acc[r] = acc[r] + wp.tile_extract(act, src + r, i) * wi
+            for r in range(wp.static(ROWS)):
+                wp.tile_scatter_masked(opart, q * ROWS + r, k, acc[r], item < OUT_PARTS * K)
+        for step in range((K + threads - 1) // threads):
+            k = step * threads + lane
+            if k < K:
                 for r in range(wp.static(ROWS)):
+                    total = C(0.0)
+                    for q in range(wp.static(OUT_PARTS)):
+                        total = total + wp.tile_extract(opart, q * ROWS + r, k)
                     if base + r < players:
-                        weights[base + r, k] = S((acc[r] + b_out[0, k]) * scale)
+                        weights[base + r, k] = S((total + b_out[0, k]) * scale)
 
-    return SimpleNamespace(dtype=dtype, S=S, C=C, hidden=HIDDEN, rows=ROWS, module=infer.module, infer=infer)
+    return SimpleNamespace(dtype=dtype, S=S, C=C, hidden=HIDDEN, rows=ROWS, components=K, module=infer.module,
+                           infer=infer, threads=min(MAX_THREADS, HIDDEN_PARTS * HIDDEN))
 
 
 # ----------------------------------------------------------------------------- 2, 3 deform
@@ -530,9 +564,13 @@ class FusedPlan:
         self.allocations, self.per_player = {}, {}
         self._const = self._upload()
         self.k = self._kernels(mlp_rows, deform_ppt)
+        # The inference kernel runs a lane per part of a sum on CUDA (unless block_dim is given).
+        self.block_dims = {stage: self.block_dim for stage in self.k}
+        if "inference" in self.k and self.dev.is_cuda and not block_dim:
+            self.block_dims["inference"] = self.k["inference"].threads
         t0 = time.perf_counter()
-        for kernels in self.k.values():
-            wp.load_module(kernels.module, device=self.dev, block_dim=self.block_dim)
+        for stage, kernels in self.k.items():
+            wp.load_module(kernels.module, device=self.dev, block_dim=self.block_dims[stage])
         self.compile_seconds = time.perf_counter() - t0
         self.stages = {stage: self._record(stage) for stage in layout.stages}
         self.frame = [(stage, self.stages[stage]) for stage in layout.stages]
@@ -544,7 +582,7 @@ class FusedPlan:
         k = {}
         if lay.runs("inference"):
             hidden = _round_up(max(W.shape[0] for W in m.net_weights[:-1]), MLP_ALIGN)
-            k["inference"] = infer_kernels(dt, hidden, rows or mlp_rows(lay.count("inference")))
+            k["inference"] = infer_kernels(dt, hidden, m.components, rows or mlp_rows(lay.count("inference")))
         if lay.runs("deform"):
             k["deform"] = deform_kernels(dt, m.components, ppt or deform_ppt(lay.count("deform")),
                                          self._const["adj"].shape[1])
@@ -593,9 +631,9 @@ class FusedPlan:
         return c
 
     # -- recorded launches ---------------------------------------------------------------
-    def _tiled(self, kernel, grid, inputs):
-        return self._wp.launch_tiled(kernel, dim=grid, inputs=inputs, device=self.dev, block_dim=self.block_dim,
-                                     record_cmd=True).launch
+    def _tiled(self, kernel, grid, inputs, block_dim=None):
+        return self._wp.launch_tiled(kernel, dim=grid, inputs=inputs, device=self.dev,
+                                     block_dim=block_dim or self.block_dim, record_cmd=True).launch
 
     def _plain(self, kernel, dim, inputs):
         return self._wp.launch(kernel, dim=dim, inputs=inputs, device=self.dev, block_dim=self.block_dim,
@@ -610,7 +648,8 @@ class FusedPlan:
             return [self._tiled(k.infer, (-(-p // k.rows),), [
                 b["rotations"], C(self.drama), int(self.drama != 1.0), c["f_min"], c["f_max"], c["f_mean"],
                 c["f_std"], c["w_in"], c["b_in"], c["w_hidden"], c["b_hidden"], c["n_hidden"], c["w_out"],
-                c["b_out"], m.components, ACTIVATIONS[m.activation], C(m.weight_scale), b["weights"], p])]
+                c["b_out"], ACTIVATIONS[m.activation], C(m.weight_scale), b["weights"], p],
+                self.block_dims["inference"])]
         if stage == "deform":
             n = len(m.rest)
             grid = (-(-p // k.players), -(-n // DEFORM_VERTS))
