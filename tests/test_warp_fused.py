@@ -282,6 +282,32 @@ def test_inference_with_a_lane_per_part_of_each_sum(wp, fused, cpu_blocks):
         case.check_weights()
 
 
+@pytest.mark.parametrize("decay", (0.0, DECAY))
+@pytest.mark.parametrize("dtype", ("float32", "float16"))
+def test_unpack_texels_a_thread_write_the_same_bits(wp, fused, dtype, decay):
+    """fused.UNPACK_TEXELS texels a thread (all reads, then all writes) and one texel a
+    thread (the fallback for other map widths) write the same bits, valid selection or not."""
+    case = Case(wp, fused, "texels", dtype, 21, "tiny", decay=decay)
+    index = case.want["index"].copy()
+    index[[3, 17]] = [-1, len(case.model.db_keys)]  # no valid selection: NaN texels
+    got = {}
+    for texels in (fused.UNPACK_TEXELS, 1):
+        case.write("textures", case.textures)
+        case.write("index", index)
+        plan = fused.FusedPlan(wp, case.device, dtype, case.model, case.layout, case.buffers, decay=decay,
+                               unpack_texels=texels)
+        assert plan.k["unpack"].texels == texels
+        plan.run("unpack")
+        got[texels] = case.read("textures")
+    np.testing.assert_array_equal(got[1], got[fused.UNPACK_TEXELS])
+    assert np.isnan(got[1][[3, 17]]).all() and np.isfinite(np.delete(got[1], [3, 17], axis=0)).all()
+    ok = np.ones(len(index), bool)
+    ok[[3, 17]] = False
+    want = ref.unpack(case.want["index"], case.model, case.textures, decay)
+    tol = TOLERANCES[dtype]["textures"]
+    assert np.abs(got[1][ok] - want[ok]).max() <= tol
+
+
 def test_block_shapes_follow_the_player_count(fused):
     assert fused.mlp_rows(1) == fused.mlp_rows(fused.MLP_ONE_ROW_PLAYERS) == 1
     assert fused.mlp_rows(fused.MLP_ONE_ROW_PLAYERS + 1) == fused.MLP_ROWS

@@ -29,7 +29,8 @@
 #                         normal on both sides of a seam.
 #   4 select   select     one block per player, a lane per key: squared distances, then
 #                         two block reductions (minimum, then lowest index at it).
-#   5 unpack   unpack     one thread per (player, texel): VQ decode + temporal blend.
+#   5 unpack   unpack     one thread per UNPACK_TEXELS texels of a row: VQ decode + temporal
+#                         blend, all reads before all writes.
 #
 # Stages run alone from :attr:`FusedPlan.stages`; :attr:`FusedPlan.frame` is the same
 # launches in order, and :meth:`FusedPlan.run_frame_forked` puts select + unpack on a
@@ -74,6 +75,8 @@ DEFORM_VERTS = 32  # vertices a block of the skinning kernel (PLAYER_LANES x DEF
 DEFORM_PPT_PLAYERS = 512  # above this many players, DEFORM_PPT players a thread: basis reads amortised
 DEFORM_PPT = 4
 MAXF_ALIGN = 4  # a weld id's corner triples, padded to a multiple of this
+PLAIN_THREADS = 256  # threads a block of the untiled launches (normals, unpack) on CUDA: half the blocks of 128
+UNPACK_TEXELS = 4  # texels a thread of the unpack kernel, where the map's width is a multiple of it (else 1)
 
 _KERNELS = {}
 
@@ -113,10 +116,11 @@ def select_kernels(dtype, components):
     return _cached(("select", dtype, int(components)), _build_select)
 
 
-def unpack_kernels(dtype, texture_dtype):
+def unpack_kernels(dtype, texture_dtype, texels):
     """The unpack kernel of one runtime dtype, writing textures stored in ``texture_dtype``
-    (the storage dtype, or the compute dtype where the temporal filter needs it)."""
-    return _cached(("unpack", dtype, texture_dtype), _build_unpack)
+    (the storage dtype, or the compute dtype where the temporal filter needs it), ``texels``
+    a thread."""
+    return _cached(("unpack", dtype, texture_dtype, int(texels)), _build_unpack)
 
 
 # ----------------------------------------------------------------------------- 1 infer
@@ -441,10 +445,11 @@ def _build_select(dtype, K):
 
 
 # ----------------------------------------------------------------------------- 5 unpack
-def _build_unpack(dtype, T):
+def _build_unpack(dtype, T, TPT):
     S, C = DTYPES[dtype]
-    module = f"swishbench_warp_fused_unpack_{dtype}_{T.__name__}"
+    module = f"swishbench_warp_fused_unpack_{dtype}_{T.__name__}_t{TPT}"
     unpack_texel = texel_unpacker(C, T, module)
+    VT = wp.types.vector(length=2 * TPT, dtype=C)  # TPT texels x 2 channels
 
     @wp.kernel(enable_backward=False, module=module)
     def unpack(
@@ -458,16 +463,47 @@ def _build_unpack(dtype, T):
         textures: wp.array4d(dtype=T),
         decay: C,
     ):
-        """Texel of player p from its selected map, VQ-decoded and blended in place
-        (warp_runtime.texel_unpacker: the per-stage plan's texel body). ``codes`` are the
+        """TPT consecutive texels of a row of player p's map (the map's width a multiple of
+        TPT), VQ-decoded and blended in place: all of them read, then all written, so the
+        reads are not held behind the writes (the arrays may alias, as far as the compiler
+        knows), with the per-texel plan's arithmetic (warp_runtime.texel_unpacker). A
+        thread of TPT texels also halves the grid a launch walks through. ``codes`` are the
         block indices (maps, H/b, W/b) as raw little-endian bytes, ``code_bytes`` (1 or 2)
         each."""
-        p, texel = wp.tid()
+        p, group = wp.tid()
         width = textures.shape[2]
-        unpack_texel(textures, p, texel // width, texel % width, int(index[p]), codebook, codes, code_bytes, n_maps,
-                     n_by, n_bx, decay)
+        if wp.static(TPT == 1):
+            unpack_texel(textures, p, group // width, group % width, int(index[p]), codebook, codes, code_bytes,
+                         n_maps, n_by, n_bx, decay)
+        else:
+            y = (group * TPT) // width
+            x0 = (group * TPT) % width
+            k = int(index[p])
+            if k < 0 or k >= n_maps:
+                for t in range(wp.static(TPT)):
+                    for c in range(2):
+                        textures[p, y, x0 + t, c] = T(wp.nan)
+            else:
+                block = codebook.shape[1]
+                decoded = VT()
+                for t in range(wp.static(TPT)):
+                    x = x0 + t
+                    o = (k * n_by + y // block) * n_bx + x // block
+                    code = int(codes[o])
+                    if code_bytes == 2:
+                        code = int(codes[2 * o]) + int(codes[2 * o + 1]) * 256
+                    for c in range(2):
+                        decoded[2 * t + c] = C(codebook[code, y % block, x % block, c]) / C(127.5) - C(1.0)
+                out = decoded
+                if decay != C(0.0):
+                    for t in range(wp.static(TPT)):
+                        for c in range(2):
+                            out[2 * t + c] = (C(1.0) - decay) * decoded[2 * t + c] + decay * C(textures[p, y, x0 + t, c])
+                for t in range(wp.static(TPT)):
+                    for c in range(2):
+                        textures[p, y, x0 + t, c] = T(out[2 * t + c])
 
-    return SimpleNamespace(dtype=dtype, S=S, C=C, module=unpack.module, unpack=unpack)
+    return SimpleNamespace(dtype=dtype, S=S, C=C, texels=TPT, module=unpack.module, unpack=unpack)
 
 
 # ----------------------------------------------------------------------------- host side
@@ -548,7 +584,7 @@ class FusedPlan:
     """
 
     def __init__(self, wp, device, dtype, model, layout, buffers, drama=1.0, decay=0.0, block_dim=None,
-                 mlp_rows=None, deform_ppt=None, players_fast=True):
+                 mlp_rows=None, deform_ppt=None, players_fast=True, unpack_texels=UNPACK_TEXELS):
         if dtype not in DTYPES:
             raise ValueError(f"warp fused plan: dtype '{dtype}' is not supported; dtypes: {', '.join(DTYPES)}")
         if model.activation not in ACTIVATIONS or model.activation == "linear":
@@ -560,14 +596,19 @@ class FusedPlan:
         self.drama, self.decay = float(drama), float(decay)
         self.block_dim = int(block_dim or (THREADS if self.dev.is_cuda else 1))
         self.players_fast = bool(players_fast)
+        self._texels = int(unpack_texels)
         self.buffers = buffers
         self.allocations, self.per_player = {}, {}
         self._const = self._upload()
         self.k = self._kernels(mlp_rows, deform_ppt)
         # The inference kernel runs a lane per part of a sum on CUDA (unless block_dim is given).
         self.block_dims = {stage: self.block_dim for stage in self.k}
-        if "inference" in self.k and self.dev.is_cuda and not block_dim:
-            self.block_dims["inference"] = self.k["inference"].threads
+        if self.dev.is_cuda and not block_dim:
+            if "inference" in self.k:
+                self.block_dims["inference"] = self.k["inference"].threads
+            if "unpack" in self.k:
+                self.block_dims["unpack"] = PLAIN_THREADS
+        self._normals_block = PLAIN_THREADS if self.dev.is_cuda and not block_dim else self.block_dim
         t0 = time.perf_counter()
         for stage, kernels in self.k.items():
             wp.load_module(kernels.module, device=self.dev, block_dim=self.block_dims[stage])
@@ -589,7 +630,8 @@ class FusedPlan:
         if lay.runs("select"):
             k["select"] = select_kernels(dt, m.components)
         if lay.runs("unpack"):
-            k["unpack"] = unpack_kernels(dt, self.buffers["textures"].dtype)
+            texels = self._texels if m.map_shape[1] % self._texels == 0 else 1
+            k["unpack"] = unpack_kernels(dt, self.buffers["textures"].dtype, texels)
         return k
 
     def _array(self, key, a, dtype):
@@ -635,8 +677,8 @@ class FusedPlan:
         return self._wp.launch_tiled(kernel, dim=grid, inputs=inputs, device=self.dev,
                                      block_dim=block_dim or self.block_dim, record_cmd=True).launch
 
-    def _plain(self, kernel, dim, inputs):
-        return self._wp.launch(kernel, dim=dim, inputs=inputs, device=self.dev, block_dim=self.block_dim,
+    def _plain(self, kernel, dim, inputs, block_dim=None):
+        return self._wp.launch(kernel, dim=dim, inputs=inputs, device=self.dev, block_dim=block_dim or self.block_dim,
                                record_cmd=True).launch
 
     def _record(self, stage):
@@ -657,16 +699,17 @@ class FusedPlan:
                 self._tiled(k.skin, grid[::-1] if self.players_fast else grid, [
                     b["weights"][span], b["rotations"][span], c["basis"], c["mean"], c["heights"], c["rest"],
                     c["skin_weights"], b["offsets"], b["positions"], int(self.players_fast)]),
-                self._plain(k.normals, (p, n), [b["positions"], c["weld"], c["adj"], b["normals"]]),
+                self._plain(k.normals, (p, n), [b["positions"], c["weld"], c["adj"], b["normals"]],
+                            self._normals_block),
             ]
         if stage == "select":
             return [self._tiled(k.select, (p,), [b["weights"][span], c["keys_t"], b["index"]])]
         if stage == "unpack":
             h, w = m.map_shape
             code_bytes, n_maps, n_by, n_bx = c["code_shape"]
-            return [self._plain(k.unpack, (p, h * w), [
+            return [self._plain(k.unpack, (p, h * w // k.texels), [
                 b["index"], c["codebook"], c["codes"], code_bytes, n_maps, n_by, n_bx, b["textures"],
-                C(self.decay)])]
+                C(self.decay)], self.block_dims["unpack"])]
         raise ValueError(f"warp fused plan: unknown stage '{stage}'")
 
     # -- running -------------------------------------------------------------------------
