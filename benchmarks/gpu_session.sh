@@ -36,6 +36,8 @@ if has runtime; then
     --out "$out/runtime_stages_gpu.json" 2>&1 | tail -25
 fi
 if has bake; then
+  # The host kinematics a frame (numpy thread pool against compiled) on this host's cores.
+  timeout 120 python benchmarks/bake_kinematics.py --out "$out/bake_kinematics.json" 2>&1 | tail -3
   for b in ${BAKE_BACKENDS:-warp torch}; do
     python -m swishbench bake production.toml --backend "$b" --device cuda --out "/tmp/bake_$b" --force \
       > "$out/bake_production_$b.txt" 2>&1

@@ -612,8 +612,9 @@ class FusedPlan:
         t0 = time.perf_counter()
         for stage, kernels in self.k.items():
             wp.load_module(kernels.module, device=self.dev, block_dim=self.block_dims[stage])
-        self.compile_seconds = time.perf_counter() - t0
+        # Recording loads any other block_dim variant a launch needs (normals in the deform module).
         self.stages = {stage: self._record(stage) for stage in layout.stages}
+        self.compile_seconds = time.perf_counter() - t0
         self.frame = [(stage, self.stages[stage]) for stage in layout.stages]
 
     # -- kernels, constants ------------------------------------------------------------

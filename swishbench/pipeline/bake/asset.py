@@ -20,6 +20,17 @@ from swishbench.rig import JointLimits, Skeleton, angles_to_quats, skin, skin_we
 KINEMATICS_CHUNK = 256  # poses per kinematics task
 
 
+def _compiled_kinematics():
+    """kernels.kinematics_numba where numba is installed (imported on first use), else None."""
+    if not hasattr(_compiled_kinematics, "module"):
+        try:
+            from swishbench.kernels import kinematics_numba
+        except ImportError:
+            kinematics_numba = None
+        _compiled_kinematics.module = kinematics_numba
+    return _compiled_kinematics.module
+
+
 def _pool() -> ThreadPoolExecutor:
     if not hasattr(_pool, "executor"):
         try:
@@ -72,17 +83,23 @@ class AssetSetup:
     def kinematics(self, angles: np.ndarray) -> dict[str, np.ndarray]:
         """Kinematic state for poses (S, B, 4, 2): pins and posed colliders with leading (S, B).
 
-        Every pose is independent, so the S x B poses are split over a thread pool (numpy
-        releases the GIL): on a GPU bake this host work would otherwise outlast the solver.
+        Compiled (kernels/kinematics_numba.py, all poses in parallel) where numba is
+        installed, else numpy with the S x B poses split over a thread pool (numpy releases
+        the GIL): on a GPU bake this host work would otherwise outlast the solver.
         """
         lead = angles.shape[:2]
         flat = angles.reshape(-1, *angles.shape[2:])
-        chunks = [flat[i:i + KINEMATICS_CHUNK] for i in range(0, len(flat), KINEMATICS_CHUNK)]
-        parts = list(_pool().map(self._kinematics_flat, chunks)) if len(chunks) > 1 else [self._kinematics_flat(flat)]
+        compiled = _compiled_kinematics()
+        if compiled is not None:
+            parts = [self._kinematics_compiled(compiled, flat)]
+        else:
+            chunks = [flat[i:i + KINEMATICS_CHUNK] for i in range(0, len(flat), KINEMATICS_CHUNK)]
+            parts = list(_pool().map(self._kinematics_flat, chunks)) if len(chunks) > 1 else [self._kinematics_flat(flat)]
         return {k: np.ascontiguousarray(np.concatenate([p[k] for p in parts]).reshape(*lead, *parts[0][k].shape[1:]))
                 for k in parts[0]}
 
     def _kinematics_flat(self, angles: np.ndarray) -> dict[str, np.ndarray]:
+        """The kinematics of poses (P, 4, 2) in numpy: the reference of the compiled path."""
         R, t = self.transforms(angles)
         pinned = self.model.pinned
         pins = skin(self.sim.rest[pinned], self.sim_weights[pinned], R, t)
@@ -91,6 +108,31 @@ class AssetSetup:
         # the kinematic particles never sit inside a collider.
         push_out(pins, self.colliders, posed, self.config.solver.thickness)
         return {"pins": pins, "capsules": posed.capsules, "box_centers": posed.box_centers, "box_rot": posed.box_rot}
+
+    def _kinematics_compiled(self, k, angles: np.ndarray) -> dict[str, np.ndarray]:
+        """:meth:`_kinematics_flat` as one compiled pass over the poses (the box rotations,
+        the polar factor of the blended matrices, by numpy's SVD as ColliderRig.pose)."""
+        angles = np.ascontiguousarray(angles, dtype=np.float64)
+        n = len(angles)
+        pinned, rig, rest = self.model.pinned, self.collider_rig, self.colliders
+        cap_rest = np.ascontiguousarray(rest.capsules.reshape(-1, 3))
+        pins = np.empty((n, len(pinned), 3))
+        caps = np.empty((n, len(cap_rest), 3))
+        centers = np.empty((n, len(rest.box_centers), 3))
+        blend = np.empty((n, len(rest.box_centers), 3, 3))
+        k.pose_kinematics(angles, np.ascontiguousarray(self.skeleton.joint_heights, dtype=np.float64),
+                          np.ascontiguousarray(self.sim.rest[pinned]), np.ascontiguousarray(self.sim_weights[pinned]),
+                          cap_rest, np.ascontiguousarray(rig._cap_w), np.ascontiguousarray(rest.box_centers),
+                          np.ascontiguousarray(rig._box_w), pins, caps, centers, blend)
+        if len(rest.box_half):
+            u, _, vt = np.linalg.svd(blend)  # nearest rotation to the blended matrix
+            rot = u @ vt
+        else:
+            rot = np.zeros((n, 0, 3, 3))
+        caps = caps.reshape(n, -1, 2, 3)
+        k.push_out(pins, np.asarray(rest.radii, np.float64), np.asarray(rest.box_half, np.float64).reshape(-1, 3),
+                   caps, centers, np.ascontiguousarray(rot), float(self.config.solver.thickness))
+        return {"pins": pins, "capsules": caps, "box_centers": centers, "box_rot": rot}
 
     # ------------------------------------------------------------------ normal maps
     @cached_property
