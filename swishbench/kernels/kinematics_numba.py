@@ -22,7 +22,7 @@ of the numpy path, which stays the reference (tests/test_kinematics.py).
 import numpy as np
 from numba import njit, prange
 
-from swishbench.kernels.xpbd_numba import _collide_box, _collide_capsule
+from swishbench.kernels.xpbd_numba import push_out_pose
 
 
 @njit(cache=True, inline="always")
@@ -112,13 +112,6 @@ def pose_kinematics(angles, heights, pin_rest, pin_w, cap_rest, cap_w, box_rest,
 @njit(cache=True, parallel=True)
 def push_out(points, radii, box_half, capsules, box_centers, box_rot, thickness):
     """``xpbd_numba.push_out`` with the poses in parallel (each pose's bits are its own)."""
-    n = points.shape[1]
     for b in prange(points.shape[0]):
-        free = np.ones(n)
-        x = points[b]
-        before = x.copy()
-        for k in range(radii.shape[0]):
-            _collide_capsule(x, before, free, capsules[b, k], capsules[b, k], radii[k], thickness, 0.0)
-        for k in range(box_half.shape[0]):
-            _collide_box(x, before, free, box_centers[b, k], box_rot[b, k], box_centers[b, k], box_rot[b, k],
-                         box_half[k], thickness, 0.0)
+        push_out_pose(points[b], np.ones(points.shape[1]), radii, box_half, capsules[b], box_centers[b], box_rot[b],
+                      thickness)

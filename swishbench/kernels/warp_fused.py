@@ -57,7 +57,7 @@ from types import SimpleNamespace
 import numpy as np
 import warp as wp
 
-from swishbench.kernels.warp_runtime import ACTIVATIONS, DTYPES, N_SPINE, rotation_helpers, texel_unpacker
+from swishbench.kernels.warp_runtime import ACTIVATIONS, DTYPES, N_SPINE, rotation_helpers, texel_decoder
 
 N_FEATURES = 3 * N_SPINE  # SwishNet inputs: a rotation vector per spine joint
 MIN_NORMAL_LENGTH = 1e-30  # vertex normals: n / max(|n|, this)
@@ -448,7 +448,7 @@ def _build_select(dtype, K):
 def _build_unpack(dtype, T, TPT):
     S, C = DTYPES[dtype]
     module = f"swishbench_warp_fused_unpack_{dtype}_{T.__name__}_t{TPT}"
-    unpack_texel = texel_unpacker(C, T, module)
+    decode_texel, blend_texel = texel_decoder(C, module)
     VT = wp.types.vector(length=2 * TPT, dtype=C)  # TPT texels x 2 channels
 
     @wp.kernel(enable_backward=False, module=module)
@@ -466,42 +466,29 @@ def _build_unpack(dtype, T, TPT):
         """TPT consecutive texels of a row of player p's map (the map's width a multiple of
         TPT), VQ-decoded and blended in place: all of them read, then all written, so the
         reads are not held behind the writes (the arrays may alias, as far as the compiler
-        knows), with the per-texel plan's arithmetic (warp_runtime.texel_unpacker). A
-        thread of TPT texels also halves the grid a launch walks through. ``codes`` are the
-        block indices (maps, H/b, W/b) as raw little-endian bytes, ``code_bytes`` (1 or 2)
-        each."""
+        knows), with the per-stage plan's arithmetic (warp_runtime.texel_decoder). A
+        thread of TPT texels also divides the grid a launch walks through by TPT."""
         p, group = wp.tid()
         width = textures.shape[2]
-        if wp.static(TPT == 1):
-            unpack_texel(textures, p, group // width, group % width, int(index[p]), codebook, codes, code_bytes,
-                         n_maps, n_by, n_bx, decay)
+        y = (group * TPT) // width
+        x0 = (group * TPT) % width
+        k = int(index[p])
+        if k < 0 or k >= n_maps:  # no valid selection: a visible mark
+            for t in range(wp.static(TPT)):
+                for c in range(2):
+                    textures[p, y, x0 + t, c] = T(wp.nan)
         else:
-            y = (group * TPT) // width
-            x0 = (group * TPT) % width
-            k = int(index[p])
-            if k < 0 or k >= n_maps:
+            out = VT()
+            for t in range(wp.static(TPT)):
+                for c in range(2):
+                    out[2 * t + c] = decode_texel(codebook, codes, code_bytes, k, n_by, n_bx, y, x0 + t, c)
+            if decay != C(0.0):
                 for t in range(wp.static(TPT)):
                     for c in range(2):
-                        textures[p, y, x0 + t, c] = T(wp.nan)
-            else:
-                block = codebook.shape[1]
-                decoded = VT()
-                for t in range(wp.static(TPT)):
-                    x = x0 + t
-                    o = (k * n_by + y // block) * n_bx + x // block
-                    code = int(codes[o])
-                    if code_bytes == 2:
-                        code = int(codes[2 * o]) + int(codes[2 * o + 1]) * 256
-                    for c in range(2):
-                        decoded[2 * t + c] = C(codebook[code, y % block, x % block, c]) / C(127.5) - C(1.0)
-                out = decoded
-                if decay != C(0.0):
-                    for t in range(wp.static(TPT)):
-                        for c in range(2):
-                            out[2 * t + c] = (C(1.0) - decay) * decoded[2 * t + c] + decay * C(textures[p, y, x0 + t, c])
-                for t in range(wp.static(TPT)):
-                    for c in range(2):
-                        textures[p, y, x0 + t, c] = T(out[2 * t + c])
+                        out[2 * t + c] = blend_texel(out[2 * t + c], C(textures[p, y, x0 + t, c]), decay)
+            for t in range(wp.static(TPT)):
+                for c in range(2):
+                    textures[p, y, x0 + t, c] = T(out[2 * t + c])
 
     return SimpleNamespace(dtype=dtype, S=S, C=C, texels=TPT, module=unpack.module, unpack=unpack)
 

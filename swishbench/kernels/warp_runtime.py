@@ -70,13 +70,38 @@ def runtime_kernels(dtype):
     return _KERNELS[dtype]
 
 
+def texel_decoder(C, module):
+    """The VQ decode and temporal blend of one texel value in compute dtype ``C``, shared by
+    the unpack kernels of both plans (:func:`texel_unpacker` and the fused plan's):
+    ``decode_texel(codebook, codes, code_bytes, k, n_by, n_bx, y, x, c)`` is channel c of
+    texel (y, x) of map k; ``blend_texel(decoded, previous, decay)`` the temporal filter.
+    ``codes`` are the block indices (maps, H/b, W/b) as raw little-endian bytes,
+    ``code_bytes`` (1 or 2) each, so uint8 and uint16 databases share one function."""
+
+    @wp.func(module=module)
+    def decode_texel(
+        codebook: wp.array4d(dtype=wp.uint8), codes: wp.array(dtype=wp.uint8), code_bytes: int, k: int,
+        n_by: int, n_bx: int, y: int, x: int, c: int,
+    ):  # fmt: skip
+        block = codebook.shape[1]
+        o = (k * n_by + y // block) * n_bx + x // block
+        code = int(codes[o])
+        if code_bytes == 2:
+            code = int(codes[2 * o]) + int(codes[2 * o + 1]) * 256
+        return C(codebook[code, y % block, x % block, c]) / C(127.5) - C(1.0)
+
+    @wp.func(module=module)
+    def blend_texel(decoded: C, previous: C, decay: C):
+        return (C(1.0) - decay) * decoded + decay * previous
+
+    return decode_texel, blend_texel
+
+
 def texel_unpacker(C, T, module):
-    """The per-texel body both plans' unpack kernels share (the per-stage ``unpack`` here
-    and the fused ``select_unpack``): texel (y, x) of player p from map k, VQ-decoded and
-    blended into ``textures`` (stored in T) at ``decay``, computed in C; NaN where k is
-    no valid selection (a visible mark). ``codes`` are the block indices (maps, H/b, W/b)
-    as raw little-endian bytes, ``code_bytes`` (1 or 2) each, so uint8 and uint16
-    databases share one function."""
+    """The per-texel body of the per-stage ``unpack`` kernel: texel (y, x) of player p from
+    map k, VQ-decoded and blended into ``textures`` (stored in T) at ``decay``, computed in
+    C; NaN where k is no valid selection (a visible mark). See :func:`texel_decoder`."""
+    decode_texel, blend_texel = texel_decoder(C, module)
 
     @wp.func(module=module)
     def unpack_texel(
@@ -88,16 +113,10 @@ def texel_unpacker(C, T, module):
             for c in range(2):
                 textures[p, y, x, c] = T(wp.nan)
         else:
-            block = codebook.shape[1]
-            o = (k * n_by + y // block) * n_bx + x // block
-            code = int(codes[o])
-            if code_bytes == 2:
-                code = int(codes[2 * o]) + int(codes[2 * o + 1]) * 256
             for c in range(2):
-                decoded = C(codebook[code, y % block, x % block, c]) / C(127.5) - C(1.0)
-                out = decoded
+                out = decode_texel(codebook, codes, code_bytes, k, n_by, n_bx, y, x, c)
                 if decay != C(0.0):
-                    out = (C(1.0) - decay) * decoded + decay * C(textures[p, y, x, c])
+                    out = blend_texel(out, C(textures[p, y, x, c]), decay)
                 textures[p, y, x, c] = T(out)
 
     return unpack_texel
