@@ -69,13 +69,13 @@ def _graph(wp, dev, issue, *keep):
     return replay
 
 
-def plan_frame(rt, block_dim, rows, ppt):
+def plan_frame(rt, block_dim, rows, ppt, kernel=None):
     """A fused plan of other block shapes over the runtime's buffers, as one CUDA graph."""
     from swishbench.kernels.warp_fused import FusedPlan
 
     wp = rt._wp
     plan = FusedPlan(wp, rt._dev, rt.dtype, rt.model, rt.layout, rt.buffers, drama=rt.drama, decay=rt.decay,
-                     block_dim=block_dim, mlp_rows=rows, deform_ppt=ppt)
+                     block_dim=int(block_dim) or None, mlp_rows=int(rows), deform_ppt=int(ppt), deform_kernel=kernel)
     return _graph(wp, rt._dev, plan.run_frame, plan)
 
 
@@ -116,7 +116,8 @@ def main() -> None:
     ap.add_argument("--reps", type=int, default=50)
     ap.add_argument("--fork", action="store_true", help="the forked frame (select + unpack on a second stream)")
     ap.add_argument("--sweep", default="",
-                    help="plans to compare beside the runtime's, e.g. '128:1:1,256:8:4' (block_dim:mlp_rows:deform_ppt)")
+                    help="plans to compare beside the runtime's, e.g. '0:1:1:split,0:8:4:block' "
+                         "(block_dim (0: the plan's):mlp_rows:deform_ppt[:deform_kernel])")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
     if args.model:
@@ -131,7 +132,7 @@ def main() -> None:
         rt = build_runtime(model, "warp:cuda", players, decay=0.25,
                            options={"warp": {"fused": True, "fork": args.fork}}, layout=Layout.full(players))
         rt.set_rotations(random_rotations(players, rng))
-        plans = [("runtime", rt.frame)] + [(v, plan_frame(rt, *map(int, v.split(":")))) for v in args.sweep.split(",") if v]
+        plans = [("runtime", rt.frame)] + [(v, plan_frame(rt, *v.split(":"))) for v in args.sweep.split(",") if v]
         plans += floors(rt, players)
         for label, frame in plans:
             row = {"players": players, "plan": label, **profile(frame, args.reps)}

@@ -189,7 +189,8 @@ def test_fused_stages(wp, fused, dtype, players, mesh):
 @pytest.mark.parametrize("dtype", DTYPES)
 def test_fused_frame(wp, fused, dtype, players, mesh):
     case = Case(wp, fused, "frame", dtype, players, mesh)
-    assert case.plan.launches() == 5, f"launches={case.plan.launches()}, but should be 5 [{case.id}]"
+    want = 3 + case.plan.k["deform"].launches  # infer, deform (1 or 2), select, unpack
+    assert case.plan.launches() == want, f"launches={case.plan.launches()}, but should be {want} [{case.id}]"
     case.plan.run_frame()
     wp.synchronize_device(DEVICE)
     case.check_frame()
@@ -241,13 +242,14 @@ def test_frame_equals_stages(wp, fused):
     for name, value in frame.items():
         np.testing.assert_array_equal(case.read(name), value, err_msg=f"{name} [{case.id}]")
     owners = {stage: len(launches) for stage, launches in case.plan.frame}
-    assert owners == {"inference": 1, "deform": 2, "select": 1, "unpack": 1}, f"frame={owners}"
+    assert owners == {"inference": 1, "deform": 1, "select": 1, "unpack": 1}, f"frame={owners}"
 
 
+@pytest.mark.parametrize("kernel", ("block", "split"))
 @pytest.mark.parametrize("rows, ppt", ((8, 4), (3, 2), (1, 1)))
 @pytest.mark.parametrize("lanes", (False, True), ids=("one-lane", "lanes"))
 @pytest.mark.parametrize("dtype", ("float64", "float32"))
-def test_block_shapes_match_the_reference(wp, fused, dtype, lanes, rows, ppt):
+def test_block_shapes_match_the_reference(wp, fused, dtype, lanes, rows, ppt, kernel):
     """Players a block of the inference kernel and players a thread of the skinning kernel
     (chosen by size in a run: fused.mlp_rows, fused.deform_ppt) at every shape, over player
     counts that leave partial blocks, with one lane a block and with THREADS lanes."""
@@ -257,8 +259,10 @@ def test_block_shapes_match_the_reference(wp, fused, dtype, lanes, rows, ppt):
         case = Case(wp, fused, f"shape-r{rows}-t{ppt}-{lanes}", dtype, 37, "1k",
                     block_dim=fused.THREADS if lanes else None)
         case.plan = fused.FusedPlan(wp, case.device, dtype, case.model, case.layout, case.buffers, drama=DRAMA,
-                                    decay=DECAY, block_dim=case.plan.block_dim, mlp_rows=rows, deform_ppt=ppt)
-        assert case.plan.k["inference"].rows == rows and case.plan.k["deform"].ppt == ppt
+                                    decay=DECAY, block_dim=case.plan.block_dim, mlp_rows=rows, deform_ppt=ppt,
+                                    deform_kernel=kernel)
+        k = case.plan.k
+        assert k["inference"].rows == rows and k["deform"].ppt == ppt and k["deform"].kind == kernel
         case.plan.run("inference")
         case.check_weights()
         case.write("weights", case.want["weights"])
@@ -308,6 +312,29 @@ def test_unpack_texels_a_thread_write_the_same_bits(wp, fused, dtype, decay):
     assert np.abs(got[1][ok] - want[ok]).max() <= tol
 
 
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_one_launch_deform_writes_the_split_deforms_bits(wp, fused, cpu_blocks, dtype):
+    """The one-launch deform (positions kept in shared memory for the normals) and skin
+    then normals write the same bits, at a player count that leaves a partial block, on
+    THREADS lanes a block; a mesh whose positions do not fit shared memory gets the split."""
+    case = Case(wp, fused, "block-vs-split", dtype, 11, "1k", block_dim=fused.THREADS)
+    got = {}
+    for kernel in ("block", "split"):
+        case.poison()
+        case.write("rotations", case.rotations)
+        case.write("weights", case.want["weights"])
+        plan = fused.FusedPlan(wp, case.device, dtype, case.model, case.layout, case.buffers, block_dim=fused.THREADS,
+                               deform_ppt=4, deform_kernel=kernel)
+        assert plan.k["deform"].kind == kernel and len(plan.stages["deform"]) == plan.k["deform"].launches
+        plan.run("deform")
+        got[kernel] = {name: case.read(name) for name in ("offsets", "positions", "normals")}
+        case.check_deform()
+    for name in got["block"]:
+        np.testing.assert_array_equal(got["block"][name], got["split"][name], err_msg=name)
+    assert fused.deform_block_fits("float32", 1, 1025) and not fused.deform_block_fits("float64", 4, 4100)
+    assert fused.deform_block_threads(1025) == 352 and fused.deform_block_threads(300) == 320
+
+
 def test_block_shapes_follow_the_player_count(fused):
     assert fused.mlp_rows(1) == fused.mlp_rows(fused.MLP_ONE_ROW_PLAYERS) == 1
     assert fused.mlp_rows(fused.MLP_ONE_ROW_PLAYERS + 1) == fused.MLP_ROWS
@@ -319,13 +346,14 @@ def test_skin_grid_orders_agree(wp, fused):
     the same bits."""
     case = Case(wp, fused, "grid", "float32", 40, "1k")
     case.write("weights", case.want["weights"])
-    case.plan.run("deform")
+    fused.FusedPlan(wp, case.device, "float32", case.model, case.layout, case.buffers, deform_kernel="split").run("deform")
     first = {name: case.read(name) for name in ("offsets", "positions", "normals")}
     case.check_deform()
     case.poison()
     case.write("rotations", case.rotations)
     case.write("weights", case.want["weights"])
-    fused.FusedPlan(wp, case.device, "float32", case.model, case.layout, case.buffers, players_fast=False).run("deform")
+    fused.FusedPlan(wp, case.device, "float32", case.model, case.layout, case.buffers, players_fast=False,
+                    deform_kernel="split").run("deform")
     for name, value in first.items():
         np.testing.assert_array_equal(case.read(name), value, err_msg=f"{name} [{case.id}]")
 
@@ -400,7 +428,7 @@ def test_allocations_and_plan_shape(wp, fused):
     # float16 positions are float32 buffers of the runtime (WIDE_BUFFERS): no workspace of the plan's own
     assert set(plan.allocations) == {"mlp", "basis", "mesh", "keys", "db"}, plan.allocations
     assert plan.per_player == {}
-    assert {s: len(v) for s, v in plan.stages.items()} == {"inference": 1, "deform": 2, "select": 1, "unpack": 1}
+    assert {s: len(v) for s, v in plan.stages.items()} == {"inference": 1, "deform": 1, "select": 1, "unpack": 1}
     normals_only = Case(wp, fused, "alloc", "float32", 7, "tiny", (0, 7)).plan
     assert set(normals_only.allocations) == {"mlp", "keys", "db"}, normals_only.allocations
     assert normals_only.launches() == 3

@@ -5,7 +5,7 @@
 # one tiled GEMM per dense layer, PCA decode, forward kinematics, skinning, zeroing,
 # face normals with atomics, vertex normals, key distances, nearest key, unpack) costs
 # ~98 us a frame at 93 players on an H100. This plan runs the same stages (same
-# definitions as the float64 oracle :mod:`swishbench.kernels.runtime_numpy`) in 5
+# definitions as the float64 oracle :mod:`swishbench.kernels.runtime_numpy`) in 4
 # launches, written for latency: at 93 players a frame is a few us of work, and what
 # costs is a thread waiting on a chain of dependent memory reads. So every kernel gives
 # a thread one item, and every inner loop has a compile-time trip count and is unrolled
@@ -18,18 +18,20 @@
 #                         previous layer's activations in shared memory (ping-pong rows);
 #                         each sum split in parts (HIDDEN_PARTS, OUT_PARTS), a lane a part
 #                         (512 lanes a block on CUDA), so a lane's chain of reads is short.
-#   2 skin     deform     one block of PLAYER_LANES x ``ppt`` players x DEFORM_VERTS
-#                         vertices, a thread one vertex of ``ppt`` players: forward
-#                         kinematics of the block's players into a shared tile, PCA
-#                         decode (the vertex's K x 3 basis values read once for its
-#                         players), blended LBS; writes offsets and positions.
-#   3 normals  deform     one thread per (player, vertex): the area-weighted normals of
-#                         the faces of its weld id, from a padded adjacency (MAXF
-#                         corner triples an id, zero-area padding), no atomics, the same
-#                         normal on both sides of a seam.
-#   4 select   select     one block per player, a lane per key: squared distances, then
+#   2 deform   deform     one block of ``ppt`` players (1 at <= DEFORM_PPT_PLAYERS, else
+#                         DEFORM_PPT), a lane a vertex: forward kinematics into a shared
+#                         tile, PCA decode (a vertex's K x 3 basis values read once for the
+#                         block's players), blended LBS, the positions kept in shared
+#                         memory, then each vertex's normal from there: the area-weighted
+#                         normals of the faces of its weld id, from a padded adjacency
+#                         (MAXF corner triples an id, zero-area padding; the same normal on
+#                         both sides of a seam). Where the positions do not fit
+#                         DEFORM_BLOCK_SHARED_BYTES, two launches instead (``skin``: blocks
+#                         of players x DEFORM_VERTS vertices; ``normals``: a thread per
+#                         (player, vertex) reading the positions back), with the same bits.
+#   3 select   select     one block per player, a lane per key: squared distances, then
 #                         two block reductions (minimum, then lowest index at it).
-#   5 unpack   unpack     one thread per UNPACK_TEXELS texels of a row: VQ decode + temporal
+#   4 unpack   unpack     one thread per UNPACK_TEXELS texels of a row: VQ decode + temporal
 #                         blend, all reads before all writes.
 #
 # Stages run alone from :attr:`FusedPlan.stages`; :attr:`FusedPlan.frame` is the same
@@ -74,6 +76,8 @@ PLAYER_LANES = 4  # player lanes a block of the skinning kernel
 DEFORM_VERTS = 32  # vertices a block of the skinning kernel (PLAYER_LANES x DEFORM_VERTS = THREADS)
 DEFORM_PPT_PLAYERS = 512  # above this many players, DEFORM_PPT players a thread: basis reads amortised
 DEFORM_PPT = 4
+DEFORM_BLOCK_MAX_THREADS = 512  # the one-launch deform: lanes a block on CUDA, at most
+DEFORM_BLOCK_SHARED_BYTES = 96 * 1024  # ... and its players' positions in shared memory, at most
 MAXF_ALIGN = 4  # a weld id's corner triples, padded to a multiple of this
 PLAIN_THREADS = 256  # threads a block of the untiled launches (normals, unpack) on CUDA: half the blocks of 128
 UNPACK_TEXELS = 4  # texels a thread of the unpack kernel, where the map's width is a multiple of it (else 1)
@@ -106,9 +110,13 @@ def infer_kernels(dtype, hidden, components, rows):
     return _cached(("infer", dtype, int(hidden), int(components), int(rows)), _build_infer)
 
 
-def deform_kernels(dtype, components, ppt, max_faces):
-    """skin and normals of one storage dtype, K, players a thread and corner triples an id."""
-    return _cached(("deform", dtype, int(components), int(ppt), int(max_faces)), _build_deform)
+def deform_kernels(dtype, components, ppt, max_faces, n_vert=None):
+    """The deform kernels of one storage dtype, K, players a thread and corner triples an
+    id: with ``n_vert``, the one-launch block kernel for meshes of that many vertices,
+    else skin and normals."""
+    if n_vert is None:
+        return _cached(("deform", dtype, int(components), int(ppt), int(max_faces)), _build_deform)
+    return _cached(("deform_block", dtype, int(components), int(ppt), int(max_faces), int(n_vert)), _build_deform_block)
 
 
 def select_kernels(dtype, components):
@@ -272,15 +280,15 @@ def _build_infer(dtype, HIDDEN, K, ROWS):
 
 
 # ----------------------------------------------------------------------------- 2, 3 deform
-def _build_deform(dtype, K, PPT, MAXF):
-    S, C = DTYPES[dtype]
-    module = f"swishbench_warp_fused_deform_{dtype}_k{K}_t{PPT}_f{MAXF}"
+def _deform_funcs(S, C, K, PPT, module):
+    """The per-vertex pieces both deform plans share (the same arithmetic, so the same
+    bits): ``joint_transform``, ``decode_vertex`` (a vertex's offsets for PPT players),
+    ``place_vertex`` (one player's LBS of it, its offset stored) and ``unit``."""
     h = rotation_helpers(C, module)
     V3 = h.V3
     load_quat, quat_matrix = h.load_quat, h.quat_matrix
     M34 = wp.types.matrix(shape=(3, 4), dtype=C)  # skinning transform [R | t]
     VO = wp.types.vector(length=3 * PPT, dtype=C)  # a vertex's offsets for PPT players
-    PG = PLAYER_LANES * PPT  # players a block
 
     @wp.func(module=module)
     def joint_transform(rot: wp.array3d(dtype=C), heights: wp.array(dtype=C), p: int, joint: int):
@@ -301,6 +309,65 @@ def _build_deform(dtype, K, PPT, MAXF):
             rot_w[2, 0], rot_w[2, 1], rot_w[2, 2], t[2],
         )  # fmt: skip
 
+    @wp.func(module=module)
+    def decode_vertex(weights: wp.array2d(dtype=S), basis: wp.array2d(dtype=S), first: int, stride: int, last: int,
+                      v: int):  # fmt: skip
+        """weights @ basis at vertex v for players first + stride q (q < PPT; rows past
+        ``last`` read row ``last``): the sum over K in order. The vertex's K x 3 basis
+        values are read once for its PPT players."""
+        acc = VO()
+        for k in range(wp.static(K)):
+            b0 = C(basis[k, 3 * v])
+            b1 = C(basis[k, 3 * v + 1])
+            b2 = C(basis[k, 3 * v + 2])
+            for q in range(wp.static(PPT)):
+                wk = C(weights[wp.min(first + stride * q, last), k])
+                acc[3 * q] = acc[3 * q] + wk * b0
+                acc[3 * q + 1] = acc[3 * q + 1] + wk * b1
+                acc[3 * q + 2] = acc[3 * q + 2] + wk * b2
+        return acc
+
+    @wp.func(module=module)
+    def place_vertex(acc: VO, q: int, p: int, v: int, T1: M34, T2: M34, T3: M34, T4: M34, mean: wp.array(dtype=C),
+                     rest: wp.array2d(dtype=C), skin_weights: wp.array2d(dtype=C),
+                     offsets: wp.array3d(dtype=S)):  # fmt: skip
+        """Player p's vertex v: offset = mean + acc[q] (stored), position = (sum_j w_vj
+        [R_j | t_j]) (rest + offset) with T1..T4 the spine joints' transforms."""
+        w0 = skin_weights[v, 0]  # pelvis: the identity
+        T = M34(w0, C(0.0), C(0.0), C(0.0), C(0.0), w0, C(0.0), C(0.0), C(0.0), C(0.0), w0, C(0.0))
+        T = T + skin_weights[v, 1] * T1
+        T = T + skin_weights[v, 2] * T2
+        T = T + skin_weights[v, 3] * T3
+        T = T + skin_weights[v, 4] * T4
+        x = V3()
+        for c in range(3):
+            o = mean[3 * v + c] + acc[3 * q + c]
+            offsets[p, v, c] = S(o)
+            x[c] = rest[v, c] + o
+        return V3(((T[0, 0] * x[0] + T[0, 1] * x[1]) + T[0, 2] * x[2]) + T[0, 3],
+                  ((T[1, 0] * x[0] + T[1, 1] * x[1]) + T[1, 2] * x[2]) + T[1, 3],
+                  ((T[2, 0] * x[0] + T[2, 1] * x[1]) + T[2, 2] * x[2]) + T[2, 3])
+
+    @wp.func(module=module)
+    def unit(n: V3):
+        length = wp.max(wp.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]), C(MIN_NORMAL_LENGTH))
+        return V3(n[0] / length, n[1] / length, n[2] / length)
+
+    return SimpleNamespace(V3=V3, M34=M34, VO=VO, joint_transform=joint_transform, decode_vertex=decode_vertex,
+                           place_vertex=place_vertex, unit=unit)
+
+
+def _build_deform(dtype, K, PPT, MAXF):
+    """The split deform: ``skin`` (blocks of players x vertices) then ``normals`` (a
+    thread per (player, vertex), positions read back from global memory): for meshes
+    whose positions do not fit a block's shared memory (:func:`deform_block_fits`)."""
+    S, C = DTYPES[dtype]
+    module = f"swishbench_warp_fused_deform_{dtype}_k{K}_t{PPT}_f{MAXF}"
+    f = _deform_funcs(S, C, K, PPT, module)
+    V3, M34 = f.V3, f.M34
+    joint_transform, decode_vertex, place_vertex, unit = f.joint_transform, f.decode_vertex, f.place_vertex, f.unit
+    PG = PLAYER_LANES * PPT  # players a block
+
     @wp.kernel(enable_backward=False, module=module)
     def skin(
         weights: wp.array2d(dtype=S),
@@ -316,11 +383,10 @@ def _build_deform(dtype, K, PPT, MAXF):
     ):
         """Decode + forward kinematics + blended LBS of PG players x DEFORM_VERTS vertices.
 
-        offsets = mean + weights @ basis (the sum over K in order, then the mean);
-        positions = (sum_j w_vj [R_j | t_j]) (rest + offset). Rotations and positions are
-        stored in the compute precision (backends.base.WIDE_BUFFERS). ``players_fast``: the
-        grid is (vertex chunks, player chunks), so that consecutive blocks share basis
-        columns (L1/L2 hits); else (player chunks, vertex chunks)."""
+        Rotations and positions are stored in the compute precision
+        (backends.base.WIDE_BUFFERS). ``players_fast``: the grid is (vertex chunks, player
+        chunks), so that consecutive blocks share basis columns (L1/L2 hits); else
+        (player chunks, vertex chunks)."""
         g0, g1, lane = wp.tid()
         bp = g0
         bv = g1
@@ -350,31 +416,16 @@ def _build_deform(dtype, K, PPT, MAXF):
             pl = slot // DEFORM_VERTS
             v = v0 + slot % DEFORM_VERTS
             if slot < PLAYER_LANES * DEFORM_VERTS and v < n_vert:
-                acc = VO()
-                for k in range(wp.static(K)):
-                    b0 = C(basis[k, 3 * v])
-                    b1 = C(basis[k, 3 * v + 1])
-                    b2 = C(basis[k, 3 * v + 2])
-                    for q in range(wp.static(PPT)):
-                        wk = C(weights[wp.min(p0 + pl + PLAYER_LANES * q, players - 1), k])
-                        acc[3 * q] = acc[3 * q] + wk * b0
-                        acc[3 * q + 1] = acc[3 * q + 1] + wk * b1
-                        acc[3 * q + 2] = acc[3 * q + 2] + wk * b2
-                w0 = skin_weights[v, 0]  # pelvis: the identity
+                acc = decode_vertex(weights, basis, p0 + pl, PLAYER_LANES, players - 1, v)
                 for q in range(wp.static(PPT)):
                     row = pl + PLAYER_LANES * q
                     p = p0 + row
                     if p < players:
-                        T = M34(w0, C(0.0), C(0.0), C(0.0), C(0.0), w0, C(0.0), C(0.0), C(0.0), C(0.0), w0, C(0.0))
-                        for j in range(N_SPINE):
-                            T = T + skin_weights[v, j + 1] * wp.tile_extract(fk, row, j)
-                        x = V3()
+                        x = place_vertex(acc, q, p, v, wp.tile_extract(fk, row, 0), wp.tile_extract(fk, row, 1),
+                                         wp.tile_extract(fk, row, 2), wp.tile_extract(fk, row, 3), mean, rest,
+                                         skin_weights, offsets)
                         for c in range(3):
-                            o = mean[3 * v + c] + acc[3 * q + c]
-                            offsets[p, v, c] = S(o)
-                            x[c] = rest[v, c] + o
-                        for c in range(3):
-                            positions[p, v, c] = ((T[c, 0] * x[0] + T[c, 1] * x[1]) + T[c, 2] * x[2]) + T[c, 3]
+                            positions[p, v, c] = x[c]
 
     @wp.kernel(enable_backward=False, module=module)
     def normals(
@@ -397,12 +448,116 @@ def _build_deform(dtype, K, PPT, MAXF):
             e1 = V3(positions[p, i1, 0], positions[p, i1, 1], positions[p, i1, 2]) - a
             e2 = V3(positions[p, i2, 0], positions[p, i2, 1], positions[p, i2, 2]) - a
             n = n + wp.cross(e1, e2)
-        length = wp.max(wp.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]), C(MIN_NORMAL_LENGTH))
+        nn = unit(n)
         for c in range(3):
-            out[p, v, c] = S(n[c] / length)
+            out[p, v, c] = S(nn[c])
 
-    return SimpleNamespace(dtype=dtype, S=S, C=C, ppt=PPT, players=PG, max_faces=MAXF, module=skin.module,
-                           skin=skin, normals=normals)
+    return SimpleNamespace(dtype=dtype, S=S, C=C, kind="split", ppt=PPT, players=PG, max_faces=MAXF,
+                           module=skin.module, skin=skin, normals=normals, launches=2)
+
+
+def deform_block_threads(n_vert):
+    """Threads a block of the one-launch deform: the vertices in as few steps of at most
+    DEFORM_BLOCK_MAX_THREADS lanes as they fit, each step's lanes a whole number of warps."""
+    steps = -(-int(n_vert) // DEFORM_BLOCK_MAX_THREADS)
+    return _round_up(-(-int(n_vert) // steps), 32)
+
+
+def deform_block_fits(dtype, ppt, n_vert):
+    """Whether a block's players' positions fit DEFORM_BLOCK_SHARED_BYTES of shared memory."""
+    itemsize = 8 if dtype == "float64" else 4  # the compute precision's
+    return ppt * n_vert * 3 * itemsize <= DEFORM_BLOCK_SHARED_BYTES
+
+
+def _build_deform_block(dtype, K, PPT, MAXF, NV):
+    """The one-launch deform: a block per PPT players, every vertex of them."""
+    S, C = DTYPES[dtype]
+    module = f"swishbench_warp_fused_deform_block_{dtype}_k{K}_t{PPT}_f{MAXF}_n{NV}"
+    f = _deform_funcs(S, C, K, PPT, module)
+    V3, M34, VO = f.V3, f.M34, f.VO
+    joint_transform, decode_vertex, place_vertex, unit = f.joint_transform, f.decode_vertex, f.place_vertex, f.unit
+    PNV = PPT * NV
+
+    @wp.kernel(enable_backward=False, module=module)
+    def deform(
+        weights: wp.array2d(dtype=S),
+        rot: wp.array3d(dtype=C),
+        basis: wp.array2d(dtype=S),
+        mean: wp.array(dtype=C),
+        heights: wp.array(dtype=C),
+        rest: wp.array2d(dtype=C),
+        skin_weights: wp.array2d(dtype=C),
+        weld: wp.array(dtype=wp.int32),
+        adj: wp.array3d(dtype=wp.int32),
+        offsets: wp.array3d(dtype=S),
+        positions: wp.array3d(dtype=C),
+        normals: wp.array3d(dtype=S),
+    ):
+        """Decode + forward kinematics + blended LBS of PPT players, their positions kept in
+        shared memory, then their vertex normals from there (the split plan's arithmetic:
+        the same bits as skin then normals, without a launch between them and without the
+        normals' reads of the positions from global memory)."""
+        blk, lane = wp.tid()
+        threads = wp.block_dim()
+        players = positions.shape[0]
+        base = blk * PPT
+
+        fk = wp.tile_zeros(shape=(PPT, N_SPINE), dtype=M34, storage="shared")
+        for step in range((PPT * N_SPINE + threads - 1) // threads):
+            item = step * threads + lane
+            row = item // N_SPINE
+            j = item % N_SPINE
+            ok = item < PPT * N_SPINE and base + row < players
+            T = M34()
+            if ok:
+                T = joint_transform(rot, heights, base + row, j + 1)
+            wp.tile_scatter_masked(fk, row, j, T, ok)
+
+        pos = wp.tile_zeros(shape=(PNV, 3), dtype=C, storage="shared")
+        for step in range((NV + threads - 1) // threads):
+            v = step * threads + lane
+            ok = v < NV
+            vc = wp.min(v, NV - 1)
+            acc = VO()
+            if ok:
+                acc = decode_vertex(weights, basis, base, 1, players - 1, v)
+            for q in range(wp.static(PPT)):
+                p = base + q
+                x = V3()
+                if ok and p < players:
+                    x = place_vertex(acc, q, p, v, wp.tile_extract(fk, q, 0), wp.tile_extract(fk, q, 1),
+                                     wp.tile_extract(fk, q, 2), wp.tile_extract(fk, q, 3), mean, rest, skin_weights,
+                                     offsets)
+                    for c in range(3):
+                        positions[p, v, c] = x[c]
+                for c in range(3):
+                    wp.tile_scatter_masked(pos, q * NV + vc, c, x[c], ok)
+
+        for step in range((NV + threads - 1) // threads):
+            v = step * threads + lane
+            if v < NV:
+                u = weld[v]
+                for q in range(wp.static(PPT)):
+                    p = base + q
+                    if p < players:
+                        r = q * NV
+                        n = V3()
+                        for e in range(wp.static(MAXF)):
+                            i0 = r + adj[u, e, 0]
+                            i1 = r + adj[u, e, 1]
+                            i2 = r + adj[u, e, 2]
+                            a = V3(wp.tile_extract(pos, i0, 0), wp.tile_extract(pos, i0, 1), wp.tile_extract(pos, i0, 2))
+                            e1 = V3(wp.tile_extract(pos, i1, 0), wp.tile_extract(pos, i1, 1),
+                                    wp.tile_extract(pos, i1, 2)) - a
+                            e2 = V3(wp.tile_extract(pos, i2, 0), wp.tile_extract(pos, i2, 1),
+                                    wp.tile_extract(pos, i2, 2)) - a
+                            n = n + wp.cross(e1, e2)
+                        nn = unit(n)
+                        for c in range(3):
+                            normals[p, v, c] = S(nn[c])
+
+    return SimpleNamespace(dtype=dtype, S=S, C=C, kind="block", ppt=PPT, players=PPT, max_faces=MAXF, module=deform.module,
+                           deform=deform, launches=1, threads=deform_block_threads(NV))
 
 
 # ----------------------------------------------------------------------------- 4 select
@@ -549,7 +704,7 @@ def padded_mlp(model, hidden):
 
 
 class FusedPlan:
-    """The runtime frame as 5 recorded launches over a runtime's buffers.
+    """The runtime frame as 4 recorded launches (5 with the split deform) over a runtime's buffers.
 
     ``buffers`` are the runtime's per-player arrays (the contract's names, those
     ``layout.buffers()`` lists, storage dtype; ``index`` int32): ``rotations`` (P, 4, 4),
@@ -566,12 +721,13 @@ class FusedPlan:
 
     Tuning (defaults are the design's): ``block_dim`` threads a block (THREADS on CUDA, 1
     on CPU), ``mlp_rows`` players a block of the inference kernel (:func:`mlp_rows`),
-    ``deform_ppt`` players a thread of the skinning kernel (:func:`deform_ppt`),
-    ``players_fast`` the skinning grid order.
+    ``deform_ppt`` players a deform block (a thread, split) (:func:`deform_ppt`),
+    ``deform_kernel`` "block" (one launch; the default where it fits) or "split",
+    ``players_fast`` the split skinning grid order, ``unpack_texels`` texels a thread.
     """
 
     def __init__(self, wp, device, dtype, model, layout, buffers, drama=1.0, decay=0.0, block_dim=None,
-                 mlp_rows=None, deform_ppt=None, players_fast=True, unpack_texels=UNPACK_TEXELS):
+                 mlp_rows=None, deform_ppt=None, players_fast=True, unpack_texels=UNPACK_TEXELS, deform_kernel=None):
         if dtype not in DTYPES:
             raise ValueError(f"warp fused plan: dtype '{dtype}' is not supported; dtypes: {', '.join(DTYPES)}")
         if model.activation not in ACTIVATIONS or model.activation == "linear":
@@ -584,6 +740,7 @@ class FusedPlan:
         self.block_dim = int(block_dim or (THREADS if self.dev.is_cuda else 1))
         self.players_fast = bool(players_fast)
         self._texels = int(unpack_texels)
+        self._deform_kind = deform_kernel
         self.buffers = buffers
         self.allocations, self.per_player = {}, {}
         self._const = self._upload()
@@ -595,6 +752,8 @@ class FusedPlan:
                 self.block_dims["inference"] = self.k["inference"].threads
             if "unpack" in self.k:
                 self.block_dims["unpack"] = PLAIN_THREADS
+            if "deform" in self.k and self.k["deform"].kind == "block":
+                self.block_dims["deform"] = self.k["deform"].threads
         self._normals_block = PLAIN_THREADS if self.dev.is_cuda and not block_dim else self.block_dim
         t0 = time.perf_counter()
         for stage, kernels in self.k.items():
@@ -613,8 +772,12 @@ class FusedPlan:
             hidden = _round_up(max(W.shape[0] for W in m.net_weights[:-1]), MLP_ALIGN)
             k["inference"] = infer_kernels(dt, hidden, m.components, rows or mlp_rows(lay.count("inference")))
         if lay.runs("deform"):
-            k["deform"] = deform_kernels(dt, m.components, ppt or deform_ppt(lay.count("deform")),
-                                         self._const["adj"].shape[1])
+            ppt = ppt or deform_ppt(lay.count("deform"))
+            kind = self._deform_kind or ("block" if deform_block_fits(dt, ppt, len(m.rest)) else "split")
+            if kind not in ("block", "split"):
+                raise ValueError(f"warp fused plan: deform_kernel '{kind}' is not one of block, split")
+            k["deform"] = deform_kernels(dt, m.components, ppt, self._const["adj"].shape[1],
+                                         len(m.rest) if kind == "block" else None)
         if lay.runs("select"):
             k["select"] = select_kernels(dt, m.components)
         if lay.runs("unpack"):
@@ -682,6 +845,11 @@ class FusedPlan:
                 self.block_dims["inference"])]
         if stage == "deform":
             n = len(m.rest)
+            if k.kind == "block":
+                return [self._tiled(k.deform, (-(-p // k.players),), [
+                    b["weights"][span], b["rotations"][span], c["basis"], c["mean"], c["heights"], c["rest"],
+                    c["skin_weights"], c["weld"], c["adj"], b["offsets"], b["positions"], b["normals"]],
+                    self.block_dims["deform"])]
             grid = (-(-p // k.players), -(-n // DEFORM_VERTS))
             return [
                 self._tiled(k.skin, grid[::-1] if self.players_fast else grid, [
@@ -716,7 +884,7 @@ class FusedPlan:
         """The frame as its dependency graph, on CUDA: inference, then deform on the
         current stream beside select + unpack on stream ``side``, joined before returning.
         Captured in a CUDA graph, the two branches overlap; the frame's critical path is
-        then inference -> skin -> normals."""
+        then inference -> deform."""
         wp, steps = self._wp, dict(self.frame)
         main = wp.get_stream(self.dev)
         for launch in steps.get("inference", []):
