@@ -278,11 +278,14 @@ def test_inference_with_a_lane_per_part_of_each_sum(wp, fused, cpu_blocks):
     case = Case(wp, fused, "parts", "float32", 37, "tiny")
     threads = fused.infer_kernels("float32", 128, case.model.components, 8).threads
     assert threads == fused.HIDDEN_PARTS * 128
-    for rows in (1, 8):
+    for rows, parts in ((1, fused.HIDDEN_PARTS), (8, fused.HIDDEN_PARTS), (8, 1), (3, 1)):
         case.poison()
         case.write("rotations", case.rotations)
-        fused.FusedPlan(wp, case.device, "float32", case.model, case.layout, case.buffers, drama=DRAMA, decay=DECAY,
-                        block_dim=threads, mlp_rows=rows).run("inference")
+        plan = fused.FusedPlan(wp, case.device, "float32", case.model, case.layout, case.buffers, drama=DRAMA,
+                               decay=DECAY, block_dim=threads if parts > 1 else fused.THREADS, mlp_rows=rows,
+                               mlp_parts=parts)
+        assert plan.k["inference"].parts == parts
+        plan.run("inference")
         case.check_weights()
 
 
@@ -339,6 +342,8 @@ def test_block_shapes_follow_the_player_count(fused):
     assert fused.mlp_rows(1) == fused.mlp_rows(fused.MLP_ONE_ROW_PLAYERS) == 1
     assert fused.mlp_rows(fused.MLP_ONE_ROW_PLAYERS + 1) == fused.MLP_ROWS
     assert fused.deform_ppt(93) == 1 and fused.deform_ppt(fused.DEFORM_PPT_PLAYERS + 1) == fused.DEFORM_PPT
+    blocks = fused.MLP_SPLIT_BLOCKS
+    assert fused.mlp_parts(blocks * 8, 8) == fused.HIDDEN_PARTS and fused.mlp_parts(blocks * 8 + 1, 8) == 1
 
 
 def test_skin_grid_orders_agree(wp, fused):

@@ -17,7 +17,8 @@
 #                         global memory (L2-resident, coalesced across units) against the
 #                         previous layer's activations in shared memory (ping-pong rows);
 #                         each sum split in parts (HIDDEN_PARTS, OUT_PARTS), a lane a part
-#                         (512 lanes a block on CUDA), so a lane's chain of reads is short.
+#                         (512 lanes a block on CUDA), so a lane's chain of reads is short,
+#                         up to MLP_SPLIT_BLOCKS blocks; beyond, a lane a unit (128 lanes).
 #   2 deform   deform     one block of ``ppt`` players (1 at <= DEFORM_PPT_PLAYERS, else
 #                         DEFORM_PPT), a lane a vertex: forward kinematics into a shared
 #                         tile, PCA decode (a vertex's K x 3 basis values read once for the
@@ -68,6 +69,7 @@ THREADS = 128  # threads a block on CUDA (the inference kernel: a lane per part 
 MAX_THREADS = 1024
 HIDDEN_PARTS = 4  # inference: a hidden unit's sum in this many parts, on as many lanes
 OUT_PARTS = 16  # inference: an output's sum in this many parts (HIDDEN is a multiple of MLP_ALIGN = 32)
+MLP_SPLIT_BLOCKS = 528  # inference blocks up to which sums are split: one wave of 512-lane blocks on 132 SMs
 FEATURES_PAD = 16  # first layer's inputs, zero-padded
 MLP_ALIGN = 32  # hidden widths are padded to a multiple of this
 MLP_ROWS = 8  # players a block of the inference kernel above MLP_ONE_ROW_PLAYERS
@@ -94,6 +96,13 @@ def mlp_rows(players):
     return 1 if players <= MLP_ONE_ROW_PLAYERS else MLP_ROWS
 
 
+def mlp_parts(players, rows):
+    """Parts a hidden unit's sum of the inference kernel: HIDDEN_PARTS up to MLP_SPLIT_BLOCKS
+    blocks, else 1 (H200, 2026-12-21: split, the kernel took 16.1 against 30.4 us at 128
+    blocks (1024 players), 168 against 86 us at 2048 (16384 players))."""
+    return HIDDEN_PARTS if -(-int(players) // int(rows)) <= MLP_SPLIT_BLOCKS else 1
+
+
 def deform_ppt(players):
     """Players a thread of the skinning kernel, by the players it deforms."""
     return 1 if players <= DEFORM_PPT_PLAYERS else DEFORM_PPT
@@ -105,9 +114,10 @@ def _cached(key, build):
     return _KERNELS[key]
 
 
-def infer_kernels(dtype, hidden, components, rows):
-    """The inference kernel of one storage dtype, padded hidden width, K and rows a block."""
-    return _cached(("infer", dtype, int(hidden), int(components), int(rows)), _build_infer)
+def infer_kernels(dtype, hidden, components, rows, parts=HIDDEN_PARTS):
+    """The inference kernel of one storage dtype, padded hidden width, K, rows a block and
+    parts a hidden unit's sum (HIDDEN_PARTS, or 1: one lane a unit)."""
+    return _cached(("infer", dtype, int(hidden), int(components), int(rows), int(parts)), _build_infer)
 
 
 def deform_kernels(dtype, components, ppt, max_faces, n_vert=None):
@@ -132,15 +142,16 @@ def unpack_kernels(dtype, texture_dtype, texels):
 
 
 # ----------------------------------------------------------------------------- 1 infer
-def _build_infer(dtype, HIDDEN, K, ROWS):
+def _build_infer(dtype, HIDDEN, K, ROWS, HPARTS):
     S, C = DTYPES[dtype]
-    module = f"swishbench_warp_fused_infer_{dtype}_h{HIDDEN}_k{K}_r{ROWS}"
+    module = f"swishbench_warp_fused_infer_{dtype}_h{HIDDEN}_k{K}_r{ROWS}_p{HPARTS}"
+    OPARTS = HPARTS * OUT_PARTS // HIDDEN_PARTS  # an output's sum: 16 parts with 4 a hidden unit, 1 with 1
     h = rotation_helpers(C, module)
     V3 = h.V3
     VR = wp.types.vector(length=ROWS, dtype=C)
     ROWS2 = 2 * ROWS
-    HPROWS = HIDDEN_PARTS * ROWS
-    OPROWS = OUT_PARTS * ROWS
+    HPROWS = HPARTS * ROWS
+    OPROWS = OPARTS * ROWS
     load_quat, quat_log, activate = h.load_quat, h.quat_log, h.activate
 
     @wp.func(module=module)
@@ -218,33 +229,33 @@ def _build_infer(dtype, HIDDEN, K, ROWS):
             for r in range(wp.static(ROWS)):
                 wp.tile_scatter_masked(act, r, u, acc[r], u < HIDDEN)
 
-        # Each sum is split in parts (HIDDEN_PARTS a hidden unit, OUT_PARTS an output) on as
+        # Each sum is split in parts (HPARTS a hidden unit, OPARTS an output) on as
         # many lanes, so that a lane's chain of weight reads is short; a second pass adds
         # the parts in order, then the bias.
         hpart = wp.tile_zeros(shape=(HPROWS, HIDDEN), dtype=C, storage="shared")
         src = int(0)
         for layer in range(n_hidden):
             dst = ROWS - src
-            for step in range((HIDDEN_PARTS * HIDDEN + threads - 1) // threads):
+            for step in range((HPARTS * HIDDEN + threads - 1) // threads):
                 item = step * threads + lane
-                q = wp.min(item // HIDDEN, HIDDEN_PARTS - 1)
+                q = wp.min(item // HIDDEN, HPARTS - 1)
                 u = item % HIDDEN
                 acc = VR()
-                if item < HIDDEN_PARTS * HIDDEN:
-                    for ii in range(wp.static(HIDDEN // HIDDEN_PARTS)):
-                        i = q * (HIDDEN // HIDDEN_PARTS) + ii
+                if item < HPARTS * HIDDEN:
+                    for ii in range(wp.static(HIDDEN // HPARTS)):
+                        i = q * (HIDDEN // HPARTS) + ii
                         wi = C(w_hidden[layer * HIDDEN + i, u])
                         for r in range(wp.static(ROWS)):
                             acc[r] = acc[r] + wp.tile_extract(act, src + r, i) * wi
                 for r in range(wp.static(ROWS)):
-                    wp.tile_scatter_masked(hpart, q * ROWS + r, u, acc[r], item < HIDDEN_PARTS * HIDDEN)
+                    wp.tile_scatter_masked(hpart, q * ROWS + r, u, acc[r], item < HPARTS * HIDDEN)
             for step in range((HIDDEN + threads - 1) // threads):
                 u = step * threads + lane
                 acc = VR()
                 if u < HIDDEN:
                     for r in range(wp.static(ROWS)):
                         total = C(0.0)
-                        for q in range(wp.static(HIDDEN_PARTS)):
+                        for q in range(wp.static(HPARTS)):
                             total = total + wp.tile_extract(hpart, q * ROWS + r, u)
                         acc[r] = activate(total + b_hidden[layer, u], code)
                 for r in range(wp.static(ROWS)):
@@ -252,31 +263,31 @@ def _build_infer(dtype, HIDDEN, K, ROWS):
             src = dst
 
         opart = wp.tile_zeros(shape=(OPROWS, K), dtype=C, storage="shared")
-        for step in range((OUT_PARTS * K + threads - 1) // threads):
+        for step in range((OPARTS * K + threads - 1) // threads):
             item = step * threads + lane
-            q = wp.min(item // K, OUT_PARTS - 1)
+            q = wp.min(item // K, OPARTS - 1)
             k = item % K
             acc = VR()
-            if item < OUT_PARTS * K:
-                for ii in range(wp.static(HIDDEN // OUT_PARTS)):
-                    i = q * (HIDDEN // OUT_PARTS) + ii
+            if item < OPARTS * K:
+                for ii in range(wp.static(HIDDEN // OPARTS)):
+                    i = q * (HIDDEN // OPARTS) + ii
                     wi = C(w_out[i, k])
                     for r in range(wp.static(ROWS)):
                         acc[r] = acc[r] + wp.tile_extract(act, src + r, i) * wi
             for r in range(wp.static(ROWS)):
-                wp.tile_scatter_masked(opart, q * ROWS + r, k, acc[r], item < OUT_PARTS * K)
+                wp.tile_scatter_masked(opart, q * ROWS + r, k, acc[r], item < OPARTS * K)
         for step in range((K + threads - 1) // threads):
             k = step * threads + lane
             if k < K:
                 for r in range(wp.static(ROWS)):
                     total = C(0.0)
-                    for q in range(wp.static(OUT_PARTS)):
+                    for q in range(wp.static(OPARTS)):
                         total = total + wp.tile_extract(opart, q * ROWS + r, k)
                     if base + r < players:
                         weights[base + r, k] = S((total + b_out[0, k]) * scale)
 
     return SimpleNamespace(dtype=dtype, S=S, C=C, hidden=HIDDEN, rows=ROWS, components=K, module=infer.module,
-                           infer=infer, threads=min(MAX_THREADS, HIDDEN_PARTS * HIDDEN))
+                           infer=infer, parts=HPARTS, threads=min(MAX_THREADS, HPARTS * HIDDEN))
 
 
 # ----------------------------------------------------------------------------- 2, 3 deform
@@ -721,13 +732,15 @@ class FusedPlan:
 
     Tuning (defaults are the design's): ``block_dim`` threads a block (THREADS on CUDA, 1
     on CPU), ``mlp_rows`` players a block of the inference kernel (:func:`mlp_rows`),
+    ``mlp_parts`` parts of its hidden sums (:func:`mlp_parts`),
     ``deform_ppt`` players a deform block (a thread, split) (:func:`deform_ppt`),
     ``deform_kernel`` "block" (one launch; the default where it fits) or "split",
     ``players_fast`` the split skinning grid order, ``unpack_texels`` texels a thread.
     """
 
     def __init__(self, wp, device, dtype, model, layout, buffers, drama=1.0, decay=0.0, block_dim=None,
-                 mlp_rows=None, deform_ppt=None, players_fast=True, unpack_texels=UNPACK_TEXELS, deform_kernel=None):
+                 mlp_rows=None, deform_ppt=None, players_fast=True, unpack_texels=UNPACK_TEXELS, deform_kernel=None,
+                 mlp_parts=None):
         if dtype not in DTYPES:
             raise ValueError(f"warp fused plan: dtype '{dtype}' is not supported; dtypes: {', '.join(DTYPES)}")
         if model.activation not in ACTIVATIONS or model.activation == "linear":
@@ -741,6 +754,7 @@ class FusedPlan:
         self.players_fast = bool(players_fast)
         self._texels = int(unpack_texels)
         self._deform_kind = deform_kernel
+        self._mlp_parts = mlp_parts
         self.buffers = buffers
         self.allocations, self.per_player = {}, {}
         self._const = self._upload()
@@ -770,7 +784,9 @@ class FusedPlan:
         k = {}
         if lay.runs("inference"):
             hidden = _round_up(max(W.shape[0] for W in m.net_weights[:-1]), MLP_ALIGN)
-            k["inference"] = infer_kernels(dt, hidden, m.components, rows or mlp_rows(lay.count("inference")))
+            rows = rows or mlp_rows(lay.count("inference"))
+            k["inference"] = infer_kernels(dt, hidden, m.components, rows,
+                                           self._mlp_parts or mlp_parts(lay.count("inference"), rows))
         if lay.runs("deform"):
             ppt = ppt or deform_ppt(lay.count("deform"))
             kind = self._deform_kind or ("block" if deform_block_fits(dt, ppt, len(m.rest)) else "split")
