@@ -1,4 +1,4 @@
-"""The bake's host kinematics a frame, numpy (thread pool) against compiled (numba), in one run.
+"""The bake's host kinematics a frame, numpy against compiled (numba), both on the thread pool, in one run.
 
 A transition frame of the protocol needs the kinematic state (pins, posed colliders) of
 every substep boundary of every pose of the batch: (substeps + 1) x batch poses, 17 x 256
@@ -63,9 +63,6 @@ def main() -> None:
         runs["numba"] = timed(lambda: setup.kinematics(frame), args.reps)
         got = setup.kinematics(frame)
         runs["numba"]["max_abs_diff_m"] = float(max(np.abs(got[k] - want[k]).max() for k in want if want[k].size))
-        import numba
-
-        runs["numba"]["threads"] = numba.config.NUMBA_NUM_THREADS
     for label, r in runs.items():
         print(f"{label:>11}: {r['median_ms']:7.2f} ms a frame (best {r['best_ms']:.2f}) of {frame.shape[0]} x "
               f"{frame.shape[1]} poses", flush=True)

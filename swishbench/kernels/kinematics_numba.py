@@ -1,13 +1,16 @@
-"""The bake's host kinematics in numba (CPU, ``parallel=True``, cached): one compiled pass
-over the poses of a frame instead of numpy over chunks of poses on a thread pool.
+"""The bake's host kinematics in numba (CPU, serial, ``nogil``, cached): one compiled pass
+over a chunk of poses instead of numpy's many small operations, which hold the GIL.
 
 For each pose (``AssetSetup.kinematics``: every substep of every pose of a batch, 17 x 256
 a frame of the production preset): the spine's quaternions from (twist, side) angles,
 forward kinematics of the 5-joint chain (``rig.Skeleton.world_transforms``), then linear
 blend skinning of the pinned particles, the capsule end points and the box centres
 (``rig.skin``), and the blended matrices at the box centres (their rotation is the
-polar factor, which the caller takes with numpy's SVD). :func:`push_out` is
-``xpbd_numba.push_out`` with its poses in parallel.
+polar factor, which the caller takes with numpy's SVD); then the caller pushes the pins
+out of the colliders with ``xpbd_numba.push_out``. The caller runs chunks of poses on its
+thread pool: serial ``nogil`` kernels are safe to call from many threads under any numba
+threading layer (two parallel kernels at once are not under ``workqueue``, and a CPU bake
+runs the kinematics on a thread beside the parallel solver), and they compile faster.
 
 Why: a GPU bake's solver waits for these each frame. On the H100 machine's 16 cores
 (2026-12-21) the numpy version took 91 ms a transition frame against the solver's 8.6 ms,
@@ -20,9 +23,7 @@ of the numpy path, which stays the reference (tests/test_kinematics.py).
 """
 
 import numpy as np
-from numba import njit, prange
-
-from swishbench.kernels.xpbd_numba import push_out_pose
+from numba import njit
 
 
 @njit(cache=True, inline="always")
@@ -93,25 +94,17 @@ def _skin_points(rest, weights, R9, t, out, blended):
                 blended[n, k // 3, k % 3] = A[k]
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True)
 def pose_kinematics(angles, heights, pin_rest, pin_w, cap_rest, cap_w, box_rest, box_w,
                     pins, caps, box_centers, box_blend):
     """Per pose of angles (P, 4, 2) [rad]: pins (P, Np, 3), capsule end points (P, 2 Cc, 3),
     box centres (P, Cb, 3) and the blended skinning matrices at the box centres
     (P, Cb, 3, 3), written in place."""
-    for p in prange(angles.shape[0]):
-        R = np.empty((5, 3, 3))
-        t = np.empty((5, 3))
+    R = np.empty((5, 3, 3))
+    t = np.empty((5, 3))
+    for p in range(angles.shape[0]):
         _transforms(angles[p], heights, R, t)
         R9 = R.reshape((5, 9))
         _skin_points(pin_rest, pin_w, R9, t, pins[p], box_blend[p, :0])
         _skin_points(cap_rest, cap_w, R9, t, caps[p], box_blend[p, :0])
         _skin_points(box_rest, box_w, R9, t, box_centers[p], box_blend[p])
-
-
-@njit(cache=True, parallel=True)
-def push_out(points, radii, box_half, capsules, box_centers, box_rot, thickness):
-    """``xpbd_numba.push_out`` with the poses in parallel (each pose's bits are its own)."""
-    for b in prange(points.shape[0]):
-        push_out_pose(points[b], np.ones(points.shape[1]), radii, box_half, capsules[b], box_centers[b], box_rot[b],
-                      thickness)

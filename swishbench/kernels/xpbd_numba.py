@@ -186,18 +186,13 @@ def push_out(points, radii, box_half, capsules, box_centers, box_rot, thickness)
     poses per thread. In numpy this push-out was 83 % of the kinematics (163 of 197 ms a
     frame of 17 x 256 production poses on one dev-VM thread), and the GPU bake waited on it.
     """
-    free = np.ones(points.shape[1])
+    n = points.shape[1]
+    free = np.ones(n)
     for b in range(points.shape[0]):
-        push_out_pose(points[b], free, radii, box_half, capsules[b], box_centers[b], box_rot[b], thickness)
-
-
-@njit(cache=True, nogil=True)
-def push_out_pose(x, free, radii, box_half, capsules, box_centers, box_rot, thickness):
-    """One pose of :func:`push_out`: points x (N, 3) in place, capsules (Cc, 2, 3), box
-    centres (Cb, 3) and rotations (Cb, 3, 3); ``free`` (N,) ones."""
-    before = x.copy()
-    for k in range(radii.shape[0]):
-        _collide_capsule(x, before, free, capsules[k], capsules[k], radii[k], thickness, 0.0)
-    for k in range(box_half.shape[0]):
-        _collide_box(x, before, free, box_centers[k], box_rot[k], box_centers[k], box_rot[k], box_half[k], thickness,
-                     0.0)
+        x = points[b]
+        before = x.copy()
+        for k in range(radii.shape[0]):
+            _collide_capsule(x, before, free, capsules[b, k], capsules[b, k], radii[k], thickness, 0.0)
+        for k in range(box_half.shape[0]):
+            _collide_box(x, before, free, box_centers[b, k], box_rot[b, k], box_centers[b, k], box_rot[b, k],
+                         box_half[k], thickness, 0.0)

@@ -5,13 +5,13 @@ from __future__ import annotations
 import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, partial
 
 import numpy as np
 
 from swishbench.config import Config, resolve_asset
 from swishbench.pipeline.bake.cloth import ClothModel, build_cloth_model
-from swishbench.pipeline.bake.colliders import ColliderRig, RestColliders, push_out
+from swishbench.pipeline.bake.colliders import ColliderRig, PosedColliders, RestColliders, push_out
 from swishbench.pipeline.bake.garment import GameMesh, SimMesh, build_sim_mesh, load_user_mesh, tube_mesh
 from swishbench.pipeline.bake.normalmap import UVRasterizer
 from swishbench.rig import JointLimits, Skeleton, angles_to_quats, skin, skin_weights
@@ -83,18 +83,17 @@ class AssetSetup:
     def kinematics(self, angles: np.ndarray) -> dict[str, np.ndarray]:
         """Kinematic state for poses (S, B, 4, 2): pins and posed colliders with leading (S, B).
 
-        Compiled (kernels/kinematics_numba.py, all poses in parallel) where numba is
-        installed, else numpy with the S x B poses split over a thread pool (numpy releases
-        the GIL): on a GPU bake this host work would otherwise outlast the solver.
+        The S x B poses are split over a thread pool, each chunk one compiled ``nogil`` pass
+        (kernels/kinematics_numba.py) where numba is installed, else numpy (which releases
+        the GIL only inside its operations): on a GPU bake this host work would otherwise
+        outlast the solver.
         """
         lead = angles.shape[:2]
         flat = angles.reshape(-1, *angles.shape[2:])
         compiled = _compiled_kinematics()
-        if compiled is not None:
-            parts = [self._kinematics_compiled(compiled, flat)]
-        else:
-            chunks = [flat[i:i + KINEMATICS_CHUNK] for i in range(0, len(flat), KINEMATICS_CHUNK)]
-            parts = list(_pool().map(self._kinematics_flat, chunks)) if len(chunks) > 1 else [self._kinematics_flat(flat)]
+        one = self._kinematics_flat if compiled is None else partial(self._kinematics_compiled, compiled)
+        chunks = [flat[i:i + KINEMATICS_CHUNK] for i in range(0, len(flat), KINEMATICS_CHUNK)]
+        parts = list(_pool().map(one, chunks)) if len(chunks) > 1 else [one(flat)]
         return {k: np.ascontiguousarray(np.concatenate([p[k] for p in parts]).reshape(*lead, *parts[0][k].shape[1:]))
                 for k in parts[0]}
 
@@ -111,7 +110,8 @@ class AssetSetup:
 
     def _kinematics_compiled(self, k, angles: np.ndarray) -> dict[str, np.ndarray]:
         """:meth:`_kinematics_flat` as one compiled pass over the poses (the box rotations,
-        the polar factor of the blended matrices, by numpy's SVD as ColliderRig.pose)."""
+        the polar factor of the blended matrices, by numpy's SVD as ColliderRig.pose; the
+        push-out the same call as there)."""
         angles = np.ascontiguousarray(angles, dtype=np.float64)
         n = len(angles)
         pinned, rig, rest = self.model.pinned, self.collider_rig, self.colliders
@@ -130,8 +130,8 @@ class AssetSetup:
         else:
             rot = np.zeros((n, 0, 3, 3))
         caps = caps.reshape(n, -1, 2, 3)
-        k.push_out(pins, np.asarray(rest.radii, np.float64), np.asarray(rest.box_half, np.float64).reshape(-1, 3),
-                   caps, centers, np.ascontiguousarray(rot), float(self.config.solver.thickness))
+        posed = PosedColliders(caps, centers, rot)
+        push_out(pins, rest, posed, self.config.solver.thickness)  # xpbd_numba.push_out: serial, nogil
         return {"pins": pins, "capsules": caps, "box_centers": centers, "box_rot": rot}
 
     # ------------------------------------------------------------------ normal maps
