@@ -56,6 +56,7 @@
 
 import time
 from types import SimpleNamespace
+from typing import Any
 
 import numpy as np
 import warp as wp
@@ -292,8 +293,9 @@ def _build_infer(dtype, HIDDEN, K, ROWS, HPARTS):
 
 # ----------------------------------------------------------------------------- 2, 3 deform
 def _deform_funcs(S, C, K, PPT, module):
-    """The per-vertex pieces both deform plans share (the same arithmetic, so the same
-    bits): ``joint_transform``, ``decode_vertex`` (a vertex's offsets for PPT players),
+    """The pieces both deform plans share (the same arithmetic, so the same bits):
+    ``joint_tile`` (the joints' transforms into a shared tile), ``decode_vertex`` (a
+    vertex's offsets for PPT players),
     ``place_vertex`` (one player's LBS of it, its offset stored) and ``unit``."""
     h = rotation_helpers(C, module)
     V3 = h.V3
@@ -321,6 +323,21 @@ def _deform_funcs(S, C, K, PPT, module):
         )  # fmt: skip
 
     @wp.func(module=module)
+    def joint_tile(fk: Any, rows: int, first: int, players: int, rot: wp.array3d(dtype=C),
+                   heights: wp.array(dtype=C), lane: int, threads: int):  # fmt: skip
+        """Fill the shared tile fk (rows, N_SPINE) with the spine joints' transforms of
+        players first .. first + rows - 1 (a lane a (player, joint); cooperative)."""
+        for step in range((rows * N_SPINE + threads - 1) // threads):
+            item = step * threads + lane
+            row = item // N_SPINE
+            j = item % N_SPINE
+            ok = item < rows * N_SPINE and first + row < players
+            T = M34()
+            if ok:
+                T = joint_transform(rot, heights, first + row, j + 1)
+            wp.tile_scatter_masked(fk, row, j, T, ok)
+
+    @wp.func(module=module)
     def decode_vertex(weights: wp.array2d(dtype=S), basis: wp.array2d(dtype=S), first: int, stride: int, last: int,
                       v: int):  # fmt: skip
         """weights @ basis at vertex v for players first + stride q (q < PPT; rows past
@@ -339,17 +356,16 @@ def _deform_funcs(S, C, K, PPT, module):
         return acc
 
     @wp.func(module=module)
-    def place_vertex(acc: VO, q: int, p: int, v: int, T1: M34, T2: M34, T3: M34, T4: M34, mean: wp.array(dtype=C),
+    def place_vertex(acc: VO, q: int, p: int, v: int, fk: Any, row: int, mean: wp.array(dtype=C),
                      rest: wp.array2d(dtype=C), skin_weights: wp.array2d(dtype=C),
                      offsets: wp.array3d(dtype=S)):  # fmt: skip
         """Player p's vertex v: offset = mean + acc[q] (stored), position = (sum_j w_vj
-        [R_j | t_j]) (rest + offset) with T1..T4 the spine joints' transforms."""
+        [R_j | t_j]) (rest + offset) with the spine joints' transforms in row ``row`` of the
+        shared tile fk (:func:`joint_tile`)."""
         w0 = skin_weights[v, 0]  # pelvis: the identity
         T = M34(w0, C(0.0), C(0.0), C(0.0), C(0.0), w0, C(0.0), C(0.0), C(0.0), C(0.0), w0, C(0.0))
-        T = T + skin_weights[v, 1] * T1
-        T = T + skin_weights[v, 2] * T2
-        T = T + skin_weights[v, 3] * T3
-        T = T + skin_weights[v, 4] * T4
+        for j in range(N_SPINE):
+            T = T + skin_weights[v, j + 1] * wp.tile_extract(fk, row, j)
         x = V3()
         for c in range(3):
             o = mean[3 * v + c] + acc[3 * q + c]
@@ -364,7 +380,7 @@ def _deform_funcs(S, C, K, PPT, module):
         length = wp.max(wp.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]), C(MIN_NORMAL_LENGTH))
         return V3(n[0] / length, n[1] / length, n[2] / length)
 
-    return SimpleNamespace(V3=V3, M34=M34, VO=VO, joint_transform=joint_transform, decode_vertex=decode_vertex,
+    return SimpleNamespace(V3=V3, M34=M34, VO=VO, joint_tile=joint_tile, decode_vertex=decode_vertex,
                            place_vertex=place_vertex, unit=unit)
 
 
@@ -376,7 +392,7 @@ def _build_deform(dtype, K, PPT, MAXF):
     module = f"swishbench_warp_fused_deform_{dtype}_k{K}_t{PPT}_f{MAXF}"
     f = _deform_funcs(S, C, K, PPT, module)
     V3, M34 = f.V3, f.M34
-    joint_transform, decode_vertex, place_vertex, unit = f.joint_transform, f.decode_vertex, f.place_vertex, f.unit
+    joint_tile, decode_vertex, place_vertex, unit = f.joint_tile, f.decode_vertex, f.place_vertex, f.unit
     PG = PLAYER_LANES * PPT  # players a block
 
     @wp.kernel(enable_backward=False, module=module)
@@ -411,15 +427,7 @@ def _build_deform(dtype, K, PPT, MAXF):
         v0 = bv * DEFORM_VERTS
 
         fk = wp.tile_zeros(shape=(PG, N_SPINE), dtype=M34, storage="shared")
-        for step in range((PG * N_SPINE + threads - 1) // threads):
-            item = step * threads + lane
-            row = item // N_SPINE
-            j = item % N_SPINE
-            ok = item < PG * N_SPINE and p0 + row < players
-            T = M34()
-            if ok:
-                T = joint_transform(rot, heights, p0 + row, j + 1)
-            wp.tile_scatter_masked(fk, row, j, T, ok)
+        joint_tile(fk, PG, p0, players, rot, heights, lane, threads)
 
         # Lanes run along vertices: a warp is one player lane, so its weight reads broadcast.
         for step in range((PLAYER_LANES * DEFORM_VERTS + threads - 1) // threads):
@@ -432,9 +440,7 @@ def _build_deform(dtype, K, PPT, MAXF):
                     row = pl + PLAYER_LANES * q
                     p = p0 + row
                     if p < players:
-                        x = place_vertex(acc, q, p, v, wp.tile_extract(fk, row, 0), wp.tile_extract(fk, row, 1),
-                                         wp.tile_extract(fk, row, 2), wp.tile_extract(fk, row, 3), mean, rest,
-                                         skin_weights, offsets)
+                        x = place_vertex(acc, q, p, v, fk, row, mean, rest, skin_weights, offsets)
                         for c in range(3):
                             positions[p, v, c] = x[c]
 
@@ -486,7 +492,7 @@ def _build_deform_block(dtype, K, PPT, MAXF, NV):
     module = f"swishbench_warp_fused_deform_block_{dtype}_k{K}_t{PPT}_f{MAXF}_n{NV}"
     f = _deform_funcs(S, C, K, PPT, module)
     V3, M34, VO = f.V3, f.M34, f.VO
-    joint_transform, decode_vertex, place_vertex, unit = f.joint_transform, f.decode_vertex, f.place_vertex, f.unit
+    joint_tile, decode_vertex, place_vertex, unit = f.joint_tile, f.decode_vertex, f.place_vertex, f.unit
     PNV = PPT * NV
 
     @wp.kernel(enable_backward=False, module=module)
@@ -514,15 +520,7 @@ def _build_deform_block(dtype, K, PPT, MAXF, NV):
         base = blk * PPT
 
         fk = wp.tile_zeros(shape=(PPT, N_SPINE), dtype=M34, storage="shared")
-        for step in range((PPT * N_SPINE + threads - 1) // threads):
-            item = step * threads + lane
-            row = item // N_SPINE
-            j = item % N_SPINE
-            ok = item < PPT * N_SPINE and base + row < players
-            T = M34()
-            if ok:
-                T = joint_transform(rot, heights, base + row, j + 1)
-            wp.tile_scatter_masked(fk, row, j, T, ok)
+        joint_tile(fk, PPT, base, players, rot, heights, lane, threads)
 
         pos = wp.tile_zeros(shape=(PNV, 3), dtype=C, storage="shared")
         for step in range((NV + threads - 1) // threads):
@@ -536,9 +534,7 @@ def _build_deform_block(dtype, K, PPT, MAXF, NV):
                 p = base + q
                 x = V3()
                 if ok and p < players:
-                    x = place_vertex(acc, q, p, v, wp.tile_extract(fk, q, 0), wp.tile_extract(fk, q, 1),
-                                     wp.tile_extract(fk, q, 2), wp.tile_extract(fk, q, 3), mean, rest, skin_weights,
-                                     offsets)
+                    x = place_vertex(acc, q, p, v, fk, q, mean, rest, skin_weights, offsets)
                     for c in range(3):
                         positions[p, v, c] = x[c]
                 for c in range(3):
@@ -755,6 +751,7 @@ class FusedPlan:
         self._texels = int(unpack_texels)
         self._deform_kind = deform_kernel
         self._mlp_parts = mlp_parts
+        self._hidden = _round_up(max(W.shape[0] for W in model.net_weights[:-1]), MLP_ALIGN)  # padded hidden width
         self.buffers = buffers
         self.allocations, self.per_player = {}, {}
         self._const = self._upload()
@@ -783,9 +780,8 @@ class FusedPlan:
         lay, m, dt = self.layout, self.model, self.dtype
         k = {}
         if lay.runs("inference"):
-            hidden = _round_up(max(W.shape[0] for W in m.net_weights[:-1]), MLP_ALIGN)
             rows = rows or mlp_rows(lay.count("inference"))
-            k["inference"] = infer_kernels(dt, hidden, m.components, rows,
+            k["inference"] = infer_kernels(dt, self._hidden, m.components, rows,
                                            self._mlp_parts or mlp_parts(lay.count("inference"), rows))
         if lay.runs("deform"):
             ppt = ppt or deform_ppt(lay.count("deform"))
@@ -811,8 +807,7 @@ class FusedPlan:
         S, C = DTYPES[self.dtype]
         c = {}
         if lay.runs("inference"):
-            hidden = _round_up(max(W.shape[0] for W in m.net_weights[:-1]), MLP_ALIGN)
-            w_in, b_in, w_hid, b_hid, n_hidden, w_out, b_out = padded_mlp(m, hidden)
+            w_in, b_in, w_hid, b_hid, n_hidden, w_out, b_out = padded_mlp(m, self._hidden)
             c.update({name: self._array("mlp", a, S) for name, a in
                       (("w_in", w_in), ("w_hidden", w_hid), ("w_out", w_out))})
             c.update({name: self._array("mlp", a, C) for name, a in (("b_in", b_in), ("b_hidden", b_hid),

@@ -108,22 +108,27 @@ class AssetSetup:
         push_out(pins, self.colliders, posed, self.config.solver.thickness)
         return {"pins": pins, "capsules": posed.capsules, "box_centers": posed.box_centers, "box_rot": posed.box_rot}
 
+    @cached_property
+    def _kinematics_constants(self) -> tuple[np.ndarray, ...]:
+        """The compiled kinematics' inputs that never change: joint heights, the pins' rest
+        positions and weights, the capsule end points' and box centres' and their weights."""
+        pinned, rig, rest = self.model.pinned, self.collider_rig, self.colliders
+        f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
+        return (f64(self.skeleton.joint_heights), f64(self.sim.rest[pinned]), f64(self.sim_weights[pinned]),
+                f64(rest.capsules.reshape(-1, 3)), f64(rig._cap_w), f64(rest.box_centers), f64(rig._box_w))
+
     def _kinematics_compiled(self, k, angles: np.ndarray) -> dict[str, np.ndarray]:
         """:meth:`_kinematics_flat` as one compiled pass over the poses (the box rotations,
         the polar factor of the blended matrices, by numpy's SVD as ColliderRig.pose; the
         push-out the same call as there)."""
         angles = np.ascontiguousarray(angles, dtype=np.float64)
-        n = len(angles)
-        pinned, rig, rest = self.model.pinned, self.collider_rig, self.colliders
-        cap_rest = np.ascontiguousarray(rest.capsules.reshape(-1, 3))
-        pins = np.empty((n, len(pinned), 3))
+        n, rest = len(angles), self.colliders
+        heights, pin_rest, pin_w, cap_rest, cap_w, box_rest, box_w = self._kinematics_constants
+        pins = np.empty((n, len(pin_rest), 3))
         caps = np.empty((n, len(cap_rest), 3))
-        centers = np.empty((n, len(rest.box_centers), 3))
-        blend = np.empty((n, len(rest.box_centers), 3, 3))
-        k.pose_kinematics(angles, np.ascontiguousarray(self.skeleton.joint_heights, dtype=np.float64),
-                          np.ascontiguousarray(self.sim.rest[pinned]), np.ascontiguousarray(self.sim_weights[pinned]),
-                          cap_rest, np.ascontiguousarray(rig._cap_w), np.ascontiguousarray(rest.box_centers),
-                          np.ascontiguousarray(rig._box_w), pins, caps, centers, blend)
+        centers = np.empty((n, len(box_rest), 3))
+        blend = np.empty((n, len(box_rest), 3, 3))
+        k.pose_kinematics(angles, heights, pin_rest, pin_w, cap_rest, cap_w, box_rest, box_w, pins, caps, centers, blend)
         if len(rest.box_half):
             u, _, vt = np.linalg.svd(blend)  # nearest rotation to the blended matrix
             rot = u @ vt
