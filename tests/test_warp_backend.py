@@ -162,7 +162,7 @@ def test_warp_fused_option_runs_the_fused_plan_and_matches_the_reference(warp_ba
     rng = np.random.default_rng(31)
     q, tex = random_rotations(20, rng), random_textures(20, model, rng)
     rt = warp_backend.runtime(model, "cpu", dtype, 20, drama=1.3, decay=0.25, options={"fused": True})
-    assert rt.fused and rt.launches("deform") == 1 and rt.launches("inference") == 1
+    assert rt.fused and rt.launches("deform") == 2 and rt.launches("inference") == 1
     tol = TOLERANCES[dtype]
     for run in ("frame", "steps"):
         rt.poison()

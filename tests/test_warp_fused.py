@@ -59,7 +59,7 @@ class Case:
     """A random model, inputs, the reference outputs and a plan over poisoned buffers."""
 
     def __init__(self, wp, fused, name, dtype, players, mesh, layout=None, block_dim=None, decay=DECAY,
-                 device=DEVICE, **model_kwargs):
+                 device=DEVICE, padded=True, **model_kwargs):
         tail = "" if layout is None else f"-mesh{layout[0]}-normals{layout[1]}"
         self.id = f"{name}-{dtype}-P{players}-{mesh}{tail}"
         seed = zlib.crc32(self.id.encode())
@@ -81,9 +81,13 @@ class Case:
         n, (h, wd) = len(m.rest), m.map_shape
         shapes = {"rotations": (4, 4), "weights": (m.components,), "offsets": (n, 3), "positions": (n, 3),
                   "normals": (n, 3), "index": (), "textures": (h, wd, 2)}
-        self.buffers = {name: wp.zeros((p,) + shapes[name], dtype=storage[buffer_dtype(name, dtype, decay)],
-                                       device=device)
-                        for name, p in self.layout.buffers().items()}
+        self.buffers, self.owners = {}, {}
+        for name, p in self.layout.buffers().items():
+            if name == "positions" and padded:  # as the warp runtime allocates it for this plan
+                self.owners[name], self.buffers[name] = fused.padded_positions(wp, device, dtype, p, n)
+            else:
+                self.buffers[name] = wp.zeros((p,) + shapes[name], dtype=storage[buffer_dtype(name, dtype, decay)],
+                                              device=device)
         self.poison()
         self.write("rotations", self.rotations)
         if "textures" in self.buffers:
@@ -242,14 +246,13 @@ def test_frame_equals_stages(wp, fused):
     for name, value in frame.items():
         np.testing.assert_array_equal(case.read(name), value, err_msg=f"{name} [{case.id}]")
     owners = {stage: len(launches) for stage, launches in case.plan.frame}
-    assert owners == {"inference": 1, "deform": 1, "select": 1, "unpack": 1}, f"frame={owners}"
+    assert owners == {"inference": 1, "deform": 2, "select": 1, "unpack": 1}, f"frame={owners}"
 
 
-@pytest.mark.parametrize("kernel", ("block", "split"))
 @pytest.mark.parametrize("rows, ppt", ((8, 4), (3, 2), (1, 1)))
 @pytest.mark.parametrize("lanes", (False, True), ids=("one-lane", "lanes"))
 @pytest.mark.parametrize("dtype", ("float64", "float32"))
-def test_block_shapes_match_the_reference(wp, fused, dtype, lanes, rows, ppt, kernel):
+def test_block_shapes_match_the_reference(wp, fused, dtype, lanes, rows, ppt):
     """Players a block of the inference kernel and players a thread of the skinning kernel
     (chosen by size in a run: fused.mlp_rows, fused.deform_ppt) at every shape, over player
     counts that leave partial blocks, with one lane a block and with THREADS lanes."""
@@ -259,10 +262,9 @@ def test_block_shapes_match_the_reference(wp, fused, dtype, lanes, rows, ppt, ke
         case = Case(wp, fused, f"shape-r{rows}-t{ppt}-{lanes}", dtype, 37, "1k",
                     block_dim=fused.THREADS if lanes else None)
         case.plan = fused.FusedPlan(wp, case.device, dtype, case.model, case.layout, case.buffers, drama=DRAMA,
-                                    decay=DECAY, block_dim=case.plan.block_dim, mlp_rows=rows, deform_ppt=ppt,
-                                    deform_kernel=kernel)
+                                    decay=DECAY, block_dim=case.plan.block_dim, mlp_rows=rows, deform_ppt=ppt)
         k = case.plan.k
-        assert k["inference"].rows == rows and k["deform"].ppt == ppt and k["deform"].kind == kernel
+        assert k["inference"].rows == rows and k["deform"].ppt == ppt
         case.plan.run("inference")
         case.check_weights()
         case.write("weights", case.want["weights"])
@@ -316,26 +318,30 @@ def test_unpack_texels_a_thread_write_the_same_bits(wp, fused, dtype, decay):
 
 
 @pytest.mark.parametrize("dtype", DTYPES)
-def test_one_launch_deform_writes_the_split_deforms_bits(wp, fused, cpu_blocks, dtype):
-    """The one-launch deform (positions kept in shared memory for the normals) and skin
-    then normals write the same bits, at a player count that leaves a partial block, on
-    THREADS lanes a block; a mesh whose positions do not fit shared memory gets the split."""
-    case = Case(wp, fused, "block-vs-split", dtype, 11, "1k", block_dim=fused.THREADS)
+def test_padded_positions_write_the_plain_layouts_bits(wp, fused, dtype):
+    """Positions padded to 16-byte vectors (the warp runtime's layout for this plan) and
+    plain (N, 3) positions give the deform kernels the same bits, at a player count that
+    leaves a partial block; the padded buffer reads back as (P, N, 3)."""
     got = {}
-    for kernel in ("block", "split"):
-        case.poison()
-        case.write("rotations", case.rotations)
+    for padded in (True, False):
+        case = Case(wp, fused, "padded-positions", dtype, 11, "1k", padded=padded)
+        assert case.plan.k["deform"].width == (fused.POSITION_WIDTH if padded else 3)
+        assert case.buffers["positions"].shape == (11, len(case.model.rest), 3)
         case.write("weights", case.want["weights"])
-        plan = fused.FusedPlan(wp, case.device, dtype, case.model, case.layout, case.buffers, block_dim=fused.THREADS,
-                               deform_ppt=4, deform_kernel=kernel)
-        assert plan.k["deform"].kind == kernel and len(plan.stages["deform"]) == plan.k["deform"].launches
-        plan.run("deform")
-        got[kernel] = {name: case.read(name) for name in ("offsets", "positions", "normals")}
+        case.plan.run("deform")
         case.check_deform()
-    for name in got["block"]:
-        np.testing.assert_array_equal(got["block"][name], got["split"][name], err_msg=name)
-    assert fused.deform_block_fits("float32", 1, 1025) and not fused.deform_block_fits("float64", 4, 4100)
-    assert fused.deform_block_threads(1025) == 352 and fused.deform_block_threads(300) == 320
+        got[padded] = {name: case.read(name) for name in ("offsets", "positions", "normals")}
+    for name in got[True]:
+        np.testing.assert_array_equal(got[True][name], got[False][name], err_msg=name)
+
+
+def test_positions_of_another_layout_are_refused(wp, fused):
+    case = Case(wp, fused, "strided-positions", "float32", 3, "tiny", padded=False)
+    n = len(case.model.rest)
+    wide = wp.zeros((3, n, 6), dtype=wp.float32, device=case.device)
+    view = wp.array(ptr=wide.ptr, dtype=wp.float32, shape=(3, n, 3), strides=(n * 24, 24, 4), device=case.device)
+    with pytest.raises(ValueError, match="positions strides"):
+        fused.FusedPlan(wp, case.device, "float32", case.model, case.layout, dict(case.buffers, positions=view))
 
 
 def test_block_shapes_follow_the_player_count(fused):
@@ -351,14 +357,13 @@ def test_skin_grid_orders_agree(wp, fused):
     the same bits."""
     case = Case(wp, fused, "grid", "float32", 40, "1k")
     case.write("weights", case.want["weights"])
-    fused.FusedPlan(wp, case.device, "float32", case.model, case.layout, case.buffers, deform_kernel="split").run("deform")
+    fused.FusedPlan(wp, case.device, "float32", case.model, case.layout, case.buffers).run("deform")
     first = {name: case.read(name) for name in ("offsets", "positions", "normals")}
     case.check_deform()
     case.poison()
     case.write("rotations", case.rotations)
     case.write("weights", case.want["weights"])
-    fused.FusedPlan(wp, case.device, "float32", case.model, case.layout, case.buffers, players_fast=False,
-                    deform_kernel="split").run("deform")
+    fused.FusedPlan(wp, case.device, "float32", case.model, case.layout, case.buffers, players_fast=False).run("deform")
     for name, value in first.items():
         np.testing.assert_array_equal(case.read(name), value, err_msg=f"{name} [{case.id}]")
 
@@ -425,6 +430,9 @@ def test_weld_adjacency_matches_reference_normals(fused):
     for u in (0, int(np.argmax(counts)), len(counts) - 1):
         np.testing.assert_array_equal(adj[u, : counts[u]], corners[start[u] : start[u + 1]])
         assert not adj[u, counts[u] :].any()
+    wide = fused.padded_adjacency(model.faces, model.weld, fused.POSITION_WIDTH)  # 16-byte triples
+    np.testing.assert_array_equal(wide[..., :3], adj)
+    assert not wide[..., 3:].any()
 
 
 def test_allocations_and_plan_shape(wp, fused):
@@ -433,7 +441,7 @@ def test_allocations_and_plan_shape(wp, fused):
     # float16 positions are float32 buffers of the runtime (WIDE_BUFFERS): no workspace of the plan's own
     assert set(plan.allocations) == {"mlp", "basis", "mesh", "keys", "db"}, plan.allocations
     assert plan.per_player == {}
-    assert {s: len(v) for s, v in plan.stages.items()} == {"inference": 1, "deform": 1, "select": 1, "unpack": 1}
+    assert {s: len(v) for s, v in plan.stages.items()} == {"inference": 1, "deform": 2, "select": 1, "unpack": 1}
     normals_only = Case(wp, fused, "alloc", "float32", 7, "tiny", (0, 7)).plan
     assert set(normals_only.allocations) == {"mlp", "keys", "db"}, normals_only.allocations
     assert normals_only.launches() == 3

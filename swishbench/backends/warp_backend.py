@@ -239,11 +239,20 @@ class WarpRuntime(Runtime):
         wp, m = self._wp, self.model
         shapes = buffer_shapes(len(m.rest), m.map_shape, m.components)
         storage = {"int": wp.int32, self.dtype: self._k.S, "float32": wp.float32}  # backends.base.buffer_dtype
-        buffers = {name: wp.zeros((p,) + shapes[name], dtype=storage[buffer_dtype(name, self.dtype, self.decay)],
-                                  device=self._dev)
-                   for name, p in self.layout.buffers().items()}
+        buffers, self._owners = {}, {}
+        for name, p in self.layout.buffers().items():
+            if name == "positions" and self.fused:
+                # The fused plan's normals read each position as one 16-byte word (padded):
+                # the view keeps the contract's (P, N, 3) for read/write.
+                from swishbench.kernels.warp_fused import padded_positions
+
+                self._owners[name], buffers[name] = padded_positions(wp, self._dev, self.dtype, p, len(m.rest))
+            else:
+                buffers[name] = wp.zeros((p,) + shapes[name], dtype=storage[buffer_dtype(name, self.dtype, self.decay)],
+                                         device=self._dev)
         for key, arr in buffers.items():
-            self.allocations.record_per_player(key, arr.capacity, arr.shape[0])
+            held = self._owners.get(key, arr)
+            self.allocations.record_per_player(key, held.capacity, arr.shape[0])
         return buffers
 
     def _init_uploads(self) -> dict:
@@ -327,7 +336,7 @@ class WarpRuntime(Runtime):
         return {stage: self._record(stage) for stage in lay.stages}
 
     def _init_fused(self):
-        """The fused plan (kernels/warp_fused.py: 4 launches a frame); it uploads the model's
+        """The fused plan (kernels/warp_fused.py: 5 launches a frame); it uploads the model's
         constants in its own layouts, recorded here."""
         from swishbench.kernels.warp_fused import FusedPlan
 

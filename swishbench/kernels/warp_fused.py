@@ -19,17 +19,18 @@
 #                         each sum split in parts (HIDDEN_PARTS, OUT_PARTS), a lane a part
 #                         (512 lanes a block on CUDA), so a lane's chain of reads is short,
 #                         up to MLP_SPLIT_BLOCKS blocks; beyond, a lane a unit (128 lanes).
-#   2 deform   deform     one block of ``ppt`` players (1 at <= DEFORM_PPT_PLAYERS, else
-#                         DEFORM_PPT), a lane a vertex: forward kinematics into a shared
-#                         tile, PCA decode (a vertex's K x 3 basis values read once for the
-#                         block's players), blended LBS, the positions kept in shared
-#                         memory, then each vertex's normal from there: the area-weighted
-#                         normals of the faces of its weld id, from a padded adjacency
-#                         (MAXF corner triples an id, zero-area padding; the same normal on
-#                         both sides of a seam). Where the positions do not fit
-#                         DEFORM_BLOCK_SHARED_BYTES, two launches instead (``skin``: blocks
-#                         of players x DEFORM_VERTS vertices; ``normals``: a thread per
-#                         (player, vertex) reading the positions back), with the same bits.
+#   2 deform   deform     two launches. ``skin``: blocks of ``ppt`` x PLAYER_LANES players (ppt 1
+#                         at <= DEFORM_PPT_PLAYERS, else DEFORM_PPT) x DEFORM_VERTS vertices,
+#                         a lane a vertex: forward kinematics into a shared tile, PCA decode
+#                         (a vertex's K x 3 basis values read once for its ppt players),
+#                         blended LBS. ``normals``: a thread per (player, vertex), the
+#                         area-weighted normals of the faces of its weld id, from a padded
+#                         adjacency (MAXF corner triples an id, zero-area padding; the same
+#                         normal on both sides of a seam). Positions and corner triples are
+#                         16-byte vectors where the positions buffer is padded (the fused
+#                         warp runtime's default, :func:`padded_positions`): Warp >= 1.20
+#                         loads each with one wide access on CUDA, a third of the load
+#                         instructions of the scalar reads the normals were bound by.
 #   3 select   select     one block per player, a lane per key: squared distances, then
 #                         two block reductions (minimum, then lowest index at it).
 #   4 unpack   unpack     one thread per UNPACK_TEXELS texels of a row: VQ decode + temporal
@@ -38,6 +39,12 @@
 # Stages run alone from :attr:`FusedPlan.stages`; :attr:`FusedPlan.frame` is the same
 # launches in order, and :meth:`FusedPlan.run_frame_forked` puts select + unpack on a
 # second stream beside skin + normals (both only depend on infer).
+#
+# Measured and dropped (H200, 2026-12-21, CUPTI, benchmarks/warp_fused_profile.py): deform
+# as one launch, a block per ppt players keeping their positions in shared memory for the
+# normals, was slower at every size: 20.2 against 16.0 us (skin 8.9 + normals 7.2) at 93
+# players (93 blocks leave most SMs idle), 97.8 against 86.5 at 1024, 1410 against 1217 at
+# 16384 (ppt 4; shared memory caps blocks an SM).
 #
 # History (H100, `swishbench run swish93.toml`, 93 players, 2026-12-21): the previous plan
 # (4 launches: the MLP and the decode as wp.tile_matmul on cuBLASDx, select recomputed in
@@ -79,8 +86,7 @@ PLAYER_LANES = 4  # player lanes a block of the skinning kernel
 DEFORM_VERTS = 32  # vertices a block of the skinning kernel (PLAYER_LANES x DEFORM_VERTS = THREADS)
 DEFORM_PPT_PLAYERS = 512  # above this many players, DEFORM_PPT players a thread: basis reads amortised
 DEFORM_PPT = 4
-DEFORM_BLOCK_MAX_THREADS = 512  # the one-launch deform: lanes a block on CUDA, at most
-DEFORM_BLOCK_SHARED_BYTES = 96 * 1024  # ... and its players' positions in shared memory, at most
+POSITION_WIDTH = 4  # components a position (and a corner triple) in the padded layout: 16-byte vectors
 MAXF_ALIGN = 4  # a weld id's corner triples, padded to a multiple of this
 PLAIN_THREADS = 256  # threads a block of the untiled launches (normals, unpack) on CUDA: half the blocks of 128
 UNPACK_TEXELS = 4  # texels a thread of the unpack kernel, where the map's width is a multiple of it (else 1)
@@ -121,13 +127,10 @@ def infer_kernels(dtype, hidden, components, rows, parts=HIDDEN_PARTS):
     return _cached(("infer", dtype, int(hidden), int(components), int(rows), int(parts)), _build_infer)
 
 
-def deform_kernels(dtype, components, ppt, max_faces, n_vert=None):
-    """The deform kernels of one storage dtype, K, players a thread and corner triples an
-    id: with ``n_vert``, the one-launch block kernel for meshes of that many vertices,
-    else skin and normals."""
-    if n_vert is None:
-        return _cached(("deform", dtype, int(components), int(ppt), int(max_faces)), _build_deform)
-    return _cached(("deform_block", dtype, int(components), int(ppt), int(max_faces), int(n_vert)), _build_deform_block)
+def deform_kernels(dtype, components, ppt, max_faces, width=POSITION_WIDTH):
+    """The deform kernels (skin, normals) of one storage dtype, K, players a thread,
+    corner triples an id and components a stored position (3, or 4: padded)."""
+    return _cached(("deform", dtype, int(components), int(ppt), int(max_faces), int(width)), _build_deform)
 
 
 def select_kernels(dtype, components):
@@ -384,16 +387,31 @@ def _deform_funcs(S, C, K, PPT, module):
                            place_vertex=place_vertex, unit=unit)
 
 
-def _build_deform(dtype, K, PPT, MAXF):
-    """The split deform: ``skin`` (blocks of players x vertices) then ``normals`` (a
-    thread per (player, vertex), positions read back from global memory): for meshes
-    whose positions do not fit a block's shared memory (:func:`deform_block_fits`)."""
+def _build_deform(dtype, K, PPT, MAXF, PW):
+    """``skin`` (blocks of players x vertices) then ``normals`` (a thread per (player,
+    vertex), positions read back from global memory), positions stored as PW-vectors."""
     S, C = DTYPES[dtype]
-    module = f"swishbench_warp_fused_deform_{dtype}_k{K}_t{PPT}_f{MAXF}"
+    module = f"swishbench_warp_fused_deform_{dtype}_k{K}_t{PPT}_f{MAXF}_w{PW}"
     f = _deform_funcs(S, C, K, PPT, module)
-    V3, M34 = f.V3, f.M34
+    V3 = f.V3
     joint_tile, decode_vertex, place_vertex, unit = f.joint_tile, f.decode_vertex, f.place_vertex, f.unit
+    M34 = f.M34
+    VP = wp.types.vector(length=PW, dtype=C)  # a stored position (padded: a 16-byte word in float32)
+    VI = wp.types.vector(length=PW, dtype=wp.int32)  # a face's corners (padded likewise)
     PG = PLAYER_LANES * PPT  # players a block
+
+    @wp.func(module=module)
+    def stored(x: V3):
+        """A position as stored: xyz, then zero padding."""
+        out = VP()
+        for c in range(3):
+            out[c] = x[c]
+        return out
+
+    @wp.func(module=module)
+    def corner(positions: wp.array2d(dtype=VP), p: int, i: int):
+        x = positions[p, i]  # one load of the whole vector (a wide one where it is 16 bytes)
+        return V3(x[0], x[1], x[2])
 
     @wp.kernel(enable_backward=False, module=module)
     def skin(
@@ -405,7 +423,7 @@ def _build_deform(dtype, K, PPT, MAXF):
         rest: wp.array2d(dtype=C),
         skin_weights: wp.array2d(dtype=C),
         offsets: wp.array3d(dtype=S),
-        positions: wp.array3d(dtype=C),
+        positions: wp.array2d(dtype=VP),
         players_fast: int,
     ):
         """Decode + forward kinematics + blended LBS of PG players x DEFORM_VERTS vertices.
@@ -441,14 +459,13 @@ def _build_deform(dtype, K, PPT, MAXF):
                     p = p0 + row
                     if p < players:
                         x = place_vertex(acc, q, p, v, fk, row, mean, rest, skin_weights, offsets)
-                        for c in range(3):
-                            positions[p, v, c] = x[c]
+                        positions[p, v] = stored(x)
 
     @wp.kernel(enable_backward=False, module=module)
     def normals(
-        positions: wp.array3d(dtype=C),
+        positions: wp.array2d(dtype=VP),
         weld: wp.array(dtype=wp.int32),
-        adj: wp.array3d(dtype=wp.int32),
+        adj: wp.array2d(dtype=VI),
         out: wp.array3d(dtype=S),
     ):
         """Unit vertex normal of (player, vertex): the sum of the area-weighted normals of
@@ -458,113 +475,43 @@ def _build_deform(dtype, K, PPT, MAXF):
         u = weld[v]
         n = V3()
         for e in range(wp.static(MAXF)):
-            i0 = adj[u, e, 0]
-            i1 = adj[u, e, 1]
-            i2 = adj[u, e, 2]
-            a = V3(positions[p, i0, 0], positions[p, i0, 1], positions[p, i0, 2])
-            e1 = V3(positions[p, i1, 0], positions[p, i1, 1], positions[p, i1, 2]) - a
-            e2 = V3(positions[p, i2, 0], positions[p, i2, 1], positions[p, i2, 2]) - a
+            face = adj[u, e]
+            a = corner(positions, p, face[0])
+            e1 = corner(positions, p, face[1]) - a
+            e2 = corner(positions, p, face[2]) - a
             n = n + wp.cross(e1, e2)
         nn = unit(n)
         for c in range(3):
             out[p, v, c] = S(nn[c])
 
-    return SimpleNamespace(dtype=dtype, S=S, C=C, kind="split", ppt=PPT, players=PG, max_faces=MAXF,
+    return SimpleNamespace(dtype=dtype, S=S, C=C, ppt=PPT, players=PG, max_faces=MAXF, width=PW,
                            module=skin.module, skin=skin, normals=normals, launches=2)
 
 
-def deform_block_threads(n_vert):
-    """Threads a block of the one-launch deform: the vertices in as few steps of at most
-    DEFORM_BLOCK_MAX_THREADS lanes as they fit, each step's lanes a whole number of warps."""
-    steps = -(-int(n_vert) // DEFORM_BLOCK_MAX_THREADS)
-    return _round_up(-(-int(n_vert) // steps), 32)
+def padded_positions(wp_, device, dtype, players, n_vert, width=POSITION_WIDTH):
+    """A positions buffer of ``width`` components a vertex (4: padded to 16-byte vectors
+    in float32, for the normals kernel's wide loads): returns (owner, view), ``owner`` the
+    (players, n_vert) vector array that holds the memory, ``view`` the (players, n_vert, 3)
+    scalar view of it that the runtime contract reads and writes. Keep ``owner`` alive."""
+    C = DTYPES[dtype][1]
+    owner = wp_.zeros((players, n_vert), dtype=wp_.types.vector(length=width, dtype=C), device=device)
+    item = wp_.types.type_size_in_bytes(C)
+    view = wp_.array(ptr=owner.ptr, dtype=C, shape=(players, n_vert, 3), strides=(n_vert * width * item, width * item,
+                     item), device=owner.device)  # fmt: skip
+    return owner, view
 
 
-def deform_block_fits(dtype, ppt, n_vert):
-    """Whether a block's players' positions fit DEFORM_BLOCK_SHARED_BYTES of shared memory."""
-    itemsize = 8 if dtype == "float64" else 4  # the compute precision's
-    return ppt * n_vert * 3 * itemsize <= DEFORM_BLOCK_SHARED_BYTES
-
-
-def _build_deform_block(dtype, K, PPT, MAXF, NV):
-    """The one-launch deform: a block per PPT players, every vertex of them."""
-    S, C = DTYPES[dtype]
-    module = f"swishbench_warp_fused_deform_block_{dtype}_k{K}_t{PPT}_f{MAXF}_n{NV}"
-    f = _deform_funcs(S, C, K, PPT, module)
-    V3, M34, VO = f.V3, f.M34, f.VO
-    joint_tile, decode_vertex, place_vertex, unit = f.joint_tile, f.decode_vertex, f.place_vertex, f.unit
-    PNV = PPT * NV
-
-    @wp.kernel(enable_backward=False, module=module)
-    def deform(
-        weights: wp.array2d(dtype=S),
-        rot: wp.array3d(dtype=C),
-        basis: wp.array2d(dtype=S),
-        mean: wp.array(dtype=C),
-        heights: wp.array(dtype=C),
-        rest: wp.array2d(dtype=C),
-        skin_weights: wp.array2d(dtype=C),
-        weld: wp.array(dtype=wp.int32),
-        adj: wp.array3d(dtype=wp.int32),
-        offsets: wp.array3d(dtype=S),
-        positions: wp.array3d(dtype=C),
-        normals: wp.array3d(dtype=S),
-    ):
-        """Decode + forward kinematics + blended LBS of PPT players, their positions kept in
-        shared memory, then their vertex normals from there (the split plan's arithmetic:
-        the same bits as skin then normals, without a launch between them and without the
-        normals' reads of the positions from global memory)."""
-        blk, lane = wp.tid()
-        threads = wp.block_dim()
-        players = positions.shape[0]
-        base = blk * PPT
-
-        fk = wp.tile_zeros(shape=(PPT, N_SPINE), dtype=M34, storage="shared")
-        joint_tile(fk, PPT, base, players, rot, heights, lane, threads)
-
-        pos = wp.tile_zeros(shape=(PNV, 3), dtype=C, storage="shared")
-        for step in range((NV + threads - 1) // threads):
-            v = step * threads + lane
-            ok = v < NV
-            vc = wp.min(v, NV - 1)
-            acc = VO()
-            if ok:
-                acc = decode_vertex(weights, basis, base, 1, players - 1, v)
-            for q in range(wp.static(PPT)):
-                p = base + q
-                x = V3()
-                if ok and p < players:
-                    x = place_vertex(acc, q, p, v, fk, q, mean, rest, skin_weights, offsets)
-                    for c in range(3):
-                        positions[p, v, c] = x[c]
-                for c in range(3):
-                    wp.tile_scatter_masked(pos, q * NV + vc, c, x[c], ok)
-
-        for step in range((NV + threads - 1) // threads):
-            v = step * threads + lane
-            if v < NV:
-                u = weld[v]
-                for q in range(wp.static(PPT)):
-                    p = base + q
-                    if p < players:
-                        r = q * NV
-                        n = V3()
-                        for e in range(wp.static(MAXF)):
-                            i0 = r + adj[u, e, 0]
-                            i1 = r + adj[u, e, 1]
-                            i2 = r + adj[u, e, 2]
-                            a = V3(wp.tile_extract(pos, i0, 0), wp.tile_extract(pos, i0, 1), wp.tile_extract(pos, i0, 2))
-                            e1 = V3(wp.tile_extract(pos, i1, 0), wp.tile_extract(pos, i1, 1),
-                                    wp.tile_extract(pos, i1, 2)) - a
-                            e2 = V3(wp.tile_extract(pos, i2, 0), wp.tile_extract(pos, i2, 1),
-                                    wp.tile_extract(pos, i2, 2)) - a
-                            n = n + wp.cross(e1, e2)
-                        nn = unit(n)
-                        for c in range(3):
-                            normals[p, v, c] = S(nn[c])
-
-    return SimpleNamespace(dtype=dtype, S=S, C=C, kind="block", ppt=PPT, players=PPT, max_faces=MAXF, module=deform.module,
-                           deform=deform, launches=1, threads=deform_block_threads(NV))
+def position_vectors(wp_, positions):
+    """The (P, N) vector view (3 or 4 components, by its stride) of a (P, N, 3) positions
+    buffer whose components are contiguous: plain, or :func:`padded_positions`'s view."""
+    item = wp_.types.type_size_in_bytes(positions.dtype)
+    width, rem = divmod(positions.strides[1], item)
+    if positions.strides[2] != item or rem or width not in (3, POSITION_WIDTH) or \
+            positions.strides[0] != positions.shape[1] * positions.strides[1]:
+        raise ValueError(f"warp fused plan: positions strides {positions.strides} are neither (N*3, 3, 1) nor "
+                         f"(N*{POSITION_WIDTH}, {POSITION_WIDTH}, 1) elements")
+    return wp_.array(ptr=positions.ptr, dtype=wp_.types.vector(length=width, dtype=positions.dtype),
+                     shape=positions.shape[:2], strides=positions.strides[:2], device=positions.device)
 
 
 # ----------------------------------------------------------------------------- 4 select
@@ -671,17 +618,17 @@ def weld_adjacency(faces, weld):
     return start, np.ascontiguousarray(corners, dtype=np.int32)
 
 
-def padded_adjacency(faces, weld):
-    """:func:`weld_adjacency` as one row a weld id: (ids, MAXF, 3) corner triples in CSR
-    order, padded to MAXF (the largest count, rounded up to MAXF_ALIGN) with (0, 0, 0),
-    whose cross product is exactly zero, so the normals kernel's loop has a compile-time
-    trip count."""
+def padded_adjacency(faces, weld, width=3):
+    """:func:`weld_adjacency` as one row a weld id: (ids, MAXF, width) corner triples in
+    CSR order (each zero-padded to ``width``), padded to MAXF (the largest count, rounded
+    up to MAXF_ALIGN) with (0, 0, 0), whose cross product is exactly zero, so the normals
+    kernel's loop has a compile-time trip count."""
     start, corners = weld_adjacency(faces, weld)
     counts = np.diff(start)
     maxf = _round_up(max(int(counts.max()), 1), MAXF_ALIGN)
-    adj = np.zeros((len(counts), maxf, 3), dtype=np.int32)
+    adj = np.zeros((len(counts), maxf, width), dtype=np.int32)
     slot = np.arange(len(corners)) - np.repeat(start[:-1], counts)
-    adj[np.repeat(np.arange(len(counts)), counts), slot] = corners
+    adj[np.repeat(np.arange(len(counts)), counts), slot, :3] = corners
     return adj
 
 
@@ -711,12 +658,13 @@ def padded_mlp(model, hidden):
 
 
 class FusedPlan:
-    """The runtime frame as 4 recorded launches (5 with the split deform) over a runtime's buffers.
+    """The runtime frame as 5 recorded launches (deform is two) over a runtime's buffers.
 
     ``buffers`` are the runtime's per-player arrays (the contract's names, those
     ``layout.buffers()`` lists, storage dtype; ``index`` int32): ``rotations`` (P, 4, 4),
-    ``weights`` (P, K), ``offsets``/``positions``/``normals`` (Pm, N, 3) [m], ``index``
-    (Pn,), ``textures`` (Pn, H, W, 2). The plan uploads the model's constants in its own
+    ``weights`` (P, K), ``offsets``/``positions``/``normals`` (Pm, N, 3) [m] (``positions``
+    contiguous, or padded to 4 components a vertex: :func:`padded_positions`, whose
+    layout the deform kernels then use), ``index`` (Pn,), ``textures`` (Pn, H, W, 2). The plan uploads the model's constants in its own
     layouts (padded MLP, transposed keys, padded adjacency); :attr:`allocations` lists
     them (ALLOCATION_NAMES keys -> bytes), :attr:`per_player` says which of them are
     per-player (key -> players; none today).
@@ -730,13 +678,11 @@ class FusedPlan:
     on CPU), ``mlp_rows`` players a block of the inference kernel (:func:`mlp_rows`),
     ``mlp_parts`` parts of its hidden sums (:func:`mlp_parts`),
     ``deform_ppt`` players a deform block (a thread, split) (:func:`deform_ppt`),
-    ``deform_kernel`` "block" (one launch; the default where it fits) or "split",
     ``players_fast`` the split skinning grid order, ``unpack_texels`` texels a thread.
     """
 
     def __init__(self, wp, device, dtype, model, layout, buffers, drama=1.0, decay=0.0, block_dim=None,
-                 mlp_rows=None, deform_ppt=None, players_fast=True, unpack_texels=UNPACK_TEXELS, deform_kernel=None,
-                 mlp_parts=None):
+                 mlp_rows=None, deform_ppt=None, players_fast=True, unpack_texels=UNPACK_TEXELS, mlp_parts=None):
         if dtype not in DTYPES:
             raise ValueError(f"warp fused plan: dtype '{dtype}' is not supported; dtypes: {', '.join(DTYPES)}")
         if model.activation not in ACTIVATIONS or model.activation == "linear":
@@ -749,10 +695,12 @@ class FusedPlan:
         self.block_dim = int(block_dim or (THREADS if self.dev.is_cuda else 1))
         self.players_fast = bool(players_fast)
         self._texels = int(unpack_texels)
-        self._deform_kind = deform_kernel
         self._mlp_parts = mlp_parts
         self._hidden = _round_up(max(W.shape[0] for W in model.net_weights[:-1]), MLP_ALIGN)  # padded hidden width
         self.buffers = buffers
+        # The deform kernels store positions as vectors of the buffer's layout (3, or 4 padded).
+        self._positions = position_vectors(wp, buffers["positions"]) if "positions" in buffers else None
+        self._width = self._positions.dtype._length_ if self._positions is not None else 3
         self.allocations, self.per_player = {}, {}
         self._const = self._upload()
         self.k = self._kernels(mlp_rows, deform_ppt)
@@ -763,8 +711,6 @@ class FusedPlan:
                 self.block_dims["inference"] = self.k["inference"].threads
             if "unpack" in self.k:
                 self.block_dims["unpack"] = PLAIN_THREADS
-            if "deform" in self.k and self.k["deform"].kind == "block":
-                self.block_dims["deform"] = self.k["deform"].threads
         self._normals_block = PLAIN_THREADS if self.dev.is_cuda and not block_dim else self.block_dim
         t0 = time.perf_counter()
         for stage, kernels in self.k.items():
@@ -785,11 +731,7 @@ class FusedPlan:
                                            self._mlp_parts or mlp_parts(lay.count("inference"), rows))
         if lay.runs("deform"):
             ppt = ppt or deform_ppt(lay.count("deform"))
-            kind = self._deform_kind or ("block" if deform_block_fits(dt, ppt, len(m.rest)) else "split")
-            if kind not in ("block", "split"):
-                raise ValueError(f"warp fused plan: deform_kernel '{kind}' is not one of block, split")
-            k["deform"] = deform_kernels(dt, m.components, ppt, self._const["adj"].shape[1],
-                                         len(m.rest) if kind == "block" else None)
+            k["deform"] = deform_kernels(dt, m.components, ppt, self._const["adj"].shape[1], self._width)
         if lay.runs("select"):
             k["select"] = select_kernels(dt, m.components)
         if lay.runs("unpack"):
@@ -821,7 +763,8 @@ class FusedPlan:
             c.update(rest=self._array("mesh", m.rest, C), skin_weights=self._array("mesh", m.skin_weights, C),
                      heights=self._array("mesh", m.joint_heights, C),
                      weld=self._array("mesh", np.asarray(m.weld, dtype=np.int32), wp.int32),
-                     adj=self._array("mesh", padded_adjacency(m.faces, m.weld), wp.int32))
+                     adj=self._array("mesh", padded_adjacency(m.faces, m.weld, self._width),
+                                     wp.types.vector(length=self._width, dtype=wp.int32)))
         if lay.runs("select"):
             c["keys_t"] = self._array("keys", np.asarray(m.db_keys).T, C)
         if lay.runs("unpack"):
@@ -856,17 +799,12 @@ class FusedPlan:
                 self.block_dims["inference"])]
         if stage == "deform":
             n = len(m.rest)
-            if k.kind == "block":
-                return [self._tiled(k.deform, (-(-p // k.players),), [
-                    b["weights"][span], b["rotations"][span], c["basis"], c["mean"], c["heights"], c["rest"],
-                    c["skin_weights"], c["weld"], c["adj"], b["offsets"], b["positions"], b["normals"]],
-                    self.block_dims["deform"])]
             grid = (-(-p // k.players), -(-n // DEFORM_VERTS))
             return [
                 self._tiled(k.skin, grid[::-1] if self.players_fast else grid, [
                     b["weights"][span], b["rotations"][span], c["basis"], c["mean"], c["heights"], c["rest"],
-                    c["skin_weights"], b["offsets"], b["positions"], int(self.players_fast)]),
-                self._plain(k.normals, (p, n), [b["positions"], c["weld"], c["adj"], b["normals"]],
+                    c["skin_weights"], b["offsets"], self._positions, int(self.players_fast)]),
+                self._plain(k.normals, (p, n), [self._positions, c["weld"], c["adj"], b["normals"]],
                             self._normals_block),
             ]
         if stage == "select":
