@@ -69,21 +69,14 @@ def _graph(wp, dev, issue, *keep):
     return replay
 
 
-def plan_frame(rt, block_dim, rows, ppt, positions="padded"):
-    """A fused plan of other block shapes over the runtime's buffers, as one CUDA graph;
-    ``positions`` "plain": over a (P, N, 3) positions buffer of its own instead of the
-    runtime's padded one (12-byte loads in the normals)."""
+def plan_frame(rt, block_dim, rows, ppt):
+    """A fused plan of other block shapes over the runtime's buffers, as one CUDA graph."""
     from swishbench.kernels.warp_fused import FusedPlan
 
-    wp, buffers = rt._wp, dict(rt.buffers)
-    if positions not in ("padded", "plain"):
-        raise SystemExit(f"--sweep: positions '{positions}' is not padded or plain")
-    if positions == "plain":
-        pos = buffers["positions"]
-        buffers["positions"] = wp.zeros(pos.shape, dtype=pos.dtype, device=rt._dev)
-    plan = FusedPlan(wp, rt._dev, rt.dtype, rt.model, rt.layout, buffers, drama=rt.drama, decay=rt.decay,
+    wp = rt._wp
+    plan = FusedPlan(wp, rt._dev, rt.dtype, rt.model, rt.layout, rt.buffers, drama=rt.drama, decay=rt.decay,
                      block_dim=int(block_dim) or None, mlp_rows=int(rows), deform_ppt=int(ppt))
-    return _graph(wp, rt._dev, plan.run_frame, (plan, buffers))
+    return _graph(wp, rt._dev, plan.run_frame, plan)
 
 
 def floors(rt, players):
@@ -123,8 +116,8 @@ def main() -> None:
     ap.add_argument("--reps", type=int, default=50)
     ap.add_argument("--fork", action="store_true", help="the forked frame (select + unpack on a second stream)")
     ap.add_argument("--sweep", default="",
-                    help="plans to compare beside the runtime's, e.g. '0:1:1:plain,0:8:4' "
-                         "(block_dim (0: the plan's):mlp_rows:deform_ppt[:padded|plain positions])")
+                    help="plans to compare beside the runtime's, e.g. '0:1:1,0:8:4' "
+                         "(block_dim (0: the plan's):mlp_rows:deform_ppt)")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
     if args.model:

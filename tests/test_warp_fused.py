@@ -59,7 +59,7 @@ class Case:
     """A random model, inputs, the reference outputs and a plan over poisoned buffers."""
 
     def __init__(self, wp, fused, name, dtype, players, mesh, layout=None, block_dim=None, decay=DECAY,
-                 device=DEVICE, padded=True, **model_kwargs):
+                 device=DEVICE, **model_kwargs):
         tail = "" if layout is None else f"-mesh{layout[0]}-normals{layout[1]}"
         self.id = f"{name}-{dtype}-P{players}-{mesh}{tail}"
         seed = zlib.crc32(self.id.encode())
@@ -81,13 +81,9 @@ class Case:
         n, (h, wd) = len(m.rest), m.map_shape
         shapes = {"rotations": (4, 4), "weights": (m.components,), "offsets": (n, 3), "positions": (n, 3),
                   "normals": (n, 3), "index": (), "textures": (h, wd, 2)}
-        self.buffers, self.owners = {}, {}
-        for name, p in self.layout.buffers().items():
-            if name == "positions" and padded:  # as the warp runtime allocates it for this plan
-                self.owners[name], self.buffers[name] = fused.padded_positions(wp, device, dtype, p, n)
-            else:
-                self.buffers[name] = wp.zeros((p,) + shapes[name], dtype=storage[buffer_dtype(name, dtype, decay)],
-                                              device=device)
+        self.buffers = {name: wp.zeros((p,) + shapes[name], dtype=storage[buffer_dtype(name, dtype, decay)],
+                                       device=device)
+                        for name, p in self.layout.buffers().items()}
         self.poison()
         self.write("rotations", self.rotations)
         if "textures" in self.buffers:
@@ -317,33 +313,6 @@ def test_unpack_texels_a_thread_write_the_same_bits(wp, fused, dtype, decay):
     assert np.abs(got[1][ok] - want[ok]).max() <= tol
 
 
-@pytest.mark.parametrize("dtype", DTYPES)
-def test_padded_positions_write_the_plain_layouts_bits(wp, fused, dtype):
-    """Positions padded to 16-byte vectors (the warp runtime's layout for this plan) and
-    plain (N, 3) positions give the deform kernels the same bits, at a player count that
-    leaves a partial block; the padded buffer reads back as (P, N, 3)."""
-    got = {}
-    for padded in (True, False):
-        case = Case(wp, fused, "padded-positions", dtype, 11, "1k", padded=padded)
-        assert case.plan.k["deform"].width == (fused.POSITION_WIDTH if padded else 3)
-        assert case.buffers["positions"].shape == (11, len(case.model.rest), 3)
-        case.write("weights", case.want["weights"])
-        case.plan.run("deform")
-        case.check_deform()
-        got[padded] = {name: case.read(name) for name in ("offsets", "positions", "normals")}
-    for name in got[True]:
-        np.testing.assert_array_equal(got[True][name], got[False][name], err_msg=name)
-
-
-def test_positions_of_another_layout_are_refused(wp, fused):
-    case = Case(wp, fused, "strided-positions", "float32", 3, "tiny", padded=False)
-    n = len(case.model.rest)
-    wide = wp.zeros((3, n, 6), dtype=wp.float32, device=case.device)
-    view = wp.array(ptr=wide.ptr, dtype=wp.float32, shape=(3, n, 3), strides=(n * 24, 24, 4), device=case.device)
-    with pytest.raises(ValueError, match="positions strides"):
-        fused.FusedPlan(wp, case.device, "float32", case.model, case.layout, dict(case.buffers, positions=view))
-
-
 def test_block_shapes_follow_the_player_count(fused):
     assert fused.mlp_rows(1) == fused.mlp_rows(fused.MLP_ONE_ROW_PLAYERS) == 1
     assert fused.mlp_rows(fused.MLP_ONE_ROW_PLAYERS + 1) == fused.MLP_ROWS
@@ -430,9 +399,6 @@ def test_weld_adjacency_matches_reference_normals(fused):
     for u in (0, int(np.argmax(counts)), len(counts) - 1):
         np.testing.assert_array_equal(adj[u, : counts[u]], corners[start[u] : start[u + 1]])
         assert not adj[u, counts[u] :].any()
-    wide = fused.padded_adjacency(model.faces, model.weld, fused.POSITION_WIDTH)  # 16-byte triples
-    np.testing.assert_array_equal(wide[..., :3], adj)
-    assert not wide[..., 3:].any()
 
 
 def test_allocations_and_plan_shape(wp, fused):

@@ -239,20 +239,11 @@ class WarpRuntime(Runtime):
         wp, m = self._wp, self.model
         shapes = buffer_shapes(len(m.rest), m.map_shape, m.components)
         storage = {"int": wp.int32, self.dtype: self._k.S, "float32": wp.float32}  # backends.base.buffer_dtype
-        buffers, self._owners = {}, {}
-        for name, p in self.layout.buffers().items():
-            if name == "positions" and self.fused:
-                # The fused plan's normals read each position as one 16-byte word (padded):
-                # the view keeps the contract's (P, N, 3) for read/write.
-                from swishbench.kernels.warp_fused import padded_positions
-
-                self._owners[name], buffers[name] = padded_positions(wp, self._dev, self.dtype, p, len(m.rest))
-            else:
-                buffers[name] = wp.zeros((p,) + shapes[name], dtype=storage[buffer_dtype(name, self.dtype, self.decay)],
-                                         device=self._dev)
+        buffers = {name: wp.zeros((p,) + shapes[name], dtype=storage[buffer_dtype(name, self.dtype, self.decay)],
+                                  device=self._dev)
+                   for name, p in self.layout.buffers().items()}
         for key, arr in buffers.items():
-            held = self._owners.get(key, arr)
-            self.allocations.record_per_player(key, held.capacity, arr.shape[0])
+            self.allocations.record_per_player(key, arr.capacity, arr.shape[0])
         return buffers
 
     def _init_uploads(self) -> dict:

@@ -26,11 +26,7 @@
 #                         blended LBS. ``normals``: a thread per (player, vertex), the
 #                         area-weighted normals of the faces of its weld id, from a padded
 #                         adjacency (MAXF corner triples an id, zero-area padding; the same
-#                         normal on both sides of a seam). Positions and corner triples are
-#                         16-byte vectors where the positions buffer is padded (the fused
-#                         warp runtime's default, :func:`padded_positions`): Warp >= 1.20
-#                         loads each with one wide access on CUDA, a third of the load
-#                         instructions of the scalar reads the normals were bound by.
+#                         normal on both sides of a seam).
 #   3 select   select     one block per player, a lane per key: squared distances, then
 #                         two block reductions (minimum, then lowest index at it).
 #   4 unpack   unpack     one thread per UNPACK_TEXELS texels of a row: VQ decode + temporal
@@ -44,7 +40,10 @@
 # as one launch, a block per ppt players keeping their positions in shared memory for the
 # normals, was slower at every size: 20.2 against 16.0 us (skin 8.9 + normals 7.2) at 93
 # players (93 blocks leave most SMs idle), 97.8 against 86.5 at 1024, 1410 against 1217 at
-# 16384 (ppt 4; shared memory caps blocks an SM).
+# 16384 (ppt 4; shared memory caps blocks an SM). Positions and corner triples padded to
+# 16-byte vectors (one wide load each, Warp 1.20.1): skin quicker (wide stores: 37.2 against
+# 41.3 us at 1024 players), normals slower (16-byte gathers: 8.2 against 7.2 us at 93, 63.6
+# against 49.9 at 1024, 948 against 730 at 16384), the frame slower at every size but 93.
 #
 # History (H100, `swishbench run swish93.toml`, 93 players, 2026-12-21): the previous plan
 # (4 launches: the MLP and the decode as wp.tile_matmul on cuBLASDx, select recomputed in
@@ -86,7 +85,6 @@ PLAYER_LANES = 4  # player lanes a block of the skinning kernel
 DEFORM_VERTS = 32  # vertices a block of the skinning kernel (PLAYER_LANES x DEFORM_VERTS = THREADS)
 DEFORM_PPT_PLAYERS = 512  # above this many players, DEFORM_PPT players a thread: basis reads amortised
 DEFORM_PPT = 4
-POSITION_WIDTH = 4  # components a position (and a corner triple) in the padded layout: 16-byte vectors
 MAXF_ALIGN = 4  # a weld id's corner triples, padded to a multiple of this
 PLAIN_THREADS = 256  # threads a block of the untiled launches (normals, unpack) on CUDA: half the blocks of 128
 UNPACK_TEXELS = 4  # texels a thread of the unpack kernel, where the map's width is a multiple of it (else 1)
@@ -127,10 +125,10 @@ def infer_kernels(dtype, hidden, components, rows, parts=HIDDEN_PARTS):
     return _cached(("infer", dtype, int(hidden), int(components), int(rows), int(parts)), _build_infer)
 
 
-def deform_kernels(dtype, components, ppt, max_faces, width=POSITION_WIDTH):
-    """The deform kernels (skin, normals) of one storage dtype, K, players a thread,
-    corner triples an id and components a stored position (3, or 4: padded)."""
-    return _cached(("deform", dtype, int(components), int(ppt), int(max_faces), int(width)), _build_deform)
+def deform_kernels(dtype, components, ppt, max_faces):
+    """The deform kernels (skin, normals) of one storage dtype, K, players a thread and
+    corner triples an id."""
+    return _cached(("deform", dtype, int(components), int(ppt), int(max_faces)), _build_deform)
 
 
 def select_kernels(dtype, components):
@@ -387,31 +385,15 @@ def _deform_funcs(S, C, K, PPT, module):
                            place_vertex=place_vertex, unit=unit)
 
 
-def _build_deform(dtype, K, PPT, MAXF, PW):
+def _build_deform(dtype, K, PPT, MAXF):
     """``skin`` (blocks of players x vertices) then ``normals`` (a thread per (player,
-    vertex), positions read back from global memory), positions stored as PW-vectors."""
+    vertex), positions read back from global memory)."""
     S, C = DTYPES[dtype]
-    module = f"swishbench_warp_fused_deform_{dtype}_k{K}_t{PPT}_f{MAXF}_w{PW}"
+    module = f"swishbench_warp_fused_deform_{dtype}_k{K}_t{PPT}_f{MAXF}"
     f = _deform_funcs(S, C, K, PPT, module)
-    V3 = f.V3
+    V3, M34 = f.V3, f.M34
     joint_tile, decode_vertex, place_vertex, unit = f.joint_tile, f.decode_vertex, f.place_vertex, f.unit
-    M34 = f.M34
-    VP = wp.types.vector(length=PW, dtype=C)  # a stored position (padded: a 16-byte word in float32)
-    VI = wp.types.vector(length=PW, dtype=wp.int32)  # a face's corners (padded likewise)
     PG = PLAYER_LANES * PPT  # players a block
-
-    @wp.func(module=module)
-    def stored(x: V3):
-        """A position as stored: xyz, then zero padding."""
-        out = VP()
-        for c in range(3):
-            out[c] = x[c]
-        return out
-
-    @wp.func(module=module)
-    def corner(positions: wp.array2d(dtype=VP), p: int, i: int):
-        x = positions[p, i]  # one load of the whole vector (a wide one where it is 16 bytes)
-        return V3(x[0], x[1], x[2])
 
     @wp.kernel(enable_backward=False, module=module)
     def skin(
@@ -423,7 +405,7 @@ def _build_deform(dtype, K, PPT, MAXF, PW):
         rest: wp.array2d(dtype=C),
         skin_weights: wp.array2d(dtype=C),
         offsets: wp.array3d(dtype=S),
-        positions: wp.array2d(dtype=VP),
+        positions: wp.array3d(dtype=C),
         players_fast: int,
     ):
         """Decode + forward kinematics + blended LBS of PG players x DEFORM_VERTS vertices.
@@ -459,13 +441,14 @@ def _build_deform(dtype, K, PPT, MAXF, PW):
                     p = p0 + row
                     if p < players:
                         x = place_vertex(acc, q, p, v, fk, row, mean, rest, skin_weights, offsets)
-                        positions[p, v] = stored(x)
+                        for c in range(3):
+                            positions[p, v, c] = x[c]
 
     @wp.kernel(enable_backward=False, module=module)
     def normals(
-        positions: wp.array2d(dtype=VP),
+        positions: wp.array3d(dtype=C),
         weld: wp.array(dtype=wp.int32),
-        adj: wp.array2d(dtype=VI),
+        adj: wp.array3d(dtype=wp.int32),
         out: wp.array3d(dtype=S),
     ):
         """Unit vertex normal of (player, vertex): the sum of the area-weighted normals of
@@ -475,43 +458,19 @@ def _build_deform(dtype, K, PPT, MAXF, PW):
         u = weld[v]
         n = V3()
         for e in range(wp.static(MAXF)):
-            face = adj[u, e]
-            a = corner(positions, p, face[0])
-            e1 = corner(positions, p, face[1]) - a
-            e2 = corner(positions, p, face[2]) - a
+            i0 = adj[u, e, 0]
+            i1 = adj[u, e, 1]
+            i2 = adj[u, e, 2]
+            a = V3(positions[p, i0, 0], positions[p, i0, 1], positions[p, i0, 2])
+            e1 = V3(positions[p, i1, 0], positions[p, i1, 1], positions[p, i1, 2]) - a
+            e2 = V3(positions[p, i2, 0], positions[p, i2, 1], positions[p, i2, 2]) - a
             n = n + wp.cross(e1, e2)
         nn = unit(n)
         for c in range(3):
             out[p, v, c] = S(nn[c])
 
-    return SimpleNamespace(dtype=dtype, S=S, C=C, ppt=PPT, players=PG, max_faces=MAXF, width=PW,
+    return SimpleNamespace(dtype=dtype, S=S, C=C, ppt=PPT, players=PG, max_faces=MAXF,
                            module=skin.module, skin=skin, normals=normals, launches=2)
-
-
-def padded_positions(wp_, device, dtype, players, n_vert, width=POSITION_WIDTH):
-    """A positions buffer of ``width`` components a vertex (4: padded to 16-byte vectors
-    in float32, for the normals kernel's wide loads): returns (owner, view), ``owner`` the
-    (players, n_vert) vector array that holds the memory, ``view`` the (players, n_vert, 3)
-    scalar view of it that the runtime contract reads and writes. Keep ``owner`` alive."""
-    C = DTYPES[dtype][1]
-    owner = wp_.zeros((players, n_vert), dtype=wp_.types.vector(length=width, dtype=C), device=device)
-    item = wp_.types.type_size_in_bytes(C)
-    view = wp_.array(ptr=owner.ptr, dtype=C, shape=(players, n_vert, 3), strides=(n_vert * width * item, width * item,
-                     item), device=owner.device)  # fmt: skip
-    return owner, view
-
-
-def position_vectors(wp_, positions):
-    """The (P, N) vector view (3 or 4 components, by its stride) of a (P, N, 3) positions
-    buffer whose components are contiguous: plain, or :func:`padded_positions`'s view."""
-    item = wp_.types.type_size_in_bytes(positions.dtype)
-    width, rem = divmod(positions.strides[1], item)
-    if positions.strides[2] != item or rem or width not in (3, POSITION_WIDTH) or \
-            positions.strides[0] != positions.shape[1] * positions.strides[1]:
-        raise ValueError(f"warp fused plan: positions strides {positions.strides} are neither (N*3, 3, 1) nor "
-                         f"(N*{POSITION_WIDTH}, {POSITION_WIDTH}, 1) elements")
-    return wp_.array(ptr=positions.ptr, dtype=wp_.types.vector(length=width, dtype=positions.dtype),
-                     shape=positions.shape[:2], strides=positions.strides[:2], device=positions.device)
 
 
 # ----------------------------------------------------------------------------- 4 select
@@ -618,17 +577,17 @@ def weld_adjacency(faces, weld):
     return start, np.ascontiguousarray(corners, dtype=np.int32)
 
 
-def padded_adjacency(faces, weld, width=3):
-    """:func:`weld_adjacency` as one row a weld id: (ids, MAXF, width) corner triples in
-    CSR order (each zero-padded to ``width``), padded to MAXF (the largest count, rounded
-    up to MAXF_ALIGN) with (0, 0, 0), whose cross product is exactly zero, so the normals
-    kernel's loop has a compile-time trip count."""
+def padded_adjacency(faces, weld):
+    """:func:`weld_adjacency` as one row a weld id: (ids, MAXF, 3) corner triples in CSR
+    order, padded to MAXF (the largest count, rounded up to MAXF_ALIGN) with (0, 0, 0),
+    whose cross product is exactly zero, so the normals kernel's loop has a compile-time
+    trip count."""
     start, corners = weld_adjacency(faces, weld)
     counts = np.diff(start)
     maxf = _round_up(max(int(counts.max()), 1), MAXF_ALIGN)
-    adj = np.zeros((len(counts), maxf, width), dtype=np.int32)
+    adj = np.zeros((len(counts), maxf, 3), dtype=np.int32)
     slot = np.arange(len(corners)) - np.repeat(start[:-1], counts)
-    adj[np.repeat(np.arange(len(counts)), counts), slot, :3] = corners
+    adj[np.repeat(np.arange(len(counts)), counts), slot] = corners
     return adj
 
 
@@ -662,9 +621,8 @@ class FusedPlan:
 
     ``buffers`` are the runtime's per-player arrays (the contract's names, those
     ``layout.buffers()`` lists, storage dtype; ``index`` int32): ``rotations`` (P, 4, 4),
-    ``weights`` (P, K), ``offsets``/``positions``/``normals`` (Pm, N, 3) [m] (``positions``
-    contiguous, or padded to 4 components a vertex: :func:`padded_positions`, whose
-    layout the deform kernels then use), ``index`` (Pn,), ``textures`` (Pn, H, W, 2). The plan uploads the model's constants in its own
+    ``weights`` (P, K), ``offsets``/``positions``/``normals`` (Pm, N, 3) [m], ``index``
+    (Pn,), ``textures`` (Pn, H, W, 2). The plan uploads the model's constants in its own
     layouts (padded MLP, transposed keys, padded adjacency); :attr:`allocations` lists
     them (ALLOCATION_NAMES keys -> bytes), :attr:`per_player` says which of them are
     per-player (key -> players; none today).
@@ -698,9 +656,6 @@ class FusedPlan:
         self._mlp_parts = mlp_parts
         self._hidden = _round_up(max(W.shape[0] for W in model.net_weights[:-1]), MLP_ALIGN)  # padded hidden width
         self.buffers = buffers
-        # The deform kernels store positions as vectors of the buffer's layout (3, or 4 padded).
-        self._positions = position_vectors(wp, buffers["positions"]) if "positions" in buffers else None
-        self._width = self._positions.dtype._length_ if self._positions is not None else 3
         self.allocations, self.per_player = {}, {}
         self._const = self._upload()
         self.k = self._kernels(mlp_rows, deform_ppt)
@@ -731,7 +686,7 @@ class FusedPlan:
                                            self._mlp_parts or mlp_parts(lay.count("inference"), rows))
         if lay.runs("deform"):
             ppt = ppt or deform_ppt(lay.count("deform"))
-            k["deform"] = deform_kernels(dt, m.components, ppt, self._const["adj"].shape[1], self._width)
+            k["deform"] = deform_kernels(dt, m.components, ppt, self._const["adj"].shape[1])
         if lay.runs("select"):
             k["select"] = select_kernels(dt, m.components)
         if lay.runs("unpack"):
@@ -763,8 +718,7 @@ class FusedPlan:
             c.update(rest=self._array("mesh", m.rest, C), skin_weights=self._array("mesh", m.skin_weights, C),
                      heights=self._array("mesh", m.joint_heights, C),
                      weld=self._array("mesh", np.asarray(m.weld, dtype=np.int32), wp.int32),
-                     adj=self._array("mesh", padded_adjacency(m.faces, m.weld, self._width),
-                                     wp.types.vector(length=self._width, dtype=wp.int32)))
+                     adj=self._array("mesh", padded_adjacency(m.faces, m.weld), wp.int32))
         if lay.runs("select"):
             c["keys_t"] = self._array("keys", np.asarray(m.db_keys).T, C)
         if lay.runs("unpack"):
@@ -803,8 +757,8 @@ class FusedPlan:
             return [
                 self._tiled(k.skin, grid[::-1] if self.players_fast else grid, [
                     b["weights"][span], b["rotations"][span], c["basis"], c["mean"], c["heights"], c["rest"],
-                    c["skin_weights"], b["offsets"], self._positions, int(self.players_fast)]),
-                self._plain(k.normals, (p, n), [self._positions, c["weld"], c["adj"], b["normals"]],
+                    c["skin_weights"], b["offsets"], b["positions"], int(self.players_fast)]),
+                self._plain(k.normals, (p, n), [b["positions"], c["weld"], c["adj"], b["normals"]],
                             self._normals_block),
             ]
         if stage == "select":
