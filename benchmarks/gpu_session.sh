@@ -52,8 +52,9 @@ print('warp vs torch GPU bake, per-pose max |dx| [m]: max', d.max(), 'median', n
   cat "$out/bake_compare.txt"
 fi
 if has harness; then
-  # The harness on Swish's placement at 93 players (bakes + trains the quick asset first).
-  timeout "${HARNESS_TIMEOUT:-400}" python -m swishbench run swish93.toml --artifacts /tmp/swcache \
+  # The harness on Swish's placement at 93 players (bakes + trains the quick asset first;
+  # HARNESS_CONFIG: another scene, e.g. dispatch93.toml).
+  timeout "${HARNESS_TIMEOUT:-400}" python -m swishbench run "${HARNESS_CONFIG:-swish93.toml}" --artifacts /tmp/swcache \
     --players "${HARNESS_PLAYERS:-1,22,93,1024}" ${HARNESS_BACKENDS:+--backends "$HARNESS_BACKENDS"} ${HARNESS_FLAGS:-} \
     --json "$out/run_swish93_gpu.json" --markdown "$out/run_swish93_gpu.md" --plot "$out" > "$out/run_swish93_gpu.txt" 2>&1
   tail -60 "$out/run_swish93_gpu.txt"

@@ -94,3 +94,54 @@ def test_pinned_ring_upload_lands_every_frame(native):
         upload(host)
         if k % 7 == 0 or k == len(frames) - 1:
             np.testing.assert_array_equal(target.numpy(), host.astype(np.float32), err_msg=f"frame {k}")
+
+
+@pytest.mark.skipif("warp" not in CUDA, reason="warp has no CUDA device here")
+@pytest.mark.parametrize("options", ({}, {"fused": True}, {"fused": True, "fork": True}), ids=("plan13", "fused", "forked"))
+def test_warp_upload_in_graph_keeps_the_order_of_poses(options):
+    """upload_in_graph (the rotations' copy as the frame graph's first node): every frame
+    runs its own poses, and whatever runs between frames (a stage alone, a read, a write)
+    sees the poses staged last; the same bits as the copy issued apart."""
+    model = random_model("1k", seed=24)
+    rng = np.random.default_rng(24)
+    poses = [random_rotations(93, rng) for _ in range(40)]  # more frames than the graph slots
+    warp = get_backend("warp")
+    tol = TOLERANCES["float32"]["weights"]
+
+    def weights_of(q):
+        return ref.inference(q, model)
+
+    def close(got, q, what):
+        want = weights_of(q)
+        assert np.abs(got - want).max() <= tol * np.abs(want).max(), what
+
+    runs = {}
+    for in_graph in (True, False):
+        rt = warp.runtime(model, "cuda", "float32", 93, decay=0.25, options=dict(options, upload_in_graph=in_graph))
+        assert rt.upload_in_graph == in_graph
+        got = []
+        for k, q in enumerate(poses):
+            rt.set_rotations(q)
+            rt.frame()
+            if k % 7 == 0 or k == len(poses) - 1:
+                got.append(rt.read("weights"))
+                close(got[-1], q, f"frame {k}, upload_in_graph={in_graph}")
+        assert (rt._slot_graphs is not None) == in_graph
+        runs[in_graph] = got
+        # A stage alone after set_rotations runs the staged poses.
+        rt.set_rotations(poses[3])
+        dict(rt.stage_sequence())["inference"]()
+        close(rt.read("weights"), poses[3], "a stage alone")
+        # Two set_rotations, one frame: the later poses; a frame with none staged keeps them.
+        rt.set_rotations(poses[5])
+        rt.set_rotations(poses[6])
+        rt.frame()
+        rt.frame()
+        close(rt.read("weights"), poses[6], "the later of two staged")
+        # A write after set_rotations wins over the staged poses.
+        rt.set_rotations(poses[8])
+        rt.write("rotations", rt.checked_rotations(poses[9]))
+        rt.frame()
+        close(rt.read("weights"), poses[9], "a write after set_rotations")
+    for a, b in zip(runs[True], runs[False]):
+        np.testing.assert_array_equal(a, b)

@@ -21,7 +21,8 @@ import numpy as np
 from swishbench.backends.base import Backend, ClothSolver, Runtime, Timer, buffer_dtype, buffer_shapes
 from swishbench.errors import SwishbenchError
 
-RUNTIME_OPTIONS = ("cuda_graph", "tiles", "fused", "fork")
+RUNTIME_OPTIONS = ("cuda_graph", "tiles", "fused", "fork", "upload_in_graph")
+GRAPH_UPLOAD_SLOTS = 16  # upload_in_graph: pinned slots, one captured frame graph each
 
 
 def _warp():
@@ -119,10 +120,10 @@ class PinnedUpload:
     # to 64, within 4 MiB of pinned memory per buffer).
     MAX_SLOTS, RING_BYTES = 64, 4 << 20
 
-    def __init__(self, wp, target, raw: bool = True):
+    def __init__(self, wp, target, raw: bool = True, max_slots: int = MAX_SLOTS):
         self.wp, self.target = wp, target
         self.cuda = target.device.is_cuda
-        n = max(2, min(self.MAX_SLOTS, self.RING_BYTES // max(1, target.capacity)))
+        n = max(2, min(max_slots, self.RING_BYTES // max(1, target.capacity)))
         self.slots = ([wp.empty(target.shape, dtype=target.dtype, device="cpu", pinned=True)
                        for _ in range(n)] if self.cuda else [])
         self.views = [a.numpy() for a in self.slots]
@@ -140,21 +141,38 @@ class PinnedUpload:
         if self.direct is not None:
             np.copyto(self.direct, host, casting="unsafe")
             return
-        wp, i = self.wp, self.next
+        self.copy(self.stage(host))
+
+    def stage(self, host) -> int:
+        """The host half (CUDA): cast ``host`` into the next free slot; returns the slot,
+        whose copy is then :meth:`copy` (now) or a captured graph's first node (:meth:`record`
+        after its launch)."""
+        i = self.next
         self.next = (i + 1) % len(self.slots)
         if self.events[i] is not None:
-            wp.synchronize_event(self.events[i])
+            self.wp.synchronize_event(self.events[i])
         np.copyto(self.views[i], host, casting="unsafe")
+        return i
+
+    def copy(self, i: int) -> None:
+        """Queue slot i's copy into the target on the current stream (recorded into a graph
+        while capturing), then mark it."""
         device = self.target.device
         stream = device.stream
         if self.memcpy_h2d is None or stream.is_capturing:
-            wp.copy(self.target, self.slots[i])
+            self.wp.copy(self.target, self.slots[i])
+            if stream.is_capturing:
+                return
         elif not self.memcpy_h2d(device.context, self.target.ptr, self.slots[i].ptr, self.nbytes_copy,
                                  stream.cuda_stream):
             raise RuntimeError(f"warp runtime: host-to-device copy of {self.nbytes_copy} bytes failed on {device}")
+        self.record(i)
+
+    def record(self, i: int) -> None:
+        """Mark slot i free once the work queued so far (its copy) has run."""
         if self.events[i] is None:
-            self.events[i] = wp.Event(device)
-        stream.record_event(self.events[i])
+            self.events[i] = self.wp.Event(self.target.device)
+        self.target.device.stream.record_event(self.events[i])
 
     @property
     def nbytes(self) -> int:
@@ -200,6 +218,12 @@ class WarpRuntime(Runtime):
     - ``fork`` (default False; fused, CUDA only): the fused frame as its dependency graph
       on two streams (deform beside select + unpack, both after inference), so that the
       captured graph runs them concurrently; elsewhere the frame runs in order.
+    - ``upload_in_graph`` (default True; with a CUDA graph): the rotations' host-to-device
+      copy is the frame graph's first node, one graph per pinned slot
+      (GRAPH_UPLOAD_SLOTS), so that a frame issues one graph launch and no copy call:
+      ``set_rotations`` only stages the poses on the host, and :meth:`frame` copies and
+      runs them. Anything else that needs the rotations on the device (a stage alone, a
+      read, a write, synchronize) copies the staged poses first.
     """
 
     OPTIONS = RUNTIME_OPTIONS
@@ -227,6 +251,9 @@ class WarpRuntime(Runtime):
         self._k = kr.runtime_kernels(dtype)
         self._compile = 0.0
         self._graph = None
+        self.upload_in_graph = bool(self.options.get("upload_in_graph", True)) and self.cuda_graph
+        self._slot_graphs = None  # upload_in_graph: the frame graph of each rotations slot
+        self._pending = None  # upload_in_graph: the slot staged by set_rotations, not yet copied
 
         self.buffers = self._allocate_buffers()
         self._frame_plan = None  # fused: the frame's launches (select and unpack merged)
@@ -249,7 +276,8 @@ class WarpRuntime(Runtime):
     def _init_uploads(self) -> dict:
         """Host -> device copies through pinned staging: rotations every frame, and the
         buffers a transfer between placements writes (weights, index)."""
-        uploads = {name: PinnedUpload(self._wp, arr)
+        uploads = {name: PinnedUpload(self._wp, arr, max_slots=GRAPH_UPLOAD_SLOTS if (
+                       name == "rotations" and self.upload_in_graph) else PinnedUpload.MAX_SLOTS)
                    for name, arr in self.buffers.items() if name in ("rotations", "weights", "index")}
         staging = sum(u.nbytes for u in uploads.values())
         if staging:
@@ -438,6 +466,7 @@ class WarpRuntime(Runtime):
             codes.shape[2], b["textures"], self._k.C(self.decay), span])]
 
     def _run(self, stage):
+        self._flush()
         if stage not in self._steps:
             raise SwishbenchError(f"warp runtime: stage '{stage}' is not in this runtime's layout "
                                   f"(it runs {', '.join(self.layout.stages)})")
@@ -449,10 +478,21 @@ class WarpRuntime(Runtime):
         # Checked into the runtime's float64 scratch (compiled where numba is installed),
         # then cast into the pinned staging of the asynchronous copy.
         q = self.checked_rotations(rotations, into=self.rotation_scratch())
-        if "rotations" in self.buffers:
+        if "rotations" not in self.buffers:
+            return
+        if self._slot_graphs is not None:  # copied by the next frame graph (or _flush)
+            self._pending = self._uploads["rotations"].stage(q)
+        else:
             self._uploads["rotations"](q)
 
+    def _flush(self):
+        """Copy rotations staged for the frame graph now (eager work is about to read them)."""
+        if self._pending is not None:
+            slot, self._pending = self._pending, None
+            self._uploads["rotations"].copy(slot)
+
     def upload(self, name, host):
+        self._flush()
         if name not in self._uploads:
             raise self.missing_buffer(name)
         value = np.asarray(host)
@@ -467,10 +507,12 @@ class WarpRuntime(Runtime):
         return self.buffers[name]
 
     def read(self, name):
+        self._flush()
         value = self._buffer(name).numpy()
         return value.astype(np.int64 if name == "index" else np.float64)
 
     def write(self, name, value):
+        self._flush()
         arr = self._buffer(name)
         host = np.asarray(value)
         if host.shape != arr.shape:
@@ -478,6 +520,7 @@ class WarpRuntime(Runtime):
         arr.assign(np.ascontiguousarray(host, dtype=self._wp.dtype_to_numpy(arr.dtype)))
 
     def synchronize(self):
+        self._flush()
         self._wp.synchronize_device(self._dev)
 
     def timer(self, step=None):
@@ -506,6 +549,7 @@ class WarpRuntime(Runtime):
     def _stage_graph_replay(self, stage):
         """A callable replaying ``stage``'s own CUDA graph (captured on its first call)."""
         def run():
+            self._flush()
             if stage not in self._stage_graphs:
                 self._stage_graphs[stage] = self._capture(lambda: self._run(stage), stage)
             graph = self._stage_graphs[stage]
@@ -568,11 +612,22 @@ class WarpRuntime(Runtime):
 
     def frame(self):
         if self._graph is not None:
-            self._wp.capture_launch(self._graph)
+            slot, self._pending = self._pending, None
+            if slot is None:  # no new poses: the frame's kernels alone
+                self._wp.capture_launch(self._graph)
+            else:
+                self._wp.capture_launch(self._slot_graphs[slot])
+                self._uploads["rotations"].record(slot)
             return
+        self._flush()
         self._frame_steps()  # eager (the first frame is also the graph's warm-up)
         if self.cuda_graph:
             self._graph = self._capture(self._frame_steps, "frame")
+        if self._graph is not None and self.upload_in_graph and "rotations" in self._uploads:
+            up = self._uploads["rotations"]
+            graphs = [self._capture(lambda i=i: (up.copy(i), self._frame_steps()), "frame")
+                      for i in range(len(up.slots))]
+            self._slot_graphs = graphs if all(g is not None for g in graphs) else None
 
 
 # ----------------------------------------------------------------------------- bake
