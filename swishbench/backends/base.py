@@ -365,8 +365,9 @@ class Runtime(ABC):
         :meth:`rotation_scratch`): the common case (float64 input of that shape, every norm
         within the tolerance, w != 0) is checked and normalised into it in one compiled call
         where numba is installed (the reference's result bit for bit, ~2 us instead of ~15
-        at 93 players), and ``into`` is returned. Anything else leaves ``into`` unwritten and
-        takes the reference's path."""
+        at 93 players), and ``into`` is returned. A float32 ``into`` (a GPU runtime's pinned
+        staging) receives the float64 result rounded as a cast would round it. Anything else
+        leaves ``into`` unwritten and takes the reference's path."""
         if (into is not None and isinstance(rotations, np.ndarray) and rotations.dtype == np.float64
                 and rotations.shape == into.shape and into.shape[0] == self.players):
             normalise = compiled_normaliser()

@@ -112,22 +112,29 @@ class CudaEventTimer(Timer):
 
 
 class PinnedUpload:
-    """Host -> device copies of one warp array through a ring of pinned host arrays (an
-    event per slot marks when its copy has left); on the CPU device the host casts
-    straight into the array's memory."""
+    """Host -> device copies of one warp array through a ring of pinned host arrays; on
+    the CPU device the host casts straight into the array's memory.
+
+    The ring is in groups of EVENT_GROUP slots: entering a group records an event after
+    the copies queued so far (the previous group's), and waits for the event recorded when
+    this group was last left. So a frame pays an event record and wait once in
+    EVENT_GROUP frames (each ~1 us of the issuing thread on the H200 host), not every frame."""
 
     # Enough slots that a timed batch of back-to-back frames never waits for a slot (up
     # to 64, within 4 MiB of pinned memory per buffer).
     MAX_SLOTS, RING_BYTES = 64, 4 << 20
+    EVENT_GROUP = 8  # slots a ring event covers (the ring holds a whole number of groups)
 
     def __init__(self, wp, target, raw: bool = True, max_slots: int = MAX_SLOTS):
         self.wp, self.target = wp, target
         self.cuda = target.device.is_cuda
         n = max(2, min(max_slots, self.RING_BYTES // max(1, target.capacity)))
+        self.group = min(self.EVENT_GROUP, n // 2)
+        n -= n % self.group
         self.slots = ([wp.empty(target.shape, dtype=target.dtype, device="cpu", pinned=True)
                        for _ in range(n)] if self.cuda else [])
         self.views = [a.numpy() for a in self.slots]
-        self.events = [None] * len(self.slots)
+        self.events = [None] * (len(self.slots) // self.group if self.slots else 0)  # an event a group
         self.next = 0
         self.direct = None if self.cuda else target.numpy()
         # wp.copy checks shapes, devices, strides and capture state on every call (generic
@@ -145,34 +152,38 @@ class PinnedUpload:
 
     def stage(self, host) -> int:
         """The host half (CUDA): cast ``host`` into the next free slot; returns the slot,
-        whose copy is then :meth:`copy` (now) or a captured graph's first node (:meth:`record`
-        after its launch)."""
+        whose copy is then :meth:`copy` (now) or a captured graph's first node."""
+        i, view = self.claim()
+        np.copyto(view, host, casting="unsafe")
+        return i
+
+    def claim(self):
+        """The next slot, free (CUDA): (index, its host view) for the caller to fill."""
         i = self.next
         self.next = (i + 1) % len(self.slots)
-        if self.events[i] is not None:
-            self.wp.synchronize_event(self.events[i])
-        np.copyto(self.views[i], host, casting="unsafe")
-        return i
+        if i % self.group == 0:  # entering group g: mark the previous group's copies, wait for g's
+            g = i // self.group
+            self._mark((g - 1) % len(self.events))
+            if self.events[g] is not None:
+                self.wp.synchronize_event(self.events[g])
+        return i, self.views[i]
+
+    def _mark(self, g: int) -> None:
+        """Record group g's event after the work queued so far on the current stream."""
+        if self.events[g] is None:
+            self.events[g] = self.wp.Event(self.target.device)
+        self.target.device.stream.record_event(self.events[g])
 
     def copy(self, i: int) -> None:
         """Queue slot i's copy into the target on the current stream (recorded into a graph
-        while capturing), then mark it."""
+        while capturing)."""
         device = self.target.device
         stream = device.stream
         if self.memcpy_h2d is None or stream.is_capturing:
             self.wp.copy(self.target, self.slots[i])
-            if stream.is_capturing:
-                return
         elif not self.memcpy_h2d(device.context, self.target.ptr, self.slots[i].ptr, self.nbytes_copy,
                                  stream.cuda_stream):
             raise RuntimeError(f"warp runtime: host-to-device copy of {self.nbytes_copy} bytes failed on {device}")
-        self.record(i)
-
-    def record(self, i: int) -> None:
-        """Mark slot i free once the work queued so far (its copy) has run."""
-        if self.events[i] is None:
-            self.events[i] = self.wp.Event(self.target.device)
-        self.target.device.stream.record_event(self.events[i])
 
     @property
     def nbytes(self) -> int:
@@ -477,12 +488,18 @@ class WarpRuntime(Runtime):
     def set_rotations(self, rotations):
         # Checked into the runtime's float64 scratch (compiled where numba is installed),
         # then cast into the pinned staging of the asynchronous copy.
-        q = self.checked_rotations(rotations, into=self.rotation_scratch())
-        if "rotations" not in self.buffers:
+        if self._slot_graphs is not None and "rotations" in self.buffers:
+            # Checked and cast straight into a pinned slot (the compiled check writes the
+            # slot's dtype: the same rounding as a cast of its float64 result), copied by
+            # the next frame graph (or _flush).
+            slot, view = self._uploads["rotations"].claim()
+            q = self.checked_rotations(rotations, into=view)
+            if q is not view:  # the reference's path (an edge case, or no numba)
+                np.copyto(view, q, casting="unsafe")
+            self._pending = slot
             return
-        if self._slot_graphs is not None:  # copied by the next frame graph (or _flush)
-            self._pending = self._uploads["rotations"].stage(q)
-        else:
+        q = self.checked_rotations(rotations, into=self.rotation_scratch())
+        if "rotations" in self.buffers:
             self._uploads["rotations"](q)
 
     def _flush(self):
@@ -617,7 +634,6 @@ class WarpRuntime(Runtime):
                 self._wp.capture_launch(self._graph)
             else:
                 self._wp.capture_launch(self._slot_graphs[slot])
-                self._uploads["rotations"].record(slot)
             return
         self._flush()
         self._frame_steps()  # eager (the first frame is also the graph's warm-up)

@@ -1,0 +1,73 @@
+"""The issuing thread's CPU time of each piece of a warp fused frame on CUDA (time.thread_time
+over batches of 8 calls, fewer than the pinned slots, the queue drained between batches): the rotation check, the cast into a
+pinned slot, the slot's event wait, the copy call, the event record, the graph launch with
+and without the copy as its first node."""
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+from swishbench.backends import get_backend
+from swishbench.testing import random_model, random_rotations
+
+
+def per_call_us(fn, n=2000, batch=8, sync=None):
+    total = 0.0
+    for _ in range(n // batch):
+        t0 = time.thread_time()
+        for _ in range(batch):
+            fn()
+        total += time.thread_time() - t0
+        if sync:
+            sync()
+    return 1e6 * total / (n // batch * batch)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--players", type=int, default=93)
+    ap.add_argument("--out", default="dispatch_breakdown.json")
+    args = ap.parse_args()
+    p = args.players
+    model = random_model("1k", seed=0)
+    q = random_rotations(p, np.random.default_rng(0))
+    rt = get_backend("warp").runtime(model, "cuda", "float32", p, decay=0.25, options={"fused": True})
+    wp = rt._wp
+    for _ in range(3):
+        rt.set_rotations(q)
+        rt.frame()
+    rt.synchronize()
+    up = rt._uploads["rotations"]
+    sync = rt.synchronize
+    scratch = rt.rotation_scratch()
+    stream = rt._dev.stream
+    ev = wp.Event(rt._dev)
+    rows = {
+        "checked_rotations": per_call_us(lambda: rt.checked_rotations(q, into=scratch), sync=sync),
+        "cast into a slot": per_call_us(lambda: np.copyto(up.views[0], scratch, casting="unsafe"), sync=sync),
+        "event wait (done)": per_call_us(lambda: wp.synchronize_event(ev), sync=sync),
+        "event record": per_call_us(lambda: stream.record_event(ev), sync=sync),
+        "copy call (native)": per_call_us(lambda: up.copy(0), sync=sync),
+        "stage (wait + cast)": per_call_us(lambda: up.stage(scratch), sync=sync),
+        "set_rotations": per_call_us(lambda: rt.set_rotations(q), sync=sync),
+        "graph launch, kernels only": per_call_us(lambda: wp.capture_launch(rt._graph), sync=sync),
+        "graph launch, copy + kernels": per_call_us(lambda: wp.capture_launch(rt._slot_graphs[0]), sync=sync),
+        "set_rotations + frame": per_call_us(lambda: (rt.set_rotations(q), rt.frame()), sync=sync),
+    }
+    apart = get_backend("warp").runtime(model, "cuda", "float32", p, decay=0.25,
+                                        options={"fused": True, "upload_in_graph": False})
+    for _ in range(3):
+        apart.set_rotations(q)
+        apart.frame()
+    apart.synchronize()
+    rows["set_rotations + frame, copy apart"] = per_call_us(lambda: (apart.set_rotations(q), apart.frame()),
+                                                            sync=apart.synchronize)
+    for k, v in rows.items():
+        print(f"{k:<32} {v:7.2f} us")
+    json.dump({"players": p, "per_call_thread_us": rows}, open(args.out, "w"), indent=1)
+
+
+if __name__ == "__main__":
+    main()
