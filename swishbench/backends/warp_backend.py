@@ -118,7 +118,8 @@ class PinnedUpload:
     The ring is in groups of EVENT_GROUP slots: entering a group records an event after
     the copies queued so far (the previous group's), and waits for the event recorded when
     this group was last left. So a frame pays an event record and wait once in
-    EVENT_GROUP frames (each ~1 us of the issuing thread on the H200 host), not every frame."""
+    EVENT_GROUP frames (each ~1 us of the issuing thread on the H200 host), not every frame.
+    A group none of whose slots was copied (poses staged, never sent) needs neither."""
 
     # Enough slots that a timed batch of back-to-back frames never waits for a slot (up
     # to 64, within 4 MiB of pinned memory per buffer).
@@ -134,7 +135,10 @@ class PinnedUpload:
         self.slots = ([wp.empty(target.shape, dtype=target.dtype, device="cpu", pinned=True)
                        for _ in range(n)] if self.cuda else [])
         self.views = [a.numpy() for a in self.slots]
-        self.events = [None] * (len(self.slots) // self.group if self.slots else 0)  # an event a group
+        groups = len(self.slots) // self.group if self.slots else 0
+        self.events = [None] * groups  # an event a group
+        self.sent = [False] * groups  # a copy of one of the group's slots queued since it was entered
+        self.marked = [False] * groups  # the group's event marks copies not yet waited for
         self.next = 0
         self.direct = None if self.cuda else target.numpy()
         # wp.copy checks shapes, devices, strides and capture state on every call (generic
@@ -163,10 +167,18 @@ class PinnedUpload:
         self.next = (i + 1) % len(self.slots)
         if i % self.group == 0:  # entering group g: mark the previous group's copies, wait for g's
             g = i // self.group
-            self._mark((g - 1) % len(self.events))
-            if self.events[g] is not None:
+            prev = (g - 1) % len(self.events)
+            if self.sent[prev]:
+                self._mark(prev)
+                self.sent[prev], self.marked[prev] = False, True
+            if self.marked[g]:
                 self.wp.synchronize_event(self.events[g])
+                self.marked[g] = False
         return i, self.views[i]
+
+    def sent_slot(self, i: int) -> None:
+        """Slot i's copy was queued (by :meth:`copy`, or a graph that copies it)."""
+        self.sent[i // self.group] = True
 
     def _mark(self, g: int) -> None:
         """Record group g's event after the work queued so far on the current stream."""
@@ -184,6 +196,8 @@ class PinnedUpload:
         elif not self.memcpy_h2d(device.context, self.target.ptr, self.slots[i].ptr, self.nbytes_copy,
                                  stream.cuda_stream):
             raise RuntimeError(f"warp runtime: host-to-device copy of {self.nbytes_copy} bytes failed on {device}")
+        if not stream.is_capturing:
+            self.sent_slot(i)
 
     @property
     def nbytes(self) -> int:
@@ -634,6 +648,7 @@ class WarpRuntime(Runtime):
                 self._wp.capture_launch(self._graph)
             else:
                 self._wp.capture_launch(self._slot_graphs[slot])
+                self._uploads["rotations"].sent_slot(slot)
             return
         self._flush()
         self._frame_steps()  # eager (the first frame is also the graph's warm-up)
