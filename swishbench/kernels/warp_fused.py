@@ -5,7 +5,7 @@
 # one tiled GEMM per dense layer, PCA decode, forward kinematics, skinning, zeroing,
 # face normals with atomics, vertex normals, key distances, nearest key, unpack) costs
 # ~98 us a frame at 93 players on an H100. This plan runs the same stages (same
-# definitions as the float64 oracle :mod:`swishbench.kernels.runtime_numpy`) in 4
+# definitions as the float64 oracle :mod:`swishbench.kernels.runtime_numpy`) in 5
 # launches, written for latency: at 93 players a frame is a few us of work, and what
 # costs is a thread waiting on a chain of dependent memory reads. So every kernel gives
 # a thread one item, and every inner loop has a compile-time trip count and is unrolled
