@@ -126,7 +126,7 @@ def test_warp_upload_in_graph_keeps_the_order_of_poses(options):
             if k % 7 == 0 or k == len(poses) - 1:
                 got.append(rt.read("weights"))
                 close(got[-1], q, f"frame {k}, upload_in_graph={in_graph}")
-        assert (rt._slot_graphs is not None) == in_graph
+        assert bool(rt._slot_graphs) == in_graph
         runs[in_graph] = got
         # A stage alone after set_rotations runs the staged poses.
         rt.set_rotations(poses[3])
@@ -145,3 +145,31 @@ def test_warp_upload_in_graph_keeps_the_order_of_poses(options):
         close(rt.read("weights"), poses[9], "a write after set_rotations")
     for a, b in zip(runs[True], runs[False]):
         np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.skipif("warp" not in CUDA, reason="warp has no CUDA device here")
+@pytest.mark.parametrize("in_graph", (True, False), ids=("upload-in-graph", "copy-apart"))
+def test_warp_overlapped_placement_is_the_plain_frame_one_frame_late(in_graph):
+    """Swish's overlap on CUDA (numba inference, warp fused rest): frame k's outputs are the
+    plain placement's frame k-1, bit for bit, over more frames than the ring's slots, with
+    the transfer's pose and weights sent by the frame graph or by copy calls."""
+    model = random_model("1k", seed=25)
+    rng = np.random.default_rng(25)
+    poses = [random_rotations(93, rng) for _ in range(20)]
+    placement = {"inference": "numba:cpu", "deform": "warp:cuda", "select": "warp:cuda", "unpack": "warp:cuda"}
+    kwargs = dict(dtype={"numba:cpu": "float32", "warp:cuda": "float32"}, decay=0.0,  # no filter: no history
+                  options={"warp": {"fused": True, "upload_in_graph": in_graph}})
+    plain = build_runtime(model, placement, 93, **kwargs)
+    lagged = build_runtime(model, placement, 93, overlap=True, **kwargs)
+    names = ("positions", "normals", "index", "textures")
+    want = []
+    for q in poses:
+        plain.set_rotations(q)
+        plain.frame()
+        want.append({n: plain.read(n) for n in names})
+    for k, q in enumerate(poses):
+        lagged.set_rotations(q)
+        lagged.frame()
+        for n in names:
+            np.testing.assert_array_equal(lagged.read(n), want[max(0, k - 1)][n], err_msg=f"frame {k}: {n}")
+    assert bool(lagged.parts["warp:cuda"]._slot_graphs) == in_graph

@@ -482,6 +482,11 @@ class Runtime(ABC):
         asynchronously; the default is :meth:`write`."""
         self.write(name, host)
 
+    def send_staged(self) -> None:
+        """Copy to the device now what :meth:`upload` and :meth:`set_rotations` staged for
+        the next frame (a runtime whose frame graph does those copies itself, e.g. warp's
+        ``upload_in_graph``; for the others, and by default, nothing is staged)."""
+
 
 class Backend(ABC):
     """A compute backend. Subclasses set the class attributes and import lazily.

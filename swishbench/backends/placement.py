@@ -137,10 +137,12 @@ class MixedRuntime(Runtime):
     def unpack(self):
         self._part("unpack").unpack()
 
-    def _transfer(self, name: str, src: str, dst: str):
+    def _transfer(self, name: str, src: str, dst: str, send: bool):
         """Copy ``name`` from one part to another: from a host part's buffer in place, in its
         own dtype, into the destination's staging (pinned, asynchronous on a GPU); between
-        two device parts through a host copy (labelled by :meth:`step_mode`)."""
+        two device parts through a host copy (labelled by :meth:`step_mode`). ``send``: the
+        copies are queued now even where the destination's frame graph would do them (a
+        step timed on its own holds its copies)."""
         source, target = self.parts[src], self.parts[dst]
         if self.overlap and src == self._host_at:
             def with_pose():  # the pose the weights were inferred from, then the weights
@@ -149,6 +151,8 @@ class MixedRuntime(Runtime):
                 if target.has_buffer("rotations"):
                     target.upload("rotations", self._pose_inferred)
                 target.upload(name, source.host_view(name))
+                if send:
+                    target.send_staged()
 
             return with_pose
 
@@ -156,14 +160,17 @@ class MixedRuntime(Runtime):
             view = source.host_view(name)
             if view is not None:
                 target.upload(name, view)
+                if send:
+                    target.send_staged()
             else:
                 target.write(name, source.read(name))
 
         return run
 
-    def _plan(self):
+    def _plan(self, send: bool = True):
         """The frame as (step name, part or None for a transfer, callable): each stage
-        from its part's own :meth:`stage_sequence` (graph replays on a GPU part)."""
+        from its part's own :meth:`stage_sequence` (graph replays on a GPU part); ``send``:
+        see :meth:`_transfer` (the whole frame leaves the copies to the parts' frames)."""
         steps, done = [], set()
         own = {where: dict(part.stage_sequence()) for where, part in self.parts.items()}
         for stage in self.layout.stages:
@@ -172,7 +179,7 @@ class MixedRuntime(Runtime):
                 src = self.placement[PRODUCER[name]]
                 if src != dst and (name, dst) not in done:
                     what = "rotations+weights" if self.overlap and src == self._host_at else name
-                    steps.append((f"transfer {what} {src} -> {dst}", None, self._transfer(name, src, dst)))
+                    steps.append((f"transfer {what} {src} -> {dst}", None, self._transfer(name, src, dst, send)))
                     done.add((name, dst))
             run = self._overlap_infer if self.overlap and stage == "inference" else own[dst][stage]
             steps.append((stage, dst, run))
@@ -186,7 +193,7 @@ class MixedRuntime(Runtime):
         between, where every part's stages are contiguous in the frame; else step by step.
         With ``overlap``: the device work first (asynchronous), then the host inference."""
         if not hasattr(self, "_frame_calls"):
-            plan = self._plan()
+            plan = self._plan(send=False)
             if self.overlap:
                 plan = [step for step in plan if step[0] != "inference"] + [p for p in plan if p[0] == "inference"]
             runs = [where for i, (_, where, _) in enumerate(plan)

@@ -22,7 +22,8 @@ from swishbench.backends.base import Backend, ClothSolver, Runtime, Timer, buffe
 from swishbench.errors import SwishbenchError
 
 RUNTIME_OPTIONS = ("cuda_graph", "tiles", "fused", "fork", "upload_in_graph")
-GRAPH_UPLOAD_SLOTS = 16  # upload_in_graph: pinned slots, one captured frame graph each
+GRAPH_UPLOAD_SLOTS = 16  # upload_in_graph: pinned slots, one captured frame graph each (a set of buffers sent)
+UPLOADED = ("rotations", "weights", "index")  # host -> device every frame: poses, and transfers between placements
 
 
 def _warp():
@@ -111,35 +112,66 @@ class CudaEventTimer(Timer):
         self._device_state()["flush"].zero_()
 
 
-class PinnedUpload:
-    """Host -> device copies of one warp array through a ring of pinned host arrays; on
-    the CPU device the host casts straight into the array's memory.
+class SlotRing:
+    """Which slot of a ring of pinned host buffers is free: slots in order, in groups of
+    ``group``. Entering a group records an event after the work queued so far (the
+    previous group's copies) and waits for the event recorded when this group was last
+    left, so a frame pays an event record and wait once a group (each ~1 us of the issuing
+    thread on the H200 host), not every frame. A group none of whose slots was copied
+    (staged, never sent) needs neither. One ring can serve several buffers' slots (the
+    frame graphs' uploads: every buffer a frame sends sits at the frame's slot)."""
 
-    The ring is in groups of EVENT_GROUP slots: entering a group records an event after
-    the copies queued so far (the previous group's), and waits for the event recorded when
-    this group was last left. So a frame pays an event record and wait once in
-    EVENT_GROUP frames (each ~1 us of the issuing thread on the H200 host), not every frame.
-    A group none of whose slots was copied (poses staged, never sent) needs neither."""
+    def __init__(self, wp, device, n: int, group: int):
+        self.wp, self.device, self.n, self.group = wp, device, n, group
+        groups = n // group
+        self.events = [None] * groups  # an event a group
+        self.sent = [False] * groups  # a copy from one of the group's slots queued since it was entered
+        self.marked = [False] * groups  # the group's event marks copies not yet waited for
+        self.next = 0
+
+    def claim(self) -> int:
+        """The next slot, free to fill."""
+        i = self.next
+        self.next = (i + 1) % self.n
+        if i % self.group == 0:  # entering group g: mark the previous group's copies, wait for g's
+            g = i // self.group
+            prev = (g - 1) % len(self.events)
+            if self.sent[prev]:
+                if self.events[prev] is None:
+                    self.events[prev] = self.wp.Event(self.device)
+                self.device.stream.record_event(self.events[prev])
+                self.sent[prev], self.marked[prev] = False, True
+            if self.marked[g]:
+                self.wp.synchronize_event(self.events[g])
+                self.marked[g] = False
+        return i
+
+    def sent_slot(self, i: int) -> None:
+        """A copy from slot i was queued (a copy call, or a graph that copies it)."""
+        self.sent[i // self.group] = True
+
+
+class PinnedUpload:
+    """Host -> device copies of one warp array through a ring of pinned host arrays
+    (:class:`SlotRing`: its own, or one shared with other buffers); on the CPU device the
+    host casts straight into the array's memory."""
 
     # Enough slots that a timed batch of back-to-back frames never waits for a slot (up
     # to 64, within 4 MiB of pinned memory per buffer).
     MAX_SLOTS, RING_BYTES = 64, 4 << 20
-    EVENT_GROUP = 8  # slots a ring event covers (the ring holds a whole number of groups)
+    EVENT_GROUP = 8  # slots a ring event covers (a ring holds a whole number of groups)
 
-    def __init__(self, wp, target, raw: bool = True, max_slots: int = MAX_SLOTS):
+    def __init__(self, wp, target, raw: bool = True, ring: SlotRing | None = None):
         self.wp, self.target = wp, target
         self.cuda = target.device.is_cuda
-        n = max(2, min(max_slots, self.RING_BYTES // max(1, target.capacity)))
-        self.group = min(self.EVENT_GROUP, n // 2)
-        n -= n % self.group
+        if ring is None and self.cuda:
+            n = max(2, min(self.MAX_SLOTS, self.RING_BYTES // max(1, target.capacity)))
+            group = min(self.EVENT_GROUP, n // 2)
+            ring = SlotRing(wp, target.device, n - n % group, group)
+        self.ring = ring
         self.slots = ([wp.empty(target.shape, dtype=target.dtype, device="cpu", pinned=True)
-                       for _ in range(n)] if self.cuda else [])
+                       for _ in range(ring.n)] if self.cuda else [])
         self.views = [a.numpy() for a in self.slots]
-        groups = len(self.slots) // self.group if self.slots else 0
-        self.events = [None] * groups  # an event a group
-        self.sent = [False] * groups  # a copy of one of the group's slots queued since it was entered
-        self.marked = [False] * groups  # the group's event marks copies not yet waited for
-        self.next = 0
         self.direct = None if self.cuda else target.numpy()
         # wp.copy checks shapes, devices, strides and capture state on every call (generic
         # work, the same every frame here); a ring slot and the target are fixed, contiguous
@@ -152,39 +184,9 @@ class PinnedUpload:
         if self.direct is not None:
             np.copyto(self.direct, host, casting="unsafe")
             return
-        self.copy(self.stage(host))
-
-    def stage(self, host) -> int:
-        """The host half (CUDA): cast ``host`` into the next free slot; returns the slot,
-        whose copy is then :meth:`copy` (now) or a captured graph's first node."""
-        i, view = self.claim()
-        np.copyto(view, host, casting="unsafe")
-        return i
-
-    def claim(self):
-        """The next slot, free (CUDA): (index, its host view) for the caller to fill."""
-        i = self.next
-        self.next = (i + 1) % len(self.slots)
-        if i % self.group == 0:  # entering group g: mark the previous group's copies, wait for g's
-            g = i // self.group
-            prev = (g - 1) % len(self.events)
-            if self.sent[prev]:
-                self._mark(prev)
-                self.sent[prev], self.marked[prev] = False, True
-            if self.marked[g]:
-                self.wp.synchronize_event(self.events[g])
-                self.marked[g] = False
-        return i, self.views[i]
-
-    def sent_slot(self, i: int) -> None:
-        """Slot i's copy was queued (by :meth:`copy`, or a graph that copies it)."""
-        self.sent[i // self.group] = True
-
-    def _mark(self, g: int) -> None:
-        """Record group g's event after the work queued so far on the current stream."""
-        if self.events[g] is None:
-            self.events[g] = self.wp.Event(self.target.device)
-        self.target.device.stream.record_event(self.events[g])
+        i = self.ring.claim()
+        np.copyto(self.views[i], host, casting="unsafe")
+        self.copy(i)
 
     def copy(self, i: int) -> None:
         """Queue slot i's copy into the target on the current stream (recorded into a graph
@@ -197,7 +199,7 @@ class PinnedUpload:
                                  stream.cuda_stream):
             raise RuntimeError(f"warp runtime: host-to-device copy of {self.nbytes_copy} bytes failed on {device}")
         if not stream.is_capturing:
-            self.sent_slot(i)
+            self.ring.sent_slot(i)
 
     @property
     def nbytes(self) -> int:
@@ -277,8 +279,8 @@ class WarpRuntime(Runtime):
         self._compile = 0.0
         self._graph = None
         self.upload_in_graph = bool(self.options.get("upload_in_graph", True)) and self.cuda_graph
-        self._slot_graphs = None  # upload_in_graph: the frame graph of each rotations slot
-        self._pending = None  # upload_in_graph: the slot staged by set_rotations, not yet copied
+        self._slot_graphs: dict = {}  # upload_in_graph: buffers sent -> the frame graph of each slot
+        self._frame_slot, self._staged = None, set()  # upload_in_graph: this frame's slot, buffers staged there
 
         self.buffers = self._allocate_buffers()
         self._frame_plan = None  # fused: the frame's launches (select and unpack merged)
@@ -301,9 +303,11 @@ class WarpRuntime(Runtime):
     def _init_uploads(self) -> dict:
         """Host -> device copies through pinned staging: rotations every frame, and the
         buffers a transfer between placements writes (weights, index)."""
-        uploads = {name: PinnedUpload(self._wp, arr, max_slots=GRAPH_UPLOAD_SLOTS if (
-                       name == "rotations" and self.upload_in_graph) else PinnedUpload.MAX_SLOTS)
-                   for name, arr in self.buffers.items() if name in ("rotations", "weights", "index")}
+        # upload_in_graph: one ring for all of them, so that a frame's buffers share its slot.
+        self._ring = SlotRing(self._wp, self._dev, GRAPH_UPLOAD_SLOTS, PinnedUpload.EVENT_GROUP) \
+            if self.upload_in_graph else None
+        uploads = {name: PinnedUpload(self._wp, arr, ring=self._ring)
+                   for name, arr in self.buffers.items() if name in UPLOADED}
         staging = sum(u.nbytes for u in uploads.values())
         if staging:
             self.allocations.record("pinned host staging (rotations, transfers)", staging)
@@ -500,37 +504,54 @@ class WarpRuntime(Runtime):
 
     # -- data movement -----------------------------------------------------------------
     def set_rotations(self, rotations):
-        # Checked into the runtime's float64 scratch (compiled where numba is installed),
-        # then cast into the pinned staging of the asynchronous copy.
-        if self._slot_graphs is not None and "rotations" in self.buffers:
-            # Checked and cast straight into a pinned slot (the compiled check writes the
-            # slot's dtype: the same rounding as a cast of its float64 result), copied by
-            # the next frame graph (or _flush).
-            slot, view = self._uploads["rotations"].claim()
+        if "rotations" not in self.buffers:
+            self.checked_rotations(rotations)
+            return
+        if self._staging():
+            # Checked and cast straight into the frame's pinned slot (the compiled check
+            # writes the slot's dtype: the same rounding as a cast of its float64 result).
+            view = self._stage_view("rotations")
             q = self.checked_rotations(rotations, into=view)
             if q is not view:  # the reference's path (an edge case, or no numba)
                 np.copyto(view, q, casting="unsafe")
-            self._pending = slot
             return
-        q = self.checked_rotations(rotations, into=self.rotation_scratch())
-        if "rotations" in self.buffers:
-            self._uploads["rotations"](q)
-
-    def _flush(self):
-        """Copy rotations staged for the frame graph now (eager work is about to read them)."""
-        if self._pending is not None:
-            slot, self._pending = self._pending, None
-            self._uploads["rotations"].copy(slot)
+        # Checked into the runtime's float64 scratch (compiled where numba is installed),
+        # then cast into the pinned staging of the asynchronous copy.
+        self._uploads["rotations"](self.checked_rotations(rotations, into=self.rotation_scratch()))
 
     def upload(self, name, host):
-        self._flush()
         if name not in self._uploads:
             raise self.missing_buffer(name)
         value = np.asarray(host)
         if value.shape != tuple(self.buffers[name].shape):
             raise SwishbenchError(f"warp runtime: upload('{name}') needs shape {self.buffers[name].shape}, "
                                   f"got {value.shape}")
+        if self._staging():
+            np.copyto(self._stage_view(name), value, casting="unsafe")
+            return
         self._uploads[name](value)
+
+    # upload_in_graph: once the frame graph exists, set_rotations and upload only stage
+    # their buffers at the frame's slot of the shared ring; frame() sends them with the
+    # graph of that slot and buffer set, anything eager first copies them (_flush).
+    def _staging(self) -> bool:
+        return self._graph is not None and self.upload_in_graph
+
+    def _stage_view(self, name):
+        if self._frame_slot is None:
+            self._frame_slot = self._ring.claim()
+        self._staged.add(name)
+        return self._uploads[name].views[self._frame_slot]
+
+    def send_staged(self):
+        self._flush()
+
+    def _flush(self):
+        """Copy what is staged for the frame graph now (eager work is about to read it)."""
+        if self._staged:
+            for name in sorted(self._staged):
+                self._uploads[name].copy(self._frame_slot)
+            self._frame_slot, self._staged = None, set()
 
     def _buffer(self, name):
         if name not in self.buffers:
@@ -643,22 +664,38 @@ class WarpRuntime(Runtime):
 
     def frame(self):
         if self._graph is not None:
-            slot, self._pending = self._pending, None
-            if slot is None:  # no new poses: the frame's kernels alone
+            if not self._staged:  # nothing new staged: the frame's kernels alone
                 self._wp.capture_launch(self._graph)
-            else:
-                self._wp.capture_launch(self._slot_graphs[slot])
-                self._uploads["rotations"].sent_slot(slot)
+                return
+            sent = tuple(sorted(self._staged))
+            graphs = self._slot_graphs.get(sent) or self._capture_slot_graphs(sent)
+            if graphs is None:  # capture failed (warned): copy apart from now on
+                self.upload_in_graph = False
+                self._flush()
+                self._wp.capture_launch(self._graph)
+                return
+            slot, self._frame_slot, self._staged = self._frame_slot, None, set()
+            self._wp.capture_launch(graphs[slot])
+            self._ring.sent_slot(slot)
             return
         self._flush()
         self._frame_steps()  # eager (the first frame is also the graph's warm-up)
         if self.cuda_graph:
             self._graph = self._capture(self._frame_steps, "frame")
-        if self._graph is not None and self.upload_in_graph and "rotations" in self._uploads:
-            up = self._uploads["rotations"]
-            graphs = [self._capture(lambda i=i: (up.copy(i), self._frame_steps()), "frame")
-                      for i in range(len(up.slots))]
-            self._slot_graphs = graphs if all(g is not None for g in graphs) else None
+
+    def _capture_slot_graphs(self, sent):
+        """The frame graph of every slot for buffers ``sent``: their copies from that slot,
+        then the frame's launches (captured once a set of buffers, on its first frame)."""
+        def issue(i):
+            for name in sent:
+                self._uploads[name].copy(i)
+            self._frame_steps()
+
+        graphs = [self._capture(lambda i=i: issue(i), "frame") for i in range(self._ring.n)]
+        if any(g is None for g in graphs):
+            return None
+        self._slot_graphs[sent] = graphs
+        return graphs
 
 
 # ----------------------------------------------------------------------------- bake
