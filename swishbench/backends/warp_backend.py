@@ -667,14 +667,16 @@ class WarpRuntime(Runtime):
             if not self._staged:  # nothing new staged: the frame's kernels alone
                 self._wp.capture_launch(self._graph)
                 return
-            sent = tuple(sorted(self._staged))
+            # Taken before any capture: the eager steps being captured must not flush them.
+            sent, slot = tuple(sorted(self._staged)), self._frame_slot
+            self._frame_slot, self._staged = None, set()
             graphs = self._slot_graphs.get(sent) or self._capture_slot_graphs(sent)
             if graphs is None:  # capture failed (warned): copy apart from now on
                 self.upload_in_graph = False
-                self._flush()
+                for name in sent:
+                    self._uploads[name].copy(slot)
                 self._wp.capture_launch(self._graph)
                 return
-            slot, self._frame_slot, self._staged = self._frame_slot, None, set()
             self._wp.capture_launch(graphs[slot])
             self._ring.sent_slot(slot)
             return
