@@ -245,12 +245,13 @@ class WarpRuntime(Runtime):
     - ``fork`` (default False; fused, CUDA only): the fused frame as its dependency graph
       on two streams (deform beside select + unpack, both after inference), so that the
       captured graph runs them concurrently; elsewhere the frame runs in order.
-    - ``upload_in_graph`` (default True; with a CUDA graph): the rotations' host-to-device
-      copy is the frame graph's first node, one graph per pinned slot
-      (GRAPH_UPLOAD_SLOTS), so that a frame issues one graph launch and no copy call:
-      ``set_rotations`` only stages the poses on the host, and :meth:`frame` copies and
-      runs them. Anything else that needs the rotations on the device (a stage alone, a
-      read, a write, synchronize) copies the staged poses first.
+    - ``upload_in_graph`` (default True; with a CUDA graph): the host-to-device copies of
+      a frame (the rotations; a placement's transfers: weights, index) are the frame
+      graph's first nodes, one graph per slot of a shared pinned ring (GRAPH_UPLOAD_SLOTS)
+      and set of buffers sent, so that a frame issues one graph launch and no copy call:
+      ``set_rotations`` and ``upload`` only stage on the host, and :meth:`frame` copies and
+      runs them. Anything else that needs them on the device (a stage alone, a read, a
+      write, synchronize, :meth:`send_staged`) copies what is staged first.
     """
 
     OPTIONS = RUNTIME_OPTIONS
