@@ -7,6 +7,7 @@ import pytest
 
 from swishbench.backends import get_backend
 from swishbench.backends.placement import build_runtime
+from swishbench.errors import PoseError
 from swishbench.harness.timing import latency_step, time_step
 from swishbench.kernels import runtime_numpy as ref
 from swishbench.testing import TOLERANCES, random_model, random_rotations
@@ -138,6 +139,19 @@ def test_warp_upload_in_graph_keeps_the_order_of_poses(options):
         rt.frame()
         rt.frame()
         close(rt.read("weights"), poses[6], "the later of two staged")
+        # A refused pose stages nothing: the next frame runs the pose before it.
+        broken = poses[7].copy()
+        broken[4, 1] = np.nan
+        rt.set_rotations(poses[7])
+        with pytest.raises(PoseError, match="player 4"):
+            rt.set_rotations(broken)
+        rt.frame()
+        close(rt.read("weights"), poses[7], "a refused pose after a good one")
+        rt.frame()
+        with pytest.raises(PoseError, match="player 4"):
+            rt.set_rotations(broken)
+        rt.frame()
+        close(rt.read("weights"), poses[7], "a refused pose alone")
         # A write after set_rotations wins over the staged poses.
         rt.set_rotations(poses[8])
         rt.write("rotations", rt.checked_rotations(poses[9]))

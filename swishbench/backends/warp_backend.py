@@ -511,10 +511,11 @@ class WarpRuntime(Runtime):
         if self._staging():
             # Checked and cast straight into the frame's pinned slot (the compiled check
             # writes the slot's dtype: the same rounding as a cast of its float64 result).
-            view = self._stage_view("rotations")
-            q = self.checked_rotations(rotations, into=view)
+            view = self._slot_view("rotations")
+            q = self.checked_rotations(rotations, into=view)  # a refused pose raises here, staging nothing
             if q is not view:  # the reference's path (an edge case, or no numba)
                 np.copyto(view, q, casting="unsafe")
+            self._staged.add("rotations")
             return
         # Checked into the runtime's float64 scratch (compiled where numba is installed),
         # then cast into the pinned staging of the asynchronous copy.
@@ -528,7 +529,8 @@ class WarpRuntime(Runtime):
             raise SwishbenchError(f"warp runtime: upload('{name}') needs shape {self.buffers[name].shape}, "
                                   f"got {value.shape}")
         if self._staging():
-            np.copyto(self._stage_view(name), value, casting="unsafe")
+            np.copyto(self._slot_view(name), value, casting="unsafe")
+            self._staged.add(name)
             return
         self._uploads[name](value)
 
@@ -538,10 +540,11 @@ class WarpRuntime(Runtime):
     def _staging(self) -> bool:
         return self._graph is not None and self.upload_in_graph
 
-    def _stage_view(self, name):
+    def _slot_view(self, name):
+        """Buffer ``name``'s host view at the frame's slot (claimed on the frame's first
+        staging); the caller adds ``name`` to what is staged once it is filled."""
         if self._frame_slot is None:
             self._frame_slot = self._ring.claim()
-        self._staged.add(name)
         return self._uploads[name].views[self._frame_slot]
 
     def send_staged(self):
