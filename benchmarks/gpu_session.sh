@@ -22,7 +22,7 @@ if has fused; then
   # The warp fused launch plan's own cases (tests/test_warp_fused.py) on CUDA.
   SWISHBENCH_DEVICES=cuda timeout "${FUSED_TIMEOUT:-300}" python -m pytest -q -rfE -p no:cacheprovider --durations=5 \
     tests/test_warp_fused.py tests/test_warp_backend.py tests/test_gpu_paths.py \
-    -k "fused or fork or pinned or back_to_back or mixed_placement" > "$out/fused_cuda.txt" 2>&1
+    -k "fused or fork or pinned or back_to_back or mixed_placement or upload_in_graph or overlapped" > "$out/fused_cuda.txt" 2>&1
   grep -E "^(FAILED|ERROR)" "$out/fused_cuda.txt" | cut -c1-220 | head -30; tail -8 "$out/fused_cuda.txt"
 fi
 if has profile; then
