@@ -1,7 +1,12 @@
 """The issuing thread's CPU time of each piece of a warp fused frame on CUDA (time.thread_time
 over batches of 8 calls, fewer than the pinned slots, the queue drained between batches): the rotation check, the cast into a
 pinned slot, the slot's event wait, the copy call, the event record, the graph launch with
-and without the copy as its first node."""
+and without the copy as its first node.
+
+The pieces are timed outside the runtime's own bookkeeping (slots claimed and a slot-0
+graph launched behind its back; safe only because each batch is drained), and the
+"set_rotations" row alone re-stages one slot (a frame's slot is claimed once): read the
+two "set_rotations + frame" rows for what a frame costs."""
 
 import argparse
 import json

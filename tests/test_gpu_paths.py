@@ -105,7 +105,7 @@ def test_warp_upload_in_graph_keeps_the_order_of_poses(options):
     sees the poses staged last; the same bits as the copy issued apart."""
     model = random_model("1k", seed=24)
     rng = np.random.default_rng(24)
-    poses = [random_rotations(93, rng) for _ in range(40)]  # more frames than the graph slots
+    poses = [random_rotations(93, rng) for _ in range(40)]  # more frames than the ring's 32 slots
     warp = get_backend("warp")
     tol = TOLERANCES["float32"]["weights"]
 
@@ -169,7 +169,7 @@ def test_warp_overlapped_placement_is_the_plain_frame_one_frame_late(in_graph):
     the transfer's pose and weights sent by the frame graph or by copy calls."""
     model = random_model("1k", seed=25)
     rng = np.random.default_rng(25)
-    poses = [random_rotations(93, rng) for _ in range(20)]
+    poses = [random_rotations(93, rng) for _ in range(40)]  # more frames than the ring's 32 slots
     placement = {"inference": "numba:cpu", "deform": "warp:cuda", "select": "warp:cuda", "unpack": "warp:cuda"}
     kwargs = dict(dtype={"numba:cpu": "float32", "warp:cuda": "float32"}, decay=0.0,  # no filter: no history
                   options={"warp": {"fused": True, "upload_in_graph": in_graph}})

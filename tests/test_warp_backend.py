@@ -217,3 +217,58 @@ def test_fused_forked_frame_writes_the_in_order_frame_bits(warp_backend, players
         for name in plain:
             np.testing.assert_array_equal(forked[name], plain[name], err_msg=f"frame {k}: {name} (P={players})")
     assert np.isfinite(runs[True][-1]["textures"]).all()
+
+
+def test_slot_ring_reuses_a_group_only_after_waiting_for_its_copies():
+    """The pinned ring's bookkeeping (warp_backend.SlotRing), with a stand-in for warp's
+    events: entering a group records an event for the previous group if one of its slots
+    was sent, and waits for this group's event if its copies were marked a lap ago; a
+    group never sent is neither recorded nor waited for."""
+    from swishbench.backends.warp_backend import SlotRing
+
+    log = []
+
+    made = []
+
+    class FakeEvent:
+        def __init__(self):
+            self.id = len(made)
+            made.append(self)
+            log.append(("new", self.id))
+
+    class Stream:
+        def record_event(self, event):
+            log.append(("record", event.id))
+
+    class Device:
+        stream = Stream()
+
+    class FakeWarp:
+        def Event(self, device):
+            return FakeEvent()
+
+        def synchronize_event(self, event):
+            log.append(("wait", event.id))
+
+    ring = SlotRing(FakeWarp(), Device(), 8, 4)  # groups 0 (slots 0-3) and 1 (4-7)
+
+    def lap(send):
+        log.clear()
+        for k in range(8):
+            i = ring.claim()
+            assert i == k
+            if send(i):
+                ring.sent_slot(i)
+        return list(log)
+
+    # Entering group 1 marks group 0's copies.
+    assert lap(lambda i: True) == [("new", 0), ("record", 0)]
+    # Slot 0: group 1's copies marked, group 0's waited for; slot 4: group 0 was not sent
+    # (nothing recorded), group 1's marks of slot 0 waited for before its slots are reused.
+    assert lap(lambda i: i >= 4) == [("new", 1), ("record", 1), ("wait", 0), ("wait", 1)]
+    # Nothing sent: group 1 (sent last lap) marked and waited for; group 0 never.
+    assert lap(lambda i: False) == [("record", 1), ("wait", 1)]
+    assert lap(lambda i: False) == []
+    for n, group in ((3, 2), (4, 4), (2, 0)):
+        with pytest.raises(ValueError, match="slot ring"):
+            SlotRing(FakeWarp(), Device(), n, group)

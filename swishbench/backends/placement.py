@@ -122,6 +122,10 @@ class MixedRuntime(Runtime):
         for part in self.parts.values():
             part.synchronize()
 
+    def send_staged(self):
+        for part in self.parts.values():
+            part.send_staged()
+
     def compile_seconds(self) -> float:
         return sum(p.compile_seconds() for p in self.parts.values())
 

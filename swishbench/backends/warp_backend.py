@@ -22,7 +22,10 @@ from swishbench.backends.base import Backend, ClothSolver, Runtime, Timer, buffe
 from swishbench.errors import SwishbenchError
 
 RUNTIME_OPTIONS = ("cuda_graph", "tiles", "fused", "fork", "upload_in_graph")
-GRAPH_UPLOAD_SLOTS = 16  # upload_in_graph: pinned slots, one captured frame graph each (a set of buffers sent)
+# upload_in_graph: pinned slots on the shared ring, one captured frame graph each (a set of
+# buffers sent); the host may run GRAPH_UPLOAD_SLOTS - EVENT_GROUP frames ahead of the device
+# before it waits for a slot (a held harness sample issues far fewer).
+GRAPH_UPLOAD_SLOTS = 32
 UPLOADED = ("rotations", "weights", "index")  # host -> device every frame: poses, and transfers between placements
 
 
@@ -122,6 +125,8 @@ class SlotRing:
     frame graphs' uploads: every buffer a frame sends sits at the frame's slot)."""
 
     def __init__(self, wp, device, n: int, group: int):
+        if group < 1 or n < 2 * group or n % group:
+            raise ValueError(f"slot ring: {n} slots must be a whole number (>= 2) of groups of {group}")
         self.wp, self.device, self.n, self.group = wp, device, n, group
         groups = n // group
         self.events = [None] * groups  # an event a group
@@ -156,8 +161,9 @@ class PinnedUpload:
     (:class:`SlotRing`: its own, or one shared with other buffers); on the CPU device the
     host casts straight into the array's memory."""
 
-    # Enough slots that a timed batch of back-to-back frames never waits for a slot (up
-    # to 64, within 4 MiB of pinned memory per buffer).
+    # An own ring (a buffer copied apart): enough slots that a timed batch of back-to-back
+    # frames never waits for one (up to 64, within 4 MiB of pinned memory per buffer;
+    # the host may run the slots less a group ahead of the device).
     MAX_SLOTS, RING_BYTES = 64, 4 << 20
     EVENT_GROUP = 8  # slots a ring event covers (a ring holds a whole number of groups)
 
@@ -245,13 +251,15 @@ class WarpRuntime(Runtime):
     - ``fork`` (default False; fused, CUDA only): the fused frame as its dependency graph
       on two streams (deform beside select + unpack, both after inference), so that the
       captured graph runs them concurrently; elsewhere the frame runs in order.
-    - ``upload_in_graph`` (default True; with a CUDA graph): the host-to-device copies of
-      a frame (the rotations; a placement's transfers: weights, index) are the frame
-      graph's first nodes, one graph per slot of a shared pinned ring (GRAPH_UPLOAD_SLOTS)
-      and set of buffers sent, so that a frame issues one graph launch and no copy call:
+    - ``upload_in_graph`` (default True; with a CUDA graph): once the frame graph exists
+      (after the first :meth:`frame`), the host-to-device copies of a frame (the
+      rotations; a placement's transfers: weights, index) are the frame graph's first
+      nodes, one graph per slot of a shared pinned ring (GRAPH_UPLOAD_SLOTS) and set of
+      buffers sent, so that a frame issues one graph launch and no copy call:
       ``set_rotations`` and ``upload`` only stage on the host, and :meth:`frame` copies and
       runs them. Anything else that needs them on the device (a stage alone, a read, a
-      write, synchronize, :meth:`send_staged`) copies what is staged first.
+      write, synchronize, :meth:`send_staged`) copies what is staged first. The harness's
+      upload row then times the host's part (check and cast); the copy is in the frame.
     """
 
     OPTIONS = RUNTIME_OPTIONS
@@ -506,7 +514,7 @@ class WarpRuntime(Runtime):
     # -- data movement -----------------------------------------------------------------
     def set_rotations(self, rotations):
         if "rotations" not in self.buffers:
-            self.checked_rotations(rotations)
+            self.checked_rotations(rotations, into=self.rotation_scratch())  # validated all the same
             return
         if self._staging():
             # Checked and cast straight into the frame's pinned slot (the compiled check
@@ -697,9 +705,12 @@ class WarpRuntime(Runtime):
                 self._uploads[name].copy(i)
             self._frame_steps()
 
-        graphs = [self._capture(lambda i=i: issue(i), "frame") for i in range(self._ring.n)]
-        if any(g is None for g in graphs):
-            return None
+        graphs = []
+        for i in range(self._ring.n):
+            graph = self._capture(lambda i=i: issue(i), "frame")
+            if graph is None:  # warned once by _capture
+                return None
+            graphs.append(graph)
         self._slot_graphs[sent] = graphs
         return graphs
 

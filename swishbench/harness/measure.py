@@ -112,9 +112,12 @@ def build_column(spec: BackendSpec, scene: Scene, players: list[AssetPlayers], m
 
 
 def _set_frame(col: BackendColumn, r: int) -> None:
+    """Fresh poses for the next sample (untimed), sent to the device now: a runtime that
+    would leave their copy to its frame graph must not put it in a stage's time."""
     for asset, rt in col.runtimes.items():
         pool = col.pools[asset]
         rt.set_rotations(pool[r % len(pool)])
+        rt.send_staged()
 
 
 def _step_callable(col: BackendColumn, step: str):
