@@ -288,7 +288,7 @@ class WarpRuntime(Runtime):
         self._compile = 0.0
         self._graph = None
         self.upload_in_graph = bool(self.options.get("upload_in_graph", True)) and self.cuda_graph
-        self._slot_graphs: dict = {}  # upload_in_graph: buffers sent -> the frame graph of each slot
+        self._slot_graphs: dict = {}  # upload_in_graph: buffers sent (frozenset) -> the frame graph of each slot
         self._frame_slot, self._staged = None, set()  # upload_in_graph: this frame's slot, buffers staged there
 
         self.buffers = self._allocate_buffers()
@@ -680,7 +680,7 @@ class WarpRuntime(Runtime):
                 self._wp.capture_launch(self._graph)
                 return
             # Taken before any capture: the eager steps being captured must not flush them.
-            sent, slot = tuple(sorted(self._staged)), self._frame_slot
+            sent, slot = frozenset(self._staged), self._frame_slot  # a dict key without sorting, every frame
             self._frame_slot, self._staged = None, set()
             graphs = self._slot_graphs.get(sent) or self._capture_slot_graphs(sent)
             if graphs is None:  # capture failed (warned): copy apart from now on
@@ -701,7 +701,7 @@ class WarpRuntime(Runtime):
         """The frame graph of every slot for buffers ``sent``: their copies from that slot,
         then the frame's launches (captured once a set of buffers, on its first frame)."""
         def issue(i):
-            for name in sent:
+            for name in sorted(sent):
                 self._uploads[name].copy(i)
             self._frame_steps()
 

@@ -294,7 +294,7 @@ def _build_infer(dtype, HIDDEN, K, ROWS, HPARTS):
 
 # ----------------------------------------------------------------------------- 2, 3 deform
 def _deform_funcs(S, C, K, PPT, module):
-    """The pieces both deform plans share (the same arithmetic, so the same bits):
+    """The skinning kernel's pieces (kept apart from the kernels' orchestration):
     ``joint_tile`` (the joints' transforms into a shared tile), ``decode_vertex`` (a
     vertex's offsets for PPT players),
     ``place_vertex`` (one player's LBS of it, its offset stored) and ``unit``."""

@@ -11,7 +11,7 @@ import numpy as np
 
 from swishbench.config import Config, resolve_asset
 from swishbench.pipeline.bake.cloth import ClothModel, build_cloth_model
-from swishbench.pipeline.bake.colliders import ColliderRig, PosedColliders, RestColliders, push_out
+from swishbench.pipeline.bake.colliders import ColliderRig, PosedColliders, RestColliders, nearest_rotations, push_out
 from swishbench.pipeline.bake.garment import GameMesh, SimMesh, build_sim_mesh, load_user_mesh, tube_mesh
 from swishbench.pipeline.bake.normalmap import UVRasterizer
 from swishbench.rig import JointLimits, Skeleton, angles_to_quats, skin, skin_weights
@@ -129,11 +129,7 @@ class AssetSetup:
         centers = np.empty((n, len(box_rest), 3))
         blend = np.empty((n, len(box_rest), 3, 3))
         k.pose_kinematics(angles, heights, pin_rest, pin_w, cap_rest, cap_w, box_rest, box_w, pins, caps, centers, blend)
-        if len(rest.box_half):
-            u, _, vt = np.linalg.svd(blend)  # nearest rotation to the blended matrix
-            rot = u @ vt
-        else:
-            rot = np.zeros((n, 0, 3, 3))
+        rot = nearest_rotations(blend)
         caps = caps.reshape(n, -1, 2, 3)
         posed = PosedColliders(caps, centers, rot)
         push_out(pins, rest, posed, self.config.solver.thickness)  # xpbd_numba.push_out: serial, nogil

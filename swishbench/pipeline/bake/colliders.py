@@ -86,12 +86,16 @@ class ColliderRig:
         caps = np.einsum("bnij,nj->bni", A, self.rest.capsules.reshape(-1, 3)) + b
         Ab, bb = blend_transforms(self._box_w, R, t)
         centers = np.einsum("bnij,nj->bni", Ab, self.rest.box_centers) + bb
-        if len(self.rest.box_half):
-            u, _, vt = np.linalg.svd(Ab)  # nearest rotation to the blended matrix
-            rot = u @ vt
-        else:
-            rot = np.zeros((batch, 0, 3, 3))
-        return PosedColliders(caps.reshape(batch, -1, 2, 3), centers, rot)
+        return PosedColliders(caps.reshape(batch, -1, 2, 3), centers, nearest_rotations(Ab))
+
+
+def nearest_rotations(blended: np.ndarray) -> np.ndarray:
+    """The boxes' rotations (B, Cb, 3, 3) from their blended skinning matrices: each
+    matrix's nearest rotation (polar factor, by SVD)."""
+    if not blended.shape[1]:
+        return np.zeros(blended.shape)
+    u, _, vt = np.linalg.svd(blended)
+    return u @ vt
 
 
 def signed_distance(points: np.ndarray, rest: RestColliders, posed: PosedColliders) -> np.ndarray:
