@@ -6,7 +6,12 @@ and without the copy as its first node.
 The pieces are timed outside the runtime's own bookkeeping (slots claimed and a slot-0
 graph launched behind its back; safe only because each batch is drained), and the
 "set_rotations" row alone re-stages one slot (a frame's slot is claimed once): read the
-two "set_rotations + frame" rows for what a frame costs."""
+two "set_rotations + frame" rows for what a frame costs.
+
+``--overlapped`` adds Swish's overlapped placement (numba inference on the host, the rest
+warp fused forked on CUDA): the wall time of each call the mixed frame makes (the device
+frame's graph launch with its transfer, the host inference of the next pose), of
+``set_rotations``, and of the whole frame, so the host's busy time is broken down."""
 
 import argparse
 import json
@@ -15,6 +20,7 @@ import time
 import numpy as np
 
 from swishbench.backends import get_backend
+from swishbench.backends.placement import build_runtime
 from swishbench.testing import random_model, random_rotations
 
 
@@ -30,10 +36,45 @@ def per_call_us(fn, n=2000, batch=8, sync=None):
     return 1e6 * total / (n // batch * batch)
 
 
+def per_call_wall_us(fn, n=2000, batch=8, sync=None):
+    """As per_call_us, by the wall clock (the host inference runs on the numba pool's threads)."""
+    total = 0.0
+    for _ in range(n // batch):
+        t0 = time.perf_counter()
+        for _ in range(batch):
+            fn()
+        total += time.perf_counter() - t0
+        if sync:
+            sync()
+    return 1e6 * total / (n // batch * batch)
+
+
+def overlapped_rows(model, q, p):
+    """Wall time of each piece of Swish's overlapped frame, 93 players by default."""
+    rt = build_runtime(model, {"inference": "numba:cpu", "deform": "warp:cuda", "select": "warp:cuda",
+                               "unpack": "warp:cuda"}, p, decay=0.25,
+                       options={"warp": {"fused": True, "fork": True}}, overlap=True)
+    for _ in range(5):
+        rt.set_rotations(q)
+        rt.frame()
+    rt.synchronize()
+    sync = rt.synchronize
+    rows = {"set_rotations (host check + pose copy)": per_call_wall_us(lambda: rt.set_rotations(q), sync=sync)}
+    for i, call in enumerate(rt._frame_calls):
+        name = getattr(call, "__qualname__", repr(call))
+        rows[f"frame call {i}: {name}"] = per_call_wall_us(lambda: (rt.set_rotations(q), call()), sync=sync) - \
+            rows["set_rotations (host check + pose copy)"]
+    host = rt.parts["numba:cpu"]
+    rows["host inference alone"] = per_call_wall_us(host.inference, sync=sync)
+    rows["set_rotations + frame"] = per_call_wall_us(lambda: (rt.set_rotations(q), rt.frame()), sync=sync)
+    return rows
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--players", type=int, default=93)
     ap.add_argument("--out", default="dispatch_breakdown.json")
+    ap.add_argument("--overlapped", action="store_true", help="also break down Swish's overlapped placement")
     args = ap.parse_args()
     p = args.players
     model = random_model("1k", seed=0)
@@ -59,7 +100,7 @@ def main():
                                            sync=sync),
         "set_rotations": per_call_us(lambda: rt.set_rotations(q), sync=sync),
         "graph launch, kernels only": per_call_us(lambda: wp.capture_launch(rt._graph), sync=sync),
-        "graph launch, copy + kernels": per_call_us(lambda: wp.capture_launch(rt._slot_graphs[("rotations",)][0]),
+        "graph launch, copy + kernels": per_call_us(lambda: wp.capture_launch(rt._slot_graphs[frozenset({"rotations"})][0]),
                                                     sync=sync),
         "set_rotations + frame": per_call_us(lambda: (rt.set_rotations(q), rt.frame()), sync=sync),
     }
@@ -73,7 +114,12 @@ def main():
                                                             sync=apart.synchronize)
     for k, v in rows.items():
         print(f"{k:<32} {v:7.2f} us")
-    json.dump({"players": p, "per_call_thread_us": rows}, open(args.out, "w"), indent=1)
+    out = {"players": p, "per_call_thread_us": rows}
+    if args.overlapped:
+        out["overlapped_wall_us"] = over = overlapped_rows(model, q, p)
+        for k, v in over.items():
+            print(f"overlapped: {k:<48} {v:7.2f} us")
+    json.dump(out, open(args.out, "w"), indent=1)
 
 
 if __name__ == "__main__":
