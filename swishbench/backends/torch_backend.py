@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from swishbench.backends.base import RUNTIME_STAGES, Backend, ClothSolver, Runtime, Timer, buffer_dtype, buffer_shapes
+from swishbench.backends.base import ALLOCATION_NAMES, RUNTIME_STAGES, Backend, ClothSolver, Runtime, Timer, buffer_dtype, buffer_shapes
 from swishbench.errors import SwishbenchError
 
 #: Runtime options (``options`` of :meth:`TorchBackend.runtime`) and their meaning.
@@ -31,7 +31,42 @@ OPTIONS = {
                       "normals of a ~4000-vertex mesh miss the conformance tolerance (fp16 max error 0.26 "
                       "vs 0.04; bf16 1.2 vs 0.15)",
     "warmup": "eager frames run on a side stream before the CUDA graph is captured (default: 2)",
+    "triton": "run stages as our Triton kernels (kernels/torch_triton.py: 5 launches a frame, float32 "
+              "math, results stored in the runtime dtype) instead of torch ops: True (all four), False "
+              "(default) or a list of stage names; cuda only (on the CPU under Triton's interpreter, "
+              "TRITON_INTERPRET=1, for tests); not with compile on the same stage",
 }
+
+# The constants each stage reads (keys of Constants.groups / TritonConstants.groups).
+STAGE_OF_GROUP = {"mlp": "inference", "basis": "deform", "mesh": "deform", "keys": "select", "db": "unpack"}
+
+
+def _stage_option(options, name: str) -> tuple[str, ...]:
+    """A per-stage option (True: all four stages, False/None: none, or a list of names)."""
+    value = options.get(name, False)
+    if isinstance(value, (bool, type(None))):
+        return RUNTIME_STAGES if value else ()
+    stages = tuple(value)
+    bad = sorted(set(stages) - set(RUNTIME_STAGES))
+    if bad:
+        raise SwishbenchError(f"torch runtime: option {name} names unknown stage(s) {', '.join(bad)}; "
+                              f"stages: {', '.join(RUNTIME_STAGES)}")
+    return stages
+
+
+def _triton_kernels(device: str):
+    """kernels/torch_triton.py, or a clear error where Triton cannot run the kernels."""
+    import os
+
+    if device != "cuda" and os.environ.get("TRITON_INTERPRET", "0") != "1":
+        raise SwishbenchError(f"torch runtime: option triton runs on cuda, not '{device}' (Triton compiles for the "
+                              "GPU; on the CPU its interpreter runs the kernels with TRITON_INTERPRET=1, for tests)")
+    try:
+        from swishbench.kernels import torch_triton
+    except ImportError as e:
+        raise SwishbenchError(f"torch runtime: option triton needs the triton package ({e}); torch's CUDA builds "
+                              "bundle it, else pip install triton") from None
+    return torch_triton
 
 
 class CudaEventTimer(Timer):
@@ -202,15 +237,12 @@ class TorchRuntime(Runtime):
             check_range(model, dtype, f"torch {device} {dtype} runtime")
         cuda = device == "cuda"
         self.use_graph = bool(self.options.get("cuda_graph", True)) and cuda
-        compile_opt = self.options.get("compile", False)
-        if isinstance(compile_opt, (bool, type(None))):
-            self.compiled_stages = RUNTIME_STAGES if compile_opt else ()
-        else:
-            self.compiled_stages = tuple(compile_opt)
-            bad = sorted(set(self.compiled_stages) - set(RUNTIME_STAGES))
-            if bad:
-                raise SwishbenchError(f"torch runtime: option compile names unknown stage(s) {', '.join(bad)}; "
-                                      f"stages: {', '.join(RUNTIME_STAGES)}")
+        self.triton_stages = tuple(s for s in _stage_option(self.options, "triton") if self.layout.runs(s))
+        self.compiled_stages = _stage_option(self.options, "compile")
+        both = sorted(set(self.triton_stages) & set(self.compiled_stages))
+        if both:
+            raise SwishbenchError(f"torch runtime: stage(s) {', '.join(both)} named by both options triton and compile; "
+                                  "a stage runs either our Triton kernels or torch.compile's")
         self.use_compile = bool(self.compiled_stages)
         self._warmup = max(1, int(self.options.get("warmup", 2)))
         self._torch, self._kern = torch, kern
@@ -218,8 +250,15 @@ class TorchRuntime(Runtime):
         self.torch_dtype = kern.TORCH_DTYPES[dtype]
         self.deform_float32 = bool(self.options.get("deform_float32", True))
         deform_dtype = torch.float32 if self.deform_float32 and self.torch_dtype.itemsize < 4 else None
-        self.const = c = kern.upload(model, device, self.torch_dtype, deform_dtype)
         lay = self.layout
+        torch_stages = [s for s in lay.stages if s not in self.triton_stages]
+        # The torch stages' constants, only where a stage runs torch ops.
+        self.const = c = kern.upload(model, device, self.torch_dtype, deform_dtype) if torch_stages else None
+        self.tconst = tc = None
+        if self.triton_stages:
+            tk = _triton_kernels(device)
+            centre, edge_scale = kern.local_frame(model, torch.float32)  # the kernels deform in float32
+            self.tconst = tc = tk.upload(model, device, self.torch_dtype, centre, edge_scale)
         n = len(model.rest)
         h, w = model.map_shape
         shapes = buffer_shapes(n, (h, w), model.components)
@@ -230,13 +269,16 @@ class TorchRuntime(Runtime):
         }
         for key, t in self.buffers.items():
             self.allocations.record_per_player(key, kern.nbytes(t), len(t))
-        for key, tensors in c.groups().items():
+        for key, tensors in (c.groups().items() if c is not None else ()):
             if key in lay.constants():
                 self.allocations.record(key, sum(kern.nbytes(t) for t in tensors))
+        for key, tensors in (tc.groups().items() if tc is not None else ()):
+            if key in lay.constants() and STAGE_OF_GROUP[key] in self.triton_stages:
+                self.allocations.record(f"{ALLOCATION_NAMES[key]} (triton layout)", sum(kern.nbytes(t) for t in tensors))
 
         # Eager deform/unpack write their large temporaries into a preallocated workspace;
         # compiled stages get none (inductor plans its own buffers and fuses temporaries).
-        eager = {s for s in ("deform", "unpack") if lay.runs(s) and s not in self.compiled_stages}
+        eager = {s for s in ("deform", "unpack") if s in torch_stages and s not in self.compiled_stages}
         ws = kern.workspace(c, self.torch_device, lay.mesh if "deform" in eager else 0,
                             lay.normals if "unpack" in eager else 0) if eager else None
         if ws is not None:
@@ -254,6 +296,18 @@ class TorchRuntime(Runtime):
             "select": lambda: (kern.select, (b["index"], b["weights"][tail], c)),
             "unpack": lambda: (kern.unpack, (b["textures"], b["index"], c, self.decay, ws_for("unpack"))),
         }
+        if self.triton_stages:
+            scratch = tk.inference_scratch(tc, players, self.torch_device) if "inference" in self.triton_stages else ()
+            if scratch:
+                self.allocations.record("workspace", sum(kern.nbytes(t) for t in scratch), stage="inference")
+            triton_calls = {  # the same buffers, our Triton kernels
+                "inference": lambda: (tk.inference, (b["weights"], b["rotations"], tc, self.drama, scratch)),
+                "deform": lambda: (tk.deform, (b["offsets"], b["positions"], b["normals"], b["weights"][mesh],
+                                               b["rotations"][mesh], tc)),
+                "select": lambda: (tk.select, (b["index"], b["weights"][tail], tc)),
+                "unpack": lambda: (tk.unpack, (b["textures"], b["index"], tc, self.decay)),
+            }
+            calls.update({stage: triton_calls[stage] for stage in self.triton_stages})
         self._calls = {stage: calls[stage]() for stage in lay.stages}
         self._compile_s = 0.0
         self.compile_errors: dict[str, str] = {}
@@ -334,6 +388,8 @@ class TorchRuntime(Runtime):
         out = {s: self.dtype for s in self.layout.stages}
         if "deform" in out and half and self.deform_float32:
             out["deform"] = f"float32 ({self.dtype} storage)"
+        for stage in self.triton_stages if half else ():  # our kernels' math is float32
+            out[stage] = f"float32 ({self.dtype} {'activations' if stage == 'inference' else 'storage'}, triton)"
         return out
 
     def launches(self, stage):

@@ -138,6 +138,21 @@ def incidence_table(faces: np.ndarray, weld: np.ndarray, n_ids: int) -> np.ndarr
     return table
 
 
+def local_frame(model, deform_dtype: torch.dtype) -> tuple[np.ndarray, float]:
+    """The deform stage's local frame: the rest bounding box's centre (float64, exactly
+    representable in ``deform_dtype``) and the power-of-two scale of face edges before the
+    cross product (about one over the mean rest edge in float16, else 1)."""
+    rest = np.asarray(model.rest, dtype=np.float64)
+    centre = torch.as_tensor(0.5 * (rest.min(axis=0) + rest.max(axis=0))).to(deform_dtype).to(torch.float64).numpy()
+    faces = np.asarray(model.faces, dtype=np.int64)
+    edge_scale = 1.0
+    if deform_dtype == torch.float16 and len(faces):
+        edges = np.concatenate([rest[faces[:, 1]] - rest[faces[:, 0]], rest[faces[:, 2]] - rest[faces[:, 0]]])
+        mean_edge = float(np.mean(np.linalg.norm(edges, axis=1)))
+        edge_scale = 2.0 ** round(-math.log2(mean_edge)) if mean_edge > 0 else 1.0
+    return centre, float(edge_scale)
+
+
 def upload(model, device: str, dtype: torch.dtype, deform_dtype: torch.dtype | None = None) -> Constants:
     """Cast (on the host, from float64) and upload a SwishModel's constants.
 
@@ -153,15 +168,10 @@ def upload(model, device: str, dtype: torch.dtype, deform_dtype: torch.dtype | N
 
     rest = np.asarray(model.rest, dtype=np.float64)
     n = len(rest)
-    centre = rounded(0.5 * (rest.min(axis=0) + rest.max(axis=0)), dd)  # exact in dd
+    centre, edge_scale = local_frame(model, dd)
     faces = np.asarray(model.faces, dtype=np.int64)
     weld = np.asarray(model.weld, dtype=np.int64)
     n_ids = int(weld.max()) + 1
-    edge_scale = 1.0
-    if dd == torch.float16 and len(faces):
-        edges = np.concatenate([rest[faces[:, 1]] - rest[faces[:, 0]], rest[faces[:, 2]] - rest[faces[:, 0]]])
-        mean_edge = float(np.mean(np.linalg.norm(edges, axis=1)))
-        edge_scale = 2.0 ** round(-math.log2(mean_edge)) if mean_edge > 0 else 1.0
     keys = rounded(model.db_keys, dtype)
     h, w = model.map_shape
     return Constants(
@@ -388,5 +398,5 @@ def unpack(textures: torch.Tensor, index: torch.Tensor, c: Constants, decay: flo
         dst.mul_(decay).add_(src, alpha=1.0 - decay)
 
 
-__all__ = ["TORCH_DTYPES", "Constants", "upload", "workspace", "incidence_table", "inference", "deform", "select",
+__all__ = ["TORCH_DTYPES", "Constants", "local_frame", "upload", "workspace", "incidence_table", "inference", "deform", "select",
            "unpack", "quat_log", "quat_exp", "quat_to_matrix", "skinning_matrices", "nbytes"]

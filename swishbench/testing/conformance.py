@@ -18,6 +18,7 @@ reason}``: they become ``xfail`` marks with that reason.
 
 from __future__ import annotations
 
+import json
 import zlib
 from dataclasses import dataclass
 
@@ -54,33 +55,44 @@ class Case:
     players: int
     mesh: str
     layout: tuple[int, int] | None = None  # (mesh players, normal-map players); None: all players use all
+    options: str = ""  # the runtime's options as JSON (e.g. '{"triton": true}'); "" for none
 
     @property
     def id(self) -> str:
         tail = "" if self.layout is None else f"-mesh{self.layout[0]}-normals{self.layout[1]}"
+        if self.options:
+            tail += "-" + "-".join(f"{k}={v}" for k, v in json.loads(self.options).items()).replace(" ", "")
         return f"{self.stage}-{self.backend}-{self.device}-{self.dtype}-P{self.players}-{self.mesh}{tail}"
+
+    @property
+    def runtime_options(self) -> dict | None:
+        return json.loads(self.options) if self.options else None
 
     @property
     def seed(self) -> int:
         return zlib.crc32(self.id.encode())
 
 
-def conformance_cases(backend: str, devices=None, dtypes=None, sizes=SIZES) -> list[Case]:
+def conformance_cases(backend: str, devices=None, dtypes=None, sizes=SIZES, layouts=LAYOUTS,
+                      options: dict | None = None) -> list[Case]:
+    """Every stage and the frame at each size, and the frame of each partial layout (93
+    players), per device and dtype; ``options``: the runtime's (a JSON-able dict)."""
     from swishbench.backends import get_backend
 
     b = get_backend(backend)
+    opts = json.dumps(options, sort_keys=True) if options else ""
     return [
-        Case(backend, stage, device, dtype, p, mesh)
+        Case(backend, stage, device, dtype, p, mesh, options=opts)
         for device in (devices or b.devices())
         for dtype in (dtypes or b.dtypes)
         for stage in (*RUNTIME_STAGES, "frame")
         for p, mesh in sizes
         if stage == "frame" or stage in b.stages
     ] + [
-        Case(backend, "frame", device, dtype, 93, "tiny", layout)
+        Case(backend, "frame", device, dtype, 93, "tiny", layout, options=opts)
         for device in (devices or b.devices())
         for dtype in (dtypes or b.dtypes)
-        for layout in LAYOUTS
+        for layout in layouts
     ]
 
 
@@ -149,7 +161,8 @@ def check_stage(case: Case) -> None:
     if case.layout is not None:
         _check_layout(case, backend, model, rotations, textures, want)
         return
-    rt = backend.runtime(model, case.device, case.dtype, case.players, drama=DRAMA, decay=DECAY)
+    rt = backend.runtime(model, case.device, case.dtype, case.players, drama=DRAMA, decay=DECAY,
+                         options=case.runtime_options)
     rt.poison()
     rt.set_rotations(rotations)
     rt.write("textures", textures)
@@ -202,7 +215,8 @@ def _check_layout(case: Case, backend, model, rotations, textures, want) -> None
 
     mesh, normals = case.layout
     layout = Layout(case.players, mesh, normals)
-    rt = backend.runtime(model, case.device, case.dtype, case.players, drama=DRAMA, decay=DECAY, layout=layout)
+    rt = backend.runtime(model, case.device, case.dtype, case.players, drama=DRAMA, decay=DECAY, layout=layout,
+                         options=case.runtime_options)
     have = {name for name in ("rotations", *rt.OUTPUTS, "offsets") if rt.has_buffer(name)}
     assert have == set(layout.buffers()), f"buffers {sorted(have)}, but should be {sorted(layout.buffers())} [{case.id}]"
     rt.poison()
