@@ -5,7 +5,7 @@ import sys
 def test_import_swishbench_imports_no_framework():
     code = (
         "import sys, swishbench, swishbench.backends, swishbench.config, swishbench.cli\n"
-        "heavy = [m for m in ('torch', 'warp', 'numba', 'dask', 'distributed') if m in sys.modules]\n"
+        "heavy = [m for m in ('torch', 'warp', 'numba', 'triton', 'dask', 'distributed') if m in sys.modules]\n"
         "assert not heavy, heavy\n"
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)

@@ -564,7 +564,8 @@ class TorchBackend(Backend):
     dtypes = ("float32", "float16", "bfloat16")
     notes = (
         "torch eager; options: cuda_graph (whole frame captured and replayed; default on cuda), "
-        "compile (torch.compile per stage), deform_float32 (mixed-precision deform). Compute dtype = "
+        "compile (torch.compile per stage), deform_float32 (mixed-precision deform), triton (our Triton kernels "
+        "for the stages, 5 launches a frame, cuda). Compute dtype = "
         "storage dtype, rotations included. GEMMs via torch.addmm/mm (cuBLAS on GPU): MLP, PCA decode, "
         "skin-weight blend, key distances. Deform runs vertex-major (N, 3, P) in a frame centred on the "
         "rest bounding box; normals by a padded face-incidence gather per weld id (deterministic, no "
