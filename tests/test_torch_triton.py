@@ -132,3 +132,25 @@ def test_cpu_without_the_interpreter_is_refused(monkeypatch):
     monkeypatch.setenv("TRITON_INTERPRET", "0")
     with pytest.raises(SwishbenchError, match="runs on cuda, not 'cpu'"):
         _triton_kernels("cpu")
+
+
+@pytest.mark.skipif(DEVICE != "cuda", reason="the forked frame's second stream needs CUDA")
+@pytest.mark.parametrize("triton", [True, False], ids=["triton", "torch-ops"])
+def test_forked_frame_is_the_in_order_frame(triton):
+    model = random_model("1k", seed=4)
+    rng = np.random.default_rng(4)
+    q, textures = random_rotations(93, rng), random_textures(93, model, rng)
+    outs = []
+    for fork in (False, True):
+        rt = get_backend("torch").runtime(model, DEVICE, "float32", 93, decay=0.25,
+                                          options={"triton": triton, "fork": fork})
+        assert rt.fork == fork
+        rt.poison()
+        rt.write("textures", textures)
+        rt.set_rotations(q)
+        rt.frame()  # captures the graph (two branches when forked), then replays it
+        rt.frame()
+        rt.synchronize()
+        outs.append({n: rt.read(n) for n in ("weights", "positions", "normals", "index", "textures")})
+    for name, value in outs[0].items():
+        assert np.array_equal(value, outs[1][name]), f"{name}: the forked frame differs from the in-order one"

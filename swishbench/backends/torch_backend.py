@@ -31,6 +31,9 @@ OPTIONS = {
                       "normals of a ~4000-vertex mesh miss the conformance tolerance (fp16 max error 0.26 "
                       "vs 0.04; bf16 1.2 vs 0.15)",
     "warmup": "eager frames run on a side stream before the CUDA graph is captured (default: 2)",
+    "fork": "cuda: the frame runs select + unpack on a second stream beside deform (both read only "
+            "inference's weights), captured as one graph of two branches (default: False; needs all "
+            "three stages in the layout, else ignored)",
     "triton": "run stages as our Triton kernels (kernels/torch_triton.py: 5 launches a frame, float32 "
               "math, results stored in the runtime dtype) instead of torch ops: True (all four), False "
               "(default) or a list of stage names; cuda only (on the CPU under Triton's interpreter, "
@@ -245,6 +248,11 @@ class TorchRuntime(Runtime):
                                   "a stage runs either our Triton kernels or torch.compile's")
         self.use_compile = bool(self.compiled_stages)
         self._warmup = max(1, int(self.options.get("warmup", 2)))
+        # fork: select + unpack on a second stream beside deform (both only need inference's
+        # weights), so the frame's graph has two branches; cuda only, needs all three stages.
+        self.fork = bool(self.options.get("fork", False)) and cuda and all(
+            self.layout.runs(s) for s in ("deform", "select", "unpack"))
+        self._side = None
         self._torch, self._kern = torch, kern
         self.torch_device = torch.device(device)
         self.torch_dtype = kern.TORCH_DTYPES[dtype]
@@ -485,8 +493,22 @@ class TorchRuntime(Runtime):
         self._run("unpack")
 
     def _eager_frame(self):
-        for stage in self.layout.stages:
-            self._run(stage)
+        if not self.fork:
+            for stage in self.layout.stages:
+                self._run(stage)
+            return
+        torch = self._torch
+        main = torch.cuda.current_stream(self.torch_device)
+        if self._side is None:
+            self._side = torch.cuda.Stream(device=self.torch_device)
+        if self.layout.runs("inference"):
+            self._run("inference")
+        self._side.wait_stream(main)
+        with torch.cuda.stream(self._side):
+            self._run("select")
+            self._run("unpack")
+        self._run("deform")
+        main.wait_stream(self._side)
 
     def frame(self):
         if self.use_graph and self._graph is None:

@@ -48,6 +48,7 @@ BLOCK_VERTS = 64  # vertices a deform program
 BLOCK_KEYS = 64  # keys a select chunk
 BLOCK_N = 32  # output units a dense-layer chunk
 BLOCK_TEXELS = 256  # texels an unpack program
+ROW_CHUNK = tl.constexpr(32)  # inputs a dense-layer tl.dot (widths are powers of two >= 32)
 MIN_NORMAL_LENGTH = 1e-30  # vertex normals: n / max(|n|, this), as the reference
 SMALL_ANGLE = 1e-12  # quaternion log: |v| at or below this takes the limit 2 v
 ACTIVATIONS = {"relu": 0, "elu": 1, "tanh": 2, "gelu": 3, "silu": 4}
@@ -103,15 +104,14 @@ def _activate(x, ACT: tl.constexpr):
 def _dense(src, dst, w, b, rows, rmask, scale, IN: tl.constexpr, OUT: tl.constexpr, OUT_VALID,
            BLOCK_P: tl.constexpr, BN: tl.constexpr, ACT: tl.constexpr, LAST: tl.constexpr):
     """dst[rows, :OUT_VALID] = act(src[rows, :IN] @ w (IN, OUT) + b), column chunk by column
-    chunk (row chunks of BK inputs); src/dst rows have IN/OUT columns (dst: OUT_VALID
+    chunk (row chunks of ROW_CHUNK inputs); src/dst rows have IN/OUT columns (dst: OUT_VALID
     columns when LAST, the weights buffer), float32 products and sums, stored in dst's
     dtype. LAST: no activation, times ``scale``."""
-    BK: tl.constexpr = 32  # IN is a power of two >= 32
     for n0 in tl.static_range(0, OUT, BN):
         cols = n0 + tl.arange(0, BN)
         acc = tl.zeros((BLOCK_P, BN), dtype=tl.float32)
-        for k0 in tl.static_range(0, IN, BK):
-            ks = k0 + tl.arange(0, BK)
+        for k0 in tl.static_range(0, IN, ROW_CHUNK):
+            ks = k0 + tl.arange(0, ROW_CHUNK)
             a = tl.load(src + rows[:, None] * IN + ks[None, :], mask=rmask[:, None], other=0.0).to(tl.float32)
             wt = tl.load(w + ks[:, None] * OUT + cols[None, :]).to(tl.float32)
             acc += tl.dot(a, wt, input_precision="ieee")
