@@ -24,26 +24,15 @@ from swishbench.backends.placement import build_runtime
 from swishbench.testing import random_model, random_rotations
 
 
-def per_call_us(fn, n=2000, batch=8, sync=None):
+def per_call_us(fn, n=2000, batch=8, sync=None, clock=time.thread_time):
+    """us a call of ``fn`` by ``clock`` (the issuing thread's CPU time by default; the wall
+    clock for a call whose work runs on other threads too), the queue drained between batches."""
     total = 0.0
     for _ in range(n // batch):
-        t0 = time.thread_time()
+        t0 = clock()
         for _ in range(batch):
             fn()
-        total += time.thread_time() - t0
-        if sync:
-            sync()
-    return 1e6 * total / (n // batch * batch)
-
-
-def per_call_wall_us(fn, n=2000, batch=8, sync=None):
-    """As per_call_us, by the wall clock (the host inference runs on the numba pool's threads)."""
-    total = 0.0
-    for _ in range(n // batch):
-        t0 = time.perf_counter()
-        for _ in range(batch):
-            fn()
-        total += time.perf_counter() - t0
+        total += clock() - t0
         if sync:
             sync()
     return 1e6 * total / (n // batch * batch)
@@ -59,14 +48,18 @@ def overlapped_rows(model, q, p):
         rt.frame()
     rt.synchronize()
     sync = rt.synchronize
-    rows = {"set_rotations (host check + pose copy)": per_call_wall_us(lambda: rt.set_rotations(q), sync=sync)}
+
+    def wall_us(fn):
+        return per_call_us(fn, sync=sync, clock=time.perf_counter)
+
+    rows = {"set_rotations (host check + pose copy)": wall_us(lambda: rt.set_rotations(q))}
     for i, call in enumerate(rt._frame_calls):
         name = getattr(call, "__qualname__", repr(call))
-        rows[f"frame call {i}: {name}"] = per_call_wall_us(lambda: (rt.set_rotations(q), call()), sync=sync) - \
+        rows[f"frame call {i}: {name}"] = wall_us(lambda: (rt.set_rotations(q), call())) - \
             rows["set_rotations (host check + pose copy)"]
     host = rt.parts["numba:cpu"]
-    rows["host inference alone"] = per_call_wall_us(host.inference, sync=sync)
-    rows["set_rotations + frame"] = per_call_wall_us(lambda: (rt.set_rotations(q), rt.frame()), sync=sync)
+    rows["host inference alone"] = wall_us(host.inference)
+    rows["set_rotations + frame"] = wall_us(lambda: (rt.set_rotations(q), rt.frame()))
     return rows
 
 
