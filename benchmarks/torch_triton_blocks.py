@@ -43,8 +43,9 @@ def measure(model, players, options):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--players", default="93,1024,16384")
-    ap.add_argument("--blocks", default="16:64,16:32,32:32,16:128",
-                    help="BLOCK_PLAYERS:BLOCK_VERTS pairs (deform tiles; BLOCK_PLAYERS also sets inference and select)")
+    ap.add_argument("--blocks", default="16:32:4,16:64:8,32:32:8,16:16:2",
+                    help="BLOCK_PLAYERS:BLOCK_VERTS:DEFORM_WARPS (deform tiles and their warps, 4 tile elements a "
+                         "thread keeps ptxas from spilling; BLOCK_PLAYERS also sets inference and select)")
     ap.add_argument("--out", default="torch_triton_blocks.json")
     args = ap.parse_args()
     model = random_model("1k", seed=0)
@@ -54,7 +55,7 @@ def main():
             rows.append({"players": p, "plan": plan, **measure(model, p, opts)})
             print(rows[-1], flush=True)
         for pair in args.blocks.split(","):
-            tk.BLOCK_PLAYERS, tk.BLOCK_VERTS = (int(x) for x in pair.split(":"))
+            tk.BLOCK_PLAYERS, tk.BLOCK_VERTS, tk.DEFORM_WARPS = (int(x) for x in pair.split(":"))
             for fork in (False, True):
                 rows.append({"players": p, "plan": f"triton {pair}{' forked' if fork else ''}",
                              **measure(model, p, {"triton": True, "fork": fork})})

@@ -8,7 +8,10 @@ triton is imported: each program is executed with numpy, so sizes stay small);
 SWISHBENCH_DEVICES=cuda runs the same cases compiled on the GPU. Every case poisons the
 outputs first (NaN, index -1), so an element a kernel does not write shows."""
 
+import json
 import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -154,3 +157,20 @@ def test_forked_frame_is_the_in_order_frame(triton):
         outs.append({n: rt.read(n) for n in ("weights", "positions", "normals", "index", "textures")})
     for name, value in outs[0].items():
         assert np.array_equal(value, outs[1][name]), f"{name}: the forked frame differs from the in-order one"
+
+
+def test_kernels_compile_for_hopper_without_spills():
+    """Compiled ahead of time for sm_90 (H100/H200) by Triton's backend, with no GPU: every
+    kernel compiles, fits the register file and spills nothing (what the interpreter cannot
+    show)."""
+    env = {k: v for k, v in os.environ.items() if k != "TRITON_INTERPRET"}
+    for dtype in ("float32", "float16"):
+        run = subprocess.run([sys.executable, "-m", "swishbench.kernels.torch_triton_check", "--dtype", dtype, "--json"],
+                             env=env, capture_output=True, text=True, timeout=900)
+        assert run.returncode == 0, run.stderr[-3000:]
+        rows = json.loads(run.stdout)
+        assert {r["kernel"] for r in rows} == {"infer_kernel", "skin_kernel", "normals_kernel", "select_kernel",
+                                               "unpack_kernel"}, rows
+        for r in rows:
+            assert r["registers"] is not None and r["registers"] <= 255, r
+            assert r["spill_stores"] == 0 and r["spill_loads"] == 0, f"{r['kernel']} spills registers: {r}"

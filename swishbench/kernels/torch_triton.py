@@ -38,13 +38,22 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-import triton
-import triton.language as tl
 
-from swishbench.kernels.fused_layout import padded_adjacency, padded_mlp
+# FMA contraction on, as Triton's default has been (3.9 warns that 3.10 turns it off): the
+# tolerances were measured with it.
+os.environ.setdefault("TRITON_DEFAULT_FP_FUSION", "1")
+
+import triton  # noqa: E402
+import triton.language as tl  # noqa: E402
+
+from swishbench.kernels.fused_layout import padded_adjacency, padded_mlp  # noqa: E402
 
 BLOCK_PLAYERS = 16  # players a program (tl.dot needs >= 16 rows)
-BLOCK_VERTS = 64  # vertices a deform program
+BLOCK_VERTS = 32  # vertices a deform program
+# Warps a deform program: 4 elements of its (players x vertices) tile a thread. At 8 (16 x 64
+# tiles on 4 warps) ptxas (sm_90a, Triton 3.9) gives skin 255 registers and spills; at 4,
+# 128 registers and no spill (kernels/torch_triton_check.py).
+DEFORM_WARPS = 4
 BLOCK_KEYS = 64  # keys a select chunk
 BLOCK_N = 32  # output units a dense-layer chunk
 BLOCK_TEXELS = 256  # texels an unpack program
@@ -475,9 +484,11 @@ def deform(offsets, positions, normals, weights, rotations, c: TritonConstants) 
     grid = (triton.cdiv(n, BLOCK_VERTS), triton.cdiv(p, BLOCK_PLAYERS))
     cx, cy, cz = c.centre
     _skin_kernel[grid](weights, rotations, c.basis, c.mean, c.rest, c.skin_weights, c.heights, offsets, positions,
-                       p, n, cx, cy, cz, K=c.components, BLOCK_P=BLOCK_PLAYERS, BLOCK_V=BLOCK_VERTS)
+                       p, n, cx, cy, cz, K=c.components, BLOCK_P=BLOCK_PLAYERS, BLOCK_V=BLOCK_VERTS,
+                       num_warps=DEFORM_WARPS)
     _normals_kernel[grid](positions, c.weld, c.adjacency, normals, p, n, c.edge_scale,
-                          MAXF=int(c.adjacency.shape[1]), BLOCK_P=BLOCK_PLAYERS, BLOCK_V=BLOCK_VERTS)
+                          MAXF=int(c.adjacency.shape[1]), BLOCK_P=BLOCK_PLAYERS, BLOCK_V=BLOCK_VERTS,
+                          num_warps=DEFORM_WARPS)
 
 
 def select(index, weights, c: TritonConstants) -> None:
