@@ -174,3 +174,14 @@ def test_kernels_compile_for_hopper_without_spills():
         for r in rows:
             assert r["registers"] is not None and r["registers"] <= 255, r
             assert r["spill_stores"] == 0 and r["spill_loads"] == 0, f"{r['kernel']} spills registers: {r}"
+
+
+def test_a_failing_kernel_is_reported_with_its_stage():
+    rt = _runtime(random_model("tiny", seed=0), 2)
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("PassManager::run failed")
+
+    rt._calls["select"] = (broken, rt._calls["select"][1])
+    with pytest.raises(SwishbenchError, match="stage 'select': its Triton kernels failed.*PassManager"):
+        rt.select()

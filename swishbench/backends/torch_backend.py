@@ -317,6 +317,7 @@ class TorchRuntime(Runtime):
             }
             calls.update({stage: triton_calls[stage] for stage in self.triton_stages})
         self._calls = {stage: calls[stage]() for stage in lay.stages}
+        self._triton_pending = set(self.triton_stages)
         self._compile_s = 0.0
         self.compile_errors: dict[str, str] = {}
         self._compiled: dict[str, Any] = {}
@@ -461,6 +462,15 @@ class TorchRuntime(Runtime):
                                   f"(it runs {', '.join(self.layout.stages)})")
         fn, args = self._calls[stage]
         compiled = self._compiled.get(stage)
+        if stage in self._triton_pending:  # first call: Triton compiles the stage's kernels
+            self._triton_pending.discard(stage)
+            try:
+                fn(*args)
+            except Exception as e:
+                raise SwishbenchError(f"torch runtime: stage '{stage}': its Triton kernels failed on "
+                                      f"{self.device} ({_first_line(e)}); drop '{stage}' from option triton to run "
+                                      "it with torch ops") from e
+            return
         if compiled is None:
             fn(*args)
             return
