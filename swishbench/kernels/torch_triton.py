@@ -64,11 +64,6 @@ ACTIVATIONS = {"relu": 0, "elu": 1, "tanh": 2, "gelu": 3, "silu": 4}
 TL_DTYPES = {torch.float32: tl.float32, torch.float16: tl.float16, torch.bfloat16: tl.bfloat16}
 
 
-def interpreted() -> bool:
-    """True under Triton's interpreter (kernels run on CPU tensors with numpy)."""
-    return os.environ.get("TRITON_INTERPRET", "0") == "1"
-
-
 def _pow2(n: int, least: int = 16) -> int:
     return max(least, 1 << max(0, int(n) - 1).bit_length())
 
@@ -513,7 +508,4 @@ def unpack(textures, index, c: TritonConstants, decay: float) -> None:
         BLOCK_T=BLOCK_TEXELS, BLEND=decay != 0.0)
 
 
-LAUNCHES = {"inference": 1, "deform": 2, "select": 1, "unpack": 1}
-
-__all__ = ["TritonConstants", "upload", "inference_scratch", "inference", "deform", "select", "unpack",
-           "interpreted", "LAUNCHES"]
+__all__ = ["TritonConstants", "upload", "inference_scratch", "inference", "deform", "select", "unpack"]
