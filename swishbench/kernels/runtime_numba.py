@@ -240,6 +240,27 @@ class _Arrays:
         vty = value.type
         self.builder.store(value, self._ptr(arr, offset, vty), align=self.context.get_abi_alignment(vty.element))
 
+    def prefetch_for_write(self, arr, offset):
+        """A write prefetch of ``arr``'s element at ``offset`` (``llvm.prefetch``), kept in all
+        cache levels.
+
+        What it is for here: the loop holding it is one LLVM's loop access analysis gives
+        up on at once (a call that may touch memory and is not a load or store). That
+        analysis, which loop-load elimination runs on every innermost loop, is quadratic in
+        a loop's memory accesses: :func:`lanes_to_vertices` puts 48 vector loads and 48
+        stores in its caller's loop, and at its three call sites in :func:`deform_lanes`
+        the analysis took ~3.5 s of an ~11 s compile (dev VM, AMD EPYC). It finds nothing
+        to do in such loops (explicit vectors, stores to outputs no load reads back).
+        Tried and not kept: ``llvm.sideeffect`` (the analysis ignores it), the stores as
+        masked stores (AMD's masked stores are microcoded: the deform 30 % slower), the
+        body as a function of its own (a call per 16 vertices: 6-9 % slower). The prefetch
+        (of the first output row, about to be stored) costs nothing measurable."""
+        i8p, i32 = ir.IntType(8).as_pointer(), ir.IntType(32)
+        fn = cgutils.get_or_insert_function(
+            self.builder.module, ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32]), "llvm.prefetch.p0")
+        ptr = self.builder.bitcast(self.builder.gep(arr.data, [offset], inbounds=True), i8p)
+        self.builder.call(fn, [ptr, ir.Constant(i32, 1), ir.Constant(i32, 3), ir.Constant(i32, 1)])
+
     def lanes_offset(self, rows, c, i):
         """Flat offset of row i of component c in a (3, rows, LANES) array."""
         b = self.builder
@@ -569,6 +590,8 @@ def lanes_to_vertices(typingctx, lanes, vertex_major, ids, by_id, v0, out, p0, n
                 start = builder.mul(builder.add(builder.mul(builder.add(p0, a.const(lane)), n_out), v0), a.const(3))
                 for b in range(3):
                     a.store(blocks[b][lane], oa, builder.add(start, a.const(b * LANES)))
+        # keeps LLVM's loop access analysis off the caller's loop (seconds of compile, see there)
+        a.prefetch_for_write(oa, builder.mul(builder.add(builder.mul(p0, n_out), v0), a.const(3)))
         return context.get_dummy_value()
 
     return types.none(lanes, vertex_major, ids, by_id, v0, out, p0, n_players), codegen
