@@ -777,7 +777,9 @@ def inference_lanes(rot, out, drama, fmin, fmax, fmean, fstd, wts, biases, act, 
                 decode_lanes(acts[k][ch], wts[k], biases[k], dst)
                 if k < layers - 1:
                     flat = dst.reshape(1, -1)
-                    _activate(flat, 1, flat.shape[1], act)
+                    # rows as flat.shape[0], not a literal 1: numba would compile _activate
+                    # again for Literal[int](1) (1.2 s) beside inference's int64 rows
+                    _activate(flat, flat.shape[0], flat.shape[1], act)
             res = acts[layers][ch]
             for lane in range(n_players):
                 for o in range(out.shape[1]):
