@@ -43,19 +43,17 @@ def _quat(twist, side):
 
 @njit(cache=True)
 def _transforms(angles, heights, R, t):
-    """Skinning transforms R (5, 3, 3), t (5, 3) of one pose's angles (4, 2)."""
-    # Element loops, not ``R[0] = np.eye(3)`` / ``rot[:] = nxt``: a whole-array assignment
-    # compiles numba's shape-mismatch message (string formatting), ~3 s of this module's
-    # first compile on the dev VM, for an error that cannot happen here.
+    """Skinning transforms R (5, 3, 3), t (5, 3) of one pose's angles (4, 2): R[j] is joint
+    j's world rotation, built on its parent's R[j - 1]."""
+    # Element loops, not ``R[0] = np.eye(3)``: a whole-array assignment compiles numba's
+    # shape-mismatch message (string formatting), ~3 s of this module's first compile on the
+    # dev VM, for an error that cannot happen here.
     local = np.empty((3, 3))
-    rot = np.empty((3, 3))
-    nxt = np.empty((3, 3))
     pos = np.zeros(3)
     pos[1] = heights[0]
     for a in range(3):
         for c in range(3):
-            rot[a, c] = 1.0 if a == c else 0.0
-            R[0, a, c] = rot[a, c]
+            R[0, a, c] = 1.0 if a == c else 0.0
         t[0, a] = 0.0
     for j in range(1, 5):
         w, x, y, z = _quat(angles[j - 1, 0], angles[j - 1, 1])
@@ -63,16 +61,13 @@ def _transforms(angles, heights, R, t):
         local[1, 0], local[1, 1], local[1, 2] = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
         local[2, 0], local[2, 1], local[2, 2] = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
         # The joint follows its parent's rotation; its own rotation applies below it.
+        parent, rot = R[j - 1], R[j]
         d = heights[j] - heights[j - 1]
         for a in range(3):
-            pos[a] = pos[a] + ((rot[a, 0] * 0.0 + rot[a, 1] * d) + rot[a, 2] * 0.0)
+            pos[a] = pos[a] + ((parent[a, 0] * 0.0 + parent[a, 1] * d) + parent[a, 2] * 0.0)
         for a in range(3):
             for c in range(3):
-                nxt[a, c] = (rot[a, 0] * local[0, c] + rot[a, 1] * local[1, c]) + rot[a, 2] * local[2, c]
-        for a in range(3):
-            for c in range(3):
-                rot[a, c] = nxt[a, c]
-                R[j, a, c] = nxt[a, c]
+                rot[a, c] = (parent[a, 0] * local[0, c] + parent[a, 1] * local[1, c]) + parent[a, 2] * local[2, c]
         h = heights[j]
         for a in range(3):
             t[j, a] = pos[a] - ((rot[a, 0] * 0.0 + rot[a, 1] * h) + rot[a, 2] * 0.0)
