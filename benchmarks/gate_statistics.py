@@ -10,7 +10,10 @@ slower by a factor (its real noise kept, multiplied), the fraction caught. Each 
 median, p10 and p25 are judged apart (the gate uses its p25).
 
 ``--mode processes`` (the fallback for a base without the worker): N separate processes,
-A/A draws of two groups of ``--per-side`` processes, one sample (its medians) each.
+pinned as the gate pins them and unpinned, in turn (``--pin``); A/A draws of two groups of
+``--per-side`` processes, one sample (its medians) each.
+
+    python benchmarks/gate_statistics.py --mode processes --processes 30 --json results/gate_statistics_processes_dev-epyc-2core.json
 
     python benchmarks/gate_statistics.py --mode paired --blocks 40 --per-block 5 --json results/gate_statistics_dev-2core.json
 """
@@ -30,27 +33,34 @@ from types import SimpleNamespace
 import numpy as np
 
 from swishbench.harness import compare as cmp_mod
-from swishbench.harness.gate import process_medians
+from swishbench.harness.gate import gate_cpu, process_medians, run_pinned
 from swishbench.harness.results import load
 from swishbench.machine import machine_info
 
 
-def collect(scene: str, n: int, artifacts: Path, workdir: Path, keep: Path | None = None) -> tuple[list, list[float]]:
+def collect(scene: str, n: int, artifacts: Path, workdir: Path, pins: tuple[bool, ...],
+            keep: Path | None = None) -> dict:
+    """{pinned: (results, seconds)}: ``n`` whole ``swishbench run`` processes of this tree for
+    each of ``pins``, taken in turn (pinned, unpinned, pinned, ...) so that both meet the
+    machine's same stretches; pinned as the gate pins them (:func:`swishbench.harness.gate.run_pinned`)."""
     env = dict(os.environ, SWISHBENCH_SKIP_RATES="1")
-    results, seconds = [], []
     cmd = [sys.executable, "-m", "swishbench", "run", scene, "--artifacts", str(artifacts)]
     subprocess.run(cmd + ["--json", str(workdir / "warm.json")], env=env, check=True, capture_output=True)
+    out = {pin: ([], []) for pin in pins}
     for i in range(n):
-        out = workdir / f"p{i}.json"
-        t0 = time.perf_counter()
-        subprocess.run(cmd + ["--json", str(out)], env=env, check=True, capture_output=True)
-        seconds.append(time.perf_counter() - t0)
-        results.append(load(out))
-        if keep is not None:
-            keep.mkdir(parents=True, exist_ok=True)
-            (keep / out.name).write_bytes(out.read_bytes())
-        print(f"process {i + 1}/{n}: {seconds[-1]:.1f} s", flush=True)
-    return results, seconds
+        for pin in pins:
+            path = workdir / f"p{i}{'-pinned' if pin else ''}.json"
+            t0 = time.perf_counter()
+            code, _, err = run_pinned(cmd + ["--json", str(path)], env, gate_cpu() if pin else None)
+            if code:
+                raise SystemExit(f"process {i} failed: {err.strip().splitlines()[-1:]}")
+            out[pin][1].append(time.perf_counter() - t0)
+            out[pin][0].append(load(path))
+            if keep is not None:
+                keep.mkdir(parents=True, exist_ok=True)
+                (keep / path.name).write_bytes(path.read_bytes())
+            print(f"process {i + 1}/{n} {'pinned' if pin else 'unpinned'}: {out[pin][1][-1]:.1f} s", flush=True)
+    return out
 
 
 def rates(results, draws: int, per_side: int, thresholds, factors, step_key, seed: int = 0) -> dict:
@@ -250,7 +260,8 @@ def main() -> None:
     ap.add_argument("--max-blocks", type=int, default=24,
                     help="paired: the most blocks the sequential rule takes (the CI gate's budget)")
     ap.add_argument("--pin", choices=("on", "off", "both"), default="both",
-                    help="paired: measuring threads pinned as the gate pins them, not, or both (one after the other)")
+                    help="measuring threads pinned as the gate pins them, not, or both (paired: one after the other; "
+                         "processes: in turn)")
     ap.add_argument("--scene", default="gate.toml")
     ap.add_argument("--processes", type=int, default=40)
     ap.add_argument("--per-side", type=int, default=cmp_mod.MIN_SAMPLES)
@@ -266,23 +277,32 @@ def main() -> None:
         args.scene = str(resolve_path(args.scene))
         main_paired(args)
         return
+    pins = {"on": (True,), "off": (False,), "both": (True, False)}[args.pin]
     if args.from_dir:
-        files = sorted(args.from_dir.glob("p*.json"), key=lambda f: int(f.stem[1:]))
-        results, seconds = [load(f) for f in files], [float("nan")]
+        runs = {}
+        for pin in pins:
+            files = [f for f in args.from_dir.glob("p*.json") if f.stem.endswith("-pinned") == pin]
+            files.sort(key=lambda f: int(f.stem[1:].removesuffix("-pinned")))
+            runs[pin] = ([load(f) for f in files], [float("nan")])
     else:
         with tempfile.TemporaryDirectory() as tmp:
-            results, seconds = collect(args.scene, args.processes, Path(tmp) / "cache", Path(tmp), args.keep)
+            runs = collect(args.scene, args.processes, Path(tmp) / "cache", Path(tmp), pins, args.keep)
     column, _, step = args.step.partition("/")
-    figures = rates(results, args.draws, args.per_side, (0.05, 0.10), (1.10, 1.20), (column, step))
-    medians = process_medians(results)
-    spread = {f"{c} {s}": float(np.std(v) / np.mean(v)) for (c, s), v in medians.samples.items()}
     summary = {"scene": args.scene, "processes": args.processes, "per_side": args.per_side, "draws": args.draws,
-               "planted_step": args.step, "rates": figures, "process_seconds_median": float(np.median(seconds)),
-               "gate_seconds_estimate": {"5_pairs": float(10 * np.median(seconds) + 2 * np.median(seconds))},
-               "between_process_cv": spread, "machine": results[0].machine}
-    write_summary(args.json, summary, figures, f"a process: {np.median(seconds):.1f} s median; between-process CV "
-                  "per step:", spread)
-
+               "planted_step": args.step, "machine": runs[pins[0]][0][0].machine}
+    for pin, (results, seconds) in runs.items():
+        figures = rates(results, args.draws, args.per_side, (0.05, 0.10), (1.10, 1.20), (column, step))
+        medians = process_medians(results)
+        spread = {f"{c} {s}": float(np.std(v) / np.mean(v)) for (c, s), v in medians.samples.items()}
+        summary["pinned" if pin else "unpinned"] = {
+            "rates": figures, "process_seconds_median": float(np.median(seconds)), "between_process_cv": spread,
+            "gate_seconds_estimate": {"5_pairs": float(12 * np.median(seconds))}}
+        label = f"{'pinned' if pin else 'unpinned'}: a process {np.median(seconds):.1f} s median; CV between processes:"
+        print(json.dumps(figures, indent=1))
+        print(label, ", ".join(f"{k} {100 * v:.1f}%" for k, v in spread.items()))
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps(summary, indent=1) + "\n")
+    print(f"wrote {args.json}")
 
 if __name__ == "__main__":
     main()

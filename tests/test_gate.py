@@ -74,10 +74,11 @@ def run_cli(repo, *args, timeout=900):
                           text=True, timeout=timeout)
 
 
-def _gate(repo, tmp_path, base):
+def _gate(repo, tmp_path, base, threshold="10%"):
     import json
 
     r = run_cli(repo, "gate", "scene.toml", "--base", base, "--time-budget", "30", "--stages", "unpack,deform",
+                "--threshold", threshold,
                 "--markdown", str(tmp_path / "gate.md"), "--json", str(tmp_path / "gate.json"),
                 "--artifacts", str(tmp_path / "cache"))
     assert r.returncode == 1, r.stdout[-3000:] + r.stderr[-3000:]
@@ -97,9 +98,41 @@ def test_gate_catches_a_planted_slowdown_in_paired_rounds(repo, tmp_path):
 
 @pytest.mark.slow
 def test_gate_against_a_base_without_the_worker_uses_whole_processes(repo, tmp_path):
-    result = _gate(repo, tmp_path, "HEAD~2")
+    from swishbench.harness.gate import gate_cpu
+
+    # 25 %, not 10: this checks the mode, not its power. With 5 processes a side, an unchanged
+    # step reads "slower" at 10 % in 0-0.25 % of A/A draws on the dev VM
+    # (results/gate_statistics_processes_dev-epyc-2core.json), and CI once drew one (deform
+    # 1.1x, p = 0.008); the planted 4 ms is 150x.
+    result = _gate(repo, tmp_path, "HEAD~2", threshold="25%")
     assert result["mode"].startswith("whole processes")
     assert result["processes"]["base"] == result["processes"]["head"] >= 5
+    assert result["pinned_cpu"] == gate_cpu()  # pinned as the workers are
+
+
+def test_a_whole_process_has_its_main_thread_pinned_and_later_threads_beside_it():
+    import json
+    import os
+
+    from swishbench.harness.gate import gate_cpu, run_pinned
+
+    cpu = gate_cpu()
+    if cpu is None:
+        pytest.skip("one CPU, or no thread affinity here")
+    code = ("import json, os, threading, time\n"
+            "seen = {}\n"
+            "def pool():\n"
+            "    time.sleep(0.3)\n"
+            "    seen['pool'] = sorted(os.sched_getaffinity(threading.get_native_id()))\n"
+            "t = threading.Thread(target=pool); t.start(); t.join()\n"
+            "print(json.dumps({'main': sorted(os.sched_getaffinity(0)), **seen}))\n")
+    rc, out, err = run_pinned([sys.executable, "-c", code], dict(os.environ), cpu, timeout=60)
+    assert rc == 0, err
+    got = json.loads(out)
+    assert got["main"] == [cpu]
+    assert got["pool"] == sorted(os.sched_getaffinity(0) - {cpu})
+    rc, out, _ = run_pinned([sys.executable, "-c", code], dict(os.environ), None, timeout=60)
+    assert json.loads(out)["main"] == sorted(os.sched_getaffinity(0))  # unpinned: left alone
 
 
 def test_a_base_revision_that_does_not_exist_is_exit_2(repo):

@@ -57,7 +57,9 @@ PAIRED_MAX = 400  # at most (a pair of rounds of the gate scene takes ~0.16 s on
 
 def process_gate(sides, scene, backends, artifacts, work, threshold, alpha, time_budget_s, stages, accepted,
                  min_samples, max_pairs, progress, t0):
-    """Whole ``swishbench run`` processes, interleaved A B B A, one sample (its medians) each."""
+    """Whole ``swishbench run`` processes, interleaved A B B A, one sample (its medians)
+    each, their threads pinned as the workers' are."""
+    cpu = gate_cpu()
     for side in sides.values():  # untimed first process: bakes, trains, compiles into the caches
         run_process(side, scene, backends, artifacts, work / f"warm-{side.name}.json")
         side.seconds.clear()
@@ -65,7 +67,7 @@ def process_gate(sides, scene, backends, artifacts, work, threshold, alpha, time
     while pairs < max_pairs:
         for name in ORDER[(2 * pairs) % 4:(2 * pairs) % 4 + 2]:
             side = sides[name]
-            side.results.append(run_process(side, scene, backends, artifacts, work / f"{name}-{i}.json"))
+            side.results.append(run_process(side, scene, backends, artifacts, work / f"{name}-{i}.json", cpu=cpu))
             i += 1
         pairs += 1
         if pairs < min_samples:
@@ -153,20 +155,43 @@ class Side:
 
 
 def run_process(side: Side, scene: Path, backends: list[str] | None, artifacts: Path, out: Path,
-                env_extra: dict | None = None, timeout: float = 900) -> ResultSet:
-    """One measurement process of one side; its result file."""
+                env_extra: dict | None = None, timeout: float = 900, cpu: int | None = None) -> ResultSet:
+    """One measurement process of one side; its result file. ``cpu``: pin its threads as
+    the workers' are pinned (:func:`run_pinned`)."""
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(side.tree), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep),
                SWISHBENCH_SKIP_RATES="1", PYTHONDONTWRITEBYTECODE="1", **(env_extra or {}))
     cmd = [sys.executable, "-m", "swishbench", "run", str(scene), "--artifacts", str(artifacts), "--json", str(out)]
     if backends:
         cmd += ["--backends", ",".join(backends)]
     t0 = time.perf_counter()
-    r = subprocess.run(cmd, cwd=tempfile.gettempdir(), env=env, capture_output=True, text=True, timeout=timeout)
+    returncode, stdout, stderr = run_pinned(cmd, env, cpu, timeout)
     side.seconds.append(time.perf_counter() - t0)
-    if r.returncode != 0:
-        tail = (r.stderr or r.stdout).strip().splitlines()[-3:]
+    if returncode != 0:
+        tail = (stderr or stdout).strip().splitlines()[-3:]
         raise GateError(f"the {side.name} side ({side.tree}) failed to run {scene.name}: " + " | ".join(tail))
     return load(out)
+
+
+def run_pinned(cmd: list[str], env: dict, cpu: int | None, timeout: float = 900,
+               every_s: float = 0.02) -> tuple[int, str, str]:
+    """Run ``cmd`` to its end: (exit code, stdout, stderr). With ``cpu``, its threads are
+    pinned from outside as a worker's are (:func:`pin_threads`), again every ``every_s``
+    while it runs, so the pools it starts join the other CPUs within that time. A whole
+    process has no moment at which it is ready (it warms up and measures in one go), and
+    unpinned, the vCPU the scheduler gives it reads as an offset of the whole process."""
+    proc = subprocess.Popen(cmd, cwd=tempfile.gettempdir(), env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    deadline, pinned = time.perf_counter() + timeout, frozenset()
+    while True:
+        if cpu is not None:
+            pinned = frozenset(pin_threads(proc.pid, cpu, pinned))
+        try:
+            stdout, stderr = proc.communicate(timeout=every_s if cpu is not None else timeout)
+            return proc.returncode, stdout, stderr
+        except subprocess.TimeoutExpired:
+            if time.perf_counter() > deadline:
+                proc.kill()
+                raise
 
 
 def process_medians(results: list[ResultSet]) -> ResultSet:
@@ -278,13 +303,13 @@ def gate_cpu() -> int | None:
     return cpus[0] if len(cpus) > 1 else None
 
 
-def pin_threads(pid: int, cpu: int) -> None:
+def pin_threads(pid: int, cpu: int, done: frozenset = frozenset()) -> set[int]:
     """Pin a ready worker's threads (Linux): its main thread (the thread whose id is the
     process id: it runs the single-threaded steps and issues the parallel ones) to ``cpu``,
     and the threads its warm-up started (numba's, OpenMP's, torch's pools) to the other
     CPUs, so a pool thread never lands beside the main thread (one that did read 1.5x
     slower for a block). Applied from outside, so a base revision's worker is pinned the
-    same way as the head's."""
+    same way as the head's. Threads in ``done`` are left alone; returns the thread ids seen."""
     every = os.sched_getaffinity(0)
     rest = (every - {cpu}) or every
     try:
@@ -292,10 +317,13 @@ def pin_threads(pid: int, cpu: int) -> None:
     except OSError:
         tids = [pid]
     for tid in tids:
+        if tid in done:
+            continue
         try:
             os.sched_setaffinity(tid, {cpu} if tid == pid else rest)
         except OSError:  # a thread that ended meanwhile
             pass
+    return set(tids)
 
 
 def has_worker(tree: Path) -> bool:
@@ -398,7 +426,7 @@ def gate(scene: Path, base_rev: str, repo_dir: Path | None = None, threshold: fl
             comparison, pairs, mode = paired["comparison"], paired["pairs"], paired["mode"]
             how = {"round_statistic": paired["round_statistic"], "pinned_cpu": paired["pinned_cpu"]}
         else:
-            how = {"round_statistic": "median of a process", "pinned_cpu": None}
+            how = {"round_statistic": "median of a process", "pinned_cpu": gate_cpu()}
             comparison, pairs = process_gate(sides, scene, backends, artifacts, work, threshold, alpha, time_budget_s,
                                              stages, accepted_entries, min_samples, max_pairs, progress, t0)
             mode = "whole processes (the base has no gate-worker)"
