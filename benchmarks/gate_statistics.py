@@ -13,7 +13,7 @@ median, p10 and p25 are judged apart (the gate uses its p25).
 pinned as the gate pins them and unpinned, in turn (``--pin``); A/A draws of two groups of
 ``--per-side`` processes, one sample (its medians) each.
 
-    python benchmarks/gate_statistics.py --mode processes --processes 30 --json results/gate_statistics_processes_dev-epyc-2core.json
+    python benchmarks/gate_statistics.py --mode processes --processes 30 --json results/gate_statistics_processes_dev-zen5-2core.json
 
     python benchmarks/gate_statistics.py --mode paired --blocks 40 --per-block 5 --json results/gate_statistics_dev-2core.json
 """

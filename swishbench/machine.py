@@ -17,6 +17,68 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
+SIMD_FLAGS = ("avx512f", "avx2", "avx", "sse4_2", "asimd")  # widest first (/proc/cpuinfo flags)
+
+
+def cpu_identity() -> dict | None:
+    """What ``cpu_model`` leaves out where a VM names its CPU only by brand ("AMD EPYC" was
+    a Zen 3 with AVX2 one day and a Zen 5 with AVX-512 another, 1.4-2.2x apart): vendor,
+    family, model and stepping, the widest SIMD extension, and the caches (KiB; L2 a core,
+    the last level whole). None where /proc/cpuinfo is not there (not Linux)."""
+    fields = {}
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if not line.strip():
+                    break  # the first CPU's block
+                key, _, value = line.partition(":")
+                fields[key.strip()] = value.strip()
+    except OSError:
+        return None
+    flags = set((fields.get("flags") or fields.get("Features") or "").split())
+    out = {"vendor": fields.get("vendor_id") or fields.get("CPU implementer"),
+           "family": _int(fields.get("cpu family")), "model": _int(fields.get("model") or fields.get("CPU part")),
+           "stepping": _int(fields.get("stepping")), "simd": next((f for f in SIMD_FLAGS if f in flags), None)}
+    out.update(_caches())
+    return out
+
+
+def _int(text):
+    for base in (10, 0):  # decimal on x86; 0x... for an ARM part number
+        try:
+            return int(text, base)
+        except (TypeError, ValueError):
+            pass
+    return None
+
+
+def cpu_label(machine: dict) -> str:
+    """The CPU as a report names it: its name and, where recorded, what tells it apart."""
+    ident = machine.get("cpu_id") or {}
+    parts = [f"family {ident['family']} model {ident['model']}" if ident.get("family") is not None else None,
+             ident.get("simd"),
+             f"L2 {ident['l2_kib']} KiB a core" if ident.get("l2_kib") else None,
+             f"L3 {ident['l3_kib'] // 1024} MiB" if ident.get("l3_kib") else None]
+    parts = [p for p in parts if p]
+    return f"{machine.get('cpu')}" + (f" ({', '.join(parts)})" if parts else "")
+
+
+def _caches() -> dict:
+    """{"l1d_kib", "l2_kib", "l3_kib"} of CPU 0 from sysfs (the keys it has)."""
+    from pathlib import Path
+
+    out = {}
+    for index in sorted(Path("/sys/devices/system/cpu/cpu0/cache").glob("index*")):
+        try:
+            level, kind = (index / "level").read_text().strip(), (index / "type").read_text().strip()
+            size = (index / "size").read_text().strip()
+        except OSError:
+            continue
+        if kind in ("Data", "Unified") and size.endswith("K") and size[:-1].isdigit():
+            out[f"l{level}{'d' if level == '1' else ''}_kib"] = int(size[:-1])
+    return out
+
+
 GPU_FIELDS = {"name": "name", "driver_version": "driver", "memory.total": "memory"}
 # The card's state when a figure was measured; asked for apart, since a driver that does
 # not know one field refuses the whole query.
@@ -103,6 +165,7 @@ def machine_info() -> dict:
 
     info = {
         "cpu": cpu_model(),
+        "cpu_id": cpu_identity(),
         "logical_cores": os.cpu_count(),
         "usable_cores": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count(),
         "platform": platform.platform(),

@@ -150,3 +150,38 @@ def test_a_process_offset_is_not_a_regression_when_pairs_come_in_blocks():
     by_block = paired_ratio(base, new, blocks=blocks)
     assert by_block[1][1] - by_block[1][0] > by_pair[1][1] - by_pair[1][0]
     assert verdict(*by_block, 0.05, 0.01, 40, 40)[0] != "slower"
+
+
+def test_two_cpus_of_one_name_are_told_apart_by_their_identity(tmp_path):
+    """A VM that names its CPU only "AMD EPYC" gave a Zen 3 (AVX2) one day and a Zen 5
+    (AVX-512) another: the family, model and SIMD width tell them apart; a result that
+    recorded no identity (older files) is not flagged for the lack."""
+    rng = np.random.default_rng(5)
+    values = noise(rng)
+    zen3 = dict(MACHINE, cpu="AMD EPYC", cpu_id={"vendor": "AuthenticAMD", "family": 25, "model": 1, "simd": "avx2"})
+    zen5 = dict(MACHINE, cpu="AMD EPYC", cpu_id={"vendor": "AuthenticAMD", "family": 26, "model": 2, "simd": "avx512f"})
+    older = dict(MACHINE, cpu="AMD EPYC")
+    a = load(run_json(tmp_path / "a.json", {("c", "s"): values}, machine=zen3))
+    b = load(run_json(tmp_path / "b.json", {("c", "s"): values}, machine=zen5))
+    c = load(run_json(tmp_path / "c.json", {("c", "s"): values}, machine=older))
+    warned = [w for w in cmp_mod.compare(a, b).warnings if "machines differ" in w]
+    assert len(warned) == 1 and "cpu_family 25 (base) / 26 (new)" in warned[0] and "avx512f" in warned[0]
+    assert not any("machines differ" in w for w in cmp_mod.compare(a, c).warnings)
+    assert not any("machines differ" in w for w in cmp_mod.compare(a, a).warnings)
+
+
+def test_this_machine_names_its_cpu_family_simd_and_caches():
+    import sys
+
+    from swishbench.machine import cpu_identity, cpu_label
+
+    ident = cpu_identity()
+    if ident is None:
+        pytest.skip("no /proc/cpuinfo here")
+    assert ident["simd"] in ("avx512f", "avx2", "avx", "sse4_2", "asimd", None)
+    if sys.platform == "linux" and ident["vendor"] in ("GenuineIntel", "AuthenticAMD"):
+        assert isinstance(ident["family"], int) and isinstance(ident["model"], int)
+        assert ident.get("l2_kib", 1) > 0
+    label = cpu_label({"cpu": "X", "cpu_id": ident})
+    assert label.startswith("X") and (ident["simd"] or "") in label
+    assert cpu_label({"cpu": "X"}) == "X"

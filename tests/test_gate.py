@@ -102,7 +102,7 @@ def test_gate_against_a_base_without_the_worker_uses_whole_processes(repo, tmp_p
 
     # 25 %, not 10: this checks the mode, not its power. With 5 processes a side, an unchanged
     # step reads "slower" at 10 % in 0-0.25 % of A/A draws on the dev VM
-    # (results/gate_statistics_processes_dev-epyc-2core.json), and CI once drew one (deform
+    # (results/gate_statistics_processes_dev-zen5-2core.json), and CI once drew one (deform
     # 1.1x, p = 0.008); the planted 4 ms is 150x.
     result = _gate(repo, tmp_path, "HEAD~2", threshold="25%")
     assert result["mode"].startswith("whole processes")

@@ -202,6 +202,33 @@ def test_one_call_frame_writes_the_stage_by_stage_bits(dtype, players, mesh):
             assert (got >= 0).all() if name == "index" else np.isfinite(got).all(), name
 
 
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+@pytest.mark.parametrize("players, mesh", [(1, "1k"), (4, "tiny")])
+def test_stages_through_the_frame_args_write_the_kernels_bits(dtype, players, mesh):
+    """Such a batch's stages one by one: inference and deform as runtime_numba.stage_serial
+    on the FrameArgs (one argument to dispatch) write what their kernels called with their
+    own arguments write, bit for bit, every output written (poisoned first)."""
+    model = random_model(mesh, seed=70 + players)
+    rng = np.random.default_rng(70 + players)
+    poses, tex = [random_rotations(players, rng) for _ in range(2)], random_textures(players, model, rng)
+    via_struct = numba_runtime(model, dtype, players, drama=0.8, decay=0.25)
+    via_kernels = numba_runtime(model, dtype, players, drama=0.8, decay=0.25)
+    for stage in via_struct.STRUCT_STAGES:
+        assert via_struct._stage_calls[stage].func is via_struct._k.stage_serial, stage
+    for rt in (via_struct, via_kernels):
+        rt.poison()
+        rt.write("textures", tex)
+    for k, q in enumerate(poses):
+        for rt, calls in ((via_struct, via_struct._stage_calls), (via_kernels, via_kernels._kernel_stage_calls)):
+            rt.set_rotations(q)
+            for stage in rt.layout.stages:
+                calls[stage]()
+        for name in OUTPUTS:
+            got = via_struct.read(name)
+            np.testing.assert_array_equal(got, via_kernels.read(name), err_msg=f"frame {k}: {name}")
+            assert (got >= 0).all() if name == "index" else np.isfinite(got).all(), name
+
+
 def test_one_call_frame_only_where_every_kernel_is_serial_and_every_player_runs_every_stage():
     from swishbench.backends.base import Layout
 

@@ -222,6 +222,8 @@ class NumbaRuntime(HostRuntime):
         self._stage_calls = self._stage_callables(kernel_calls)
         if self._one_call_frame:
             self._frame_args = self._k.frame_args(*self._frame_arguments(kernel_calls))
+            self._kernel_stage_calls = self._stage_calls  # each kernel with its arguments (tests compare)
+            self._stage_calls = self._frame_stage_callables(self._frame_args, self._stage_calls)
 
     def _setup_inference(self, n_threads):
         p, dt = self.players, self.np_dtype
@@ -357,6 +359,22 @@ class NumbaRuntime(HostRuntime):
             calls[stage] = call
         return calls
 
+    # Stages whose one-call batch is called through stage_serial: dispatching the FrameArgs
+    # costs ~0.8 us a call on the dev VM (Zen 5), against ~0.08 us an array argument, so it
+    # pays for inference (13 arguments: 2.57 -> 2.36 us at one player) and deform (15:
+    # 11.8 -> 11.3), not for select (3: 0.48 -> 0.83) or unpack (5: 1.34 -> 1.62).
+    STRUCT_STAGES = ("inference", "deform")
+
+    def _frame_stage_callables(self, frame_args, kernel_stage_calls: dict) -> dict:
+        """The one-call frame's batch, stage by stage: STRUCT_STAGES as
+        runtime_numba.stage_serial on its FrameArgs (one argument to dispatch), the others
+        as their kernels with their arguments."""
+        k = self._k
+        calls = dict(kernel_stage_calls)
+        for stage in self.STRUCT_STAGES:
+            calls[stage] = functools.partial(k.stage_serial, frame_args, k.FRAME_STAGES.index(stage))
+        return calls
+
     def _checked_unpack(self, unpack):
         def run():
             self._check_unpack(unpack(), unpack.args[0])
@@ -404,9 +422,11 @@ class NumbaRuntime(HostRuntime):
             t0 = time.perf_counter()
             call()
             self.compile_times[stage] = time.perf_counter() - t0
-        if self._one_call_frame:
+        if self._one_call_frame:  # frame_serial and stage_serial, reported as the frame's
             t0 = time.perf_counter()
-            self._k.frame_serial(self._k.frame_args(*self._frame_arguments(kernel_calls)))
+            dummy = self._k.frame_args(*self._frame_arguments(kernel_calls))
+            self._k.frame_serial(dummy)
+            self._k.stage_serial(dummy, 0)
             self.compile_times["frame"] = time.perf_counter() - t0
 
     def set_rotations(self, rotations):

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from swishbench.harness.results import ResultSet, fingerprint
+from swishbench.harness.results import ResultSet, machines_differ
 
 MIN_SAMPLES = 5
 RESAMPLES = 2000
@@ -256,8 +256,10 @@ def compare(base: ResultSet, new: ResultSet, threshold: float = 0.10, alpha: flo
             columns: list[str] | None = None, tolerances: dict | None = None) -> Comparison:
     out = Comparison(threshold=threshold, alpha=alpha)
     accepted = accepted or []
-    if fingerprint(base.machine) != fingerprint(new.machine):
-        out.warnings.append(f"the machines differ: base {fingerprint(base.machine)}, new {fingerprint(new.machine)}"
+    differ = machines_differ(base.machine, new.machine)
+    if differ:
+        out.warnings.append("the machines differ: " + ", ".join(f"{k} {a} (base) / {b} (new)"
+                                                                for k, (a, b) in differ.items())
                             + ("" if normalize else "; ratios are not normalised (use --normalize)"))
     factor = 1.0
     if normalize:

@@ -9,6 +9,7 @@ from rich.table import Table
 
 from swishbench.backends.base import ALLOCATION_NAMES
 from swishbench.harness.memory import MAJOR, PAPER_ALLOCATIONS, PAPER_TOTAL, human_bytes
+from swishbench.machine import cpu_label
 
 STAGE_WORDS = {"upload": "Upload rotations", "inference": "Neural network inference", "deform": "Mesh deform",
                "select": "Select normal map", "unpack": "Unpack normal maps", "frame": "Whole frame (with upload)"}
@@ -308,8 +309,8 @@ def markdown(result: dict) -> str:
     sc, m = result["scene"], result["machine"]
     gpu = ", ".join(g["name"] for g in m["gpu"]) if m.get("gpu") else "none"
     out = [f"# swishbench run: {sc['name']}", "",
-           f"{sc['players']} players; assets {', '.join(sc['assets'])}. Machine: {m['cpu']} "
-           f"({m['usable_cores']} usable cores), GPU {gpu}; {result['created']}.", ""]
+           f"{sc['players']} players; assets {', '.join(sc['assets'])}. Machine: {cpu_label(m)}; "
+           f"{m['usable_cores']} usable cores; GPU {gpu}; {result['created']}.", ""]
     for b in result["backends"]:
         over = b["timer_overhead_us"]
         out += [f"## {b['name']}", "", f"Precision {b['precision']} (compute: {b.get('compute_precision')}); compile "

@@ -37,11 +37,26 @@ class ResultSet:
         return list(self.samples)
 
 
+# What tells two CPUs apart where their names agree ("AMD EPYC" on a VM): see machine.cpu_identity.
+CPU_ID_KEYS = ("vendor", "family", "model", "simd")
+
+
 def fingerprint(machine: dict) -> dict:
-    """What makes two machines the same for timing: CPU model, usable cores, GPU names."""
+    """What makes two machines the same for timing: CPU model (name, and where recorded its
+    family, model and SIMD width), usable cores, GPU names."""
     gpus = machine.get("gpu") or []
-    return {"cpu": machine.get("cpu"), "usable_cores": machine.get("usable_cores"),
+    cpu_id = machine.get("cpu_id") or {}
+    return {"cpu": machine.get("cpu"), **{f"cpu_{k}": cpu_id.get(k) for k in CPU_ID_KEYS},
+            "usable_cores": machine.get("usable_cores"),
             "gpu": [g.get("name") for g in gpus] if isinstance(gpus, list) else None}
+
+
+def machines_differ(a: dict, b: dict) -> dict:
+    """The fingerprint keys on which two machines differ, {key: (a's, b's)}; a CPU identity
+    key one of them did not record (a result from before it was recorded) is not one."""
+    fa, fb = fingerprint(a), fingerprint(b)
+    return {k: (fa[k], fb[k]) for k in fa
+            if fa[k] != fb[k] and not (k.startswith("cpu_") and None in (fa[k], fb[k]))}
 
 
 def load(path: str | Path) -> ResultSet:

@@ -9,6 +9,7 @@ from rich.console import Group
 from rich.table import Table
 
 from swishbench.harness.memory import human_bytes
+from swishbench.machine import cpu_label
 
 MARKS = {"cost_vertex": "V", "cost_normal": "N", "memory_normal": "M"}
 
@@ -126,7 +127,7 @@ def markdown(result: dict) -> str:
     gpu = ", ".join(g["name"] for g in m["gpu"]) if m.get("gpu") else "none"
     out = [f"# swishbench sweep: {sc['name']}", "",
            f"{len(result['points'])} points over {', '.join(result['axes'])}; {sc['players']} players. Machine: "
-           f"{m['cpu']} ({m['usable_cores']} usable cores), GPU {gpu}; {result['created']}.", ""]
+           f"{cpu_label(m)}; {m['usable_cores']} usable cores; GPU {gpu}; {result['created']}.", ""]
     if result["budgets"]:
         out += ["## Budget answers", ""] + [f"- {line}" for line in budget_lines(result)] + [""]
     out += ["Front marks: V cost vs vertex error, N cost vs normal error, M memory vs normal error.", ""]

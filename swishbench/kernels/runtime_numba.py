@@ -1194,6 +1194,31 @@ def frame_serial(a):
     return unpack_serial(a.index, a.decoded, a.vq_indices, a.decay, a.textures)
 
 
+#: stage_serial's stage numbers
+FRAME_STAGES = ("inference", "deform", "select", "unpack")
+
+
+@njit(cache=True, error_model="numpy")
+def stage_serial(a, stage):
+    """One stage of :func:`frame_serial` (``FRAME_STAGES[stage]``) on :class:`FrameArgs` a,
+    for the stage-by-stage calls of such a batch: the same twins, one argument to dispatch
+    instead of up to 15 (numba's dispatch of inference's 13 arguments, two of them tuples
+    of arrays, took 1.1 us on the dev VM; see NumbaRuntime.STRUCT_STAGES for where it
+    pays). Returns unpack's code (-1, or a bad player); -1 for the other stages."""
+    if stage == 0:
+        inference_serial(a.rot, a.weights, a.drama, a.fmin, a.fmax, a.fmean, a.fstd, a.wts, a.biases, a.act,
+                         a.scale, a.scratch, a.z)
+    elif stage == 1:
+        pca_decode_serial(a.weights, a.mean, a.basis, a.offsets_flat, a.tile, a.player_chunks)
+        skin_normals_serial(a.rot, a.offsets, a.rest_t, a.skin_t, a.heights, a.faces_t, a.weld_t, a.weld,
+                            a.positions, a.normals, a.xyz, a.posed, a.unit, a.R, a.t)
+    elif stage == 2:
+        select_serial(a.weights, a.keys, a.index)
+    elif stage == 3:
+        return unpack_serial(a.index, a.decoded, a.vq_indices, a.decay, a.textures)
+    return -1
+
+
 #: kernel name -> (parallel kernel, serial twin)
 SERIAL = {"inference": (inference, inference_serial), "pca_decode": (pca_decode, pca_decode_serial),
           "skin_normals": (skin_normals, skin_normals_serial), "select": (select, select_serial),
