@@ -250,6 +250,24 @@ def test_serial_auto_picks_the_calling_thread_for_small_work_only():
         numba_runtime(model, "float32", 1, options={"serial": "sometimes"})
 
 
+def test_serial_auto_keeps_only_tiny_kernels_serial_once_the_frame_wakes_the_pool():
+    """12 players: the deform's kernels (2.4 M flops each) are parallel, so the frame wakes
+    the pool anyway; inference (0.53 M) and unpack (0.29 M) go parallel too, select
+    (0.15 M) stays serial. 32 players: all parallel, and inference takes lanes."""
+    from swishbench.backends.base import Layout
+    from swishbench.backends.numba_backend import NumbaRuntime, kernel_flops
+
+    model = random_model("1k", seed=4)
+    small = numba_runtime(model, "float32", 12)
+    flops = {k: kernel_flops(model, Layout(12, 12, 12), k) for k in ("inference", "unpack", "select", "pca_decode")}
+    assert flops["pca_decode"] > NumbaRuntime.SERIAL_BELOW_FLOPS
+    assert flops["inference"] < NumbaRuntime.SERIAL_BELOW_FLOPS and flops["unpack"] < NumbaRuntime.SERIAL_BELOW_FLOPS
+    assert flops["select"] < NumbaRuntime.SERIAL_BELOW_FLOPS_WOKEN < flops["unpack"]
+    assert small.serial_kernels() == ["select"] and small._frame_args is None
+    wide = numba_runtime(model, "float32", 32)
+    assert wide.serial_kernels() == [] and wide.stage_kernels("inference") == ("inference_lanes",)
+
+
 @pytest.mark.parametrize("dtype", ["float16", "bfloat16"])
 def test_no_half_precision_is_a_capability_error(dtype):
     model = random_model("tiny")
@@ -430,8 +448,8 @@ def test_prepare_compiles_what_the_runtime_will_pick():
     from swishbench.kernels import runtime_numba as K
 
     model = random_model("1k", seed=4)
-    layout = Layout(300, 200, 150)
-    picked = serial_kernels(model, layout, "auto", NumbaRuntime.SERIAL_BELOW_FLOPS)
+    layout = Layout(300, 296, 4)
+    picked = serial_kernels(model, layout, "auto", NumbaRuntime.SERIAL_BELOW_FLOPS, NumbaRuntime.SERIAL_BELOW_FLOPS_WOKEN)
     assert "select" in picked and "skin_normals" not in picked
     seconds = get_backend("numba").prepare(model, "cpu", "float32", 300, decay=0.25, layout=layout)
     assert seconds >= 0.0
@@ -439,7 +457,7 @@ def test_prepare_compiles_what_the_runtime_will_pick():
         assert (ser if name in picked else par).signatures, f"{name}: not compiled by prepare"
     rt = numba_runtime(model, "float32", 300, decay=0.25, layout=layout)
     assert sorted(rt.serial_kernels()) == sorted(picked)
-    assert rt.stage_kernels("deform") == ("deform_lanes",)  # 200 deformed players: lanes
+    assert rt.stage_kernels("deform") == ("deform_lanes",)  # 296 deformed players: lanes
     assert rt.stage_kernels("inference") == ("inference_lanes",)
     assert K.deform_lanes.signatures, "deform_lanes: not compiled by prepare"
     assert K.inference_lanes.signatures, "inference_lanes: not compiled by prepare"

@@ -40,9 +40,10 @@ class NumbaClothSolver(ClothSolver):
 OPTIONS = {
     "threads": "numba threads the stages run on (default: numba's setting, NUMBA_NUM_THREADS); results "
                "do not depend on it",
-    "serial": "'auto' (default): a kernel whose work is small (SERIAL_BELOW_FLOPS) runs on the calling "
-              "thread, without waking the pool; true: every kernel there; false: every kernel parallel; or "
-              "a list of kernel names; results do not depend on it",
+    "serial": "'auto' (default): where every kernel's work is small (SERIAL_BELOW_FLOPS) all run on the "
+              "calling thread, without waking the pool; else only the tiny ones (SERIAL_BELOW_FLOPS_WOKEN) do; "
+              "true: every kernel there; false: every kernel parallel; or a list of kernel names; results do "
+              "not depend on it",
     "inference_block": "players per inference block, whose activations share one pass over the network "
                        "weights (default: up to 16, a multiple of the thread count of blocks); given, "
                        "inference runs this block kernel, not lanes; results do not depend on it",
@@ -72,11 +73,19 @@ def kernel_flops(model, layout, name: str) -> float:
     return per_player * players
 
 
-def serial_kernels(model, layout, serial, below_flops: float) -> list[str]:
-    """The kernels option ``serial`` puts on the calling thread: 'auto' (those under
-    ``below_flops``), true (all), false (none), or a list of kernel names."""
+def serial_kernels(model, layout, serial, below_flops: float, below_flops_woken: float = 0.0) -> list[str]:
+    """The kernels option ``serial`` puts on the calling thread: 'auto', true (all), false
+    (none), or a list of kernel names.
+
+    'auto': where every kernel is under ``below_flops``, all of them (the frame never wakes
+    the pool); else the frame wakes the pool for its big kernels anyway, and only those
+    under ``below_flops_woken`` stay serial (a woken pool's region costs ~1.5 us, not the
+    50-80 us of a wake-up)."""
     if serial == "auto":
-        return [k for k in KERNELS if kernel_flops(model, layout, k) < below_flops]
+        flops = {k: kernel_flops(model, layout, k) for k in KERNELS}
+        if all(f < below_flops for f in flops.values()):
+            return list(KERNELS)
+        return [k for k, f in flops.items() if f < below_flops_woken]
     if serial is True or serial is False:
         return list(KERNELS) if serial else []
     if isinstance(serial, (list, tuple)) and set(serial) <= set(KERNELS):
@@ -162,6 +171,12 @@ class NumbaRuntime(HostRuntime):
     # parallel region gains where waking the pool costs 50-80 us (2-core VM and a 16-core
     # host, OMP_WAIT_POLICY=PASSIVE; benchmarks/wait_policy.py).
     SERIAL_BELOW_FLOPS = 2e6
+    # Once a kernel of the frame is parallel (the pool is woken once a frame anyway), a kernel
+    # doing less than this stays serial: ~8 us of serial work, against a woken pool's ~1.5 us
+    # region. On the dev VM (Zen 5, 2 threads, frame per player, us; before: every kernel
+    # under SERIAL_BELOW_FLOPS serial): 12 players 7.36 -> 6.76, 16 7.81 -> 7.22, 24
+    # 6.07 -> 5.27, 32 5.26 -> 4.27 (inference 1.01 -> 0.34 us a player), 48 5.51 -> 5.19.
+    SERIAL_BELOW_FLOPS_WOKEN = 2e5
     INFERENCE_BLOCK = 16  # players whose activations share one pass over the weights
     PCA_TILE_BYTES = 4096  # of a basis row per decode task: 1024 float32 or 512 float64 columns
 
@@ -179,7 +194,8 @@ class NumbaRuntime(HostRuntime):
             raise SwishbenchError(f"numba runtime: option threads must be an integer in "
                                   f"[1, {kernels.max_threads()}], got {threads!r}")
         self._threads = threads
-        serial = set(serial_kernels(m, self.layout, self.options.get("serial", "auto"), self.SERIAL_BELOW_FLOPS))
+        serial = set(serial_kernels(m, self.layout, self.options.get("serial", "auto"), self.SERIAL_BELOW_FLOPS,
+                                    self.SERIAL_BELOW_FLOPS_WOKEN))
         self._serial = frozenset(serial)
         self._kernels = {name: pair[1] if name in serial else pair[0] for name, pair in kernels.SERIAL.items()}
         self._stage_kernels = dict(self.STAGE_KERNELS)  # inference's and the deform's may take lanes
@@ -522,7 +538,8 @@ class NumbaBackend(Backend):
         self.require("inference", device, dtype)
         lay = layout or Layout.full(players)
         opts = dict(options or {})
-        opts["serial"] = serial_kernels(model, lay, opts.get("serial", "auto"), NumbaRuntime.SERIAL_BELOW_FLOPS)
+        opts["serial"] = serial_kernels(model, lay, opts.get("serial", "auto"), NumbaRuntime.SERIAL_BELOW_FLOPS,
+                                        NumbaRuntime.SERIAL_BELOW_FLOPS_WOKEN)
         from swishbench.kernels.runtime_numba import LANES
 
         opts["lanes"] = sorted(lanes_stages(opts.get("lanes", "auto"), opts["serial"], lay, LANES))
