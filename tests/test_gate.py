@@ -74,11 +74,11 @@ def run_cli(repo, *args, timeout=900):
                           text=True, timeout=timeout)
 
 
-def _gate(repo, tmp_path, base, threshold="10%"):
+def _gate(repo, tmp_path, base, threshold="10%", *extra):
     import json
 
     r = run_cli(repo, "gate", "scene.toml", "--base", base, "--time-budget", "30", "--stages", "unpack,deform",
-                "--threshold", threshold,
+                "--threshold", threshold, *extra,
                 "--markdown", str(tmp_path / "gate.md"), "--json", str(tmp_path / "gate.json"),
                 "--artifacts", str(tmp_path / "cache"))
     assert r.returncode == 1, r.stdout[-3000:] + r.stderr[-3000:]
@@ -91,9 +91,17 @@ def _gate(repo, tmp_path, base, threshold="10%"):
 
 @pytest.mark.slow
 def test_gate_catches_a_planted_slowdown_in_paired_rounds(repo, tmp_path):
-    result = _gate(repo, tmp_path, "HEAD~1")
+    path = repo / "swishbench" / "__init__.py"
+    before = path.read_text()
+    path.write_text(before + "\n# an uncommitted comment: the head is the working tree\n")
+    try:
+        result = _gate(repo, tmp_path, "HEAD~1", "10%", "--allow-dirty")
+    finally:
+        path.write_text(before)
     assert result["mode"] == "paired rounds" and result["pairs"] >= 10
     assert result["round_statistic"] == "p25"  # both workers speak protocol 2
+    assert result["head_dirty"] is True
+    assert "with uncommitted changes against HEAD~1" in (tmp_path / "gate.md").read_text().splitlines()[0]
 
 
 @pytest.mark.slow

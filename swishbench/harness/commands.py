@@ -327,7 +327,8 @@ def register(app: typer.Typer, console, out, progress_bar) -> None:
         console.print(f"{method} in {result['wall_s']:.0f} s; "
                       + ("every step decided" if result["resolved"]
                          else "not every step decided within the budget (an interval straddles 1 + threshold)"))
-        title = f"swishbench gate: {result['head_sha'][:10]} against {base} ({result['base_sha'][:10]})"
+        head = f"{result['head_sha'][:10]}" + (" with uncommitted changes" if result.get("head_dirty") else "")
+        title = f"swishbench gate: {head} against {base} ({result['base_sha'][:10]})"
         if markdown_path:
             markdown_path.parent.mkdir(parents=True, exist_ok=True)
             markdown_path.write_text(cmp_mod.markdown(comparison, title, method=f"Samples: {method}."))

@@ -439,7 +439,9 @@ def gate(scene: Path, base_rev: str, repo_dir: Path | None = None, threshold: fl
             for f in work.glob("*.json"):
                 shutil.copy(f, keep / f.name)
         return {"schema": "swishbench.gate/1", "base": base_rev, "base_sha": base_sha,
-                "head_sha": _git(repo, "rev-parse", "HEAD"), "scene": str(scene), "pairs": pairs, "mode": mode,
+                "head_sha": _git(repo, "rev-parse", "HEAD"),
+                "head_dirty": bool(_git(repo, "status", "--porcelain", "--untracked-files=no")),
+                "scene": str(scene), "pairs": pairs, "mode": mode,
                 "processes": {k: max(1, len(v.results)) for k, v in sides.items()},
                 "process_seconds": {k: v.seconds for k, v in sides.items()}, "wall_s": time.perf_counter() - t0,
                 "comparison": comparison, **how,
