@@ -504,3 +504,39 @@ def test_rotations_the_compiled_check_declines_go_through_the_reference():
         with pytest.raises(PoseError, match=message):
             rt.set_rotations(broken)
         np.testing.assert_array_equal(rt.buffers["rotations"], before)
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
+@pytest.mark.parametrize("nin, nout", [(12, 128), (128, 128), (128, 32), (37, 16), (5, 272), (128, 48)])
+def test_one_players_layer_in_registers_writes_the_batch_bits(dtype, nin, nout):
+    """runtime_numba.matvec_row (a layer of one player, its outputs in registers) writes what
+    _layer's loop writes for that player in a batch of two, bit for bit, every output
+    written (poisoned first), and agrees with float64 numpy within the dtype's tolerance."""
+    from numba import njit
+
+    from swishbench.kernels import runtime_numba as K
+
+    @njit(fastmath=K._CONTRACT, error_model="numpy")
+    def layer(src, dst, wt, bias, rows):
+        K._layer(src, dst, wt, bias, rows)
+
+    rng = np.random.default_rng(nin * 1000 + nout)
+    wt = rng.standard_normal((nin, nout)).astype(dtype)
+    bias = rng.standard_normal(nout).astype(dtype)
+    src = rng.standard_normal((2, max(nin, 1))).astype(dtype)
+    src[1] = src[0]
+    one, two = np.full((1, nout), np.nan, dtype), np.full((2, nout), np.nan, dtype)
+    @njit
+    def matvec(src, wt, bias, dst):
+        K.matvec_row(src, wt, bias, dst)
+
+    direct = np.full(nout, np.nan, dtype)
+    matvec(src[0], wt, bias, direct)  # the intrinsic itself, as _layer calls it for one row
+    layer(src[:1], one, wt, bias, 1)
+    layer(src, two, wt, bias, 2)
+    np.testing.assert_array_equal(direct, two[0])
+    np.testing.assert_array_equal(one[0], two[0])
+    assert np.isfinite(one).all()
+    expect = bias.astype(np.float64) + src[0, :nin].astype(np.float64) @ wt.astype(np.float64)
+    tol = 1e-4 if dtype == "float32" else 1e-12  # relative to the row's magnitude (~sqrt(nin))
+    np.testing.assert_allclose(one[0], expect, rtol=0, atol=tol * np.sqrt(nin) * 4)

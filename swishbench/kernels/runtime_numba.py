@@ -357,6 +357,55 @@ def decode_lanes(typingctx, wt, basis, mean, acc):
 
 
 @intrinsic
+def matvec_row(typingctx, src, wt, bias, dst):
+    """``dst[o] = bias[o] + sum_i src[i] * wt[i, o]`` for one player (a network layer, wt
+    (in, out) with ``out`` a multiple of LANES): :func:`_layer`'s sums for ``rows == 1``,
+    each output accumulating its inputs in index order with one fused multiply-add each (the
+    same bits). Outputs go 8 vectors (128 at float32) at a time, held in registers over the
+    inputs, each input one broadcast: the loop :func:`_layer` compiles to loads and stores
+    its outputs every 8 inputs behind run-time alias checks, 1.15 us for the 22.5 k
+    multiply-adds of the default network on the dev VM (Zen 5)."""
+    if not (_float_array(src, 1) and _float_array(wt, 2) and _float_array(bias, 1) and _float_array(dst, 1)
+            and src.dtype == wt.dtype == bias.dtype == dst.dtype):
+        return None
+
+    def codegen(context, builder, sig, args):
+        a = _Arrays(context, builder, sig, args)
+        sa, wa, ba, da = (a.array(k) for k in range(4))
+        vty = a.vector_type(1)
+        nin, nout = a.dim(wa, 0), a.dim(wa, 1)
+
+        def group(o0, count):
+            """Outputs o0 .. o0 + count * LANES - 1, ``count`` vectors in registers."""
+            accs = [a.load(ba, builder.add(o0, a.const(j * LANES)), vty) for j in range(count)]
+            slots = [cgutils.alloca_once_value(builder, acc) for acc in accs]
+            with cgutils.for_range(builder, nin) as loop:
+                x = a.splat(a.scalar(sa, loop.index))
+                row = builder.add(builder.mul(loop.index, nout), o0)
+                for j, slot in enumerate(slots):
+                    w = a.load(wa, builder.add(row, a.const(j * LANES)), vty)
+                    builder.store(a.add(builder.load(slot), a.mul(x, w)), slot)
+            for j, slot in enumerate(slots):
+                a.store(builder.load(slot), da, builder.add(o0, a.const(j * LANES)))
+
+        # groups of 8 vectors while they last, then one of 4, 2, 1 for the rest
+        block = a.const(8 * LANES)
+        full = builder.mul(builder.sdiv(nout, block), block)
+        with cgutils.for_range_slice(builder, a.const(0), full, block) as (o0, _):
+            group(o0, 8)
+        done = full
+        for count in (4, 2, 1):
+            size = a.const(count * LANES)
+            fits = builder.icmp_signed("<=", builder.add(done, size), nout)
+            with builder.if_then(fits):
+                group(done, count)
+            done = builder.select(fits, builder.add(done, size), done)
+        return context.get_dummy_value()
+
+    return types.none(src, wt, bias, dst), codegen
+
+
+@intrinsic
 def skin_lanes(typingctx, offsets, rest_t, skin_t, coef, posed):
     """Linear blend skinning of LANES players at once: ``posed[a, v, :] = sum_j
     skin_t[j, v] (C[a, j, :3] . x + C[a, j, 3])`` with x = rest_t[:, v] + offsets[v, :, :]:
@@ -677,6 +726,9 @@ def _layer(src, dst, wt, bias, rows):
     one rounding per fused multiply-add, the same for every player.
     """
     nin, nout = wt.shape
+    if rows == 1 and nout % LANES == 0:  # one player: its outputs held in registers
+        matvec_row(src[0], wt, bias, dst[0])
+        return
     for b in range(rows):
         for o in range(nout):
             dst[b, o] = bias[o]
