@@ -196,6 +196,11 @@ def _float_array(a, ndim) -> bool:
     return isinstance(a, types.Array) and a.ndim == ndim and a.layout == "C" and isinstance(a.dtype, types.Float)
 
 
+def _float_args(*specs) -> bool:
+    """(array type, ndim) pairs: C-contiguous float arrays of those ranks and one dtype."""
+    return all(_float_array(a, n) for a, n in specs) and len({a.dtype for a, _ in specs}) == 1
+
+
 def _float_arrays(*arrays) -> bool:
     """C-contiguous 3-d float arrays of one dtype."""
     return all(_float_array(a, 3) and a.dtype == arrays[0].dtype for a in arrays)
@@ -322,8 +327,7 @@ def decode_lanes(typingctx, wt, basis, mean, acc):
     :func:`pca_decode` does for a player (the same bits). Components go 8 at a time: their
     8 weight vectors stay in registers over a pass through the columns, and each column's
     basis value is one broadcast operand."""
-    if not (_float_array(wt, 2) and _float_array(basis, 2) and _float_array(mean, 1) and _float_array(acc, 2)
-            and wt.dtype == basis.dtype == mean.dtype == acc.dtype):
+    if not _float_args((wt, 2), (basis, 2), (mean, 1), (acc, 2)):
         return None
 
     def codegen(context, builder, sig, args):
@@ -365,8 +369,7 @@ def matvec_row(typingctx, src, wt, bias, dst):
     inputs, each input one broadcast: the loop :func:`_layer` compiles to loads and stores
     its outputs every 8 inputs behind run-time alias checks, 1.15 us for the 22.5 k
     multiply-adds of the default network on the dev VM (Zen 5)."""
-    if not (_float_array(src, 1) and _float_array(wt, 2) and _float_array(bias, 1) and _float_array(dst, 1)
-            and src.dtype == wt.dtype == bias.dtype == dst.dtype):
+    if not _float_args((src, 1), (wt, 2), (bias, 1), (dst, 1)):
         return None
 
     def codegen(context, builder, sig, args):
