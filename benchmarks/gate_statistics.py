@@ -53,7 +53,8 @@ def collect(scene: str, n: int, artifacts: Path, workdir: Path, pins: tuple[bool
             t0 = time.perf_counter()
             code, _, err = run_pinned(cmd + ["--json", str(path)], env, gate_cpu() if pin else None)
             if code:
-                raise SystemExit(f"process {i} failed: {err.strip().splitlines()[-1:]}")
+                last = (err.strip().splitlines() or ["(no output)"])[-1]
+                raise SystemExit(f"process {i} ({'pinned' if pin else 'unpinned'}) failed: {last}")
             out[pin][1].append(time.perf_counter() - t0)
             out[pin][0].append(load(path))
             if keep is not None:
@@ -283,7 +284,11 @@ def main() -> None:
         for pin in pins:
             files = [f for f in args.from_dir.glob("p*.json") if f.stem.endswith("-pinned") == pin]
             files.sort(key=lambda f: int(f.stem[1:].removesuffix("-pinned")))
-            runs[pin] = ([load(f) for f in files], [float("nan")])
+            if files:
+                runs[pin] = ([load(f) for f in files], [float("nan")])
+        if not runs:
+            raise SystemExit(f"{args.from_dir}: no p<i>.json (unpinned) or p<i>-pinned.json run files")
+        pins = tuple(runs)
     else:
         with tempfile.TemporaryDirectory() as tmp:
             runs = collect(args.scene, args.processes, Path(tmp) / "cache", Path(tmp), pins, args.keep)

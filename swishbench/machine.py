@@ -23,8 +23,9 @@ SIMD_FLAGS = ("avx512f", "avx2", "avx", "sse4_2", "asimd")  # widest first (/pro
 def cpu_identity() -> dict | None:
     """What ``cpu_model`` leaves out where a VM names its CPU only by brand ("AMD EPYC" was
     a Zen 3 with AVX2 one day and a Zen 5 with AVX-512 another, 1.4-2.2x apart): vendor,
-    family, model and stepping, the widest SIMD extension, and the caches (KiB; L2 a core,
-    the last level whole). None where /proc/cpuinfo is not there (not Linux)."""
+    family, model and stepping, the widest SIMD extension, and CPU 0's caches (KiB, one
+    instance of each level: L2 a core, L3 the slice CPU 0 shares, e.g. one CCX on Zen).
+    None where /proc/cpuinfo is not there (not Linux)."""
     fields = {}
     try:
         with open("/proc/cpuinfo") as f:
@@ -58,7 +59,8 @@ def cpu_label(machine: dict) -> str:
     parts = [f"family {ident['family']} model {ident['model']}" if ident.get("family") is not None else None,
              ident.get("simd"),
              f"L2 {ident['l2_kib']} KiB a core" if ident.get("l2_kib") else None,
-             f"L3 {ident['l3_kib'] // 1024} MiB" if ident.get("l3_kib") else None]
+             (f"L3 {ident['l3_kib'] // 1024} MiB" if ident["l3_kib"] >= 1024 else f"L3 {ident['l3_kib']} KiB")
+             if ident.get("l3_kib") else None]
     parts = [p for p in parts if p]
     return f"{machine.get('cpu')}" + (f" ({', '.join(parts)})" if parts else "")
 

@@ -181,7 +181,12 @@ def test_this_machine_names_its_cpu_family_simd_and_caches():
     assert ident["simd"] in ("avx512f", "avx2", "avx", "sse4_2", "asimd", None)
     if sys.platform == "linux" and ident["vendor"] in ("GenuineIntel", "AuthenticAMD"):
         assert isinstance(ident["family"], int) and isinstance(ident["model"], int)
-        assert ident.get("l2_kib", 1) > 0
+    from pathlib import Path
+
+    if Path("/sys/devices/system/cpu/cpu0/cache/index2/size").is_file():
+        assert ident["l2_kib"] > 0  # read from sysfs where it is there
     label = cpu_label({"cpu": "X", "cpu_id": ident})
     assert label.startswith("X") and (ident["simd"] or "") in label
     assert cpu_label({"cpu": "X"}) == "X"
+    small = cpu_label({"cpu": "X", "cpu_id": {"family": 6, "model": 1, "simd": "avx2", "l2_kib": 256, "l3_kib": 768}})
+    assert small == "X (family 6 model 1, avx2, L2 256 KiB a core, L3 768 KiB)"

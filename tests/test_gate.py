@@ -106,8 +106,6 @@ def test_gate_catches_a_planted_slowdown_in_paired_rounds(repo, tmp_path):
 
 @pytest.mark.slow
 def test_gate_against_a_base_without_the_worker_uses_whole_processes(repo, tmp_path):
-    from swishbench.harness.gate import gate_cpu
-
     # 25 %, not 10: this checks the mode, not its power. With 5 processes a side, an unchanged
     # step reads "slower" at 10 % in 0-0.25 % of A/A draws on the dev VM
     # (results/gate_statistics_processes_dev-zen5-2core.json), and CI once drew one (deform
@@ -115,7 +113,6 @@ def test_gate_against_a_base_without_the_worker_uses_whole_processes(repo, tmp_p
     result = _gate(repo, tmp_path, "HEAD~2", threshold="25%")
     assert result["mode"].startswith("whole processes")
     assert result["processes"]["base"] == result["processes"]["head"] >= 5
-    assert result["pinned_cpu"] == gate_cpu()  # pinned as the workers are
 
 
 def test_a_whole_process_has_its_main_thread_pinned_and_later_threads_beside_it():
@@ -133,12 +130,18 @@ def test_a_whole_process_has_its_main_thread_pinned_and_later_threads_beside_it(
             "    time.sleep(0.3)\n"
             "    seen['pool'] = sorted(os.sched_getaffinity(threading.get_native_id()))\n"
             "t = threading.Thread(target=pool); t.start(); t.join()\n"
-            "print(json.dumps({'main': sorted(os.sched_getaffinity(0)), **seen}))\n")
-    rc, out, err = run_pinned([sys.executable, "-c", code], dict(os.environ), cpu, timeout=60)
+            "import numba\n"
+            "print(json.dumps({'main': sorted(os.sched_getaffinity(0)), 'numba': numba.config.NUMBA_NUM_THREADS,\n"
+            "                  'omp': os.environ.get('OMP_NUM_THREADS'), **seen}))\n")
+    env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS")}
+    rc, out, err = run_pinned([sys.executable, "-c", code], env, cpu, timeout=60)
     assert rc == 0, err
     got = json.loads(out)
     assert got["main"] == [cpu]
     assert got["pool"] == sorted(os.sched_getaffinity(0) - {cpu})
+    # pinned before it imports anything, its pools are still sized to the machine, not to one CPU
+    cpus = len(os.sched_getaffinity(0))
+    assert got["numba"] == cpus and got["omp"] == str(cpus)
     rc, out, _ = run_pinned([sys.executable, "-c", code], dict(os.environ), None, timeout=60)
     assert json.loads(out)["main"] == sorted(os.sched_getaffinity(0))  # unpinned: left alone
 

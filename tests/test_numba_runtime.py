@@ -507,7 +507,8 @@ def test_rotations_the_compiled_check_declines_go_through_the_reference():
 
 
 @pytest.mark.parametrize("dtype", ["float32", "float64"])
-@pytest.mark.parametrize("nin, nout", [(12, 128), (128, 128), (128, 32), (37, 16), (5, 272), (128, 48)])
+@pytest.mark.parametrize("nin, nout", [(12, 128), (128, 128), (128, 32), (37, 16), (5, 272), (128, 48), (7, 64),
+                                       (13, 112)])
 def test_one_players_layer_in_registers_writes_the_batch_bits(dtype, nin, nout):
     """runtime_numba.matvec_row (a layer of one player, its outputs in registers) writes what
     _layer's loop writes for that player in a batch of two, bit for bit, every output

@@ -172,25 +172,33 @@ def run_process(side: Side, scene: Path, backends: list[str] | None, artifacts: 
     return load(out)
 
 
-def run_pinned(cmd: list[str], env: dict, cpu: int | None, timeout: float = 900,
-               every_s: float = 0.02) -> tuple[int, str, str]:
+def run_pinned(cmd: list[str], env: dict, cpu: int | None, timeout: float = 900) -> tuple[int, str, str]:
     """Run ``cmd`` to its end: (exit code, stdout, stderr). With ``cpu``, its threads are
-    pinned from outside as a worker's are (:func:`pin_threads`), again every ``every_s``
-    while it runs, so the pools it starts join the other CPUs within that time. A whole
-    process has no moment at which it is ready (it warms up and measures in one go), and
-    unpinned, the vCPU the scheduler gives it reads as an offset of the whole process."""
+    pinned from outside as a worker's are (:func:`pin_threads`), and again as new threads
+    appear (checked every 20 ms, less often while none do), so the pools it starts join the
+    other CPUs. A whole process has no moment at which it is ready (it warms up and measures
+    in one go), and unpinned, the vCPU the scheduler gives it reads as an offset of the
+    whole process. Its main thread is pinned before it imports anything, so the thread
+    pools would size themselves to that one CPU: their thread counts are passed as the
+    machine's (``NUMBA_NUM_THREADS``, ``OMP_NUM_THREADS``, unless set)."""
+    if cpu is not None:
+        threads = str(len(os.sched_getaffinity(0)))
+        env = {"NUMBA_NUM_THREADS": threads, "OMP_NUM_THREADS": threads, **env}
     proc = subprocess.Popen(cmd, cwd=tempfile.gettempdir(), env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
-    deadline, pinned = time.perf_counter() + timeout, frozenset()
+    deadline, pinned, every_s = time.perf_counter() + timeout, frozenset(), 0.02
     while True:
         if cpu is not None:
-            pinned = frozenset(pin_threads(proc.pid, cpu, pinned))
+            seen = frozenset(pin_threads(proc.pid, cpu, pinned))
+            every_s = 0.02 if seen - pinned else min(0.5, 2 * every_s)
+            pinned = seen
         try:
             stdout, stderr = proc.communicate(timeout=every_s if cpu is not None else timeout)
             return proc.returncode, stdout, stderr
         except subprocess.TimeoutExpired:
             if time.perf_counter() > deadline:
                 proc.kill()
+                proc.communicate()
                 raise
 
 
