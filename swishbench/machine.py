@@ -2,19 +2,29 @@
 
 from __future__ import annotations
 
+import functools
 import os
 import platform
 
 
-def cpu_model() -> str:
+@functools.lru_cache(maxsize=1)
+def _cpuinfo() -> dict | None:
+    """The first CPU's fields of /proc/cpuinfo (read once a process), or None without it."""
+    fields = {}
     try:
         with open("/proc/cpuinfo") as f:
             for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
+                if not line.strip():
+                    break  # the first CPU's block
+                key, _, value = line.partition(":")
+                fields[key.strip()] = value.strip()
     except OSError:
-        pass
-    return platform.processor() or platform.machine()
+        return None
+    return fields
+
+
+def cpu_model() -> str:
+    return (_cpuinfo() or {}).get("model name") or platform.processor() or platform.machine()
 
 
 SIMD_FLAGS = ("avx512f", "avx2", "avx", "sse4_2", "asimd")  # widest first (/proc/cpuinfo flags)
@@ -26,15 +36,8 @@ def cpu_identity() -> dict | None:
     family, model and stepping, the widest SIMD extension, and CPU 0's caches (KiB, one
     instance of each level: L2 a core, L3 the slice CPU 0 shares, e.g. one CCX on Zen).
     None where /proc/cpuinfo is not there (not Linux)."""
-    fields = {}
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if not line.strip():
-                    break  # the first CPU's block
-                key, _, value = line.partition(":")
-                fields[key.strip()] = value.strip()
-    except OSError:
+    fields = _cpuinfo()
+    if fields is None:
         return None
     flags = set((fields.get("flags") or fields.get("Features") or "").split())
     out = {"vendor": fields.get("vendor_id") or fields.get("CPU implementer"),

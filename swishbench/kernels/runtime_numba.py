@@ -203,7 +203,7 @@ def _float_args(*specs) -> bool:
 
 def _float_arrays(*arrays) -> bool:
     """C-contiguous 3-d float arrays of one dtype."""
-    return all(_float_array(a, 3) and a.dtype == arrays[0].dtype for a in arrays)
+    return _float_args(*((a, 3) for a in arrays))
 
 
 def _mask(ks) -> ir.Constant:
