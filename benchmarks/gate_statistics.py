@@ -4,7 +4,7 @@
 scene, asked for rounds in turn as the gate does, in blocks of fresh worker pairs, once
 with the measuring threads pinned as the gate pins them and once unpinned (``--pin``);
 then draws of the gate's number of blocks are judged with the gate's statistics
-(`swishbench.harness.compare.compare_paired`): false alarms = the fraction of draws with
+(`swishbench.harness.stats.compare.compare_paired`): false alarms = the fraction of draws with
 any step judged "slower"; power = the same draws with one step of the second worker made
 slower by a factor (its real noise kept, multiplied), the fraction caught. Each round's
 median, p10 and p25 are judged apart (the gate uses its p25).
@@ -32,9 +32,9 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from swishbench.harness import compare as cmp_mod
 from swishbench.harness.gate import gate_cpu, process_medians, run_pinned
-from swishbench.harness.results import load
+from swishbench.harness.records.reader import load
+from swishbench.harness.stats import compare as cmp_mod
 from swishbench.machine import machine_info
 
 
@@ -273,7 +273,7 @@ def main() -> None:
     ap.add_argument("--from-dir", type=Path, default=None, help="use the run JSONs of this directory (no new runs)")
     args = ap.parse_args()
     if args.mode == "paired":
-        from swishbench.harness.scene import resolve_path
+        from swishbench.harness.scene.spec import resolve_path
 
         args.scene = str(resolve_path(args.scene))
         main_paired(args)

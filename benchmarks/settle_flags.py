@@ -42,8 +42,14 @@ from swishbench.backends import get_backend
 from swishbench.config import load_config
 from swishbench.pipeline.bake.asset import AssetSetup
 from swishbench.pipeline.bake.poses import sample_poses
-from swishbench.pipeline.bake.simulate import (FLAG_NOT_FINITE, FLAG_NOT_SETTLED, FLAG_PENETRATING, concat_results,
-                                          run_protocol, targets)
+from swishbench.pipeline.bake.simulate import (
+    FLAG_NOT_FINITE,
+    FLAG_NOT_SETTLED,
+    FLAG_PENETRATING,
+    concat_results,
+    run_protocol,
+    targets,
+)
 
 
 def override(cfg, sets: list[str]):
@@ -99,7 +105,7 @@ class WorkBudgetSolver:
                           {k: a[s + 1] for k, a in kinematics.items()}, damping)
 
     def _substep(self, x, v, kin_prev, kin, damping):
-        from swishbench.kernels import xpbd_numpy as k
+        from swishbench.kernels import numpy_xpbd as k
 
         m, st = self.model, self.model.settings
         dt = m.dt

@@ -11,7 +11,7 @@ import numpy as np
 import torch
 
 from swishbench.backends import get_backend
-from swishbench.kernels import torch_triton as tk
+from swishbench.kernels import triton_runtime as tk
 from swishbench.testing import random_model, random_rotations
 
 

@@ -130,7 +130,7 @@ def test_every_backend_stores_the_references_rotations_and_refuses_bad_ones_keep
     exactly-180-degree quaternions, at 1, 93 and 1024 players; a non-finite or non-unit
     one is a PoseError naming player and joint, and the previous frame's rotations stay."""
     from swishbench.errors import PoseError
-    from swishbench.kernels import runtime_numpy as ref
+    from swishbench.kernels import numpy_runtime as ref
     from swishbench.testing import random_rotations
 
     pytest.importorskip({"numpy": "numpy", "numba": "numba", "torch": "torch", "warp": "warp"}[name])

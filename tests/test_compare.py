@@ -8,8 +8,8 @@ import pytest
 from typer.testing import CliRunner
 
 from swishbench.cli import app
-from swishbench.harness import compare as cmp_mod
-from swishbench.harness.results import load
+from swishbench.harness.records.reader import load
+from swishbench.harness.stats import compare as cmp_mod
 
 MACHINE = {"cpu": "Test CPU", "usable_cores": 2, "gpu": None, "calibration_us": 1000.0}
 
@@ -111,8 +111,9 @@ def test_bad_input_is_a_clear_error_with_exit_2(tmp_path):
                        ([str(good), str(run_json(tmp_path / "b.json", {("c", "s"): noise(rng)}, scene="t"))],
                         "compare one scene"),
                        ([str(good), str(good), "--threshold", "ten"], "--threshold")):
-        from swishbench.cli import main
         import sys
+
+        from swishbench.cli import main
 
         argv, sys.argv = sys.argv, ["swishbench", "compare", *args]
         try:
@@ -138,7 +139,7 @@ def test_a_process_offset_is_not_a_regression_when_pairs_come_in_blocks():
     """Each block (one pair of worker processes) carries its own offset for its life: taken
     pair by pair, 8 blocks x 5 pairs with one slow head process read as a significant
     slowdown; taken by block, the interval is wide and the verdict is not "slower"."""
-    from swishbench.harness.compare import paired_ratio, verdict
+    from swishbench.harness.stats.compare import paired_ratio, verdict
 
     rng = np.random.default_rng(3)
     blocks = np.repeat(np.arange(8), 5)

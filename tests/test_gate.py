@@ -36,7 +36,7 @@ def git(repo, *args):
                    capture_output=True)
 
 
-WORKER = '    @app.command("gate-worker", hidden=True)\n'
+WORKER = 'app.command("gate-worker", hidden=True)(gate_worker.gate_worker)\n'
 
 
 @pytest.fixture(scope="module")
@@ -47,7 +47,7 @@ def repo(tmp_path_factory):
     shutil.copytree(ROOT / "swishbench", repo / "swishbench", ignore=shutil.ignore_patterns("__pycache__"))
     shutil.copytree(ROOT / "bench_configs", repo / "bench_configs")
     (repo / "scene.toml").write_text(SCENE)
-    commands = repo / "swishbench" / "harness" / "commands.py"
+    commands = repo / "swishbench" / "cli" / "__init__.py"
     full = commands.read_text()
     assert WORKER in full
     commands.write_text(full.replace(WORKER, ""))

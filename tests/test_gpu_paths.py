@@ -8,8 +8,8 @@ import pytest
 from swishbench.backends import get_backend
 from swishbench.backends.placement import build_runtime
 from swishbench.errors import PoseError
-from swishbench.harness.timing import latency_step, time_step
-from swishbench.kernels import runtime_numpy as ref
+from swishbench.harness.measure.timing import latency_step, time_step
+from swishbench.kernels import numpy_runtime as ref
 from swishbench.testing import TOLERANCES, random_model, random_rotations
 
 

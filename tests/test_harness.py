@@ -12,10 +12,10 @@ from typer.testing import CliRunner
 
 from swishbench.backends.placement import build_runtime
 from swishbench.cli import app
-from swishbench.harness import memory
-from swishbench.harness.players import asset_players
-from swishbench.harness.scene import load_scene, parse_scene
-from swishbench.harness.schema import PLAN_SCHEMA, RUN_SCHEMA, validate
+from swishbench.harness.measure import memory_model
+from swishbench.harness.records.schema import PLAN_SCHEMA, RUN_SCHEMA, validate
+from swishbench.harness.scene.players import asset_players
+from swishbench.harness.scene.spec import load_scene, parse_scene
 from swishbench.testing import random_model
 
 TINY = Path(__file__).parent / "data" / "tiny.toml"
@@ -52,9 +52,9 @@ def test_feature_sets_allocate_exactly_the_buffers_they_need(placement):
     h, w = model.map_shape
     n = len(model.rest)
     if isinstance(placement, str):  # one backend: the per-player buffers, exactly
-        rows = memory.memory_model(scene, {"default_body": memory.AssetDims.from_model(model)}, precision=dtype,
+        rows = memory_model.memory_model(scene, {"default_body": memory_model.AssetDims.from_model(model)}, precision=dtype,
                                    texture_format="native", major_only=False)
-        check = memory.check_tracked([r for r in rows if r.key != "db"], tracked)
+        check = memory_model.check_tracked([r for r in rows if r.key != "db"], tracked)
         assert all(c["match"] for c in check), check
         size = 8 if dtype == "float64" else 4
         (tex,) = by_name["Normal output (per player)"]
@@ -76,7 +76,7 @@ def test_a_mesh_only_scene_has_no_normal_map_stage_or_buffer():
     assert [s for s, _ in rt.stage_sequence()] == ["inference", "deform"]
     names = {a.name for a in rt.allocations.entries}
     assert not any(n.startswith(("Normal output", "Normal map DB")) for n in names), names
-    rows = memory.memory_model(scene, {"default_body": memory.AssetDims.from_model(random_model("tiny"))})
+    rows = memory_model.memory_model(scene, {"default_body": memory_model.AssetDims.from_model(random_model("tiny"))})
     assert [r.key for r in rows] == ["offsets"]
 
 
@@ -87,17 +87,17 @@ PAPER_TOLERANCE = 0.06
 
 def test_madden21_memory_model_matches_the_paper():
     scene, path = load_scene("madden21.toml")
-    from swishbench.harness.scene import assets_config
+    from swishbench.harness.scene.spec import assets_config
 
-    rows = {r.key: r for r in memory.memory_model(scene, assets_config(scene, path))}
+    rows = {r.key: r for r in memory_model.memory_model(scene, assets_config(scene, path))}
     assert list(rows) == ["db", "textures", "offsets"]
-    for key, (single, count, total) in memory.PAPER_ALLOCATIONS.items():
+    for key, (single, count, total) in memory_model.PAPER_ALLOCATIONS.items():
         r = rows[key]
         assert r.count == count, key
         assert abs(r.single_bytes / single - 1) <= PAPER_TOLERANCE, (key, r.single_bytes, single)
         assert abs(r.total_bytes / total - 1) <= PAPER_TOLERANCE, (key, r.total_bytes, total)
-    total = memory.total_bytes(list(rows.values()))
-    assert abs(total / memory.PAPER_TOTAL - 1) <= PAPER_TOLERANCE
+    total = memory_model.total_bytes(list(rows.values()))
+    assert abs(total / memory_model.PAPER_TOTAL - 1) <= PAPER_TOLERANCE
 
 
 def test_players_sweep_keeps_the_feature_mix():

@@ -1,16 +1,15 @@
-"""The bake's compiled host kinematics (kernels/kinematics_numba.py) against the numpy path
+"""The bake's compiled host kinematics (kernels/numba_kinematics.py) against the numpy path
 (AssetSetup._kinematics_flat), on random poses of every default asset (capsules only, a
 back plate and a flak jacket: boxes), outputs poisoned first."""
 
 import numpy as np
 import pytest
+from conftest import tiny_config
 
 from swishbench.pipeline.bake.asset import AssetSetup
 from swishbench.pipeline.bake.poses import sample_poses
 
-from conftest import tiny_config
-
-numba_kinematics = pytest.importorskip("swishbench.kernels.kinematics_numba")
+numba_kinematics = pytest.importorskip("swishbench.kernels.numba_kinematics")
 
 # Positions are O(1) m: a few float64 ulps of the blend's sums (numpy's matmul runs them
 # through BLAS, the kernel in joint order).

@@ -6,14 +6,14 @@ import sys
 import h5py
 import numpy as np
 import pytest
-
 from conftest import tiny_config
+
 from swishbench.config import LearnConfig
-from swishbench.kernels import runtime_numpy as rt
+from swishbench.kernels import numpy_runtime as rt
 from swishbench.pipeline.learn import fit as learn
 from swishbench.pipeline.learn.model import ModelFileError, load_model, save_model
-from swishbench.rig import angles_to_quats
 from swishbench.pipeline.learn.train import train_asset
+from swishbench.rig import angles_to_quats
 
 # Stated bound: SwishNet fits a smooth synthetic target (sines of the joint angles) to a
 # relative RMSE below 5 % of the target's spread with 400 samples.
@@ -145,7 +145,7 @@ def test_model_round_trips_and_loads_without_torch(tiny_model, tmp_path):
         "import sys; sys.modules['torch'] = None\n"
         "import numpy as np\n"
         "from swishbench.pipeline.learn.model import load_model\n"
-        "from swishbench.kernels import runtime_numpy as rt\n"
+        "from swishbench.kernels import numpy_runtime as rt\n"
         f"m = load_model({str(path)!r})\n"
         "q = np.zeros((2, 4, 4)); q[..., 0] = 1\n"
         "w = rt.inference(q, m); pos, n = rt.deform(w, q, m)\n"

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from swishbench.config import PoseConfig
-from swishbench.harness import accuracy, cost_fit, device_memory, roofline
+from swishbench.harness.measure import accuracy, device_memory, roofline
+from swishbench.harness.stats import cost_fit
 from swishbench.pipeline.bake.poses import sample_poses
 from swishbench.rig import JointLimits
 
@@ -29,7 +30,7 @@ def test_roofline_uses_the_working_set_and_precision_and_rejects_fractions_over_
 def test_roofline_counts_follow_the_reference_arithmetic():
     assert roofline.SKIN_FLOPS_PER_VERTEX == 141  # 5 joint matrices and translations blended, A x + b
     from swishbench.backends.base import Layout
-    from swishbench.harness.players import AssetPlayers
+    from swishbench.harness.scene.players import AssetPlayers
     from swishbench.testing import random_model
 
     m = random_model("tiny")
@@ -170,7 +171,7 @@ def test_device_memory_delta_is_the_columns_own():
 
 def test_a_transfer_reads_the_host_buffer_in_place_in_its_own_dtype():
     from swishbench.backends.placement import build_runtime
-    from swishbench.kernels import runtime_numpy as ref
+    from swishbench.kernels import numpy_runtime as ref
     from swishbench.testing import random_model, random_rotations
 
     model = random_model("tiny", seed=5)

@@ -12,7 +12,7 @@ pytest.importorskip("numba")
 from swishbench.backends import get_backend  # noqa: E402
 from swishbench.backends.base import RUNTIME_STAGES, CapabilityError  # noqa: E402
 from swishbench.errors import PoseError, SwishbenchError  # noqa: E402
-from swishbench.kernels import runtime_numpy as ref  # noqa: E402
+from swishbench.kernels import numpy_runtime as ref  # noqa: E402
 from swishbench.testing import TOLERANCES, random_model, random_rotations, random_textures  # noqa: E402
 
 OUTPUTS = ("weights", "positions", "normals", "index", "textures")
@@ -139,7 +139,7 @@ def test_decode_tasks_are_balanced_tiles_a_multiple_of_the_threads(cols, players
 
 def test_decode_split_does_not_change_a_bit():
     """pca_decode at every task split writes the same offsets (a column's sum runs in component order)."""
-    from swishbench.kernels import runtime_numba as kn
+    from swishbench.kernels import numba_runtime as kn
 
     rng = np.random.default_rng(11)
     w, basis, mean = rng.normal(size=(9, 21)), rng.normal(size=(21, 700)), rng.normal(size=700)
@@ -178,7 +178,7 @@ def test_serial_twins_write_the_same_bits_as_the_parallel_kernels(dtype, players
 @pytest.mark.parametrize("dtype", ["float64", "float32"])
 @pytest.mark.parametrize("players, mesh", [(1, "1k"), (4, "tiny")])
 def test_one_call_frame_writes_the_stage_by_stage_bits(dtype, players, mesh):
-    """A small full batch runs its frame as one compiled call (runtime_numba.frame_serial):
+    """A small full batch runs its frame as one compiled call (numba_runtime.frame_serial):
     frame after frame (the temporal filter carries textures over) it writes what the stages
     one by one write, bit for bit, every output written (poisoned first)."""
     model = random_model(mesh, seed=50 + players)
@@ -205,7 +205,7 @@ def test_one_call_frame_writes_the_stage_by_stage_bits(dtype, players, mesh):
 @pytest.mark.parametrize("dtype", ["float64", "float32"])
 @pytest.mark.parametrize("players, mesh", [(1, "1k"), (4, "tiny")])
 def test_stages_through_the_frame_args_write_the_kernels_bits(dtype, players, mesh):
-    """Such a batch's stages one by one: inference and deform as runtime_numba.stage_serial
+    """Such a batch's stages one by one: inference and deform as numba_runtime.stage_serial
     on the FrameArgs (one argument to dispatch) write what their kernels called with their
     own arguments write, bit for bit, every output written (poisoned first)."""
     model = random_model(mesh, seed=70 + players)
@@ -293,7 +293,7 @@ def test_every_activation_matches_the_reference(activation, dtype):
 
 
 def test_fast_exp_is_accurate_over_the_whole_range():
-    from swishbench.kernels.runtime_numba import _activate
+    from swishbench.kernels.numba_runtime import _activate
 
     x = np.concatenate([np.linspace(-800.0, 800.0, 100001), np.linspace(-1e-3, 1e-3, 2001), [0.0, -0.0, 1e-300]])
     for dtype, ulps in ((np.float64, 4), (np.float32, 2)):
@@ -366,7 +366,7 @@ def test_lanes_write_the_per_player_bits(dtype, mesh, players, threads):
 
 
 def test_lanes_auto_from_one_full_block():
-    from swishbench.kernels import runtime_numba as kernels
+    from swishbench.kernels import numba_runtime as kernels
 
     model = random_model("4k", seed=4)
     lanes = kernels.LANES
@@ -445,7 +445,7 @@ def test_prepare_compiles_what_the_runtime_will_pick():
     finds them compiled."""
     from swishbench.backends.base import Layout
     from swishbench.backends.numba_backend import NumbaRuntime, serial_kernels
-    from swishbench.kernels import runtime_numba as K
+    from swishbench.kernels import numba_runtime as K
 
     model = random_model("1k", seed=4)
     layout = Layout(300, 296, 4)
@@ -468,7 +468,7 @@ def test_prepare_compiles_what_the_runtime_will_pick():
 @pytest.mark.parametrize("dtype", ["float64", "float32"])
 @pytest.mark.parametrize("players", [1, 93, 1024])
 def test_compiled_rotation_check_writes_the_references_bits(dtype, players):
-    """set_rotations' compiled common case (rotations_numba.normalise_rotations) stores what
+    """set_rotations' compiled common case (numba_rotations.normalise_rotations) stores what
     the reference's validate_rotations gives, bit for bit, on fresh non-unit inputs."""
     model = random_model("tiny", seed=21)
     rt = get_backend("numba").runtime(model, "cpu", dtype, players)
@@ -510,12 +510,12 @@ def test_rotations_the_compiled_check_declines_go_through_the_reference():
 @pytest.mark.parametrize("nin, nout", [(12, 128), (128, 128), (128, 32), (37, 16), (5, 272), (128, 48), (7, 64),
                                        (13, 112)])
 def test_one_players_layer_in_registers_writes_the_batch_bits(dtype, nin, nout):
-    """runtime_numba.matvec_row (a layer of one player, its outputs in registers) writes what
+    """numba_runtime.matvec_row (a layer of one player, its outputs in registers) writes what
     _layer's loop writes for that player in a batch of two, bit for bit, every output
     written (poisoned first), and agrees with float64 numpy within the dtype's tolerance."""
     from numba import njit
 
-    from swishbench.kernels import runtime_numba as K
+    from swishbench.kernels import numba_runtime as K
 
     @njit(fastmath=K._CONTRACT, error_model="numpy")
     def layer(src, dst, wt, bias, rows):

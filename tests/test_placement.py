@@ -5,7 +5,7 @@ import pytest
 
 from swishbench.backends.placement import build_runtime
 from swishbench.errors import SwishbenchError
-from swishbench.kernels import runtime_numpy as ref
+from swishbench.kernels import numpy_runtime as ref
 from swishbench.testing import TOLERANCES, random_model, random_rotations
 
 

@@ -34,8 +34,8 @@ def test_plugin_writes_pytest_benchmark_json_with_per_player_us(pytester, tmp_pa
     assert deform["per_player_us"] > 0 and deform["timer"] == "wall" and deform["allocations_bytes"] > 0
     assert deform["positions_max_error_mm"] < 1e-6  # float64 against float64
     assert infos["test_frame"]["weights_rel_error"] < 1e-3
-    from swishbench.harness.compare import compare
-    from swishbench.harness.results import load
+    from swishbench.harness.records.reader import load
+    from swishbench.harness.stats.compare import compare
 
     r = load(out)
     assert ("numpy:cpu", "deform") in r.samples and len(r.samples[("numpy:cpu", "deform")]) == 5

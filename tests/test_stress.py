@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from swishbench.backends.base import buffer_dtype, filter_resolves
+from swishbench.backends.precision import activation_bound, layer_bounds
 from swishbench.errors import NumericRangeError
 from swishbench.harness import stress
-from swishbench.kernels import runtime_numpy as ref
-from swishbench.kernels.mlp_bounds import activation_bound, layer_bounds
+from swishbench.kernels import numpy_runtime as ref
 from swishbench.testing import random_model, random_rotations
 
 
@@ -86,7 +86,7 @@ def test_drama_scales_the_rotation_vector_without_wrapping_and_clamps():
     np.testing.assert_array_equal(f, 10.0 * ref.features(q))
     wrapped = ref.features(ref.drama(q, 10.0))
     assert np.abs(wrapped - f).max() > 1.0  # the quaternion round trip would jump to the other side
-    from swishbench.kernels.runtime_numpy import mlp
+    from swishbench.kernels.numpy_runtime import mlp
 
     z = (np.clip(f, model.feature_min, model.feature_max) - model.feature_mean) / model.feature_std
     want = mlp(z, model.net_weights, model.net_biases, model.activation) * model.weight_scale

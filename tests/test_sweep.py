@@ -10,9 +10,9 @@ from typer.testing import CliRunner
 
 from swishbench.cli import app
 from swishbench.errors import ConfigError
-from swishbench.harness import pareto
-from swishbench.harness.schema import SWEEP_SCHEMA, validate
-from swishbench.harness.sweep_spec import parse_table, parse_vary
+from swishbench.harness.records.schema import SWEEP_SCHEMA, validate
+from swishbench.harness.scene.sweep_spec import parse_table, parse_vary
+from swishbench.harness.stats import pareto
 
 TINY = Path(__file__).parent / "data" / "tiny.toml"
 
@@ -157,8 +157,8 @@ def test_accuracy_falls_as_k_falls(tiny_sweep):
                                         if "[scene]" in p.read_text()))
 def test_every_shipped_scene_and_its_sweep_load(name):
     """A shipped scene (and its [sweep] table) validates on any machine, GPU columns included."""
-    from swishbench.harness.scene import load_scene
-    from swishbench.harness.sweep_spec import load_sweep_table, parse_table
+    from swishbench.harness.scene.spec import load_scene
+    from swishbench.harness.scene.sweep_spec import load_sweep_table, parse_table
 
     scene, path = load_scene(name)
     assert scene.players, f"{name}: no players"

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from swishbench.harness.timing import NullTimer, calibrate, summarize, time_step, warm_up
+from swishbench.harness.measure.timing import NullTimer, calibrate, summarize, time_step, warm_up
 
 
 class FakeClock:
@@ -106,7 +106,7 @@ def test_thread_time_is_the_issue_cost_never_the_wait():
 
 
 def test_inner_calls_amortise_the_timer_and_hold_outlasts_the_issue():
-    from swishbench.harness.timing import HOLD_MARGIN_S, hold_seconds, inner_calls
+    from swishbench.harness.measure.timing import HOLD_MARGIN_S, hold_seconds, inner_calls
 
     assert inner_calls(10e-6, 2e-4) == 20
     assert inner_calls(1e-3, 2e-4) == 1
@@ -122,7 +122,7 @@ def test_cold_samples_flush_before_every_call_and_go_apart():
 
 
 def test_latency_is_host_wall_from_idle_to_the_synchronised_end():
-    from swishbench.harness.timing import latency_step
+    from swishbench.harness.measure.timing import latency_step
 
     clock, synced = FakeClock(), []
     got = latency_step(lambda: clock.advance(7e-6), lambda: synced.append(clock()), 3, clock=clock)

@@ -12,11 +12,16 @@ from swishbench.backends import get_backend  # noqa: E402
 from swishbench.backends.base import ALLOCATION_NAMES, CapabilityError  # noqa: E402
 from swishbench.config import SolverConfig  # noqa: E402
 from swishbench.errors import SwishbenchError  # noqa: E402
-from swishbench.kernels import runtime_numpy as ref  # noqa: E402
+from swishbench.kernels import numpy_runtime as ref  # noqa: E402
 from swishbench.pipeline.bake.cloth import build_cloth_model  # noqa: E402
-from swishbench.testing import TOLERANCES, check_stage, conformance_params  # noqa: E402
-from swishbench.testing import random_model, random_rotations, random_textures  # noqa: E402
-
+from swishbench.testing import (  # noqa: E402  # noqa: E402
+    TOLERANCES,
+    check_stage,
+    conformance_params,
+    random_model,
+    random_rotations,
+    random_textures,
+)
 from swishbench.testing.solver import sheet, static_kinematics  # noqa: E402
 
 # Same stated bound as numba: the torch substep mirrors the reference op for op; the only

@@ -1,4 +1,4 @@
-"""The torch backend's Triton kernels (option ``triton``, kernels/torch_triton.py) against
+"""The torch backend's Triton kernels (option ``triton``, kernels/triton_runtime.py) against
 the numpy float64 reference: the conformance cases stage by stage, as whole frames and
 partial layouts, plus the shapes the padding must get right (hidden widths, basis sizes,
 key counts and maps that are not powers of two or multiples of a block, every activation).
@@ -12,6 +12,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -25,9 +26,11 @@ pytest.importorskip("triton")
 
 from swishbench.backends import get_backend  # noqa: E402
 from swishbench.errors import SwishbenchError  # noqa: E402
-from swishbench.kernels import runtime_numpy as ref  # noqa: E402
+from swishbench.kernels import numpy_runtime as ref  # noqa: E402
 from swishbench.testing import TOLERANCES, random_model, random_rotations, random_textures  # noqa: E402
 from swishbench.testing.conformance import check_stage, conformance_cases  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
 
 if DEVICE == "cuda":
     SIZES = ((1, "tiny"), (93, "tiny"), (1024, "tiny"), (1, "4k"), (93, "4k"))
@@ -165,7 +168,7 @@ def test_kernels_compile_for_hopper_without_spills():
     show)."""
     env = {k: v for k, v in os.environ.items() if k != "TRITON_INTERPRET"}
     for dtype in ("float32", "float16"):
-        run = subprocess.run([sys.executable, "-m", "swishbench.kernels.torch_triton_check", "--dtype", dtype, "--json"],
+        run = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "triton_check.py"), "--dtype", dtype, "--json"],
                              env=env, capture_output=True, text=True, timeout=900)
         assert run.returncode == 0, run.stderr[-3000:]
         rows = json.loads(run.stdout)

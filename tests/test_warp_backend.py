@@ -7,15 +7,14 @@ import pytest
 
 pytest.importorskip("warp")
 
-from swishbench.testing.solver import SOLVER_TOL_M, collider_case, run_frames, sheet, static_kinematics  # noqa: E402
-
 from swishbench.backends import get_backend  # noqa: E402
 from swishbench.backends.base import ALLOCATION_NAMES, CapabilityError  # noqa: E402
 from swishbench.config import SolverConfig  # noqa: E402
-from swishbench.kernels import runtime_numpy as ref  # noqa: E402
+from swishbench.kernels import numpy_runtime as ref  # noqa: E402
 from swishbench.pipeline.bake.cloth import build_cloth_model  # noqa: E402
 from swishbench.testing import TOLERANCES  # noqa: E402
 from swishbench.testing.models import random_model, random_rotations, random_textures  # noqa: E402
+from swishbench.testing.solver import SOLVER_TOL_M, collider_case, run_frames, sheet, static_kinematics  # noqa: E402
 
 # The warp solver runs numba's floating-point operations in the same order with
 # contraction off; the same per-pose bound as numba.

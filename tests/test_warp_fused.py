@@ -18,8 +18,8 @@ import pytest
 pytest.importorskip("warp")
 
 from swishbench.backends.base import Layout  # noqa: E402
-from swishbench.kernels import runtime_numpy as ref  # noqa: E402
-from swishbench.kernels.mesh_numpy import vertex_normals  # noqa: E402
+from swishbench.kernels import numpy_runtime as ref  # noqa: E402
+from swishbench.kernels.numpy_mesh import vertex_normals  # noqa: E402
 from swishbench.testing import TOLERANCES, random_model, random_rotations, random_textures  # noqa: E402
 
 DRAMA, DECAY = 1.3, 0.25

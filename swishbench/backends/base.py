@@ -23,7 +23,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from swishbench.errors import PoseError, SwishbenchError
-from swishbench.kernels.runtime_numpy import UNIT_NORM2, validate_rotations
+from swishbench.kernels.numpy_runtime import UNIT_NORM2, validate_rotations
 from swishbench.rig import SPINE_JOINTS
 
 STAGES = ("cloth_step", "inference", "deform", "select", "unpack")
@@ -92,11 +92,11 @@ def buffer_dtype(name: str, dtype: str, decay: float = 0.0) -> str:
 
 @functools.cache
 def compiled_normaliser():
-    """numba's compiled rotation check (kernels/rotations_numba.py) if numba is installed,
+    """numba's compiled rotation check (kernels/numba_rotations.py) if numba is installed,
     else None: runtimes of any backend use it for the per-frame host check. Loaded on the
     first frame, never at ``import swishbench``."""
     try:
-        from swishbench.kernels.rotations_numba import normalise_rotations
+        from swishbench.kernels.numba_rotations import normalise_rotations
     except ImportError:
         return None
     return normalise_rotations
@@ -574,7 +574,7 @@ class HostRuntime(Runtime):
     """The base of a CPU runtime: its buffers are host numpy arrays of ``self.np_dtype``
     (those its layout needs, each for the players that use it), allocations recorded
     under the contract's names, ``set_rotations`` validated by the reference
-    (:func:`swishbench.kernels.runtime_numpy.validate_rotations`: a ``PoseError`` naming
+    (:func:`swishbench.kernels.numpy_runtime.validate_rotations`: a ``PoseError`` naming
     player and joint), ``read`` in float64 as on every backend. A subclass writes the stages
     (``inference``, ``deform``, ``select``, ``unpack``) in place into ``self.buffers``."""
 

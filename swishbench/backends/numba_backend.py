@@ -7,10 +7,9 @@ import time
 
 import numpy as np
 
-from swishbench.backends.base import Backend, ClothSolver
-from swishbench.backends.base import HostRuntime, compiled_normaliser
+from swishbench.backends.base import Backend, ClothSolver, HostRuntime, compiled_normaliser
 from swishbench.errors import SwishbenchError
-from swishbench.kernels import runtime_numpy as ref
+from swishbench.kernels import numpy_runtime as ref
 
 # The reference's accepted squared norms: |norm - 1| <= UNIT_TOLERANCE.
 
@@ -18,9 +17,9 @@ from swishbench.kernels import runtime_numpy as ref
 class NumbaClothSolver(ClothSolver):
     def __init__(self, model, device="cpu"):
         super().__init__(model, device)
-        from swishbench.kernels import xpbd_numba
+        from swishbench.kernels import numba_xpbd
 
-        self._frame = xpbd_numba.frame
+        self._frame = numba_xpbd.frame
         s = model.settings
         dt = model.dt
         self._args = (
@@ -48,7 +47,7 @@ OPTIONS = {
                        "weights (default: up to 16, a multiple of the thread count of blocks); given, "
                        "inference runs this block kernel, not lanes; results do not depend on it",
     "lanes": "'auto' (default): inference and the deform take blocks of 16 players as SIMD lanes "
-             "(runtime_numba.inference_lanes, deform_lanes) where their kernels are parallel and they have "
+             "(numba_runtime.inference_lanes, deform_lanes) where their kernels are parallel and they have "
              "16 players or more; true / false: always / never where parallel; or a list of those stages "
              "('inference', 'deform'); results do not depend on it",
 }
@@ -117,7 +116,7 @@ LANES_KERNELS = {"inference": "inference", "deform": "skin_normals"}  # stage ->
 
 def lanes_stages(lanes, serial, layout, width: int) -> frozenset[str]:
     """Option lanes: the stages that run their players as SIMD lanes of ``width``
-    (runtime_numba.inference_lanes, deform_lanes), given the kernels that run serially and
+    (numba_runtime.inference_lanes, deform_lanes), given the kernels that run serially and
     the layout's players. lanes: 'auto' (stages with a full block of players), true, false,
     or a list of the stages that take lanes."""
     stages = set(LANES_KERNELS)
@@ -152,7 +151,7 @@ def _in_turn(calls):
 
 
 class NumbaRuntime(HostRuntime):
-    """Swish's runtime stages as numba kernels (:mod:`swishbench.kernels.runtime_numba`),
+    """Swish's runtime stages as numba kernels (:mod:`swishbench.kernels.numba_runtime`),
     on host buffers of float64 or float32, parallel over players.
 
     Compilation (or loading numba's on-disk cache) happens in the constructor: each kernel
@@ -184,7 +183,7 @@ class NumbaRuntime(HostRuntime):
         self.np_dtype = np.dtype(dtype).type
         super().__init__(backend, model, device, dtype, players, drama=drama, decay=decay, options=options,
                          layout=layout)
-        from swishbench.kernels import runtime_numba as kernels
+        from swishbench.kernels import numba_runtime as kernels
 
         self._k = kernels
         self._normalise = compiled_normaliser()
@@ -221,7 +220,7 @@ class NumbaRuntime(HostRuntime):
         if runs("unpack"):
             self._setup_unpack()
         # A small full batch (every kernel serial, every player every stage) runs its frame
-        # as one compiled call (runtime_numba.frame_serial): the same kernels, one dispatch.
+        # as one compiled call (numba_runtime.frame_serial): the same kernels, one dispatch.
         lay = self.layout
         self._one_call_frame = (self._serial.issuperset(KERNELS) and lay.mesh == lay.normals == self.players
                                 and set(lay.stages) == set(self.STAGE_KERNELS))
@@ -383,7 +382,7 @@ class NumbaRuntime(HostRuntime):
 
     def _frame_stage_callables(self, frame_args, kernel_stage_calls: dict) -> dict:
         """The one-call frame's batch, stage by stage: STRUCT_STAGES as
-        runtime_numba.stage_serial on its FrameArgs (one argument to dispatch), the others
+        numba_runtime.stage_serial on its FrameArgs (one argument to dispatch), the others
         as their kernels with their arguments."""
         k = self._k
         calls = dict(kernel_stage_calls)
@@ -403,7 +402,7 @@ class NumbaRuntime(HostRuntime):
                                   f"[0, {len(self._vq_indices) - 1}]")
 
     def _frame_arguments(self, kernel_calls: dict) -> tuple:
-        """frame_serial's inputs (runtime_numba.FRAME_FIELDS, for frame_args): the bound
+        """frame_serial's inputs (numba_runtime.FRAME_FIELDS, for frame_args): the bound
         kernels' arguments in stage order, each after the first without its leading array
         (the rotations or weights or index the previous one took)."""
         first, *rest = KERNELS  # stage order
@@ -482,7 +481,7 @@ class NumbaRuntime(HostRuntime):
     def compute_precision(self):
         dt = self.dtype
         out = {s: dt for s in self.layout.stages}
-        if "deform" in out and dt != "float64":  # see runtime_numba.skin_normals: the FK in float64
+        if "deform" in out and dt != "float64":  # see numba_runtime.skin_normals: the FK in float64
             out["deform"] = f"{dt} PCA decode, skinning, normals; float64 FK"
         if "inference" in out and dt != "float64":
             out["inference"] = f"{dt} network; float64 features"
@@ -540,7 +539,7 @@ class NumbaBackend(Backend):
         opts = dict(options or {})
         opts["serial"] = serial_kernels(model, lay, opts.get("serial", "auto"), NumbaRuntime.SERIAL_BELOW_FLOPS,
                                         NumbaRuntime.SERIAL_BELOW_FLOPS_WOKEN)
-        from swishbench.kernels.runtime_numba import LANES
+        from swishbench.kernels.numba_runtime import LANES
 
         opts["lanes"] = sorted(lanes_stages(opts.get("lanes", "auto"), opts["serial"], lay, LANES))
         small = Layout(1, int(lay.mesh > 0), int(lay.normals > 0))

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from swishbench.backends.base import Backend, ClothSolver, HostRuntime  # noqa: F401 (HostRuntime: once imported from here)
-from swishbench.kernels import runtime_numpy as ref
-from swishbench.kernels import xpbd_numpy
+from swishbench.kernels import numpy_runtime as ref
+from swishbench.kernels import numpy_xpbd
 
 
 class NumpyClothSolver(ClothSolver):
@@ -15,11 +15,11 @@ class NumpyClothSolver(ClothSolver):
         for s in range(steps):
             before = {k: a[s] for k, a in kinematics.items()}
             after = {k: a[s + 1] for k, a in kinematics.items()}
-            xpbd_numpy.substep(x, v, self.model, before, after, self.model.dt, damping)
+            numpy_xpbd.substep(x, v, self.model, before, after, self.model.dt, damping)
 
 
 class NumpyRuntime(HostRuntime):
-    """The reference stages, straight from :mod:`swishbench.kernels.runtime_numpy`."""
+    """The reference stages, straight from :mod:`swishbench.kernels.numpy_runtime`."""
 
     OPTIONS = ()  # none
 

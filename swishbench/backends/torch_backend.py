@@ -2,7 +2,7 @@
 cloth step in float64, with optional CUDA-graph capture of the frame and torch.compile.
 
 torch is imported only inside methods (and by the kernel modules
-:mod:`swishbench.kernels.torch_runtime` / :mod:`swishbench.kernels.xpbd_torch`, which are
+:mod:`swishbench.kernels.torch_runtime` / :mod:`swishbench.kernels.torch_xpbd`, which are
 imported only when a runtime or solver is built), so ``import swishbench`` and backend
 discovery stay free of torch.
 """
@@ -14,7 +14,16 @@ from typing import Any
 
 import numpy as np
 
-from swishbench.backends.base import ALLOCATION_NAMES, RUNTIME_STAGES, Backend, ClothSolver, Runtime, Timer, buffer_dtype, buffer_shapes
+from swishbench.backends.base import (
+    ALLOCATION_NAMES,
+    RUNTIME_STAGES,
+    Backend,
+    ClothSolver,
+    Runtime,
+    Timer,
+    buffer_dtype,
+    buffer_shapes,
+)
 from swishbench.errors import SwishbenchError
 
 #: Runtime options (``options`` of :meth:`TorchBackend.runtime`) and their meaning.
@@ -34,7 +43,7 @@ OPTIONS = {
     "fork": "cuda: the frame runs select + unpack on a second stream beside deform (both read only "
             "inference's weights), captured as one graph of two branches (default: False; needs all "
             "three stages in the layout, else ignored)",
-    "triton": "run stages as our Triton kernels (kernels/torch_triton.py: 5 launches a frame, float32 "
+    "triton": "run stages as our Triton kernels (kernels/triton_runtime.py: 5 launches a frame, float32 "
               "math, results stored in the runtime dtype) instead of torch ops: True (all four), False "
               "(default) or a list of stage names; cuda only (on the CPU under Triton's interpreter, "
               "TRITON_INTERPRET=1, for tests); not with compile on the same stage",
@@ -58,18 +67,18 @@ def _stage_option(options, name: str) -> tuple[str, ...]:
 
 
 def _triton_kernels(device: str):
-    """kernels/torch_triton.py, or a clear error where Triton cannot run the kernels."""
+    """kernels/triton_runtime.py, or a clear error where Triton cannot run the kernels."""
     import os
 
     if device != "cuda" and os.environ.get("TRITON_INTERPRET", "0") != "1":
         raise SwishbenchError(f"torch runtime: option triton runs on cuda, not '{device}' (Triton compiles for the "
                               "GPU; on the CPU its interpreter runs the kernels with TRITON_INTERPRET=1, for tests)")
     try:
-        from swishbench.kernels import torch_triton
+        from swishbench.kernels import triton_runtime
     except ImportError as e:
         raise SwishbenchError(f"torch runtime: option triton needs the triton package ({e}); torch's CUDA builds "
                               "bundle it, else pip install triton") from None
-    return torch_triton
+    return triton_runtime
 
 
 class CudaEventTimer(Timer):
@@ -170,17 +179,17 @@ class PinnedUpload:
 
 # ----------------------------------------------------------------------------- cloth step
 class TorchClothSolver(ClothSolver):
-    """XPBD frame (float64) on a torch device: the substep of :mod:`xpbd_numpy`, vectorised
+    """XPBD frame (float64) on a torch device: the substep of :mod:`numpy_xpbd`, vectorised
     over batch and colour; x, v are uploaded once per frame and stay on the device for
     all its substeps; from ``begin`` to ``end`` (the bake's protocol) they stay there
     between frames too."""
 
     def __init__(self, model, device: str = "cpu"):
         super().__init__(model, device)
-        from swishbench.kernels import xpbd_torch
+        from swishbench.kernels import torch_xpbd
 
-        self._kernels = xpbd_torch
-        self._model = xpbd_torch.XPBDModel(model, device)
+        self._kernels = torch_xpbd
+        self._model = torch_xpbd.XPBDModel(model, device)
         self._tensors = None
 
     def _check(self, x, v):
@@ -235,7 +244,7 @@ class TorchRuntime(Runtime):
         from swishbench.kernels import torch_runtime as kern
 
         if self.layout.runs("inference"):  # the MLP runs in the runtime dtype: it must not overflow
-            from swishbench.kernels.mlp_bounds import check_range
+            from swishbench.backends.precision import check_range
 
             check_range(model, dtype, f"torch {device} {dtype} runtime")
         cuda = device == "cuda"

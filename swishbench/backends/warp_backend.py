@@ -2,7 +2,7 @@
 CPU device or CUDA.
 
 Warp is imported only when the backend is used (kernels live in
-:mod:`swishbench.kernels.warp_runtime` and :mod:`swishbench.kernels.xpbd_warp`, which
+:mod:`swishbench.kernels.warp_runtime` and :mod:`swishbench.kernels.warp_xpbd`, which
 only this module imports). A runtime allocates every buffer as a persistent
 ``wp.array`` in its constructor and launches pre-recorded kernel commands in its stage
 methods; on CUDA it also captures the whole frame in a CUDA graph (option
@@ -273,7 +273,7 @@ class WarpRuntime(Runtime):
         if model.activation not in kr.ACTIVATIONS or model.activation == "linear":
             raise ValueError(f"unknown activation '{model.activation}'; choose elu, relu, gelu, tanh or silu")
         if self.layout.runs("inference"):  # hidden activations compute in C; the weights are stored in S
-            from swishbench.kernels.mlp_bounds import check_range
+            from swishbench.backends.precision import check_range
 
             check_range(model, dtype, f"warp {device} {dtype} runtime", hidden=False)
         self._wp, self._kr = wp, kr
@@ -731,7 +731,7 @@ class WarpClothSolver(ClothSolver):
     def __init__(self, model, device="cpu", cuda_graph=True):
         super().__init__(model, device)
         wp = _warp()
-        from swishbench.kernels import xpbd_warp as kx
+        from swishbench.kernels import warp_xpbd as kx
 
         self._wp, self._kx = wp, kx
         self._dev = wp.get_device(device)

@@ -12,7 +12,7 @@ moment, and unpinned workers inherit whichever one the scheduler gave them. Pair
 blocks, each a fresh pair of workers. Per step, each round's p25 (its median where the
 base's worker is older), the pairs' log-ratios give the ratio, an interval that resamples
 blocks and the Wilcoxon signed-rank p over the blocks' medians
-(:func:`swishbench.harness.compare.compare_paired`); the gate adds blocks until every step
+(:func:`swishbench.harness.stats.compare.compare_paired`); the gate adds blocks until every step
 is decided or the time budget is spent, then gives the verdict: exit 1 on a significant
 regression beyond the threshold (speed or accuracy), 0 otherwise, 2 on bad input (no such
 revision, a dirty worktree). A base revision without the worker command is measured the
@@ -39,10 +39,10 @@ from pathlib import Path
 import numpy as np
 
 from swishbench.errors import SwishbenchError
-from swishbench.harness import compare as cmp_mod
-from swishbench.harness.results import ResultSet, load
+from swishbench.harness.records.reader import ResultSet, load
+from swishbench.harness.stats import compare as cmp_mod
 
-MEASUREMENT_CODE = ("swishbench/harness/timing.py", "swishbench/harness/measure.py",
+MEASUREMENT_CODE = ("swishbench/harness/measure/timing.py", "swishbench/harness/measure/columns.py",
                     "swishbench/harness/gate_worker.py")
 ORDER = ("base", "head", "head", "base")  # ABBA: a linear drift cancels within each block
 PAIRED_MIN = 40  # pairs of rounds before a verdict (benchmarks/gate_statistics.py)
@@ -343,7 +343,7 @@ def has_worker(tree: Path) -> bool:
 
 
 def _accuracy(ready: dict) -> dict:
-    from swishbench.harness.results import ACCURACY_KEYS
+    from swishbench.harness.records.reader import ACCURACY_KEYS
 
     out = {}
     for column, acc in (ready.get("accuracy") or {}).items():

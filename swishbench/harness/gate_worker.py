@@ -33,16 +33,16 @@ def serve(scene_path: Path, backends: list[str] | None, artifacts: Path | None, 
         out.write(json.dumps(obj) + "\n")
         out.flush()
 
-    from swishbench.harness import run as harness
-    from swishbench.harness.measure import measure_round, prepare_columns
-    from swishbench.harness.players import asset_players, pose_frames, stage_players
-    from swishbench.harness.scene import load_scene
+    from swishbench.harness import session
+    from swishbench.harness.measure.columns import measure_round, prepare_columns
+    from swishbench.harness.scene.players import asset_players, pose_frames, stage_players
+    from swishbench.harness.scene.spec import load_scene
     from swishbench.machine import machine_info
 
     scene, source = load_scene(scene_path)
-    prepared = harness.prepare(scene, source, backends, artifacts)
-    arts = harness.ensure_artifacts(prepared)
-    data = harness.load_scene_data(prepared, arts, {})
+    prepared = session.prepare(scene, source, backends, artifacts)
+    arts = session.ensure_artifacts(prepared)
+    data = session.load_scene_data(prepared, arts, {})
     players = asset_players(scene)
     pools = {ap.asset: pose_frames(ap, data.evals[ap.asset]["rotations"], data.limits, scene.measure.pose_frames,
                                    seed=i) for i, ap in enumerate(players)}
@@ -50,10 +50,10 @@ def serve(scene_path: Path, backends: list[str] | None, artifacts: Path | None, 
     counts = stage_players(players)
     accuracy = {}
     if scene.measure.accuracy:
-        from swishbench.harness import accuracy as acc_mod
+        from swishbench.harness.measure import accuracy as acc_mod
 
         for col in columns:
-            parts = [harness._accuracy(data, col, ap, scene.runtime.decay) for ap in players
+            parts = [session._accuracy(data, col, ap, scene.runtime.decay) for ap in players
                      if len(data.evals[ap.asset]["rotations"])]
             if parts:
                 accuracy[col.name] = acc_mod.combine(parts)

@@ -10,9 +10,10 @@ from __future__ import annotations
 from rich.console import Group
 from rich.table import Table
 
-from swishbench.harness import artifacts, memory
-from swishbench.harness.players import asset_players, stage_players
-from swishbench.harness.report import memory_table
+from swishbench.harness.measure import memory_model
+from swishbench.harness.report.run_report import memory_table
+from swishbench.harness.scene import artifacts
+from swishbench.harness.scene.players import asset_players, stage_players
 
 
 def make_plan(prepared) -> dict:
@@ -26,7 +27,7 @@ def make_plan(prepared) -> dict:
                        "model": "cached" if found.model_cached else "to train",
                        "directory": str(found.directory)})
     counts = stage_players(asset_players(scene))
-    rows = memory.memory_model(scene, cfg)
+    rows = memory_model.memory_model(scene, cfg)
     return {
         "schema": "swishbench.plan/1",
         "scene": {"name": scene.scene.name, "source": str(prepared.source), "players": scene.total_players},
@@ -35,7 +36,7 @@ def make_plan(prepared) -> dict:
         "backends": [{"name": b.name, "placement": b.stage_placement(), "status": backend_status(b, prepared)}
                      for b in prepared.specs],
         "allocations": [{k: r.as_dict()[k] for k in ("name", "single_bytes", "count", "total_bytes")} for r in rows],
-        "memory_model": {"rows": [r.as_dict() for r in rows], "total_bytes": memory.total_bytes(rows),
+        "memory_model": {"rows": [r.as_dict() for r in rows], "total_bytes": memory_model.total_bytes(rows),
                          "texture_format": scene.runtime.textures.format, "precision": scene.runtime.precision},
         "artifacts": str(prepared.root),
     }
@@ -44,7 +45,7 @@ def make_plan(prepared) -> dict:
 def backend_status(spec, prepared) -> str:
     """'ready', or why this machine cannot run the column."""
     from swishbench.errors import ConfigError
-    from swishbench.harness.run import validate_backends
+    from swishbench.harness.session import validate_backends
 
     try:
         validate_backends([spec], prepared.scene, prepared.source)

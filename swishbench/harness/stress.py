@@ -29,21 +29,7 @@ from typing import Callable
 import numpy as np
 
 from swishbench.errors import SwishbenchError
-
-# Bounds a backend must stay within (max over a case's players) at ordinary poses, per
-# dtype (written in the README; checked by tests/test_stress.py on every CPU backend).
-BOUNDS = {
-    "float64": {"positions_mm": 1e-6, "normals_deg": 1e-5, "textures_deg": 1e-6, "weights_rel": 1e-9},
-    "float32": {"positions_mm": 2e-3, "normals_deg": 0.05, "textures_deg": 1e-3, "weights_rel": 2e-4},
-    "float16": {"positions_mm": 0.05, "normals_deg": 0.2, "textures_deg": 0.1, "weights_rel": 3e-2},
-    "bfloat16": {"positions_mm": 0.3, "normals_deg": 1.5, "textures_deg": 0.8, "weights_rel": 1e-1},
-}
-# The temporal filter accumulates one rounding per frame: over 1000 frames at decay 0.999
-# the texture may drift by this much more (deg) than a single frame's bound.
-# (Half runtimes keep the texture in float32 at such a decay: backends.base.filter_resolves;
-# before that, float16 drifted 0.86 deg and bfloat16 7.2 deg.)
-TEMPORAL_DRIFT_DEG = {"float64": 1e-6, "float32": 0.01, "float16": 0.01, "bfloat16": 0.01}
-
+from swishbench.harness.measure.dtype_bounds import BOUNDS, TEMPORAL_DRIFT_DEG, disagreements  # noqa: F401 (stress.BOUNDS)
 
 @dataclass
 class CaseInput:
@@ -118,7 +104,7 @@ def _scaled_model(model, factor: float):
     """The model with its first layer scaled so its activation bound is ``factor`` x float16's max."""
     import dataclasses
 
-    from swishbench.kernels.mlp_bounds import FORMAT_MAX, activation_bound
+    from swishbench.backends.precision import FORMAT_MAX, activation_bound
 
     weights = [w.copy() for w in model.net_weights]
     biases = [b.copy() for b in model.net_biases]
@@ -199,8 +185,8 @@ def run_case(case: StressCase, target: Target, model, eval_set, limits, seed: in
     """One cell of the map."""
     from swishbench.backends import get_backend
     from swishbench.errors import NumericRangeError
-    from swishbench.kernels import runtime_numpy as ref
-    from swishbench.kernels.mesh_numpy import angular_error_deg
+    from swishbench.kernels import numpy_runtime as ref
+    from swishbench.kernels.numpy_mesh import angular_error_deg
 
     inp = case.build(model, eval_set, limits, np.random.default_rng(seed))
     m = inp.model or model
@@ -327,24 +313,16 @@ def load_target(path_or_scene, root=None):
 
         q = random_rotations(64, rng)
         return model, {"rotations": q}, limits, f"model {path} (no bake: no ground truth)"
-    from swishbench.harness import artifacts
-    from swishbench.harness import run as harness
-    from swishbench.harness.scene import load_scene
+    from swishbench.harness import session
+    from swishbench.harness.scene import artifacts
+    from swishbench.harness.scene.spec import load_scene
     from swishbench.pipeline.bake.bakefile import open_bake
     from swishbench.pipeline.learn.evaluate import load_eval_set
 
     scene, source = load_scene(path)
-    prepared = harness.prepare(scene, source, None, root, check_backends=False)
+    prepared = session.prepare(scene, source, None, root, check_backends=False)
     asset = scene.assets()[0]
     art = artifacts.ensure(prepared.cfg, asset, prepared.root)
     with open_bake(art.bake) as f:
         limits = f["rig/limits"][()]
     return load_model(art.model), load_eval_set(art.bake), limits, f"scene {source}, asset {asset}"
-
-
-def disagreements(result: dict) -> list[dict]:
-    """Cells that break the defined behaviour: not finite where the reference is, a refused
-    input accepted (or the reverse), or outside the per-dtype bounds at ordinary poses."""
-    return [c for c in result["cells"] if not c.get("agrees", True) or c.get("within_bounds") is False]
-
-

@@ -1,13 +1,13 @@
 """`swishbench sweep`: the speed/accuracy trade of a scene, measured point by point.
 
-Each point of the sweep (:mod:`swishbench.harness.sweep_spec`) is the scene with some
+Each point of the sweep (:mod:`swishbench.harness.scene.sweep_spec`) is the scene with some
 settings changed. Points are grouped by the models they need: a point that differs only
 in runtime settings (precision, decay, players) reuses its group's models, held-out poses
 and the machine's rates; models are cached by what produced them (the learn hash, beside
 the bake), so a repeated sweep trains nothing and says so, and points that differ only in
 the normal-map database or its VQ reuse one trained network (see
 :func:`swishbench.pipeline.learn.train.train_asset`). Every point is measured by the same code
-as ``swishbench run`` (:func:`swishbench.harness.run.measure_scene`), per backend column;
+as ``swishbench run`` (:func:`swishbench.harness.session.measure_scene`), per backend column;
 a column whose backend lacks a point's precision sits that point out, said so in the row.
 
 The result (``swishbench.sweep/1``): one row per (point, column) with the per-player cost
@@ -24,11 +24,11 @@ import time
 
 from swishbench.backends.placement import parse_placement
 from swishbench.backends.registry import get_backend
-from swishbench.harness import artifacts as art_mod
-from swishbench.harness import pareto
-from swishbench.harness.memory import MAJOR
-from swishbench.harness.scene import BackendSpec, Scene, assets_config
-from swishbench.harness.sweep_spec import AXES, SweepSpec
+from swishbench.harness.measure.memory_model import MAJOR
+from swishbench.harness.scene import artifacts as art_mod
+from swishbench.harness.scene.spec import BackendSpec, Scene, assets_config
+from swishbench.harness.scene.sweep_spec import AXES, SweepSpec
+from swishbench.harness.stats import pareto
 from swishbench.machine import machine_info
 
 SCHEMA = "swishbench.sweep/1"
@@ -169,7 +169,7 @@ def budget_answers(rows: list[dict], budget_mm: float | None, budget_us: float |
 # ----------------------------------------------------------------------------- the run
 def run_sweep(prepared, spec: SweepSpec, budget_mm=None, budget_us=None, progress=None, on_models=None) -> dict:
     """Measure every point of ``spec`` on the prepared scene's columns."""
-    from swishbench.harness import run as harness
+    from swishbench.harness import session
 
     t0 = time.perf_counter()
     scene, points = prepared.scene, spec.points()
@@ -182,19 +182,19 @@ def run_sweep(prepared, spec: SweepSpec, budget_mm=None, budget_us=None, progres
         key = model_key(values)
         if key not in groups:
             cfg = assets_config(sc, prepared.source)
-            p = harness.Prepared(sc, prepared.source, cfg, prepared.specs, prepared.root)
+            p = session.Prepared(sc, prepared.source, cfg, prepared.specs, prepared.root)
             found = {a: art_mod.locate(cfg, a, prepared.root).model_cached for a in sc.assets()}
-            arts = harness.ensure_artifacts(p)
+            arts = session.ensure_artifacts(p)
             n_cached = sum(found.values())
             trained, cached = trained + len(found) - n_cached, cached + n_cached
             if on_models:
                 on_models(values, found)
-            data = harness.load_scene_data(p, arts, rates)
+            data = session.load_scene_data(p, arts, rates)
             groups[key] = {"cfg": cfg, "data": data, "cached": all(found.values()), "arts": arts}
         group = groups[key]
         columns, skipped = point_columns(prepared.specs, values)
-        p = harness.Prepared(sc, prepared.source, group["cfg"], columns, prepared.root)
-        results = harness.measure_scene(p, group["data"], sc) if columns else []
+        p = session.Prepared(sc, prepared.source, group["cfg"], columns, prepared.root)
+        results = session.measure_scene(p, group["data"], sc) if columns else []
         for b in results:
             rows.append(column_row(i, values, b, group["data"].models, group["cached"], group["data"].evals))
         for name, why in skipped.items():

@@ -5,7 +5,7 @@ Imported only by :mod:`swishbench.backends.torch_backend` once the torch backend
 persistent tensors, never host memory; they never synchronise with the host and never
 branch on tensor values, so a whole frame can be captured in a CUDA graph and each stage
 can be wrapped with ``torch.compile``. Definitions follow
-:mod:`swishbench.kernels.runtime_numpy` (the float64 oracle); the differences are in how
+:mod:`swishbench.kernels.numpy_runtime` (the float64 oracle); the differences are in how
 things are computed, not in what:
 
 - **Compute dtype = storage dtype** everywhere, rotations and quaternion math included
@@ -313,7 +313,7 @@ def inference(weights: torch.Tensor, rotations: torch.Tensor, c: Constants, dram
     rotations' precision (float32 for half runtimes) and enter the network in its dtype."""
     q = rotations
     f = quat_log(q).reshape(q.shape[0], -1)
-    if drama != 1.0:  # scales the rotation vector, never re-wrapped (runtime_numpy.features)
+    if drama != 1.0:  # scales the rotation vector, never re-wrapped (numpy_runtime.features)
         f = f * drama
     f = torch.clamp(f, c.feature_min.to(f.dtype), c.feature_max.to(f.dtype))
     h = ((f - c.feature_mean.to(f.dtype)) / c.feature_std.to(f.dtype)).to(c.dtype)

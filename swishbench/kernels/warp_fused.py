@@ -5,7 +5,7 @@
 # one tiled GEMM per dense layer, PCA decode, forward kinematics, skinning, zeroing,
 # face normals with atomics, vertex normals, key distances, nearest key, unpack) costs
 # ~98 us a frame at 93 players on an H100. This plan runs the same stages (same
-# definitions as the float64 oracle :mod:`swishbench.kernels.runtime_numpy`) in 5
+# definitions as the float64 oracle :mod:`swishbench.kernels.numpy_runtime`) in 5
 # launches, written for latency: at 93 players a frame is a few us of work, and what
 # costs is a thread waiting on a chain of dependent memory reads. So every kernel gives
 # a thread one item, and every inner loop has a compile-time trip count and is unrolled
@@ -67,8 +67,8 @@ from typing import Any
 import numpy as np
 import warp as wp
 
-from swishbench.kernels.fused_layout import FEATURES_PAD, MAXF_ALIGN, padded_adjacency, padded_mlp, weld_adjacency
-from swishbench.kernels.fused_layout import round_up as _round_up
+from swishbench.kernels.numpy_fused_layout import FEATURES_PAD, MAXF_ALIGN, padded_adjacency, padded_mlp, weld_adjacency
+from swishbench.kernels.numpy_fused_layout import round_up as _round_up
 from swishbench.kernels.warp_runtime import ACTIVATIONS, DTYPES, N_SPINE, rotation_helpers, texel_decoder
 
 N_FEATURES = 3 * N_SPINE  # SwishNet inputs: a rotation vector per spine joint
@@ -159,7 +159,7 @@ def _build_infer(dtype, HIDDEN, K, ROWS, HPARTS):
                        f_min: wp.array(dtype=C), f_max: wp.array(dtype=C), f_mean: wp.array(dtype=C),
                        f_std: wp.array(dtype=C)):  # fmt: skip
         """Joint j's 3 network inputs: its rotation vector times the drama factor (never
-        re-wrapped through a quaternion: runtime_numpy.features), clamped to the training
+        re-wrapped through a quaternion: numpy_runtime.features), clamped to the training
         range, normalised."""
         f = quat_log(load_quat(rot, p, j))
         if use_drama != 0:

@@ -1,7 +1,7 @@
 ###########################################################################
 # Swish runtime stages in NVIDIA Warp
 #
-# The four runtime stages of :mod:`swishbench.kernels.runtime_numpy` (the float64
+# The four runtime stages of :mod:`swishbench.kernels.numpy_runtime` (the float64
 # oracle: same definitions, same order of operations where it matters) as flat
 # Warp kernels on flat arrays, one thread per output element:
 #
@@ -232,7 +232,7 @@ def _inference_kernels(S, C, module, h):
         p = wp.tid()
         for j in range(N_SPINE):
             f = quat_log(load_quat(rot, p, j))
-            if use_drama != 0:  # scales the rotation vector, never re-wrapped (runtime_numpy.features)
+            if use_drama != 0:  # scales the rotation vector, never re-wrapped (numpy_runtime.features)
                 f = f * drama
             for c in range(3):
                 k = 3 * j + c

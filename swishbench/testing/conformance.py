@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from swishbench.backends.base import RUNTIME_STAGES
-from swishbench.kernels import runtime_numpy as ref
+from swishbench.kernels import numpy_runtime as ref
 from swishbench.testing.models import random_model, random_rotations, random_textures
 
 # (players, mesh) pairs: 1, 93 and 1024 players; tiny (28) and ~4000-vertex meshes.

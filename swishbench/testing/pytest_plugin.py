@@ -49,7 +49,7 @@ class RuntimeClock:
 
 def _accuracy(rt, model, stage: str, q) -> dict:
     """The stage's outputs against the float64 reference on the round's inputs."""
-    from swishbench.kernels import runtime_numpy as ref
+    from swishbench.kernels import numpy_runtime as ref
 
     rt.synchronize()
     w = ref.inference(q, model, rt.drama)
@@ -82,7 +82,7 @@ def swishbench_stage(request):
             raise ValueError(f"swishbench_stage: unknown stage {stage!r}; stages: {', '.join(STEPS)}")
         # As `swishbench run` does, unless the environment says otherwise: idle OpenMP threads
         # sleep, numpy's BLAS runs one thread (pools of several backends share the cores).
-        from swishbench.harness.commands import apply_thread_env
+        from swishbench.thread_env import apply_thread_env
 
         thread_env = apply_thread_env()
         from swishbench.backends import get_backend

@@ -16,18 +16,17 @@ from swishbench.pipeline.bake.garment import GameMesh, SimMesh, build_sim_mesh, 
 from swishbench.pipeline.bake.normalmap import UVRasterizer
 from swishbench.rig import JointLimits, Skeleton, angles_to_quats, skin, skin_weights
 
-
 KINEMATICS_CHUNK = 256  # poses per kinematics task
 
 
 def _compiled_kinematics():
-    """kernels.kinematics_numba where numba is installed (imported on first use), else None."""
+    """kernels.numba_kinematics where numba is installed (imported on first use), else None."""
     if not hasattr(_compiled_kinematics, "module"):
         try:
-            from swishbench.kernels import kinematics_numba
+            from swishbench.kernels import numba_kinematics
         except ImportError:
-            kinematics_numba = None
-        _compiled_kinematics.module = kinematics_numba
+            numba_kinematics = None
+        _compiled_kinematics.module = numba_kinematics
     return _compiled_kinematics.module
 
 
@@ -84,7 +83,7 @@ class AssetSetup:
         """Kinematic state for poses (S, B, 4, 2): pins and posed colliders with leading (S, B).
 
         The S x B poses are split over a thread pool, each chunk one compiled ``nogil`` pass
-        (kernels/kinematics_numba.py) where numba is installed, else numpy (which releases
+        (kernels/numba_kinematics.py) where numba is installed, else numpy (which releases
         the GIL only inside its operations): on a GPU bake this host work would otherwise
         outlast the solver.
         """
@@ -132,7 +131,7 @@ class AssetSetup:
         rot = nearest_rotations(blend)
         caps = caps.reshape(n, -1, 2, 3)
         posed = PosedColliders(caps, centers, rot)
-        push_out(pins, rest, posed, self.config.solver.thickness)  # xpbd_numba.push_out: serial, nogil
+        push_out(pins, rest, posed, self.config.solver.thickness)  # numba_xpbd.push_out: serial, nogil
         return {"pins": pins, "capsules": caps, "box_centers": centers, "box_rot": rot}
 
     # ------------------------------------------------------------------ normal maps

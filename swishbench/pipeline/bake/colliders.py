@@ -119,13 +119,13 @@ def signed_distance(points: np.ndarray, rest: RestColliders, posed: PosedCollide
 def push_out(points: np.ndarray, rest: RestColliders, posed: PosedColliders, thickness: float) -> None:
     """Move points (B, N, 3) in place to at least ``thickness`` off every posed collider.
 
-    Compiled (``xpbd_numba.push_out``, the same bits) where numba is installed, else numpy."""
+    Compiled (``numba_xpbd.push_out``, the same bits) where numba is installed, else numpy."""
     try:
-        from swishbench.kernels import xpbd_numba
+        from swishbench.kernels import numba_xpbd
     except ImportError:
-        xpbd_numba = None
-    if xpbd_numba is not None and points.dtype == np.float64:
-        xpbd_numba.push_out(points, np.asarray(rest.radii, np.float64), np.asarray(rest.box_half, np.float64).reshape(-1, 3),
+        numba_xpbd = None
+    if numba_xpbd is not None and points.dtype == np.float64:
+        numba_xpbd.push_out(points, np.asarray(rest.radii, np.float64), np.asarray(rest.box_half, np.float64).reshape(-1, 3),
                             np.ascontiguousarray(posed.capsules, np.float64),
                             np.ascontiguousarray(posed.box_centers, np.float64).reshape(len(points), -1, 3),
                             np.ascontiguousarray(posed.box_rot, np.float64).reshape(len(points), -1, 3, 3), float(thickness))
@@ -135,7 +135,7 @@ def push_out(points: np.ndarray, rest: RestColliders, posed: PosedColliders, thi
 
 def push_out_numpy(points: np.ndarray, rest: RestColliders, posed: PosedColliders, thickness: float) -> None:
     """:func:`push_out` in numpy (without numba, and the reference its kernel is tested against)."""
-    from swishbench.kernels import xpbd_numpy as k
+    from swishbench.kernels import numpy_xpbd as k
 
     free = np.ones(points.shape[:2], dtype=bool)
     before = points.copy()  # with no friction, the previous positions only feed a no-op

@@ -17,7 +17,7 @@ import trimesh
 
 from swishbench.config import GarmentConfig
 from swishbench.errors import ConfigError
-from swishbench.kernels.mesh_numpy import vertex_normals  # noqa: F401  (re-exported)
+from swishbench.kernels.numpy_mesh import vertex_normals  # noqa: F401  (re-exported)
 from swishbench.pipeline.bake.colliders import PosedColliders, RestColliders, signed_distance
 
 

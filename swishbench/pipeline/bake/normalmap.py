@@ -23,7 +23,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from swishbench.errors import SwishbenchError
-from swishbench.kernels.mesh_numpy import angular_error_deg  # noqa: F401 (re-exported)
+from swishbench.kernels.numpy_mesh import angular_error_deg  # noqa: F401 (re-exported)
 
 __all__ = ["UVRasterizer", "spectral_gradient", "finite_difference_gradient", "tangent_normals",
            "angular_error_deg", "fft_backend_name", "fft2", "radial_power_spectrum"]

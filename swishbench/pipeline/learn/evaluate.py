@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from swishbench.kernels import runtime_numpy as rt
+from swishbench.kernels import numpy_runtime as rt
+from swishbench.kernels.numpy_mesh import angular_error_deg
 from swishbench.pipeline.bake.bakefile import open_bake, read_rows
-from swishbench.kernels.mesh_numpy import angular_error_deg
 
 
 def load_eval_set(bake_path, split: int = 1) -> dict:

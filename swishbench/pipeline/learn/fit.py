@@ -13,8 +13,8 @@ import numpy as np
 
 from swishbench.config import LearnConfig
 from swishbench.errors import SwishbenchError
-from swishbench.kernels.runtime_numpy import dequantize, features, mlp
-from swishbench.kernels.mesh_numpy import angular_error_deg
+from swishbench.kernels.numpy_mesh import angular_error_deg
+from swishbench.kernels.numpy_runtime import dequantize, features, mlp
 from swishbench.pipeline.bake.normalmap import radial_power_spectrum
 
 
