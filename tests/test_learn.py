@@ -53,7 +53,7 @@ def test_mlp_learns_a_smooth_target_and_is_deterministic():
     rel = np.sqrt(np.mean((net.predict(q_test) - y_test) ** 2)) / y_test.std()
     assert rel < SYNTHETIC_REL_RMSE
     again = learn.train_network(q, y, cfg)
-    for a, b in zip(net.weights + net.biases, again.weights + again.biases):
+    for a, b in zip(net.net_weights + net.net_biases, again.net_weights + again.net_biases):
         np.testing.assert_array_equal(a, b)
 
 

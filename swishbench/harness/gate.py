@@ -42,8 +42,13 @@ from swishbench.errors import SwishbenchError
 from swishbench.harness.records.reader import ResultSet, load
 from swishbench.harness.stats import compare as cmp_mod
 
+# The code that takes the samples: where a base and its head differ in it, a ratio includes
+# a change of method. Both layouts' paths: a base from before the harness's folders kept it
+# in the old files, and a file that only moved (git's rename, unchanged) is no change.
 MEASUREMENT_CODE = ("swishbench/harness/measure/timing.py", "swishbench/harness/measure/columns.py",
-                    "swishbench/harness/gate_worker.py")
+                    "swishbench/harness/gate_worker.py", "swishbench/cli/gate_worker.py", "swishbench/thread_env.py")
+MEASUREMENT_CODE_BEFORE_FOLDERS = ("swishbench/harness/timing.py", "swishbench/harness/measure.py",
+                                   "swishbench/harness/commands.py")
 ORDER = ("base", "head", "head", "base")  # ABBA: a linear drift cancels within each block
 PAIRED_MIN = 40  # pairs of rounds before a verdict (benchmarks/gate_statistics.py)
 PAIRS_PER_BLOCK = 5  # pairs one pair of worker processes measures before both are restarted
@@ -220,9 +225,14 @@ def process_medians(results: list[ResultSet]) -> ResultSet:
 
 def method_changed(repo: Path, base: str) -> list[str]:
     """The measurement-code files that differ between the base and the working tree."""
-    r = subprocess.run(["git", "diff", "--name-only", base, "--", *MEASUREMENT_CODE], cwd=repo,
-                       capture_output=True, text=True)
-    return [line for line in r.stdout.splitlines() if line.strip()]
+    r = subprocess.run(["git", "diff", "--find-renames", "--name-status", base, "--", *MEASUREMENT_CODE,
+                        *MEASUREMENT_CODE_BEFORE_FOLDERS], cwd=repo, capture_output=True, text=True)
+    changed = []
+    for line in r.stdout.splitlines():
+        status, *paths = line.split("\t")
+        if status != "R100":  # moved and identical is the same method
+            changed.append(paths[-1])
+    return changed
 
 
 def preflight(base_rev: str, repo_dir: Path | None = None, allow_dirty: bool = False) -> tuple[Path, str]:

@@ -18,16 +18,17 @@ from swishbench.harness.scene.players import asset_players, stage_players
 
 def make_plan(prepared) -> dict:
     scene, cfg = prepared.scene, prepared.cfg
-    assets = []
+    assets, dims = [], {}
     for ap in asset_players(scene):
         found = artifacts.locate(cfg, ap.asset, prepared.root)
+        dims[ap.asset] = memory_model.AssetDims.from_config(cfg, artifacts.game_vertices(cfg, found))
         assets.append({"asset": ap.asset, "players": ap.count, "mesh_players": ap.layout.mesh,
                        "normal_players": ap.layout.normals, "stages": list(ap.layout.stages),
                        "bake": "cached" if found.bake_cached else "to bake",
                        "model": "cached" if found.model_cached else "to train",
                        "directory": str(found.directory)})
     counts = stage_players(asset_players(scene))
-    rows = memory_model.memory_model(scene, cfg)
+    rows = memory_model.memory_model(scene, dims)
     return {
         "schema": "swishbench.plan/1",
         "scene": {"name": scene.scene.name, "source": str(prepared.source), "players": scene.total_players},

@@ -16,6 +16,7 @@ from dataclasses import asdict, dataclass
 
 from swishbench.backends.base import ALLOCATION_NAMES
 from swishbench.config import Config
+from swishbench.harness.scene.artifacts import tube_vertices
 from swishbench.harness.scene.spec import NEEDS_MESH, NEEDS_NORMALS, TEXTURE_FORMATS, Scene
 
 _ITEMSIZE = {"float64": 8, "float32": 4, "float16": 2, "bfloat16": 2}
@@ -35,16 +36,6 @@ class AllocationRow:
 
     def as_dict(self) -> dict:
         return {**asdict(self), "total_bytes": self.total_bytes}
-
-
-def game_vertices(cfg: Config) -> int:
-    """In-game vertices of the asset garment (the tube's grid with its UV seam, or a user mesh)."""
-    g = cfg.garment
-    if g.mesh:
-        from swishbench.pipeline.bake.garment import load_user_mesh
-
-        return len(load_user_mesh(g.mesh).rest)
-    return (g.around + 1) * g.rings
 
 
 def vq_db_bytes(maps: int, height: int, width: int, block: int, codebook: int) -> int:
@@ -83,11 +74,17 @@ class AssetDims:
     vq_codebook: int
 
     @classmethod
-    def from_config(cls, cfg: Config) -> "AssetDims":
-        """What the asset config will produce (before anything is baked)."""
+    def from_config(cls, cfg: Config, vertices: int | None = None) -> "AssetDims":
+        """What the asset config will produce (before anything is trained). ``vertices``:
+        the in-game mesh's, as its bake holds them (:func:`swishbench.harness.scene.artifacts.game_vertices`);
+        the built-in tube's are known from the config alone."""
+        if vertices is None:
+            if cfg.garment.mesh:
+                raise ValueError(f"garment.mesh = {cfg.garment.mesh!r}: a user mesh's vertex count comes from its "
+                                 "artifact (artifacts.game_vertices), not from the config")
+            vertices = tube_vertices(cfg)
         lc, nm = cfg.learn, cfg.normal_map
-        return cls(game_vertices(cfg), nm.height, nm.width, lc.components, lc.database_size, lc.vq_block,
-                   lc.vq_codebook)
+        return cls(vertices, nm.height, nm.width, lc.components, lc.database_size, lc.vq_block, lc.vq_codebook)
 
     @classmethod
     def from_model(cls, model) -> "AssetDims":

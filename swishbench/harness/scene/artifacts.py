@@ -70,6 +70,27 @@ def locate(cfg: Config, asset: str, root: Path) -> AssetArtifacts:
     return AssetArtifacts(asset, directory, bake, model, bake_cached, model_cached)
 
 
+def tube_vertices(cfg: Config) -> int:
+    """In-game vertices of the built-in tube garment: its grid with the UV seam's column."""
+    g = cfg.garment
+    return (g.around + 1) * g.rings
+
+
+def game_vertices(cfg: Config, found: AssetArtifacts) -> int:
+    """In-game vertices of the asset's garment: what its cached bake holds, else what
+    baking it will give (the tube's grid from the config, a user mesh as the bake loads it)."""
+    if found.bake_cached:
+        from swishbench.pipeline.bake.bakefile import open_bake
+
+        with open_bake(found.bake) as f:
+            return int(f["game/rest"].shape[0])
+    if not cfg.garment.mesh:
+        return tube_vertices(cfg)
+    from swishbench.pipeline.bake.garment import load_user_mesh
+
+    return len(load_user_mesh(cfg.garment.mesh).rest)
+
+
 def ensure(cfg: Config, asset: str, root: Path, bake_progress=None, train_progress=None) -> AssetArtifacts:
     """Bake and train ``asset`` unless cached; returns where its artifacts are. A cached
     asset needs only its two files: the bake and learn phases are imported only to build."""

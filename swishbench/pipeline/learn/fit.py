@@ -14,8 +14,9 @@ import numpy as np
 from swishbench.config import LearnConfig
 from swishbench.errors import SwishbenchError
 from swishbench.kernels.numpy_mesh import angular_error_deg
-from swishbench.kernels.numpy_runtime import dequantize, features, mlp
+from swishbench.kernels.numpy_runtime import dequantize, features
 from swishbench.pipeline.bake.normalmap import radial_power_spectrum
+from swishbench.pipeline.learn.model import NetworkWeights
 
 
 # ----------------------------------------------------------------------------- PCA
@@ -52,22 +53,12 @@ def fit_pca(x: np.ndarray, components: int) -> PCA:
 
 # ----------------------------------------------------------------------------- SwishNet
 @dataclass
-class Network:
-    weights: list[np.ndarray]
-    biases: list[np.ndarray]
-    activation: str
-    weight_scale: float
-    feature_mean: np.ndarray
-    feature_std: np.ndarray
-    feature_min: np.ndarray
-    feature_max: np.ndarray
+class Network(NetworkWeights):
+    """A trained SwishNet with its training's history."""
+
     epochs_run: int
     best_epoch: int
     history: list[tuple[float, float]]  # (train, val) loss per epoch
-
-    def predict(self, rotations: np.ndarray) -> np.ndarray:
-        f = np.clip(features(rotations), self.feature_min, self.feature_max)
-        return mlp((f - self.feature_mean) / self.feature_std, self.weights, self.biases, self.activation) * self.weight_scale
 
 
 def _torch_activation(name: str):
@@ -138,8 +129,8 @@ def train_network(rotations: np.ndarray, targets: np.ndarray, cfg: LearnConfig, 
     net.load_state_dict(best_state)
     linears = [m for m in net if isinstance(m, torch.nn.Linear)]
     return Network(
-        weights=[m.weight.detach().double().numpy().copy() for m in linears],
-        biases=[m.bias.detach().double().numpy().copy() for m in linears],
+        net_weights=[m.weight.detach().double().numpy().copy() for m in linears],
+        net_biases=[m.bias.detach().double().numpy().copy() for m in linears],
         activation=cfg.activation, weight_scale=scale, feature_mean=f_mean, feature_std=f_std,
         feature_min=feats.min(0), feature_max=feats.max(0), epochs_run=epoch, best_epoch=best_epoch,
         history=history,

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -29,6 +29,7 @@ import numpy as np
 from swishbench import __version__
 from swishbench.errors import SwishbenchError
 from swishbench.h5io import commit, dataset, open_checked
+from swishbench.kernels.numpy_runtime import features, mlp
 from swishbench.rig import Skeleton
 
 if TYPE_CHECKING:
@@ -43,11 +44,10 @@ class ModelFileError(SwishbenchError):
 
 
 @dataclass
-class SwishModel:
-    asset: str
-    pca_mean: np.ndarray
-    pca_basis: np.ndarray
-    pca_explained: np.ndarray
+class NetworkWeights:
+    """SwishNet as inference needs it: its layers (out, in), activation, the outputs' scale to
+    PCA weights [m], and the features' normalisation and clamp box [rad]."""
+
     net_weights: list[np.ndarray]
     net_biases: list[np.ndarray]
     activation: str
@@ -56,6 +56,27 @@ class SwishModel:
     feature_std: np.ndarray
     feature_min: np.ndarray
     feature_max: np.ndarray
+
+    def predict(self, rotations: np.ndarray) -> np.ndarray:
+        """PCA weights (T, K) [m] of rotations (T, 4, 4), in float64 (the reference)."""
+        f = np.clip(features(rotations), self.feature_min, self.feature_max)
+        h = (f - self.feature_mean) / self.feature_std
+        return mlp(h, self.net_weights, self.net_biases, self.activation) * self.weight_scale
+
+    def network_fields(self) -> dict:
+        """This network's fields by name (to build a model or a network from another)."""
+        return {f.name: getattr(self, f.name) for f in fields(NetworkWeights)}
+
+
+@dataclass
+class SwishModel(NetworkWeights):
+    """Everything the runtime needs of one asset: the network, the PCA basis, the normal-map
+    database and its VQ, the in-game mesh and its skinning."""
+
+    asset: str
+    pca_mean: np.ndarray
+    pca_basis: np.ndarray
+    pca_explained: np.ndarray
     db_keys: np.ndarray
     db_pose_index: np.ndarray
     vq_codebook: np.ndarray

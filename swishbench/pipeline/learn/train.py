@@ -62,14 +62,14 @@ def save_network(net: learn.Network, path: Path) -> None:
 
     tmp = path.with_name(path.name + ".tmp")
     with h5py.File(tmp, "w", track_order=False) as f:
-        for k, (w, b) in enumerate(zip(net.weights, net.biases)):
+        for k, (w, b) in enumerate(zip(net.net_weights, net.net_biases)):
             dataset(f, f"weight_{k}", data=w)
             dataset(f, f"bias_{k}", data=b)
         for name in ("feature_mean", "feature_std", "feature_min", "feature_max"):
             dataset(f, name, data=getattr(net, name), unit="rad (rotation-vector features)")
         dataset(f, "history", data=np.asarray(net.history, dtype=np.float64).reshape(-1, 2),
                 unit="(train, val) loss per epoch")
-        f.attrs.update(format=NETWORK_FORMAT, format_version=NETWORK_VERSION, layers=len(net.weights),
+        f.attrs.update(format=NETWORK_FORMAT, format_version=NETWORK_VERSION, layers=len(net.net_weights),
                        activation=net.activation, weight_scale=net.weight_scale, epochs_run=net.epochs_run,
                        best_epoch=net.best_epoch)
     commit(tmp, path)
@@ -87,7 +87,7 @@ def load_network(path: Path) -> learn.Network | None:
                 return None
             layers = int(f.attrs["layers"])
             return learn.Network(
-                weights=[f[f"weight_{k}"][()] for k in range(layers)], biases=[f[f"bias_{k}"][()] for k in range(layers)],
+                net_weights=[f[f"weight_{k}"][()] for k in range(layers)], net_biases=[f[f"bias_{k}"][()] for k in range(layers)],
                 activation=str(f.attrs["activation"]), weight_scale=float(f.attrs["weight_scale"]),
                 feature_mean=f["feature_mean"][()], feature_std=f["feature_std"][()],
                 feature_min=f["feature_min"][()], feature_max=f["feature_max"][()],
@@ -132,9 +132,7 @@ def train_asset(cfg: Config, asset: str, out_dir: Path, progress=None, bake_prog
     asset_hash, _ = asset_identity(cfg, asset)
     model = SwishModel(
         asset=asset, pca_mean=pca.mean, pca_basis=pca.basis, pca_explained=pca.explained,
-        net_weights=net.weights, net_biases=net.biases, activation=net.activation,
-        weight_scale=net.weight_scale, feature_mean=net.feature_mean, feature_std=net.feature_std,
-        feature_min=net.feature_min, feature_max=net.feature_max, db_keys=true_w[db_rows],
+        **net.network_fields(), db_keys=true_w[db_rows],
         db_pose_index=data["index"][db_rows].astype(np.int64), vq_codebook=vq.codebook, vq_indices=vq.indices,
         map_shape=db_maps.shape[1:3], rest=data["rest"], faces=data["faces"], weld=data["weld"],
         skin_weights=data["skin_weights"], joint_heights=data["joint_heights"],
