@@ -10,7 +10,7 @@ the target pose held; the largest vertex displacement over them says whether a p
 rest or still moving (a slow limit cycle under the speed threshold). It starts from the last
 frame's velocity (the solver's substep velocity is not returned), an approximation.
 
-    python benchmarks/settle_flags.py --config bench_configs/quick.toml \\
+    python benchmarks/settle_flags.py --config bench_configs/assets/quick.toml \\
         [--assets default_flak,heavy_body] [--poses 64] [--set solver.bend_compliance=1e-4] \\
         [--map-size 16] [--drift 32] [--label before] [--json results/settle_dev-2core.json]
 
@@ -230,7 +230,7 @@ def settle_flags(cfg, asset: str, n_poses: int | None, backend: str, drift_frame
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--config", default="bench_configs/quick.toml")
+    ap.add_argument("--config", default="bench_configs/assets/quick.toml")
     ap.add_argument("--assets", default="default_body,default_backplate,default_flak,heavy_body,heavy_backplate")
     ap.add_argument("--poses", type=int, default=None, help="bake only N poses spread over the preset's poses")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",

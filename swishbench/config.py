@@ -1,6 +1,6 @@
 """Bake configuration: TOML files validated by pydantic models.
 
-A bake config names the assets to bake (presets from ``bench_configs/assets.toml`` or
+A bake config names the assets to bake (presets from ``bench_configs/assets/assets.toml`` or
 assets defined in the config itself) and the settings of each phase. Every key has a
 unit in its description. Unknown keys, wrong types and out-of-range values are rejected
 with a message naming the file, the key and what is allowed.
@@ -11,7 +11,9 @@ from __future__ import annotations
 import hashlib
 import json
 import re
+import sys
 import tomllib
+import warnings
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -240,16 +242,118 @@ class Config(Strict):
         return json.dumps(self.model_dump(mode="json"), sort_keys=True, separators=(",", ":"))
 
 
-# ----------------------------------------------------------------------------- loading
+# ----------------------------------------------------------------------------- shipped specs
+# bench_configs/ holds one folder per kind of file: the scenes of `swishbench run` (sweep,
+# plan, stress, gate), the asset configs of `swishbench bake` / `train` (with assets.toml,
+# the presets every config is merged over), and the performance gate's accepted
+# regressions. A shipped file is named by its file name alone (``quick.toml``).
+SCENES, ASSETS, GATE = "scenes", "assets", "gate"
+FOLDERS = {SCENES: "scene", ASSETS: "config", GATE: "accepted regressions"}  # folder -> what its files are
+PRESETS = "assets.toml"
+ACCEPTED_REGRESSIONS = "accepted_regressions.toml"
+
+# The files that sat in bench_configs/ itself before it was split into folders, and the
+# folder each went to. A path to the old place (bench_configs/quick.toml, in a checkout or
+# in an installed package) still loads, from the new place, with a MovedSpecWarning, for
+# one release: delete this table and _moved() in the next.
+MOVED = {
+    **dict.fromkeys(("cpu93.toml", "default_scene.toml", "dispatch93.toml", "gate.toml", "madden21.toml",
+                     "one_player.toml", "swish93.toml", "tradeoff.toml", "tradeoff_gpu.toml"), SCENES),
+    **dict.fromkeys(("assets.toml", "gate_assets.toml", "production.toml", "quick.toml", "swish5.toml"), ASSETS),
+    ACCEPTED_REGRESSIONS: GATE,
+}
+# The modules that resolve a user's path: the warning names the line that called them.
+_RESOLVERS = frozenset({__name__, "swishbench.harness.scene.spec"})
+
+
+class MovedSpecWarning(FutureWarning):
+    """A shipped spec named by its path from before bench_configs/ was split into folders.
+    A FutureWarning, which Python shows by default (on the command line too), where a
+    DeprecationWarning is shown only for code run as ``__main__``."""
+
+
 def presets_dir() -> Path:
-    """The directory of the shipped TOML specs (installed wheel or source checkout)."""
+    """The directory of the shipped TOML specs, ``bench_configs/`` with its folders
+    (installed wheel or source checkout)."""
     here = Path(__file__).resolve().parent
     for candidate in (here / "bench_configs", here.parent / "bench_configs"):
-        if (candidate / "assets.toml").is_file():
+        if (candidate / ASSETS / PRESETS).is_file():
             return candidate
-    raise ConfigError(f"bench_configs/assets.toml not found beside {here}")
+    raise ConfigError(f"bench_configs/{ASSETS}/{PRESETS} not found beside {here}")
 
 
+def shipped(folder: str) -> list[str]:
+    """The names of the shipped files of one folder of ``bench_configs/``."""
+    return sorted(p.name for p in (presets_dir() / folder).glob("*.toml"))
+
+
+def resolve_spec(path: str | Path, folder: str) -> Path:
+    """The file a user named: the path as given where it exists; else a path from before
+    the split into folders (``bench_configs/quick.toml``: the file at its new place, with a
+    :class:`MovedSpecWarning`); else a shipped spec, by its name (``quick.toml``: looked up
+    in ``bench_configs/<folder>/`` first, then in the other folders) or by its path in
+    ``bench_configs/`` (``assets/quick.toml``). Otherwise the path as given, which the
+    caller reports missing (:func:`missing_spec`)."""
+    path = Path(path)
+    if path.exists():
+        return path
+    moved = _moved(path)
+    if moved is not None:
+        return moved
+    if not path.is_absolute():
+        root = presets_dir()
+        others = [root / f / path for f in FOLDERS if f != folder]
+        for candidate in (root / folder / path, *others, root / path):
+            if candidate.is_file():
+                return candidate
+    return path
+
+
+def _moved(path: Path) -> Path | None:
+    """Where a shipped file that ``path`` names at its place before the split into folders
+    is now (``X/bench_configs/quick.toml`` -> ``X/bench_configs/assets/quick.toml``: the same
+    tree's file), saying so with a :class:`MovedSpecWarning`; None for any other path."""
+    folder = MOVED.get(path.name)
+    if folder is None or path.parent.name != "bench_configs":
+        return None
+    new = path.parent / folder / path.name
+    if not new.is_file():
+        return None
+    warnings.warn(f"{path} moved to {new}; the old path stops loading in the next release (the name alone, "
+                  f"{path.name}, finds it in either layout)", MovedSpecWarning, stacklevel=_caller_level())
+    return new
+
+
+def _caller_level() -> int:
+    """The ``stacklevel`` of the first frame outside the resolving modules, for the warning
+    raised by the function that calls this one."""
+    frame, level = sys._getframe(1), 1
+    while frame is not None and frame.f_globals.get("__name__") in _RESOLVERS:
+        frame, level = frame.f_back, level + 1
+    return level
+
+
+def missing_spec(path: Path, folder: str, what: str | None = None) -> ConfigError:
+    """The error for a file that is neither a path nor a shipped spec: it names the file and
+    the shipped ones (and their folder)."""
+    what = what or FOLDERS[folder]
+    return ConfigError(f"{path}: no such {what} file; neither a path (from {Path.cwd()}) nor the name of a shipped "
+                       f"{what}: those in {presets_dir() / folder} are {', '.join(shipped(folder))}")
+
+
+def accepted_regressions_path(tree: Path) -> Path:
+    """The accepted regressions of a source tree (a checkout, the gate's worktree of its
+    base revision, or an installed package's directory, which holds ``bench_configs/``):
+    ``bench_configs/gate/accepted_regressions.toml``, else the file at its place before the
+    split into folders, ``bench_configs/accepted_regressions.toml`` (an older revision's
+    tree: no warning, that tree is as it was committed). Where neither exists, the new path
+    (``load_accepted`` reads a missing file as no entries)."""
+    root = Path(tree) / "bench_configs"
+    new, old = root / GATE / ACCEPTED_REGRESSIONS, root / ACCEPTED_REGRESSIONS
+    return old if not new.is_file() and old.is_file() else new
+
+
+# ----------------------------------------------------------------------------- loading
 def _read_toml(path: Path, what: str = "config") -> dict:
     try:
         with open(path, "rb") as f:
@@ -312,7 +416,7 @@ def parse_config(data: dict, source: str | Path = "<config>", base_dir: Path | N
 
     Relative paths (``poses.file``, ``garment.mesh``) are taken from ``base_dir``.
     """
-    presets = _read_toml(presets_dir() / "assets.toml")
+    presets = _read_toml(presets_dir() / ASSETS / PRESETS)
     merged = {k: dict(v) if isinstance(v, dict) else v for k, v in data.items()}
     if base_dir is not None:
         for table, key in (("poses", "file"), ("garment", "mesh")):
@@ -330,10 +434,11 @@ def parse_config(data: dict, source: str | Path = "<config>", base_dir: Path | N
 
 
 def load_config(path: str | Path) -> Config:
-    """Read and validate a bake config TOML file."""
-    path = Path(path)
-    if not path.exists() and (presets_dir() / path).exists():
-        path = presets_dir() / path  # allow "quick.toml" to mean the shipped spec
+    """Read and validate a bake config TOML file: a path, or the name of a shipped config
+    (``quick.toml``; :func:`resolve_spec`)."""
+    path = resolve_spec(path, ASSETS)
+    if not path.exists():
+        raise missing_spec(path, ASSETS)
     return parse_config(_read_toml(path), path, base_dir=path.parent)
 
 

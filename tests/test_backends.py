@@ -2,6 +2,7 @@
 
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -160,3 +161,171 @@ def test_every_backend_stores_the_references_rotations_and_refuses_bad_ones_keep
             with pytest.raises(PoseError, match=rf"player {players - 1}, joint \w+: {message}"):
                 rt.set_rotations(broken)
             np.testing.assert_array_equal(rt.read("rotations"), want)  # the last good frame stays
+
+
+# ----------------------------------------------------------------------------- overrides
+# A runtime that subclasses a built-in one and overrides a stage method must be timed as
+# itself: every path a harness times (stage_sequence's steps, frame) runs the override.
+OVERRIDE_CONFIGS = {  # (players, options): each fast path of the backend's CPU runtime
+    "numba": [(1, {}),  # the one-call frame (numba_runtime.frame_serial)
+              (93, {"serial": False}),  # parallel kernels
+              (32, {"lanes": True, "threads": 1})],  # SIMD-lane kernels in a pool of option threads
+    "torch": [(3, {})],
+    "warp": [(3, {}), (3, {"fused": True})],
+}
+
+
+def _counting_backend(name: str, stage: str, calls: list):
+    """Backend ``name`` whose runtime class is a subclass overriding ``stage`` (the
+    parent's stage, then a count in ``calls``), as a plugin would write it."""
+    base = get_backend(name)
+
+    def override(self):
+        getattr(super(counting, self), stage)()
+        calls.append(stage)
+
+    counting = type(f"Counting{stage.title()}Runtime", (base.runtime_class,), {stage: override})
+    return type(f"Counting{stage.title()}Backend", (type(base),), {"runtime_class": counting})()
+
+
+@pytest.mark.parametrize("stage", ["inference", "deform", "select", "unpack"])
+@pytest.mark.parametrize("name", ["numba", "torch", "warp"])
+def test_an_overridden_stage_method_runs_in_every_timed_path(name, stage):
+    """Each step of stage_sequence() calls the override once where it is that stage and
+    never elsewhere, frame() calls it once, and the frame writes the parent runtime's bits."""
+    from swishbench.testing import random_rotations, random_textures
+
+    pytest.importorskip(name)
+    model = random_model("tiny", seed=10)
+    calls: list = []
+    backend, plain = _counting_backend(name, stage, calls), get_backend(name)
+    for players, options in OVERRIDE_CONFIGS[name]:
+        rng = np.random.default_rng(players)
+        rotations, textures = random_rotations(players, rng), random_textures(players, model, rng)
+        rt = backend.runtime(model, "cpu", "float32", players, options=options)
+        assert type(rt).stage_overrides() == (stage,)
+        assert calls == [], "construction (warm-up on dummy players) must not run the stage on the real buffers"
+        rt.set_rotations(rotations)
+        rt.write("textures", textures)
+        for step, run in rt.stage_sequence():
+            calls.clear()
+            run()
+            assert calls == ([stage] if step == stage else []), f"{name} P={players} {options}: step {step}"
+        calls.clear()
+        rt.poison()
+        rt.set_rotations(rotations)
+        rt.write("textures", textures)
+        rt.frame()
+        assert calls == [stage], f"{name} P={players} {options}: frame() ran the override {len(calls)} times"
+        ref_rt = plain.runtime(model, "cpu", "float32", players, options=options)
+        ref_rt.poison()
+        ref_rt.set_rotations(rotations)
+        ref_rt.write("textures", textures)
+        ref_rt.frame()
+        for out in ref_rt.OUTPUTS:
+            np.testing.assert_array_equal(rt.read(out), ref_rt.read(out), err_msg=f"{name} P={players} {out}")
+        calls.clear()
+
+
+def test_a_runtime_that_overrides_nothing_keeps_numbas_pre_bound_steps():
+    """No override: stage_sequence() hands out the pre-bound kernel calls themselves and a
+    small full batch keeps its one-call frame (the fast paths, unchanged)."""
+    pytest.importorskip("numba")
+    from swishbench.backends.numba_backend import NumbaRuntime
+
+    assert NumbaRuntime.stage_overrides() == ()
+    rt = get_backend("numba").runtime(random_model("tiny", seed=11), "cpu", "float32", 1)
+    assert rt._frame_args is not None
+    assert all(run is rt._stage_calls[s] for s, run in rt.stage_sequence())
+    calls: list = []
+    sub = _counting_backend("numba", "deform", calls).runtime(random_model("tiny", seed=11), "cpu", "float32", 1)
+    steps = dict(sub.stage_sequence())
+    assert all(steps[s] is sub._stage_calls[s] for s in ("inference", "select", "unpack"))  # the others stay fast
+
+
+def test_a_runtime_must_implement_each_stage_or_run():
+    """The stage methods' default dispatches to _run(stage); a runtime with neither is
+    refused at construction, naming the class and the stage."""
+    from swishbench.backends.base import Runtime
+    from swishbench.backends.numpy_backend import NumpyRuntime
+
+    class NoUnpack(NumpyRuntime):
+        unpack = Runtime.unpack  # the default, which needs a _run NumpyRuntime does not have
+
+    with pytest.raises(TypeError, match=r"NoUnpack implements neither unpack\(\) nor _run\(stage\)"):
+        NoUnpack(get_backend("numpy"), random_model("tiny", seed=12), "cpu", "float64", 2)
+
+
+SUBCLASS_PLUGIN = "subclass-example"
+
+
+def _subclass_plugin():
+    """The subclass example plugin's backend, or a skip saying how to install it."""
+    try:
+        info = probe(SUBCLASS_PLUGIN)
+    except SwishbenchError:
+        info = None
+    if info is None or (not info.available and "No module named 'swishbench_subclass_example'" in info.reason):
+        pytest.skip("subclass example plugin not installed "
+                    "(pip install -e plugins/swishbench-subclass-example)")
+    assert info.available, info.reason
+    return get_backend(SUBCLASS_PLUGIN)
+
+
+@pytest.mark.parametrize("players", [1, 93])
+def test_the_subclass_plugins_deform_is_what_its_steps_and_frame_run(players):
+    """The plugin (plugins/swishbench-subclass-example: numba's runtime, deform overridden)
+    is found by its entry point, and its override runs through each timed path."""
+    from swishbench.testing import random_rotations
+
+    backend = _subclass_plugin()
+    assert probe(SUBCLASS_PLUGIN).target == "swishbench_subclass_example:SubclassBackend"
+    rt = backend.runtime(random_model("tiny", seed=13), "cpu", "float32", players)
+    rt.set_rotations(random_rotations(players, np.random.default_rng(3)))
+    assert rt.deform_calls == 0
+    steps = dict(rt.stage_sequence())
+    steps["deform"]()
+    assert rt.deform_calls == 1, "stage_sequence()'s deform step bypassed the override"
+    for s in ("inference", "select", "unpack"):
+        steps[s]()
+    assert rt.deform_calls == 1
+    rt.frame()
+    assert rt.deform_calls == 2, "frame() bypassed the override"
+
+
+def test_the_harness_times_the_subclass_plugins_slower_deform():
+    """Through the harness's own column steps (measure/columns.py: warm-up, calibration,
+    timed rounds), a deform that sleeps 2 ms a call measures >= 2 ms a call, as does the
+    frame; the step callables ran the override."""
+    from swishbench.harness.measure.columns import (
+        prepare_columns,
+        run_rounds,
+        step_stats,
+    )
+    from swishbench.harness.scene.players import asset_players, stage_players
+    from swishbench.harness.scene.spec import parse_scene
+    from swishbench.testing import random_rotations
+
+    _subclass_plugin()
+    sleep_ms = 2.0
+    scene = parse_scene({
+        "scene": {"assets_config": str(Path(__file__).parent / "data" / "tiny.toml")},
+        "players": [{"asset": "default_body", "features": "full", "count": 4}],
+        "backends": [{"placement": f"{SUBCLASS_PLUGIN}:cpu", "precision": "float32",
+                      "options": {SUBCLASS_PLUGIN: {"deform_sleep_ms": sleep_ms}}}],
+        "measure": {"warmup": 1, "rounds": 1, "min_time_s": 0.01, "min_reps": 3, "max_reps": 5},
+    })
+    players = asset_players(scene)
+    rng = np.random.default_rng(4)
+    models = {"default_body": random_model("tiny", seed=14)}
+    pools = {"default_body": [random_rotations(4, rng) for _ in range(4)]}
+    (col,) = prepare_columns(scene.backends, scene, players, models, pools)
+    rt = col.first
+    warmed = rt.deform_calls
+    assert warmed > 0, "the harness's warm-up never ran the override"
+    run_rounds([col], scene)
+    assert rt.deform_calls > warmed
+    rows = {r["stage"]: r for r in step_stats(col, stage_players(players), 4)}
+    for step in ("deform", "frame"):
+        samples = rows[step]["samples_us"]["device"]
+        assert min(samples) >= 1e3 * sleep_ms, f"{step}: samples {samples} us, but each call sleeps {sleep_ms} ms"

@@ -1,5 +1,6 @@
 """The conformance suite over every installed backend (numpy, numba, torch, warp, the
-example plugin): each runtime stage against the numpy float64 reference."""
+example plugins: swishbench-example, and swishbench-subclass-example, numba's runtime with
+its deform overridden): each runtime stage against the numpy float64 reference."""
 
 import os
 
@@ -9,7 +10,7 @@ from swishbench.backends.registry import list_backends
 from swishbench.testing import check_stage, conformance_params
 
 AVAILABLE = [b.name for b in list_backends() if b.available]
-REQUIRED_IN_CI = ("numpy", "numba", "torch", "warp", "example")
+REQUIRED_IN_CI = ("numpy", "numba", "torch", "warp", "example", "subclass-example")
 
 
 # SWISHBENCH_DEVICES=cuda runs the suite on the GPU (on a machine that has one).
@@ -38,3 +39,13 @@ def test_ci_has_every_backend():
     missing = [b for b in REQUIRED_IN_CI if b not in AVAILABLE]
     assert not missing, f"backends unavailable in CI: {missing}: " + "; ".join(
         f"{b.name}: {b.reason}" for b in list_backends() if not b.available)
+
+
+def test_the_subclass_plugin_is_in_the_suite():
+    """The subclassing plugin's stages are checked like every backend's: its cases are
+    collected (every stage, the frame, the partial layouts) whenever it is installed."""
+    if "subclass-example" not in AVAILABLE:
+        pytest.skip("subclass example plugin not installed (pip install -e plugins/swishbench-subclass-example)")
+    cases = [p.values[0] for p in params() if p.values[0].backend == "subclass-example"]
+    assert {c.stage for c in cases} == {"inference", "deform", "select", "unpack", "frame"}
+    assert any(c.layout is not None for c in cases)

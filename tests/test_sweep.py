@@ -153,7 +153,7 @@ def test_accuracy_falls_as_k_falls(tiny_sweep):
     assert rmse[-1] < rmse[0] and all(r >= f for r, f in zip(rmse, floor))
 
 
-@pytest.mark.parametrize("name", sorted(p.name for p in (Path(__file__).parents[1] / "bench_configs").glob("*.toml")
+@pytest.mark.parametrize("name", sorted(p.name for p in (Path(__file__).parents[1] / "bench_configs" / "scenes").glob("*.toml")
                                         if "[scene]" in p.read_text()))
 def test_every_shipped_scene_and_its_sweep_load(name):
     """A shipped scene (and its [sweep] table) validates on any machine, GPU columns included."""

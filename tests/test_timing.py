@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from swishbench.harness.measure.timing import NullTimer, calibrate, summarize, time_step, warm_up
+from swishbench.backends.base import Timer
+from swishbench.harness.measure.timing import calibrate, summarize, time_step, warm_up
 
 
 class FakeClock:
@@ -29,7 +30,7 @@ def test_warm_up_calls_never_reach_the_samples():
         thread.advance(d / 2)
 
     warm = warm_up(step, lambda: None, 3, clock=clock)
-    samples = time_step(step, NullTimer(clock), 10, thread_clock=thread)
+    samples = time_step(step, Timer(clock=clock), 10, thread_clock=thread)
     assert warm == pytest.approx(15.0)
     assert samples.device_s == pytest.approx([1e-3 * k for k in range(1, 11)])
     assert samples.thread_s == pytest.approx([0.5e-3 * k for k in range(1, 11)])
@@ -48,9 +49,25 @@ def test_inputs_change_between_samples_outside_the_timed_region():
         clock.advance(100.0)  # setting poses is not timed
         seen.append(r)
 
-    samples = time_step(lambda: clock.advance(2e-6), NullTimer(clock), 4, before=before, thread_clock=clock)
+    samples = time_step(lambda: clock.advance(2e-6), Timer(clock=clock), 4, before=before, thread_clock=clock)
     assert seen == [0, 1, 2, 3]
     assert samples.device_s == pytest.approx([2e-6] * 4)
+
+
+def test_the_timer_synchronises_at_both_marks_and_reads_its_clock():
+    """backends.base.Timer: the device is synchronised before each mark is read, on the
+    injected clock; without a synchronise it times the clock alone."""
+    clock, synced = FakeClock(), []
+    timer = Timer(lambda: synced.append(clock()), clock=clock)
+    clock.advance(1.0)
+    timer.start()
+    clock.advance(3e-3)
+    assert timer.stop() == pytest.approx(3e-3)
+    assert synced == pytest.approx([1.0, 1.003])
+    bare = Timer(clock=clock)
+    bare.start()
+    clock.advance(5e-3)
+    assert bare.stop() == pytest.approx(5e-3)
 
 
 @pytest.mark.parametrize("estimate, expect", [(1e-3, 50), (1e-6, 200), (1.0, 5), (0.0, 200), (float("nan"), 200)])

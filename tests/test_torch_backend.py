@@ -161,3 +161,18 @@ def test_deform_float32_option_is_accurate_in_float16():
 @pytest.mark.parametrize("case", conformance_params("torch", sizes=((1, "tiny"), (93, "tiny"))))
 def test_torch_conformance_small(case):
     check_stage(case)
+
+
+def test_the_cuda_timer_flushes_four_times_the_l2():
+    """TorchCudaEventTimer's cold-cache flush: the one rule of every GPU timer
+    (base.gpu_flush_bytes), four times the device's L2 from torch's properties."""
+    if not torch.cuda.is_available():
+        pytest.skip("needs CUDA")
+    from swishbench.backends.torch_backend import TorchCudaEventTimer
+
+    rt = get_backend("torch").runtime(random_model("tiny", seed=5), "cuda", "float32", 2)
+    timer = rt.timer("deform")
+    assert isinstance(timer, TorchCudaEventTimer)
+    timer.flush()
+    l2 = torch.cuda.get_device_properties(rt.torch_device).L2_cache_size
+    assert l2 > 0 and timer._flush_buffers[str(rt.torch_device)].numel() == 4 * l2

@@ -271,3 +271,25 @@ def test_slot_ring_reuses_a_group_only_after_waiting_for_its_copies():
     for n, group in ((3, 2), (4, 4), (2, 0)):
         with pytest.raises(ValueError, match="slot ring"):
             SlotRing(FakeWarp(), Device(), n, group)
+
+
+def test_the_cuda_timer_flushes_four_times_the_l2(warp_backend):
+    """WarpCudaEventTimer's cold-cache flush: the one rule of every GPU timer
+    (base.gpu_flush_bytes), four times the L2 the CUDA driver reports (torch's figure too,
+    where torch has CUDA)."""
+    from swishbench.backends.warp_backend import WarpCudaEventTimer, cuda_l2_bytes
+
+    if "cuda" not in warp_backend.devices():
+        pytest.skip("needs CUDA")
+    rt = warp_backend.runtime(random_model("tiny", seed=5), "cuda", "float32", 2)
+    timer = rt.timer("deform")
+    assert isinstance(timer, WarpCudaEventTimer)
+    timer.flush()
+    l2 = cuda_l2_bytes(rt._dev.ordinal)
+    assert l2 and timer._device_state()["flush"].size * 4 == 4 * l2
+    try:
+        import torch
+    except ImportError:
+        return
+    if torch.cuda.is_available():
+        assert l2 == torch.cuda.get_device_properties(rt._dev.ordinal).L2_cache_size

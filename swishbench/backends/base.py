@@ -18,7 +18,7 @@ import functools
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
@@ -247,6 +247,24 @@ class Layout:
         return {g for s in self.stages for g in groups[s]}
 
 
+# A GPU timer's cold-cache flush rewrites four times the device's L2 (as triton's
+# do_bench), every GPU timer by the same rule (torch's and warp's read the same L2 size:
+# 60 MiB on an H200). Only where the L2 size cannot be read: 256 MiB, four times a 64 MiB
+# L2 (the fallback torch's timer had).
+FLUSH_L2_MULTIPLE = 4
+FLUSH_BYTES_L2_UNKNOWN = 256 << 20
+
+
+def gpu_flush_bytes(l2_bytes: int | None) -> int:
+    """Bytes a GPU timer's :meth:`Timer.flush` rewrites for a device of ``l2_bytes`` of L2
+    (None or 0: unknown)."""
+    return FLUSH_L2_MULTIPLE * int(l2_bytes) if l2_bytes else FLUSH_BYTES_L2_UNKNOWN
+
+
+def _no_wait() -> None:
+    """A synchronise with nothing to wait for."""
+
+
 class Timer:
     """Times one sample of a step on a runtime's device.
 
@@ -256,11 +274,12 @@ class Timer:
     runtime that is the work itself, on a GPU runtime ``end()`` only records an event, so
     the wait for the device is never in it.
 
-    This base class is a host wall clock after a device synchronise (``kind = "wall"``),
-    right for CPU runtimes. GPU runtimes subclass it with device events (``kind =
-    "events"``) and implement :meth:`hold` (queue device work ahead of the start marker, so
-    the device is busy when the sample starts and the host's launch time does not count)
-    and :meth:`flush` (evict the device cache before a cold-cache sample). ``min_sample_s``:
+    This base class is a host wall clock (``clock``, default ``time.perf_counter``) read
+    after a device synchronise (``kind = "wall"``), right for CPU runtimes. GPU runtimes
+    subclass it with device events (``kind = "events"``) and implement :meth:`hold` (queue
+    device work ahead of the start marker, so the device is busy when the sample starts and
+    the host's launch time does not count) and :meth:`flush` (evict the device cache before
+    a cold-cache sample). ``min_sample_s``:
     the shortest sample the timer resolves without its own overhead mattering; the harness
     batches back-to-back calls of a step into one sample until it lasts that long.
     """
@@ -269,18 +288,22 @@ class Timer:
     min_sample_s = 0.0
     flush_bytes = 8 << 20  # a CPU cold-cache sample first rewrites this much memory (past L1/L2)
 
-    def __init__(self, synchronize):
-        self._sync = synchronize
+    def __init__(self, synchronize: Callable[[], None] | None = None,
+                 clock: Callable[[], float] = time.perf_counter):
+        # ``synchronize``: waits for the runtime's device (None: nothing to wait for, e.g. a
+        # host-only step); ``clock``: the wall clock read at the marks (tests inject a fake one).
+        self._sync = synchronize or _no_wait
+        self._clock = clock
         self._t0 = self._t1 = 0.0
         self._flush_buffer = None
 
     def start(self) -> None:
         self._sync()
-        self._t0 = time.perf_counter()
+        self._t0 = self._clock()
 
     def end(self) -> None:
         self._sync()
-        self._t1 = time.perf_counter()
+        self._t1 = self._clock()
 
     def elapsed(self) -> float:
         return self._t1 - self._t0
@@ -316,6 +339,13 @@ class Runtime(ABC):
 
     :meth:`read` returns any buffer as a host numpy array; :meth:`poison` fills every output
     buffer with NaN (index with -1) so that unwritten elements show in tests.
+
+    A runtime writes the four stage methods, or one ``_run(stage)`` that the methods'
+    defaults call. A subclass (a plugin reusing a built-in runtime) may override any stage
+    method: its :meth:`frame` and :meth:`stage_sequence` steps then run the override (see
+    :meth:`stage_overrides`). Where a frame replays a CUDA graph, the override is captured
+    like the stage it replaces: its device work replays, host work inside it ran only
+    while capturing (run with ``cuda_graph = false`` to time host work).
     """
 
     OUTPUTS = ("weights", "positions", "normals", "index", "textures")
@@ -343,6 +373,11 @@ class Runtime(ABC):
         problem = self.unknown_options(self.options)
         if problem:
             raise SwishbenchError(f"{getattr(backend, 'name', type(self).__name__)} runtime: {problem}")
+        cls = type(self)
+        if cls._run is Runtime._run:  # no _run: every stage method must be the runtime's own
+            missing = [s for s in RUNTIME_STAGES if s not in cls.stage_overrides()]
+            if missing:
+                raise TypeError(f"{cls.__name__} implements neither {missing[0]}() nor _run(stage)")
         self.allocations = AllocationTracker()
 
     @classmethod
@@ -425,17 +460,50 @@ class Runtime(ABC):
         return Timer(self.synchronize)
 
     # -- stages ----------------------------------------------------------------------
-    @abstractmethod
-    def inference(self) -> None: ...
+    # Each stage method defaults to ``self._run(stage)``: a runtime that runs its stages by
+    # name defines ``_run`` once; one that writes each stage defines the four methods. A
+    # subclass of either may override any stage method, and that override is what the
+    # runtime's frame and timed steps run (see :meth:`stage_overrides`).
+    def inference(self) -> None:
+        """Fill ``weights`` from ``rotations``."""
+        self._run("inference")
 
-    @abstractmethod
-    def deform(self) -> None: ...
+    def deform(self) -> None:
+        """Fill ``offsets``, ``positions`` and ``normals`` of the mesh players."""
+        self._run("deform")
 
-    @abstractmethod
-    def select(self) -> None: ...
+    def select(self) -> None:
+        """Fill ``index`` of the normal-map players."""
+        self._run("select")
 
-    @abstractmethod
-    def unpack(self) -> None: ...
+    def unpack(self) -> None:
+        """Blend the selected maps into ``textures`` in place."""
+        self._run("unpack")
+
+    def _run(self, stage: str) -> None:
+        """Run ``stage`` by name (for the stage methods' defaults); a runtime that defines
+        every stage method itself needs none."""
+        raise NotImplementedError(f"{type(self).__name__} implements neither {stage}() nor _run(stage)")
+
+    @classmethod
+    def stage_overrides(cls) -> tuple[str, ...]:
+        """The stage methods (of RUNTIME_STAGES) ``cls`` or a base below :class:`Runtime`
+        defines instead of the default ``_run(stage)`` dispatch.
+
+        A runtime with fast paths that run its stages without their methods (numba's
+        pre-bound kernels and one-call frame, CUDA graphs, a fused frame) routes these
+        stages through their methods instead, so that a subclass's override is what its
+        frame and its :meth:`stage_sequence` steps run, and timed; the stages not
+        overridden keep the fast paths."""
+        return tuple(s for s in RUNTIME_STAGES if getattr(cls, s) is not getattr(Runtime, s))
+
+    def _stage_runner(self) -> Callable[[str], None]:
+        """``run(stage)`` for a frame's eager steps: ``self._run`` itself where no stage
+        method is overridden (the fast path, no extra call), else the stage method (an
+        override, or the default that calls ``_run``)."""
+        if not self.stage_overrides():
+            return self._run
+        return lambda stage: getattr(self, stage)()
 
     def frame(self) -> None:
         """The whole runtime frame: inference -> deform -> select -> unpack (the layout's stages)."""

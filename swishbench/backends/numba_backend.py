@@ -161,6 +161,11 @@ class NumbaRuntime(HostRuntime):
 
     Options: see :data:`OPTIONS` (unknown keys are an error, as in the torch and warp
     runtimes).
+
+    A subclass may override any stage method (a plugin: plugins/swishbench-subclass-example):
+    :meth:`stage_sequence` then hands out the override for that stage (the pre-bound
+    kernels for the others) and :meth:`frame` runs those steps in turn, not the one-call
+    frame (which would run numba's stage).
     """
 
     OPTIONS = OPTIONS
@@ -221,9 +226,12 @@ class NumbaRuntime(HostRuntime):
             self._setup_unpack()
         # A small full batch (every kernel serial, every player every stage) runs its frame
         # as one compiled call (numba_runtime.frame_serial): the same kernels, one dispatch.
+        # Not for a subclass that overrides a stage method: frame_serial would run numba's
+        # stage, not the override; its frame runs stage by stage (Runtime.stage_overrides).
         lay = self.layout
+        overrides = self.stage_overrides()
         self._one_call_frame = (self._serial.issuperset(KERNELS) and lay.mesh == lay.normals == self.players
-                                and set(lay.stages) == set(self.STAGE_KERNELS))
+                                and set(lay.stages) == set(self.STAGE_KERNELS) and not overrides)
         self._frame_args = None
         self.compile_times: dict[str, float] = {}
         self._warm_up()
@@ -239,6 +247,8 @@ class NumbaRuntime(HostRuntime):
             self._frame_args = self._k.frame_args(*self._frame_arguments(kernel_calls))
             self._kernel_stage_calls = self._stage_calls  # each kernel with its arguments (tests compare)
             self._stage_calls = self._frame_stage_callables(self._frame_args, self._stage_calls)
+        # The timed steps: each stage's pre-bound call, or the subclass's override of its method.
+        self._steps = [(s, getattr(self, s) if s in overrides else self._stage_calls[s]) for s in stages]
 
     def _setup_inference(self, n_threads):
         p, dt = self.players, self.np_dtype
@@ -472,8 +482,9 @@ class NumbaRuntime(HostRuntime):
         return [k for k in self._kernels if k in self._serial]
 
     def launches(self, stage):
-        """Parallel regions (prange kernels not run serially) a stage runs: each wakes the pool."""
-        if not self.layout.runs(stage) or stage not in self.STAGE_KERNELS:
+        """Parallel regions (prange kernels not run serially) a stage runs: each wakes the pool
+        (None for a stage a subclass overrides: what it runs is its own)."""
+        if not self.layout.runs(stage) or stage not in self.STAGE_KERNELS or stage in self.stage_overrides():
             return None
         serial = self._serial
         return sum(k not in serial for k in self._stage_kernels[stage])
@@ -487,8 +498,8 @@ class NumbaRuntime(HostRuntime):
             out["inference"] = f"{dt} network; float64 features"
         return out
 
-    # -- stages ----------------------------------------------------------------------
-    def _stage(self, stage):
+    # -- stages (the stage methods: Runtime's defaults, which call _run) -----------------
+    def _run(self, stage):
         call = self._stage_calls.get(stage)
         if call is None:  # not in this layout: the buffer it would write is missing
             raise self.missing_buffer({"inference": "weights", "deform": "positions", "select": "index",
@@ -496,19 +507,7 @@ class NumbaRuntime(HostRuntime):
         call()
 
     def stage_sequence(self):
-        return [(s, self._stage_calls[s]) for s in self.layout.stages]
-
-    def inference(self):
-        self._stage("inference")
-
-    def deform(self):
-        self._stage("deform")
-
-    def select(self):
-        self._stage("select")
-
-    def unpack(self):
-        self._stage("unpack")
+        return list(self._steps)
 
 
 class NumbaBackend(Backend):
@@ -537,11 +536,14 @@ class NumbaBackend(Backend):
         self.require("inference", device, dtype)
         lay = layout or Layout.full(players)
         opts = dict(options or {})
-        opts["serial"] = serial_kernels(model, lay, opts.get("serial", "auto"), NumbaRuntime.SERIAL_BELOW_FLOPS,
-                                        NumbaRuntime.SERIAL_BELOW_FLOPS_WOKEN)
+        # The backend's own runtime class: a subclass's runtime (a plugin) may take options
+        # of its own, which numba's would refuse.
+        cls = self.runtime_class
+        opts["serial"] = serial_kernels(model, lay, opts.get("serial", "auto"), cls.SERIAL_BELOW_FLOPS,
+                                        cls.SERIAL_BELOW_FLOPS_WOKEN)
         from swishbench.kernels.numba_runtime import LANES
 
         opts["lanes"] = sorted(lanes_stages(opts.get("lanes", "auto"), opts["serial"], lay, LANES))
         small = Layout(1, int(lay.mesh > 0), int(lay.normals > 0))
-        return NumbaRuntime(self, model, device, dtype, 1, drama=drama, decay=decay, options=opts,
-                            layout=small).compile_seconds()
+        return cls(self, model, device, dtype, 1, drama=drama, decay=decay, options=opts,
+                   layout=small).compile_seconds()

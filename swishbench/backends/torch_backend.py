@@ -23,6 +23,7 @@ from swishbench.backends.base import (
     Timer,
     buffer_dtype,
     buffer_shapes,
+    gpu_flush_bytes,
 )
 from swishbench.errors import SwishbenchError
 
@@ -81,12 +82,14 @@ def _triton_kernels(device: str):
     return triton_runtime
 
 
-class CudaEventTimer(Timer):
-    """Device time between two CUDA events on the current stream [s].
+class TorchCudaEventTimer(Timer):
+    """torch's CUDA timer: device time between two ``torch.cuda.Event`` on the current
+    stream [s].
 
     ``hold`` queues ``torch.cuda._sleep`` (a device spin of a calibrated number of cycles)
-    so the start event fires while the GPU is busy; ``flush`` zeroes a buffer of four times
-    the L2 cache (cold-cache samples)."""
+    so the start event fires while the GPU is busy; ``flush`` zeroes a buffer of
+    :func:`~swishbench.backends.base.gpu_flush_bytes` (four times the device's L2, from
+    torch's device properties) before a cold-cache sample."""
 
     kind = "events"
     min_sample_s = 2e-4  # an event pair costs a few us of device time: amortise it over >= 200 us
@@ -125,8 +128,8 @@ class CudaEventTimer(Timer):
     def flush(self) -> None:
         torch, key = self._torch, str(self._device)
         if key not in self._flush_buffers:
-            l2 = getattr(torch.cuda.get_device_properties(self._device), "L2_cache_size", 0) or (64 << 20)
-            self._flush_buffers[key] = torch.empty(4 * l2, dtype=torch.uint8, device=self._device)
+            l2 = getattr(torch.cuda.get_device_properties(self._device), "L2_cache_size", 0)
+            self._flush_buffers[key] = torch.empty(gpu_flush_bytes(l2), dtype=torch.uint8, device=self._device)
         self._flush_buffers[key].zero_()
 
 
@@ -347,6 +350,7 @@ class TorchRuntime(Runtime):
         staging = sum(u.nbytes for u in self._uploads.values())
         if staging:
             self.allocations.record("pinned host staging (rotations, transfers)", staging)
+        self._run_stage = self._stage_runner()  # a subclass's stage override, where it has one
 
     # -- data movement ---------------------------------------------------------------
     def set_rotations(self, rotations):
@@ -392,7 +396,7 @@ class TorchRuntime(Runtime):
 
     def timer(self, step=None):
         if self.torch_device.type == "cuda":
-            return CudaEventTimer(self.synchronize, self.torch_device)
+            return TorchCudaEventTimer(self.synchronize, self.torch_device)
         return Timer(self.synchronize)
 
     # -- labels for the measurement ----------------------------------------------------
@@ -421,7 +425,7 @@ class TorchRuntime(Runtime):
 
             self.synchronize()
             with profile(activities=[ProfilerActivity.CUDA]) as prof:
-                self._run(stage)
+                self._run_stage(stage)
                 self.synchronize()
             self._launch_counts[stage] = sum(1 for e in prof.events() if e.device_type == DeviceType.CUDA)
         return self._launch_counts[stage]
@@ -439,7 +443,7 @@ class TorchRuntime(Runtime):
                 self._capture_stage(stage)
             graph = self._stage_graphs.get(stage)
             if graph is None:
-                self._run(stage)
+                self._run_stage(stage)
             else:
                 graph.replay()
 
@@ -457,7 +461,7 @@ class TorchRuntime(Runtime):
         reserved = torch.cuda.memory_reserved(self.torch_device)
         graph = torch.cuda.CUDAGraph()
         with torch.cuda.graph(graph):
-            self._run(stage)
+            self._run_stage(stage)
         torch.cuda.synchronize(self.torch_device)
         self.allocations.record("graph", max(0, torch.cuda.memory_reserved(self.torch_device) - reserved),
                                 stage=stage)
@@ -499,34 +503,26 @@ class TorchRuntime(Runtime):
         self._compile_s += time.perf_counter() - t0
         self._compiled_once.add(stage)
 
-    def inference(self):
-        self._run("inference")
-
-    def deform(self):
-        self._run("deform")
-
-    def select(self):
-        self._run("select")
-
-    def unpack(self):
-        self._run("unpack")
-
+    # The stage methods are Runtime's defaults (self._run(stage)); the frame, the stage
+    # graphs and the launch count run each stage through self._run_stage, which is _run
+    # itself unless a subclass overrides a stage method (then that override).
     def _eager_frame(self):
+        run = self._run_stage
         if not self.fork:
             for stage in self.layout.stages:
-                self._run(stage)
+                run(stage)
             return
         torch = self._torch
         main = torch.cuda.current_stream(self.torch_device)
         if self._side is None:
             self._side = torch.cuda.Stream(device=self.torch_device)
         if self.layout.runs("inference"):
-            self._run("inference")
+            run("inference")
         self._side.wait_stream(main)
         with torch.cuda.stream(self._side):
-            self._run("select")
-            self._run("unpack")
-        self._run("deform")
+            run("select")
+            run("unpack")
+        run("deform")
         main.wait_stream(self._side)
 
     def frame(self):

@@ -18,7 +18,15 @@ import warnings
 
 import numpy as np
 
-from swishbench.backends.base import Backend, ClothSolver, Runtime, Timer, buffer_dtype, buffer_shapes
+from swishbench.backends.base import (
+    Backend,
+    ClothSolver,
+    Runtime,
+    Timer,
+    buffer_dtype,
+    buffer_shapes,
+    gpu_flush_bytes,
+)
 from swishbench.errors import SwishbenchError
 
 RUNTIME_OPTIONS = ("cuda_graph", "tiles", "fused", "fork", "upload_in_graph")
@@ -63,17 +71,39 @@ def _spin_kernel(wp):
     return _spin_kernel.kernel
 
 
-class CudaEventTimer(Timer):
-    """Device time between two CUDA events recorded on the runtime's stream.
+CU_DEVICE_ATTRIBUTE_L2_CACHE_SIZE = 38  # cuda.h's CUdevice_attribute (numba.cuda.cudadrv.enums has it too)
+
+
+def cuda_l2_bytes(ordinal: int) -> int | None:
+    """The L2 cache size [bytes] of CUDA device ``ordinal``, from the CUDA driver (warp's
+    Device does not report it); None where the driver cannot be asked."""
+    import ctypes
+    import sys
+
+    try:
+        cuda = ctypes.CDLL("nvcuda.dll" if sys.platform == "win32" else "libcuda.so.1")
+        dev, value = ctypes.c_int(), ctypes.c_int()
+        if (cuda.cuInit(0) != 0 or cuda.cuDeviceGet(ctypes.byref(dev), int(ordinal)) != 0
+                or cuda.cuDeviceGetAttribute(ctypes.byref(value), CU_DEVICE_ATTRIBUTE_L2_CACHE_SIZE, dev) != 0):
+            return None
+    except (OSError, AttributeError):  # no driver library, or one without these entry points
+        return None
+    return value.value or None
+
+
+class WarpCudaEventTimer(Timer):
+    """warp's CUDA timer: device time between two ``wp.Event`` recorded on the runtime's
+    stream [s].
 
     ``hold`` launches a calibrated one-thread spin kernel so the start event fires while
-    the GPU is busy; ``flush`` zeroes a buffer of 256 MiB (more than any GPU's L2)."""
+    the GPU is busy; ``flush`` zeroes a buffer of
+    :func:`~swishbench.backends.base.gpu_flush_bytes` (four times the device's L2, read
+    from the CUDA driver: :func:`cuda_l2_bytes`) before a cold-cache sample."""
 
     kind = "events"
     min_sample_s = 2e-4  # amortise the event pair's own cost over >= 200 us of device work
     _iters_per_s: dict = {}
     _state: dict = {}  # per device: spin sink and flush buffer
-    FLUSH_BYTES = 256 << 20
 
     def __init__(self, wp, device):
         super().__init__(lambda: wp.synchronize_device(device))
@@ -94,8 +124,9 @@ class CudaEventTimer(Timer):
         key = str(self._device)
         if key not in self._state:
             wp = self._wp
+            flush_bytes = gpu_flush_bytes(cuda_l2_bytes(self._device.ordinal))
             self._state[key] = {"sink": wp.ones(1, dtype=wp.float32, device=self._device),
-                                "flush": wp.empty(self.FLUSH_BYTES // 4, dtype=wp.float32, device=self._device)}
+                                "flush": wp.empty(flush_bytes // 4, dtype=wp.float32, device=self._device)}
         return self._state[key]
 
     def hold(self, seconds: float) -> None:
@@ -296,6 +327,8 @@ class WarpRuntime(Runtime):
         self._steps = self._init_fused() if self.fused else self._init_launches()
         self._stage_graphs: dict = {}
         self._uploads = self._init_uploads()
+        self._overrides = self.stage_overrides()  # once: the frame asks every call
+        self._run_stage = self._stage_runner()  # a subclass's stage override, where it has one
 
     def _allocate_buffers(self) -> dict:
         """The per-player buffers (the contract's names) that the layout needs, recorded."""
@@ -589,7 +622,7 @@ class WarpRuntime(Runtime):
 
     def timer(self, step=None):
         if self._dev.is_cuda:
-            return CudaEventTimer(self._wp, self._dev)
+            return WarpCudaEventTimer(self._wp, self._dev)
         return Timer(self.synchronize)
 
     # -- labels for the measurement ----------------------------------------------------
@@ -599,6 +632,8 @@ class WarpRuntime(Runtime):
         return "graph" if self.cuda_graph else "eager"
 
     def launches(self, stage):
+        if stage in self._overrides:  # a subclass's own stage: its launches are its own
+            return None
         return len(self._steps[stage]) if stage in self._steps else None
 
     def compute_precision(self):
@@ -615,10 +650,10 @@ class WarpRuntime(Runtime):
         def run():
             self._flush()
             if stage not in self._stage_graphs:
-                self._stage_graphs[stage] = self._capture(lambda: self._run(stage), stage)
+                self._stage_graphs[stage] = self._capture(lambda: self._run_stage(stage), stage)
             graph = self._stage_graphs[stage]
             if graph is None:
-                self._run(stage)
+                self._run_stage(stage)
             else:
                 self._wp.capture_launch(graph)
 
@@ -649,30 +684,42 @@ class WarpRuntime(Runtime):
     def compile_seconds(self):
         return self._compile
 
-    # -- stages ------------------------------------------------------------------------
-    def inference(self):
-        self._run("inference")
-
-    def deform(self):
-        self._run("deform")
-
-    def select(self):
-        self._run("select")
-
-    def unpack(self):
-        self._run("unpack")
-
+    # -- stages (the stage methods: Runtime's defaults, which call _run) -------------------
     def _frame_steps(self):
+        if self._overrides:  # a subclass's stage override: every stage through its method
+            self._stages_in_turn(self._run_stage)
+            return
         if self._side is not None:  # fused, forked: deform beside select + unpack
             self._plan.run_frame_forked(self._side)
             return
-        if self._frame_plan is not None:  # fused: select and unpack as one launch
+        if self._frame_plan is not None:  # fused: the plan's launches in frame order
             for _, launches in self._frame_plan:
                 for launch in launches:
                     launch()
             return
         for stage in self.layout.stages:
             self._run(stage)
+
+    def _stages_in_turn(self, run):
+        """The frame's stages, each by ``run(stage)``; forked as the fused plan's
+        run_frame_forked (deform beside select + unpack on the side stream) where fork is on."""
+        lay = self.layout
+        if self._side is None:
+            for stage in lay.stages:
+                run(stage)
+            return
+        wp = self._wp
+        main = wp.get_stream(self._dev)
+        if lay.runs("inference"):
+            run("inference")
+        self._side.wait_stream(main)
+        with wp.ScopedStream(self._side, sync_enter=False):
+            for stage in ("select", "unpack"):
+                if lay.runs(stage):
+                    run(stage)
+        if lay.runs("deform"):
+            run("deform")
+        main.wait_stream(self._side)
 
     def frame(self):
         if self._graph is not None:

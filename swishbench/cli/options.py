@@ -38,10 +38,10 @@ def split_columns(text: str | None) -> list[str] | None:
 
 
 def accepted_default() -> Path:
-    """The accepted regressions shipped with the package."""
-    from swishbench.config import presets_dir
+    """The accepted regressions shipped with the package (``bench_configs/gate/``)."""
+    from swishbench.config import accepted_regressions_path, presets_dir
 
-    return presets_dir() / "accepted_regressions.toml"
+    return accepted_regressions_path(presets_dir().parent)
 
 
 def write_json(path: Path, data: dict, schema: dict) -> None:

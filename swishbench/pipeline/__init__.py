@@ -1,6 +1,6 @@
 """The offline phases, each a package that reads one artifact and writes the next.
 
-- :mod:`swishbench.pipeline.bake`: a config (``bench_configs/*.toml``) -> per-pose cloth
+- :mod:`swishbench.pipeline.bake`: a config (``bench_configs/assets/*.toml``) -> per-pose cloth
   simulations -> the **bake file** (one HDF5 per asset; contract:
   :mod:`swishbench.pipeline.bake.bakefile`).
 - :mod:`swishbench.pipeline.learn`: the bake file -> PCA, SwishNet, the normal-map

@@ -156,34 +156,3 @@ def warm_up(run: Callable[[], None], synchronize: Callable[[], None], calls: int
 def timer_overhead(timer, reps: int = 200, inner: int = 1) -> dict:
     """The timer's own cost per call when a sample is ``inner`` calls: samples of an empty step."""
     return summarize(time_step(lambda: None, timer, reps, inner=inner).device_s)
-
-
-class NullTimer:
-    """A timer over an injected clock (tests, and host-only steps)."""
-
-    kind = "wall"
-    min_sample_s = 0.0
-
-    def __init__(self, clock: Callable[[], float] = time.perf_counter):
-        self._clock, self._t0, self._t1 = clock, 0.0, 0.0
-        self.holds: list[float] = []
-        self.flushes = 0
-
-    def start(self) -> None:
-        self._t0 = self._clock()
-
-    def end(self) -> None:
-        self._t1 = self._clock()
-
-    def elapsed(self) -> float:
-        return self._t1 - self._t0
-
-    def stop(self) -> float:
-        self.end()
-        return self.elapsed()
-
-    def hold(self, seconds: float) -> None:
-        self.holds.append(seconds)
-
-    def flush(self) -> None:
-        self.flushes += 1

@@ -16,7 +16,19 @@ from typing import Annotated, Literal
 from pydantic import Field, ValidationError, field_validator, model_validator
 
 from swishbench.backends.base import DTYPES, RUNTIME_STAGES
-from swishbench.config import Config, Strict, _format_validation, _read_toml, load_config, presets_dir
+from swishbench.config import (
+    ASSETS,
+    SCENES,
+    Config,
+    Strict,
+    _format_validation,
+    _read_toml,
+    load_config,
+    missing_spec,
+    presets_dir,
+    resolve_spec,
+    shipped,
+)
 from swishbench.errors import ConfigError
 
 # What each feature set needs (the paper's "full effect, mesh only, normals only").
@@ -173,16 +185,18 @@ class Scene(Strict):
 
 # ----------------------------------------------------------------------------- loading
 def resolve_path(path: str | Path) -> Path:
-    """A scene path, or the name of a shipped spec (``madden21.toml``)."""
-    path = Path(path)
-    if not path.exists() and (presets_dir() / path).exists():
-        return presets_dir() / path
-    return path
+    """A scene path, or the name of a shipped scene (``madden21.toml``, in
+    ``bench_configs/scenes/``); a path from before the split of ``bench_configs/`` into
+    folders loads with a warning (:func:`swishbench.config.resolve_spec`). A path that is
+    neither comes back as given."""
+    return resolve_spec(path, SCENES)
 
 
 def load_scene(path: str | Path | None = None) -> tuple[Scene, Path]:
     """Read and validate a scene (the embedded default when ``path`` is None)."""
     path = resolve_path(path or DEFAULT_SCENE)
+    if not path.exists():
+        raise missing_spec(path, SCENES)
     scene = parse_scene(_read_toml(path, "scene"), path)
     return scene, path
 
@@ -215,12 +229,28 @@ def parse_scene(data: dict, source: str | Path = "<scene>") -> Scene:
     return scene
 
 
+def assets_config_path(scene: Scene, scene_path: Path) -> Path:
+    """The file of the scene's ``assets_config``: beside the scene; for a scene in
+    ``bench_configs/scenes/`` (a checkout's, a gate's base worktree's, a wheel's), in that
+    tree's ``bench_configs/assets/``, as it was beside the scene before the split into
+    folders (both sides of a gate read the asset config of the scene they are given); else
+    a path or a shipped config's name (:func:`swishbench.config.resolve_spec`)."""
+    name = scene.scene.assets_config
+    here = scene_path.parent
+    shipped_tree = here.name == SCENES and here.parent.name == "bench_configs"
+    candidates = [here / name] + ([here.parent / ASSETS / name] if shipped_tree else [])
+    found = next((c for c in candidates if c.exists()), None) or resolve_spec(name, ASSETS)
+    if not found.exists():
+        raise ConfigError(f"{scene_path}: key 'scene.assets_config': no config file {name!r} beside the scene "
+                          f"({here}), from {Path.cwd()}, nor shipped; the shipped configs in {presets_dir() / ASSETS} "
+                          f"are {', '.join(shipped(ASSETS))}")
+    return found
+
+
 def assets_config(scene: Scene, scene_path: Path) -> Config:
     """The bake/learn config of the scene's assets, with the scene's overrides applied
     (texture size; K, database size, VQ) and only the assets its players use."""
-    name = scene.scene.assets_config
-    candidate = scene_path.parent / name
-    cfg = load_config(candidate if candidate.exists() else name)
+    cfg = load_config(assets_config_path(scene, scene_path))
     missing = [a for a in scene.assets() if a not in cfg.assets]
     if missing:
         raise ConfigError(f"{scene_path}: key 'players.asset': unknown asset '{missing[0]}'; "
@@ -236,5 +266,5 @@ def assets_config(scene: Scene, scene_path: Path) -> Config:
     })
 
 
-__all__ = ["Scene", "PlayerGroup", "BackendSpec", "load_scene", "parse_scene", "assets_config", "FEATURES",
-           "TEXTURE_FORMATS", "NEEDS_MESH", "NEEDS_NORMALS"]
+__all__ = ["Scene", "PlayerGroup", "BackendSpec", "load_scene", "parse_scene", "resolve_path", "assets_config",
+           "assets_config_path", "FEATURES", "TEXTURE_FORMATS", "NEEDS_MESH", "NEEDS_NORMALS"]
