@@ -4,6 +4,15 @@
 class SwishbenchError(Exception):
     """An error caused by bad input or configuration; the CLI prints it without a traceback."""
 
+    exit_code = 2  # the CLI's exit status for it: bad input
+
+
+class CannotJudgeError(SwishbenchError):
+    """A comparison or gate could not reach a verdict (a worker failed, the base is out of
+    reach, threads cannot be pinned): not a pass, and not bad input."""
+
+    exit_code = 3
+
 
 class ConfigError(SwishbenchError):
     """A configuration file failed validation."""

@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 
 from swishbench.backends.placement import build_runtime
 from swishbench.cli import app
-from swishbench.harness.measure import memory_model
+from swishbench.harness.measure import memory_model, roofline
 from swishbench.harness.records.schema import PLAN_SCHEMA, RUN_SCHEMA, validate
 from swishbench.harness.scene.players import asset_players
 from swishbench.harness.scene.spec import load_scene, parse_scene
@@ -222,7 +222,9 @@ def test_run_writes_json_that_validates_markdown_and_plots(tiny_run):
             # samples are kept to 0.1 ns (SAMPLE_DIGITS), so their median may differ by half of that
             assert s["median_us"] == pytest.approx(float(np.median(s["samples_us"]["device"])), rel=1e-6, abs=5e-5)
             assert (s["mode"], s["timer"]) == ("host", "wall")
-        assert stages["deform"]["roofline"]["valid"] in (True, False)
+        roof = stages["deform"]["roofline"]  # valid iff no fraction exceeds the measured peak, and said where not
+        over = [k for k in ("bandwidth_fraction", "compute_fraction") if (roof[k] or 0.0) > roofline.OVER_PEAK_ALLOWANCE]
+        assert roof["valid"] is (not over) and ("invalid" in roof) is bool(over)
         assert all(c["match"] for c in b["memory_check"]), b["memory_check"]
         work = [stages[s]["roofline"]["bytes"] for s in ("inference", "deform", "select", "unpack")]
         assert stages["frame"]["roofline"]["bytes"] == pytest.approx(sum(work)) and min(work) > 0

@@ -37,8 +37,9 @@ def main() -> None:
                 console.print("interrupted; committed batches are kept (re-run with --resume)")
             sys.exit(code)
     except SwishbenchError as e:
-        console.print(f"[bold red]error:[/] {escape(str(e))}", highlight=False)
-        sys.exit(2)
+        what = "could not judge" if e.exit_code == 3 else "error"
+        console.print(f"[bold red]{what}:[/] {escape(str(e))}", highlight=False)
+        sys.exit(e.exit_code)
     except KeyboardInterrupt:
         console.print("interrupted; committed batches are kept (re-run with --resume)")
         sys.exit(130)

@@ -1,23 +1,28 @@
 """`swishbench gate`: is this commit slower than its base, on this machine, now?
 
-The base revision is checked out in a git worktree; base and head each run the scene in
-a **worker** process of their own tree (``python -m swishbench gate-worker``, each tree on
-its own ``PYTHONPATH``: :mod:`swishbench.harness.gate_worker`) that builds and warms the
-scene once and then measures a round whenever asked. The gate asks them in turn, A B, B A,
-A B ... (never all of A, then all of B): each pair of rounds is measured back to back, a
-fraction of a second apart, so the bursts of interference of a shared machine hit both
-sides of a pair alike. Once ready, each worker's threads are pinned, the same way on both
-sides (:func:`pin_threads`): the two vCPUs of the dev VM run at different speeds at any
-moment, and unpinned workers inherit whichever one the scheduler gave them. Pairs come in
-blocks, each a fresh pair of workers. Per step, each round's p25 (its median where the
-base's worker is older), the pairs' log-ratios give the ratio, an interval that resamples
-blocks and the Wilcoxon signed-rank p over the blocks' medians
-(:func:`swishbench.harness.stats.compare.compare_paired`); the gate adds blocks until every step
-is decided or the time budget is spent, then gives the verdict: exit 1 on a significant
-regression beyond the threshold (speed or accuracy), 0 otherwise, 2 on bad input (no such
-revision, a dirty worktree). A base revision without the worker command is measured the
-older way: whole ``swishbench run`` processes, interleaved A B B A, one sample a process.
-The false alarms and power of these rules are measured by `benchmarks/gate_statistics.py`.
+The base revision (a commit, or the merge-base of HEAD and a branch such as origin/main) is
+checked out in a git worktree; base and head each run the scene in a **worker** process of
+their own tree (``python -m swishbench gate-worker``, each tree on its own ``PYTHONPATH``:
+:mod:`swishbench.harness.gate_worker`) that builds and warms the scene once and then
+measures a round whenever asked. The gate asks them in turn, A B, B A, A B ... (never all
+of A, then all of B): each pair of rounds is measured back to back, so the bursts of
+interference of a shared machine hit both sides of a pair alike. Each worker's threads are
+pinned, the same way on both sides (:func:`pin_threads`); where they cannot be, the gate
+refuses to judge unless told ``allow_unpinned``. Pairs come in blocks, each a fresh pair
+of workers. Per step and per statistic of a round (its p25, which skips stretches of
+interference, and its trimmed mean, which sees a slowdown of one call in several), the blocks'
+median log-ratios give a t-interval (:func:`swishbench.harness.stats.compare.compare_paired`)
+at the familywise level over every gated step, statistic and planned look; the gate looks
+at LOOKS blocks and stops at the first look where every step is judged
+(:mod:`swishbench.harness.stats.compare`: one rule decides and stops).
+
+The base is judged by the base's rules: the scene file and the accepted regressions are
+the base's (an acceptance the head adds is refused unless reviewed); the head's differences
+are named in the report. Exit codes: 0 judged, no regression; 1 a regression; 3 could not
+judge (a worker failed or timed out, the base is out of reach, threads unpinned, a step
+undecided when the budget ran out or measured on one side only); 2 bad input. A base
+revision without the worker command is measured the older way: whole ``swishbench run``
+processes, interleaved A B B A, one sample (its medians) a process.
 
 Each side is measured by its own harness (the contract between revisions is the worker's
 protocol and the ``swishbench run`` JSON). Where the measurement code itself differs
@@ -28,6 +33,7 @@ from __future__ import annotations
 
 import json
 import os
+import select
 import shutil
 import subprocess
 import sys
@@ -38,7 +44,7 @@ from pathlib import Path
 
 import numpy as np
 
-from swishbench.errors import SwishbenchError
+from swishbench.errors import CannotJudgeError, SwishbenchError
 from swishbench.harness.records.reader import ResultSet, load
 from swishbench.harness.stats import compare as cmp_mod
 
@@ -50,75 +56,53 @@ MEASUREMENT_CODE = ("swishbench/harness/measure/timing.py", "swishbench/harness/
 MEASUREMENT_CODE_BEFORE_FOLDERS = ("swishbench/harness/timing.py", "swishbench/harness/measure.py",
                                    "swishbench/harness/commands.py")
 ORDER = ("base", "head", "head", "base")  # ABBA: a linear drift cancels within each block
-PAIRED_MIN = 40  # pairs of rounds before a verdict (benchmarks/gate_statistics.py)
 PAIRS_PER_BLOCK = 5  # pairs one pair of worker processes measures before both are restarted
-# Worker pairs before a verdict. Wilcoxon over n blocks at p < 0.01 needs all 8 blocks to
-# agree at n = 8 (one block with a stretch of slow rounds on one side vetoes it); at 16 the
-# block of largest rank may disagree.
-MIN_BLOCKS = 16
-ROUND_STATISTIC = 1  # index into a protocol-2 round's quantiles: its p25 (QUANTILES in gate_worker)
-PAIRED_MAX = 400  # at most (a pair of rounds of the gate scene takes ~0.16 s on 2 cores)
+# The looks of the sequential design, in blocks: the verdict is taken at the first look at
+# which every step is judged, or at the last the time budget reaches. The familywise
+# correction counts every planned look (Bonferroni over looks and steps: valid for any
+# stopping among them).
+LOOKS = (16, 32, 48, 64)
+STATISTICS = {"p25": 1, "tmean": None}  # a round's figures gated: its p25 (QUANTILES index) and its tmean
+PROCESS_LOOKS = (5, 10, 15)  # whole-process mode: processes a side at each look
+READY_TIMEOUT_S = 900.0  # a worker builds the scene (a bake and training where not cached)
+ROUND_TIMEOUT_S = 120.0
 
 
 def process_gate(sides, scene, backends, artifacts, work, threshold, alpha, time_budget_s, stages, accepted,
-                 min_samples, max_pairs, progress, t0):
-    """Whole ``swishbench run`` processes, interleaved A B B A, one sample (its medians)
-    each, their threads pinned as the workers' are."""
+                 progress, t0):
+    """Whole ``swishbench run`` processes, interleaved A B B A, one figure a step each (its
+    median), pinned as the workers' are; looks at PROCESS_LOOKS processes a side."""
     cpu = gate_cpu()
     for side in sides.values():  # untimed first process: bakes, trains, compiles into the caches
         run_process(side, scene, backends, artifacts, work / f"warm-{side.name}.json")
         side.seconds.clear()
-    pairs, comparison, i = 0, None, 0
-    while pairs < max_pairs:
-        for name in ORDER[(2 * pairs) % 4:(2 * pairs) % 4 + 2]:
-            side = sides[name]
-            side.results.append(run_process(side, scene, backends, artifacts, work / f"{name}-{i}.json", cpu=cpu))
-            i += 1
-        pairs += 1
-        if pairs < min_samples:
+    comparison, pairs, i = None, 0, 0
+    for look in PROCESS_LOOKS:
+        while pairs < look:
+            for name in ORDER[(2 * pairs) % 4:(2 * pairs) % 4 + 2]:
+                side = sides[name]
+                side.results.append(run_process(side, scene, backends, artifacts, work / f"{name}-{i}.json", cpu=cpu))
+                i += 1
+            pairs += 1
             if progress:
                 progress(pairs, None, time.perf_counter() - t0)
-            continue
-        comparison = cmp_mod.compare(process_medians(sides["base"].results), process_medians(sides["head"].results),
-                                     threshold, alpha, accepted=accepted, steps=stages)
-        # Whole processes stop only on narrow intervals: with 5 a side one Mann-Whitney
-        # p (0.008 when the samples do not overlap) already passes alpha 0.01, and stopping
-        # as soon as an interval clears 1 + threshold would let that luck decide.
-        if enough(comparison, threshold, pairs, t0, time_budget_s, progress, rule=narrow):
+        comparison = cmp_mod.compare(sides["base"].results, sides["head"].results, threshold,
+                                     alpha / len(PROCESS_LOOKS), accepted=accepted, steps=stages)
+        per_pair = (time.perf_counter() - t0) / pairs
+        nxt = next((n for n in PROCESS_LOOKS if n > look), None)
+        if comparison.decided or nxt is None or time.perf_counter() - t0 + per_pair * (nxt - look) > time_budget_s:
             break
-    if comparison is None:
-        raise GateError(f"the time budget ({time_budget_s:g} s) ran out before {min_samples} processes a side")
+    comparison.alpha = alpha
     return comparison, pairs
 
 
-def decided(comparison, threshold: float) -> bool:
-    """Whether more pairs could change the gate's answer: every step's interval lies wholly
-    below 1 + threshold (not slower beyond it) or wholly above (slower). A 7x speed-up needs
-    no narrow interval to pass, and a noisy step that plainly did not slow down needs none
-    either; an interval straddling 1 + threshold does."""
-    cis = [s.ci for s in comparison.steps]
-    return bool(cis) and all(ci is not None and (ci[1] < 1 + threshold or ci[0] > 1 + threshold) for ci in cis)
-
-
-def narrow(comparison, threshold: float) -> bool:
-    """Every step's interval narrower than the threshold (the whole-process mode's rule)."""
-    cis = [s.ci for s in comparison.steps]
-    return bool(cis) and all(ci is not None and ci[1] - ci[0] < threshold for ci in cis)
-
-
-def enough(comparison, threshold: float, pairs: int, t0: float, time_budget_s: float, progress,
-           rule=None) -> bool:
-    """After a pair: report progress; stop when ``rule`` (default :func:`decided`) holds or
-    another pair would pass the time budget."""
-    widths = [s.ci[1] - s.ci[0] for s in comparison.steps if s.ci]
-    if progress:
-        progress(pairs, max(widths) if widths else None, time.perf_counter() - t0)
-    per_pair = (time.perf_counter() - t0) / pairs
-    return (rule or decided)(comparison, threshold) or time.perf_counter() - t0 + per_pair > time_budget_s
-
-
 class GateError(SwishbenchError):
-    """The gate cannot run: not a git repository, no such revision, a dirty worktree."""
+    """Bad input to the gate: not a git repository, no such revision, a dirty worktree (exit 2)."""
+
+
+class CannotJudge(CannotJudgeError):
+    """The gate ran but could not reach a verdict: a worker failed or timed out, the base is
+    out of reach in a shallow clone, threads cannot be pinned (exit 3)."""
 
 
 def _git(repo: Path, *args, check=True) -> str:
@@ -135,12 +119,41 @@ def repository(path: Path) -> Path:
         raise GateError(f"{path}: not inside a git repository (the gate checks the base out of it)") from None
 
 
-def resolve_base(repo: Path, rev: str) -> str:
+def _commit(repo: Path, rev: str) -> str | None:
     r = subprocess.run(["git", "rev-parse", "--verify", "--quiet", f"{rev}^{{commit}}"], cwd=repo,
                        capture_output=True, text=True)
-    if r.returncode != 0:
+    return r.stdout.strip() if r.returncode == 0 else None
+
+
+def _shallow(repo: Path) -> bool:
+    return _git(repo, "rev-parse", "--is-shallow-repository", check=False) == "true"
+
+
+def resolve_base(repo: Path, rev: str) -> str:
+    """The base commit of ``rev``: in a shallow clone (most CI checkouts) the history is
+    deepened until it is there; a branch that HEAD does not contain (``origin/main`` under a
+    feature branch) gives its merge-base with HEAD, so every commit of the change is gated."""
+    sha = _commit(repo, rev)
+    for depth in (1, 10, 100):
+        if sha is not None or not _shallow(repo):
+            break
+        r = subprocess.run(["git", "fetch", "--quiet", f"--deepen={depth}"], cwd=repo, capture_output=True, text=True)
+        if r.returncode != 0:
+            raise CannotJudge(f"--base {rev}: not in this shallow clone, and `git fetch --deepen={depth}` failed "
+                              f"({r.stderr.strip() or r.stdout.strip()}); fetch the base before gating")
+        sha = _commit(repo, rev)
+    if sha is None:
+        if _shallow(repo):
+            raise CannotJudge(f"--base {rev}: not in this shallow clone even after deepening it by 111 commits")
         raise GateError(f"--base {rev}: no such revision in {repo}")
-    return r.stdout.strip()
+    head = _commit(repo, "HEAD")
+    ancestor = subprocess.run(["git", "merge-base", "--is-ancestor", sha, "HEAD"], cwd=repo).returncode == 0
+    if head and not ancestor:
+        merge = _git(repo, "merge-base", sha, "HEAD", check=False)
+        if not merge:
+            raise CannotJudge(f"--base {rev}: no common history with HEAD (a shallow clone? fetch more of it)")
+        return merge
+    return sha
 
 
 def check_clean(repo: Path) -> None:
@@ -169,12 +182,18 @@ def run_process(side: Side, scene: Path, backends: list[str] | None, artifacts: 
     if backends:
         cmd += ["--backends", ",".join(backends)]
     t0 = time.perf_counter()
-    returncode, stdout, stderr = run_pinned(cmd, env, cpu, timeout)
+    try:
+        returncode, stdout, stderr = run_pinned(cmd, env, cpu, timeout)
+    except subprocess.TimeoutExpired:
+        raise CannotJudge(f"the {side.name} side ({side.tree}) did not finish {scene.name} within {timeout:g} s") from None
     side.seconds.append(time.perf_counter() - t0)
     if returncode != 0:
         tail = (stderr or stdout).strip().splitlines()[-3:]
-        raise GateError(f"the {side.name} side ({side.tree}) failed to run {scene.name}: " + " | ".join(tail))
-    return load(out)
+        raise CannotJudge(f"the {side.name} side ({side.tree}) failed to run {scene.name}: " + " | ".join(tail))
+    try:
+        return load(out)
+    except SwishbenchError as e:
+        raise CannotJudge(f"the {side.name} side's result: {e}") from None
 
 
 def run_pinned(cmd: list[str], env: dict, cpu: int | None, timeout: float = 900) -> tuple[int, str, str]:
@@ -245,7 +264,8 @@ def preflight(base_rev: str, repo_dir: Path | None = None, allow_dirty: bool = F
 
 
 class Worker:
-    """A gate-worker process of one tree."""
+    """A gate-worker process of one tree. Every failure of it (it stops, answers late or
+    answers what is not the protocol) is a :class:`CannotJudge`: a side that crashes is no pass."""
 
     def __init__(self, name: str, tree: Path, scene: Path, backends, artifacts: Path, log: Path,
                  cpu: int | None = None):
@@ -254,33 +274,57 @@ class Worker:
                    SWISHBENCH_SKIP_RATES="1", PYTHONDONTWRITEBYTECODE="1")
         cmd = [sys.executable, "-m", "swishbench", "gate-worker", str(scene), "--artifacts", str(artifacts)]
         if backends:
-            cmd += ["--backends", ",".join(backends)]
+            cmd += ["--backends", ",".join(backends)]  # every revision's worker knows this spelling
         self.log = open(log, "w")
         self.proc = subprocess.Popen(cmd, cwd=tempfile.gettempdir(), env=env, stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, stderr=self.log, text=True, bufsize=1)
-        self.ready = self._read()
+        self.ready = self._read(READY_TIMEOUT_S, "get ready")
         self.rounds: list[dict] = []
-        self.quantiles: list[dict] = []  # protocol 2: each round's (p10, p25) a step
+        self.quantiles: list[dict] = []  # protocol >= 2: each round's (p10, p25) a step
+        self.tmeans: list[dict] = []  # protocol >= 3: each round's trimmed mean a step
         if cpu is not None:
             pin_threads(self.proc.pid, cpu)
 
-    def _read(self) -> dict:
+    def _stopped(self, doing: str) -> CannotJudge:
+        try:
+            self.proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+        self.log.flush()
+        tail = Path(self.log.name).read_text().strip().splitlines()[-3:]
+        return CannotJudge(f"the {self.name} side's worker ({self.tree}) stopped before it could {doing} "
+                           f"(exit {self.proc.returncode}): " + " | ".join(tail))
+
+    def _read(self, timeout: float, doing: str) -> dict:
+        ready, _, _ = select.select([self.proc.stdout], [], [], timeout)
+        if not ready:
+            self.proc.kill()
+            raise CannotJudge(f"the {self.name} side's worker ({self.tree}) did not {doing} within {timeout:g} s")
         line = self.proc.stdout.readline()
         if not line:
-            self.proc.wait(timeout=30)
-            self.log.flush()
-            tail = Path(self.log.name).read_text().strip().splitlines()[-3:]
-            raise GateError(f"the {self.name} side's worker ({self.tree}) stopped: " + " | ".join(tail))
-        return json.loads(line)
+            raise self._stopped(doing)
+        try:
+            got = json.loads(line)
+        except json.JSONDecodeError:
+            self.proc.kill()
+            raise CannotJudge(f"the {self.name} side's worker ({self.tree}) wrote what is not its protocol: "
+                              f"{line.strip()[:200]!r}") from None
+        if not isinstance(got, dict):
+            raise CannotJudge(f"the {self.name} side's worker: {line.strip()[:200]!r} is not a protocol message")
+        return got
 
     def round(self) -> dict:
-        self.proc.stdin.write("round\n")
-        self.proc.stdin.flush()
-        got = self._read()
-        if "round" not in got:
-            raise GateError(f"the {self.name} side's worker: {got}")
+        try:
+            self.proc.stdin.write("round\n")
+            self.proc.stdin.flush()
+        except OSError:
+            raise self._stopped("measure a round") from None
+        got = self._read(ROUND_TIMEOUT_S, "measure a round")
+        if not isinstance(got.get("round"), dict):
+            raise CannotJudge(f"the {self.name} side's worker answered a round with {str(got)[:200]}")
         self.rounds.append(got["round"])
         self.quantiles.append(got.get("quantiles") or {})
+        self.tmeans.append(got.get("tmeans") or {})
         return got["round"]
 
     def close(self) -> None:
@@ -294,18 +338,23 @@ class Worker:
         self.log.close()
 
 
-def round_values(worker: "Worker", quantile: int | None) -> dict:
-    """A round's figure a step: its p25 (``quantile``, an index into the round's
-    quantiles) where both sides' workers send quantiles (protocol 2), else its median.
-    Interference only adds time, and on the dev VM it comes as stretches in which a vCPU
-    runs 1.3-2x slower; a low quantile of the round's samples skips the part
-    of a round such a stretch covers, where the median follows it once it covers half
-    (per-pair spread of the log-ratio 0.15-0.20 against 0.15-0.25 for the median,
-    `benchmarks/gate_statistics.py`)."""
-    if quantile is None:
-        return dict(worker.rounds[-1])
-    quantiles = worker.quantiles[-1]
-    return {k: quantiles[k][quantile] for k in worker.rounds[-1]}
+def round_values(worker: "Worker", statistics: dict) -> dict:
+    """A round's figures: ``{(column, step, statistic): us}`` for each statistic of
+    ``statistics`` (name -> an index into the round's quantiles, or None for its trimmed
+    mean). Interference only adds time, and comes as stretches in which a vCPU runs 1.3-2x
+    slower: a low quantile skips the part of a round such a stretch covers; the trimmed mean
+    sees what a low quantile cannot, a slowdown of one call in several."""
+    out = {}
+    for key in worker.rounds[-1]:
+        column, step = key.split("|", 1)
+        for name, index in statistics.items():
+            if name == "median":
+                out[(column, step, name)] = worker.rounds[-1][key]
+            elif index is None:
+                out[(column, step, name)] = worker.tmeans[-1][key]
+            else:
+                out[(column, step, name)] = worker.quantiles[-1][key][index]
+    return out
 
 
 def gate_cpu() -> int | None:
@@ -364,53 +413,70 @@ def _accuracy(ready: dict) -> dict:
     return out
 
 
-def paired_gate(repo: Path, base_sha: str, tree: Path, work: Path, scene: Path, backends, artifacts: Path,
-                threshold: float, alpha: float, time_budget_s: float, stages, accepted, min_pairs: int,
-                max_pairs: int, progress) -> dict:
+def statistics_of(ready: dict) -> tuple[dict, list[str]]:
+    """The round statistics both sides' workers send (by their ``ready`` lines' protocol),
+    and a note for each one the base cannot give."""
+    protocol = min(int(r.get("protocol", 1)) for r in ready.values())
+    if protocol >= 3:
+        return dict(STATISTICS), []
+    if protocol == 2:
+        return {"p25": STATISTICS["p25"]}, ["a worker sends no trimmed means (protocol 2): only each round's p25 "
+                                            "is gated, which does not see a slowdown of one call in several"]
+    return {"median": None}, ["a worker sends only round medians (protocol 1): each round's median is gated"]
+
+
+def paired_gate(repo: Path, tree: Path, work: Path, scene: Path, backends, artifacts: Path, threshold: float,
+                alpha: float, time_budget_s: float, stages, accepted, progress, looks=LOOKS) -> dict:
     """Rounds in pairs, base and head alternating, in blocks: each block is a fresh pair of
     worker processes (which side starts first alternates too), so an offset that one
-    process carries for its life is sampled as often as there are blocks."""
+    process carries for its life is sampled as often as there are blocks. The verdict is
+    taken at LOOKS; between looks nothing is decided."""
     t0 = time.perf_counter()
     cpu = gate_cpu()
-    series = {"base": [], "head": []}
+    series: dict[str, dict] = {"base": {}, "head": {}}
     blocks: list[int] = []
-    ready = {}
+    ready: dict = {}
+    statistics, notes = None, []
     comparison, pairs, block = None, 0, 0
-    min_pairs = max(min_pairs, MIN_BLOCKS * PAIRS_PER_BLOCK)
-    while pairs < max_pairs:
-        order = ("base", "head") if block % 2 == 0 else ("head", "base")
-        workers = {}
-        try:
-            for name in order:
-                workers[name] = Worker(name, tree if name == "base" else repo, scene, backends, artifacts,
-                                       work / f"{name}-{block}.log", cpu=cpu)
-                ready.setdefault(name, workers[name].ready)
-            if block == 0:  # both sides' protocols are known from the first pair of workers on
-                both_quantiles = min(int(r.get("protocol", 1)) for r in ready.values()) >= 2
-                statistic = ROUND_STATISTIC if both_quantiles else None
-            for i in range(PAIRS_PER_BLOCK):
-                for name in (order if i % 2 == 0 else order[::-1]):
-                    workers[name].round()
-                    series[name].append(round_values(workers[name], statistic))
-                blocks.append(block)
-                pairs += 1
-        finally:
-            for w in workers.values():
-                w.close()
-        block += 1
-        if pairs < min_pairs:
+    for look in looks:
+        while block < look:
+            order = ("base", "head") if block % 2 == 0 else ("head", "base")
+            workers = {}
+            try:
+                for name in order:
+                    workers[name] = Worker(name, tree if name == "base" else repo, scene, backends, artifacts,
+                                           work / f"{name}-{block}.log", cpu=cpu)
+                    ready.setdefault(name, workers[name].ready)
+                if statistics is None:  # both sides' protocols are known from the first pair of workers on
+                    statistics, notes = statistics_of(ready)
+                for i in range(PAIRS_PER_BLOCK):
+                    for name in (order if i % 2 == 0 else order[::-1]):
+                        workers[name].round()
+                        for key, value in round_values(workers[name], statistics).items():
+                            series[name].setdefault(key, []).append(value)
+                    blocks.append(block)
+                    pairs += 1
+            finally:
+                for w in workers.values():
+                    w.close()
+            block += 1
             if progress:
                 progress(pairs, None, time.perf_counter() - t0)
-            continue
-        keys = [tuple(k.split("|", 1)) for k in series["base"][0]]
-        per_key = {name: {key: [r["|".join(key)] for r in rounds if "|".join(key) in r] for key in keys}
-                   for name, rounds in series.items()}
-        comparison = cmp_mod.compare_paired(per_key["base"], per_key["head"], threshold, alpha, accepted,
-                                            steps=stages, min_pairs=min_pairs, blocks=np.asarray(blocks))
-        if enough(comparison, threshold, pairs, t0, time_budget_s, progress):
+        comparison = cmp_mod.compare_paired(series["base"], series["head"], threshold, alpha, accepted,
+                                            steps=stages, min_blocks=looks[0], blocks=np.asarray(blocks),
+                                            looks=len(looks))
+        widths = [s.ci[1] / s.ci[0] - 1 for s in comparison.steps if s.ci]
+        if progress:
+            progress(pairs, max(widths) if widths else None, time.perf_counter() - t0)
+        per_block = (time.perf_counter() - t0) / block
+        nxt = next((n for n in looks if n > look), None)
+        if comparison.decided or nxt is None or time.perf_counter() - t0 + per_block * (nxt - look) > time_budget_s:
             break
-    if comparison is None:
-        raise GateError(f"the time budget ({time_budget_s:g} s) ran out before {min_pairs} pairs of rounds")
+    comparison.warnings += notes
+    if comparison.unjudged and not comparison.regressions:
+        end = "the last look" if block >= looks[-1] else f"the time budget ({time_budget_s:g} s)"
+        comparison.cannot_judge.append(f"{end} ended the gate at {block} blocks with {len(comparison.unjudged)} "
+                                       "step(s) not judged")
     cmp_mod.compare_accuracy(comparison, _accuracy(ready["base"]), _accuracy(ready["head"]), accepted)
     arts = {name: {a["asset"]: (a.get("bake_sha256"), a.get("model_sha256")) for a in r.get("artifacts", [])}
             for name, r in ready.items()}
@@ -419,15 +485,59 @@ def paired_gate(repo: Path, base_sha: str, tree: Path, work: Path, scene: Path, 
         comparison.warnings.append(f"the artifacts differ (bake or model sha256 of {', '.join(changed)}): the "
                                    "accuracy changes include a different bake or model, not only the runtime")
     return {"mode": "paired rounds", "pairs": pairs, "blocks": block, "comparison": comparison,
-            "round_statistic": "p25" if statistic is not None else "median", "pinned_cpu": cpu,
+            "round_statistic": "+".join(statistics), "pinned_cpu": cpu,
             "processes": {"base": block, "head": block}, "wall_s": time.perf_counter() - t0}
 
 
-def gate(scene: Path, base_rev: str, repo_dir: Path | None = None, threshold: float = 0.10, alpha: float = 0.01,
+def base_rules(repo: Path, tree: Path, scene: Path, accepted: Path | None, reviewed: bool) -> tuple[Path, list, list]:
+    """The scene and the accepted regressions the base's rules give: (scene path, entries,
+    notes). The scene is the base's copy where the base has one (a head that edits it is
+    judged by the base's; a new scene is the head's, named so); acceptances are the base's,
+    and one the head adds counts only where ``reviewed``."""
+    from swishbench.config import accepted_regressions_path
+
+    notes = []
+    try:
+        rel = scene.resolve().relative_to(repo.resolve())
+    except ValueError:
+        rel = None  # a scene outside the repository (or a shipped one): the same file for both sides
+    if rel is not None:
+        # a shipped scene before bench_configs/ had folders lay at bench_configs/NAME
+        candidates = [tree / rel] + ([tree / "bench_configs" / rel.name] if rel.parts[0] == "bench_configs" else [])
+        base_scene = next((c for c in candidates if c.is_file()), candidates[0])
+        if base_scene.is_file():
+            if base_scene.read_bytes() != scene.read_bytes():
+                notes.append(f"the head changes {rel}: both sides measured the base's")
+            scene = base_scene
+        else:
+            notes.append(f"{rel} is new in the head: both sides measured the head's")
+    head_path = accepted if accepted is not None else accepted_regressions_path(repo)
+    base_path = accepted_regressions_path(tree)
+    base_entries = cmp_mod.load_accepted(base_path) if base_path.is_file() else []
+    head_entries = cmp_mod.load_accepted(head_path) if head_path.is_file() else []
+    added = [e for e in head_entries if e not in base_entries]
+    entries = list(base_entries)
+    if added and reviewed:
+        entries += added
+        notes.append(f"{len(added)} acceptance(s) added by the head applied (--reviewed-acceptances): "
+                     + "; ".join(f"{e['backend']} {e['stage']}: {e['what']}" for e in added))
+    elif added:
+        notes.append(f"{len(added)} acceptance(s) added by the head not applied (the base's rules judge it; "
+                     "pass --reviewed-acceptances once reviewed): "
+                     + "; ".join(f"{e['backend']} {e['stage']}: {e['what']}" for e in added))
+    return scene, entries, notes
+
+
+def gate(scene: Path, base_rev: str, repo_dir: Path | None = None, threshold: float = 0.10, alpha: float = 0.05,
          time_budget_s: float = 300.0, stages: list[str] | None = None, backends: list[str] | None = None,
-         artifacts: Path | None = None, min_samples: int = cmp_mod.MIN_SAMPLES, max_pairs: int = 30,
-         allow_dirty: bool = False, accepted: Path | None = None, progress=None, keep: Path | None = None) -> dict:
+         artifacts: Path | None = None, allow_dirty: bool = False, allow_unpinned: bool = False,
+         accepted: Path | None = None, reviewed_acceptances: bool = False, progress=None,
+         keep: Path | None = None, looks: tuple[int, ...] = LOOKS) -> dict:
     repo, base_sha = preflight(base_rev, repo_dir, allow_dirty)
+    if gate_cpu() is None and not allow_unpinned:
+        raise CannotJudge("the measuring threads cannot be pinned here (one usable CPU, no thread affinity, or "
+                          "SWISHBENCH_GATE_PIN=0); unpinned, the gate's error rates are not the measured ones: "
+                          "pass --allow-unpinned to gate anyway, named so in the report")
     scene = Path(scene).resolve()
     work = Path(tempfile.mkdtemp(prefix="swishbench-gate-"))
     tree = work / "base"
@@ -435,19 +545,23 @@ def gate(scene: Path, base_rev: str, repo_dir: Path | None = None, threshold: fl
     artifacts = Path(artifacts or work / "artifacts")
     sides = {"base": Side("base", tree), "head": Side("head", repo)}
     t0 = time.perf_counter()
-    accepted_entries = cmp_mod.load_accepted(accepted)
     try:
+        scene, accepted_entries, rule_notes = base_rules(repo, tree, scene, accepted, reviewed_acceptances)
         if has_worker(tree) and has_worker(repo):
-            paired = paired_gate(repo, base_sha, tree, work, scene, backends, artifacts, threshold, alpha,
-                                 time_budget_s, stages, accepted_entries, max(min_samples, PAIRED_MIN), PAIRED_MAX,
-                                 progress)
+            paired = paired_gate(repo, tree, work, scene, backends, artifacts, threshold, alpha, time_budget_s,
+                                 stages, accepted_entries, progress, looks)
             comparison, pairs, mode = paired["comparison"], paired["pairs"], paired["mode"]
-            how = {"round_statistic": paired["round_statistic"], "pinned_cpu": paired["pinned_cpu"]}
+            how = {"round_statistic": paired["round_statistic"], "pinned_cpu": paired["pinned_cpu"],
+                   "blocks": paired["blocks"]}
         else:
             how = {"round_statistic": "median of a process", "pinned_cpu": gate_cpu()}
             comparison, pairs = process_gate(sides, scene, backends, artifacts, work, threshold, alpha, time_budget_s,
-                                             stages, accepted_entries, min_samples, max_pairs, progress, t0)
+                                             stages, accepted_entries, progress, t0)
             mode = "whole processes (the base has no gate-worker)"
+        comparison.warnings += rule_notes
+        if how["pinned_cpu"] is None:
+            comparison.warnings.insert(0, "UNPINNED (--allow-unpinned): the measuring threads were not pinned; the "
+                                          "gate's measured error rates do not hold")
         changed = method_changed(repo, base_sha)
         if changed:
             comparison.warnings.append("the measurement code differs between base and head (" + ", ".join(changed)
@@ -456,14 +570,14 @@ def gate(scene: Path, base_rev: str, repo_dir: Path | None = None, threshold: fl
             keep.mkdir(parents=True, exist_ok=True)
             for f in work.glob("*.json"):
                 shutil.copy(f, keep / f.name)
-        return {"schema": "swishbench.gate/1", "base": base_rev, "base_sha": base_sha,
+        return {"schema": "swishbench.gate/2", "base": base_rev, "base_sha": base_sha,
                 "head_sha": _git(repo, "rev-parse", "HEAD"),
-                "head_dirty": bool(_git(repo, "status", "--porcelain", "--untracked-files=no")),
+                "head_dirty": bool(_git(repo, "status", "--porcelain")),
                 "scene": str(scene), "pairs": pairs, "mode": mode,
                 "processes": {k: max(1, len(v.results)) for k, v in sides.items()},
                 "process_seconds": {k: v.seconds for k, v in sides.items()}, "wall_s": time.perf_counter() - t0,
-                "comparison": comparison, **how,
-                "resolved": (decided if mode == "paired rounds" else narrow)(comparison, threshold)}
+                "comparison": comparison, **how, "resolved": comparison.decided,
+                "exit_code": comparison.exit_code(), "why_not_judged": comparison.why_not_judged()}
     finally:
         _git(repo, "worktree", "remove", "--force", str(tree), check=False)
         shutil.rmtree(work, ignore_errors=True)

@@ -9,7 +9,12 @@ pair cancels it (between separate processes, this machine's per-step medians dif
 
 Protocol: one JSON object per line on stdout. The worker first prints ``{"ready": true,
 "steps": [...], "machine": ..., "accuracy": {...}, "artifacts": [...]}``; then for each
-line ``round`` on stdin it prints ``{"round": {"COLUMN|STEP": median_us, ...}}``;
+line ``round`` on stdin it prints ``{"round": {"COLUMN|STEP": median_us, ...}, "quantiles":
+{"COLUMN|STEP": [p10_us, p25_us]}, "tmeans": {"COLUMN|STEP": us}}`` (protocol 3; protocol 2
+sent no tmeans). A round's **tmean** is the mean of its samples at or below their p95: it
+sees a slowdown of one call in several, which the p25 does not (one call in five at 1.6x:
++9.5 %), and leaves out the rare sample a preemption made many times longer, which made a
+round's plain mean too noisy to gate at 5 %;
 ``quit`` (or the end of stdin) ends it. Everything else goes to stderr.
 """
 
@@ -21,8 +26,9 @@ from pathlib import Path
 
 import numpy as np
 
-PROTOCOL = 2
+PROTOCOL = 3
 QUANTILES = (0.1, 0.25)  # of each round's samples, beside the median (protocol 2)
+TRIM = 0.95  # the tmean's upper cut, a quantile of the round's samples (protocol 3)
 
 
 def serve(scene_path: Path, backends: list[str] | None, artifacts: Path | None, stdin=None, out=None) -> None:
@@ -69,7 +75,7 @@ def serve(scene_path: Path, backends: list[str] | None, artifacts: Path | None, 
         if command != "round":
             _emit({"error": f"unknown command {command!r}"})
             continue
-        medians, quantiles = {}, {}
+        medians, quantiles, tmeans = {}, {}, {}
         for col in columns:
             col.samples.clear()
             measure_round(col, offset, cold=False, latency=False)
@@ -77,5 +83,12 @@ def serve(scene_path: Path, backends: list[str] | None, artifacts: Path | None, 
                 median, *low = (float(v) for v in 1e6 * np.quantile(samples.device_s, (0.5, *QUANTILES)))
                 medians[f"{col.name}|{step}"] = median
                 quantiles[f"{col.name}|{step}"] = low
+                tmeans[f"{col.name}|{step}"] = trimmed_mean_us(samples.device_s)
         offset += 1
-        _emit({"round": medians, "quantiles": quantiles})
+        _emit({"round": medians, "quantiles": quantiles, "tmeans": tmeans})
+
+
+def trimmed_mean_us(seconds) -> float:
+    """The mean [us] of the samples at or below their TRIM quantile."""
+    s = np.asarray(seconds, dtype=np.float64)
+    return float(1e6 * np.mean(s[s <= np.quantile(s, TRIM)]))

@@ -15,6 +15,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from swishbench.backends.base import CapabilityError
 from swishbench.backends.placement import parse_placement
 from swishbench.backends.registry import get_backend, list_backends, probe
@@ -347,11 +349,13 @@ def run(p: Prepared, arts: dict, sweep: list[int] | None = None, progress=None) 
     own = next((pt["backends"] for pt in points if pt["players"] == scene.total_players), None)
     backends = own if own is not None else measure_scene(p, data, scene, progress)
     mm = memory_model.memory_model(scene, data.dims)
+    calibration_samples = calibration.calibration_samples_us()
     result = {
         "schema": SCHEMA,
         "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "machine": machine_info() | {"backend_versions": {b.name: b.version for b in list_backends() if b.available},
-                                     "calibration_us": calibration.calibration_us()},
+                                     "calibration_us": float(np.median(calibration_samples)),
+                                     "calibration_samples_us": calibration_samples},
         "scene": {"name": scene.scene.name, "source": str(p.source), "players": scene.total_players,
                   "assets": scene.assets(), "spec": scene.model_dump(mode="json")},
         "artifacts": [a.as_dict() for a in arts.values()],

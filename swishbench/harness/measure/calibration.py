@@ -4,7 +4,7 @@ compared with a baseline from another day or machine can be normalised by it.
 The workload mixes what the runtime stages do on a CPU (a dense float64 matrix product on
 one BLAS thread, a memory copy past the caches' small levels, a sort, element-wise
 arithmetic), a few milliseconds in all; its median over repetitions is recorded as
-``machine.calibration_us``. A ratio of calibrations new / base says how much faster or
+``machine.calibration_us``, the repetitions as ``machine.calibration_samples_us``. A ratio of calibrations new / base says how much faster or
 slower the machine itself ran; `swishbench compare --normalize` divides by it.
 """
 
@@ -34,6 +34,12 @@ def workload(rng_seed: int = 0):
 
 def calibration_us(reps: int = REPS) -> float:
     """Median microseconds of the fixed workload (one BLAS thread)."""
+    return float(np.median(calibration_samples_us(reps)))
+
+
+def calibration_samples_us(reps: int = REPS) -> list[float]:
+    """The fixed workload's samples [us] (one BLAS thread): a comparison normalised by their
+    median carries their spread too."""
     try:
         from threadpoolctl import threadpool_limits
     except ImportError:  # the BLAS keeps its own thread count
@@ -48,4 +54,4 @@ def calibration_us(reps: int = REPS) -> float:
             t0 = time.perf_counter()
             run()
             samples.append(time.perf_counter() - t0)
-    return float(1e6 * np.median(samples))
+    return [1e6 * v for v in samples]

@@ -29,6 +29,8 @@ class ResultSet:
     accuracy: dict[str, dict] = field(default_factory=dict)  # column -> figures
     machine: dict = field(default_factory=dict)
     calibration_us: float | None = None
+    calibration_samples_us: list[float] = field(default_factory=list)  # the workload's samples, where recorded
+    devices: dict[tuple[str, str], str] = field(default_factory=dict)  # (column, step) -> cpu, cuda, ...
     scene: str = ""
     raw: bool = True  # samples are raw samples (else medians only)
     artifacts: dict = field(default_factory=dict)  # asset -> (bake sha256, model sha256)
@@ -79,8 +81,10 @@ def load(path: str | Path) -> ResultSet:
 
 def _from_run(path: Path, data: dict) -> ResultSet:
     v2 = data["schema"].endswith("/2")
-    out = ResultSet(str(path), "run/2" if v2 else "run/1", machine=data.get("machine", {}),
-                    calibration_us=(data.get("machine") or {}).get("calibration_us"),
+    machine = data.get("machine") or {}
+    out = ResultSet(str(path), "run/2" if v2 else "run/1", machine=machine,
+                    calibration_us=machine.get("calibration_us"),
+                    calibration_samples_us=list(machine.get("calibration_samples_us") or []),
                     scene=(data.get("scene") or {}).get("name", ""), raw=v2)
     for a in data.get("artifacts") or []:
         out.artifacts[a.get("asset")] = (a.get("bake_sha256"), a.get("model_sha256"))
@@ -90,6 +94,7 @@ def _from_run(path: Path, data: dict) -> ResultSet:
             raw = (s.get("samples_us") or {}).get("device")
             out.samples[key] = list(raw) if raw else [float(s["median_us"])]
             out.per_player[key] = int(s.get("players", 1))
+            out.devices[key] = _device_kind(str(s.get("device") or "numpy:cpu"))
         acc = b.get("accuracy") or {}
         out.accuracy[b["name"]] = {k: acc.get(k) for k in ACCURACY_KEYS}
         dev = acc.get("reference_deviation") or {}
@@ -118,3 +123,11 @@ def _from_pytest_benchmark(path: Path, data: dict) -> ResultSet:
         if "vertex_rmse_mm" in info:
             out.accuracy[column] = {k: info.get(k) for k in ACCURACY_KEYS}
     return out
+
+
+def _device_kind(where: str) -> str:
+    """'cpu', or the first other device a step's 'backend:device' (or a transfer between
+    two of them) names: 'numba:cpu' -> 'cpu', 'numba:cpu -> warp:cuda' -> 'cuda'."""
+    parts = where.replace("->", " ").replace("+", " ").split()
+    devices = [part.split(":", 1)[1] for part in parts if ":" in part]
+    return next((d for d in devices if d != "cpu"), "cpu")

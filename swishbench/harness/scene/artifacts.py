@@ -1,16 +1,25 @@
 """Bakes and models a scene needs: only its players' assets, cached by what made them.
 
-Each asset's bake lives in ``<root>/<asset>-<asset hash>/`` (the hash covers everything
-that determines the bake's bytes), and its model beside it as
-``<asset>.model-<learn hash>.h5`` (the learning settings; the model's metadata also
-records the bake's sha256). A second run finds both and re-bakes, re-trains nothing.
+Each asset's bake lives in ``<root>/<asset>-<asset hash>-<bake code hash>/`` (the asset
+hash covers every setting that determines the bake's bytes, the code hash the source of
+the bake phase: a commit that changes the solver gets a bake of its own), and its model
+beside it as ``<asset>.model-<learn hash>.h5`` (the learning settings and the source of the
+learn phase; the model's metadata also records the bake's sha256). A second run finds both
+and re-bakes, re-trains nothing.
+
+Two processes that need one asset at once (two CI jobs on one runner, a gate's two
+workers) take turns: an asset is built under a file lock beside its directory, and the
+second process waits, then finds it built. A bake left half done by a process that died
+(its lock is gone with it) is resumed from its committed batches.
 """
 
 from __future__ import annotations
 
 import hashlib
 import os
+import sys
 from dataclasses import dataclass
+from functools import cache
 from pathlib import Path
 
 from swishbench.config import Config, asset_identity
@@ -44,10 +53,27 @@ def default_root() -> Path:
     return Path(os.environ.get("SWISHBENCH_CACHE") or Path.home() / ".cache" / "swishbench")
 
 
+# The source of each phase (relative to the package), hashed into its artifact's name.
+BAKE_CODE = ("pipeline/bake/*.py", "kernels/*_xpbd.py", "kernels/numba_kinematics.py", "kernels/numba_rotations.py",
+             "kernels/numpy_mesh.py", "rig.py", "h5io.py", "config.py")
+LEARN_CODE = ("pipeline/learn/*.py", "kernels/numpy_runtime.py", "kernels/numpy_mesh.py", "pipeline/bake/normalmap.py")
+LOCK_WAIT_S = 3600.0  # how long a process waits for another that builds the same asset
+
+
+@cache
+def code_hash(patterns: tuple[str, ...]) -> str:
+    """sha256 (12 hex digits) of the package's source files matching ``patterns``, by path."""
+    package = Path(__file__).resolve().parents[2]
+    h = hashlib.sha256()
+    for path in sorted({p for pattern in patterns for p in package.glob(pattern)}):
+        h.update(path.relative_to(package).as_posix().encode() + b"\0" + path.read_bytes() + b"\0")
+    return h.hexdigest()[:12]
+
+
 def learn_hash(cfg: Config) -> str:
     from swishbench.pipeline.learn.model import learn_json
 
-    return hashlib.sha256(learn_json(cfg).encode()).hexdigest()[:12]
+    return hashlib.sha256((learn_json(cfg) + code_hash(LEARN_CODE)).encode()).hexdigest()[:12]
 
 
 def locate(cfg: Config, asset: str, root: Path) -> AssetArtifacts:
@@ -56,7 +82,7 @@ def locate(cfg: Config, asset: str, root: Path) -> AssetArtifacts:
     from swishbench.pipeline.learn.model import cached_model
 
     asset_hash, _ = asset_identity(cfg, asset)
-    directory = Path(root) / f"{asset}-{asset_hash}"
+    directory = Path(root) / f"{asset}-{asset_hash}-{code_hash(BAKE_CODE)}"
     bake = bake_path(directory, asset)
     model = directory / f"{asset}.model-{learn_hash(cfg)}.h5"
     bake_cached = False
@@ -91,16 +117,43 @@ def game_vertices(cfg: Config, found: AssetArtifacts) -> int:
     return len(load_user_mesh(cfg.garment.mesh).rest)
 
 
-def ensure(cfg: Config, asset: str, root: Path, bake_progress=None, train_progress=None) -> AssetArtifacts:
+def ensure(cfg: Config, asset: str, root: Path, bake_progress=None, train_progress=None, note=None) -> AssetArtifacts:
     """Bake and train ``asset`` unless cached; returns where its artifacts are. A cached
-    asset needs only its two files: the bake and learn phases are imported only to build."""
+    asset needs only its two files: the bake and learn phases are imported only to build.
+    ``note``: where to say that this process waits for another (default: stderr)."""
     found = locate(cfg, asset, root)
     if found.model_cached:
         return found
-    from swishbench.pipeline.bake.job import bake_asset
-    from swishbench.pipeline.learn.train import train_asset
+    from filelock import FileLock, Timeout
 
-    if not found.bake_cached:
-        bake_asset(cfg, asset, found.directory, progress=bake_progress)
-    train_asset(cfg, asset, found.directory, progress=train_progress, model_file=found.model)
-    return found
+    found.directory.parent.mkdir(parents=True, exist_ok=True)
+    lock = FileLock(str(found.directory) + ".lock")
+    try:
+        lock.acquire(timeout=0.5)
+    except Timeout:
+        (note or _stderr)(f"{asset}: another process is building it ({lock.lock_file}); waiting for it")
+        try:
+            lock.acquire(timeout=LOCK_WAIT_S)
+        except Timeout:
+            from swishbench.errors import SwishbenchError
+
+            raise SwishbenchError(f"{asset}: {lock.lock_file} was held for {LOCK_WAIT_S:g} s by another process; "
+                                  "if no swishbench runs, delete that file") from None
+    try:
+        found = locate(cfg, asset, root)  # the other process may have built it meanwhile
+        if found.model_cached:
+            return found
+        from swishbench.pipeline.bake.job import bake_asset
+        from swishbench.pipeline.learn.train import train_asset
+
+        if not found.bake_cached:
+            # Under the lock, a half-done bake is a dead process's: resume its committed batches.
+            bake_asset(cfg, asset, found.directory, progress=bake_progress, resume=True)
+        train_asset(cfg, asset, found.directory, progress=train_progress, model_file=found.model)
+        return found
+    finally:
+        lock.release()
+
+
+def _stderr(text: str) -> None:
+    print(text, file=sys.stderr)
