@@ -124,7 +124,7 @@ def run_gate(tree: Path, out: Path, case: str, i: int, args) -> dict:
     record = json.loads(tmp.read_text()) if tmp.is_file() else {}
     record.update(study_case=case, study_run=i, exit=r.returncode, study_wall_s=time.perf_counter() - t0,
                   load_before=load_before, load_after=os.getloadavg(), stderr_tail=r.stderr.strip()[-1500:],
-                  commit=git(ROOT, "rev-parse", "HEAD"))
+                  base_commit=git(tree, "rev-parse", "HEAD~1"), head_commit=git(tree, "rev-parse", "HEAD"))
     tmp.write_text(json.dumps(record, indent=1))
     tmp.replace(dest)  # atomic: a stopped study leaves no half-written run behind
     return record
@@ -187,8 +187,14 @@ def main() -> None:
     if not args.summary:
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-        todo = [(case, i) for case in args.cases.split(",") for i in range(args.aa_runs if case == "aa" else args.runs)
-                if not (args.out / case / f"{i:03d}.json").is_file()]
+        cases = args.cases.split(",")
+        unknown = [c for c in cases if c not in CASES]
+        if unknown:
+            raise SystemExit(f"--cases: unknown case {unknown[0]!r}; cases: {', '.join(CASES)}")
+        # Round-robin over the cases (run 0 of each, then run 1 ...): a study stopped early
+        # has some runs of every case, not all of one.
+        todo = [(case, i) for i in range(max(args.aa_runs, args.runs)) for case in cases
+                if i < (args.aa_runs if case == "aa" else args.runs) and not (args.out / case / f"{i:03d}.json").is_file()]
         with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                       TextColumn("ETA"), TimeRemainingColumn()) as bar:
             task = bar.add_task("gate study", total=len(todo))

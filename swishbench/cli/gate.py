@@ -21,8 +21,8 @@ def gate(
     threshold: str = typer.Option("10%", "--threshold", help="smallest slowdown that fails"),
     alpha: float = typer.Option(0.05, "--alpha", help="familywise false-alarm rate, split over every gated step, "
                                                       "statistic and look"),
-    time_budget: float = typer.Option(300.0, "--time-budget", help="seconds of measuring: the gate looks at 16, "
-                                                                   "24, ... blocks and stops at the first look where "
+    time_budget: float = typer.Option(300.0, "--time-budget", help="seconds of measuring: the gate looks at its "
+                                                                   "--looks and stops at the first look where "
                                                                    "every step is judged; a step still undecided "
                                                                    "when this runs out is exit 3"),
     stages: Optional[str] = typer.Option(None, "--stages", help="comma-separated steps to gate (default: all)"),
@@ -37,8 +37,8 @@ def gate(
     markdown_path: Optional[Path] = typer.Option(None, "--markdown", help="write the report (PR comment) here"),
     json_path: Optional[Path] = typer.Option(None, "--json", help="write the gate's result as JSON"),
     keep: Optional[Path] = typer.Option(None, "--keep", help="keep every process's run JSON in this directory"),
-    looks: str = typer.Option("16,24,32,40,48,56,64", "--looks", help="the blocks (of 5 pairs) at which the gate "
-                              "looks; the familywise correction counts every one"),
+    looks: Optional[str] = typer.Option(None, "--looks", help="the blocks (of 5 pairs) at which the gate looks "
+                                        "(default 16,32,48,64); the familywise correction counts every one"),
 ) -> None:
     """Run base and head interleaved on this machine until every step is judged. Exit 0 judged and no
     regression, 1 a regression, 3 could not judge (why is printed), 2 bad input."""
@@ -57,7 +57,7 @@ def gate(
         raise missing_spec(scene, SCENES)
     chosen = scene_columns(columns, backends, console)
     try:
-        planned = tuple(int(v) for v in looks.split(","))
+        planned = tuple(int(v) for v in looks.split(",")) if looks else gate_mod.LOOKS
     except ValueError:
         raise ConfigError(f"--looks: comma-separated block counts like 16,24,32, got {looks!r}") from None
     if not planned or min(planned) < 2 or list(planned) != sorted(set(planned)):
