@@ -90,7 +90,8 @@ def process_gate(sides, scene, backends, artifacts, work, threshold, alpha, time
                                      alpha / len(PROCESS_LOOKS), accepted=accepted, steps=stages)
         per_pair = (time.perf_counter() - t0) / pairs
         nxt = next((n for n in PROCESS_LOOKS if n > look), None)
-        if comparison.decided or nxt is None or time.perf_counter() - t0 + per_pair * (nxt - look) > time_budget_s:
+        if comparison.decided or comparison.regressions or nxt is None \
+                or time.perf_counter() - t0 + per_pair * (nxt - look) > time_budget_s:
             break
     comparison.alpha = alpha
     return comparison, pairs
@@ -438,8 +439,10 @@ def paired_gate(repo: Path, tree: Path, work: Path, scene: Path, backends, artif
     ready: dict = {}
     statistics, notes = None, []
     comparison, pairs, block = None, 0, 0
+    block_s: list[float] = []  # each block's seconds (the first one's include the build, so left out below)
     for look in looks:
         while block < look:
+            started = time.perf_counter()
             order = ("base", "head") if block % 2 == 0 else ("head", "base")
             workers = {}
             try:
@@ -460,6 +463,7 @@ def paired_gate(repo: Path, tree: Path, work: Path, scene: Path, backends, artif
                 for w in workers.values():
                     w.close()
             block += 1
+            block_s.append(time.perf_counter() - started)
             if progress:
                 progress(pairs, None, time.perf_counter() - t0)
         comparison = cmp_mod.compare_paired(series["base"], series["head"], threshold, alpha, accepted,
@@ -468,12 +472,15 @@ def paired_gate(repo: Path, tree: Path, work: Path, scene: Path, backends, artif
         widths = [s.ci[1] / s.ci[0] - 1 for s in comparison.steps if s.ci]
         if progress:
             progress(pairs, max(widths) if widths else None, time.perf_counter() - t0)
-        per_block = (time.perf_counter() - t0) / block
+        # A regression at any look is a verdict (each look's intervals hold at the familywise
+        # level over every look), as is every step judged; else go on while the budget allows.
+        per_block = float(np.median(block_s[1:] or block_s))
         nxt = next((n for n in looks if n > look), None)
-        if comparison.decided or nxt is None or time.perf_counter() - t0 + per_block * (nxt - look) > time_budget_s:
+        if comparison.decided or any(s.verdict == "slower" and not s.accepted for s in comparison.steps) \
+                or nxt is None or time.perf_counter() - t0 + per_block * (nxt - look) > time_budget_s:
             break
     comparison.warnings += notes
-    if comparison.unjudged and not comparison.regressions:
+    if comparison.unjudged and not comparison.regressions:  # (a regression is exit 1 whatever else is open)
         end = "the last look" if block >= looks[-1] else f"the time budget ({time_budget_s:g} s)"
         comparison.cannot_judge.append(f"{end} ended the gate at {block} blocks with {len(comparison.unjudged)} "
                                        "step(s) not judged")
