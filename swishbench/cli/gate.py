@@ -37,7 +37,7 @@ def gate(
     markdown_path: Optional[Path] = typer.Option(None, "--markdown", help="write the report (PR comment) here"),
     json_path: Optional[Path] = typer.Option(None, "--json", help="write the gate's result as JSON"),
     keep: Optional[Path] = typer.Option(None, "--keep", help="keep every process's run JSON in this directory"),
-    looks: Optional[str] = typer.Option(None, "--looks", help="the blocks (of 5 pairs) at which the gate looks "
+    looks: Optional[str] = typer.Option(None, "--looks", help="the blocks (of 10 pairs) at which the gate looks "
                                         "(default 16,32,48,64); the familywise correction counts every one"),
 ) -> None:
     """Run base and head interleaved on this machine until every step is judged. Exit 0 judged and no

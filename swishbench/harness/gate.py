@@ -56,7 +56,11 @@ MEASUREMENT_CODE = ("swishbench/harness/measure/timing.py", "swishbench/harness/
 MEASUREMENT_CODE_BEFORE_FOLDERS = ("swishbench/harness/timing.py", "swishbench/harness/measure.py",
                                    "swishbench/harness/commands.py")
 ORDER = ("base", "head", "head", "base")  # ABBA: a linear drift cancels within each block
-PAIRS_PER_BLOCK = 5  # pairs one pair of worker processes measures before both are restarted
+# Pairs one pair of worker processes measures before both are restarted. A worker takes ~2 s
+# to start and a pair of rounds of gate.toml ~0.07 s, and the spread of a block's median
+# log-ratio on a quiet machine is mostly its pairs' own (not the processes' offsets): ten
+# pairs a block buy more per second of CI than five.
+PAIRS_PER_BLOCK = 10
 # The looks of the sequential design, in blocks: the verdict is taken at the first look at
 # which every step is judged, or at the last the time budget reaches. The familywise
 # correction counts every planned look (Bonferroni over looks and steps: valid for any
@@ -475,9 +479,11 @@ def paired_gate(repo: Path, tree: Path, work: Path, scene: Path, backends, artif
         # A regression at any look is a verdict (each look's intervals hold at the familywise
         # level over every look), as is every step judged; else go on while the budget allows.
         per_block = float(np.median(block_s[1:] or block_s))
+        # The budget is of measuring: the first block's build (bake, training, compile) is not in it.
+        spent = time.perf_counter() - t0 - max(0.0, block_s[0] - per_block)
         nxt = next((n for n in looks if n > look), None)
         if comparison.decided or any(s.verdict == "slower" and not s.accepted for s in comparison.steps) \
-                or nxt is None or time.perf_counter() - t0 + per_block * (nxt - look) > time_budget_s:
+                or nxt is None or spent + per_block * (nxt - look) > time_budget_s:
             break
     comparison.warnings += notes
     if comparison.unjudged and not comparison.regressions:  # (a regression is exit 1 whatever else is open)
