@@ -12,7 +12,8 @@ written atomically to ``OUT/<case>/<i>.json``; a stopped study resumes where it 
 
 Cases (each planted in the stage method the harness's steps and frame run, so every call is slower):
 aa (README only), numba_deform_10, numba_deform_20, numba_inference_10, numba_deform_intermittent
-(one deform call in five 1.6x slower), numpy_select_20 (a step with a wide spread). The
+(one deform call in five 1.6x slower), all on gate.toml as CI runs it; numpy_select_20 (a step
+with a wide spread) on gate_reference.toml, the same players on the numpy reference. The
 summary gives every rate with its Wilson 95 % interval and the number of runs, and per case
 and step how often that step read "slower". Run it on an otherwise idle machine: the load
 of every run is recorded beside its verdict.
@@ -61,13 +62,14 @@ NUMPY_PLANT = '''    def {stage}(self):
 
     def _{stage}_unplanted(self):'''
 
-CASES = {  # name -> (file, stage, extra, every, the step expected to read slower)
-    "aa": (None, None, 0.0, 1, None),
-    "numba_deform_10": ("swishbench/backends/numba_backend.py", "deform", 0.10, 1, ("numba:cpu", "deform")),
-    "numba_deform_20": ("swishbench/backends/numba_backend.py", "deform", 0.20, 1, ("numba:cpu", "deform")),
-    "numba_inference_10": ("swishbench/backends/numba_backend.py", "inference", 0.10, 1, ("numba:cpu", "inference")),
-    "numba_deform_intermittent": ("swishbench/backends/numba_backend.py", "deform", 0.60, 5, ("numba:cpu", "deform")),
-    "numpy_select_20": ("swishbench/backends/numpy_backend.py", "select", 0.20, 1, ("numpy:cpu", "select")),
+NUMBA, NUMPY = "swishbench/backends/numba_backend.py", "swishbench/backends/numpy_backend.py"
+CASES = {  # name -> (file, stage, extra, every, the step expected to read slower, scene)
+    "aa": (None, None, 0.0, 1, None, "gate.toml"),
+    "numba_deform_10": (NUMBA, "deform", 0.10, 1, ("numba:cpu", "deform"), "gate.toml"),
+    "numba_deform_20": (NUMBA, "deform", 0.20, 1, ("numba:cpu", "deform"), "gate.toml"),
+    "numba_inference_10": (NUMBA, "inference", 0.10, 1, ("numba:cpu", "inference"), "gate.toml"),
+    "numba_deform_intermittent": (NUMBA, "deform", 0.60, 5, ("numba:cpu", "deform"), "gate.toml"),
+    "numpy_select_20": (NUMPY, "select", 0.20, 1, ("numpy:cpu", "select"), "gate_reference.toml"),
 }
 
 
@@ -81,7 +83,7 @@ def git(tree: Path, *args: str) -> str:
 
 def plant(tree: Path, case: str) -> None:
     """The case's commit on top of the clone's HEAD."""
-    path, stage, extra, every, _ = CASES[case]
+    path, stage, extra, every, _, _ = CASES[case]
     if path is None:
         readme = tree / "README.md"
         readme.write_text(readme.read_text() + "\n<!-- a README-only commit of the gate study -->\n")
@@ -118,7 +120,7 @@ def run_gate(tree: Path, out: Path, case: str, i: int, args) -> dict:
     env = dict(os.environ, PYTHONPATH=str(tree))
     load_before = os.getloadavg()
     t0 = time.perf_counter()
-    r = subprocess.run([sys.executable, "-m", "swishbench", "gate", "gate.toml", "--base", "HEAD~1",
+    r = subprocess.run([sys.executable, "-m", "swishbench", "gate", CASES[case][5], "--base", "HEAD~1",
                         "--threshold", args.threshold, "--time-budget", str(args.time_budget), "--json", str(tmp),
                         "--artifacts", str(out / "artifacts")], cwd=tree, env=env, capture_output=True, text=True)
     record = json.loads(tmp.read_text()) if tmp.is_file() else {}
@@ -141,7 +143,7 @@ def wilson(k: int, n: int) -> list[float] | None:
 
 def summary(out: Path) -> dict:
     cases = {}
-    for case, (_, _, _, _, target) in CASES.items():
+    for case, (_, _, _, _, target, _) in CASES.items():
         runs = [json.loads(p.read_text()) for p in sorted((out / case).glob("*.json"))]
         if not runs:
             continue
