@@ -170,6 +170,10 @@ def summary(out: Path) -> dict:
     return cases
 
 
+def _runs(out: Path) -> list[dict]:
+    return [json.loads(p.read_text()) for case in CASES for p in sorted((out / case).glob("*.json"))]
+
+
 def _median(values):
     values = sorted(v for v in values if v is not None)
     return values[len(values) // 2] if values else None
@@ -206,7 +210,11 @@ def main() -> None:
                 bar.console.print(f"{case} {i}: exit {record['exit']} in {record['study_wall_s']:.0f} s "
                                   f"(load {record['load_before'][0]:.2f})")
                 bar.advance(task)
-    result = {"schema": "swishbench.gate_study/1", "threshold": args.threshold, "cases": summary(args.out)}
+    from swishbench.machine import machine_info
+
+    result = {"schema": "swishbench.gate_study/1", "threshold": args.threshold, "time_budget_s": args.time_budget,
+              "machine": machine_info(), "commits": sorted({r.get("base_commit", "?") for r in _runs(args.out)}),
+              "cases": summary(args.out)}
     (args.out / "summary.json").write_text(json.dumps(result, indent=1) + "\n")
     print(json.dumps(result, indent=1))
 
