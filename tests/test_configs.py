@@ -55,7 +55,11 @@ def test_each_kind_of_file_in_its_folder():
     assert "bake" not in presets and {"bodies", "equipment", "assets"} <= set(presets)
     assert [p.name for p in (SHIPPED / "gate").iterdir()] == [ACCEPTED_REGRESSIONS]
     layout = {p.name: p.parent.name for p in SHIPPED.glob("*/*.toml")}
-    assert MOVED == layout
+    # every file that lay in bench_configs/ before the split is in the table, in its folder;
+    # files shipped since (gate_reference.toml) never had an old path
+    since_split = {"gate_reference.toml"}
+    assert MOVED == {name: folder for name, folder in layout.items() if name not in since_split}
+    assert since_split <= set(layout)
 
 
 @pytest.mark.parametrize("name", SCENES)
