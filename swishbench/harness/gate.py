@@ -231,22 +231,6 @@ def run_pinned(cmd: list[str], env: dict, cpu: int | None, timeout: float = 900)
                 raise
 
 
-def process_medians(results: list[ResultSet]) -> ResultSet:
-    """One sample per process and step: that process's median."""
-    import numpy as np
-
-    out = ResultSet(source=f"{len(results)} processes", kind="gate", machine=results[0].machine,
-                    calibration_us=results[0].calibration_us, scene=results[0].scene)
-    for key in results[0].keys():
-        values = [float(np.median(r.samples[key])) for r in results if key in r.samples]
-        if len(values) == len(results):
-            out.samples[key] = values
-            out.per_player[key] = results[0].per_player[key]
-    out.accuracy = results[0].accuracy  # deterministic for given artifacts and code
-    out.artifacts = results[0].artifacts
-    return out
-
-
 def method_changed(repo: Path, base: str) -> list[str]:
     """The measurement-code files that differ between the base and the working tree."""
     r = subprocess.run(["git", "diff", "--find-renames", "--name-status", base, "--", *MEASUREMENT_CODE,
