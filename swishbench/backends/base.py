@@ -22,6 +22,7 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
+from swishbench.backends.aligned import Arena
 from swishbench.errors import PoseError, SwishbenchError
 from swishbench.kernels.numpy_runtime import UNIT_NORM2, validate_rotations
 from swishbench.rig import SPINE_JOINTS
@@ -652,7 +653,8 @@ class HostRuntime(Runtime):
         super().__init__(*args, **kwargs)
         m, dt = self.model, self.np_dtype
         shapes = buffer_shapes(len(m.rest), m.map_shape, m.components)
-        self.buffers = {name: np.zeros((p,) + shapes[name], np.int64 if name == "index" else dt)
+        self._arena = Arena()  # every process of this code lays its arrays out alike (backends.aligned)
+        self.buffers = {name: self._arena.zeros((p,) + shapes[name], np.int64 if name == "index" else dt)
                         for name, p in self.layout.buffers().items()}
         for key, arr in self.buffers.items():
             self.allocations.record_per_player(key, arr.nbytes, len(arr))

@@ -211,9 +211,9 @@ class NumbaRuntime(HostRuntime):
         widths = [m.net_weights[0].shape[1]] + [w.shape[0] for w in m.net_weights]
         if widths[0] != 12:
             raise SwishbenchError(f"numba runtime: the network must take 12 features, got {widths[0]}")
-        self._wts = tuple(np.ascontiguousarray(w.T, dtype=dt) for w in m.net_weights)
-        self._biases = tuple(np.ascontiguousarray(bias, dtype=dt) for bias in m.net_biases)
-        self._feat = tuple(np.ascontiguousarray(a, dtype=np.float64) for a in
+        self._wts = tuple(self._arena.copy(w.T, dt) for w in m.net_weights)
+        self._biases = tuple(self._arena.copy(bias, dt) for bias in m.net_biases)
+        self._feat = tuple(self._arena.copy(a, np.float64) for a in
                            (m.feature_min, m.feature_max, m.feature_mean, m.feature_std))
         self._act = kernels.activation_code(m.activation)
         if runs("inference"):
@@ -221,7 +221,7 @@ class NumbaRuntime(HostRuntime):
         if runs("deform"):
             self._setup_deform(n_threads)
         if runs("select"):
-            self._keys = np.ascontiguousarray(m.db_keys, dtype=dt)
+            self._keys = self._arena.copy(m.db_keys, dt)
         if runs("unpack"):
             self._setup_unpack()
         # A small full batch (every kernel serial, every player every stage) runs its frame
@@ -259,8 +259,8 @@ class NumbaRuntime(HostRuntime):
             chunks = lane_chunks(p, n_threads, lanes)
             self._kernels["inference_lanes"] = self._k.inference_lanes
             self._stage_kernels["inference"] = ("inference_lanes",)
-            self._scratch = tuple(np.zeros((chunks, w, lanes), dt) for w in widths)
-            self._z = np.zeros((chunks, 12))
+            self._scratch = tuple(self._arena.zeros((chunks, w, lanes), dt) for w in widths)
+            self._z = self._arena.zeros((chunks, 12))
             self.allocations.record("inference scratch (per thread)",
                                     sum(a[0].nbytes for a in self._scratch) + self._z[0].nbytes, chunks, "inference")
             return
@@ -270,8 +270,8 @@ class NumbaRuntime(HostRuntime):
         elif not (isinstance(block, int) and block >= 1):
             raise SwishbenchError(f"numba runtime: option inference_block must be an integer >= 1, got {block!r}")
         n_blocks = -(-p // block)
-        self._scratch = np.zeros((n_blocks, 2, block, max(widths)), dt)
-        self._z = np.zeros((n_blocks, 12))
+        self._scratch = self._arena.zeros((n_blocks, 2, block, max(widths)), dt)
+        self._z = self._arena.zeros((n_blocks, 12))
         self.allocations.record("inference scratch (per block of players)", self._scratch[0].nbytes + self._z[0].nbytes,
                                 n_blocks, "inference")
 
@@ -280,20 +280,20 @@ class NumbaRuntime(HostRuntime):
         m, dt, track = self.model, self.np_dtype, self.allocations.record
         p = self.layout.mesh
         self._offsets_flat = self.buffers["offsets"].reshape(p, -1)
-        self._mean = np.ascontiguousarray(m.pca_mean, dtype=dt)
-        self._basis = np.ascontiguousarray(m.pca_basis, dtype=dt)
-        self._rest_t = np.ascontiguousarray(np.asarray(m.rest, dtype=dt).T)
-        self._skin_t = np.ascontiguousarray(np.asarray(m.skin_weights, dtype=dt).T)
-        self._heights = np.ascontiguousarray(m.joint_heights, dtype=np.float64)
+        self._mean = self._arena.copy(m.pca_mean, dt)
+        self._basis = self._arena.copy(m.pca_basis, dt)
+        self._rest_t = self._arena.copy(np.asarray(m.rest, dt).T)
+        self._skin_t = self._arena.copy(np.asarray(m.skin_weights, dt).T)
+        self._heights = self._arena.copy(m.joint_heights, np.float64)
         if self._heights.shape != (5,) or self._skin_t.shape[0] != 5:
             raise SwishbenchError("numba runtime: the rig must be the 5-joint spine chain (pelvis + 4 spine joints)")
         # Unsigned indices: numba wraps a negative signed index around (a branch per
         # access), which keeps the gathers from vectorising; unsigned ones have no such path.
-        faces = np.asarray(m.faces, dtype=np.uint32)
-        self._weld = np.ascontiguousarray(m.weld, dtype=np.uint32)
+        faces = np.asarray(m.faces, np.uint32)
+        self._weld = self._arena.copy(m.weld, np.uint32)
         n, n_ids = len(m.rest), int(self._weld.max()) + 1
-        self._faces_t = np.ascontiguousarray(faces.T)  # (3, F): one corner a row
-        self._weld_t = np.ascontiguousarray(self._weld[faces].T)  # the corners' weld ids, likewise
+        self._faces_t = self._arena.copy(faces.T)  # (3, F): one corner a row
+        self._weld_t = self._arena.copy(self._weld[faces].T)  # the corners' weld ids, likewise
         track("mesh faces and their corners' weld ids", self._faces_t.nbytes + self._weld_t.nbytes, 1, "deform")
         track("mesh transposed rest positions and skin weights", self._rest_t.nbytes + self._skin_t.nbytes, 1, "deform")
         self._tile, self._player_chunks = decode_split(self._basis.shape[1], p, n_threads,
@@ -303,22 +303,22 @@ class NumbaRuntime(HostRuntime):
             self._kernels["deform_lanes"] = self._k.deform_lanes
             self._stage_kernels["deform"] = ("deform_lanes",)
             chunks = lane_chunks(p, n_threads, lanes)
-            self._deform_scratch = (np.zeros((chunks, k, lanes), dt), np.zeros((chunks, n, 3, lanes), dt),
-                                    np.zeros((chunks, 3, 5, 4, lanes), dt), np.zeros((chunks, 3, n, lanes), dt),
-                                    np.zeros((chunks, 3, n_ids, lanes), dt), np.zeros((chunks, 5, 3, 3)),
-                                    np.zeros((chunks, 5, 3)))
+            self._deform_scratch = (self._arena.zeros((chunks, k, lanes), dt), self._arena.zeros((chunks, n, 3, lanes), dt),
+                                    self._arena.zeros((chunks, 3, 5, 4, lanes), dt), self._arena.zeros((chunks, 3, n, lanes), dt),
+                                    self._arena.zeros((chunks, 3, n_ids, lanes), dt), self._arena.zeros((chunks, 5, 3, 3)),
+                                    self._arena.zeros((chunks, 5, 3)))
         else:
             chunks = min(p, n_threads)
-            self._deform_scratch = (np.zeros((chunks, 3, n), dt), np.zeros((chunks, 3, n), dt),
-                                    np.zeros((chunks, n_ids, 4), dt), np.zeros((chunks, 5, 3, 3)),
-                                    np.zeros((chunks, 5, 3)))
+            self._deform_scratch = (self._arena.zeros((chunks, 3, n), dt), self._arena.zeros((chunks, 3, n), dt),
+                                    self._arena.zeros((chunks, n_ids, 4), dt), self._arena.zeros((chunks, 5, 3, 3)),
+                                    self._arena.zeros((chunks, 5, 3)))
         track("deform scratch (per thread)", sum(a[0].nbytes for a in self._deform_scratch), chunks, "deform")
 
     def _setup_unpack(self):
         m, dt = self.model, self.np_dtype
         codes, bh, bw = m.vq_codebook.shape[:3]  # dequantised exactly as the reference, then rounded
-        self._decoded = np.ascontiguousarray(ref.dequantize(m.vq_codebook).reshape(codes, bh, 2 * bw), dtype=dt)
-        self._vq_indices = np.ascontiguousarray(m.vq_indices)
+        self._decoded = self._arena.copy(ref.dequantize(m.vq_codebook).reshape(codes, bh, 2 * bw), dt)
+        self._vq_indices = self._arena.copy(m.vq_indices)
         self._textures_rows = self.buffers["textures"].reshape(self.layout.normals, m.map_shape[0], -1)
         self.allocations.record("VQ codebook, dequantised", self._decoded.nbytes, 1, "unpack")
 

@@ -56,16 +56,19 @@ MEASUREMENT_CODE = ("swishbench/harness/measure/timing.py", "swishbench/harness/
 MEASUREMENT_CODE_BEFORE_FOLDERS = ("swishbench/harness/timing.py", "swishbench/harness/measure.py",
                                    "swishbench/harness/commands.py")
 ORDER = ("base", "head", "head", "base")  # ABBA: a linear drift cancels within each block
-# Pairs one pair of worker processes measures before both are restarted. A worker takes ~2 s
-# to start and a pair of rounds of gate.toml ~0.07 s, and the spread of a block's median
-# log-ratio on a quiet machine is mostly its pairs' own (not the processes' offsets): ten
-# pairs a block buy more per second of CI than five.
+# Pairs one pair of worker processes measures before both are restarted. A process carries
+# an offset for its life (where its stack and pages fall: the numba inference of gate.toml
+# runs ~9 % faster or slower in about one process in four, steady within it, the same with
+# its arrays page-placed), so the blocks, not the pairs, set the interval's width; a block
+# costs its two workers' start (~1 s, side by side) plus ~0.7 s of ten pairs.
 PAIRS_PER_BLOCK = 10
 # The looks of the sequential design, in blocks: the verdict is taken at the first look at
 # which every step is judged, or at the last the time budget reaches. The familywise
 # correction counts every planned look (Bonferroni over looks and steps: valid for any
-# stopping among them).
-LOOKS = (16, 32, 48, 64)
+# stopping among them). Doubling: a step whose blocks spread as that inference's do (a
+# block std ~8 %) needs ~100 blocks to read an A/A ratio as within 5 %, and most commits
+# are judged at the first or second look.
+LOOKS = (16, 32, 64, 128)
 STATISTICS = {"p25": 1, "tmean": None}  # a round's figures gated: its p25 (QUANTILES index) and its tmean
 PROCESS_LOOKS = (5, 10, 15)  # whole-process mode: processes a side at each look
 READY_TIMEOUT_S = 900.0  # a worker builds the scene (a bake and training where not cached)
@@ -257,8 +260,8 @@ class Worker:
     answers what is not the protocol) is a :class:`CannotJudge`: a side that crashes is no pass."""
 
     def __init__(self, name: str, tree: Path, scene: Path, backends, artifacts: Path, log: Path,
-                 cpu: int | None = None):
-        self.name, self.tree = name, tree
+                 cpu: int | None = None, wait: bool = True):
+        self.name, self.tree, self.cpu = name, tree, cpu
         env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(tree), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep),
                    SWISHBENCH_SKIP_RATES="1", PYTHONDONTWRITEBYTECODE="1")
         cmd = [sys.executable, "-m", "swishbench", "gate-worker", str(scene), "--artifacts", str(artifacts)]
@@ -267,12 +270,20 @@ class Worker:
         self.log = open(log, "w")
         self.proc = subprocess.Popen(cmd, cwd=tempfile.gettempdir(), env=env, stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, stderr=self.log, text=True, bufsize=1)
-        self.ready = self._read(READY_TIMEOUT_S, "get ready")
+        self.ready: dict | None = None
         self.rounds: list[dict] = []
         self.quantiles: list[dict] = []  # protocol >= 2: each round's (p10, p25) a step
         self.tmeans: list[dict] = []  # protocol >= 3: each round's trimmed mean a step
-        if cpu is not None:
-            pin_threads(self.proc.pid, cpu)
+        if wait:
+            self.wait_ready()
+
+    def wait_ready(self) -> dict:
+        """Wait for the worker's ``ready`` line, then pin its threads (its warm-up started them)."""
+        if self.ready is None:
+            self.ready = self._read(READY_TIMEOUT_S, "get ready")
+            if self.cpu is not None:
+                pin_threads(self.proc.pid, self.cpu)
+        return self.ready
 
     def _stopped(self, doing: str) -> CannotJudge:
         try:
@@ -352,7 +363,7 @@ def gate_cpu() -> int | None:
     speeds at any moment (one 1.3-2x slower than the other for seconds at a time), and the
     scheduler keeps a process on one of them for long stretches: unpinned, two workers of
     the same code read as a per-process offset (std of the blocks' median log-ratio 12-24 %
-    per step, against 3-10 % pinned: `benchmarks/gate_statistics.py`)."""
+    per step, against 3-10 % pinned, in a study since removed)."""
     if not hasattr(os, "sched_getaffinity") or os.environ.get("SWISHBENCH_GATE_PIN", "1") == "0":
         return None
     cpus = sorted(os.sched_getaffinity(0))
@@ -434,10 +445,13 @@ def paired_gate(repo: Path, tree: Path, work: Path, scene: Path, backends, artif
             order = ("base", "head") if block % 2 == 0 else ("head", "base")
             workers = {}
             try:
+                # Both start at once (a process each, nothing is measured meanwhile): a block's
+                # seconds are mostly its two workers' start, and blocks are what the verdict needs.
                 for name in order:
                     workers[name] = Worker(name, tree if name == "base" else repo, scene, backends, artifacts,
-                                           work / f"{name}-{block}.log", cpu=cpu)
-                    ready.setdefault(name, workers[name].ready)
+                                           work / f"{name}-{block}.log", cpu=cpu, wait=False)
+                for name in order:
+                    ready.setdefault(name, workers[name].wait_ready())
                 if statistics is None:  # both sides' protocols are known from the first pair of workers on
                     statistics, notes = statistics_of(ready)
                 for i in range(PAIRS_PER_BLOCK):

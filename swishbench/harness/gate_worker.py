@@ -5,7 +5,7 @@ SCENE``, each tree on its own ``PYTHONPATH``) and asks them for rounds in turn, 
 ..., a fraction of a second each: interference on a shared machine comes in bursts of
 seconds, so two rounds measured back to back see the same burst, and the ratio of each
 pair cancels it (between separate processes, this machine's per-step medians differed by
-13-29 %: `benchmarks/gate_statistics.py`).
+13-29 %).
 
 Protocol: one JSON object per line on stdout. The worker first prints ``{"ready": true,
 "steps": [...], "machine": ..., "accuracy": {...}, "artifacts": [...]}``; then for each
