@@ -105,10 +105,16 @@ def plant(tree: Path, case: str) -> None:
 def clone(out: Path, case: str) -> Path:
     """The case's repository (made once; a resumed study reuses it)."""
     tree = out / "repos" / case
+    head = git(ROOT, "rev-parse", "HEAD")
+    if (tree / ".git").is_dir() and git(tree, "rev-parse", "HEAD~1") != head:
+        # A resumed study must measure the code it began on: runs of another commit's gate
+        # would be counted as this one's.
+        raise SystemExit(f"{out}: its {case} clone was made from commit {git(tree, 'rev-parse', 'HEAD~1')[:10]}, "
+                         f"this checkout is {head[:10]}: give a new OUT folder (or check that commit out)")
     if not (tree / ".git").is_dir():
         tree.parent.mkdir(parents=True, exist_ok=True)
         subprocess.run(["git", "clone", "-q", "--no-hardlinks", str(ROOT), str(tree)], check=True)
-        git(tree, "checkout", "-q", "--detach", git(ROOT, "rev-parse", "HEAD"))
+        git(tree, "checkout", "-q", "--detach", head)
         plant(tree, case)
     return tree
 
