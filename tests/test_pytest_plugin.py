@@ -40,3 +40,68 @@ def test_plugin_writes_pytest_benchmark_json_with_per_player_us(pytester, tmp_pa
     r = load(out)
     assert ("numpy:cpu", "deform") in r.samples and len(r.samples[("numpy:cpu", "deform")]) == 5
     assert compare(r, r).steps
+
+
+# pytest-benchmark's own flags: a test using swishbench_stage is a benchmark at collection.
+FLAGS_SUITE = '''
+def test_stage_deform(swishbench_stage):
+    swishbench_stage("deform", backend="numpy", dtype="float64", players=3, mesh="tiny", rounds=3)
+
+def test_plain():
+    assert True
+'''
+
+
+def _run_flags_suite(pytester, *flags):
+    pytester.makepyfile(test_flags=FLAGS_SUITE)
+    return pytester.runpytest("-q", "-p", "no:cacheprovider", *flags)
+
+
+def _outcomes(result) -> dict:
+    """{test name: "passed" or "skipped: <reason>"} of an in-process pytester run."""
+    passed, skipped, failed = result.reprec.listoutcomes()
+    assert not failed, [r.longreprtext for r in failed]
+    out = {r.head_line: "passed" for r in passed}
+    out.update({r.head_line: f"skipped: {r.longrepr[2].removeprefix('Skipped: ')}" for r in skipped})
+    return out
+
+
+def test_benchmark_only_runs_stage_benchmarks_and_skips_the_rest(pytester):
+    out = _outcomes(_run_flags_suite(pytester, "--benchmark-only"))
+    assert out["test_stage_deform"] == "passed"
+    assert out["test_plain"] == "skipped: Skipping non-benchmark (--benchmark-only active)."
+
+
+def test_benchmark_skip_skips_stage_benchmarks(pytester):
+    out = _outcomes(_run_flags_suite(pytester, "--benchmark-skip"))
+    # skipped at collection, as a benchmark (not later by the `benchmark` fixture's own
+    # "Benchmarks are skipped (--benchmark-skip was used).", after the stage's setup)
+    assert out["test_stage_deform"] == "skipped: Skipping benchmark (--benchmark-skip active)."
+    assert out["test_plain"] == "passed"
+
+
+def test_benchmark_autosave_writes_history_under_dot_benchmarks(pytester):
+    out = _outcomes(_run_flags_suite(pytester, "--benchmark-only", "--benchmark-autosave"))
+    assert out["test_stage_deform"] == "passed"
+    saved = sorted((pytester.path / ".benchmarks").rglob("*.json"))
+    assert len(saved) == 1 and saved[0].name.startswith("0001_")
+    data = json.loads(saved[0].read_text())
+    assert [b["name"] for b in data["benchmarks"]] == ["test_stage_deform"]
+    assert data["benchmarks"][0]["extra_info"]["stage"] == "deform"
+
+
+def test_benchmark_compare_against_the_autosaved_run(pytester):
+    assert _outcomes(_run_flags_suite(pytester, "--benchmark-only", "--benchmark-autosave"))["test_stage_deform"] == "passed"
+    result = _run_flags_suite(pytester, "--benchmark-only", "--benchmark-compare")
+    assert _outcomes(result)["test_stage_deform"] == "passed"
+    result.stderr.fnmatch_lines(["*Comparing against benchmarks from*0001_*.json"])
+    # one table of the saved run and this one (rows in order of speed)
+    result.stdout.fnmatch_lines(["*benchmark: 2 tests*"])
+    result.stdout.fnmatch_lines(["test_stage_deform (0001_*"])
+    result.stdout.fnmatch_lines(["test_stage_deform (NOW)*"])
+
+
+def test_stage_skips_clearly_without_pytest_benchmark(pytester):
+    out = _outcomes(_run_flags_suite(pytester, "-p", "no:benchmark"))
+    assert out["test_stage_deform"] == "skipped: pytest-benchmark is not installed (pip install pytest-benchmark)"
+    assert out["test_plain"] == "passed"

@@ -9,7 +9,21 @@ import sys
 import typer
 from rich.markup import escape
 
-from swishbench.cli import backends, bake, compare, evaluate, export, gate, gate_worker, plan, run, stress, sweep, train
+from swishbench.cli import (
+    backends,
+    bake,
+    compare,
+    evaluate,
+    export,
+    gate,
+    gate_worker,
+    history,
+    plan,
+    run,
+    stress,
+    sweep,
+    train,
+)
 from swishbench.cli.console import console
 from swishbench.errors import SwishbenchError
 
@@ -27,6 +41,8 @@ app.command("compare")(compare.compare)
 app.command("gate")(gate.gate)
 app.command("gate-worker", hidden=True)(gate_worker.gate_worker)
 app.command()(plan.plan)
+app.command()(history.record)
+app.add_typer(history.app, name="history")
 
 
 def main() -> None:

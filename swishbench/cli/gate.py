@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Optional
 
 import typer
 
 from swishbench.cli.console import console, out, progress_bar
+from swishbench.cli.history import record_result
 from swishbench.cli.options import parse_threshold, scene_columns, write_text
 from swishbench.cli.run import COLUMNS_HELP
 from swishbench.errors import CannotJudgeError, ConfigError
@@ -36,6 +38,8 @@ def gate(
     artifacts_dir: Optional[Path] = typer.Option(None, "--artifacts", help="bakes and models cache"),
     markdown_path: Optional[Path] = typer.Option(None, "--markdown", help="write the report (PR comment) here"),
     json_path: Optional[Path] = typer.Option(None, "--json", help="write the gate's result as JSON"),
+    record_store: Optional[Path] = typer.Option(None, "--record", help="also append the result to this results "
+                                                                    "store (swishbench history)"),
     keep: Optional[Path] = typer.Option(None, "--keep", help="keep every process's run JSON in this directory"),
     looks: Optional[str] = typer.Option(None, "--looks", help="the blocks (of 10 pairs) at which the gate looks "
                                         "(default 16,32,48,64); the familywise correction counts every one"),
@@ -96,4 +100,5 @@ def gate(
     if json_path:
         json_path.parent.mkdir(parents=True, exist_ok=True)
         json_path.write_text(gate_mod.to_json(result) + "\n")
+    record_result(record_store, json.loads(gate_mod.to_json(result)), "swishbench gate")
     raise typer.Exit(result["exit_code"])

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Optional
 
 import typer
 
 from swishbench.cli.console import console, out, progress_bar
+from swishbench.cli.history import record_result
 from swishbench.cli.options import parse_players, scene_columns, write_json, write_text
 from swishbench.thread_env import apply_thread_env
 
@@ -21,6 +23,8 @@ def run(
     backends: Optional[str] = typer.Option(None, "--backends", hidden=True, help="old name of --columns"),
     players: Optional[str] = typer.Option(None, "--players", help="sweep player counts, e.g. 1,22,93,1024"),
     json_path: Optional[Path] = typer.Option(None, "--json", help="write the swishbench.run/2 JSON here"),
+    record_store: Optional[Path] = typer.Option(None, "--record", help="also append the result to this results "
+                                                                    "store (swishbench history)"),
     markdown_path: Optional[Path] = typer.Option(None, "--markdown", help="write the tables as Markdown here"),
     plot_dir: Optional[Path] = typer.Option(None, "--plot", help="write PNG charts into this directory"),
     artifacts_dir: Optional[Path] = typer.Option(None, "--artifacts", help="bakes and models cache "
@@ -61,6 +65,7 @@ def run(
         console.print(f"wrote {json_path}")
     if markdown_path:
         write_text(markdown_path, markdown(result), console)
+    record_result(record_store, json.loads(json.dumps(result)), "swishbench run")
     if plot_dir:
         from swishbench.harness.report.plots import write_plots
 

@@ -9,6 +9,7 @@ from typing import Optional
 import typer
 
 from swishbench.cli.console import console, out, progress_bar
+from swishbench.cli.history import record_result
 from swishbench.errors import ConfigError
 from swishbench.thread_env import apply_thread_env
 
@@ -22,6 +23,8 @@ def stress(
     cases: Optional[str] = typer.Option(None, "--cases", help="comma-separated case names (default: all)"),
     cuda: bool = typer.Option(False, "--cuda", help="with the default backends: the CUDA ones too"),
     json_path: Optional[Path] = typer.Option(None, "--json", help="write the map as JSON here"),
+    record_store: Optional[Path] = typer.Option(None, "--record", help="also append the result to this results "
+                                                                    "store (swishbench history)"),
     artifacts_dir: Optional[Path] = typer.Option(None, "--artifacts", help="bakes and models cache"),
 ) -> None:
     """Drive every backend and dtype through the inputs where numerics break; print the stability map."""
@@ -50,3 +53,4 @@ def stress(
         json_path.parent.mkdir(parents=True, exist_ok=True)
         json_path.write_text(json.dumps(result, indent=1) + "\n")
         console.print(f"wrote {json_path}")
+    record_result(record_store, json.loads(json.dumps(result)), "swishbench stress")

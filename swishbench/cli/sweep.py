@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Optional
 
 import typer
 
 from swishbench.cli.console import console, out, progress_bar
+from swishbench.cli.history import record_result
 from swishbench.cli.options import scene_columns, write_json, write_text
 from swishbench.cli.run import COLUMNS_HELP
 from swishbench.errors import ConfigError
@@ -28,6 +30,8 @@ def sweep(
     columns: Optional[str] = typer.Option(None, "--columns", help=COLUMNS_HELP),
     backends: Optional[str] = typer.Option(None, "--backends", hidden=True, help="old name of --columns"),
     json_path: Optional[Path] = typer.Option(None, "--json", help="write the swishbench.sweep/1 JSON here"),
+    record_store: Optional[Path] = typer.Option(None, "--record", help="also append the result to this results "
+                                                                    "store (swishbench history)"),
     markdown_path: Optional[Path] = typer.Option(None, "--markdown", help="write the tables as Markdown here"),
     plot_dir: Optional[Path] = typer.Option(None, "--plot", help="write the scatter plots with the fronts here"),
     artifacts_dir: Optional[Path] = typer.Option(None, "--artifacts", help="bakes and models cache"),
@@ -66,6 +70,7 @@ def sweep(
         console.print(f"wrote {json_path}")
     if markdown_path:
         write_text(markdown_path, sweep_report.markdown(result), console)
+    record_result(record_store, json.loads(json.dumps(result)), "swishbench sweep")
     if plot_dir:
         for p in sweep_report.write_plots(result, plot_dir):
             console.print(f"wrote {p}")

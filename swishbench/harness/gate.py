@@ -496,6 +496,7 @@ def paired_gate(repo: Path, tree: Path, work: Path, scene: Path, backends, artif
         comparison.warnings.append(f"the artifacts differ (bake or model sha256 of {', '.join(changed)}): the "
                                    "accuracy changes include a different bake or model, not only the runtime")
     return {"mode": "paired rounds", "pairs": pairs, "blocks": block, "comparison": comparison,
+            "machine": ready["head"].get("machine") or {},
             "round_statistic": "+".join(statistics), "pinned_cpu": cpu,
             "processes": {"base": block, "head": block}, "wall_s": time.perf_counter() - t0}
 

@@ -18,9 +18,19 @@ clock after a launch. ``extra_info`` gets the column, stage, players, per-player
 microseconds (median), device, dtype, the tracked allocations and the accuracy against
 the float64 reference on the same inputs; ``swishbench compare`` reads the JSON of
 ``pytest --benchmark-json``.
+
+pytest-benchmark's own flags work on these tests: the fixture depends on pytest-benchmark's
+``benchmark`` fixture in its signature, so a test using ``swishbench_stage`` is a benchmark
+at collection. ``--benchmark-only`` runs it (and skips the tests that are not benchmarks),
+``--benchmark-skip`` skips it before any runtime is built, ``--benchmark-autosave`` saves the
+run to pytest-benchmark's history (``.benchmarks/``) and ``--benchmark-compare`` compares a
+run against that history. Without pytest-benchmark (or with ``-p no:benchmark``) a test
+using ``swishbench_stage`` skips, saying that pytest-benchmark is not installed.
 """
 
 from __future__ import annotations
+
+import sys
 
 import numpy as np
 import pytest
@@ -68,13 +78,8 @@ def _build(backend, device, dtype, players, model, decay):
     return get_backend(backend).runtime(model, device, dtype, players, decay=decay)
 
 
-@pytest.fixture
-def swishbench_stage(request):
-    """A callable that benchmarks one swishbench stage (see the module docstring)."""
-    try:
-        benchmark = request.getfixturevalue("benchmark")
-    except pytest.FixtureLookupError:
-        pytest.skip("pytest-benchmark is not installed (pip install pytest-benchmark)")
+def _stage_runner(benchmark):
+    """The callable that ``swishbench_stage`` gives a test, timing through ``benchmark``."""
 
     def run(stage: str, backend: str, device: str = "cpu", dtype: str = "float32", players: int = 93,
             mesh: str = "1k", model=None, decay: float = 0.25, rounds: int | None = None, seed: int = 0):
@@ -148,6 +153,36 @@ def swishbench_stage(request):
         return benchmark.extra_info
 
     return run
+
+
+class _StageWithBenchmark:
+    """``swishbench_stage`` where pytest-benchmark is active. It names ``benchmark`` in its
+    signature, so a test using it has ``benchmark`` among its fixture names at collection:
+    pytest-benchmark counts it as a benchmark (``--benchmark-only`` runs it,
+    ``--benchmark-skip`` skips it before any runtime is built)."""
+
+    @pytest.fixture
+    def swishbench_stage(self, benchmark):
+        """A callable that benchmarks one swishbench stage (see swishbench.testing.pytest_plugin)."""
+        return _stage_runner(benchmark)
+
+
+class _StageWithoutBenchmark:
+    """``swishbench_stage`` where pytest-benchmark is not installed (or is disabled with
+    ``-p no:benchmark``): a test using it skips and says why."""
+
+    @pytest.fixture
+    def swishbench_stage(self):
+        """Skips: pytest-benchmark is not installed (see swishbench.testing.pytest_plugin)."""
+        pytest.skip("pytest-benchmark is not installed (pip install pytest-benchmark)")
+
+
+def pytest_configure(config):
+    """Register the ``swishbench_stage`` fixture that fits this run: one that depends on
+    pytest-benchmark's ``benchmark`` when its plugin is registered, else the skipping one."""
+    bench = sys.modules.get("pytest_benchmark.plugin")
+    active = bench is not None and config.pluginmanager.is_registered(bench)
+    config.pluginmanager.register(_StageWithBenchmark() if active else _StageWithoutBenchmark(), "swishbench-stage")
 
 
 def installed_backends(device: str = "cpu") -> list[str]:

@@ -1,0 +1,199 @@
+"""`swishbench history ...` and `swishbench record`: the results store over commits.
+
+``record`` (and ``--record STORE`` on run, sweep, stress and gate) appends results;
+``history run`` backfills past commits; ``history show`` prints each series with its steps;
+``history publish`` writes the static dashboard; ``history export`` writes Bencher's or
+pytest-benchmark's format.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from swishbench.cli.console import console, out, progress_bar
+from swishbench.errors import ConfigError
+
+app = typer.Typer(add_completion=False, no_args_is_help=True,
+                  help="Results over commits: backfill, trend and steps, dashboard, exports.")
+STORE_HELP = "the results store (an SQLite file, made where missing)"
+
+
+def record_result(store_path: Path | None, data: dict, source: str) -> None:
+    """``--record STORE`` of run, sweep, stress and gate: append ``data`` and say so."""
+    if store_path is None:
+        return
+    from swishbench.harness.history import ingest
+    from swishbench.harness.history.store import Store
+
+    with Store(store_path) as store:
+        rid = store.add(ingest.from_dict(data, source))
+    console.print(f"recorded in {store_path} as record {rid}" if rid else f"already in {store_path} (same content)")
+
+
+def record(
+    files: list[Path] = typer.Argument(..., help="result JSON files or folders of them (searched recursively)"),
+    store_path: Path = typer.Option(..., "--store", help=STORE_HELP),
+) -> None:
+    """Append result files to the store (run/1, run/2, sweep/1, stress/1, gate/2, pytest-benchmark);
+    every other file is listed as skipped with the reason. Re-recording a file is a no-op."""
+    from swishbench.harness.history import ingest
+    from swishbench.harness.history.store import Store
+
+    added = same = skipped = 0
+    with Store(store_path) as store:
+        for path, got in ingest.scan(files):
+            if isinstance(got, str):
+                skipped += 1
+                console.print(f"skipped {path}: {got}", highlight=False)
+                continue
+            rid = store.add(got)
+            added += rid is not None
+            same += rid is None
+            if got.machine_key.startswith("unidentified"):
+                console.print(f"{path}: its machine has no cpu_id: stored as {got.machine_key!r}, never joined "
+                              "with identified records", highlight=False)
+    console.print(f"{added} recorded, {same} already there, {skipped} skipped: {store_path} holds "
+                  f"{Store(store_path).count()} records")
+
+
+@app.command("import")
+def import_cmd(
+    files: list[Path] = typer.Argument(..., help="result JSON files or folders"),
+    store_path: Path = typer.Option(..., "--store", help=STORE_HELP),
+) -> None:
+    """The same as `swishbench record`."""
+    record(files, store_path)
+
+
+@app.command("run")
+def run_cmd(
+    scene: str = typer.Argument(..., help="scene TOML, as each commit's `swishbench run` takes it (a shipped "
+                                          "name such as gate.toml is resolved by that commit's own harness)"),
+    commits: str = typer.Option(..., "--commits", help="A..B (first-parent, oldest first), one revision, or a "
+                                                       "file of hashes one a line"),
+    store_path: Path = typer.Option(..., "--store", help=STORE_HELP),
+    artifacts: Optional[Path] = typer.Option(None, "--artifacts", help="bakes and models cache shared by every "
+                                                                       "commit (default: the user cache)"),
+    time_budget: float = typer.Option(1200.0, "--time-budget", help="seconds: no commit is started that would "
+                                                                    "run past it; re-run to resume"),
+    repeat: int = typer.Option(1, "--repeat", min=1, help="runs a commit (each its own process)"),
+    timeout: float = typer.Option(900.0, "--timeout", help="seconds one commit's run may take"),
+    repo: Path = typer.Option(Path("."), "--repo", help="the git repository"),
+) -> None:
+    """Measure past commits, each by its own harness in its own process, into the store; a
+    commit that cannot run the scene is recorded as failed with its reason; resumable."""
+    from swishbench.harness.history.backfill import backfill, commits_of
+    from swishbench.harness.history.store import Store
+    from swishbench.harness.scene.artifacts import default_root
+
+    shas = commits_of(repo.resolve(), commits)
+    with Store(store_path) as store, progress_bar("commits") as bar:
+        task = bar.add_task(f"history run {scene}", total=len(shas) * repeat)
+
+        def tick(done, total, what):
+            bar.update(task, completed=done, total=total, description=what)
+
+        summary = backfill(repo.resolve(), scene, shas, store, (artifacts or default_root()).resolve(),
+                           time_budget_s=time_budget, repeat=repeat, timeout=timeout, progress=tick)
+    console.print(f"{summary['measured']} measured, {summary['failed']} failed, {summary['skipped']} already in the "
+                  f"store, {summary['left']} left by the time budget, in {summary['wall_s']:.0f} s "
+                  f"({summary['machine']})", highlight=False)
+    if summary["left"]:
+        console.print("the time budget ended the backfill: run the same command again to go on")
+        raise typer.Exit(3)
+
+
+@app.command("show")
+def show(
+    store_path: Path = typer.Argument(..., help="the results store"),
+    scene: Optional[str] = typer.Option(None, "--scene", help="scene name (default: every scene)"),
+    backend: Optional[str] = typer.Option(None, "--backend", help="columns containing this text"),
+    stage: Optional[str] = typer.Option(None, "--stage", help="steps containing this text"),
+    metric: str = typer.Option("median_us", "--metric", help="median_us (time), or an accuracy figure "
+                                                             "(vertex_rmse_mm, ...), ratio_p25 (gates)"),
+    machine: Optional[str] = typer.Option(None, "--machine", help="machine keys containing this text"),
+    plot: Optional[Path] = typer.Option(None, "--plot", help="also write a PNG per series into this folder"),
+    json_path: Optional[Path] = typer.Option(None, "--json", help="write the series and their steps as JSON"),
+) -> None:
+    """Each series (one machine, scene, column, step) over commits, with the step changes found in it."""
+    from swishbench.harness.history.series import load_series
+    from swishbench.harness.history.store import Store
+    from swishbench.harness.report.history_report import series_table
+
+    with Store(store_path, create=False) as store:
+        series, failed = load_series(store, scene=scene, machine=machine, column=backend, step=stage, metric=metric)
+    if not series:
+        raise ConfigError(f"{store_path}: no series of metric {metric!r} match (scene {scene}, backend {backend}, "
+                          f"stage {stage}, machine {machine})")
+    from swishbench.harness.history.steps import detect
+
+    dump, found_all = [], []
+    for s in series:
+        found = detect(*s.by_commit())
+        found_all.append((s, found))
+        out.print(series_table(s, found))
+        dump.append({"machine": s.machine, "scene": s.scene, "scene_hash": s.scene_hash, "column": s.column,
+                     "step": s.step, "metric": s.metric, "unit": s.unit,
+                     "points": [p.__dict__ for p in s.points], "steps": [f.as_dict() for f in found]})
+    for r in failed:
+        console.print(f"failed: {(r.git_commit or '?')[:10]} on {r.machine_key}: {r.reason}", highlight=False)
+    if plot:
+        from swishbench.harness.report.history_report import write_plots
+
+        for p in write_plots(found_all, plot):
+            console.print(f"wrote {p}")
+    if json_path:
+        json_path.write_text(json.dumps(dump, indent=1) + "\n")
+        console.print(f"wrote {json_path}")
+
+
+@app.command("publish")
+def publish_cmd(
+    store_path: Path = typer.Argument(..., help="the results store"),
+    html: Path = typer.Option(..., "--html", help="the folder of the static site (open its index.html)"),
+    scene: Optional[str] = typer.Option(None, "--scene", help="one scene only"),
+) -> None:
+    """Write the dashboard: a page per scene, a plot per stage over commits, steps marked, accuracy
+    beside speed, a machine filter; no server needed."""
+    from swishbench.harness.history.publish import publish
+    from swishbench.harness.history.store import Store
+
+    with Store(store_path, create=False) as store:
+        pages = publish(store, html, scene=scene)
+    console.print(f"wrote {len(pages)} pages: open {html / 'index.html'}")
+
+
+@app.command("export")
+def export_cmd(
+    store_path: Path = typer.Argument(..., help="the results store"),
+    to: str = typer.Option(..., "--format", help="bencher (Bencher Metric Format) or pytest-benchmark"),
+    out_dir: Path = typer.Option(..., "--out", help="folder: one JSON a record"),
+    scene: Optional[str] = typer.Option(None, "--scene"),
+    commit: Optional[str] = typer.Option(None, "--commit", help="only the records of commits starting so"),
+    last: Optional[int] = typer.Option(None, "--last", help="only the newest N records"),
+) -> None:
+    """Records in Bencher's or pytest-benchmark's JSON, one file a record."""
+    from swishbench.harness.history import export
+    from swishbench.harness.history.store import Store
+
+    writers = {"bencher": export.bencher, "pytest-benchmark": export.pytest_benchmark}
+    if to not in writers:
+        raise ConfigError(f"--format: {to!r} is not one of {', '.join(writers)}")
+    with Store(store_path, create=False) as store:
+        records = [r for r in store.records(scene=scene, status="ok")
+                   if commit is None or (r.git_commit or "").startswith(commit)]
+        records = records[-last:] if last else records
+        figures = store.figures([r.id for r in records])
+    if not records:
+        raise ConfigError(f"{store_path}: no records match (scene {scene}, commit {commit})")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for r in records:
+        path = out_dir / f"{r.id:06d}-{(r.git_commit or 'nocommit')[:10]}.json"
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(writers[to](r, figures[r.id]), indent=1) + "\n")
+        tmp.replace(path)
+    console.print(f"wrote {len(records)} {to} files into {out_dir}")
