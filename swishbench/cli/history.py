@@ -151,6 +151,48 @@ def show(
         console.print(f"wrote {json_path}")
 
 
+def figures_of_record(store, root: Path | None = None) -> list[dict]:
+    """Per scene and identified machine, the newest committed run record's frame (us per
+    player, with its interval) and vertex RMSE a column: the rows of the README's table."""
+    newest: dict[tuple, object] = {}
+    for r in store.records(kind="run", status="ok"):
+        if r.dirty is False and r.git_commit and not r.machine_key.startswith("unidentified"):
+            newest[(r.scene, r.machine_key)] = r  # records come oldest first: the last one stays
+    picked = sorted(newest.values(), key=lambda r: (r.scene or "", r.machine_key))
+    figures = store.figures([r.id for r in picked])
+    rows = []
+    for r in picked:
+        by = {(f.column, f.step, f.metric): f for f in figures[r.id]}
+        for column in dict.fromkeys(f.column for f in figures[r.id]):
+            frame = by.get((column, "frame", "median_us"))
+            if frame is None or not frame.players:
+                continue
+            rmse = by.get((column, "accuracy", "vertex_rmse_mm"))
+            source = Path(r.source or "?")
+            if root is not None and source.is_absolute() and source.is_relative_to(root):
+                source = source.relative_to(root)
+            rows.append({"scene": r.scene, "column": column, "players": frame.players,
+                         "frame_us": frame.value / frame.players,
+                         "frame_lo": frame.lo / frame.players if frame.lo is not None else None,
+                         "frame_hi": frame.hi / frame.players if frame.hi is not None else None,
+                         "vertex_rmse_mm": rmse.value if rmse else None, "commit": r.git_commit, "dirty": r.dirty,
+                         "date": r.commit_time or r.created, "machine": r.machine_key, "source": str(source)})
+    return rows
+
+
+@app.command("table")
+def table_cmd(
+    store_path: Path = typer.Argument(..., help="the results store"),
+) -> None:
+    """The figures of record as one Markdown table (the README's is generated so): per scene and
+    identified machine, the newest committed run's frame and accuracy a column."""
+    from swishbench.harness.history.store import Store
+    from swishbench.harness.report.history_report import records_table
+
+    with Store(store_path, create=False) as store:
+        out.print(records_table(figures_of_record(store, Path.cwd())), soft_wrap=True, markup=False, highlight=False)
+
+
 @app.command("publish")
 def publish_cmd(
     store_path: Path = typer.Argument(..., help="the results store"),

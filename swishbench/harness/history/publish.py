@@ -33,8 +33,8 @@ SECTIONS = {"speed": "Speed", "accuracy": "Accuracy", "other": "Other figures"}
 
 
 def publish(store: Store, out_dir: Path, scene: str | None = None) -> list[Path]:
-    """Write the site of ``store`` (of ``scene`` alone where given) into ``out_dir``: the
-    paths written (plotly.js, index.html, then the scene pages)."""
+    """Write the site of ``store`` into ``out_dir`` (of ``scene`` alone where given: its index
+    then lists that scene only): the paths written (plotly.js, index.html, the scene pages)."""
     try:  # plotly is optional: only publishing needs it
         import plotly.graph_objects as go
         import plotly.io as pio
@@ -53,7 +53,8 @@ def publish(store: Store, out_dir: Path, scene: str | None = None) -> list[Path]
     slugs = _slugs(list(by_scene))
     labels = _short_labels([_commit(r) for r in records])
     template = pio.templates["plotly_white"].to_plotly_json()
-    written = [_write(out_dir / PLOTLY_JS, get_plotlyjs()), _write(out_dir / "index.html", _index(by_scene, slugs, labels))]
+    written = [_write(out_dir / PLOTLY_JS, get_plotlyjs()),
+               _write(out_dir / "index.html", _index(by_scene, slugs, labels))]
     for name, recs in by_scene.items():
         page = _scene_page(go, name, recs, [s for s in series if s.scene == name], labels, template)
         written.append(_write(out_dir / f"scene-{slugs[name]}.html", page))
@@ -110,7 +111,7 @@ def _group(s: Series) -> tuple[str, str, str]:
 
 def _figure(go, title: str, ytitle: str, series: list[Series], order: list[str], labels: dict[str, str],
             colors: dict[str, str], versions: int):
-    fig = go.Figure(layout=dict(template=go.layout.Template()))  # the page carries the template once
+    fig = go.Figure(layout={"template": go.layout.Template()})  # the page carries the template once
     shapes, notes = [], []
     for s in series:
         per_player = s.per_player()
@@ -122,34 +123,37 @@ def _figure(go, title: str, ytitle: str, series: list[Series], order: list[str],
         text = [f"{v:.4g} {ytitle}" + (f", interval [{a:.4g}, {b:.4g}]" if a is not None and b is not None else "")
                 for v, a, b in zip(y, lo, hi)]
         name = s.column + (f" [scene {s.scene_hash}]" if versions > 1 else "")
-        has_ci = any(a is not None and b is not None for a, b in zip(lo, hi))
+        color = colors[s.column]
+        errors = None
+        if any(a is not None and b is not None for a, b in zip(lo, hi)):
+            errors = {"type": "data", "symmetric": False, "thickness": 1, "width": 2, "color": color,
+                      "array": [None if b is None else b - v for v, b in zip(y, hi)],
+                      "arrayminus": [None if a is None else v - a for v, a in zip(y, lo)]}
         fig.add_trace(go.Scatter(
-            x=x, y=y, name=name, meta=s.machine, legendgroup=s.column,
+            x=x, y=y, name=name, meta=s.machine, legendgroup=s.column, error_y=errors,
             # one line through the commits where each has one record; markers alone where several stack
             mode="lines+markers" if len(set(x)) == len(x) else "markers",
-            marker=dict(color=colors[s.column], size=5), line=dict(color=colors[s.column], width=1.5),
+            marker={"color": color, "size": 5}, line={"color": color, "width": 1.5},
             customdata=[[p.commit or "", p.when or "", t] for p, t in zip(s.points, text)],
             # user strings reach the hover through data fields only, never the template itself
             hovertemplate="<b>%{fullData.name}</b><br>commit %{customdata[0]}<br>%{customdata[1]}<br>"
-                          "%{meta}<br>%{customdata[2]}<extra></extra>",
-            error_y=dict(type="data", symmetric=False, thickness=1, width=2, color=colors[s.column],
-                         array=[None if b is None else b - v for v, b in zip(y, hi)],
-                         arrayminus=[None if a is None else v - a for v, a in zip(y, lo)]) if has_ci else None))
+                          "%{meta}<br>%{customdata[2]}<extra></extra>"))
         # the step search reads each commit's values, per player where the plot is
         by_commit: dict[str, list[float]] = {}
         for c, v in zip(x, y):
             if v > 0:
                 by_commit.setdefault(c, []).append(v)
         for st in detect(list(by_commit), list(by_commit.values())):
-            shapes.append(dict(type="line", xref="x", yref="paper", x0=st.commit, x1=st.commit, y0=0, y1=1,
-                               line=dict(color=colors[s.column], width=1.5, dash="dot")))
-            notes.append(dict(x=st.commit, xref="x", y=1, yref="paper", yanchor="bottom", showarrow=False,
-                              yshift=4 + 16 * len(notes), font=dict(color=colors[s.column], size=11),
-                              text=f"{name}: ×{st.ratio:.3f} [{st.lo:.3f}, {st.hi:.3f}]"))
-    fig.update_layout(title=dict(text=title, x=0, xanchor="left"), height=380, hovermode="closest",
-                      margin=dict(l=60, r=20, b=60, t=50 + 16 * len(notes)), shapes=shapes, annotations=notes,
-                      xaxis=dict(type="category", categoryorder="array", categoryarray=order, title="commit"),
-                      yaxis=dict(title=ytitle))
+            shapes.append({"type": "line", "xref": "x", "yref": "paper", "x0": st.commit, "x1": st.commit,
+                           "y0": 0, "y1": 1, "line": {"color": color, "width": 1.5, "dash": "dot"}})
+            notes.append({"x": st.commit, "xref": "x", "y": 1, "yref": "paper", "yanchor": "bottom",
+                          "showarrow": False, "yshift": 4 + 16 * len(notes), "font": {"color": color, "size": 11},
+                          "text": f"{name}: ×{st.ratio:.3f} [{st.lo:.3f}, {st.hi:.3f}]"})
+    fig.update_layout(title={"text": title, "x": 0, "xanchor": "left"}, height=380, hovermode="closest",
+                      margin={"l": 60, "r": 20, "b": 60, "t": 50 + 16 * len(notes)}, shapes=shapes,
+                      annotations=notes, yaxis={"title": ytitle},
+                      xaxis={"type": "category", "categoryorder": "array", "categoryarray": order,
+                             "title": "commit"})
     return fig
 
 
@@ -174,10 +178,10 @@ def _scene_page(go, name: str, records: list[Record], series: list[Series], labe
         for (section, title, ytitle), ss in sorted(groups.items(), key=lambda kv: list(SECTIONS).index(kv[0][0])):
             order = sorted({labels[p.commit or f"record {p.record_id}"] for s in ss for p in s.points}, key=rank.get)
             fig = _figure(go, title, ytitle, ss, order, labels, colors, versions)
-            entries.append('{"section": %s, "figure": %s}' % (json.dumps(section), fig.to_json()))
+            entries.append(f'{{"section": {json.dumps(section)}, "figure": {fig.to_json()}}}')
         figures.append("[" + ", ".join(entries) + "]")
-    data = ('{"machines": %s, "sections": %s, "template": %s, "figures": [%s]}'
-            % (json.dumps(machines), json.dumps(SECTIONS), json.dumps(template), ", ".join(figures)))
+    data = (f'{{"machines": {json.dumps(machines)}, "sections": {json.dumps(SECTIONS)}, '
+            f'"template": {json.dumps(template)}, "figures": [{", ".join(figures)}]}}')
     options = "".join(f'<option value="{i}">{html.escape(m)}</option>' for i, m in enumerate(machines))
     note = (f"<p>The scene file changed: {versions} versions, each its own series (named by the scene's hash).</p>"
             if versions > 1 else "")
@@ -261,7 +265,9 @@ $note
   var status = document.getElementById('swishbench-status');
   var select = document.getElementById('machine');
   var box = document.getElementById('plots');
+  var shown = 0;  // the latest draw: a quick second choice must not be reported by the first's
   function show(m) {
+    var draw = ++shown;
     status.setAttribute('data-state', 'drawing');
     box.querySelectorAll('.js-plotly-plot').forEach(function (d) { Plotly.purge(d); });
     box.replaceChildren();
@@ -280,6 +286,7 @@ $note
       draws.push(Plotly.newPlot(div, f.figure.data, f.figure.layout, {responsive: true, displaylogo: false}));
     });
     return Promise.all(draws).then(function () {
+      if (draw !== shown) return;
       // counted from what was drawn, not from the data: a trace plotly dropped shows here
       status.setAttribute('data-machine', page.machines[m] || '');
       status.setAttribute('data-plots', String(box.querySelectorAll('.js-plotly-plot').length));

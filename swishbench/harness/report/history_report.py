@@ -89,3 +89,24 @@ def write_plots(series_steps, directory: Path) -> list[Path]:
         plt.close(fig)
         paths.append(path)
     return paths
+
+
+def records_table(rows: list[dict]) -> str:
+    """The figures of record as one Markdown table: each figure with its commit, machine and
+    date (``rows``: dicts of scene, column, players, frame_us, frame_lo, frame_hi,
+    vertex_rmse_mm, commit, dirty, date, machine, source)."""
+    from swishbench.harness.report.tables import markdown_table
+
+    def num(v, digits=4):
+        return "" if v is None else f"{v:.{digits}g}"
+
+    body = []
+    for r in rows:
+        frame = num(r["frame_us"])
+        if r.get("frame_lo") is not None and r.get("frame_hi") is not None:
+            frame += f" [{num(r['frame_lo'])}, {num(r['frame_hi'])}]"
+        commit = (r["commit"] or "?")[:10] + (" (dirty)" if r.get("dirty") else "")
+        body.append([r["scene"], r["column"], str(r["players"]), frame, num(r.get("vertex_rmse_mm"), 3),
+                     f"`{commit}`", (r["date"] or "")[:10], r["machine"], f"`{r['source']}`"])
+    return markdown_table(["scene", "column", "players", "frame us/player [95 % CI of the median]",
+                           "vertex RMSE mm", "commit", "date", "machine", "record"], body)
