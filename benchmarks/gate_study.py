@@ -176,6 +176,39 @@ def summary(out: Path) -> dict:
     return cases
 
 
+LABELS = {"aa": "A/A (README-only commit)", "numba_deform_10": "numba deform +10 %",
+          "numba_deform_20": "numba deform +20 %", "numba_inference_10": "numba inference +10 %",
+          "numba_deform_intermittent": "numba deform, 1 call in 5 at 1.6x",
+          "numpy_select_20": "numpy select +20 % (gate_reference.toml)"}
+
+
+def markdown(cases: dict) -> str:
+    """The summary as the README's table (generated from summary.json, never typed)."""
+    def pct(ci):
+        return f"[{100 * ci[0]:.0f}, {100 * ci[1]:.0f} %]" if ci else ""
+
+    lines = ["| case | gates | exit 0 / 1 / 3 | read slower (any step) [Wilson 95 %] | planted step caught "
+             "[Wilson 95 %] | could not judge [Wilson 95 %] | median blocks | median wall |",
+             "|---|---|---|---|---|---|---|---|"]
+    for case, row in cases.items():
+        codes = row["exit_codes"]
+        slower = round(row["slower_rate"] * row["runs"])
+        caught = (f"{row['target_caught']} of {row['runs']} {pct(row['target_caught_wilson95'])}"
+                  if "target_caught" in row else "-")
+        lines.append(f"| {LABELS.get(case, case)} | {row['runs']} | {codes.get('0', 0)} / {codes.get('1', 0)} / "
+                     f"{codes.get('3', 0)} | {slower} ({100 * row['slower_rate']:.0f} %) "
+                     f"{pct(row['slower_rate_wilson95'])} | {caught} | {100 * row['could_not_judge_rate']:.0f} % "
+                     f"{pct(row['could_not_judge_wilson95'])} | {row['blocks_median']} | "
+                     f"{row['wall_s_median']:.0f} s |")
+    steps = sorted({k for row in cases.values() for k in row["steps_read_slower"]})
+    lines += ["", "Per step: the gates of each case that read it slower (the per-step power; on A/A, false alarms).",
+              "", "| case | " + " | ".join(steps) + " |", "|---|" + "---|" * len(steps)]
+    for case, row in cases.items():
+        lines.append(f"| {LABELS.get(case, case)} | " + " | ".join(
+            f"{row['steps_read_slower'].get(k, 0)} / {row['runs']}" for k in steps) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def _runs(out: Path) -> list[dict]:
     return [json.loads(p.read_text()) for case in CASES for p in sorted((out / case).glob("*.json"))]
 
@@ -222,6 +255,7 @@ def main() -> None:
               "machine": machine_info(), "commits": sorted({r.get("base_commit", "?") for r in _runs(args.out)}),
               "cases": summary(args.out)}
     (args.out / "summary.json").write_text(json.dumps(result, indent=1) + "\n")
+    (args.out / "table.md").write_text(markdown(result["cases"]))
     print(json.dumps(result, indent=1))
 
 

@@ -58,3 +58,17 @@ def test_the_summary_counts_exit_codes_and_the_planted_step_with_wilson_interval
     assert power["target_caught_wilson95"][0] < 0.9 < power["target_caught_wilson95"][1]
     assert subprocess.run([sys.executable, str(ROOT / "benchmarks" / "gate_study.py"), str(tmp_path), "--summary"],
                           capture_output=True).returncode == 0
+    table = (tmp_path / "table.md").read_text()  # the README's table, generated from the same runs
+    assert "| A/A (README-only commit) | 20 | 19 / 0 / 1 | 0 (0 %) [0, 16 %] | - | 5 % [1, 24 %] |" in table
+    assert "| numba deform +10 % | 10 | 1 / 9 / 0 | 9 (90 %) [60, 98 %] | 9 of 10 [60, 98 %] |" in table
+    assert "| numba deform +10 % | 9 / 10 |" in table  # the per-step power table
+
+
+def test_a_resumed_study_refuses_a_folder_made_from_another_commit(tmp_path):
+    (tmp_path / "repos" / "aa").mkdir(parents=True)
+    subprocess.run(["git", "clone", "-q", str(ROOT), str(tmp_path / "repos" / "aa")], check=True)
+    subprocess.run(["git", "-C", str(tmp_path / "repos" / "aa"), "checkout", "-q", "--detach", "HEAD~1"], check=True)
+    # (its HEAD~1 is this checkout's HEAD~2: the clone of an older study)
+    r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "gate_study.py"), str(tmp_path), "--cases", "aa",
+                        "--aa-runs", "1"], capture_output=True, text=True)
+    assert r.returncode != 0 and "was made from commit" in r.stderr

@@ -189,7 +189,8 @@ def console_errors(stderr: str) -> list[str]:
     # Chromium logs every console message at INFO ("INFO:CONSOLE"), whatever its level: an
     # error shows as "Uncaught ..." or in the message itself (the page also copies
     # console.error into data-errors)
-    return [line for line in stderr.splitlines() if "CONSOLE" in line and re.search(r"uncaught|error", line, re.IGNORECASE)]
+    return [line for line in stderr.splitlines()
+            if "CONSOLE" in line and re.search(r"uncaught|error", line, re.IGNORECASE)]
 
 
 SWITCH = """<script>

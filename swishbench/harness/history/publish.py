@@ -208,7 +208,8 @@ def _index(by_scene: dict[str, list[Record]], slugs: dict[str, str], labels: dic
                      "</tr>\n" + "\n".join(rows) + "</table>")
     failed = [r for recs in by_scene.values() for r in recs if r.status != "ok"]
     rows = [f"<tr><td>{e(r.scene or '?')}</td><td>{e(r.kind)}</td><td>{e(r.machine_key)}</td>"
-            f"<td>{e(labels[_commit(r)])}</td><td>{e(r.source or '')}</td><td>{e(r.reason or 'no reason given')}</td></tr>"
+            f"<td>{e(labels[_commit(r)])}</td><td>{e(r.source or '')}</td>"
+            f"<td>{e(r.reason or 'no reason given')}</td></tr>"
             for r in failed]
     failed_html = ("<table><tr><th>scene</th><th>kind</th><th>machine</th><th>commit</th><th>source</th>"
                    "<th>reason</th></tr>\n" + "\n".join(rows) + "</table>") if rows else "<p>None.</p>"
@@ -217,7 +218,8 @@ def _index(by_scene: dict[str, list[Record]], slugs: dict[str, str], labels: dic
 
 _STYLE = """<style>
 body { font: 14px system-ui, sans-serif; margin: 1.5em; color: #222; }
-table { border-collapse: collapse; margin-bottom: 1em; } td, th { border: 1px solid #ccc; padding: 3px 8px; text-align: left; }
+table { border-collapse: collapse; margin-bottom: 1em; }
+td, th { border: 1px solid #ccc; padding: 3px 8px; text-align: left; }
 .plot { max-width: 1300px; margin-bottom: 1em; } select { font: inherit; max-width: 90vw; }
 </style>"""
 
@@ -250,7 +252,10 @@ window.addEventListener('unhandledrejection', function (e) {
   swishbenchFail('unhandled rejection: ' + ((e.reason && e.reason.message) || e.reason));
 });
 var consoleError = console.error;
-console.error = function () { swishbenchFail(Array.prototype.join.call(arguments, ' ')); consoleError.apply(console, arguments); };
+console.error = function () {
+  swishbenchFail(Array.prototype.join.call(arguments, ' '));
+  consoleError.apply(console, arguments);
+};
 </script>
 <p><a href="index.html">All scenes</a></p>
 <h1>$title</h1>
