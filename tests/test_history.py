@@ -222,3 +222,16 @@ def test_record_and_history_show_from_the_command_line(tmp_path):
     assert "1 step(s)" in r.stdout
     missing = subprocess.run(cli + ["history", "show", str(tmp_path / "none.sqlite")], capture_output=True, text=True)
     assert missing.returncode == 2 and "no results store" in " ".join(missing.stderr.split())
+
+
+def test_every_result_file_of_record_imports(tmp_path):
+    root = Path(__file__).resolve().parents[1] / "results"
+    kinds = set(ingest.KINDS)
+    seen = 0
+    for path, got in ingest.scan([root]):
+        data = json.loads(path.read_text())
+        if isinstance(data, dict) and (data.get("schema") in kinds or "benchmarks" in data):
+            assert not isinstance(got, str), f"{path}: {got}"
+            assert got.figures, f"{path}: no figures read"
+            seen += 1
+    assert seen >= 30  # results/ holds the project's run, sweep, stress and gate records
