@@ -230,8 +230,6 @@ def memory_check_text(b: dict) -> str:
     return "yes" if not bad else "NO: " + ", ".join(bad)
 
 
-SIDE_BY_SIDE_MIN_WIDTH = 26 + 17  # the label column and one backend column, per extra column below
-COLUMN_WIDTH = 17
 
 
 def terminal(result: dict, width: int | None = None):
@@ -241,51 +239,35 @@ def terminal(result: dict, width: int | None = None):
     sc = result["scene"]
     head = f"scene {sc['name']}: {sc['players']} players, assets {', '.join(sc['assets'])}"
     notes = [f"{b['name']}: {b['notes']}" for b in result["backends"] if b.get("notes")]
-    wide = width is None or width >= 26 + COLUMN_WIDTH * len(result["backends"])
-    body = side_by_side(result) if wide else [t for b in result["backends"] for t in backend_block(result, b)]
-    return Group(head, *body, memory_table(result), *notes)
+    body = side_by_side(result)
+    wide = width is None or all(_fits(t, width) for t in body)
+    if not wide:
+        from swishbench.harness.report import narrow
+
+        key = narrow.legend(result)
+        body = [*([key] if key else []), narrow.how_measured(result), *narrow.cost_tables(result, width),
+                narrow.facts_table(result, width)]
+    return Group(head, *body, memory_table(result, short=not wide), *notes)
 
 
-def backend_block(result: dict, b: dict) -> list:
-    """One backend's figures as narrow tables (for terminals of ~80 columns)."""
-    timers = {s.get("timer") for s in b["stages"] if s["stage"] == "frame"}
-    title = (f"{b['name']} ({'/'.join(dict.fromkeys(b['precision'].values()))}, "
-             f"{TIMER_WORDS.get(next(iter(timers), ''), '')})")
-    cost = Table(title=f"{title}: per player (us), median", title_justify="left")
-    for h in ("Stage", "device", "thread", "process", "latency", "mode"):
-        cost.add_column(h, justify="left" if h in ("Stage", "mode") else "right")
-    for s in b["stages"]:
-        cost.add_row(stage_label(s["stage"]), _fmt(s["per_player_us"]), _fmt(s["thread_per_player_us"]),
-                     _fmt(s.get("process_per_player_us")), _fmt(s.get("latency_per_player_us")), s.get("mode", "-"))
-    roof = Table(title=f"{b['name']}: roofline (of the peaks measured in this run)", title_justify="left")
-    for h in ("Stage", "bandwidth", "FLOPs", "floor (us)"):
-        roof.add_column(h, justify="left" if h == "Stage" else "right")
-    for s in b["stages"]:
-        r = s.get("roofline") or {}
-        if not r:
-            continue
-        if not r.get("valid", True):
-            roof.add_row(stage_label(s["stage"]), "over peak", "(count or", "peak wrong)")
-            continue
-        comp = r.get("compute_fraction")
-        roof.add_row(stage_label(s["stage"]), f"{100 * r['bandwidth_fraction']:.1f}% {r['working_set']}",
-                     "-" if comp is None else f"{100 * comp:.1f}% {r['precision'].replace('float', 'f')}",
-                     _fmt(r.get("floor_us")))
-    facts = Table(title=f"{b['name']}: memory and accuracy", title_justify="left", show_header=False)
-    facts.add_column("figure")
-    facts.add_column("value", justify="right")
-    for row in major_allocations(b):
-        facts.add_row(row[0].replace(" (per player)", "").replace(" (VQ codebook + indices)", ""),
-                      row[3] if not row[1] else f"{row[1]} x {row[2]} = {row[3]}")
-    facts.add_row("device memory (own delta)", device_memory_text(b))
-    facts.add_row("per-player buffers = memory model", memory_check_text(b))
-    for label, value in accuracy_rows(b):
-        facts.add_row(label, value)
-    facts.add_row("compile / warm-up (s)", f"{b['compile_s']:.2f} / {b['warmup_s']:.2f}")
-    return [cost, roof, facts]
+def _fits(table: Table, width: int) -> bool:
+    """Whether ``table`` renders at ``width`` without wrapping a cell (as many lines as unbounded)."""
+    import io
+
+    from rich.console import Console
+
+    def lines(w):
+        console = Console(width=w, file=io.StringIO(), color_system=None)
+        with console.capture() as cap:
+            console.print(table)
+        return cap.get().count("\n")
+
+    return lines(width) == lines(10_000)
 
 
-def memory_table(result: dict) -> Table:
+def memory_table(result: dict, short: bool = False) -> Table:
+    """The scene's memory model beside the paper's; ``short``: names without their
+    parentheses (80 columns)."""
     mm = result["memory_model"]
     t = Table(title=f"Memory model of the scene ({mm['texture_format']} output, {mm['precision']}) beside Swish's",
               title_justify="left")
@@ -294,7 +276,8 @@ def memory_table(result: dict) -> Table:
     for r in mm["rows"]:
         paper = PAPER_ALLOCATIONS.get(r["key"])
         ptxt = f"{human_bytes(paper[0])} x {paper[1]} = {human_bytes(paper[2])}" if paper else ""
-        t.add_row(r["name"], human_bytes(r["single_bytes"]), str(r["count"]), human_bytes(r["total_bytes"]), ptxt)
+        name = r["name"].split(" (")[0] if short else r["name"]
+        t.add_row(name, human_bytes(r["single_bytes"]), str(r["count"]), human_bytes(r["total_bytes"]), ptxt)
     t.add_row("Total", "", "", human_bytes(mm["total_bytes"]), f"~{human_bytes(PAPER_TOTAL)}")
     return t
 
