@@ -102,10 +102,11 @@ def plant(tree: Path, case: str) -> None:
     git(tree, "commit", "-q", "-am", f"gate study: {case}")
 
 
-def clone(out: Path, case: str) -> Path:
-    """The case's repository (made once; a resumed study reuses it)."""
+def clone(out: Path, case: str, head: str) -> Path:
+    """The case's repository (made once; a resumed study reuses it), on top of ``head``:
+    this checkout's HEAD when the study started (run the study from a checkout nobody commits
+    to meanwhile: a clone of it, since its HEAD is what each case is planted on)."""
     tree = out / "repos" / case
-    head = git(ROOT, "rev-parse", "HEAD")
     if (tree / ".git").is_dir() and git(tree, "rev-parse", "HEAD~1") != head:
         # A resumed study must measure the code it began on: runs of another commit's gate
         # would be counted as this one's.
@@ -232,6 +233,7 @@ def main() -> None:
     if not args.summary:
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
+        head = git(ROOT, "rev-parse", "HEAD")  # once: a commit made meanwhile is not what is studied
         cases = args.cases.split(",")
         unknown = [c for c in cases if c not in CASES]
         if unknown:
@@ -245,7 +247,7 @@ def main() -> None:
             task = bar.add_task("gate study", total=len(todo))
             for case, i in todo:
                 bar.update(task, description=f"{case} run {i}")
-                record = run_gate(clone(args.out, case), args.out, case, i, args)
+                record = run_gate(clone(args.out, case, head), args.out, case, i, args)
                 bar.console.print(f"{case} {i}: exit {record['exit']} in {record['study_wall_s']:.0f} s "
                                   f"(load {record['load_before'][0]:.2f})")
                 bar.advance(task)

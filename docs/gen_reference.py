@@ -418,7 +418,7 @@ def _signature(obj, name: str) -> str:
     except (TypeError, ValueError):
         sig = "(...)"
     sig = re.sub(r"<function (\w+) at 0x[0-9a-f]+>", r"\1", sig)
-    sig = re.sub(r"""(:|->) "'([^']*)'"""", r"\1 \2", sig)  # "'Backend'" (a string annotation)
+    sig = re.sub(r"(:|->) \"'([^']*)'\"", r"\1 \2", sig)  # "'Backend'": a quoted annotation
     sig = re.sub(r"(:|->) '([^']*)'", r"\1 \2", sig)  # postponed annotations read as strings
     return f"{name}{sig}"
 
@@ -441,29 +441,36 @@ def _members(cls) -> list[tuple[str, object, str]]:
     return out
 
 
+def _own_doc(obj) -> str:
+    """The object's own docstring (not one inherited from a base, as ``inspect.getdoc`` gives)."""
+    return inspect.cleandoc(obj.__doc__) if getattr(obj, "__doc__", None) else ""
+
+
+def _clean_self(sig: str) -> str:
+    return sig.replace("(self, ", "(").replace("(self)", "()").replace("(cls, ", "(").replace("(cls)", "()")
+
+
 def _class_section(cls) -> str:
     bases = ", ".join(b.__name__ for b in cls.__bases__ if b is not object)
-    out = [f"## `{cls.__name__}`" + (f" ({bases})" if bases else "") + "\n", rest_to_md(inspect.getdoc(cls))]
+    out = [f"## `{cls.__name__}`" + (f" ({bases})" if bases else "") + "\n", rest_to_md(_own_doc(cls))]
     attrs = [(k, v) for k, v in cls.__dict__.items()
              if not k.startswith("_") and not callable(v) and not isinstance(v, (property, classmethod, staticmethod))]
     if attrs:
         out.append(table(["Class attribute", "Value"], [[code(k), code(repr(v))] for k, v in attrs]))
     for name, value, kind in _members(cls):
         if kind == "property":
-            doc = inspect.getdoc(value.fget)
-            out.append(f"### `{cls.__name__}.{name}` (property)\n")
-        else:
-            doc = inspect.getdoc(value)
-            if name == "__init__" and not doc:
-                out.append(f"### `{_signature(value, cls.__name__)}`\n")
-                continue
-            prefix = f"{cls.__name__}." if name != "__init__" else ""
-            label = _signature(value, prefix + (name if name != "__init__" else cls.__name__))
-            label = label.replace("(self, ", "(").replace("(self)", "()").replace("(cls, ", "(").replace("(cls)", "()")
-            out.append(f"### `{label}`" + (f" ({kind})" if kind != "method" else "") + "\n")
-            if getattr(value, "__isabstractmethod__", False):
-                out.append("*Abstract: every subclass implements it.*\n")
-        out.append(rest_to_md(doc) or "")
+            out.append(f"### `{cls.__name__}.{name}`\n\n*Property.*\n")
+            out.append(rest_to_md(_own_doc(value.fget)))
+            continue
+        title = cls.__name__ if name == "__init__" else f"{cls.__name__}.{name}"
+        out.append(f"### `{title}`\n")
+        out.append("```python\n" + _clean_self(_signature(value, title)) + "\n```\n")
+        notes = [] if kind == "method" else [kind.capitalize() + "."]
+        if getattr(value, "__isabstractmethod__", False):
+            notes.append("Abstract: every subclass implements it.")
+        if notes:
+            out.append("*" + " ".join(notes) + "*\n")
+        out.append(rest_to_md(_own_doc(value)))
     return "\n".join(out)
 
 
@@ -476,7 +483,7 @@ def contract_page() -> str:
     funcs = []
     for name in ("buffer_shapes", "buffer_dtype", "filter_resolves", "gpu_flush_bytes"):
         f = getattr(base, name)
-        funcs.append(f"### `{_signature(f, name)}`\n\n{rest_to_md(inspect.getdoc(f))}")
+        funcs.append(f"### `{name}`\n\n```python\n{_signature(f, name)}\n```\n\n{rest_to_md(_own_doc(f))}")
     classes = [base.Backend, base.Runtime, base.HostRuntime, base.Layout, base.Timer, base.ClothSolver,
                base.Allocation, base.AllocationTracker, base.CapabilityError]
     return "\n".join([f"# Backend contract\n\n{GENERATED}",
