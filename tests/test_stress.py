@@ -117,3 +117,33 @@ def test_activation_bound_holds_and_a_model_that_could_overflow_float16_is_refus
     with pytest.raises(NumericRangeError, match="float16"):
         get_backend("torch").runtime(scaled, "cpu", "float16", 2)
     get_backend("torch").runtime(scaled, "cpu", "float32", 2)  # float32 takes it
+
+
+def test_the_chunked_check_reads_what_the_whole_one_does(tiny_target, monkeypatch):
+    model, ev, limits = tiny_target
+    case = next(c for c in stress.CASES if c.name == "players_16384")
+    target = stress.Target("numba", "cpu", "float32")
+    chunked = stress.run_case(case, target, model, ev, limits)
+    monkeypatch.setattr(stress, "CHUNK", 1 << 20)  # one chunk: the whole 16384 players at once
+    whole = stress.run_case(case, target, model, ev, limits)
+    for key in ("weights_rel", "positions_mm", "normals_deg", "textures_deg", "select_agreement",
+                "truth_vertex_rmse_mm", "truth_normal_mean_deg"):
+        assert chunked[key] == pytest.approx(whole[key], rel=1e-12, abs=1e-12), key
+
+
+@pytest.mark.slow
+def test_stress_of_16384_players_on_the_default_scene_stays_within_4_gb_and_says_its_peak(tmp_path):
+    import resource
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "swishbench", "stress", "--cases", "players_16384,limits", "--json",
+                        str(tmp_path / "s.json")], capture_output=True, text=True, env={
+                            **__import__("os").environ, "COLUMNS": "200"})
+    assert r.returncode == 0, r.stderr[-2000:]
+    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024
+    assert peak <= 4 * 2**30, f"stress peaked at {peak / 2**30:.2f} GiB"
+    assert "peak resident memory of the run" in r.stdout
+    import json
+
+    assert json.loads((tmp_path / "s.json").read_text())["rss_peak_bytes"] <= 4 * 2**30

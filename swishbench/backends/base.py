@@ -436,6 +436,18 @@ class Runtime(ABC):
     def write(self, name: str, value: np.ndarray) -> None:
         """Overwrite buffer ``name`` from a host array (tests feed stages their inputs)."""
 
+    def read_rows(self, name: str, start: int, stop: int) -> np.ndarray:
+        """:meth:`read` of players ``start:stop`` only: a check of 16384 players in bounded
+        memory. This default reads the whole buffer; a runtime overrides it to copy the rows alone."""
+        return self.read(name)[start:stop]
+
+    def write_rows(self, name: str, start: int, value: np.ndarray) -> None:
+        """:meth:`write` of players ``start:start + len(value)`` only. This default reads,
+        changes and writes the whole buffer; a runtime overrides it to write the rows alone."""
+        whole = self.read(name)
+        whole[start:start + len(value)] = value
+        self.write(name, whole)
+
     def has_buffer(self, name: str) -> bool:
         return name in self.layout.buffers()
 
@@ -685,6 +697,12 @@ class HostRuntime(Runtime):
 
     def write(self, name, value):
         self.buffer(name)[...] = value
+
+    def read_rows(self, name, start, stop):
+        return self.buffer(name)[start:stop].astype(np.int64 if name == "index" else np.float64)
+
+    def write_rows(self, name, start, value):
+        self.buffer(name)[start:start + len(value)] = value
 
     def host_view(self, name):
         return self.buffer(name)

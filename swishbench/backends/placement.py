@@ -102,14 +102,20 @@ class MixedRuntime(Runtime):
         np.copyto(self._pose_set, host.host_view("rotations"))
         self._pose_fresh = True
 
-    def read(self, name):
+    def _reader(self, name):
         producer = PRODUCER.get(name, "unpack" if name == "textures" else "deform")
         if producer in self.layout.stages:
-            return self._part(producer).read(name)
+            return self._part(producer)
         for part in self.parts.values():
             if part.has_buffer(name):
-                return part.read(name)
+                return part
         raise self.missing_buffer(name)
+
+    def read(self, name):
+        return self._reader(name).read(name)
+
+    def read_rows(self, name, start, stop):
+        return self._reader(name).read_rows(name, start, stop)
 
     def write(self, name, value):
         if not self.has_buffer(name):
@@ -117,6 +123,13 @@ class MixedRuntime(Runtime):
         for part in self.parts.values():
             if part.has_buffer(name):
                 part.write(name, value)
+
+    def write_rows(self, name, start, value):
+        if not self.has_buffer(name):
+            raise self.missing_buffer(name)
+        for part in self.parts.values():
+            if part.has_buffer(name):
+                part.write_rows(name, start, value)
 
     def synchronize(self):
         for part in self.parts.values():

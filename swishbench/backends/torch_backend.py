@@ -379,6 +379,15 @@ class TorchRuntime(Runtime):
         dt = self._torch.int64 if name == "index" else self._torch.float64
         return t.detach().to(device="cpu", dtype=dt).numpy()
 
+    def read_rows(self, name, start, stop):
+        t = self._buffer(name)[start:stop]
+        dt = self._torch.int64 if name == "index" else self._torch.float64
+        return t.detach().to(device="cpu", dtype=dt).numpy()
+
+    def write_rows(self, name, start, value):
+        t = self._buffer(name)[start:start + len(value)]
+        t.copy_(self._torch.as_tensor(np.asarray(value)).to(dtype=t.dtype))
+
     def write(self, name, value):
         t = self._buffer(name)
         value = np.asarray(value)

@@ -608,6 +608,11 @@ class WarpRuntime(Runtime):
         value = self._buffer(name).numpy()
         return value.astype(np.int64 if name == "index" else np.float64)
 
+    def read_rows(self, name, start, stop):
+        self._flush()
+        value = self._buffer(name)[start:stop].numpy()
+        return value.astype(np.int64 if name == "index" else np.float64)
+
     def write(self, name, value):
         self._flush()
         arr = self._buffer(name)

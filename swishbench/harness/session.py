@@ -292,11 +292,9 @@ def expected_rows(scene, col, dims, dtype) -> list:
 
 
 def _rss_peak_bytes() -> int | None:
-    try:
-        import resource
-    except ImportError:  # not on Windows
-        return None
-    return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024  # kB on Linux
+    from swishbench.harness.measure.process_memory import rss_peak_bytes
+
+    return rss_peak_bytes()
 
 
 def overlap_sides(col, stages: list[dict]) -> dict | None:

@@ -181,6 +181,62 @@ def _angle_deg(a, b):
     return np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1), np.sum(a * b, -1)))
 
 
+CHUNK = 1024  # players compared at a time: the float64 truth of 16384 players at once is gigabytes
+
+
+def _chunks(p: int):
+    return [(s, min(p, s + CHUNK)) for s in range(0, p, CHUNK)]
+
+
+def _worst(a: float, b: float) -> float:
+    """The larger, where a NaN (a non-finite output) stays NaN, as one array's max would."""
+    return a if a != a else b if b != b else max(a, b)
+
+
+def _first_maps(ref, q, m, drama):
+    """The reference's maps of poses ``q`` as their own first frame (float32: what a runtime stores)."""
+    first = np.zeros((len(q), *m.map_shape, 2))
+    return ref.unpack(ref.select(ref.inference(q, m, drama), m.db_keys), m, first, 0.0).astype(np.float32)
+
+
+def _compare(rt, ref, m, last, first_poses, inp, ref_tex, eval_set, angular_error_deg) -> dict:
+    """The runtime's outputs against the float64 reference, a chunk of players at a time
+    (the maxima and means are over every player)."""
+    p = len(last)
+    diff = scale = pos = nrm = tex = 0.0
+    agree, finite = 0, True
+    sq, counted, normal_sum = 0.0, 0, 0.0
+    for s, e in _chunks(p):
+        w_ref = ref.inference(last[s:e], m, inp.drama)
+        pos_ref, nrm_ref = ref.deform(w_ref, last[s:e], m)
+        got = {k: rt.read_rows(k, s, e) for k in ("weights", "positions", "normals", "index", "textures")}
+        finite = finite and all(np.isfinite(v).all() for k, v in got.items() if k != "index")
+        want_tex = ref_tex[s:e] if ref_tex is not None else ref.unpack(
+            got["index"], m, _first_maps(ref, first_poses[s:e], m, inp.drama).astype(np.float64), inp.decay)
+        with np.errstate(invalid="ignore"):
+            diff = _worst(diff, float(np.abs(got["weights"] - w_ref).max()))
+            pos = _worst(pos, float(1e3 * np.linalg.norm(got["positions"] - pos_ref, axis=-1).max()))
+            nrm = _worst(nrm, float(_angle_deg(got["normals"], nrm_ref).max()))
+            tex = _worst(tex, float(angular_error_deg(got["textures"], want_tex).max()))
+        scale = _worst(scale, float(np.abs(w_ref).max()))
+        agree += int(np.sum(got["index"] == ref.select(w_ref, m.db_keys)))
+        if inp.truth is not None and eval_set is not None:
+            rows = np.asarray(inp.truth)[s:e]
+            ok = rows >= 0
+            d = np.linalg.norm(got["positions"][ok] - eval_set["positions"][rows[ok]], axis=-1)
+            sq += float(np.sum(d ** 2))
+            counted += int(d.size)
+            normal_sum += float(angular_error_deg(got["textures"][ok], eval_set["maps"][rows[ok]]).mean()) * int(ok.sum())
+    out = {"status": "ok" if finite else "not finite", "finite": bool(finite), "agrees": bool(finite),
+           "weights_rel": diff / max(scale, 1e-30), "positions_mm": pos, "normals_deg": nrm, "textures_deg": tex,
+           "select_agreement": agree / p}
+    if inp.truth is not None and eval_set is not None and counted:
+        truth_players = int(np.sum(np.asarray(inp.truth) >= 0))
+        out["truth_vertex_rmse_mm"] = float(1e3 * np.sqrt(sq / counted))
+        out["truth_normal_mean_deg"] = normal_sum / max(truth_players, 1)
+    return out
+
+
 def run_case(case: StressCase, target: Target, model, eval_set, limits, seed: int = 0) -> dict:
     """One cell of the map."""
     from swishbench.backends import get_backend
@@ -201,12 +257,15 @@ def run_case(case: StressCase, target: Target, model, eval_set, limits, seed: in
         ref_refuses = True
     try:
         rt = get_backend(target.backend).runtime(m, target.device, target.dtype, p, drama=inp.drama, decay=inp.decay)
-        textures0 = np.zeros((p, *m.map_shape, 2))
-        if not ref_refuses:  # the filter starts from the first frame's own map
-            textures0 = ref.unpack(ref.select(ref.inference(q, m, inp.drama), m.db_keys), m, textures0, 0.0)
-        rt.write("textures", textures0)
+        if not ref_refuses:  # the filter starts from the first frame's own map, written a chunk at a time
+            for s, e in _chunks(p):
+                rt.write_rows("textures", s, _first_maps(ref, q[s:e], m, inp.drama))
+        else:
+            rt.write("textures", np.zeros((p, *m.map_shape, 2), np.float32))
         frames = inp.frames or [q]
-        ref_tex = textures0
+        ref_tex = None
+        if inp.frames:  # few players: the reference follows the backend's own selection, whole
+            ref_tex = _first_maps(ref, q, m, inp.drama)
         for rot in frames:
             rt.set_rotations(rot)
             rt.frame()
@@ -224,29 +283,9 @@ def run_case(case: StressCase, target: Target, model, eval_set, limits, seed: in
     if ref_refuses:
         out.update(status="accepted a refused input", agrees=False, seconds=time.perf_counter() - t0)
         return out
-    last = frames[-1]
-    w_ref = ref.inference(last, m, inp.drama)
-    pos_ref, nrm_ref = ref.deform(w_ref, last, m)
-    got = {k: rt.read(k) for k in ("weights", "positions", "normals", "index", "textures")}
-    finite = all(np.isfinite(v).all() for k, v in got.items() if k != "index")
-    if not inp.frames:
-        ref_tex = ref.unpack(got["index"], m, textures0, inp.decay)
-    scale = max(float(np.abs(w_ref).max()), 1e-30)
-    out.update(
-        status="ok" if finite else "not finite", finite=bool(finite), agrees=bool(finite),
-        weights_rel=float(np.abs(got["weights"] - w_ref).max() / scale),
-        positions_mm=float(1e3 * np.linalg.norm(got["positions"] - pos_ref, axis=-1).max()),
-        normals_deg=float(_angle_deg(got["normals"], nrm_ref).max()),
-        textures_deg=float(angular_error_deg(got["textures"], ref_tex).max()),
-        select_agreement=float(np.mean(got["index"] == ref.select(w_ref, m.db_keys))),
-        ordinary=inp.ordinary, seconds=time.perf_counter() - t0,
-    )
-    if inp.truth is not None and eval_set is not None:
-        rows = np.asarray(inp.truth)
-        ok = rows >= 0
-        d = np.linalg.norm(got["positions"][ok] - eval_set["positions"][rows[ok]], axis=-1)
-        out["truth_vertex_rmse_mm"] = float(1e3 * np.sqrt(np.mean(d ** 2)))
-        out["truth_normal_mean_deg"] = float(angular_error_deg(got["textures"][ok], eval_set["maps"][rows[ok]]).mean())
+    out.update(_compare(rt, ref, m, frames[-1], q, inp, ref_tex, eval_set, angular_error_deg))
+    out.update(ordinary=inp.ordinary, seconds=time.perf_counter() - t0)
+    del rt
     if inp.ordinary or inp.discontinuity:
         keys = BOUNDS[target.dtype] if inp.ordinary else {"weights_rel": BOUNDS[target.dtype]["weights_rel"]}
         over = [k for k, b in keys.items() if out[k] > b]
@@ -283,17 +322,21 @@ def targets_for(specs: list[str] | None, devices=("cpu",)) -> list[Target]:
 
 
 def run_stress(model, eval_set, limits, targets: list[Target], cases=None, progress=None) -> dict:
+    from swishbench.harness.measure import process_memory
+
     cases = [c for c in CASES if cases is None or c.name in cases]
     cells = []
     total = len(cases) * len(targets)
     for i, case in enumerate(cases):
         for j, target in enumerate(targets):
             cells.append(run_case(case, target, model, eval_set, limits, seed=i))
+            process_memory.release()  # each runtime freed before the next: the peak is one cell's
+            cells[-1]["rss_after_bytes"] = process_memory.rss_now_bytes()
             if progress:
                 progress(i * len(targets) + j + 1, total, case.name, target.label)
     return {"cases": [{"name": c.name, "description": c.description} for c in cases],
             "targets": [t.label for t in targets], "cells": cells, "bounds": BOUNDS,
-            "temporal_drift_deg": TEMPORAL_DRIFT_DEG}
+            "temporal_drift_deg": TEMPORAL_DRIFT_DEG, "rss_peak_bytes": process_memory.rss_peak_bytes()}
 
 
 def load_target(path_or_scene, root=None):

@@ -206,6 +206,25 @@ def _check_frame(case: Case, model, rt, want, textures, wscale) -> None:
     index = rt.read("index")
     _check_index(case, model, want["weights"], index, want["index"])
     _compare(case, "textures", rt.read("textures"), ref.unpack(index, model, textures, DECAY))
+    _check_rows(case, rt)
+
+
+def _check_rows(case: Case, rt) -> None:
+    """``read_rows`` / ``write_rows`` (a check of many players in bounded memory) are the
+    whole buffer's rows, bit for bit, on every backend, also one whose subclass overrides them."""
+    start, stop = case.players // 3, max(case.players // 3 + 1, case.players - 1)
+    for name in ("weights", "positions", "index", "textures"):
+        got, whole = rt.read_rows(name, start, stop), rt.read(name)[start:stop]
+        assert got.dtype == whole.dtype and np.array_equal(got, whole, equal_nan=got.dtype.kind == "f"), (
+            f"read_rows('{name}', {start}, {stop}) differs from read('{name}')[{start}:{stop}] [{case.id}]")
+    before = rt.read("textures")
+    rows = np.full((stop - start, *before.shape[1:]), 0.25)  # exact in every dtype
+    rt.write_rows("textures", start, rows)
+    after = rt.read("textures")
+    assert np.array_equal(after[start:stop], rows), f"write_rows('textures', {start}) did not write its rows [{case.id}]"
+    keep = np.ones(len(after), bool)
+    keep[start:stop] = False
+    assert np.array_equal(after[keep], before[keep]), f"write_rows('textures', {start}) wrote other rows [{case.id}]"
 
 
 def _check_layout(case: Case, backend, model, rotations, textures, want) -> None:

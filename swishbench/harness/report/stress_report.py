@@ -51,4 +51,7 @@ def terminal(result: dict):
         bounds.add_row(dt, f"{b['positions_mm']:g}", f"{b['normals_deg']:g}", f"{b['textures_deg']:g}",
                        f"{b['weights_rel']:g}")
     parts.append(bounds)
+    if result.get("rss_peak_bytes"):
+        parts.append(f"peak resident memory of the run: {result['rss_peak_bytes'] / 2**30:.2f} GiB "
+                     "(each cell's runtime freed before the next; the float64 check a chunk of players at a time)")
     return Group(*parts)
