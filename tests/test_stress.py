@@ -133,17 +133,19 @@ def test_the_chunked_check_reads_what_the_whole_one_does(tiny_target, monkeypatc
 
 @pytest.mark.slow
 def test_stress_of_16384_players_on_the_default_scene_stays_within_4_gb_and_says_its_peak(tmp_path):
-    import resource
+    import os
     import subprocess
     import sys
 
-    r = subprocess.run([sys.executable, "-m", "swishbench", "stress", "--cases", "players_16384,limits", "--json",
-                        str(tmp_path / "s.json")], capture_output=True, text=True, env={
-                            **__import__("os").environ, "COLUMNS": "200"})
-    assert r.returncode == 0, r.stderr[-2000:]
-    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * 1024
+    with open(tmp_path / "out.txt", "w") as out, open(tmp_path / "err.txt", "w") as err:
+        proc = subprocess.Popen([sys.executable, "-m", "swishbench", "stress", "--cases", "players_16384,limits",
+                                 "--json", str(tmp_path / "s.json")], stdout=out, stderr=err,
+                                env={**os.environ, "COLUMNS": "200"})
+        _, status, usage = os.wait4(proc.pid, 0)  # this child's own peak, not earlier tests' children's
+    assert os.waitstatus_to_exitcode(status) == 0, (tmp_path / "err.txt").read_text()[-2000:]
+    peak = usage.ru_maxrss * 1024
     assert peak <= 4 * 2**30, f"stress peaked at {peak / 2**30:.2f} GiB"
-    assert "peak resident memory of the run" in r.stdout
+    assert "peak resident memory of the run" in (tmp_path / "out.txt").read_text()
     import json
 
     assert json.loads((tmp_path / "s.json").read_text())["rss_peak_bytes"] <= 4 * 2**30
