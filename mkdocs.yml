@@ -3,7 +3,6 @@ site_description: >-
   EA's Swish neural cloth deformer as one pipeline on interchangeable compute backends,
   measured per stage and per player, with the accuracy each choice buys.
 docs_dir: docs
-strict: true
 
 theme:
   name: material

@@ -10,7 +10,7 @@ The per-series verdicts (``history.steps.detect`` on numba deform, and on every 
 every column for the false steps) go to ``OUT/summary.json`` with Wilson intervals; resumable
 (the backfill skips what the store has).
 
-    python benchmarks/history_steps.py OUT [--series 10] [--commits 20]
+    python benchmarks/history_steps.py OUT [--series 10] [--commits 20] [--aa-records 20]
 """
 
 from __future__ import annotations
@@ -60,7 +60,7 @@ def backfill(tree: Path, store: Path, commits: str, repeat: int, out: Path) -> N
     subprocess.run(cmd, check=True, cwd=tree, env={**__import__("os").environ, "PYTHONPATH": str(tree)})
 
 
-def verdicts(store_path: Path, series_commits: list[str], aa_commit: str, passes: int) -> dict:
+def verdicts(store_path: Path, series_commits: list[str], aa_commit: str, passes: int, per: int = 20) -> dict:
     from swishbench.harness.history import steps
     from swishbench.harness.history.store import Store
 
@@ -86,8 +86,8 @@ def verdicts(store_path: Path, series_commits: list[str], aa_commit: str, passes
             row["target_exact"] = len(hit) == 1 and hit[0]["index"] == STEP_AT
             row["other_steps_flagged"] = sorted(k for k, v in row["steps"].items() if v and k != " ".join(TARGET))
             planted.append(row)
-        aa_records = by_commit.get(aa_commit, [])[20 * s:20 * (s + 1)]
-        if len(aa_records) == 20:
+        aa_records = by_commit.get(aa_commit, [])[per * s:per * (s + 1)]
+        if len(aa_records) == per:
             names = [f"record {r.id}" for r in aa_records]
             row = {"series": s, "steps": {" ".join(k): [f.as_dict() for f in steps.detect(
                 names, [[value(r, k)] for r in aa_records])] for k in keys}}
@@ -110,6 +110,7 @@ def main() -> None:
     ap.add_argument("out", type=Path)
     ap.add_argument("--series", type=int, default=10)
     ap.add_argument("--commits", type=int, default=20)
+    ap.add_argument("--aa-records", type=int, default=20, help="records of the A/A commit a series")
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     tree, series_commits, aa_commit = make_clone(args.out, args.commits)
@@ -117,11 +118,12 @@ def main() -> None:
     t0 = time.perf_counter()
     for s in range(args.series):
         backfill(tree, store, f"{series_commits[0]}~1..{series_commits[-1]}", s + 1, args.out)
-        backfill(tree, store, aa_commit, 20 * (s + 1), args.out)
+        backfill(tree, store, aa_commit, args.aa_records * (s + 1), args.out)
     from swishbench.machine import machine_info
 
     result = {"schema": "swishbench.history_steps/1", "machine": machine_info(), "base_commit": aa_commit,
-              "wall_s": time.perf_counter() - t0, **verdicts(store, series_commits, aa_commit, args.series)}
+              "wall_s": time.perf_counter() - t0,
+              **verdicts(store, series_commits, aa_commit, args.series, args.aa_records)}
     (args.out / "summary.json").write_text(json.dumps(result, indent=1) + "\n")
     print(json.dumps({k: result[k] for k in ("planted", "aa", "wall_s")}, indent=1))
 

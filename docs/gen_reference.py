@@ -161,17 +161,16 @@ def cli_page() -> str:
     ctx = root.make_context("swishbench", [], resilient_parsing=True)
     shown, hidden, summary = [], [], []
     for name, cmd, sub in _commands(root, ctx):
-        groups = hasattr(cmd, "commands")
+        is_hidden = getattr(cmd, "hidden", False)
+        target, level = (hidden, 3) if is_hidden else (shown, 2)
         first = inspect.cleandoc(cmd.help or "").split("\n\n")[0].replace("\n", " ")
-        target = hidden if getattr(cmd, "hidden", False) else shown
-        if not getattr(cmd, "hidden", False):
+        if not is_hidden:
             summary.append([f"[`swishbench {name}`](#swishbench-{name})", first])
-        target.append(_command_section(f"swishbench {name}", cmd, sub, 2))
-        if groups:
-            for sname, scmd, ssub in _commands(cmd, sub):
-                sfirst = inspect.cleandoc(scmd.help or "").split("\n\n")[0].replace("\n", " ")
-                summary.append([f"[`swishbench {name} {sname}`](#swishbench-{name}-{sname})", sfirst])
-                target.append(_command_section(f"swishbench {name} {sname}", scmd, ssub, 3))
+        target.append(_command_section(f"swishbench {name}", cmd, sub, level))
+        for sname, scmd, ssub in (_commands(cmd, sub) if hasattr(cmd, "commands") else ()):
+            sfirst = inspect.cleandoc(scmd.help or "").split("\n\n")[0].replace("\n", " ")
+            summary.append([f"[`swishbench {name} {sname}`](#swishbench-{name}-{sname})", sfirst])
+            target.append(_command_section(f"swishbench {name} {sname}", scmd, ssub, level + 1))
     intro = (f"# Command line\n\n{GENERATED}\n{inspect.cleandoc(root.help or '')} Every command takes `--help`. "
              "Bad input exits with status 2 and one message naming the file, key or option; "
              "`compare` and `gate` also exit 1 (a regression) and 3 (could not judge), see "
@@ -179,8 +178,7 @@ def cli_page() -> str:
     page = intro + table(["Command", "What it does"], summary) + "\n" + "\n".join(shown)
     if hidden:
         page += ("\n## Internal commands\n\nStarted by other commands, not by hand; listed so that every "
-                 "registered command is documented.\n\n")
-        page += "\n".join(s.replace("\n## ", "\n### ", 1).replace("## ", "### ", 1) for s in hidden)
+                 "registered command is documented.\n\n" + "\n".join(hidden))
     return page
 
 
@@ -257,7 +255,8 @@ def _model_sections(schema: dict, path: str, kind: str, defs: dict, out: list[st
     if kind == "map":
         out.append(f"A table of such tables, one per name (`[{path}.my_name]`).\n")
     if kind == "array":
-        out.append(f"An array of tables: repeat `[[{path}]]` once per entry.\n")
+        out.append(f"An array of tables: repeat `[[{path}]]` once per entry, or write them inline, "
+                   f"`{path.split('.')[-1]} = [{{ ... }}, {{ ... }}]`.\n")
     required = set(schema.get("required", []))
     rows, nested = [], []
     for key, prop in schema.get("properties", {}).items():
@@ -271,8 +270,9 @@ def _model_sections(schema: dict, path: str, kind: str, defs: dict, out: list[st
     out.append(table(["Key", "Type", "Default", "Allowed", "Meaning"], rows))
     if schema.get("additionalProperties") is False:
         out.append("Other keys are refused (the error names the file and the key).\n")
+    here = f"{path}.NAME" if kind == "map" else path  # keys of a map's entries: [bodies.NAME.key]
     for key, (sub_kind, sub_schema) in nested:
-        _model_sections(sub_schema, f"{path}.{key}" if path else key, sub_kind, defs, out)
+        _model_sections(sub_schema, f"{here}.{key}" if here else key, sub_kind, defs, out)
 
 
 def model_reference(model) -> str:

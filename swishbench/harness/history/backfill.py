@@ -72,31 +72,38 @@ def failed_record(commit: str, scene: str, machine: dict, reason: str, when: str
                   status="failed", reason=reason[-2000:], source=source)
 
 
+def checkout(repo: Path, tree: Path, commit: str) -> None:
+    """``commit`` in the backfill's one worktree: one path for every commit, so the files a
+    commit does not change keep their compiled caches (numba keys its cache by the source
+    file's path and time: a fresh tree a commit compiled everything again, ~10 s a run)."""
+    if not (tree / ".git").exists():
+        _git(repo, "worktree", "add", "--detach", "--force", str(tree), commit)
+    else:
+        _git(tree, "checkout", "--quiet", "--detach", "--force", commit)
+
+
 def measure_commit(repo: Path, commit: str, scene: str, artifacts: Path, work: Path, cpu: int | None,
                    extra_args: list[str], timeout: float) -> tuple[dict | None, str]:
     """(the commit's run JSON, "") or (None, why it could not run)."""
+    import json
+
     from swishbench.harness.gate import run_pinned
 
-    tree = work / f"tree-{commit[:12]}"
-    _git(repo, "worktree", "add", "--detach", "--force", str(tree), commit)
+    tree = work / "tree"
+    checkout(repo, tree, commit)
     out = work / f"{commit[:12]}.json"
+    out.unlink(missing_ok=True)
+    env = dict(os.environ, PYTHONPATH=str(tree), SWISHBENCH_SKIP_RATES="1")
+    cmd = [sys.executable, "-m", "swishbench", "run", scene, "--json", str(out), "--artifacts", str(artifacts),
+           *extra_args]
     try:
-        env = dict(os.environ, PYTHONPATH=str(tree), PYTHONDONTWRITEBYTECODE="1", SWISHBENCH_SKIP_RATES="1")
-        cmd = [sys.executable, "-m", "swishbench", "run", scene, "--json", str(out), "--artifacts", str(artifacts),
-               *extra_args]
-        try:
-            code, _, stderr = run_pinned(cmd, env, cpu, timeout=timeout)
-        except subprocess.TimeoutExpired:
-            return None, f"did not finish within {timeout:g} s"
-        if code != 0 or not out.is_file():
-            tail = " | ".join(stderr.strip().splitlines()[-4:])
-            return None, f"`swishbench run` exited {code}: {tail}"
-        import json
-
-        return json.loads(out.read_text()), ""
-    finally:
-        subprocess.run(["git", "worktree", "remove", "--force", str(tree)], cwd=repo, capture_output=True)
-        shutil.rmtree(tree, ignore_errors=True)
+        code, _, stderr = run_pinned(cmd, env, cpu, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return None, f"did not finish within {timeout:g} s"
+    if code != 0 or not out.is_file():
+        tail = " | ".join(stderr.strip().splitlines()[-4:])
+        return None, f"`swishbench run` exited {code}: {tail}"
+    return json.loads(out.read_text()), ""
 
 
 def backfill(repo: Path, scene: str, commits: list[str], store: Store, artifacts: Path,
@@ -152,6 +159,7 @@ def backfill(repo: Path, scene: str, commits: list[str], store: Store, artifacts
             if progress:
                 progress(n + 1, len(todo), f"{commit[:10]} measured in {spent[-1]:.0f} s")
     finally:
+        subprocess.run(["git", "worktree", "remove", "--force", str(work / "tree")], cwd=repo, capture_output=True)
         subprocess.run(["git", "worktree", "prune"], cwd=repo, capture_output=True)
         shutil.rmtree(work, ignore_errors=True)
     summary["wall_s"] = time.perf_counter() - t0
