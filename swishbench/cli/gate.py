@@ -42,7 +42,7 @@ def gate(
                                                                     "store (swishbench history)"),
     keep: Optional[Path] = typer.Option(None, "--keep", help="keep every process's run JSON in this directory"),
     looks: Optional[str] = typer.Option(None, "--looks", help="the blocks (of 10 pairs) at which the gate looks "
-                                        "(default 16,32,48,64); the familywise correction counts every one"),
+                                        "(default 16,32,64,128); the familywise correction counts every one"),
 ) -> None:
     """Run base and head interleaved on this machine until every step is judged. Exit 0 judged and no
     regression, 1 a regression, 3 could not judge (why is printed), 2 bad input."""

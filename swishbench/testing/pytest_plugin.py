@@ -7,8 +7,8 @@ fixtures::
     def test_my_backend_deform(swishbench_stage):
         swishbench_stage("deform", backend="mybackend", device="cpu", dtype="float32", players=93)
 
-``swishbench_stage(stage, backend, device="cpu", dtype="float32", players=93, asset="synthetic",
-mesh="1k", model=None, rounds=None)`` builds a runtime (a fresh synthetic model by
+``swishbench_stage(stage, backend, device="cpu", dtype="float32", players=93, mesh="1k",
+model=None, decay=0.25, rounds=None, seed=0)`` builds a runtime (a fresh synthetic model by
 default; ``model=`` a path to a trained model file), warms it up, and times ``stage``
 (one of inference, deform, select, unpack, upload, frame) through
 ``benchmark.pedantic``: before every round the input poses rotate, untimed (a GPU runtime

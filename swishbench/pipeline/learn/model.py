@@ -11,7 +11,7 @@ Loading needs numpy and h5py only (no torch, no pickle). Layout:
 - ``/vq/codebook`` (C, b, b, 2) uint8 (RG8), ``/vq/indices`` (m, H/b, W/b) uint8 or uint16
 - ``/mesh/rest`` (N, 3), ``/mesh/faces``, ``/mesh/weld`` (N,), ``/mesh/skin_weights`` (N, 5),
   ``/mesh/joint_heights`` (5,), attr ``top`` [m]
-- attrs: ``format``, ``format_version``, ``asset``, ``config_hash``, ``learn_json``,
+- attrs: ``format``, ``format_version``, ``asset``, ``asset_hash``, ``learn_json``,
   ``bake_sha256``, versions, ``units``, ``map_height``, ``map_width``.
 """
 
