@@ -36,7 +36,6 @@ plugins:
 # The generator script and the README draft live in docs/ but are not pages of the site.
 exclude_docs: |
   gen_reference.py
-  README_short.md
 
 validation:
   omitted_files: warn

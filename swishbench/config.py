@@ -162,7 +162,7 @@ class PoseConfig(Strict):
     animations: int = Field(8, ge=0, description="procedural learning animations")
     animation_frames: int = Field(32, ge=1, description="samples taken from each animation")
     sobol: int = Field(256, ge=0, description="quasi-random samples of the limit box")
-    file: str = Field("", description="CSV of joint angles [deg], see README")
+    file: str = Field("", description="CSV of joint angles [deg], see docs/guide/bake.md")
     test_fraction: float = Field(0.1, ge=0.0, lt=1.0, description="test share of each source's trajectories")
     split: Literal["trajectory", "random"] = Field(
         "trajectory", description="trajectory: an animation is wholly train or test; random: over poses (leaks)")
@@ -392,7 +392,7 @@ def _format_validation(path: Path, err: ValidationError, model: type[BaseModel])
         msg = e["msg"]
         if e["type"] == "extra_forbidden":
             parent = _submodel(model, loc[:-1])
-            allowed = ", ".join(parent.model_fields) if parent else "see README"
+            allowed = ", ".join(parent.model_fields) if parent else "see docs/reference/config.md"
             msg = f"unknown key; allowed keys here: {allowed}"
         elif e["type"] == "missing":
             msg = "required key is missing"

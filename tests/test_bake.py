@@ -36,7 +36,7 @@ def test_file_follows_the_documented_layout(tiny_bake):
         }
         for name, (shape, dtype) in expected.items():
             assert f[name].shape == shape and f[name].dtype == dtype, name
-        assert f["sim/positions"].compression is None and f["sim/positions"].chunks is not None  # README: uncompressed
+        assert f["sim/positions"].compression is None and f["sim/positions"].chunks is not None  # docs/reference/bake-file.md: uncompressed
         assert f["sim/positions"].attrs["unit"].startswith("m")
         for key in ("units", "config_json", "asset_hash", "swishbench_version", "solver_json", "format_version"):
             assert key in f.attrs, key

@@ -4,7 +4,7 @@
 from __future__ import annotations
 
 # Bounds a backend must stay within (max over a case's players) at ordinary poses, per
-# dtype (written in the README; checked by tests/test_stress.py on every CPU backend).
+# dtype (docs/reference/tolerances.md is generated from them; checked by tests/test_stress.py on every CPU backend).
 BOUNDS = {
     "float64": {"positions_mm": 1e-6, "normals_deg": 1e-5, "textures_deg": 1e-6, "weights_rel": 1e-9},
     "float32": {"positions_mm": 2e-3, "normals_deg": 0.05, "textures_deg": 1e-3, "weights_rel": 2e-4},

@@ -1,6 +1,6 @@
 """The scene's memory model: what its players need, in bytes, before anything runs.
 
-Swish's Major Allocations table (../shared/SWISH.md) has three rows: the normal-map
+Swish's Major Allocations table (Lewin et al., SIGGRAPH 2021, the Madden NFL 21 talk) has three rows: the normal-map
 database (one VQ-compressed texture array per asset), one normal output texture per
 player that shows normal maps, and one vertex-offset buffer per player whose mesh is
 deformed. The model computes those rows from the scene alone (asset configs, feature
@@ -178,7 +178,7 @@ def human_bytes(n: float) -> str:
     return f"{int(n)}B"
 
 
-# The paper's Major Allocations (SWISH.md), bytes in binary units as printed there.
+# The paper's Major Allocations (the talk's table), bytes in binary units as printed there.
 PAPER_ALLOCATIONS = {
     "db": (3 * 2 ** 20, 5, 15 * 2 ** 20),
     "textures": (375 * 2 ** 10, 93, 35 * 2 ** 20),

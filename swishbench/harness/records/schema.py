@@ -1,4 +1,4 @@
-"""The ``swishbench.run/2`` JSON schema (versioned; documented in the README).
+"""The ``swishbench.run/2`` JSON schema (versioned; docs/reference/schemas.md is generated from it).
 
 A change that removes or renames a field, or changes its meaning, is a new version; adding
 optional fields is not. :func:`validate` is run on every result before it is written.

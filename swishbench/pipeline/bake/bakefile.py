@@ -1,4 +1,4 @@
-"""The bake's HDF5 file (one per asset): a public contract, documented in the README.
+"""The bake's HDF5 file (one per asset): a public contract, documented in docs/reference/bake-file.md.
 
 Batches are committed as they finish, each as an atomically renamed shard under
 ``<asset>.h5.parts/``; a killed bake keeps every committed batch and ``--resume`` bakes
