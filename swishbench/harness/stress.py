@@ -220,7 +220,7 @@ def _compare(rt, ref, m, last, first_poses, inp, ref_tex, eval_set, angular_erro
             tex = _worst(tex, float(angular_error_deg(got["textures"], want_tex).max()))
         scale = _worst(scale, float(np.abs(w_ref).max()))
         agree += int(np.sum(got["index"] == ref.select(w_ref, m.db_keys)))
-        if inp.truth is not None and eval_set is not None:
+        if inp.truth is not None and eval_set is not None and "positions" in eval_set:
             rows = np.asarray(inp.truth)[s:e]
             ok = rows >= 0
             d = np.linalg.norm(got["positions"][ok] - eval_set["positions"][rows[ok]], axis=-1)
@@ -230,7 +230,7 @@ def _compare(rt, ref, m, last, first_poses, inp, ref_tex, eval_set, angular_erro
     out = {"status": "ok" if finite else "not finite", "finite": bool(finite), "agrees": bool(finite),
            "weights_rel": diff / max(scale, 1e-30), "positions_mm": pos, "normals_deg": nrm, "textures_deg": tex,
            "select_agreement": agree / p}
-    if inp.truth is not None and eval_set is not None and counted:
+    if inp.truth is not None and eval_set is not None and "positions" in eval_set and counted:
         truth_players = int(np.sum(np.asarray(inp.truth) >= 0))
         out["truth_vertex_rmse_mm"] = float(1e3 * np.sqrt(sq / counted))
         out["truth_normal_mean_deg"] = normal_sum / max(truth_players, 1)
