@@ -12,6 +12,8 @@ every process of the same code, as an engine's own allocator does.
 
 from __future__ import annotations
 
+import operator
+
 import numpy as np
 
 PAGE = 4096
@@ -26,7 +28,7 @@ class Arena:
 
     def zeros(self, shape, dtype=np.float64) -> np.ndarray:
         dtype = np.dtype(dtype)
-        shape = (shape,) if isinstance(shape, int) else tuple(shape)
+        shape = (operator.index(shape),) if np.ndim(shape) == 0 else tuple(operator.index(d) for d in shape)
         nbytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
         place = (self.count * STAGGER) % PAGE
         self.count += 1

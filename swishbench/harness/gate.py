@@ -564,9 +564,11 @@ def gate(scene: Path, base_rev: str, repo_dir: Path | None = None, threshold: fl
                                  stages, accepted_entries, progress, looks)
             comparison, pairs, mode = paired["comparison"], paired["pairs"], paired["mode"]
             how = {"round_statistic": paired["round_statistic"], "pinned_cpu": paired["pinned_cpu"],
-                   "blocks": paired["blocks"]}
+                   "blocks": paired["blocks"], "machine": paired["machine"]}
         else:
-            how = {"round_statistic": "median of a process", "pinned_cpu": gate_cpu()}
+            from swishbench.machine import machine_info
+
+            how = {"round_statistic": "median of a process", "pinned_cpu": gate_cpu(), "machine": machine_info()}
             comparison, pairs = process_gate(sides, scene, backends, artifacts, work, threshold, alpha, time_budget_s,
                                              stages, accepted_entries, progress, t0)
             mode = "whole processes (the base has no gate-worker)"

@@ -113,6 +113,8 @@ def backfill(repo: Path, scene: str, commits: list[str], store: Store, artifacts
     from swishbench.harness.gate import gate_cpu
     from swishbench.machine import machine_info
 
+    if Path(scene).is_file():  # one spelling a scene file, for the resume: ./s.toml and s.toml are one
+        scene = str(Path(scene).resolve())
     host = machine_info()
     host.pop("git", None)
     key = machine_key(host)[0]
@@ -142,6 +144,7 @@ def backfill(repo: Path, scene: str, commits: list[str], store: Store, artifacts
             if data is None:
                 store.add(failed_record(commit, name, host, why, when, source_of(scene, commit)))
                 summary["failed"] += 1
+                spent.append(time.perf_counter() - started)  # a failure's time counts against the budget too
                 if progress:
                     progress(n + 1, len(todo), f"{commit[:10]} failed: {why[:80]}")
                 continue

@@ -59,7 +59,23 @@ def commit_time(commit: str | None, repo: Path | None = None) -> str | None:
                            timeout=10)
     except (OSError, subprocess.TimeoutExpired):
         return None
-    return r.stdout.strip() or None if r.returncode == 0 else None
+    return utc(r.stdout.strip()) if r.returncode == 0 else None
+
+
+def utc(when: str | None) -> str | None:
+    """An ISO 8601 time in UTC (``+00:00``), so that times sort as text: a committer's local
+    offset (``10:00+02:00`` is before ``09:00+00:00``) does not."""
+    if not when:
+        return None
+    try:
+        from datetime import datetime, timezone
+
+        t = datetime.fromisoformat(when.replace("Z", "+00:00"))
+    except ValueError:
+        return None
+    if t.tzinfo is None:
+        t = t.replace(tzinfo=timezone.utc)
+    return t.astimezone(timezone.utc).isoformat(timespec="seconds")
 
 
 def from_dict(data: dict, source: str | None = None, repo: Path | None = None) -> Record:
@@ -77,7 +93,8 @@ def from_dict(data: dict, source: str | None = None, repo: Path | None = None) -
         raise Skipped("no 'schema' key, and not pytest-benchmark JSON")
     record.source, record.schema = source, schema or "pytest-benchmark"
     record.content_sha256 = content_sha256(data)
-    record.commit_time = record.commit_time or commit_time(record.git_commit, repo)
+    record.commit_time = utc(record.commit_time) or commit_time(record.git_commit, repo)
+    record.created = utc(record.created) or record.created
     return record
 
 

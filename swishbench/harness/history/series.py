@@ -30,6 +30,7 @@ class Point:
 
 @dataclass
 class Series:
+    kind: str  # run, sweep, stress, gate, pytest-benchmark: never one series of two kinds
     machine: str
     scene: str
     scene_hash: str | None
@@ -41,7 +42,7 @@ class Series:
 
     @property
     def key(self) -> tuple:
-        return (self.machine, self.scene, self.scene_hash, self.column, self.step, self.metric)
+        return (self.kind, self.machine, self.scene, self.scene_hash, self.column, self.step, self.metric)
 
     def by_commit(self) -> tuple[list[str], list[list[float]]]:
         """Commits in order (a record without a commit is its own "commit", named by its id)
@@ -71,7 +72,7 @@ def load_series(store: Store, scene: str | None = None, machine: str | None = No
         for f in figures[r.id]:
             if (column and column not in f.column) or (step and step not in f.step):
                 continue
-            s = Series(r.machine_key, r.scene or "?", r.scene_hash, f.column, f.step, f.metric, f.unit)
+            s = Series(r.kind, r.machine_key, r.scene or "?", r.scene_hash, f.column, f.step, f.metric, f.unit)
             s = out.setdefault(s.key, s)
             s.points.append(Point(r.id, r.git_commit, r.dirty, r.commit_time or r.created, f.value, f.lo, f.hi,
                                   f.players))

@@ -28,7 +28,7 @@ LEVEL = 0.95
 class Step:
     index: int  # position in the series of the first commit after the change
     commit: str
-    ratio: float  # median after / median before
+    ratio: float  # exp of the Hodges-Lehmann shift of log(figure): after / before
     lo: float
     hi: float
     before: int  # records behind each side
@@ -49,7 +49,12 @@ def noise(per_commit: np.ndarray) -> float:
 def shift_interval(before: np.ndarray, after: np.ndarray, level: float = LEVEL) -> tuple[float, float, float]:
     """The Hodges-Lehmann shift (after - before, log units) and its distribution-free
     interval: the order statistics of the pairwise differences that Mann-Whitney's U
-    quantile leaves out at ``level`` (normal approximation of U, with its continuity)."""
+    quantile leaves out at ``level`` (normal approximation of U, rounded down: never narrower
+    than the exact interval, at times one order statistic wider). Too few records a side
+    for any interval at ``level`` (3 against 3, 2 against 10): (-inf, inf), so no step is
+    claimed. The interval is computed on the records the change point was chosen from: it
+    describes the step; the rate at which steps are found where there are none is what
+    ``benchmarks/history_steps.py`` measures."""
     from statistics import (
         NormalDist,  # (not scipy's: `history show` answers in a fresh process within 1 s)
     )
@@ -64,31 +69,44 @@ def shift_interval(before: np.ndarray, after: np.ndarray, level: float = LEVEL) 
     return shift, float(diffs[k - 1]), float(diffs[len(diffs) - k])
 
 
+NOISE_FLOOR = 1e-3  # log units: a series steadier than 0.1 % between commits (an accuracy figure) is not noiseless
+
+
 def detect(commits: list[str], values: list[list[float]], penalty: float = PENALTY, min_step: float = MIN_STEP,
            level: float = LEVEL) -> list[Step]:
-    """The steps in a series: ``values[i]`` are commit ``commits[i]``'s records' figures (> 0)."""
+    """The steps in a series: ``values[i]`` are commit ``commits[i]``'s records' figures.
+    A record that is not a positive finite number is left out (a commit with none is too)."""
     import ruptures
 
-    logs = [np.log(np.asarray(v, dtype=np.float64)) for v in values]
-    keep = [i for i, v in enumerate(logs) if len(v) and np.all(np.isfinite(v))]
+    logs = []
+    for v in values:
+        v = np.asarray(v, dtype=np.float64)
+        v = v[np.isfinite(v) & (v > 0)]
+        logs.append(np.log(v))
+    keep = [i for i, v in enumerate(logs) if len(v)]
     if len(keep) < 4:
         return []
     logs = [logs[i] for i in keep]
     names = [commits[i] for i in keep]
     per_commit = np.array([np.median(v) for v in logs])
     n = len(per_commit)
-    sigma = noise(per_commit)
-    if sigma == 0.0:
-        sigma = 1e-9
+    sigma = max(noise(per_commit), NOISE_FLOOR)
     algo = ruptures.Pelt(model="l1", min_size=2, jump=1).fit(per_commit.reshape(-1, 1))
     # The L1 cost of a segment is a sum of absolute deviations: scale its penalty by the noise.
-    bounds = [0] + [b for b in algo.predict(pen=penalty * sigma * np.log(n)) if b < n] + [n]
-    steps = []
-    for j in range(1, len(bounds) - 1):
-        before = np.concatenate(logs[bounds[j - 1]:bounds[j]])
-        after = np.concatenate(logs[bounds[j]:bounds[j + 1]])
-        shift, lo, hi = shift_interval(before, after, level)
-        if (lo > 0 or hi < 0) and abs(shift) >= np.log1p(min_step):
-            steps.append(Step(keep[bounds[j]], names[bounds[j]], float(np.exp(shift)), float(np.exp(lo)),
-                              float(np.exp(hi)), len(before), len(after)))
-    return steps
+    bounds = [b for b in algo.predict(pen=penalty * sigma * np.log(n)) if b < n]
+    # Each change is sized on the records between its neighbours; a rejected change is dropped
+    # and the others sized again over the wider windows it leaves, until all that remain hold.
+    while True:
+        edges = [0, *bounds, n]
+        sized = []
+        for j in range(1, len(edges) - 1):
+            before = np.concatenate(logs[edges[j - 1]:edges[j]])
+            after = np.concatenate(logs[edges[j]:edges[j + 1]])
+            shift, lo, hi = shift_interval(before, after, level)
+            held = (lo > 0 or hi < 0) and abs(shift) >= np.log1p(min_step)
+            sized.append((edges[j], held, shift, lo, hi, len(before), len(after)))
+        if all(h for _, h, *_ in sized):
+            break
+        bounds = [b for b, h, *_ in sized if h]
+    return [Step(keep[b], names[b], float(np.exp(shift)), float(np.exp(lo)), float(np.exp(hi)), nb, na)
+            for b, _, shift, lo, hi, nb, na in sized]

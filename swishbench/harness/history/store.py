@@ -222,12 +222,13 @@ class Store:
     def figures(self, record_ids: list[int], metric: str | None = None) -> dict[int, list[Figure]]:
         """The figures of the given records, by record id."""
         out: dict[int, list[Figure]] = {rid: [] for rid in record_ids}
-        if not record_ids:
-            return out
-        sql = ("SELECT record_id, column_name, step, metric, unit, value, lo, hi, players, n FROM figures WHERE "
-               f"record_id IN ({', '.join('?' * len(record_ids))})" + (" AND metric = ?" if metric else ""))
-        for row in self.db.execute(sql, list(record_ids) + ([metric] if metric else [])):
-            out[row[0]].append(Figure(*row[1:]))
+        ids = list(record_ids)
+        for start in range(0, len(ids), 500):  # under SQLite's limit of bound variables
+            part = ids[start:start + 500]
+            sql = ("SELECT record_id, column_name, step, metric, unit, value, lo, hi, players, n FROM figures WHERE "
+                   f"record_id IN ({', '.join('?' * len(part))})" + (" AND metric = ?" if metric else ""))
+            for row in self.db.execute(sql, part + ([metric] if metric else [])):
+                out[row[0]].append(Figure(*row[1:]))
         return out
 
     def count(self) -> int:
