@@ -1,0 +1,71 @@
+"""A newcomer's first use, timed: install into a fresh venv, then the first and second `swishbench run`.
+
+A fresh clone of this repository's HEAD, a fresh virtual environment and an empty HOME (so no
+bake, model or numba cache is there), the README's first set-up command split in its two
+halves (the install, then `swishbench run` on the embedded default scene), then the same run
+again (everything cached). Each run's own JSON gives its build split (bake, training,
+compile). Writes OUT (a record: machine, commit, date, seconds).
+
+    python benchmarks/first_use.py OUT.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def timed(cmd: list[str], cwd: Path, env: dict) -> tuple[float, subprocess.CompletedProcess]:
+    t0 = time.perf_counter()
+    r = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True)
+    return time.perf_counter() - t0, r
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("out", type=Path)
+    args = ap.parse_args()
+    work = Path(tempfile.mkdtemp(prefix="swishbench-first-use-"))
+    home = work / "home"
+    home.mkdir()
+    clone = work / "swishbench"
+    subprocess.run(["git", "clone", "-q", str(ROOT), str(clone)], check=True)
+    env = {"HOME": str(home), "PATH": os.environ.get("PATH", ""), "LANG": "C.UTF-8", "COLUMNS": "80"}
+    subprocess.run([sys.executable, "-m", "venv", str(work / "venv")], check=True)
+    py = str(work / "venv" / "bin" / "python")
+    install_s, r = timed([py, "-m", "pip", "install", "-q", "-c", ".ci/constraints.txt", "-e", ".[numba,torch]"],
+                         clone, env)
+    if r.returncode:
+        raise SystemExit(f"install failed: {r.stderr[-2000:]}")
+    runs = []
+    for i in range(2):
+        seconds, r = timed([str(work / "venv" / "bin" / "swishbench"), "run", "--json", str(work / f"run{i}.json")],
+                           clone, env)
+        if r.returncode:
+            raise SystemExit(f"run {i} failed: {r.stderr[-2000:]}")
+        result = json.loads((work / f"run{i}.json").read_text())
+        runs.append({"seconds": seconds, "wall_s": result.get("wall_s"),
+                     "compile_s": {b["name"]: b.get("compile_s") for b in result["backends"]},
+                     "artifacts": result.get("artifacts")})
+    machine = result["machine"]
+    record = {"schema": "swishbench.first_use/1", "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+              "commit": subprocess.run(["git", "rev-parse", "HEAD"], cwd=clone, capture_output=True,
+                                       text=True).stdout.strip(),
+              "machine": machine, "install_s": install_s, "first_run_s": runs[0]["seconds"],
+              "second_run_s": runs[1]["seconds"], "runs": runs}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(record, indent=1) + "\n")
+    print(json.dumps({k: record[k] for k in ("install_s", "first_run_s", "second_run_s")}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
