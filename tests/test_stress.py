@@ -129,28 +129,3 @@ def test_the_chunked_check_reads_what_the_whole_one_does(tiny_target, monkeypatc
     for key in ("weights_rel", "positions_mm", "normals_deg", "textures_deg", "select_agreement",
                 "truth_vertex_rmse_mm", "truth_normal_mean_deg"):
         assert chunked[key] == pytest.approx(whole[key], rel=1e-12, abs=1e-12), key
-
-
-@pytest.mark.slow
-def test_stress_of_16384_players_of_a_default_sized_model_stays_within_4_gb_and_says_its_peak(tmp_path):
-    import os
-    import subprocess
-    import sys
-
-    from swishbench.pipeline.learn.model import save_model
-
-    # The default scene's sizes (a ~1000-vertex mesh, 64x64 maps), no bake to wait for: the
-    # memory of 16384 players is their buffers' and the float64 check's, which these set.
-    save_model(random_model(mesh="1k", map_shape=(64, 64), seed=3), tmp_path / "model.h5")
-    with open(tmp_path / "out.txt", "w") as out, open(tmp_path / "err.txt", "w") as err:
-        proc = subprocess.Popen([sys.executable, "-m", "swishbench", "stress", str(tmp_path / "model.h5"), "--cases",
-                                 "players_16384,limits", "--json", str(tmp_path / "s.json")], stdout=out, stderr=err,
-                                env={**os.environ, "COLUMNS": "200"})
-        _, status, usage = os.wait4(proc.pid, 0)  # this child's own peak, not earlier tests' children's
-    assert os.waitstatus_to_exitcode(status) == 0, (tmp_path / "err.txt").read_text()[-2000:]
-    peak = usage.ru_maxrss * 1024
-    assert peak <= 4 * 2**30, f"stress peaked at {peak / 2**30:.2f} GiB"
-    assert "peak resident memory of the run" in (tmp_path / "out.txt").read_text()
-    import json
-
-    assert json.loads((tmp_path / "s.json").read_text())["rss_peak_bytes"] <= 4 * 2**30

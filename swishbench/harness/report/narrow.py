@@ -67,7 +67,7 @@ def cost_tables(result: dict, width: int) -> list[Table]:
     tables = []
     for start in range(0, len(backends), per):
         group = backends[start:start + per]
-        t = Table(title="per player (us), device median" + (f" ({start // per + 1})" if len(backends) > per else ""),
+        t = Table(title="Per Player (us), device median" + (f" ({start // per + 1})" if len(backends) > per else ""),
                   title_justify="left")
         t.add_column("stage", no_wrap=True)
         for b in group:
