@@ -13,7 +13,7 @@ import pytest
 
 from swishbench.harness.history import export, ingest, steps
 from swishbench.harness.history.series import load_series
-from swishbench.harness.history.store import Figure, Record, Store, machine_key
+from swishbench.harness.history.store import Store, machine_key
 
 ZEN5 = {"cpu": "AMD EPYC", "cpu_id": {"vendor": "AuthenticAMD", "family": 26, "model": 2, "simd": "avx512f"},
         "usable_cores": 2}

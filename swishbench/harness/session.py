@@ -22,7 +22,7 @@ from swishbench.backends.placement import parse_placement
 from swishbench.backends.registry import get_backend, list_backends, probe
 from swishbench.errors import ConfigError
 from swishbench.harness.measure import accuracy as acc_mod
-from swishbench.harness.measure import calibration, device_memory, memory_model, roofline
+from swishbench.harness.measure import calibration, device_memory, memory_model, process_memory, roofline
 from swishbench.harness.measure.columns import prepare_columns, run_rounds, step_stats
 from swishbench.harness.records.schema import SCHEMA_ID as SCHEMA
 from swishbench.harness.scene import artifacts
@@ -291,10 +291,6 @@ def expected_rows(scene, col, dims, dtype) -> list:
     return rows
 
 
-def _rss_peak_bytes() -> int | None:
-    from swishbench.harness.measure.process_memory import rss_peak_bytes
-
-    return rss_peak_bytes()
 
 
 def overlap_sides(col, stages: list[dict]) -> dict | None:
@@ -361,7 +357,7 @@ def run(p: Prepared, arts: dict, sweep: list[int] | None = None, progress=None) 
                          "texture_format": scene.runtime.textures.format, "precision": scene.runtime.precision},
         "backends": backends,
         "rates": data.rates,
-        "process_memory": {"rss_peak_bytes": _rss_peak_bytes(), **device_memory.snapshot()},
+        "process_memory": {"rss_peak_bytes": process_memory.rss_peak_bytes(), **device_memory.snapshot()},
         "wall_s": 0.0,
     }
     if points:
