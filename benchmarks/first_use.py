@@ -4,9 +4,11 @@ A fresh clone of this repository's HEAD, a fresh virtual environment and an empt
 bake, model or numba cache is there), the README's first set-up command split in its two
 halves (the install, then `swishbench run` on the embedded default scene), then the same run
 again (everything cached). Each run's own JSON gives its build split (bake, training,
-compile). Writes OUT (a record: machine, commit, date, seconds).
+compile). Writes OUT (a record: machine, commit, date, seconds); ``--table`` prints the
+Markdown table of every such record in a folder (docs/index.md's is generated so, tested).
 
-    python benchmarks/first_use.py OUT.json
+    python benchmarks/first_use.py results/first_use_MACHINE.json
+    python benchmarks/first_use.py --table results
 """
 
 from __future__ import annotations
@@ -30,10 +32,30 @@ def timed(cmd: list[str], cwd: Path, env: dict) -> tuple[float, subprocess.Compl
     return time.perf_counter() - t0, r
 
 
+def table(folder: Path) -> str:
+    """One row a first-use record of ``folder``: machine, commit, date and the seconds."""
+    from swishbench.harness.history.store import machine_key
+
+    rows = ["| machine | commit | date | install | first run (bake, train, compile) | second run |",
+            "|---|---|---|---:|---:|---:|"]
+    for path in sorted(folder.glob("first_use_*.json")):
+        r = json.loads(path.read_text())
+        first = r["runs"][0]
+        compile_s = sum(v or 0.0 for v in first["compile_s"].values())
+        rows.append(f"| {machine_key(r['machine'])[0]} | `{r['commit'][:10]}` | {r['date'][:10]} | "
+                    f"{r['install_s']:.0f} s | {r['first_run_s']:.0f} s ({first['bake_s']:.0f}, "
+                    f"{first['train_s']:.0f}, {compile_s:.0f}) | {r['second_run_s']:.0f} s |")
+    return "\n".join(rows)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("out", type=Path)
+    ap.add_argument("out", type=Path, help="the record to write (with --table: the folder of records)")
+    ap.add_argument("--table", action="store_true", help="print the Markdown table of the records in OUT")
     args = ap.parse_args()
+    if args.table:
+        print(table(args.out))
+        return
     work = Path(tempfile.mkdtemp(prefix="swishbench-first-use-"))
     home = work / "home"
     home.mkdir()
@@ -53,9 +75,12 @@ def main() -> None:
         if r.returncode:
             raise SystemExit(f"run {i} failed: {r.stderr[-2000:]}")
         result = json.loads((work / f"run{i}.json").read_text())
+        arts = result.get("artifacts") or []
         runs.append({"seconds": seconds, "wall_s": result.get("wall_s"),
+                     "bake_s": sum(a.get("bake_s") or 0.0 for a in arts),
+                     "train_s": sum(a.get("train_s") or 0.0 for a in arts),
                      "compile_s": {b["name"]: b.get("compile_s") for b in result["backends"]},
-                     "artifacts": result.get("artifacts")})
+                     "artifacts": arts})
     machine = result["machine"]
     record = {"schema": "swishbench.first_use/1", "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
               "commit": subprocess.run(["git", "rev-parse", "HEAD"], cwd=clone, capture_output=True,

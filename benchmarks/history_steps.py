@@ -31,10 +31,11 @@ TARGET = ("numba:cpu", "deform")
 STEP_AT = 10
 
 
-def make_clone(out: Path, commits: int) -> tuple[Path, list[str], str]:
-    """(clone, the planted series' commits, the A/A commit); made once, then reused."""
+def make_clone(out: Path, commits: int, judge_only: bool = False) -> tuple[Path, list[str], str]:
+    """(clone, the planted series' commits, the A/A commit); made once, then reused (to judge
+    only, from any checkout: the clone's own base is the A/A commit)."""
     tree = out / "repo"
-    head = git(ROOT, "rev-parse", "HEAD")
+    head = git(tree, "rev-parse", f"HEAD~{commits}") if judge_only else git(ROOT, "rev-parse", "HEAD")
     if not (tree / ".git").is_dir():
         subprocess.run(["git", "clone", "-q", "--no-hardlinks", str(ROOT), str(tree)], check=True)
         git(tree, "checkout", "-q", "-b", "history-study", head)
@@ -60,49 +61,79 @@ def backfill(tree: Path, store: Path, commits: str, repeat: int, out: Path) -> N
     subprocess.run(cmd, check=True, cwd=tree, env={**__import__("os").environ, "PYTHONPATH": str(tree)})
 
 
-def verdicts(store_path: Path, series_commits: list[str], aa_commit: str, passes: int, per: int = 20) -> dict:
+def _judge(series, names_of, order, relative: bool) -> dict[str, list]:
+    """Each series' steps over ``order`` (record ids, one a point), searched as `history show`
+    searches them: relative to the run's common factor, or (``relative`` False) on the figures."""
     from swishbench.harness.history import steps
+    from swishbench.harness.history.series import Series, common_factor
+
+    ids = set(order)
+    sub = [Series(s.kind, s.machine, s.scene, s.scene_hash, s.column, s.step, s.metric, s.unit,
+                  [p for p in s.points if p.record_id in ids]) for s in series]
+    rel, factors = common_factor(sub) if relative else (sub, [])
+    out = {}
+    for s in [*rel, *factors]:
+        value = {p.record_id: p.value for p in s.points}
+        keep = [i for i in order if i in value]
+        out[f"{s.column} {s.step}"] = [f.as_dict() for f in steps.detect([names_of[i] for i in keep],
+                                                                           [[value[i]] for i in keep])]
+    return out
+
+
+def verdicts(store_path: Path, series_commits: list[str], aa_commit: str, passes: int, per: int = 20,
+             machine: str | None = None) -> dict:
+    """The verdicts on one machine's records (``machine``: a store machine key; by default
+    the one with the most records): a series never mixes two machines, nor two pinnings.
+    Judged both as `history show` judges (relative to each run's common factor) and on the
+    figures themselves (``--absolute``)."""
+    from swishbench.harness.history import steps
+    from swishbench.harness.history.series import COMMON_STEP, load_series
     from swishbench.harness.history.store import Store
 
     store = Store(store_path, create=False)
     records = [r for r in store.records() if r.status == "ok"]
-    figures = store.figures([r.id for r in records], "median_us")
+    keys_seen: dict[str, int] = {}
+    for r in records:
+        keys_seen[r.machine_key] = keys_seen.get(r.machine_key, 0) + 1
+    machine = machine or max(keys_seen, key=keys_seen.get)
+    records = [r for r in records if r.machine_key == machine]
+    series = [s for s in load_series(store, machine=machine, metric="median_us")[0] if s.machine == machine]
     by_commit: dict[str, list] = {}
     for r in records:
         by_commit.setdefault(r.git_commit, []).append(r)
-    keys = sorted({(f.column, f.step) for figs in figures.values() for f in figs})
-
-    def value(r, key):
-        return next(f.value for f in figures[r.id] if (f.column, f.step) == key)
-
-    planted, aa = [], []
-    for s in range(passes):
-        if all(len(by_commit.get(c, [])) > s for c in series_commits):
-            row = {"series": s, "steps": {}}
-            for key in keys:
-                found = steps.detect(series_commits, [[value(by_commit[c][s], key)] for c in series_commits])
-                row["steps"][" ".join(key)] = [f.as_dict() for f in found]
-            hit = row["steps"][" ".join(TARGET)]
-            row["target_exact"] = len(hit) == 1 and hit[0]["index"] == STEP_AT
-            row["other_steps_flagged"] = sorted(k for k, v in row["steps"].items() if v and k != " ".join(TARGET))
-            planted.append(row)
-        aa_records = by_commit.get(aa_commit, [])[per * s:per * (s + 1)]
-        if len(aa_records) == per:
-            names = [f"record {r.id}" for r in aa_records]
-            row = {"series": s, "steps": {" ".join(k): [f.as_dict() for f in steps.detect(
-                names, [[value(r, k)] for r in aa_records])] for k in keys}}
-            row["any_step"] = any(row["steps"].values())
-            aa.append(row)
-    exact = sum(r["target_exact"] for r in planted)
-    quiet = sum(not r["any_step"] for r in aa)
-    # the planted series' other steps: the frame contains the deform, so it may step too
-    others = [k for r in planted for k in r["other_steps_flagged"] if not k.endswith("frame")]
-    return {"planted": {"series": len(planted), "target": " ".join(TARGET), "at_index": STEP_AT,
-                        "exact": exact, "exact_wilson95": wilson(exact, len(planted)),
-                        "false_steps_in_other_stages": len(others)},
+    target = " ".join(TARGET)
+    result = {"machine_key": machine, "steps_config": {"penalty": steps.PENALTY, "min_step": steps.MIN_STEP}}
+    for mode in ("relative", "absolute"):
+        planted, aa = [], []
+        for s in range(passes):
+            if all(len(by_commit.get(c, [])) > s for c in series_commits):
+                order = [by_commit[c][s].id for c in series_commits]
+                row = {"series": s, "steps": _judge(series, {by_commit[c][s].id: c for c in series_commits}, order,
+                                                    mode == "relative")}
+                hit = row["steps"][target]
+                row["target_exact"] = len(hit) == 1 and hit[0]["index"] == STEP_AT
+                row["other_steps_flagged"] = sorted(k for k, v in row["steps"].items() if v and k != target)
+                planted.append(row)
+            aa_records = by_commit.get(aa_commit, [])[per * s:per * (s + 1)]
+            if len(aa_records) == per:
+                order = [r.id for r in aa_records]
+                row = {"series": s, "steps": _judge(series, {i: f"record {i}" for i in order}, order,
+                                                    mode == "relative")}
+                row["any_step"] = any(v for k, v in row["steps"].items() if not k.endswith(COMMON_STEP))
+                row["common_factor_steps"] = sum(len(v) for k, v in row["steps"].items() if k.endswith(COMMON_STEP))
+                aa.append(row)
+        exact = sum(r["target_exact"] for r in planted)
+        quiet = sum(not r["any_step"] for r in aa)
+        # the planted series' other steps: the frame contains the deform, so it may step too;
+        # the common factor's are the machine's (reported on their own series)
+        others = [k for r in planted for k in r["other_steps_flagged"]
+                  if not k.endswith("frame") and not k.endswith(COMMON_STEP)]
+        result[mode] = {
+            "planted": {"series": len(planted), "target": target, "at_index": STEP_AT, "exact": exact,
+                        "exact_wilson95": wilson(exact, len(planted)), "false_steps_in_other_stages": len(others)},
             "aa": {"series": len(aa), "without_any_step": quiet, "without_any_step_wilson95": wilson(quiet, len(aa))},
-            "planted_series": planted, "aa_series": aa, "steps_config": {"penalty": steps.PENALTY,
-                                                                         "min_step": steps.MIN_STEP}}
+            "planted_series": planted, "aa_series": aa}
+    return result
 
 
 def main() -> None:
@@ -111,21 +142,24 @@ def main() -> None:
     ap.add_argument("--series", type=int, default=10)
     ap.add_argument("--commits", type=int, default=20)
     ap.add_argument("--aa-records", type=int, default=20, help="records of the A/A commit a series")
+    ap.add_argument("--machine", help="the store's machine key to judge (default: the one with most records)")
+    ap.add_argument("--summary", action="store_true", help="only judge what OUT's store holds (no measuring)")
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
-    tree, series_commits, aa_commit = make_clone(args.out, args.commits)
+    tree, series_commits, aa_commit = make_clone(args.out, args.commits, args.summary)
     store = args.out / "history.sqlite"
     t0 = time.perf_counter()
-    for s in range(args.series):
+    for s in range(0 if args.summary else args.series):
         backfill(tree, store, f"{series_commits[0]}~1..{series_commits[-1]}", s + 1, args.out)
         backfill(tree, store, aa_commit, args.aa_records * (s + 1), args.out)
     from swishbench.machine import machine_info
 
     result = {"schema": "swishbench.history_steps/1", "machine": machine_info(), "base_commit": aa_commit,
               "wall_s": time.perf_counter() - t0,
-              **verdicts(store, series_commits, aa_commit, args.series, args.aa_records)}
+              **verdicts(store, series_commits, aa_commit, args.series, args.aa_records, args.machine)}
     (args.out / "summary.json").write_text(json.dumps(result, indent=1) + "\n")
-    print(json.dumps({k: result[k] for k in ("planted", "aa", "wall_s")}, indent=1))
+    print(json.dumps({"wall_s": result["wall_s"], **{m: {k: result[m][k] for k in ("planted", "aa")}
+                                                     for m in ("relative", "absolute")}}, indent=1))
 
 
 if __name__ == "__main__":

@@ -117,6 +117,41 @@ def test_a_step_inside_the_noise_is_not_reported():
     assert steps.detect(*_series([[x] for x in v])) == []
 
 
+def test_a_machine_episode_cancels_in_the_common_factor_and_a_kernels_step_stays(tmp_path):
+    """Every stage 1.6x slower in the first four runs (a machine's slow episode), deform (and
+    the frame containing it) 15 % slower from commit 10: searched relative to the run's common
+    factor, deform steps once, at 10, by ~1.15; the factor's own series steps at 4, by ~1/1.6;
+    searched on the figures themselves, the episode shows as a step in every stage."""
+    from swishbench.harness.history.series import COMMON_STEP, common_factor
+
+    rng = np.random.default_rng(8)
+    stages = ("inference", "deform", "select", "unpack", "frame")
+    with Store(tmp_path / "s.sqlite") as store:
+        for i in range(20):
+            doc = run_doc(f"{i:040x}", ZEN5, 30.0, rng)
+            doc["backends"][0]["stages"] = [
+                {"stage": st, "players": 19, "median_us": 30.0 * (1.6 if i < 4 else 1.0)
+                 * (1.15 if i >= 10 and st in ("deform", "frame") else 1.0) * float(np.exp(rng.normal(0, 0.01)))}
+                for st in stages]
+            rec = ingest.from_dict(doc, repo=Path("/"))
+            rec.commit_time = f"2026-12-{1 + i:02d}T00:00:00+00:00"
+            store.add(rec)
+        series, _ = load_series(store, metric="median_us")
+    relative, factors = common_factor(series)
+    assert len(factors) == 1 and factors[0].step == COMMON_STEP and len(factors[0].points) == 20
+    found = {s.step: steps.detect(*r.by_commit()) for s, r in zip(series, relative)}
+    assert [f.index for f in found["deform"]] == [10] and 1.10 < found["deform"][0].ratio < 1.20
+    assert [f.index for f in found["frame"]] == [10]
+    assert not found["inference"] and not found["select"] and not found["unpack"]
+    (common,) = [steps.detect(*f.by_commit()) for f in factors]
+    assert [f.index for f in common] == [4] and abs(common[0].ratio - 1 / 1.6) < 0.05
+    absolute = {s.step: steps.detect(*s.by_commit()) for s in series}
+    assert all(4 in [f.index for f in absolute[st]] for st in stages)
+    # too few series to tell a machine from a kernel: unchanged, no factor
+    few, none = common_factor(series[:2])
+    assert few == series[:2] and none == []
+
+
 def test_bencher_export_validates_against_the_published_bmf_schema_and_pytest_benchmark_loads_its_export(tmp_path):
     import jsonschema
 

@@ -35,8 +35,8 @@ COLUMNS = ("numba", "torch-cuda")
 STAGES = {"inference": 180.0, "deform": 420.0, "frame": 650.0}
 PLAYERS = 4
 STEP_AT = 6  # the planted +15 %: machine 0, numba, deform, from this commit on
-PLOTS = 5  # inference, deform, frame, vertex_rmse_mm, normal_mean_deg
-TRACES = PLOTS * len(COLUMNS)  # per machine
+PLOTS = 6  # inference, deform, frame, the run's common factor, vertex_rmse_mm, normal_mean_deg
+TRACES = (PLOTS - 1) * len(COLUMNS) + 1  # per machine: the common factor is one trace
 
 
 def sha(i: int) -> str:
@@ -104,19 +104,19 @@ def test_publish_writes_the_site(tmp_path):
     assert data["machines"] == KEYS
     labels = [sha(i)[:7] for i in range(12)]
     for m, figures in enumerate(data["figures"]):
-        assert [f["section"] for f in figures] == ["speed"] * 3 + ["accuracy"] * 2
-        assert [f["figure"]["layout"]["title"]["text"] for f in figures] == [*STAGES, "vertex_rmse_mm",
-                                                                            "normal_mean_deg"]
+        assert [f["section"] for f in figures] == ["speed"] * 4 + ["accuracy"] * 2
+        assert [f["figure"]["layout"]["title"]["text"] for f in figures] == [
+            *STAGES, "common factor (what moved every stage of a run at once)", "vertex_rmse_mm", "normal_mean_deg"]
         traces = [t for f in figures for t in f["figure"]["data"]]
         assert len(traces) == TRACES
         assert {t["meta"] for t in traces} == {KEYS[m]}, "one machine's page shows another's traces"
-        for f in figures:
+        for k, f in enumerate(figures):
             assert f["figure"]["layout"]["xaxis"]["categoryarray"] == labels
-            assert [t["name"] for t in f["figure"]["data"]] == list(COLUMNS)
+            assert [t["name"] for t in f["figure"]["data"]] == (["every column"] if k == 3 else list(COLUMNS))
         frame = figures[2]["figure"]["data"][0]
         assert frame["x"][:3] == [labels[0]] * 3  # three records of the first commit
         assert 600 < frame["y"][0] / (1.3 if m else 1.0) < 700  # per player, not the 4 players' median
-        assert "array" in frame["error_y"] and "error_y" not in figures[4]["figure"]["data"][0]
+        assert "array" in frame["error_y"] and "error_y" not in figures[5]["figure"]["data"][0]
 
     deform = data["figures"][0][1]["figure"]["layout"]
     assert [s["x0"] for s in deform["shapes"]] == [labels[STEP_AT]]

@@ -176,3 +176,29 @@ def test_the_cuda_timer_flushes_four_times_the_l2():
     timer.flush()
     l2 = torch.cuda.get_device_properties(rt.torch_device).L2_cache_size
     assert l2 > 0 and timer._flush_buffers[str(rt.torch_device)].numel() == 4 * l2
+
+
+@pytest.mark.parametrize("dtype", ["float32", "float16"])
+def test_eager_cpu_stages_in_player_blocks_match_the_reference(monkeypatch, dtype):
+    """On the CPU the eager deform and unpack run a workspace's block of players at a time
+    (16384 players at once would hold ~3 GB of temporaries): with a block of 40, 93 and 1024
+    players run in uneven blocks (the last one shorter: the workspace's views reshaped, the
+    face-normal padding row zeroed again), every stage and the frame against the reference,
+    the partial layouts too; the workspace recorded is one block's."""
+    from swishbench.kernels import torch_runtime as kern
+
+    monkeypatch.setattr(kern, "CPU_BLOCK", 40)
+    cases = [c for c in (p.values[0] for p in conformance_params("torch", devices=("cpu",)))
+             if c.dtype == dtype and c.players > 40
+             and c.stage in ("deform", "unpack", "frame") and not c.options]
+    assert {c.players for c in cases} == {93, 1024} and any(c.layout for c in cases)
+    for case in cases:
+        check_stage(case)
+    def workspace_bytes():
+        rt = get_backend("torch").runtime(random_model("tiny", seed=1), "cpu", dtype, 93)
+        return sum(a.total_bytes for a in rt.allocations.entries if a.name == ALLOCATION_NAMES["workspace"])
+
+    blocked = workspace_bytes()
+    monkeypatch.setattr(kern, "CPU_BLOCK", 1024)
+    whole = workspace_bytes()
+    assert 0 < blocked and abs(blocked / whole - 40 / 93) < 0.05, (blocked, whole)

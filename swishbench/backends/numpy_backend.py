@@ -18,28 +18,42 @@ class NumpyClothSolver(ClothSolver):
             numpy_xpbd.substep(x, v, self.model, before, after, self.model.dt, damping)
 
 
+ROWS = 512  # players a reference call sees at once: its float64 temporaries stay ~100 MB at any count
+
+
+def _rows(n: int):
+    return (slice(s, min(n, s + ROWS)) for s in range(0, n, ROWS))
+
+
 class NumpyRuntime(HostRuntime):
-    """The reference stages, straight from :mod:`swishbench.kernels.numpy_runtime`."""
+    """The reference stages, straight from :mod:`swishbench.kernels.numpy_runtime`, called
+    on ``ROWS`` players at a time (each player's result is independent of the others; a
+    whole 16384-player frame at once would hold gigabytes of per-vertex temporaries)."""
 
     OPTIONS = ()  # none
 
     def inference(self):
-        b = self.buffers
-        self.buffer("weights")[...] = ref.inference(b["rotations"], self.model, self.drama)
+        b, out = self.buffers, self.buffer("weights")
+        for r in _rows(len(out)):
+            out[r] = ref.inference(b["rotations"][r], self.model, self.drama)
 
     def deform(self):
         b, m = self.buffers, self.model
         rotations, weights = self.inputs("deform")
-        self.buffer("offsets")[...] = ref.decode_offsets(weights, m)
-        pos, nrm = ref.deform(weights, rotations, m, offsets=b["offsets"])
-        b["positions"][...], b["normals"][...] = pos, nrm
+        offsets = self.buffer("offsets")
+        for r in _rows(len(weights)):
+            offsets[r] = ref.decode_offsets(weights[r], m)
+            b["positions"][r], b["normals"][r] = ref.deform(weights[r], rotations[r], m, offsets=offsets[r])
 
     def select(self):
-        self.buffer("index")[...] = ref.select(self.inputs("select")[1], self.model.db_keys)
+        out, weights = self.buffer("index"), self.inputs("select")[1]
+        for r in _rows(len(weights)):
+            out[r] = ref.select(weights[r], self.model.db_keys)
 
     def unpack(self):
-        b = self.buffers
-        self.buffer("textures")[...] = ref.unpack(b["index"], self.model, b["textures"], self.decay)
+        b, out = self.buffers, self.buffer("textures")
+        for r in _rows(len(out)):
+            out[r] = ref.unpack(b["index"][r], self.model, out[r], self.decay)
 
 
 class NumpyBackend(Backend):

@@ -311,10 +311,13 @@ class TorchRuntime(Runtime):
         mesh, tail = lay.span("deform"), lay.span("select")  # rows of rotations/weights the stages read
         calls = {  # stage -> (kernel, its arguments); the tensors are (views of) the persistent ones
             "inference": lambda: (kern.inference, (b["weights"], b["rotations"], c, self.drama)),
-            "deform": lambda: (kern.deform, (b["offsets"], b["positions"], b["normals"], b["weights"][mesh],
-                                             b["rotations"][mesh], c, ws_for("deform"))),
+            # eager on the CPU: a block of players at a time (the workspace holds one block)
+            "deform": lambda: (kern.deform_blocks if ws_for("deform") else kern.deform,
+                               (b["offsets"], b["positions"], b["normals"], b["weights"][mesh],
+                                b["rotations"][mesh], c, ws_for("deform"))),
             "select": lambda: (kern.select, (b["index"], b["weights"][tail], c)),
-            "unpack": lambda: (kern.unpack, (b["textures"], b["index"], c, self.decay, ws_for("unpack"))),
+            "unpack": lambda: (kern.unpack_blocks if ws_for("unpack") else kern.unpack,
+                               (b["textures"], b["index"], c, self.decay, ws_for("unpack"))),
         }
         if self.triton_stages:
             scratch = tk.inference_scratch(tc, players, self.torch_device) if "inference" in self.triton_stages else ()

@@ -116,28 +116,37 @@ def show(
     metric: str = typer.Option("median_us", "--metric", help="median_us (time), or an accuracy figure "
                                                              "(vertex_rmse_mm, ...), ratio_p25 (gates)"),
     machine: Optional[str] = typer.Option(None, "--machine", help="machine keys containing this text"),
+    absolute: bool = typer.Option(False, "--absolute", help="search steps in the figures themselves, not "
+                                                            "relative to each run's common factor"),
     plot: Optional[Path] = typer.Option(None, "--plot", help="also write a PNG per series into this folder"),
     json_path: Optional[Path] = typer.Option(None, "--json", help="write the series and their steps as JSON"),
 ) -> None:
-    """Each series (one machine, scene, column, step) over commits, with the step changes found in it."""
-    from swishbench.harness.history.series import load_series
+    """Each series (one machine, scene, column, step) over commits, with the step changes found in it.
+
+    Steps are searched relative to each run's common factor (what moved every stage of a run at
+    once: a slow episode of the machine), which is shown as a series of its own; --absolute
+    searches the figures themselves."""
+    from swishbench.harness.history.series import common_factor, load_series
+    from swishbench.harness.history.steps import detect
     from swishbench.harness.history.store import Store
     from swishbench.harness.report.history_report import series_table
 
     with Store(store_path, create=False) as store:
-        series, failed = load_series(store, scene=scene, machine=machine, column=backend, step=stage, metric=metric)
-    if not series:
+        # the common factor is every series' of the run, whichever are shown
+        every, failed = load_series(store, scene=scene, machine=machine, metric=metric)
+    shown = [(not backend or backend in s.column) and (not stage or stage in s.step) for s in every]
+    if not any(shown):
         raise ConfigError(f"{store_path}: no series of metric {metric!r} match (scene {scene}, backend {backend}, "
                           f"stage {stage}, machine {machine})")
-    from swishbench.harness.history.steps import detect
-
-    dump, found_all = [], []
-    for s in series:
-        found = detect(*s.by_commit())
+    relative, factors = (every, []) if absolute else common_factor(every)
+    note = "" if absolute else "steps searched relative to the run's common factor"
+    found_all, dump = [], []
+    for s, rel in [(s, r) for s, r, keep in zip(every, relative, shown) if keep] + [(f, f) for f in factors]:
+        found = detect(*rel.by_commit())
         found_all.append((s, found))
-        out.print(series_table(s, found))
+        out.print(series_table(s, found, note if rel is not s else ""))
         dump.append({"machine": s.machine, "scene": s.scene, "scene_hash": s.scene_hash, "column": s.column,
-                     "step": s.step, "metric": s.metric, "unit": s.unit,
+                     "step": s.step, "metric": s.metric, "unit": s.unit, "relative_to_common_factor": rel is not s,
                      "points": [p.__dict__ for p in s.points], "steps": [f.as_dict() for f in found]})
     for r in failed:
         console.print(f"failed: {(r.git_commit or '?')[:10]} on {r.machine_key}: {r.reason}", highlight=False)

@@ -181,7 +181,7 @@ def _angle_deg(a, b):
     return np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1), np.sum(a * b, -1)))
 
 
-CHUNK = 1024  # players compared at a time: the float64 truth of 16384 players at once is gigabytes
+CHUNK = 256  # players compared at a time: the float64 truth of 16384 players at once is gigabytes
 
 
 def _chunks(p: int):
@@ -327,16 +327,20 @@ def run_stress(model, eval_set, limits, targets: list[Target], cases=None, progr
     cases = [c for c in CASES if cases is None or c.name in cases]
     cells = []
     total = len(cases) * len(targets)
+    peak = process_memory.rss_peak_bytes()  # loading the model and the bake
     for i, case in enumerate(cases):
         for j, target in enumerate(targets):
-            cells.append(run_case(case, target, model, eval_set, limits, seed=i))
             process_memory.release()  # each runtime freed before the next: the peak is one cell's
-            cells[-1]["rss_after_bytes"] = process_memory.rss_now_bytes()
+            own = process_memory.reset_peak()
+            cells.append(run_case(case, target, model, eval_set, limits, seed=i))
+            cell_peak = process_memory.peak_since_reset_bytes() if own else None
+            cells[-1]["rss_peak_bytes"] = cell_peak  # this cell's, the process's floor included
+            peak = max(peak or 0, cell_peak or process_memory.rss_peak_bytes() or 0) or None
             if progress:
                 progress(i * len(targets) + j + 1, total, case.name, target.label)
     return {"cases": [{"name": c.name, "description": c.description} for c in cases],
             "targets": [t.label for t in targets], "cells": cells, "bounds": BOUNDS,
-            "temporal_drift_deg": TEMPORAL_DRIFT_DEG, "rss_peak_bytes": process_memory.rss_peak_bytes()}
+            "temporal_drift_deg": TEMPORAL_DRIFT_DEG, "rss_peak_bytes": peak}
 
 
 def load_target(path_or_scene, root=None):

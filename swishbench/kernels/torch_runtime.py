@@ -219,16 +219,67 @@ def _specs(c: Constants, players: int) -> dict[str, tuple[tuple[int, ...], torch
 UNPACK_TEMPORARIES = ("blk", "blocks")
 
 
+CPU_BLOCK = 1024  # players an eager CPU deform/unpack works on at once (its workspace: ~0.2 GB, not ~3 GB at 16384)
+
+
+def block_players(device, players: int) -> int:
+    """Players a workspace holds: all of them on a GPU (one launch each), ``CPU_BLOCK`` on
+    the CPU (the stages then run block after block, each player's result unchanged)."""
+    return players if torch.device(device).type != "cpu" else min(players, CPU_BLOCK)
+
+
 def workspace(c: Constants, device, mesh_players: int, normal_players: int) -> dict[str, torch.Tensor]:
     """Preallocated temporaries for eager mode: deform's for ``mesh_players``, unpack's for
-    ``normal_players`` (none for a stage with no players)."""
+    ``normal_players`` (none for a stage with no players), at most a block of them
+    (:func:`block_players`)."""
     make = {True: torch.zeros, False: torch.empty}
     out = {}
     for unpack, players in ((False, mesh_players), (True, normal_players)):
         if players:
+            players = block_players(device, players)
             out.update({k: make[z](shape, dtype=dt, device=device) for k, (shape, dt, z) in _specs(c, players).items()
                         if (k in UNPACK_TEMPORARIES) == unpack})
     return out
+
+
+def _fit(ws: dict, c: Constants, players: int) -> dict:
+    """Views of the workspace for ``players`` (at most its capacity): each temporary's first
+    elements, shaped for that count; the face-normal padding row zeroed again (at another
+    count it lies where a smaller view's rows were written)."""
+    views = {}
+    for k, (shape, _, _) in _specs(c, players).items():
+        if k in ws:
+            views[k] = ws[k] if tuple(ws[k].shape) == shape else ws[k].view(-1)[:math.prod(shape)].view(shape)
+    if "fn" in views and views["fn"] is not ws["fn"]:
+        views["fn"][c.n_faces].zero_()
+    return views
+
+
+def _capacity(ws: dict, name: str) -> int:
+    """Players the workspace holds for a stage: x is (3N, P), blk (P, nby, nbx)."""
+    return ws[name].shape[1] if name == "x" else ws[name].shape[0]
+
+
+def deform_blocks(offsets, positions, normals, weights, rotations, c: Constants, ws: dict | None = None) -> None:
+    """:func:`deform`, a workspace's capacity of players at a time (all at once without one)."""
+    p = weights.shape[0]
+    cap = p if ws is None else _capacity(ws, "x")
+    if cap >= p:
+        return deform(offsets, positions, normals, weights, rotations, c, ws)
+    for s in range(0, p, cap):
+        e = min(p, s + cap)
+        deform(offsets[s:e], positions[s:e], normals[s:e], weights[s:e], rotations[s:e], c, _fit(ws, c, e - s))
+
+
+def unpack_blocks(textures, index, c: Constants, decay: float, ws: dict | None = None) -> None:
+    """:func:`unpack`, a workspace's capacity of players at a time (all at once without one)."""
+    p = textures.shape[0]
+    cap = p if ws is None else _capacity(ws, "blk")
+    if cap >= p:
+        return unpack(textures, index, c, decay, ws)
+    for s in range(0, p, cap):
+        e = min(p, s + cap)
+        unpack(textures[s:e], index[s:e], c, decay, _fit(ws, c, e - s))
 
 
 def _get(ws, specs, name, device):

@@ -49,22 +49,25 @@ class ExampleRuntime(HostRuntime):
         self.buffers["weights"][...] = h * np.float32(m.weight_scale)
 
     def deform(self):
-        m, buf = self.model, self.buffers
+        buf = self.buffers
         rotations, weights = self.inputs("deform")  # the mesh players' rows (Runtime Layout)
-        offsets = (self.mean + weights @ self.basis).reshape(buf["offsets"].shape)
-        buf["offsets"][...] = offsets
+        for r in _blocks(len(weights)):  # a block of players at a time: bounded temporaries
+            buf["offsets"][r], buf["positions"][r], buf["normals"][r] = self._deform(rotations[r], weights[r])
+
+    def _deform(self, rotations, weights):
+        m = self.model
+        offsets = (self.mean + weights @ self.basis).reshape(len(weights), -1, 3)
         R, t = self.skeleton.world_transforms(rotations.astype(np.float64))
         A = np.einsum("nj,pjab->pnab", m.skin_weights, R).astype(np.float32)
         bias = np.einsum("nj,pja->pna", m.skin_weights, t).astype(np.float32)
         pos = np.einsum("pnab,pnb->pna", A, m.rest.astype(np.float32) + offsets) + bias
-        buf["positions"][...] = pos
         p0, p1, p2 = (pos[:, m.faces[:, k]] for k in range(3))
         face_n = np.cross(p1 - p0, p2 - p0)
         acc = np.zeros((len(pos), int(m.weld.max()) + 1, 3), np.float32)
         for k in range(3):
             np.add.at(acc, (slice(None), m.weld[m.faces[:, k]]), face_n)
         n = acc[:, m.weld]
-        buf["normals"][...] = n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-30)
+        return offsets, pos, n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-30)
 
     def select(self):
         w = self.inputs("select")[1]  # the normal-map players' rows
@@ -74,11 +77,19 @@ class ExampleRuntime(HostRuntime):
     def unpack(self):
         m, buf = self.model, self.buffers
         h, w = m.map_shape
-        blocks = self.codebook[m.vq_indices[buf["index"]]]  # (P, nby, nbx, b, b, 2)
-        p, nby, nbx, bh, bw, c = blocks.shape
-        decoded = blocks.transpose(0, 1, 3, 2, 4, 5).reshape(p, nby * bh, nbx * bw, c)[:, :h, :w]
         d = np.float32(self.decay)
-        buf["textures"][...] = decoded if self.decay == 0.0 else (1 - d) * decoded + d * buf["textures"]
+        for r in _blocks(len(buf["index"])):
+            blocks = self.codebook[m.vq_indices[buf["index"][r]]]  # (P, nby, nbx, b, b, 2)
+            p, nby, nbx, bh, bw, c = blocks.shape
+            decoded = blocks.transpose(0, 1, 3, 2, 4, 5).reshape(p, nby * bh, nbx * bw, c)[:, :h, :w]
+            buf["textures"][r] = decoded if self.decay == 0.0 else (1 - d) * decoded + d * buf["textures"][r]
+
+
+BLOCK = 512  # players a stage works on at once
+
+
+def _blocks(n):
+    return (slice(s, min(n, s + BLOCK)) for s in range(0, n, BLOCK))
 
 
 class ExampleBackend(Backend):

@@ -6,7 +6,8 @@ draws. A scene page has one plot per step (speed first, then the accuracy figure
 other figure such as a gate's ratios), one trace per series (a column on one machine: a
 series never mixes machines, see series.py), and a machine selector that draws only that
 machine's plots: each machine has its own commit order, and drawing one machine at a time
-keeps a large store's page quick. The steps :func:`~.steps.detect` finds are marked at the
+keeps a large store's page quick. The steps :func:`~.steps.detect` finds, relative to each
+run's common factor (a plot of its own: :func:`~.series.common_factor`), are marked at the
 first commit after them, with their ratio and interval. Once drawn, a page says what it drew
 in ``#swishbench-status`` (traces and plots counted from the DOM, and any script error), so a
 headless browser can check it (tests/test_history_publish.py).
@@ -24,7 +25,7 @@ from pathlib import Path
 from string import Template
 
 from swishbench.errors import SwishbenchError
-from swishbench.harness.history.series import Series, load_series
+from swishbench.harness.history.series import COMMON_STEP, Series, common_factor, load_series
 from swishbench.harness.history.steps import detect
 from swishbench.harness.history.store import Record, Store
 
@@ -101,6 +102,8 @@ def _slugs(scenes: list[str]) -> dict[str, str]:
 
 def _group(s: Series) -> tuple[str, str, str]:
     """(section, plot title, y title) of a series: its plot holds the series of one step and metric in one unit."""
+    if s.step == COMMON_STEP:
+        return "speed", "common factor (what moved every stage of a run at once)", "× each series' median"
     if s.step == "accuracy":
         return "accuracy", s.metric, s.unit
     if s.unit == "us":
@@ -109,8 +112,24 @@ def _group(s: Series) -> tuple[str, str, str]:
     return "other", f"{s.step} · {s.metric}", s.unit
 
 
+def _steps(series: list[Series], labels: dict[str, str]) -> tuple[dict[int, list], list[Series]]:
+    """Each series' steps (by ``id``), searched relative to its run's common factor
+    (:func:`~.series.common_factor`) on what its plot shows (per player where it is), and
+    the factors as series of their own (their steps included)."""
+    relative, factors = common_factor(series)
+    found = {}
+    for s, rel in [*zip(series, relative), *zip(factors, factors)]:
+        scale = (lambda p: p.players or 1) if s.per_player() else (lambda p: 1)
+        by_commit: dict[str, list[float]] = {}
+        for p in rel.points:
+            if p.value > 0:
+                by_commit.setdefault(labels[p.commit or f"record {p.record_id}"], []).append(p.value / scale(p))
+        found[id(s)] = detect(list(by_commit), list(by_commit.values()))
+    return found, factors
+
+
 def _figure(go, title: str, ytitle: str, series: list[Series], order: list[str], labels: dict[str, str],
-            colors: dict[str, str], versions: int):
+            colors: dict[str, str], versions: int, steps: dict[int, list]):
     fig = go.Figure(layout={"template": go.layout.Template()})  # the page carries the template once
     shapes, notes = [], []
     for s in series:
@@ -138,12 +157,7 @@ def _figure(go, title: str, ytitle: str, series: list[Series], order: list[str],
             # user strings reach the hover through data fields only, never the template itself
             hovertemplate="<b>%{fullData.name}</b><br>commit %{customdata[0]}<br>%{customdata[1]}<br>"
                           "%{meta}<br>%{customdata[2]}<extra></extra>"))
-        # the step search reads each commit's values, per player where the plot is
-        by_commit: dict[str, list[float]] = {}
-        for c, v in zip(x, y):
-            if v > 0:
-                by_commit.setdefault(c, []).append(v)
-        for st in detect(list(by_commit), list(by_commit.values())):
+        for st in steps[id(s)]:
             shapes.append({"type": "line", "xref": "x", "yref": "paper", "x0": st.commit, "x1": st.commit,
                            "y0": 0, "y1": 1, "line": {"color": color, "width": 1.5, "dash": "dot"}})
             notes.append({"x": st.commit, "xref": "x", "y": 1, "yref": "paper", "yanchor": "bottom",
@@ -161,6 +175,8 @@ def _scene_page(go, name: str, records: list[Record], series: list[Series], labe
                 template: dict) -> str:
     from plotly.colors import qualitative
 
+    steps, factors = _steps(series, labels)
+    series = series + factors
     machines = sorted({s.machine for s in series})
     palette = qualitative.Plotly
     colors = {c: palette[i % len(palette)] for i, c in enumerate(sorted({s.column for s in series}))}
@@ -177,7 +193,7 @@ def _scene_page(go, name: str, records: list[Record], series: list[Series], labe
         entries = []
         for (section, title, ytitle), ss in sorted(groups.items(), key=lambda kv: list(SECTIONS).index(kv[0][0])):
             order = sorted({labels[p.commit or f"record {p.record_id}"] for s in ss for p in s.points}, key=rank.get)
-            fig = _figure(go, title, ytitle, ss, order, labels, colors, versions)
+            fig = _figure(go, title, ytitle, ss, order, labels, colors, versions, steps)
             entries.append(f'{{"section": {json.dumps(section)}, "figure": {fig.to_json()}}}')
         figures.append("[" + ", ".join(entries) + "]")
     data = (f'{{"machines": {json.dumps(machines)}, "sections": {json.dumps(SECTIONS)}, '

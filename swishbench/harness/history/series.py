@@ -82,3 +82,55 @@ def load_series(store: Store, scene: str | None = None, machine: str | None = No
 def per_commit_median(series: Series) -> list[tuple[str, float]]:
     commits, values = series.by_commit()
     return [(c, float(np.median(v))) for c, v in zip(commits, values)]
+
+
+COMMON_MIN_SERIES = 3  # a run needs this many time series for its common factor to mean anything
+COMMON_COLUMN, COMMON_STEP = "every column", "common factor"
+
+
+def common_factor(series: list[Series]) -> tuple[list[Series], list[Series]]:
+    """(each series relative to its run's common factor, the factors as series of their own).
+
+    A machine's slow episode, or a move to a busier host, makes every stage of a run slower
+    by about one factor; one kernel's change moves its own stage (and the frame that contains
+    it). So each record gets a factor: the median, over the run's time series (one machine,
+    scene, metric; at least ``COMMON_MIN_SERIES``), of its figure's ratio to that series'
+    own median. Divided by it, the episode cancels and a kernel's step stays (a step of one
+    stage or two of six moves the median of six little); what every stage shares (the
+    machine, the harness, the build) steps in the factor's own series instead. Series of
+    other units, and runs with too few series, come back unchanged, without a factor."""
+    groups: dict[tuple, list[Series]] = {}
+    for s in series:
+        if s.unit == "us":
+            groups.setdefault((s.kind, s.machine, s.scene, s.scene_hash, s.metric), []).append(s)
+    scaled: dict[int, Series] = {}
+    factors = []
+    for (kind, machine, scene, scene_hash, metric), group in groups.items():
+        if len(group) < COMMON_MIN_SERIES:
+            continue
+        deviations: dict[int, list[float]] = {}
+        for s in group:
+            logs = {p.record_id: np.log(p.value) for p in s.points if np.isfinite(p.value) and p.value > 0}
+            if not logs:
+                continue
+            centre = float(np.median(list(logs.values())))
+            for rid, v in logs.items():
+                deviations.setdefault(rid, []).append(v - centre)
+        factor = {rid: float(np.exp(np.median(d))) for rid, d in deviations.items() if len(d) >= COMMON_MIN_SERIES}
+        for s in group:
+            rel = Series(s.kind, s.machine, s.scene, s.scene_hash, s.column, s.step, s.metric, s.unit)
+            for p in s.points:
+                f = factor.get(p.record_id, 1.0)
+                rel.points.append(Point(p.record_id, p.commit, p.dirty, p.when, p.value / f,
+                                        None if p.lo is None else p.lo / f, None if p.hi is None else p.hi / f,
+                                        p.players))
+            scaled[id(s)] = rel
+        first = {}
+        for s in group:
+            for p in s.points:
+                first.setdefault(p.record_id, p)
+        common = Series(kind, machine, scene, scene_hash, COMMON_COLUMN, COMMON_STEP, metric, "ratio")
+        common.points = [Point(rid, first[rid].commit, first[rid].dirty, first[rid].when, f, None, None, None)
+                         for rid, f in sorted(factor.items(), key=lambda kv: (first[kv[0]].when or "", kv[0]))]
+        factors.append(common)
+    return [scaled.get(id(s), s) for s in series], factors

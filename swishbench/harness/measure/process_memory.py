@@ -16,6 +16,29 @@ def rss_peak_bytes() -> int | None:
     return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024  # kB on Linux
 
 
+def reset_peak() -> bool:
+    """Start a new peak from the present resident set (Linux: writing 5 to /proc/self/clear_refs
+    resets VmHWM, and with it ``ru_maxrss``); False where the OS offers no way."""
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+        return True
+    except OSError:
+        return False
+
+
+def peak_since_reset_bytes() -> int | None:
+    """VmHWM: the peak resident set since the last :func:`reset_peak` (or since start)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
 def rss_now_bytes() -> int | None:
     try:
         with open("/proc/self/statm") as f:

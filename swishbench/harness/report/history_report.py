@@ -30,8 +30,9 @@ def sparkline(values: list[float]) -> str:
     return "".join(SPARK[int(round((x - lo) / (hi - lo) * (len(SPARK) - 1)))] for x in v)
 
 
-def series_table(series, steps) -> Table:
-    """One row a commit: its runs, median, interval of its (first) point, and the step found there."""
+def series_table(series, steps, note: str = "") -> Table:
+    """One row a commit: its runs, median, interval of its (first) point, and the step found there
+    (``note``: how the steps were searched)."""
     at = {s.commit: s for s in steps}
     commits, values = series.by_commit()
     players = {p.commit or f"record {p.record_id}": p.players for p in series.points}
@@ -44,7 +45,7 @@ def series_table(series, steps) -> Table:
                   caption=f"machine: {series.machine}; " + (
                       f"{len(steps)} step(s): " + ", ".join(f"{s.commit[:10]} x{s.ratio:.3f} "
                                                            f"[{s.lo:.3f}, {s.hi:.3f}]" for s in steps)
-                      if steps else "no step found"))
+                      if steps else "no step found") + (f"; {note}" if note else ""))
     for col in ("commit", "date", "runs", unit_label(series), "interval (first run)", "step"):
         table.add_column(col, justify="right" if col in ("runs",) else "left")
     for c, v, m in zip(commits, values, medians):

@@ -52,6 +52,9 @@ def terminal(result: dict):
                        f"{b['weights_rel']:g}")
     parts.append(bounds)
     if result.get("rss_peak_bytes"):
+        cells = [c for c in result["cells"] if c.get("rss_peak_bytes")]
+        top = max(cells, key=lambda c: c["rss_peak_bytes"], default=None)
+        where = f"; the largest cell: {top['case']} on {top['target']}" if top else ""
         parts.append(f"peak resident memory of the run: {result['rss_peak_bytes'] / 2**30:.2f} GiB "
-                     "(each cell's runtime freed before the next; the float64 check a chunk of players at a time)")
+                     f"(each cell's runtime freed before the next; the float64 check a chunk of players at a time{where})")
     return Group(*parts)

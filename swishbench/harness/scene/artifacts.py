@@ -18,6 +18,7 @@ from __future__ import annotations
 import hashlib
 import os
 import sys
+import time
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -34,13 +35,16 @@ class AssetArtifacts:
     model: Path
     bake_cached: bool
     model_cached: bool
+    bake_s: float | None = None  # seconds this process spent baking / training (None: it did not)
+    train_s: float | None = None
 
     def as_dict(self) -> dict:
         """Where the artifacts are and what they are: their sha256 (a path alone does not
         say which bytes a figure came from)."""
         return {"asset": self.asset, "bake": str(self.bake), "model": str(self.model),
                 "bake_sha256": _sha256(self.bake), "model_sha256": _sha256(self.model),
-                "bake_cached": self.bake_cached, "model_cached": self.model_cached}
+                "bake_cached": self.bake_cached, "model_cached": self.model_cached,
+                "bake_s": self.bake_s, "train_s": self.train_s}
 
 
 def _sha256(path: Path) -> str | None:
@@ -146,10 +150,14 @@ def ensure(cfg: Config, asset: str, root: Path, bake_progress=None, train_progre
         from swishbench.pipeline.bake.job import bake_asset
         from swishbench.pipeline.learn.train import train_asset
 
+        t0 = time.perf_counter()
         if not found.bake_cached:
             # Under the lock, a half-done bake is a dead process's: resume its committed batches.
             bake_asset(cfg, asset, found.directory, progress=bake_progress, resume=True)
+            found.bake_s = time.perf_counter() - t0
+        t1 = time.perf_counter()
         train_asset(cfg, asset, found.directory, progress=train_progress, model_file=found.model)
+        found.train_s = time.perf_counter() - t1
         return found
     finally:
         lock.release()
