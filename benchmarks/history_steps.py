@@ -136,6 +136,21 @@ def verdicts(store_path: Path, series_commits: list[str], aa_commit: str, passes
     return result
 
 
+def table(record: dict) -> str:
+    """The study's verdicts as the Markdown table docs/dev/methodology.md carries (tested)."""
+    rows = ["| steps searched | planted step found at its commit, alone | other stages' false steps "
+            "| A/A series without a step |", "|---|---:|---:|---:|"]
+    for mode, label in (("relative", "relative to the run's common factor (`history show`)"),
+                        ("absolute", "on the figures themselves (`--absolute`)")):
+        pl, aa = record[mode]["planted"], record[mode]["aa"]
+        lo, hi = pl["exact_wilson95"]
+        alo, ahi = aa["without_any_step_wilson95"]
+        rows.append(f"| {label} | {pl['exact']} of {pl['series']} (Wilson 95 % [{100 * lo:.0f}, {100 * hi:.0f} %]) "
+                    f"| {pl['false_steps_in_other_stages']} | {aa['without_any_step']} of {aa['series']} "
+                    f"([{100 * alo:.0f}, {100 * ahi:.0f} %]) |")
+    return "\n".join(rows)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("out", type=Path)

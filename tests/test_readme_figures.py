@@ -31,3 +31,18 @@ def test_the_guide_tables_of_the_gate_study_are_its_records():
     assert block, "docs/guide/compare-and-gate.md has no generated gate-study block"
     assert block.group(1).strip() == record.read_text().strip(), (
         "the guide's gate-study tables differ from results/gate_study_dev-zen5-2core/table.md: copy them over")
+
+
+def test_the_methodology_table_of_the_history_step_study_is_its_record():
+    import json
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import history_steps
+
+    record = json.loads((ROOT / "results" / "history_steps_dev-zen5-2core.json").read_text())
+    block = re.search(r"<!-- history-steps:begin[^>]*-->\n(.*?)\n?<!-- history-steps:end -->",
+                      (ROOT / "docs" / "dev" / "methodology.md").read_text(), re.S)
+    assert block, "docs/dev/methodology.md has no generated history-steps block"
+    assert block.group(1).strip() == history_steps.table(record), (
+        "docs/dev/methodology.md's step-study table differs from results/history_steps_dev-zen5-2core.json: "
+        "regenerate it with history_steps.table")

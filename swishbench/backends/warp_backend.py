@@ -621,6 +621,15 @@ class WarpRuntime(Runtime):
             raise SwishbenchError(f"warp runtime: write('{name}') needs shape {arr.shape}, got {host.shape}")
         arr.assign(np.ascontiguousarray(host, dtype=self._wp.dtype_to_numpy(arr.dtype)))
 
+    def write_rows(self, name, start, value):
+        self._flush()
+        arr = self._buffer(name)
+        host = np.asarray(value)
+        if host.shape[1:] != arr.shape[1:] or not 0 <= start <= start + len(host) <= arr.shape[0]:
+            raise SwishbenchError(f"warp runtime: write_rows('{name}', {start}) needs rows within 0..{arr.shape[0]} "
+                                  f"of shape {arr.shape[1:]}, got {host.shape}")
+        arr[start:start + len(host)].assign(np.ascontiguousarray(host, dtype=self._wp.dtype_to_numpy(arr.dtype)))
+
     def synchronize(self):
         self._flush()
         self._wp.synchronize_device(self._dev)
