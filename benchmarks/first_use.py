@@ -61,7 +61,12 @@ def main() -> None:
     home.mkdir()
     clone = work / "swishbench"
     subprocess.run(["git", "clone", "-q", str(ROOT), str(clone)], check=True)
-    env = {"HOME": str(home), "PATH": os.environ.get("PATH", ""), "LANG": "C.UTF-8", "COLUMNS": "80"}
+    env = {"HOME": str(home), "PATH": os.environ.get("PATH", ""), "LANG": "C.UTF-8", "COLUMNS": "80",
+           # the machine's package registry stays (a fresh machine has its own): pip's settings
+           **{k: v for k, v in os.environ.items() if k.startswith("PIP_")}}
+    user_pip = Path.home() / ".config" / "pip" / "pip.conf"
+    if user_pip.is_file() and "PIP_CONFIG_FILE" not in env:
+        env["PIP_CONFIG_FILE"] = str(user_pip)
     subprocess.run([sys.executable, "-m", "venv", str(work / "venv")], check=True)
     py = str(work / "venv" / "bin" / "python")
     install_s, r = timed([py, "-m", "pip", "install", "-q", "-c", ".ci/constraints.txt", "-e", ".[numba,torch]"],
