@@ -46,3 +46,14 @@ def test_the_methodology_table_of_the_history_step_study_is_its_record():
     assert block.group(1).strip() == history_steps.table(record), (
         "docs/dev/methodology.md's step-study table differs from results/history_steps_dev-zen5-2core.json: "
         "regenerate it with history_steps.table")
+
+
+def test_the_first_use_table_is_the_one_the_records_generate():
+    table = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "first_use.py"), "--table", str(ROOT / "results")],
+                           check=True, capture_output=True, text=True).stdout.strip()
+    block = re.search(r"<!-- first-use:begin[^>]*-->\n(.*?)\n?<!-- first-use:end -->",
+                      (ROOT / "docs" / "index.md").read_text(), re.S)
+    assert block, "docs/index.md has no generated first-use block"
+    assert table.count("\n") >= 2 and block.group(1).strip() == table, (
+        "docs/index.md's first-use table differs from results/first_use_*.json: regenerate it with "
+        "python benchmarks/first_use.py --table results")
