@@ -327,20 +327,20 @@ def run_stress(model, eval_set, limits, targets: list[Target], cases=None, progr
     cases = [c for c in CASES if cases is None or c.name in cases]
     cells = []
     total = len(cases) * len(targets)
-    peak = process_memory.rss_peak_bytes()  # loading the model and the bake
     for i, case in enumerate(cases):
         for j, target in enumerate(targets):
             process_memory.release()  # each runtime freed before the next: the peak is one cell's
-            own = process_memory.reset_peak()
-            cells.append(run_case(case, target, model, eval_set, limits, seed=i))
-            cell_peak = process_memory.peak_since_reset_bytes() if own else None
-            cells[-1]["rss_peak_bytes"] = cell_peak  # this cell's, the process's floor included
-            peak = max(peak or 0, cell_peak or process_memory.rss_peak_bytes() or 0) or None
+            with process_memory.PeakSampler() as sampled:
+                cells.append(run_case(case, target, model, eval_set, limits, seed=i))
+            cells[-1]["rss_peak_bytes"] = sampled.peak_bytes  # this cell's (sampled), the process's floor included
             if progress:
                 progress(i * len(targets) + j + 1, total, case.name, target.label)
     return {"cases": [{"name": c.name, "description": c.description} for c in cases],
             "targets": [t.label for t in targets], "cells": cells, "bounds": BOUNDS,
-            "temporal_drift_deg": TEMPORAL_DRIFT_DEG, "rss_peak_bytes": peak}
+            "temporal_drift_deg": TEMPORAL_DRIFT_DEG,
+            # the process's own peak (a sample can read a page more than the kernel's count)
+            "rss_peak_bytes": max([process_memory.rss_peak_bytes() or 0, *(c["rss_peak_bytes"] or 0 for c in cells)])
+            or None}
 
 
 def load_target(path_or_scene, root=None):

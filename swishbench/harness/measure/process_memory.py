@@ -18,7 +18,9 @@ def rss_peak_bytes() -> int | None:
 
 def reset_peak() -> bool:
     """Start a new peak from the present resident set (Linux: writing 5 to /proc/self/clear_refs
-    resets VmHWM, and with it ``ru_maxrss``); False where the OS offers no way."""
+    resets VmHWM, and with it ``ru_maxrss``: a tool reading the process's peak from outside,
+    ``/usr/bin/time -v``, then sees only what came after; for tests and probes, not commands);
+    False where the OS offers no way."""
     try:
         with open("/proc/self/clear_refs", "w") as f:
             f.write("5")
@@ -37,6 +39,41 @@ def peak_since_reset_bytes() -> int | None:
     except (OSError, ValueError, IndexError):
         pass
     return None
+
+
+class PeakSampler:
+    """The largest resident set seen while it runs, sampled every ``interval_s`` by a thread
+    (``with PeakSampler() as s: ...; s.peak_bytes``). It leaves the process's own peak alone
+    (outside tools still read the true one); a spike shorter than the interval, or one while
+    a kernel holds the GIL throughout, can be missed: the run's peak is :func:`rss_peak_bytes`."""
+
+    def __init__(self, interval_s: float = 0.005):
+        import threading
+
+        self.interval_s = interval_s
+        self.peak_bytes = rss_now_bytes()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="rss-sampler", daemon=True)
+
+    def _run(self):
+        while not self._stop.wait(self.interval_s):
+            now = rss_now_bytes()
+            if now is not None and (self.peak_bytes is None or now > self.peak_bytes):
+                self.peak_bytes = now
+
+    def __enter__(self):
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join()
+        self._run_once()
+
+    def _run_once(self):
+        now = rss_now_bytes()
+        if now is not None and (self.peak_bytes is None or now > self.peak_bytes):
+            self.peak_bytes = now
 
 
 def rss_now_bytes() -> int | None:
