@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -36,15 +37,16 @@ def table(folder: Path) -> str:
     """One row a first-use record of ``folder``: machine, commit, date and the seconds."""
     from swishbench.harness.history.store import machine_key
 
-    rows = ["| machine | commit | date | install | first run (bake, train, compile) | second run |",
-            "|---|---|---|---:|---:|---:|"]
+    rows = ["| machine | commit | date | install | first run (bake, train, compile) | second run | peak memory |",
+            "|---|---|---|---:|---:|---:|---:|"]
     for path in sorted(folder.glob("first_use_*.json")):
         r = json.loads(path.read_text())
         first = r["runs"][0]
         compile_s = sum(v or 0.0 for v in first["compile_s"].values())
         rows.append(f"| {machine_key(r['machine'])[0]} | `{r['commit'][:10]}` | {r['date'][:10]} | "
                     f"{r['install_s']:.0f} s | {r['first_run_s']:.0f} s ({first['bake_s']:.0f}, "
-                    f"{first['train_s']:.0f}, {compile_s:.0f}) | {r['second_run_s']:.0f} s |")
+                    f"{first['train_s']:.0f}, {compile_s:.0f}) | {r['second_run_s']:.0f} s | "
+                    + (f"{first['rss_peak_bytes'] / 1e9:.2f} GB |" if first.get("rss_peak_bytes") else "? |"))
     return "\n".join(rows)
 
 
@@ -85,6 +87,7 @@ def main() -> None:
                      "bake_s": sum(a.get("bake_s") or 0.0 for a in arts),
                      "train_s": sum(a.get("train_s") or 0.0 for a in arts),
                      "compile_s": {b["name"]: b.get("compile_s") for b in result["backends"]},
+                     "rss_peak_bytes": (result.get("process_memory") or {}).get("rss_peak_bytes"),
                      "artifacts": arts})
     machine = result["machine"]
     record = {"schema": "swishbench.first_use/1", "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
@@ -92,6 +95,7 @@ def main() -> None:
                                        text=True).stdout.strip(),
               "machine": machine, "install_s": install_s, "first_run_s": runs[0]["seconds"],
               "second_run_s": runs[1]["seconds"], "runs": runs}
+    shutil.rmtree(work, ignore_errors=True)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(record, indent=1) + "\n")
     print(json.dumps({k: record[k] for k in ("install_s", "first_run_s", "second_run_s")}, indent=1))
