@@ -1,6 +1,7 @@
 """The history issue's speed targets, measured and recorded.
 
-- ``swishbench history show`` on a store of 1000 records, in a fresh process (target 1 s);
+- ``swishbench history show`` on a store of 1000 records, in a fresh process (target 1 s): the
+  first (which searches every series and keeps the searches in the store) and five more;
 - the dashboard of that store loaded in headless Chromium, browser start included (target 3 s),
   with its status element's trace count and errors;
 - optionally (``--backfill N``) ``swishbench history run gate.toml`` over this repository's last
@@ -92,6 +93,9 @@ def main() -> None:
     result = {"schema": "swishbench.history_targets/1", "machine": machine_info(),
               "records": build_store(store)}
     cli = [sys.executable, "-m", "swishbench"]
+    # The store is built through the API: its first `history show` searches every series (and
+    # keeps the searches in the store, as `swishbench record` does when it records).
+    result["show_first_s"] = fresh(cli + ["history", "show", str(store)])
     result["show_s"] = sorted(fresh(cli + ["history", "show", str(store)]) for _ in range(5))
     fresh(cli + ["history", "publish", str(store), "--html", str(work / "site")])
     result["dashboard"] = [browser_load(work / "site" / "scene-gate.html") for _ in range(3)]

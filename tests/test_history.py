@@ -270,3 +270,38 @@ def test_every_result_file_of_record_imports(tmp_path):
             assert got.figures, f"{path}: no figures read"
             seen += 1
     assert seen >= 30  # results/ holds the project's run, sweep, stress and gate records
+
+
+def test_history_show_answers_from_the_searches_kept_in_the_store_and_searches_again_what_changed(tmp_path):
+    """`swishbench record` searches what it recorded; a fresh `history show` then reads the
+    kept searches without importing the change-point library; a new record changes its
+    series' digest, and that series is searched again (its new step found)."""
+    rng = np.random.default_rng(9)
+    (tmp_path / "in").mkdir()
+    for i in range(8):
+        (tmp_path / "in" / f"{i}.json").write_text(json.dumps(run_doc(f"{i:040d}", ZEN5, 30.0, rng)))
+    cli = [sys.executable, "-m", "swishbench"]
+    store = tmp_path / "s.sqlite"
+    subprocess.run(cli + ["record", str(tmp_path / "in"), "--store", str(store)], check=True, capture_output=True)
+    show = textwrap.dedent(f"""
+        import sys
+        from swishbench.cli import main
+        sys.argv = ["swishbench", "history", "show", {str(store)!r}, "--json", sys.argv[1]]
+        try:
+            main()
+        except SystemExit as e:
+            assert not e.code, e.code
+        print("ruptures" in sys.modules)
+    """)
+    r = subprocess.run([sys.executable, "-c", show, str(tmp_path / "a.json")], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip().splitlines()[-1] == "False", "history show searched again what the store kept"
+    assert not any(s["steps"] for s in json.loads((tmp_path / "a.json").read_text()))
+    with Store(store) as s:  # a record added through the API (no search): its series changes
+        for i in range(8, 16):
+            s.add(ingest.from_dict(run_doc(f"{i:040d}", ZEN5, 36.0, rng), repo=Path("/")))
+    r = subprocess.run([sys.executable, "-c", show, str(tmp_path / "b.json")], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip().splitlines()[-1] == "True"
+    deform = [s for s in json.loads((tmp_path / "b.json").read_text()) if s["step"] == "deform"]
+    assert [st["commit"] for st in deform[0]["steps"]] == [f"{8:040d}"]

@@ -29,8 +29,12 @@ def record_result(store_path: Path | None, data: dict, source: str) -> None:
     from swishbench.harness.history import ingest
     from swishbench.harness.history.store import Store
 
+    from swishbench.harness.history.search import warm
+
     with Store(store_path) as store:
         rid = store.add(ingest.from_dict(data, source))
+        if rid:
+            warm(store, data.get("scene", {}).get("name") if isinstance(data.get("scene"), dict) else None)
     console.print(f"recorded in {store_path} as record {rid}" if rid else f"already in {store_path} (same content)")
 
 
@@ -56,6 +60,10 @@ def record(
             if got.machine_key.startswith("unidentified"):
                 console.print(f"{path}: its machine has no cpu_id: stored as {got.machine_key!r}, never joined "
                               "with identified records", highlight=False)
+        if added:  # `history show` then answers from the searches kept in the store
+            from swishbench.harness.history.search import warm
+
+            warm(store)
     console.print(f"{added} recorded, {same} already there, {skipped} skipped: {store_path} holds "
                   f"{Store(store_path).count()} records")
 
@@ -126,23 +134,23 @@ def show(
     Steps are searched relative to each run's common factor (what moved every stage of a run at
     once: a slow episode of the machine), which is shown as a series of its own; --absolute
     searches the figures themselves."""
-    from swishbench.harness.history.series import common_factor, load_series
-    from swishbench.harness.history.steps import detect
+    from swishbench.harness.history.search import search
+    from swishbench.harness.history.series import load_series
     from swishbench.harness.history.store import Store
     from swishbench.harness.report.history_report import series_table
 
     with Store(store_path, create=False) as store:
         # the common factor is every series' of the run, whichever are shown
         every, failed = load_series(store, scene=scene, machine=machine, metric=metric)
-    shown = [(not backend or backend in s.column) and (not stage or stage in s.step) for s in every]
-    if not any(shown):
-        raise ConfigError(f"{store_path}: no series of metric {metric!r} match (scene {scene}, backend {backend}, "
-                          f"stage {stage}, machine {machine})")
-    relative, factors = (every, []) if absolute else common_factor(every)
+        shown = {id(s) for s in every if (not backend or backend in s.column) and (not stage or stage in s.step)}
+        if not shown:
+            raise ConfigError(f"{store_path}: no series of metric {metric!r} match (scene {scene}, backend {backend}, "
+                              f"stage {stage}, machine {machine})")
+        results = search(store, every, absolute)  # every series, then the runs' common factors
+        searched = [r for r in results[:len(every)] if id(r[0]) in shown] + results[len(every):]
     note = "" if absolute else "steps searched relative to the run's common factor"
     found_all, dump = [], []
-    for s, rel in [(s, r) for s, r, keep in zip(every, relative, shown) if keep] + [(f, f) for f in factors]:
-        found = detect(*rel.by_commit())
+    for s, rel, found in searched:
         found_all.append((s, found))
         out.print(series_table(s, found, note if rel is not s else ""))
         dump.append({"machine": s.machine, "scene": s.scene, "scene_hash": s.scene_hash, "column": s.column,

@@ -164,6 +164,25 @@ class Store:
     def close(self) -> None:
         self.db.close()
 
+    # A cache of derived results (the step search of a series), keyed by what they were
+    # computed from: never data, so it is made on first use and needs no schema version.
+    def cached(self, key: str, digest: str) -> str | None:
+        try:
+            row = self.db.execute("SELECT value FROM derived WHERE key = ? AND digest = ?", (key, digest)).fetchone()
+        except sqlite3.OperationalError:  # no cache table yet
+            return None
+        return row[0] if row else None
+
+    def cache(self, key: str, digest: str, value: str) -> None:
+        """Keep ``value`` for ``key`` (best effort: a store the user cannot write is read as is)."""
+        try:
+            with self.db:
+                self.db.execute("CREATE TABLE IF NOT EXISTS derived (key TEXT PRIMARY KEY, digest TEXT NOT NULL, "
+                                "value TEXT NOT NULL)")
+                self.db.execute("INSERT OR REPLACE INTO derived VALUES (?, ?, ?)", (key, digest, value))
+        except sqlite3.OperationalError:  # read-only file or folder
+            pass
+
     def __enter__(self) -> "Store":
         return self
 
