@@ -18,6 +18,9 @@ identified, machine (JSON), scene, scene_hash, artifacts (JSON), status (ok / fa
 reason.
 
 ``figures``: record_id, column_name, step, metric, unit, value, lo, hi, players, n.
+
+``derived`` (made on first use, a cache: dropping it loses nothing): key, digest, value; the
+step searches of :mod:`~.search`.
 """
 
 from __future__ import annotations
