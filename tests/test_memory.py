@@ -78,3 +78,25 @@ def test_a_stress_cell_of_16384_players_reports_its_peak_within_the_budget(tmp_p
     assert cell["players"] == PLAYERS and cell["status"] == "ok"
     assert 0 < cell["rss_peak_bytes"] <= result["rss_peak_bytes"] <= BUDGET_BYTES
     assert "peak resident memory of the run" in " ".join(r.stdout.split())
+
+
+def test_the_default_scene_runs_and_stresses_within_the_budget(tmp_path):
+    """The newcomer's commands on the embedded default scene, from an empty cache: `swishbench
+    run` (bake, training, compile and the measurement) and `swishbench stress` (every CPU
+    backend and dtype, every case, 16384 players the largest), each within 4 GB resident,
+    as each process's own peak says (the figure `ru_maxrss`, which outside tools read too)."""
+    import os
+
+    env = {**os.environ, "SWISHBENCH_CACHE": str(tmp_path / "cache"), "COLUMNS": "100"}
+    cli = [sys.executable, "-m", "swishbench"]
+    run = subprocess.run(cli + ["run", "--json", str(tmp_path / "run.json")], capture_output=True, text=True,
+                         env=env, timeout=3600)
+    assert run.returncode == 0, run.stderr[-3000:]
+    peak_run = json.loads((tmp_path / "run.json").read_text())["process_memory"]["rss_peak_bytes"]
+    stress = subprocess.run(cli + ["stress", "--json", str(tmp_path / "stress.json")], capture_output=True, text=True,
+                            env=env, timeout=3600)
+    assert stress.returncode == 0, stress.stderr[-3000:]
+    result = json.loads((tmp_path / "stress.json").read_text())
+    assert any(c["case"] == "players_16384" for c in result["cells"])
+    peaks = {"run": peak_run, "stress": result["rss_peak_bytes"]}
+    assert all(0 < v <= BUDGET_BYTES for v in peaks.values()), {k: round(v / 1e9, 2) for k, v in peaks.items()}
