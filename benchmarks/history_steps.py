@@ -124,30 +124,37 @@ def verdicts(store_path: Path, series_commits: list[str], aa_commit: str, passes
                 aa.append(row)
         exact = sum(r["target_exact"] for r in planted)
         quiet = sum(not r["any_step"] for r in aa)
-        # the planted series' other steps: the frame contains the deform, so it may step too;
-        # the common factor's are the machine's (reported on their own series)
-        others = [k for r in planted for k in r["other_steps_flagged"]
-                  if not k.endswith("frame") and not k.endswith(COMMON_STEP)]
+        # the planted series' other steps: the frame contains the deform, so it may step at the
+        # planted commit (any other frame step is false); the common factor's are counted apart
+        others = [(k, st["index"]) for r in planted for k, v in r["steps"].items() if k != target
+                  and not k.endswith(COMMON_STEP) for st in v if not (k.endswith("frame") and st["index"] == STEP_AT)]
+        factor_steps = {name: sum(any(v for k, v in r["steps"].items() if k.endswith(COMMON_STEP)) for r in rows)
+                        for name, rows in (("planted", planted), ("aa", aa))}
         result[mode] = {
             "planted": {"series": len(planted), "target": target, "at_index": STEP_AT, "exact": exact,
-                        "exact_wilson95": wilson(exact, len(planted)), "false_steps_in_other_stages": len(others)},
-            "aa": {"series": len(aa), "without_any_step": quiet, "without_any_step_wilson95": wilson(quiet, len(aa))},
+                        "exact_wilson95": wilson(exact, len(planted)), "false_steps_in_other_stages": len(others),
+                        "series_with_common_factor_steps": factor_steps["planted"]},
+            "aa": {"series": len(aa), "without_any_step": quiet, "without_any_step_wilson95": wilson(quiet, len(aa)),
+                   "series_with_common_factor_steps": factor_steps["aa"]},
             "planted_series": planted, "aa_series": aa}
     return result
 
 
 def table(record: dict) -> str:
     """The study's verdicts as the Markdown table docs/dev/methodology.md carries (tested)."""
-    rows = ["| steps searched | planted step found at its commit, alone | other stages' false steps "
-            "| A/A series without a step |", "|---|---:|---:|---:|"]
+    rows = ["| steps searched | planted step found at its commit, alone | false steps in the planted "
+            "series' other stages | A/A series without a step in any stage | series whose common factor "
+            "stepped (planted; A/A) |", "|---|---:|---:|---:|---:|"]
     for mode, label in (("relative", "relative to the run's common factor (`history show`)"),
                         ("absolute", "on the figures themselves (`--absolute`)")):
         pl, aa = record[mode]["planted"], record[mode]["aa"]
         lo, hi = pl["exact_wilson95"]
         alo, ahi = aa["without_any_step_wilson95"]
+        factor = (f"{pl['series_with_common_factor_steps']} of {pl['series']}; "
+                  f"{aa['series_with_common_factor_steps']} of {aa['series']}" if mode == "relative" else "none searched")
         rows.append(f"| {label} | {pl['exact']} of {pl['series']} (Wilson 95 % [{100 * lo:.0f}, {100 * hi:.0f} %]) "
                     f"| {pl['false_steps_in_other_stages']} | {aa['without_any_step']} of {aa['series']} "
-                    f"([{100 * alo:.0f}, {100 * ahi:.0f} %]) |")
+                    f"([{100 * alo:.0f}, {100 * ahi:.0f} %]) | {factor} |")
     return "\n".join(rows)
 
 

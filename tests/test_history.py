@@ -305,3 +305,29 @@ def test_history_show_answers_from_the_searches_kept_in_the_store_and_searches_a
     assert r.stdout.strip().splitlines()[-1] == "True"
     deform = [s for s in json.loads((tmp_path / "b.json").read_text()) if s["step"] == "deform"]
     assert [st["commit"] for st in deform[0]["steps"]] == [f"{8:040d}"]
+
+
+def test_the_common_factor_leaves_out_the_frame_and_records_it_cannot_tell_and_keeps_the_store_order():
+    """The frame (containing the others) is divided by the factor but not part of it; a record
+    in too few of the run's series has no factor and is left out of the relative series; the
+    factor's points follow the store's order where commit times tie."""
+    from swishbench.harness.history.series import Point, Series, common_factor
+
+    def series(step, values, ids):
+        s = Series("run", "m", "gate", "h", "numba:cpu", step, "median_us", "us")
+        # one commit time for all: only the store's order tells the records apart
+        s.points = [Point(i, f"{i:040x}", False, "2026-12-24T00:00:00+00:00", v, None, None, 19, order)
+                    for order, (i, v) in enumerate(zip(ids, values))]
+        return s
+
+    ids = [9, 3, 7, 1]  # record ids out of the store's order
+    parts = [series(st, [10.0, 10.0, 20.0, 10.0], ids) for st in ("inference", "deform", "select")]
+    frame = series("frame", [1e3, 5e3, 1e3, 1e3], ids)  # its odd second record must not move the factor
+    lonely = series("unpack", [4.0], [42])  # record 42 is in one series only
+    lonely.points[0].order = 4
+    relative, (factor,) = common_factor([*parts, frame, lonely])
+    assert [p.record_id for p in factor.points] == [9, 3, 7, 1]
+    assert [round(p.value, 6) for p in factor.points] == [1.0, 1.0, 2.0, 1.0]
+    assert np.allclose([p.value for p in relative[0].points], [10.0, 10.0, 10.0, 10.0])
+    assert np.allclose([p.value for p in relative[3].points], [1e3, 5e3, 500.0, 1e3])
+    assert relative[4].points == []

@@ -21,9 +21,18 @@ from swishbench.harness.history.store import Store
 CACHE_VERSION = 1  # raise when the search changes in a way its settings below do not say
 
 
+def _ruptures_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("ruptures")  # read from its metadata: the package itself is not imported
+    except PackageNotFoundError:
+        return "?"
+
+
 def _digest(commits: list[str], values: list[list[float]]) -> str:
-    what = [CACHE_VERSION, steps.PENALTY, steps.MIN_STEP, steps.LEVEL, steps.NOISE_FLOOR, commits,
-            [[float(x) for x in v] for v in values]]
+    what = [CACHE_VERSION, _ruptures_version(), steps.PENALTY, steps.MIN_STEP, steps.LEVEL, steps.NOISE_FLOOR,
+            commits, [[float(x) for x in v] for v in values]]
     return hashlib.sha256(json.dumps(what).encode()).hexdigest()
 
 

@@ -26,6 +26,7 @@ class Point:
     lo: float | None
     hi: float | None
     players: int | None
+    order: int = 0  # the record's position in the store's order (commit time, then record)
 
 
 @dataclass
@@ -68,14 +69,14 @@ def load_series(store: Store, scene: str | None = None, machine: str | None = No
     ok = [r for r in records if r.status == "ok"]
     figures = store.figures([r.id for r in ok], metric)
     out: dict[tuple, Series] = {}
-    for r in ok:
+    for n, r in enumerate(ok):
         for f in figures[r.id]:
             if (column and column not in f.column) or (step and step not in f.step):
                 continue
             s = Series(r.kind, r.machine_key, r.scene or "?", r.scene_hash, f.column, f.step, f.metric, f.unit)
             s = out.setdefault(s.key, s)
             s.points.append(Point(r.id, r.git_commit, r.dirty, r.commit_time or r.created, f.value, f.lo, f.hi,
-                                  f.players))
+                                  f.players, n))
     return list(out.values()), failed
 
 
@@ -86,6 +87,7 @@ def per_commit_median(series: Series) -> list[tuple[str, float]]:
 
 COMMON_MIN_SERIES = 3  # a run needs this many time series for its common factor to mean anything
 COMMON_COLUMN, COMMON_STEP = "every column", "common factor"
+COMPOSITE_STEPS = ("frame",)  # steps that contain the others: divided by the factor, never part of it
 
 
 def common_factor(series: list[Series]) -> tuple[list[Series], list[Series]]:
@@ -94,11 +96,14 @@ def common_factor(series: list[Series]) -> tuple[list[Series], list[Series]]:
     A machine's slow episode, or a move to a busier host, makes every stage of a run slower
     by about one factor; one kernel's change moves its own stage (and the frame that contains
     it). So each record gets a factor: the median, over the run's time series (one machine,
-    scene, metric; at least ``COMMON_MIN_SERIES``), of its figure's ratio to that series'
-    own median. Divided by it, the episode cancels and a kernel's step stays (a step of one
-    stage or two of six moves the median of six little); what every stage shares (the
-    machine, the harness, the build) steps in the factor's own series instead. Series of
-    other units, and runs with too few series, come back unchanged, without a factor."""
+    scene, metric; at least ``COMMON_MIN_SERIES``, the frame left out: it contains the
+    others), of its figure's ratio to that series' own median. Divided by it, the episode
+    cancels and a kernel's step stays, a little smaller: one stage of several moves the
+    median by a part of the spread between the others (benchmarks/history_steps.py measures
+    it). A change that moves half the stages or more lands in the factor instead, which has
+    a series of its own (its steps: what every stage shared, the machine, the harness, the
+    build). A record with too few series for a factor is left out of the relative series;
+    series of other units, and runs with too few series, come back unchanged, without a factor."""
     groups: dict[tuple, list[Series]] = {}
     for s in series:
         if s.unit == "us":
@@ -106,10 +111,11 @@ def common_factor(series: list[Series]) -> tuple[list[Series], list[Series]]:
     scaled: dict[int, Series] = {}
     factors = []
     for (kind, machine, scene, scene_hash, metric), group in groups.items():
-        if len(group) < COMMON_MIN_SERIES:
+        parts = [s for s in group if s.step not in COMPOSITE_STEPS]
+        if len(parts) < COMMON_MIN_SERIES:
             continue
         deviations: dict[int, list[float]] = {}
-        for s in group:
+        for s in parts:
             logs = {p.record_id: np.log(p.value) for p in s.points if np.isfinite(p.value) and p.value > 0}
             if not logs:
                 continue
@@ -120,17 +126,20 @@ def common_factor(series: list[Series]) -> tuple[list[Series], list[Series]]:
         for s in group:
             rel = Series(s.kind, s.machine, s.scene, s.scene_hash, s.column, s.step, s.metric, s.unit)
             for p in s.points:
-                f = factor.get(p.record_id, 1.0)
+                f = factor.get(p.record_id)
+                if f is None:  # too few of the run's series in this record to tell the machine's share
+                    continue
                 rel.points.append(Point(p.record_id, p.commit, p.dirty, p.when, p.value / f,
                                         None if p.lo is None else p.lo / f, None if p.hi is None else p.hi / f,
-                                        p.players))
+                                        p.players, p.order))
             scaled[id(s)] = rel
         first = {}
         for s in group:
             for p in s.points:
                 first.setdefault(p.record_id, p)
         common = Series(kind, machine, scene, scene_hash, COMMON_COLUMN, COMMON_STEP, metric, "ratio")
-        common.points = [Point(rid, first[rid].commit, first[rid].dirty, first[rid].when, f, None, None, None)
-                         for rid, f in sorted(factor.items(), key=lambda kv: (first[kv[0]].when or "", kv[0]))]
+        common.points = [Point(rid, first[rid].commit, first[rid].dirty, first[rid].when, f, None, None, None,
+                               first[rid].order)
+                         for rid, f in sorted(factor.items(), key=lambda kv: first[kv[0]].order)]
         factors.append(common)
     return [scaled.get(id(s), s) for s in series], factors
