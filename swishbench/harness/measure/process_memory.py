@@ -55,11 +55,14 @@ class PeakSampler:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="rss-sampler", daemon=True)
 
+    def _sample(self):
+        now = rss_now_bytes()
+        if now is not None and (self.peak_bytes is None or now > self.peak_bytes):
+            self.peak_bytes = now
+
     def _run(self):
         while not self._stop.wait(self.interval_s):
-            now = rss_now_bytes()
-            if now is not None and (self.peak_bytes is None or now > self.peak_bytes):
-                self.peak_bytes = now
+            self._sample()
 
     def __enter__(self):
         self._thread.start()
@@ -68,12 +71,7 @@ class PeakSampler:
     def __exit__(self, *exc):
         self._stop.set()
         self._thread.join()
-        self._run_once()
-
-    def _run_once(self):
-        now = rss_now_bytes()
-        if now is not None and (self.peak_bytes is None or now > self.peak_bytes):
-            self.peak_bytes = now
+        self._sample()
 
 
 def rss_now_bytes() -> int | None:
