@@ -256,6 +256,12 @@ FLUSH_L2_MULTIPLE = 4
 FLUSH_BYTES_L2_UNKNOWN = 256 << 20
 
 
+def row_blocks(players: int, size: int) -> list[slice]:
+    """The rows ``0:players`` in blocks of at most ``size``: what a stage or a check works on at
+    once to keep its temporaries bounded (each player's result does not depend on the others)."""
+    return [slice(s, min(players, s + size)) for s in range(0, players, size)]
+
+
 def gpu_flush_bytes(l2_bytes: int | None) -> int:
     """Bytes a GPU timer's :meth:`Timer.flush` rewrites for a device of ``l2_bytes`` of L2
     (None or 0: unknown)."""

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from swishbench.backends.base import Backend, ClothSolver, HostRuntime  # noqa: F401 (HostRuntime: once imported from here)
+from swishbench.backends.base import Backend, ClothSolver, HostRuntime, row_blocks  # noqa: F401 (HostRuntime: once imported from here)
 from swishbench.kernels import numpy_runtime as ref
 from swishbench.kernels import numpy_xpbd
 
@@ -21,10 +21,6 @@ class NumpyClothSolver(ClothSolver):
 ROWS = 512  # players a reference call sees at once: its float64 temporaries stay ~100 MB at any count
 
 
-def _rows(n: int):
-    return (slice(s, min(n, s + ROWS)) for s in range(0, n, ROWS))
-
-
 class NumpyRuntime(HostRuntime):
     """The reference stages, straight from :mod:`swishbench.kernels.numpy_runtime`, called
     on ``ROWS`` players at a time (each player's result is independent of the others; a
@@ -34,25 +30,25 @@ class NumpyRuntime(HostRuntime):
 
     def inference(self):
         b, out = self.buffers, self.buffer("weights")
-        for r in _rows(len(out)):
+        for r in row_blocks(len(out), ROWS):
             out[r] = ref.inference(b["rotations"][r], self.model, self.drama)
 
     def deform(self):
         b, m = self.buffers, self.model
         rotations, weights = self.inputs("deform")
         offsets = self.buffer("offsets")
-        for r in _rows(len(weights)):
+        for r in row_blocks(len(weights), ROWS):
             offsets[r] = ref.decode_offsets(weights[r], m)
             b["positions"][r], b["normals"][r] = ref.deform(weights[r], rotations[r], m, offsets=offsets[r])
 
     def select(self):
         out, weights = self.buffer("index"), self.inputs("select")[1]
-        for r in _rows(len(weights)):
+        for r in row_blocks(len(weights), ROWS):
             out[r] = ref.select(weights[r], self.model.db_keys)
 
     def unpack(self):
         b, out = self.buffers, self.buffer("textures")
-        for r in _rows(len(out)):
+        for r in row_blocks(len(out), ROWS):
             out[r] = ref.unpack(b["index"][r], self.model, out[r], self.decay)
 
 

@@ -184,8 +184,10 @@ def _angle_deg(a, b):
 CHUNK = 256  # players compared at a time: the float64 truth of 16384 players at once is gigabytes
 
 
-def _chunks(p: int):
-    return [(s, min(p, s + CHUNK)) for s in range(0, p, CHUNK)]
+def _chunks(p: int) -> list[tuple[int, int]]:
+    from swishbench.backends.base import row_blocks
+
+    return [(r.start, r.stop) for r in row_blocks(p, CHUNK)]
 
 
 def _worst(a: float, b: float) -> float:

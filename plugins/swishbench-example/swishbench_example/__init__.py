@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from swishbench.backends.base import Backend
-from swishbench.backends.base import HostRuntime
+from swishbench.backends.base import HostRuntime, row_blocks
 from swishbench.rig import Skeleton
 
 
@@ -51,7 +51,7 @@ class ExampleRuntime(HostRuntime):
     def deform(self):
         buf = self.buffers
         rotations, weights = self.inputs("deform")  # the mesh players' rows (Runtime Layout)
-        for r in _blocks(len(weights)):  # a block of players at a time: bounded temporaries
+        for r in row_blocks(len(weights), BLOCK):  # a block of players at a time: bounded temporaries
             buf["offsets"][r], buf["positions"][r], buf["normals"][r] = self._deform(rotations[r], weights[r])
 
     def _deform(self, rotations, weights):
@@ -78,7 +78,7 @@ class ExampleRuntime(HostRuntime):
         m, buf = self.model, self.buffers
         h, w = m.map_shape
         d = np.float32(self.decay)
-        for r in _blocks(len(buf["index"])):
+        for r in row_blocks(len(buf["index"]), BLOCK):
             blocks = self.codebook[m.vq_indices[buf["index"][r]]]  # (P, nby, nbx, b, b, 2)
             p, nby, nbx, bh, bw, c = blocks.shape
             decoded = blocks.transpose(0, 1, 3, 2, 4, 5).reshape(p, nby * bh, nbx * bw, c)[:, :h, :w]
@@ -86,10 +86,6 @@ class ExampleRuntime(HostRuntime):
 
 
 BLOCK = 512  # players a stage works on at once
-
-
-def _blocks(n):
-    return (slice(s, min(n, s + BLOCK)) for s in range(0, n, BLOCK))
 
 
 class ExampleBackend(Backend):
