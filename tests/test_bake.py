@@ -155,12 +155,12 @@ def test_truncated_or_foreign_files_fail_clearly(tiny_bake, tmp_path):
         open_bake(other)
 
 
-@pytest.mark.parametrize("backend", ["warp", "torch", "numba"])
+@pytest.mark.parametrize("backend", ["warp", "torch", "numba", "numba-lanes"])
 def test_a_protocol_kept_on_the_solver_writes_the_per_frame_bits(backend):
     """run_protocol simulates through begin/step/end (warp and torch keep x, v on their device between
-    frames): the same bits as a frame() per frame, which copies x, v both ways every frame;
-    and the velocity is the last frame's displacement."""
-    pytest.importorskip(backend)
+    frames, numba's lanes in their layout): the same bits as a frame() per frame, which copies x, v
+    both ways every frame; and the velocity is the last frame's displacement."""
+    pytest.importorskip(backend.split("-")[0])
     from swishbench.backends.base import ClothSolver
 
     setup = AssetSetup.build(tiny_config(protocol={"transition_frames": 4, "settle_frames": 3}), "default_body")
@@ -174,11 +174,17 @@ def test_a_protocol_kept_on_the_solver_writes_the_per_frame_bits(backend):
         def frame(self, x, v, kinematics, damping):
             self.inner.frame(x, v, kinematics, damping)
 
-    solver = get_backend(backend).cloth_solver(setup.model)
+    def solver_of(model):
+        if backend == "numba-lanes":
+            from swishbench.backends.numba_backend import NumbaClothSolver
+            return NumbaClothSolver(model, kernel="lanes")
+        return get_backend(backend).cloth_solver(model)
+
+    solver = solver_of(setup.model)
     clock = {}
     x, v = run_protocol(setup, solver, angles, clock=clock)
     assert all(clock[k] >= 0 for k in PROTOCOL_CLOCK) and clock["steps_s"] > 0
-    x_ref, v_ref = run_protocol(setup, PerFrame(get_backend(backend).cloth_solver(setup.model)), angles)
+    x_ref, v_ref = run_protocol(setup, PerFrame(solver_of(setup.model)), angles)
     np.testing.assert_array_equal(x, x_ref)
     np.testing.assert_array_equal(v, v_ref)
     assert np.abs(v).max() > 0 and np.isfinite(x).all()

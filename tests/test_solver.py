@@ -7,7 +7,9 @@ from swishbench.backends import get_backend
 from swishbench.config import SolverConfig
 from swishbench.pipeline.bake.cloth import build_cloth_model
 from swishbench.pipeline.bake.colliders import RestColliders
-from swishbench.testing.solver import SOLVER_TOL_M, check_cloth_step, sheet, solver_backends, static_kinematics
+from swishbench.errors import SwishbenchError
+from swishbench.testing.solver import (SOLVER_TOL_M, check_cloth_step, collider_case, run_frames, sheet, solver_backends,
+                                       static_kinematics)
 
 # Stated bound: a 0.3 m cloth hanging under gravity, 16 substeps of 1/960 s, 1 iteration,
 # compliance 1e-7 m/N, stretches its edges by at most 3 % once settled.
@@ -55,6 +57,46 @@ def test_solver_step_matches_numpy_with_colliders(backend):
     if not probe(backend).available:
         pytest.skip(f"{backend} unavailable: {probe(backend).reason}")
     assert check_cloth_step(backend) <= SOLVER_TOL_M
+
+
+@pytest.mark.parametrize("iterations", [1, 2])
+@pytest.mark.parametrize("groups", ["one short group", "a full group and a short one"])
+def test_numba_kernels_are_the_reference_and_each_others_bits(groups, iterations):
+    """The numba solver's two kernels, poses as SIMD lanes and one pose per thread, on the
+    collider case: each within SOLVER_TOL_M of numpy per pose, and the same bits as each
+    other; one Gauss-Seidel sweep (the lanes keep no lambdas) and two; a batch that pads its
+    last group."""
+    pytest.importorskip("numba")
+    from swishbench.backends.numba_backend import NumbaClothSolver
+    from swishbench.kernels.numba_xpbd_lanes import LANES
+
+    batch = 3 if groups == "one short group" else LANES + 3
+    model, kin, x0 = collider_case(batch=batch, seed=batch + iterations, iterations=iterations)
+    want_x, want_v = run_frames(get_backend("numpy").cloth_solver(model), kin, x0)
+    got = {k: run_frames(NumbaClothSolver(model, kernel=k), kin, x0) for k in ("lanes", "serial")}
+    for kernel, (x, v) in got.items():
+        assert np.isfinite(x).all() and np.isfinite(v).all(), kernel
+        assert np.abs(x - want_x).max() <= SOLVER_TOL_M, f"{kernel}: positions differ from numpy's"
+        assert np.abs(v - want_v).max() * model.dt <= SOLVER_TOL_M, f"{kernel}: velocities differ from numpy's"
+    np.testing.assert_array_equal(got["lanes"][0], got["serial"][0])
+    np.testing.assert_array_equal(got["lanes"][1], got["serial"][1])
+    assert np.abs(want_x - x0).max() > 1e-3
+
+
+def test_numba_solver_takes_the_lanes_where_a_batch_fills_the_threads():
+    numba = pytest.importorskip("numba")
+    from swishbench.backends.numba_backend import NumbaClothSolver
+    from swishbench.kernels.numba_xpbd_lanes import LANES
+
+    model = collider_case()[0]
+    solver = NumbaClothSolver(model)
+    threads = numba.get_num_threads()
+    assert solver.kernel_for(LANES * threads) == "lanes"
+    if threads > 1:
+        assert solver.kernel_for(1) == "serial"
+    assert NumbaClothSolver(model, kernel="serial").kernel_for(LANES * threads) == "serial"
+    with pytest.raises(SwishbenchError, match="kernel must be one of auto, lanes, serial, got 'simd'"):
+        NumbaClothSolver(model, kernel="simd")
 
 
 def test_collision_pushes_particles_to_thickness():

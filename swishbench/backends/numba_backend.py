@@ -15,24 +15,82 @@ from swishbench.kernels import numpy_runtime as ref
 
 
 class NumbaClothSolver(ClothSolver):
-    def __init__(self, model, device="cpu"):
-        super().__init__(model, device)
-        from swishbench.kernels import numba_xpbd
+    """Two kernels of the same bits: poses as SIMD lanes (numba_xpbd_lanes, groups of
+    LANES poses, a group per thread) where a batch fills the threads with groups, else one
+    pose per thread (numba_xpbd). A protocol on the lanes keeps its state in their layout
+    from begin() to end(); each step lays out only the frame's kinematics."""
 
-        self._frame = numba_xpbd.frame
-        s = model.settings
+    KERNELS = ("auto", "lanes", "serial")
+
+    def __init__(self, model, device="cpu", kernel: str = "auto"):
+        super().__init__(model, device)
+        from swishbench.kernels import numba_xpbd, numba_xpbd_lanes
+
+        if kernel not in self.KERNELS:
+            raise SwishbenchError(f"numba cloth solver: kernel must be one of {', '.join(self.KERNELS)}, "
+                                  f"got {kernel!r}")
+        self.kernel = kernel
+
+        self._lanes = numba_xpbd_lanes
+        self._serial = numba_xpbd.frame
         dt = model.dt
         self._args = (
             np.ascontiguousarray(model.inv_mass), model.pinned, model.constraints, model.rest_length,
             model.compliance / (dt * dt), model.colour_offsets, model.capsule_radii,
             np.ascontiguousarray(model.box_half).reshape(-1, 3),
         )
-        self._gravity = np.asarray(s.gravity, dtype=np.float64)
+        self._gravity = np.asarray(model.settings.gravity, dtype=np.float64)
+
+    def kernel_for(self, batch: int) -> str:
+        """'lanes' or 'serial': the kernel a batch of ``batch`` poses runs on. Auto: the one
+        of less work per thread, a lane costing LANE_COST of a serial pose."""
+        import numba
+
+        if self.kernel != "auto":
+            return self.kernel
+        threads = numba.get_num_threads()
+        groups = -(-batch // self._lanes.LANES)
+        lane_work = -(-groups // threads) * self._lanes.LANES * self._lanes.LANE_COST
+        return "lanes" if lane_work < -(-batch // threads) else "serial"
+
+    def _run(self, kernel, x, v, kinematics, damping):
+        k, s, dt = kinematics, self.model.settings, self.model.dt
+        kin = (k["pins"], k["capsules"], k["box_centers"], k["box_rot"])
+        if kernel == "lanes":
+            kin = tuple(self._lanes.to_lanes(a, 1) for a in kin)
+        run = self._lanes.frame if kernel == "lanes" else self._serial
+        run(x, v, *self._args, *kin, dt, max(0.0, 1.0 - damping * dt), self._gravity,
+            s.iterations, s.thickness, s.friction)
 
     def frame(self, x, v, kinematics, damping):
-        k, s, dt = kinematics, self.model.settings, self.model.dt
-        self._frame(x, v, *self._args, k["pins"], k["capsules"], k["box_centers"], k["box_rot"],
-                    dt, max(0.0, 1.0 - damping * dt), self._gravity, s.iterations, s.thickness, s.friction)
+        if self.kernel_for(len(x)) == "serial":
+            return self._run("serial", x, v, kinematics, damping)
+        xl, vl = self._lanes.to_lanes(x, 0), self._lanes.to_lanes(v, 0)
+        self._run("lanes", xl, vl, kinematics, damping)
+        x[...] = self._lanes.from_lanes(xl, 0, len(x))
+        v[...] = self._lanes.from_lanes(vl, 0, len(v))
+
+    def begin(self, x, v):
+        self._state = (x, v)
+        self._kernel = self.kernel_for(len(x))
+        lanes = self._kernel == "lanes"
+        self._work = (self._lanes.to_lanes(x, 0), self._lanes.to_lanes(v, 0)) if lanes else self._state
+
+    def step(self, kinematics, damping):
+        self._run(self._kernel, *self._work, kinematics, damping)
+
+    def positions(self):
+        if self._kernel == "serial":
+            return self._state[0].copy()
+        return self._lanes.from_lanes(self._work[0], 0, len(self._state[0]))
+
+    def end(self):
+        x, v = self._state
+        if self._kernel == "lanes":
+            x[...] = self._lanes.from_lanes(self._work[0], 0, len(x))
+            v[...] = self._lanes.from_lanes(self._work[1], 0, len(v))
+        del self._work
+        return x, v
 
 
 #: Runtime options (``options`` of :meth:`NumbaBackend.runtime`) and their meaning.

@@ -52,7 +52,7 @@ def static_kinematics(model, batch, extra=None):
     return kin
 
 
-def collider_case(batch=3, seed=7):
+def collider_case(batch=3, seed=7, iterations=2):
     """A sheet falling onto a swept capsule and a rotated box (a different motion per pose),
     with friction, so contacts happen: (model, kinematics, initial positions)."""
     sim, _ = sheet(8)
@@ -60,7 +60,7 @@ def collider_case(batch=3, seed=7):
         np.array([[[0.0, 1.05, 0.05], [0.3, 1.05, 0.05]]]), np.array([0.04]),
         np.array([[0.15, 1.15, -0.03]]), np.array([[0.1, 0.05, 0.02]]),
     )
-    model = build_cloth_model(sim, colliders, SolverConfig(substeps=4, iterations=2, friction=0.5))
+    model = build_cloth_model(sim, colliders, SolverConfig(substeps=4, iterations=iterations, friction=0.5))
     rng = np.random.default_rng(seed)
     steps = model.settings.substeps + 1
     sweep = rng.uniform(-0.05, 0.05, size=(batch, 3))
