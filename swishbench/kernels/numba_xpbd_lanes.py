@@ -29,7 +29,7 @@ LANES = 16
 #: the solver (NumbaClothSolver.kernel_for) takes the lanes where a batch's groups make less
 #: work per thread than its poses would serially. Measured by benchmarks/solver_lanes.py
 #: (results/solver_lanes_*.json).
-LANE_COST = 0.35
+LANE_COST = 0.37
 
 
 @njit(cache=True, inline="always")
