@@ -18,6 +18,7 @@ from swishbench.cli import (
     gate,
     gate_worker,
     history,
+    learning_curve,
     plan,
     run,
     stress,
@@ -31,6 +32,7 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_
                   help="Swish neural cloth, benchmarked across backends.")
 app.command()(bake.bake)
 app.command()(train.train)
+app.command("learning-curve")(learning_curve.learning_curve)
 app.command("eval")(evaluate.evaluate_cmd)
 app.command()(export.export)
 app.command()(backends.backends)

@@ -170,6 +170,59 @@ PLAN_SCHEMA = {
     },
 }
 
+_ci_pair = {"type": "array", "items": {"type": ["number", "null"]}, "minItems": 2, "maxItems": 2,
+            "description": "95 % percentile bootstrap interval [low, high]; null where the resamples do not give it"}
+
+LEARNING_CURVE_ROW = {
+    "type": "object",
+    "required": ["poses", "components", "rmse_mm", "rmse_ci_mm", "max_mm", "by_source", "pca_floor_mm",
+                 "bake_pose_s", "epochs", "train_s"],
+    "properties": {
+        "poses": {**_int, "description": "training poses (the first n of one seeded order of the pool: nested)"},
+        "components": {**_int, "description": "PCA basis size K (the config's, capped at the poses)"},
+        "from_extra_bake": {**_int, "description": "of them, poses from the curve's extra bake"},
+        "rmse_mm": {**_num, "description": "held-out vertex RMSE [mm], skinned in-game positions against the bake's"},
+        "rmse_ci_mm": _ci_pair,
+        "max_mm": {**_num, "description": "largest vertex error over the test poses [mm]"},
+        "by_source": {"type": "object", "description": "rmse_mm, rmse_ci_mm, max_mm, poses per pose source"},
+        "pca_floor_mm": {**_num, "description": "RMSE of the test offsets projected on this size's basis [mm]"},
+        "pca_floor_ci_mm": _ci_pair,
+        "bake_pose_s": {**_num, "description": "seconds to bake this many poses on the machine that ran it"},
+        "production_bake_pose_s": {**_num, "description": "the same for the production config's assets, estimated"},
+        "epochs": {"type": "array", "items": _int, "description": "epochs run, one per seed"},
+        "train_s": {"type": "array", "items": _num, "description": "training seconds, one per seed"},
+        "rmse_seeds_mm": {"type": "array", "items": _num, "description": "RMSE per seed (seeds > 1)"},
+    },
+}
+
+LEARNING_CURVE_SCHEMA = {
+    "$schema": "https://json-schema.org/draft/2020-12/schema",
+    "title": "swishbench learning curve",
+    "type": "object",
+    "required": ["schema", "machine", "date", "asset", "bakes", "test_poses", "test_by_source", "seeds", "sizes",
+                 "power_law", "bake_cost"],
+    "properties": {
+        "schema": {"const": "swishbench.learning_curve/1"},
+        "asset": {"type": "string"},
+        "bakes": {"type": "object", "required": ["test_and_base", "extra", "pool_poses"],
+                  "description": "the asset's bake (test set and first training poses), the extra training bake"},
+        "test_poses": {**_int, "description": "held-out poses, the same for every size"},
+        "test_by_source": {"type": "object", "additionalProperties": _int},
+        "seeds": {"type": "integer", "minimum": 1},
+        "sizes": {"type": "array", "items": LEARNING_CURVE_ROW, "minItems": 1},
+        "power_law": {"type": ["object", "null"], "required": ["a_mm", "b", "a_ci_mm", "b_ci"],
+                      "description": "rmse_mm = a_mm * poses ** -b, least squares in log-log; intervals from a "
+                                     "paired bootstrap over the test poses; budget: the poses it needs",
+                      "properties": {"a_mm": _num, "b": _num, "a_ci_mm": _ci_pair, "b_ci": _ci_pair,
+                                     "budget": {"type": "object", "required": ["rmse_mm", "poses", "poses_ci"],
+                                                "properties": {"rmse_mm": _num, "poses": _num_or_null,
+                                                               "poses_ci": _ci_pair}}}},
+        "bake_cost": {"type": "object", "required": ["seconds", "how"],
+                      "properties": {"seconds": {**_num, "description": "seconds a pose on this machine"},
+                                     "how": {"type": "string"}, "production": {"type": ["object", "null"]}}},
+    },
+}
+
 
 def validate(result: dict, schema: dict = RUN_SCHEMA) -> None:
     """Raise ``jsonschema.ValidationError`` if ``result`` does not follow the schema."""

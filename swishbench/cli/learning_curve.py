@@ -1,0 +1,74 @@
+"""`swishbench learning-curve`: held-out error against the number of training poses."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from swishbench.cli.console import out, progress_bar
+
+
+def learning_curve(
+    config: Path = typer.Argument(..., help="bake config TOML (or a shipped spec name): the asset, its bake and "
+                                            "learn settings; its bake's test poses are the curve's test set"),
+    asset: Optional[str] = typer.Option(None, "--asset", help="the asset (default: the config's first)"),
+    sizes: str = typer.Option(",".join(str(s) for s in (25, 50, 100, 200, 400, 800, 1600)), "--sizes",
+                              help="training-pose counts, comma-separated (nested subsets of one pool)"),
+    seeds: int = typer.Option(1, "--seeds", min=1, help="trainings per size, with different seeds (their spread "
+                                                        "is reported beside the test set's interval)"),
+    budget_mm: Optional[float] = typer.Option(None, "--budget-mm", min=0.0,
+                                              help="answer: training poses the fitted power law needs for this "
+                                                   "held-out vertex RMSE, in mm"),
+    production: str = typer.Option("production.toml", "--production",
+                                   help="config whose bake cost per pose is estimated beside ('' for none)"),
+    out_dir: Path = typer.Option(Path("bakes"), "--out", help="directory of the bakes; the curve's extra bake and "
+                                                              "per-size results go to OUT/learning_curve/ASSET"),
+    json_path: Optional[Path] = typer.Option(None, "--json", help="write the result (swishbench.learning_curve/1)"),
+    plot_path: Optional[Path] = typer.Option(None, "--plot", help="write the curve as a PNG"),
+) -> None:
+    """Bake once at the largest size, train on nested subsets, and fit how the held-out error falls with poses."""
+    from swishbench.config import load_config, select_assets
+    from swishbench.errors import SwishbenchError
+    from swishbench.harness.records.schema import LEARNING_CURVE_SCHEMA, validate
+    from swishbench.harness.report.learning_curve_report import curve_plot, curve_table, summary_lines
+    from swishbench.pipeline.learn.curve import learning_curve as run_curve
+
+    try:
+        size_list = [int(s) for s in sizes.split(",") if s.strip()]
+    except ValueError:
+        raise SwishbenchError(f"--sizes: comma-separated integers expected, got {sizes!r}") from None
+    cfg = load_config(config)
+    name = select_assets(cfg, [asset] if asset else None)[0]
+    prod = load_config(production) if production else None
+    with progress_bar("steps") as bar:
+        tasks: dict = {}
+
+        def on_bake(label, done, total):
+            if label not in tasks:
+                tasks[label] = bar.add_task(f"{label} {name}", total=total)
+            bar.update(tasks[label], completed=done, total=total)
+
+        def on_epoch(n, seed, epoch, total):
+            key = (n, seed)
+            if key not in tasks:
+                tasks[key] = bar.add_task(f"train {n} poses" + (f" (seed {seed})" if seeds > 1 else ""), total=total or 1)
+            if isinstance(epoch, str):  # "trained", or "read back" from an earlier, interrupted run
+                bar.update(tasks[key], completed=bar.tasks[tasks[key]].total, description=f"train {n} poses ({epoch})")
+            else:
+                bar.update(tasks[key], completed=epoch, total=total)
+
+        result = run_curve(cfg, name, out_dir, sizes=size_list, seeds=seeds, budget_mm=budget_mm, production=prod,
+                           bake_progress=on_bake, size_progress=on_epoch)
+    validate(result, LEARNING_CURVE_SCHEMA)
+    out.print(curve_table(result))
+    for line in summary_lines(result):
+        out.print(line)
+    if json_path:
+        json_path.write_text(json.dumps(result, indent=2) + "\n")
+        out.print(f"wrote {json_path}")
+    if plot_path:
+        curve_plot(result, plot_path)
+        out.print(f"wrote {plot_path}")

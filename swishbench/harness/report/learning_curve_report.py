@@ -1,0 +1,118 @@
+"""The learning curve's table, summary and plot (``swishbench learning-curve``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from rich.table import Table
+
+
+def _ci(ci) -> str:
+    lo, hi = ci or (None, None)
+    return f"[{'?' if lo is None else f'{lo:.2f}'}, {'?' if hi is None else f'{hi:.2f}'}]"
+
+
+def _seconds(s: float | None) -> str:
+    if s is None:
+        return "-"
+    return f"{s:.0f} s" if s < 120 else (f"{s / 60:.1f} min" if s < 7200 else f"{s / 3600:.1f} h")
+
+
+def curve_table(result: dict) -> Table:
+    """One row a size, at most 80 columns: the RMSE and its interval, by source, the
+    largest error, the PCA floor, the bake's cost here and estimated for the production
+    config (K and training time are in the JSON and the summary)."""
+    from rich import box
+
+    prod = (result["bake_cost"] or {}).get("production")
+    t = Table(title=f"Learning curve: {result['asset']}, {result['test_poses']} test poses ("
+                    + ", ".join(f"{v} {k}" for k, v in result["test_by_source"].items()) + "), vertex error in mm",
+              box=box.SIMPLE_HEAD, padding=(0, 1))
+    for header in ("poses", "RMSE", "95 %", "anim.", "Sobol", "max", "floor", "bake"):
+        t.add_column(header, justify="right", no_wrap=True)
+    if prod:
+        t.add_column("prod.", justify="right", no_wrap=True)
+    for row in result["sizes"]:
+        cells = [str(row["poses"]), f"{row['rmse_mm']:.2f}", _ci(row["rmse_ci_mm"])]
+        for source in ("animation", "sobol"):
+            s = row["by_source"].get(source)
+            cells.append(f"{s['rmse_mm']:.2f}" if s else "-")
+        cells += [f"{row['max_mm']:.1f}", f"{row['pca_floor_mm']:.2f}", _seconds(row["bake_pose_s"])]
+        if prod:
+            cells.append(_seconds(row.get("production_bake_pose_s")))
+        t.add_row(*cells)
+    return t
+
+
+def summary_lines(result: dict) -> list[str]:
+    rows = result["sizes"]
+    ks = sorted({r["components"] for r in rows})
+    capped = [r["poses"] for r in rows if r["components"] < ks[-1]]
+    lines = [f"PCA basis K = {ks[-1]}" + (f" (capped at the poses below {ks[-1]}: {capped})" if capped else "")
+             + "; training " + ", ".join(_seconds(sum(r["train_s"]) / len(r["train_s"])) for r in rows)]
+    fit = result.get("power_law")
+    if fit:
+        lines.append(f"power law: RMSE = {fit['a_mm']:.3g} mm x poses^-{fit['b']:.3f}, exponent 95 % "
+                     f"{_ci(fit['b_ci'])} (paired bootstrap over the test poses, {fit['resamples']} resamples)")
+        budget = fit.get("budget")
+        if budget:
+            lo, hi = budget["poses_ci"]
+            if budget["poses"] is None:
+                lines.append(f"{budget['rmse_mm']:g} mm: the fitted curve does not fall to it")
+            else:
+                where = "beyond the largest size measured: an extrapolation" if budget["beyond_largest_size"] else \
+                    "within the sizes measured"
+                lines.append(f"{budget['rmse_mm']:g} mm needs about {budget['poses']:.0f} training poses, 95 % "
+                             f"[{'?' if lo is None else f'{lo:.0f}'}, {'not reached' if hi is None else f'{hi:.0f}'}]"
+                             f" ({where})")
+    cost = result["bake_cost"]
+    lines.append(f"bake cost here: {cost['seconds']:.3f} s a pose, from {cost['how']}")
+    if cost.get("production"):
+        prod = cost["production"]
+        lines.append(f"production (prod.): {prod['seconds_per_pose']:.3f} s a pose for " + ", ".join(prod["assets"])
+                     + f" ({prod['how']})")
+    if result["seeds"] > 1:
+        spread = [max(r["rmse_seeds_mm"]) - min(r["rmse_seeds_mm"]) for r in result["sizes"]]
+        lines.append(f"training seeds: {result['seeds']} a size; largest spread of RMSE between seeds "
+                     f"{max(spread):.2f} mm")
+    return lines
+
+
+def curve_plot(result: dict, path: Path) -> Path:
+    """Log-log: RMSE with its interval by size, by source, the PCA floor, the power law and
+    the budget."""
+    import numpy as np
+
+    from swishbench.harness.report.plots import _pyplot
+
+    plt = _pyplot()
+    rows = result["sizes"]
+    n = np.array([r["poses"] for r in rows], dtype=float)
+    rmse = np.array([r["rmse_mm"] for r in rows])
+    lo = np.array([r["rmse_ci_mm"][0] for r in rows])
+    hi = np.array([r["rmse_ci_mm"][1] for r in rows])
+    fig, ax = plt.subplots(figsize=(7.5, 4.5))
+    ax.errorbar(n, rmse, yerr=[rmse - lo, hi - rmse], fmt="o-", color="k", capsize=3, label="held-out RMSE (95 %)")
+    for source, style in (("animation", "s--"), ("sobol", "^--")):
+        vals = [r["by_source"].get(source, {}).get("rmse_mm") for r in rows]
+        if any(v is not None for v in vals):
+            ax.plot(n, [np.nan if v is None else v for v in vals], style, alpha=0.7, label=f"{source} poses")
+    ax.plot(n, [r["pca_floor_mm"] for r in rows], ":", color="grey", label="PCA floor (test offsets projected)")
+    fit = result.get("power_law")
+    if fit:
+        grid = np.geomspace(n.min(), n.max() * 2, 50)
+        ax.plot(grid, fit["a_mm"] * grid ** -fit["b"], "-", color="tab:red", alpha=0.6,
+                label=f"power law, exponent {fit['b']:.2f}")
+        if fit.get("budget"):
+            ax.axhline(fit["budget"]["rmse_mm"], color="tab:green", lw=1, label=f"budget {fit['budget']['rmse_mm']:g} mm")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("training poses")
+    ax.set_ylabel("vertex RMSE (mm)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.set_title(f"Learning curve: {result['asset']}, {result['test_poses']} test poses")
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
