@@ -57,3 +57,17 @@ def test_the_first_use_table_is_the_one_the_records_generate():
     assert table.count("\n") >= 2 and block.group(1).strip() == table, (
         "docs/index.md's first-use table differs from results/first_use_*.json: regenerate it with "
         "python benchmarks/first_use.py --table results")
+
+
+def test_the_learning_guide_curve_is_its_record():
+    import json
+
+    from swishbench.harness.report.learning_curve_report import markdown_table
+
+    record = json.loads((ROOT / "results" / "learning_curve_quick_dev-zen5-2core.json").read_text())
+    block = re.search(r"<!-- learning-curve:begin[^>]*-->\n(.*?)\n?<!-- learning-curve:end -->",
+                      (ROOT / "docs" / "guide" / "learning.md").read_text(), re.S)
+    assert block, "docs/guide/learning.md has no generated learning-curve block"
+    assert block.group(1).strip() == markdown_table(record).strip(), (
+        "docs/guide/learning.md's curve differs from results/learning_curve_quick_dev-zen5-2core.json: "
+        "regenerate it with harness.report.learning_curve_report.markdown_table")

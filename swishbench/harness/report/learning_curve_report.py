@@ -13,6 +13,7 @@ def _ci(ci) -> str:
 
 
 def _seconds(s: float | None) -> str:
+    """Compact: 42 s, 2.3 min, 1.5 h."""
     if s is None:
         return "-"
     return f"{s:.0f} s" if s < 120 else (f"{s / 60:.1f} min" if s < 7200 else f"{s / 3600:.1f} h")
@@ -27,7 +28,7 @@ def curve_table(result: dict) -> Table:
     prod = (result["bake_cost"] or {}).get("production")
     t = Table(title=f"Learning curve: {result['asset']}, {result['test_poses']} test poses ("
                     + ", ".join(f"{v} {k}" for k, v in result["test_by_source"].items()) + "), vertex error in mm",
-              box=box.SIMPLE_HEAD, padding=(0, 1))
+              box=box.SIMPLE_HEAD, padding=(0, 1), show_edge=False)
     for header in ("poses", "RMSE", "95 %", "anim.", "Sobol", "max", "floor", "bake"):
         t.add_column(header, justify="right", no_wrap=True)
     if prod:
@@ -116,3 +117,30 @@ def curve_plot(result: dict, path: Path) -> Path:
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def markdown_table(result: dict) -> str:
+    """The curve as a Markdown table, with the fit and the machine (the manual's figure of
+    record is generated so from the result file)."""
+    from swishbench.harness.history.store import machine_key
+
+    lines = ["| training poses | RMSE mm [95 %] | animation | Sobol | max mm | PCA floor mm | bake here |",
+             "|---:|---:|---:|---:|---:|---:|---:|"]
+    for row in result["sizes"]:
+        src = {s: (row["by_source"].get(s) or {}).get("rmse_mm") for s in ("animation", "sobol")}
+        lines.append(f"| {row['poses']} | {row['rmse_mm']:.2f} {_ci(row['rmse_ci_mm'])} | "
+                     + " | ".join("-" if v is None else f"{v:.2f}" for v in src.values())
+                     + f" | {row['max_mm']:.1f} | {row['pca_floor_mm']:.2f} | {_seconds(row['bake_pose_s'])} |")
+    fit = result.get("power_law")
+    notes = [f"{result['test_poses']} test poses (" + ", ".join(f"{v} {k}" for k, v in result["test_by_source"].items())
+             + f"); {machine_key(result['machine'])[0]}, commit `{str(result['machine'].get('git', {}).get('commit'))[:10]}`, "
+             + f"{result['date'][:10]}; the whole curve {_seconds(result['wall_s'])}."]
+    if fit:
+        notes.append(f"Power law: RMSE = {fit['a_mm']:.3g} mm x poses^-{fit['b']:.3f}, exponent 95 % {_ci(fit['b_ci'])}.")
+        budget = fit.get("budget")
+        if budget and budget["poses"] is not None:
+            lo, hi = budget["poses_ci"]
+            notes.append(f"{budget['rmse_mm']:g} mm: about {budget['poses']:.0f} training poses, 95 % "
+                         f"[{'?' if lo is None else f'{lo:.0f}'}, {'not reached' if hi is None else f'{hi:.0f}'}]"
+                         + (" (an extrapolation past the largest size)." if budget["beyond_largest_size"] else "."))
+    return "\n".join(lines) + "\n\n" + " ".join(notes)

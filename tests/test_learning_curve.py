@@ -1,0 +1,138 @@
+"""The learning curve: its extra poses, its power law and bootstrap, the command end to end
+(schema, table width, plot), resuming, and bad input."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from conftest import TINY, tiny_config
+from rich.console import Console
+
+from swishbench.errors import SwishbenchError
+from swishbench.pipeline.bake.asset import AssetSetup
+from swishbench.pipeline.bake.poses import sample_poses, sobol_samples
+from swishbench.pipeline.learn import curve
+
+
+def test_the_power_law_fit_and_its_bootstrap_find_a_planted_exponent():
+    """Per-pose squared errors that fall as n^-2b (RMSE as n^-b) with a pose-to-pose spread: the
+    fit recovers b, its paired-bootstrap interval holds it, and the budget's answer is the
+    inverse of the fitted law."""
+    rng = np.random.default_rng(5)
+    sizes = np.array([25.0, 50, 100, 200, 400, 800])
+    b_true, a_true, n_vert = 0.37, 9.0, 100
+    pose_scale = rng.lognormal(0.0, 0.5, size=120)  # a hard pose is hard at every size
+    noise = rng.lognormal(0.0, 0.1, size=(len(sizes), 120))
+    rmse_m = 1e-3 * a_true * sizes ** -b_true
+    vertex_sq = (rmse_m ** 2)[:, None] * n_vert * pose_scale[None] ** 2 * noise / np.mean(pose_scale ** 2)
+    fit = curve.bootstrap_fit(sizes, vertex_sq, n_vert, budget_mm=1.0)
+    assert fit["b_ci"][0] <= b_true <= fit["b_ci"][1]
+    assert abs(fit["b"] - b_true) < 0.05
+    assert fit["b_ci"][1] - fit["b_ci"][0] < 0.2
+    assert fit["budget"]["poses"] == pytest.approx((fit["a_mm"] / 1.0) ** (1 / fit["b"]))
+    assert fit["budget"]["poses_ci"][0] < fit["budget"]["poses"] < fit["budget"]["poses_ci"][1]
+    assert fit["budget"]["beyond_largest_size"] == (fit["budget"]["poses"] > 800)
+    assert curve.poses_needed(3.0, -0.1, 1.0) is None  # a curve that rises never gets there
+    assert curve.poses_needed(3.0, 0.5, 1.0) == pytest.approx(9.0)
+
+
+def test_extra_poses_are_new_within_the_limits_and_in_the_training_mix():
+    cfg = tiny_config(poses={"animations": 4, "animation_frames": 6, "sobol": 8})
+    limits = AssetSetup.build(cfg, "default_body").limits
+    base = sample_poses(cfg.poses, limits)
+    extra = curve.extra_pose_angles(cfg, limits, 60)
+    assert extra.shape == (60, 4, 2) and np.isfinite(extra).all()
+    limits.check(extra, source="extra poses")
+    distance = np.abs(extra[:, None] - base.angles[None]).reshape(60, len(base), -1).max(axis=-1)
+    assert distance.min() > 1e-6, "an extra pose repeats one of the bake's"
+    train = base.split == 0
+    share = np.count_nonzero(train & (base.source == 0)) / np.count_nonzero(train)
+    n_anim = int(round(60 * share / 6)) * 6
+    # the Sobol part continues the bake's own sequence
+    np.testing.assert_allclose(extra[n_anim:], sobol_samples(limits, 8 + 60 - n_anim, cfg.poses.seed)[8:], atol=1e-15)
+
+
+@pytest.fixture(scope="module")
+def tiny_curve(tmp_path_factory):
+    """The tiny asset's curve at 4, 8 and 12 poses: (result, out dir, progress calls)."""
+    out = tmp_path_factory.mktemp("curve")
+    calls = []
+    result = curve.learning_curve(tiny_config(), "default_body", out, sizes=[4, 8, 12], budget_mm=5.0,
+                                  size_progress=lambda n, s, e, total: calls.append((n, e)))
+    return result, out, calls
+
+
+def test_the_curve_has_one_test_set_a_row_a_size_and_its_schema(tiny_curve):
+    from swishbench.harness.records.schema import LEARNING_CURVE_SCHEMA, validate
+    from swishbench.pipeline.learn.evaluate import load_eval_set
+
+    result, out, calls = tiny_curve
+    validate(result, LEARNING_CURVE_SCHEMA)
+    test = load_eval_set(result["bakes"]["test_and_base"])
+    assert result["test_poses"] == len(test["index"]) >= 2
+    assert [r["poses"] for r in result["sizes"]] == [4, 8, 12]
+    assert result["bakes"]["pool_poses"] >= 12
+    for row in result["sizes"]:
+        assert np.isfinite(row["rmse_mm"]) and row["rmse_mm"] > 0
+        lo, hi = row["rmse_ci_mm"]
+        assert lo <= row["rmse_mm"] <= hi
+        assert row["pca_floor_mm"] <= row["rmse_mm"] * 1.5  # the network adds to the truncation, mostly
+        assert row["components"] == min(4, row["poses"])
+        assert row["bake_pose_s"] > 0
+    assert {n for n, e in calls if e == "trained"} == {4, 8, 12}
+    assert result["power_law"]["budget"]["rmse_mm"] == 5.0
+
+
+def test_an_interrupted_curve_resumes_training_only_what_is_missing(tiny_curve):
+    result, out, _ = tiny_curve
+    files = sorted((out / "learning_curve" / "default_body").glob("size_*_8_0.json"))
+    assert len(files) == 1
+    files[0].unlink()  # as if the run had stopped while training 8 poses
+    calls = []
+    again = curve.learning_curve(tiny_config(), "default_body", out, sizes=[4, 8, 12], budget_mm=5.0,
+                                 size_progress=lambda n, s, e, total: calls.append((n, e)))
+    assert {n for n, e in calls if e == "read back"} == {4, 12}
+    assert {n for n, e in calls if e == "trained"} == {8}
+    for a, b in zip(result["sizes"], again["sizes"]):
+        assert a["rmse_mm"] == pytest.approx(b["rmse_mm"], rel=1e-12)  # the same training, deterministic
+
+
+def test_the_command_writes_json_a_plot_and_a_table_of_80_columns(tiny_curve, tmp_path):
+    from typer.testing import CliRunner
+
+    from swishbench.cli import app
+    from swishbench.harness.report.learning_curve_report import curve_table
+
+    result, out, _ = tiny_curve
+    console = Console(width=80, record=True)
+    console.print(curve_table(result))
+    text = console.export_text()
+    assert all(len(line) <= 80 for line in text.splitlines()) and "…" not in text
+    res = CliRunner().invoke(app, ["learning-curve", str(TINY), "--sizes", "4,8,12", "--out", str(out),
+                                   "--json", str(tmp_path / "c.json"), "--plot", str(tmp_path / "c.png"),
+                                   "--budget-mm", "5"])
+    assert res.exit_code == 0, res.output
+    written = json.loads((tmp_path / "c.json").read_text())
+    assert written["schema"] == "swishbench.learning_curve/1"
+    assert (tmp_path / "c.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "power law" in res.output and "needs about" in res.output
+
+
+@pytest.mark.parametrize("sizes, message", [("4,x", "--sizes: comma-separated integers"),
+                                            ("2,8", "sizes must be training-pose counts >= 4")])
+def test_bad_sizes_are_named(sizes, message, tmp_path):
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "swishbench", "learning-curve", str(TINY), "--sizes", sizes,
+                        "--out", str(tmp_path)], capture_output=True, text=True)
+    assert r.returncode != 0
+    assert message in r.stdout + r.stderr
+    assert "Traceback" not in r.stdout + r.stderr
+
+
+def test_too_few_test_poses_is_an_error(tmp_path):
+    with pytest.raises(SwishbenchError, match="clean test poses"):
+        curve.learning_curve(tiny_config(poses={"test_fraction": 0.0}), "default_body", tmp_path, sizes=[4, 8])
