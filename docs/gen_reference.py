@@ -385,7 +385,8 @@ def schemas_page() -> str:
     published.sort(key=lambda x: (order.get(x[0], 9), x[0]))
     writers = {"RUN_SCHEMA": "`swishbench run --json`", "SWEEP_SCHEMA": "`swishbench sweep --json`",
                "PLAN_SCHEMA": "`swishbench plan --json`",
-               "LEARNING_CURVE_SCHEMA": "`swishbench learning-curve --json`"}
+               "LEARNING_CURVE_SCHEMA": "`swishbench learning-curve --json`",
+               "ACTIVE_POSES_SCHEMA": "`swishbench learning-curve --active --json`"}
     for name, s in published:
         ident = s.get("properties", {}).get("schema", {}).get("const", "?")
         out.append(f"## `{ident}` ({s.get('title', name)})\n")

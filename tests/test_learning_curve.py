@@ -136,3 +136,79 @@ def test_bad_sizes_are_named(sizes, message, tmp_path):
 def test_too_few_test_poses_is_an_error(tmp_path):
     with pytest.raises(SwishbenchError, match="clean test poses"):
         curve.learning_curve(tiny_config(poses={"test_fraction": 0.0}), "default_body", tmp_path, sizes=[4, 8])
+
+
+# ----------------------------------------------------------------------------- active poses
+def test_disagreement_is_the_members_spread_in_weight_space():
+    from swishbench.pipeline.learn.active import disagreement
+
+    class Fixed:
+        def __init__(self, w):
+            self.w = np.asarray(w, dtype=np.float64)
+
+        def predict(self, rotations):
+            return np.broadcast_to(self.w, (len(rotations), len(self.w)))
+
+    q = np.zeros((3, 4, 4))
+    assert np.all(disagreement([Fixed([1.0, 2.0]), Fixed([1.0, 2.0])], q) == 0.0)
+    np.testing.assert_allclose(disagreement([Fixed([0.0, 0.0]), Fixed([2.0, 4.0])], q), 1.0 + 4.0)
+
+
+def test_pick_takes_the_most_uncertain_of_each_cluster():
+    from swishbench.pipeline.learn.active import pick
+
+    rng = np.random.default_rng(2)
+    centres = np.array([[0.0, 0.0], [10.0, 0.0], [0.0, 10.0]])
+    features = np.concatenate([c + rng.normal(0, 0.1, (20, 2)) for c in centres])
+    scores = rng.uniform(0, 1, 60)
+    chosen = pick(scores, features, batch=3, pool_factor=20, seed=0)
+    assert len(chosen) == 3
+    for k in range(3):  # one from each blob, its most uncertain
+        blob = np.arange(20 * k, 20 * (k + 1))
+        assert blob[np.argmax(scores[blob])] in chosen
+
+
+def test_active_poses_on_the_tiny_asset_and_resumed(tmp_path, monkeypatch):
+    from swishbench.harness.records.schema import ACTIVE_POSES_SCHEMA, validate
+    from swishbench.pipeline.learn import active
+
+    cfg = tiny_config()
+    result = active.active_poses(cfg, "default_body", tmp_path, rounds=2, batch=4, members=2, candidates=4,
+                                 eval_seeds=2)
+    validate(result, ACTIVE_POSES_SCHEMA)
+    rounds = result["rounds"]
+    assert [r["round"] for r in rounds] == [0, 1, 2]
+    assert rounds[0]["difference"]["mm"] == 0.0  # the same poses, the same trainings
+    for before, after in zip(rounds, rounds[1:]):
+        for arm in ("active", "sobol"):
+            assert before[arm]["poses"] < after[arm]["poses"] <= before[arm]["poses"] + 4
+    picked = [np.asarray(json.loads(p.read_text())["angles"])
+              for p in sorted(tmp_path.glob("active_poses/default_body/*/round_*/picked.json"))]
+    assert len(picked) == 2
+    limits = AssetSetup.build(cfg, "default_body").limits
+    sobol_arm = active.sobol_stream(cfg, limits, 0, 2 * 4)
+    for p in picked:
+        assert np.abs(p[:, None] - sobol_arm[None]).reshape(len(p), len(sobol_arm), -1).max(-1).min() > 1e-9
+
+    def must_not_train(*args, **kwargs):
+        raise AssertionError("a resumed comparison trained again")
+
+    monkeypatch.setattr(active, "fit_and_evaluate", must_not_train)
+    monkeypatch.setattr(active.learn, "train_network", must_not_train)
+    again = active.active_poses(cfg, "default_body", tmp_path, rounds=2, batch=4, members=2, candidates=4,
+                                eval_seeds=2)
+    assert [r["difference"] for r in again["rounds"]] == [r["difference"] for r in rounds]
+
+
+def test_the_active_command_writes_its_table_json_and_plot(tmp_path):
+    from typer.testing import CliRunner
+
+    from swishbench.cli import app
+
+    res = CliRunner().invoke(app, ["learning-curve", str(TINY), "--active", "--rounds", "1", "--batch", "4",
+                                   "--members", "2", "--out", str(tmp_path), "--json", str(tmp_path / "a.json"),
+                                   "--plot", str(tmp_path / "a.png")])
+    assert res.exit_code == 0, res.output
+    assert json.loads((tmp_path / "a.json").read_text())["schema"] == "swishbench.active_poses/1"
+    assert (tmp_path / "a.png").read_bytes()[:4] == b"\x89PNG"
+    assert "after 1 rounds of 4 poses" in res.output

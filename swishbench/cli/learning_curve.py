@@ -28,8 +28,14 @@ def learning_curve(
                                                               "per-size results go to OUT/learning_curve/ASSET"),
     json_path: Optional[Path] = typer.Option(None, "--json", help="write the result (swishbench.learning_curve/1)"),
     plot_path: Optional[Path] = typer.Option(None, "--plot", help="write the curve as a PNG"),
+    active: bool = typer.Option(False, "--active", help="instead: poses an ensemble is unsure of against as many "
+                                                        "Sobol poses, round by round, on the same test set"),
+    rounds: int = typer.Option(4, "--rounds", min=1, help="--active: rounds of picking and baking"),
+    batch: int = typer.Option(100, "--batch", min=1, help="--active: poses added a round, to each arm"),
+    members: int = typer.Option(4, "--members", min=2, help="--active: ensemble members that score candidates"),
 ) -> None:
-    """Bake once at the largest size, train on nested subsets, and fit how the held-out error falls with poses."""
+    """Bake once at the largest size, train on nested subsets, and fit how the held-out error falls with poses
+    (or, with --active, compare poses picked where the model is unsure with blind Sobol poses)."""
     from swishbench.config import load_config, select_assets
     from swishbench.errors import SwishbenchError
     from swishbench.harness.records.schema import LEARNING_CURVE_SCHEMA, validate
@@ -42,6 +48,8 @@ def learning_curve(
         raise SwishbenchError(f"--sizes: comma-separated integers expected, got {sizes!r}") from None
     cfg = load_config(config)
     name = select_assets(cfg, [asset] if asset else None)[0]
+    if active:
+        return _active(cfg, name, out_dir, rounds, batch, members, json_path, plot_path)
     prod = load_config(production) if production else None
     with progress_bar("steps") as bar:
         tasks: dict = {}
@@ -71,4 +79,35 @@ def learning_curve(
         out.print(f"wrote {json_path}")
     if plot_path:
         curve_plot(result, plot_path)
+        out.print(f"wrote {plot_path}")
+
+
+def _active(cfg, name, out_dir, rounds, batch, members, json_path, plot_path) -> None:
+    from swishbench.harness.records.schema import ACTIVE_POSES_SCHEMA, validate
+    from swishbench.harness.report.learning_curve_report import active_plot, active_summary, active_table
+    from swishbench.pipeline.learn.active import active_poses
+
+    with progress_bar("steps") as bar:
+        tasks: dict = {}
+        steps = bar.add_task(f"rounds of {name}", total=(rounds + 1) * 2 + rounds)
+
+        def on_bake(label, done, total):
+            if label not in tasks:
+                tasks[label] = bar.add_task(f"{label} {name}", total=total)
+            bar.update(tasks[label], completed=done, total=total)
+
+        def on_step(label):
+            bar.update(steps, advance=1, description=label)
+
+        result = active_poses(cfg, name, out_dir, rounds=rounds, batch=batch, members=members,
+                              bake_progress=on_bake, step_progress=on_step)
+    validate(result, ACTIVE_POSES_SCHEMA)
+    out.print(active_table(result))
+    for line in active_summary(result):
+        out.print(line)
+    if json_path:
+        json_path.write_text(json.dumps(result, indent=2) + "\n")
+        out.print(f"wrote {json_path}")
+    if plot_path:
+        active_plot(result, plot_path)
         out.print(f"wrote {plot_path}")

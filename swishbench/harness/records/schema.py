@@ -223,6 +223,29 @@ LEARNING_CURVE_SCHEMA = {
     },
 }
 
+_ARM = {"type": "object", "required": ["poses", "rmse_mm", "rmse_ci_mm", "by_source", "rmse_seeds_mm"],
+        "properties": {"poses": _int, "rmse_mm": _num, "rmse_ci_mm": _ci_pair,
+                       "rmse_seeds_mm": {"type": "array", "items": _num,
+                                         "description": "RMSE of each training seed (the figure averages their errors)"}}}
+
+ACTIVE_POSES_SCHEMA = {
+    "$schema": "https://json-schema.org/draft/2020-12/schema",
+    "title": "swishbench active poses against Sobol poses",
+    "type": "object",
+    "required": ["schema", "machine", "date", "asset", "settings", "test_poses", "rounds"],
+    "properties": {
+        "schema": {"const": "swishbench.active_poses/1"},
+        "settings": {"type": "object", "required": ["rounds", "batch", "members", "candidates", "eval_seeds"]},
+        "test_poses": _int,
+        "rounds": {"type": "array", "minItems": 1, "items": {
+            "type": "object", "required": ["round", "active", "sobol", "difference"],
+            "properties": {"round": _int, "active": _ARM, "sobol": _ARM,
+                           "difference": {"type": "object", "required": ["mm", "ci_mm"],
+                                          "description": "RMSE active - Sobol [mm], paired bootstrap over the test poses",
+                                          "properties": {"mm": _num, "ci_mm": _ci_pair}}}}},
+    },
+}
+
 
 def validate(result: dict, schema: dict = RUN_SCHEMA) -> None:
     """Raise ``jsonschema.ValidationError`` if ``result`` does not follow the schema."""

@@ -144,3 +144,74 @@ def markdown_table(result: dict) -> str:
                          f"[{'?' if lo is None else f'{lo:.0f}'}, {'not reached' if hi is None else f'{hi:.0f}'}]"
                          + (" (an extrapolation past the largest size)." if budget["beyond_largest_size"] else "."))
     return "\n".join(lines) + "\n\n" + " ".join(notes)
+
+
+def active_table(result: dict) -> Table:
+    """One row a round: each arm's poses and held-out RMSE, the difference with its paired
+    interval, and the Sobol test poses' RMSE (where blind sampling should do worst)."""
+    from rich import box
+
+    t = Table(title=f"Active (a) against Sobol (S) poses: {result['asset']}, {result['test_poses']} test poses, "
+                    "vertex RMSE in mm", box=box.SIMPLE_HEAD, padding=(0, 1), show_edge=False)
+    for header in ("round", "poses a/S", "active", "Sobol", "a - S", "95 %", "Sobol test a/S"):
+        t.add_column(header, justify="right", no_wrap=True)
+    for row in result["rounds"]:
+        a, s, d = row["active"], row["sobol"], row["difference"]
+        src = [(x["by_source"].get("sobol") or {}).get("rmse_mm") for x in (a, s)]
+        t.add_row(str(row["round"]), f"{a['poses']}/{s['poses']}", f"{a['rmse_mm']:.2f}", f"{s['rmse_mm']:.2f}",
+                  f"{d['mm']:+.2f}", _ci(d["ci_mm"]), "/".join("-" if v is None else f"{v:.2f}" for v in src))
+    return t
+
+
+def active_summary(result: dict) -> list[str]:
+    last = result["rounds"][-1]
+    d = last["difference"]
+    lo, hi = d["ci_mm"]
+    verdict = ("active poses win" if hi < 0 else "Sobol poses win" if lo > 0 else "no difference the test set resolves")
+    spread = max(max(r[arm]["rmse_seeds_mm"]) - min(r[arm]["rmse_seeds_mm"]) for r in result["rounds"]
+                 for arm in ("active", "sobol"))
+    st = result["settings"]
+    return [f"after {st['rounds']} rounds of {st['batch']} poses: active {last['active']['rmse_mm']:.2f} mm, Sobol "
+            f"{last['sobol']['rmse_mm']:.2f} mm, difference {d['mm']:+.2f} mm {_ci(d['ci_mm'])}: {verdict}",
+            f"ensemble of {st['members']} scoring {st['candidates']} candidates a pick; each figure the mean error of "
+            f"{st['eval_seeds']} trainings (largest spread between their RMSEs {spread:.2f} mm)"]
+
+
+def active_markdown(result: dict) -> str:
+    from swishbench.harness.history.store import machine_key
+
+    lines = ["| round | poses (active / Sobol) | active RMSE mm | Sobol RMSE mm | active - Sobol [95 %] | Sobol test poses: active / Sobol |",
+             "|---:|---:|---:|---:|---:|---:|"]
+    for row in result["rounds"]:
+        a, s, d = row["active"], row["sobol"], row["difference"]
+        src = [(x["by_source"].get("sobol") or {}).get("rmse_mm") for x in (a, s)]
+        lines.append(f"| {row['round']} | {a['poses']} / {s['poses']} | {a['rmse_mm']:.2f} {_ci(a['rmse_ci_mm'])} | "
+                     f"{s['rmse_mm']:.2f} {_ci(s['rmse_ci_mm'])} | {d['mm']:+.2f} {_ci(d['ci_mm'])} | "
+                     + " / ".join("-" if v is None else f"{v:.2f}" for v in src) + " |")
+    note = (f"{result['test_poses']} test poses; {machine_key(result['machine'])[0]}, commit "
+            f"`{str(result['machine'].get('git', {}).get('commit'))[:10]}`, {result['date'][:10]}; "
+            f"{_seconds(result['wall_s'])} in all. " + " ".join(active_summary(result)) + ".")
+    return "\n".join(lines) + "\n\n" + note
+
+
+def active_plot(result: dict, path: Path) -> Path:
+    from swishbench.harness.report.plots import _pyplot
+
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7.0, 4.2))
+    for arm, style in (("active", "o-"), ("sobol", "s--")):
+        n = [r[arm]["poses"] for r in result["rounds"]]
+        y = [r[arm]["rmse_mm"] for r in result["rounds"]]
+        lo = [r[arm]["rmse_ci_mm"][0] for r in result["rounds"]]
+        hi = [r[arm]["rmse_ci_mm"][1] for r in result["rounds"]]
+        ax.errorbar(n, y, yerr=[[a - b for a, b in zip(y, lo)], [b - a for a, b in zip(y, hi)]], fmt=style, capsize=3,
+                    label=f"{arm} poses (95 %)")
+    ax.set_xlabel("training poses")
+    ax.set_ylabel("held-out vertex RMSE (mm)")
+    ax.grid(True, alpha=0.3)
+    ax.set_title(f"Active against Sobol poses: {result['asset']}")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

@@ -129,17 +129,21 @@ def bootstrap_fit(sizes: np.ndarray, vertex_sq: np.ndarray, n_vert: int, budget_
     return out
 
 
+def training_rows(path: Path) -> dict:
+    """A bake's clean training poses: rotations (T, 4, 4) and offsets (T, 3N), float64."""
+    with open_bake(path) as f:
+        idx = np.flatnonzero((f["poses/split"][()] == 0) & (f["sim/flags"][()] == 0))
+        return {"rotations": read_rows(f["poses/rotations"], idx).astype(np.float64),
+                "offsets": read_rows(f["game/offsets"], idx).astype(np.float64).reshape(len(idx), -1)}
+
+
 def _pool(base_bake: Path, extra_bake: Path) -> dict:
-    """Clean training poses of both bakes: rotations (T, 4, 4), offsets (T, 3N), and where
-    each came from (0 the asset's bake, 1 the extra one)."""
-    parts = {"rotations": [], "offsets": [], "origin": []}
-    for origin, path in enumerate((base_bake, extra_bake)):
-        with open_bake(path) as f:
-            idx = np.flatnonzero((f["poses/split"][()] == 0) & (f["sim/flags"][()] == 0))
-            parts["rotations"].append(read_rows(f["poses/rotations"], idx).astype(np.float64))
-            parts["offsets"].append(read_rows(f["game/offsets"], idx).astype(np.float64).reshape(len(idx), -1))
-            parts["origin"].append(np.full(len(idx), origin, dtype=np.int8))
-    return {k: np.concatenate(v) for k, v in parts.items()}
+    """Clean training poses of both bakes, and where each came from (0 the asset's bake, 1
+    the extra one)."""
+    parts = [training_rows(base_bake), training_rows(extra_bake)]
+    return {"rotations": np.concatenate([p["rotations"] for p in parts]),
+            "offsets": np.concatenate([p["offsets"] for p in parts]),
+            "origin": np.concatenate([np.full(len(p["rotations"]), k, dtype=np.int8) for k, p in enumerate(parts)])}
 
 
 def _mesh_model(base_bake: Path, pca: learn.PCA, net: learn.Network, asset: str, top: float) -> SwishModel:
@@ -155,38 +159,45 @@ def _mesh_model(base_bake: Path, pca: learn.PCA, net: learn.Network, asset: str,
                       map_shape=(1, 1), top=top, **mesh)
 
 
-def _vertex_part(positions: np.ndarray, truth: np.ndarray, source: np.ndarray) -> dict:
+def _vertex_errors(positions: np.ndarray, truth: np.ndarray) -> tuple[list, list]:
+    """Per pose: the sum of squared vertex errors [m^2] and the largest error [m]."""
     d = np.linalg.norm(positions - truth, axis=-1)
-    return {"poses": len(d), "source": source, "vertex_sq": np.sum(d * d, axis=1), "vertex_n": d.shape[1],
-            "vertex_max": d.max(axis=1)}
+    return np.sum(d * d, axis=1).tolist(), d.max(axis=1).tolist()
+
+
+def fit_and_evaluate(cfg: Config, rotations: np.ndarray, offsets: np.ndarray, seed: int, test: dict,
+                     base_bake: Path, asset: str, progress: Callable | None = None) -> tuple[dict, tuple]:
+    """PCA (K capped at the poses) and SwishNet on these training poses, with the config's
+    learn settings and ``seed``; their per-pose errors on ``test`` (network and PCA floor),
+    and (pca, network)."""
+    n = len(rotations)
+    k = min(cfg.learn.components, n)
+    lc = cfg.learn.model_copy(update={"components": k, "seed": seed})
+    t0 = time.perf_counter()
+    pca = learn.fit_pca(offsets, k)
+    net = learn.train_network(rotations, pca.project(offsets), lc,
+                              progress=(lambda e, tr, va: progress(e, lc.epochs)) if progress else None)
+    train_s = time.perf_counter() - t0
+    model = _mesh_model(base_bake, pca, net, asset, float(cfg.rig.top))
+    q = test["rotations"]
+    true_w = (test["offsets"].reshape(len(q), -1) - pca.mean) @ pca.basis.T
+    net_sq, net_max = _vertex_errors(rt.deform(net.predict(q), q, model)[0], test["positions"])
+    pca_sq, pca_max = _vertex_errors(rt.deform(true_w, q, model)[0], test["positions"])
+    return {"poses": int(n), "seed": int(seed), "components": int(k), "epochs": int(net.epochs_run),
+            "best_epoch": int(net.best_epoch), "train_s": train_s, "vertex_sq_m2": net_sq, "vertex_max_m": net_max,
+            "pca_vertex_sq_m2": pca_sq, "pca_vertex_max_m": pca_max}, (pca, net)
 
 
 def train_size(cfg: Config, pool: dict, order: np.ndarray, n: int, seed: int, test: dict, base_bake: Path,
                asset: str, progress: Callable | None = None) -> dict:
     """Train on the first ``n`` poses of ``order`` and evaluate on ``test``."""
     rows = np.sort(order[:n])
-    k = min(cfg.learn.components, n)
-    lc = cfg.learn.model_copy(update={"components": k, "seed": seed})
-    t0 = time.perf_counter()
-    pca = learn.fit_pca(pool["offsets"][rows], k)
-    net = learn.train_network(pool["rotations"][rows], pca.project(pool["offsets"][rows]), lc,
-                              progress=(lambda e, tr, va: progress(e, lc.epochs)) if progress else None)
-    train_s = time.perf_counter() - t0
-    model = _mesh_model(base_bake, pca, net, asset, float(cfg.rig.top))
-    q = test["rotations"]
-    true_w = (test["offsets"].reshape(len(q), -1) - pca.mean) @ pca.basis.T
-    net_pos, _ = rt.deform(net.predict(q), q, model)
-    pca_pos, _ = rt.deform(true_w, q, model)
-    network = _vertex_part(net_pos, test["positions"], test["source"])
-    floor = _vertex_part(pca_pos, test["positions"], test["source"])
-    return {"poses": int(n), "seed": int(seed), "components": int(k),
-            "from_extra_bake": int(np.count_nonzero(pool["origin"][rows])),
-            "epochs": int(net.epochs_run), "best_epoch": int(net.best_epoch), "train_s": train_s,
-            "vertex_sq_m2": network["vertex_sq"].tolist(), "vertex_max_m": network["vertex_max"].tolist(),
-            "pca_vertex_sq_m2": floor["vertex_sq"].tolist(), "pca_vertex_max_m": floor["vertex_max"].tolist()}
+    result, _ = fit_and_evaluate(cfg, pool["rotations"][rows], pool["offsets"][rows], seed, test, base_bake, asset,
+                                 progress)
+    return {**result, "from_extra_bake": int(np.count_nonzero(pool["origin"][rows]))}
 
 
-def _figures(size: dict, test: dict, n_vert: int) -> dict:
+def figures(size: dict, test: dict, n_vert: int) -> dict:
     """A size's test figures (overall and by source, 95 % bootstrap intervals) from its
     per-pose errors."""
     def part(prefix):
@@ -206,7 +217,7 @@ def _key(base_sha: str, extra_sha: str, cfg: Config, order_seed: int) -> str:
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:12]
 
 
-def _write_json(path: Path, data: dict) -> None:
+def write_json(path: Path, data: dict) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(data))
     tmp.replace(path)
@@ -306,7 +317,7 @@ def learning_curve(cfg: Config, asset: str, out_dir: Path, sizes=DEFAULT_SIZES, 
             if done is None:
                 prog = (lambda e, total, n=n, s=s: size_progress(n, s, e, total)) if size_progress else None
                 done = train_size(cfg, pool, order, n, cfg.learn.seed + s, test, base_bake, asset, prog)
-                _write_json(path, done)
+                write_json(path, done)
                 if size_progress:
                     size_progress(n, s, "trained", None)
             elif size_progress:
@@ -315,9 +326,9 @@ def learning_curve(cfg: Config, asset: str, out_dir: Path, sizes=DEFAULT_SIZES, 
         first = runs[0]
         row = {"poses": n, "components": first["components"], "from_extra_bake": first["from_extra_bake"],
                "epochs": [r["epochs"] for r in runs], "train_s": [r["train_s"] for r in runs],
-               **_figures(first, test, n_vert)}
+               **figures(first, test, n_vert)}
         if seeds > 1:
-            row["rmse_seeds_mm"] = [_figures(r, test, n_vert)["rmse_mm"] for r in runs]
+            row["rmse_seeds_mm"] = [figures(r, test, n_vert)["rmse_mm"] for r in runs]
         rows.append(row)
         rows[-1]["_vertex_sq"] = np.mean([r["vertex_sq_m2"] for r in runs], axis=0)
 
