@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -59,15 +61,30 @@ def test_the_first_use_table_is_the_one_the_records_generate():
         "python benchmarks/first_use.py --table results")
 
 
-def test_the_learning_guide_curve_is_its_record():
+@pytest.mark.parametrize("block, record", [("learning-curve", "learning_curve_quick_dev-zen5-2core.json"),
+                                           ("learning-curve-production", "learning_curve_production_dev-zen5-2core.json")])
+def test_the_learning_guide_curves_are_their_records(block, record):
     import json
 
     from swishbench.harness.report.learning_curve_report import markdown_table
 
-    record = json.loads((ROOT / "results" / "learning_curve_quick_dev-zen5-2core.json").read_text())
-    block = re.search(r"<!-- learning-curve:begin[^>]*-->\n(.*?)\n?<!-- learning-curve:end -->",
+    data = json.loads((ROOT / "results" / record).read_text())
+    found = re.search(rf"<!-- {block}:begin[^>]*-->\n(.*?)\n?<!-- {block}:end -->",
                       (ROOT / "docs" / "guide" / "learning.md").read_text(), re.S)
-    assert block, "docs/guide/learning.md has no generated learning-curve block"
-    assert block.group(1).strip() == markdown_table(record).strip(), (
-        "docs/guide/learning.md's curve differs from results/learning_curve_quick_dev-zen5-2core.json: "
+    assert found, f"docs/guide/learning.md has no generated {block} block"
+    assert found.group(1).strip() == markdown_table(data).strip(), (
+        f"docs/guide/learning.md's {block} block differs from results/{record}: "
         "regenerate it with harness.report.learning_curve_report.markdown_table")
+
+
+def test_the_learning_guide_active_comparison_is_its_record():
+    import json
+
+    from swishbench.harness.report.learning_curve_report import active_markdown
+
+    data = json.loads((ROOT / "results" / "active_poses_quick_dev-zen5-2core.json").read_text())
+    found = re.search(r"<!-- active-poses:begin[^>]*-->\n(.*?)\n?<!-- active-poses:end -->",
+                      (ROOT / "docs" / "guide" / "learning.md").read_text(), re.S)
+    assert found, "docs/guide/learning.md has no generated active-poses block"
+    assert found.group(1).strip() == active_markdown(data).strip(), (
+        "docs/guide/learning.md's active-poses block differs from results/active_poses_quick_dev-zen5-2core.json")

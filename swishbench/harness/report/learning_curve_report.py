@@ -190,7 +190,7 @@ def active_markdown(result: dict) -> str:
                      + " / ".join("-" if v is None else f"{v:.2f}" for v in src) + " |")
     note = (f"{result['test_poses']} test poses; {machine_key(result['machine'])[0]}, commit "
             f"`{str(result['machine'].get('git', {}).get('commit'))[:10]}`, {result['date'][:10]}; "
-            f"{_seconds(result['wall_s'])} in all. " + " ".join(active_summary(result)) + ".")
+            f"{_seconds(result['wall_s'])} in all. " + " ".join(f"{line[0].upper()}{line[1:]}." for line in active_summary(result)))
     return "\n".join(lines) + "\n\n" + note
 
 
