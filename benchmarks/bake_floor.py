@@ -51,6 +51,15 @@ def compare(a: np.ndarray, b: np.ndarray, keep: np.ndarray, seed: int = 0) -> di
             "max_mm": float(1e3 * d.max())}
 
 
+def table(record: dict) -> str:
+    """The record as the learning guide's Markdown table (generated, tested)."""
+    lines = ["| transition frames | against | poses | RMS mm [95 %] | max mm |", "|---:|---|---:|---:|---:|"]
+    for r in record["rows"]:
+        lines.append(f"| {r['transition_frames']} | {r['against']} | {r['poses']} | {r['rms_mm']:.2f} "
+                     f"[{r['rms_ci_mm'][0]:.2f}, {r['rms_ci_mm'][1]:.2f}] | {r['max_mm']:.1f} |")
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", default="quick.toml")

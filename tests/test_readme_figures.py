@@ -88,3 +88,16 @@ def test_the_learning_guide_active_comparison_is_its_record():
     assert found, "docs/guide/learning.md has no generated active-poses block"
     assert found.group(1).strip() == active_markdown(data).strip(), (
         "docs/guide/learning.md's active-poses block differs from results/active_poses_quick_dev-zen5-2core.json")
+
+
+def test_the_learning_guide_bake_floor_is_its_record():
+    import json
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import bake_floor
+
+    data = json.loads((ROOT / "results" / "bake_floor_quick_dev-zen5-2core.json").read_text())
+    found = re.search(r"<!-- bake-floor:begin[^>]*-->\n(.*?)\n?<!-- bake-floor:end -->",
+                      (ROOT / "docs" / "guide" / "learning.md").read_text(), re.S)
+    assert found, "docs/guide/learning.md has no generated bake-floor block"
+    assert found.group(1).strip() == bake_floor.table(data).strip()
