@@ -61,43 +61,39 @@ def test_the_first_use_table_is_the_one_the_records_generate():
         "python benchmarks/first_use.py --table results")
 
 
+def _generated(doc: str, block: str) -> str:
+    """The text between ``<!-- block:begin ... -->`` and ``<!-- block:end -->`` of ``doc``."""
+    found = re.search(rf"<!-- {block}:begin[^>]*-->\n(.*?)\n?<!-- {block}:end -->", (ROOT / doc).read_text(), re.S)
+    assert found, f"{doc} has no generated {block} block"
+    return found.group(1).strip()
+
+
+def _record(name: str) -> dict:
+    import json
+
+    return json.loads((ROOT / "results" / name).read_text())
+
+
 @pytest.mark.parametrize("block, record", [("learning-curve", "learning_curve_quick_dev-zen5-2core.json"),
                                            ("learning-curve-production", "learning_curve_production_dev-zen5-2core.json")])
 def test_the_learning_guide_curves_are_their_records(block, record):
-    import json
-
     from swishbench.harness.report.learning_curve_report import markdown_table
 
-    data = json.loads((ROOT / "results" / record).read_text())
-    found = re.search(rf"<!-- {block}:begin[^>]*-->\n(.*?)\n?<!-- {block}:end -->",
-                      (ROOT / "docs" / "guide" / "learning.md").read_text(), re.S)
-    assert found, f"docs/guide/learning.md has no generated {block} block"
-    assert found.group(1).strip() == markdown_table(data).strip(), (
+    assert _generated("docs/guide/learning.md", block) == markdown_table(_record(record)).strip(), (
         f"docs/guide/learning.md's {block} block differs from results/{record}: "
         "regenerate it with harness.report.learning_curve_report.markdown_table")
 
 
 def test_the_learning_guide_active_comparison_is_its_record():
-    import json
-
     from swishbench.harness.report.learning_curve_report import active_markdown
 
-    data = json.loads((ROOT / "results" / "active_poses_quick_dev-zen5-2core.json").read_text())
-    found = re.search(r"<!-- active-poses:begin[^>]*-->\n(.*?)\n?<!-- active-poses:end -->",
-                      (ROOT / "docs" / "guide" / "learning.md").read_text(), re.S)
-    assert found, "docs/guide/learning.md has no generated active-poses block"
-    assert found.group(1).strip() == active_markdown(data).strip(), (
-        "docs/guide/learning.md's active-poses block differs from results/active_poses_quick_dev-zen5-2core.json")
+    record = _record("active_poses_quick_dev-zen5-2core.json")
+    assert _generated("docs/guide/learning.md", "active-poses") == active_markdown(record).strip()
 
 
 def test_the_learning_guide_bake_floor_is_its_record():
-    import json
-
     sys.path.insert(0, str(ROOT / "benchmarks"))
     import bake_floor
 
-    data = json.loads((ROOT / "results" / "bake_floor_quick_dev-zen5-2core.json").read_text())
-    found = re.search(r"<!-- bake-floor:begin[^>]*-->\n(.*?)\n?<!-- bake-floor:end -->",
-                      (ROOT / "docs" / "guide" / "learning.md").read_text(), re.S)
-    assert found, "docs/guide/learning.md has no generated bake-floor block"
-    assert found.group(1).strip() == bake_floor.table(data).strip()
+    record = _record("bake_floor_quick_dev-zen5-2core.json")
+    assert _generated("docs/guide/learning.md", "bake-floor") == bake_floor.table(record).strip()

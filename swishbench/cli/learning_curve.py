@@ -38,7 +38,7 @@ def learning_curve(
     (or, with --active, compare poses picked where the model is unsure with blind Sobol poses)."""
     from swishbench.config import load_config, select_assets
     from swishbench.errors import SwishbenchError
-    from swishbench.harness.records.schema import LEARNING_CURVE_SCHEMA, validate
+    from swishbench.harness.records.schema import LEARNING_CURVE_SCHEMA
     from swishbench.harness.report.learning_curve_report import curve_plot, curve_table, summary_lines
     from swishbench.pipeline.learn.curve import learning_curve as run_curve
 
@@ -53,11 +53,7 @@ def learning_curve(
     prod = load_config(production) if production else None
     with progress_bar("steps") as bar:
         tasks: dict = {}
-
-        def on_bake(label, done, total):
-            if label not in tasks:
-                tasks[label] = bar.add_task(f"{label} {name}", total=total)
-            bar.update(tasks[label], completed=done, total=total)
+        on_bake = _bake_reporter(bar, tasks, name)
 
         def on_epoch(n, seed, epoch, total):
             key = (n, seed)
@@ -70,44 +66,48 @@ def learning_curve(
 
         result = run_curve(cfg, name, out_dir, sizes=size_list, seeds=seeds, budget_mm=budget_mm, production=prod,
                            bake_progress=on_bake, size_progress=on_epoch)
-    validate(result, LEARNING_CURVE_SCHEMA)
-    out.print(curve_table(result))
-    for line in summary_lines(result):
-        out.print(line)
-    if json_path:
-        json_path.write_text(json.dumps(result, indent=2) + "\n")
-        out.print(f"wrote {json_path}")
-    if plot_path:
-        curve_plot(result, plot_path)
-        out.print(f"wrote {plot_path}")
+    _emit(result, LEARNING_CURVE_SCHEMA, curve_table, summary_lines, curve_plot, json_path, plot_path)
 
 
 def _active(cfg, name, out_dir, rounds, batch, members, json_path, plot_path) -> None:
-    from swishbench.harness.records.schema import ACTIVE_POSES_SCHEMA, validate
+    from swishbench.harness.records.schema import ACTIVE_POSES_SCHEMA
     from swishbench.harness.report.learning_curve_report import active_plot, active_summary, active_table
     from swishbench.pipeline.learn.active import active_poses
 
     with progress_bar("steps") as bar:
         tasks: dict = {}
         steps = bar.add_task(f"rounds of {name}", total=(rounds + 1) * 2 + rounds)
-
-        def on_bake(label, done, total):
-            if label not in tasks:
-                tasks[label] = bar.add_task(f"{label} {name}", total=total)
-            bar.update(tasks[label], completed=done, total=total)
+        on_bake = _bake_reporter(bar, tasks, name)
 
         def on_step(label):
             bar.update(steps, advance=1, description=label)
 
         result = active_poses(cfg, name, out_dir, rounds=rounds, batch=batch, members=members,
                               bake_progress=on_bake, step_progress=on_step)
-    validate(result, ACTIVE_POSES_SCHEMA)
-    out.print(active_table(result))
-    for line in active_summary(result):
+    _emit(result, ACTIVE_POSES_SCHEMA, active_table, active_summary, active_plot, json_path, plot_path)
+
+
+def _bake_reporter(bar, tasks: dict, name: str):
+    """``bake_progress(label, done, total)``: one bar a bake."""
+    def on_bake(label, done, total):
+        if label not in tasks:
+            tasks[label] = bar.add_task(f"{label} {name}", total=total)
+        bar.update(tasks[label], completed=done, total=total)
+
+    return on_bake
+
+
+def _emit(result: dict, schema: dict, table, summary, plot, json_path: Path | None, plot_path: Path | None) -> None:
+    """Validate, print the table and its summary, write the JSON and the plot."""
+    from swishbench.harness.records.schema import validate
+
+    validate(result, schema)
+    out.print(table(result))
+    for line in summary(result):
         out.print(line)
     if json_path:
         json_path.write_text(json.dumps(result, indent=2) + "\n")
         out.print(f"wrote {json_path}")
     if plot_path:
-        active_plot(result, plot_path)
+        plot(result, plot_path)
         out.print(f"wrote {plot_path}")

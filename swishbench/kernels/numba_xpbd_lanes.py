@@ -116,7 +116,9 @@ def _constraints(x, lam, inv_mass, cons, rest_length, alpha_tilde, offsets, iter
 @njit(cache=True, inline="always")
 def _capsule_hits(xr, cap, reach):
     """How many lanes of particle row xr (3, L) are within ``reach`` of their capsule
-    (2, 3, L): the contact test of the full update below, the same arithmetic."""
+    (2, 3, L): the contact test of the full update below, the same arithmetic. Written out
+    again there, not shared: an inline helper returning the shared values made LLVM stop
+    vectorising the contact loop (about 3x slower collisions); the box's test likewise."""
     hits = 0
     for l in range(LANES):
         ax, ay, az = cap[0, 0, l], cap[0, 1, l], cap[0, 2, l]
