@@ -118,7 +118,7 @@ def _capsule_hits(xr, cap, reach):
     """How many lanes of particle row xr (3, L) are within ``reach`` of their capsule
     (2, 3, L): the contact test of the full update below, the same arithmetic. Written out
     again there, not shared: an inline helper returning the shared values made LLVM stop
-    vectorising the contact loop (about 3x slower collisions); the box's test likewise."""
+    vectorising the contact loop (about 3x slower collisions); the box's test is kept so too."""
     hits = 0
     for l in range(LANES):
         ax, ay, az = cap[0, 0, l], cap[0, 1, l], cap[0, 2, l]
