@@ -26,7 +26,7 @@ import numpy as np
 from swishbench.config import load_config
 from swishbench.harness.measure.accuracy import BOOTSTRAP_RESAMPLES
 from swishbench.machine import machine_info
-from swishbench.pipeline.bake.asset import AssetSetup
+from swishbench.pipeline.bake.asset import joint_limits
 from swishbench.pipeline.bake.bakefile import open_bake
 from swishbench.pipeline.bake.job import bake_asset
 from swishbench.pipeline.bake.poses import sample_poses
@@ -68,7 +68,7 @@ def main() -> None:
     args = ap.parse_args()
     cfg = load_config(args.config)
     asset = cfg.asset_names()[0]
-    limits = AssetSetup.build(cfg, asset).limits
+    limits = joint_limits(cfg)
     poses = sample_poses(cfg.poses, limits)
     test = poses.split == 1
     base_frames = cfg.protocol.transition_frames

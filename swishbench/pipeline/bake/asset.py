@@ -40,6 +40,14 @@ def _pool() -> ThreadPoolExecutor:
     return _pool.executor
 
 
+def joint_limits(cfg: Config) -> JointLimits:
+    """The rig's joint limits (what pose sampling needs, without building the cloth)."""
+    rig = cfg.rig
+    twist = rig.twist_deg if not isinstance(rig.twist_deg, list) else [list(p) for p in rig.twist_deg]
+    side = rig.side_deg if not isinstance(rig.side_deg, list) else [list(p) for p in rig.side_deg]
+    return JointLimits.from_degrees(twist, side)
+
+
 @dataclass
 class AssetSetup:
     name: str
@@ -58,9 +66,7 @@ class AssetSetup:
     def build(cls, cfg: Config, name: str) -> "AssetSetup":
         rig = cfg.rig
         skeleton = Skeleton(np.asarray(rig.joint_heights, dtype=np.float64), float(rig.top))
-        twist = rig.twist_deg if not isinstance(rig.twist_deg, list) else [list(p) for p in rig.twist_deg]
-        side = rig.side_deg if not isinstance(rig.side_deg, list) else [list(p) for p in rig.side_deg]
-        limits = JointLimits.from_degrees(twist, side)
+        limits = joint_limits(cfg)
         body, equipment = resolve_asset(cfg, name)
         colliders = RestColliders.build(skeleton, body, equipment)
         game = load_user_mesh(cfg.garment.mesh) if cfg.garment.mesh else tube_mesh(cfg.garment, colliders)

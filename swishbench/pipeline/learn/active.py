@@ -116,7 +116,7 @@ def active_poses(cfg: Config, asset: str, out_dir: Path, rounds: int = 4, batch:
     per-pose errors averaged, so one seed's luck does not decide). ``step_progress(label)``
     after each training."""
     from swishbench.kernels.numpy_runtime import features
-    from swishbench.pipeline.bake.asset import AssetSetup
+    from swishbench.pipeline.bake.asset import joint_limits
     from swishbench.pipeline.bake.job import bake_asset, bake_path
     from swishbench.rig import angles_to_quats
 
@@ -131,7 +131,7 @@ def active_poses(cfg: Config, asset: str, out_dir: Path, rounds: int = 4, batch:
     base_report = bake_asset(cfg, asset, out_dir, resume=True,
                              progress=(lambda d, t: bake_progress("bake", d, t)) if bake_progress else None)
     base_bake = bake_path(out_dir, asset)
-    limits = AssetSetup.build(cfg, asset).limits
+    limits = joint_limits(cfg)
     test = load_eval_set(base_bake)
     if len(test["index"]) < 2:
         raise SwishbenchError(f"{base_bake}: {len(test['index'])} clean test poses; the comparison needs a test set")

@@ -270,7 +270,7 @@ def learning_curve(cfg: Config, asset: str, out_dir: Path, sizes=DEFAULT_SIZES, 
     epoch, epochs)`` per epoch, then once with ``epoch`` "trained" (or "read back" where an
     earlier run's result was found) and ``epochs`` None.
     """
-    from swishbench.pipeline.bake.asset import AssetSetup
+    from swishbench.pipeline.bake.asset import joint_limits
     from swishbench.pipeline.bake.job import bake_asset, bake_path
 
     sizes = sorted({int(s) for s in sizes})
@@ -285,7 +285,7 @@ def learning_curve(cfg: Config, asset: str, out_dir: Path, sizes=DEFAULT_SIZES, 
     base_bake = bake_path(out_dir, asset)
     with open_bake(base_bake) as f:
         base_train = int(np.count_nonzero((f["poses/split"][()] == 0) & (f["sim/flags"][()] == 0)))
-    setup_limits = AssetSetup.build(cfg, asset).limits
+    setup_limits = joint_limits(cfg)
     extra_count = max(int(np.ceil((sizes[-1] - base_train) * (1 + EXTRA_MARGIN))) + 8, 8)
     work = out_dir / "learning_curve" / asset
     work.mkdir(parents=True, exist_ok=True)
