@@ -35,8 +35,8 @@ from swishbench.errors import SwishbenchError
 from swishbench.harness.measure.accuracy import BOOTSTRAP_RESAMPLES
 from swishbench.pipeline.bake.poses import sample_poses
 from swishbench.pipeline.learn import fit as learn
-from swishbench.pipeline.learn.curve import (extra_config, figures, fit_and_evaluate, training_rows, write_json,
-                                             write_pose_file)
+from swishbench.pipeline.learn.curve import (extra_config, figures, fit_and_evaluate, mean_run, training_rows,
+                                             write_json, write_pose_file)
 from swishbench.pipeline.learn.evaluate import load_eval_set
 from swishbench.pipeline.learn.model import file_sha256
 
@@ -191,9 +191,7 @@ def active_poses(cfg: Config, asset: str, out_dir: Path, rounds: int = 4, batch:
                     write_json(path, done)
                 runs.append(done)
             say(f"round {r}: {arm} evaluated")
-            mean = {**runs[0], **{k: np.mean([d[k] for d in runs], axis=0).tolist()
-                                  for k in ("vertex_sq_m2", "pca_vertex_sq_m2")},
-                    "vertex_max_m": np.max([d["vertex_max_m"] for d in runs], axis=0).tolist()}
+            mean = mean_run(runs)
             row[arm] = {"poses": runs[0]["poses"], **figures(mean, test, n_vert),
                         "rmse_seeds_mm": [figures(d, test, n_vert)["rmse_mm"] for d in runs],
                         "vertex_sq": np.asarray(mean["vertex_sq_m2"])}

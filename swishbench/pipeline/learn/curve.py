@@ -197,6 +197,13 @@ def train_size(cfg: Config, pool: dict, order: np.ndarray, n: int, seed: int, te
     return {**result, "from_extra_bake": int(np.count_nonzero(pool["origin"][rows]))}
 
 
+def mean_run(runs: list[dict]) -> dict:
+    """Trainings of one training set (seeds apart) as one: each pose's squared errors averaged
+    over them, its largest error the largest of theirs."""
+    return {**runs[0], **{k: np.mean([r[k] for r in runs], axis=0).tolist() for k in ("vertex_sq_m2", "pca_vertex_sq_m2")},
+            **{k: np.max([r[k] for r in runs], axis=0).tolist() for k in ("vertex_max_m", "pca_vertex_max_m")}}
+
+
 def figures(size: dict, test: dict, n_vert: int) -> dict:
     """A size's test figures (overall and by source, 95 % bootstrap intervals) from its
     per-pose errors."""
@@ -308,7 +315,7 @@ def learning_curve(cfg: Config, asset: str, out_dir: Path, sizes=DEFAULT_SIZES, 
     n_vert = test["positions"].shape[1]
     key = _key(file_sha256(base_bake), file_sha256(extra_bake), cfg, order_seed)
 
-    rows = []
+    rows, vertex_sq = [], []
     for n in sizes:
         runs = []
         for s in range(seeds):
@@ -323,17 +330,17 @@ def learning_curve(cfg: Config, asset: str, out_dir: Path, sizes=DEFAULT_SIZES, 
             elif size_progress:
                 size_progress(n, s, "read back", None)
             runs.append(done)
-        first = runs[0]
-        row = {"poses": n, "components": first["components"], "from_extra_bake": first["from_extra_bake"],
+        mean = mean_run(runs)
+        row = {"poses": n, "components": mean["components"], "from_extra_bake": mean["from_extra_bake"],
                "epochs": [r["epochs"] for r in runs], "train_s": [r["train_s"] for r in runs],
-               **figures(first, test, n_vert)}
+               **figures(mean, test, n_vert)}
         if seeds > 1:
             row["rmse_seeds_mm"] = [figures(r, test, n_vert)["rmse_mm"] for r in runs]
         rows.append(row)
-        rows[-1]["_vertex_sq"] = np.mean([r["vertex_sq_m2"] for r in runs], axis=0)
+        vertex_sq.append(mean["vertex_sq_m2"])
 
-    vertex_sq = np.stack([r.pop("_vertex_sq") for r in rows])
-    fit = bootstrap_fit(np.asarray(sizes, dtype=np.float64), vertex_sq, n_vert, budget_mm) if len(sizes) >= 2 else None
+    fit = bootstrap_fit(np.asarray(sizes, dtype=np.float64), np.asarray(vertex_sq), n_vert, budget_mm) \
+        if len(sizes) >= 2 else None
     cost = seconds_per_pose(cfg, asset, [base_report, extra_report])
     prod = production_estimate(cfg, asset, production, cost) if production is not None else None
     for row in rows:
