@@ -30,7 +30,7 @@ from swishbench.pipeline.bake.asset import joint_limits
 from swishbench.pipeline.bake.bakefile import open_bake
 from swishbench.pipeline.bake.job import bake_asset
 from swishbench.pipeline.bake.poses import sample_poses
-from swishbench.pipeline.learn.curve import extra_config, write_pose_file
+from swishbench.harness.learning.curve import extra_config, write_pose_file
 
 
 def game_positions(path: Path) -> tuple[np.ndarray, np.ndarray]:

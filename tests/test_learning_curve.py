@@ -13,7 +13,7 @@ from rich.console import Console
 from swishbench.errors import SwishbenchError
 from swishbench.pipeline.bake.asset import AssetSetup
 from swishbench.pipeline.bake.poses import sample_poses, sobol_samples
-from swishbench.pipeline.learn import curve
+from swishbench.harness.learning import curve
 
 
 def test_the_power_law_fit_and_its_bootstrap_find_a_planted_exponent():
@@ -68,7 +68,7 @@ def test_the_curve_has_one_test_set_a_row_a_size_and_its_schema(tiny_curve):
     from swishbench.harness.records.schema import LEARNING_CURVE_SCHEMA, validate
     from swishbench.pipeline.learn.evaluate import load_eval_set
 
-    result, out, calls = tiny_curve
+    result, _, calls = tiny_curve
     validate(result, LEARNING_CURVE_SCHEMA)
     test = load_eval_set(result["bakes"]["test_and_base"])
     assert result["test_poses"] == len(test["index"]) >= 2
@@ -140,7 +140,7 @@ def test_too_few_test_poses_is_an_error(tmp_path):
 
 # ----------------------------------------------------------------------------- active poses
 def test_disagreement_is_the_members_spread_in_weight_space():
-    from swishbench.pipeline.learn.active import disagreement
+    from swishbench.harness.learning.active import disagreement
 
     class Fixed:
         def __init__(self, w):
@@ -155,7 +155,7 @@ def test_disagreement_is_the_members_spread_in_weight_space():
 
 
 def test_pick_takes_the_most_uncertain_of_each_cluster():
-    from swishbench.pipeline.learn.active import pick
+    from swishbench.harness.learning.active import pick
 
     rng = np.random.default_rng(2)
     centres = np.array([[0.0, 0.0], [10.0, 0.0], [0.0, 10.0]])
@@ -170,7 +170,7 @@ def test_pick_takes_the_most_uncertain_of_each_cluster():
 
 def test_active_poses_on_the_tiny_asset_and_resumed(tmp_path, monkeypatch):
     from swishbench.harness.records.schema import ACTIVE_POSES_SCHEMA, validate
-    from swishbench.pipeline.learn import active
+    from swishbench.harness.learning import active
 
     cfg = tiny_config()
     result = active.active_poses(cfg, "default_body", tmp_path, rounds=2, batch=4, members=2, candidates=4,

@@ -40,7 +40,7 @@ def learning_curve(
     from swishbench.errors import SwishbenchError
     from swishbench.harness.records.schema import LEARNING_CURVE_SCHEMA
     from swishbench.harness.report.learning_curve_report import curve_plot, curve_table, summary_lines
-    from swishbench.pipeline.learn.curve import learning_curve as run_curve
+    from swishbench.harness.learning.curve import learning_curve as run_curve
 
     try:
         size_list = [int(s) for s in sizes.split(",") if s.strip()]
@@ -72,7 +72,7 @@ def learning_curve(
 def _active(cfg, name, out_dir, rounds, batch, members, json_path, plot_path) -> None:
     from swishbench.harness.records.schema import ACTIVE_POSES_SCHEMA
     from swishbench.harness.report.learning_curve_report import active_plot, active_summary, active_table
-    from swishbench.pipeline.learn.active import active_poses
+    from swishbench.harness.learning.active import active_poses
 
     with progress_bar("steps") as bar:
         tasks: dict = {}

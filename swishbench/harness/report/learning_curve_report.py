@@ -19,6 +19,12 @@ def _seconds(s: float | None) -> str:
     return f"{s:.0f} s" if s < 120 else (f"{s / 60:.1f} min" if s < 7200 else f"{s / 3600:.1f} h")
 
 
+def _machine(machine: dict) -> str:
+    from swishbench.machine import cpu_label
+
+    return f"{cpu_label(machine)}, {machine.get('usable_cores') or machine.get('logical_cores')} cores"
+
+
 def curve_table(result: dict) -> Table:
     """One row a size, at most 80 columns: the RMSE and its interval, by source, the
     largest error, the PCA floor, the bake's cost here and estimated for the production
@@ -122,8 +128,6 @@ def curve_plot(result: dict, path: Path) -> Path:
 def markdown_table(result: dict) -> str:
     """The curve as a Markdown table, with the fit and the machine (the manual's figure of
     record is generated so from the result file)."""
-    from swishbench.harness.history.store import machine_key
-
     lines = ["| training poses | RMSE mm [95 %] | animation | Sobol | max mm | PCA floor mm | bake here |",
              "|---:|---:|---:|---:|---:|---:|---:|"]
     for row in result["sizes"]:
@@ -133,7 +137,7 @@ def markdown_table(result: dict) -> str:
                      + f" | {row['max_mm']:.1f} | {row['pca_floor_mm']:.2f} | {_seconds(row['bake_pose_s'])} |")
     fit = result.get("power_law")
     notes = [f"{result['test_poses']} test poses (" + ", ".join(f"{v} {k}" for k, v in result["test_by_source"].items())
-             + f"); {machine_key(result['machine'])[0]}, commit `{str(result['machine'].get('git', {}).get('commit'))[:10]}`, "
+             + f"); {_machine(result['machine'])}, commit `{str(result['machine'].get('git', {}).get('commit'))[:10]}`, "
              + f"{result['date'][:10]}; the whole curve {_seconds(result['wall_s'])}."]
     if fit:
         notes.append(f"Power law: RMSE = {fit['a_mm']:.3g} mm x poses^-{fit['b']:.3f}, exponent 95 % {_ci(fit['b_ci'])}.")
@@ -178,8 +182,6 @@ def active_summary(result: dict) -> list[str]:
 
 
 def active_markdown(result: dict) -> str:
-    from swishbench.harness.history.store import machine_key
-
     lines = ["| round | poses (active / Sobol) | active RMSE mm | Sobol RMSE mm | active - Sobol [95 %] | Sobol test poses: active / Sobol |",
              "|---:|---:|---:|---:|---:|---:|"]
     for row in result["rounds"]:
@@ -188,7 +190,7 @@ def active_markdown(result: dict) -> str:
         lines.append(f"| {row['round']} | {a['poses']} / {s['poses']} | {a['rmse_mm']:.2f} {_ci(a['rmse_ci_mm'])} | "
                      f"{s['rmse_mm']:.2f} {_ci(s['rmse_ci_mm'])} | {d['mm']:+.2f} {_ci(d['ci_mm'])} | "
                      + " / ".join("-" if v is None else f"{v:.2f}" for v in src) + " |")
-    note = (f"{result['test_poses']} test poses; {machine_key(result['machine'])[0]}, commit "
+    note = (f"{result['test_poses']} test poses; {_machine(result['machine'])}, commit "
             f"`{str(result['machine'].get('git', {}).get('commit'))[:10]}`, {result['date'][:10]}; "
             f"{_seconds(result['wall_s'])} in all. " + " ".join(f"{line[0].upper()}{line[1:]}." for line in active_summary(result)))
     return "\n".join(lines) + "\n\n" + note

@@ -137,7 +137,7 @@ def training_rows(path: Path) -> dict:
                 "offsets": read_rows(f["game/offsets"], idx).astype(np.float64).reshape(len(idx), -1)}
 
 
-def _pool(base_bake: Path, extra_bake: Path) -> dict:
+def training_pool(base_bake: Path, extra_bake: Path) -> dict:
     """Clean training poses of both bakes, and where each came from (0 the asset's bake, 1
     the extra one)."""
     parts = [training_rows(base_bake), training_rows(extra_bake)]
@@ -146,7 +146,7 @@ def _pool(base_bake: Path, extra_bake: Path) -> dict:
             "origin": np.concatenate([np.full(len(p["rotations"]), k, dtype=np.int8) for k, p in enumerate(parts)])}
 
 
-def _mesh_model(base_bake: Path, pca: learn.PCA, net: learn.Network, asset: str, top: float) -> SwishModel:
+def mesh_model(base_bake: Path, pca: learn.PCA, net: learn.Network, asset: str, top: float) -> SwishModel:
     """A model of the mesh only (no normal-map database): what the vertex error needs."""
     with open_bake(base_bake) as f:
         mesh = {"rest": f["game/rest"][()].astype(np.float64), "faces": f["game/faces"][()],
@@ -178,7 +178,7 @@ def fit_and_evaluate(cfg: Config, rotations: np.ndarray, offsets: np.ndarray, se
     net = learn.train_network(rotations, pca.project(offsets), lc,
                               progress=(lambda e, tr, va: progress(e, lc.epochs)) if progress else None)
     train_s = time.perf_counter() - t0
-    model = _mesh_model(base_bake, pca, net, asset, float(cfg.rig.top))
+    model = mesh_model(base_bake, pca, net, asset, float(cfg.rig.top))
     q = test["rotations"]
     true_w = (test["offsets"].reshape(len(q), -1) - pca.mean) @ pca.basis.T
     net_sq, net_max = _vertex_errors(rt.deform(net.predict(q), q, model)[0], test["positions"])
@@ -268,6 +268,32 @@ def production_estimate(cfg: Config, asset: str, production: Config, cost: dict)
             "how": "this machine's cost scaled by the solver's work: sim vertices x substeps x frames"}
 
 
+def curve_pool(cfg: Config, asset: str, out_dir: Path, largest: int, bake_progress: Callable | None = None):
+    """(the asset's bake report, the extra bake's report, the pool of clean training poses
+    of both) for a curve up to ``largest`` poses, baking what is missing."""
+    from swishbench.pipeline.bake.asset import joint_limits
+    from swishbench.pipeline.bake.job import bake_asset, bake_path
+
+    base_report = bake_asset(cfg, asset, out_dir, resume=True,
+                             progress=(lambda d, t: bake_progress("bake", d, t)) if bake_progress else None)
+    base_bake = bake_path(out_dir, asset)
+    with open_bake(base_bake) as f:
+        base_train = int(np.count_nonzero((f["poses/split"][()] == 0) & (f["sim/flags"][()] == 0)))
+    extra_count = max(int(np.ceil((largest - base_train) * (1 + EXTRA_MARGIN))) + 8, 8)
+    work = Path(out_dir) / "learning_curve" / asset
+    work.mkdir(parents=True, exist_ok=True)
+    pose_file = (work / f"extra_poses_{extra_count}.csv").resolve()
+    write_pose_file(pose_file, extra_pose_angles(cfg, joint_limits(cfg), extra_count))
+    extra_report = bake_asset(extra_config(cfg, pose_file), asset, work / f"extra_{extra_count}", resume=True,
+                              progress=(lambda d, t: bake_progress("bake extra poses", d, t)) if bake_progress else None)
+    pool = training_pool(base_bake, bake_path(work / f"extra_{extra_count}", asset))
+    if len(pool["rotations"]) < largest:
+        raise SwishbenchError(
+            f"learning curve: {len(pool['rotations'])} clean training poses baked ({base_train} in {base_bake}, the "
+            f"rest in {extra_report.path}), fewer than the largest size {largest}: too many poses were flagged")
+    return base_report, extra_report, pool
+
+
 def learning_curve(cfg: Config, asset: str, out_dir: Path, sizes=DEFAULT_SIZES, seeds: int = 1,
                    budget_mm: float | None = None, order_seed: int = 0, production: Config | None = None,
                    bake_progress: Callable | None = None, size_progress: Callable | None = None) -> dict:
@@ -277,9 +303,6 @@ def learning_curve(cfg: Config, asset: str, out_dir: Path, sizes=DEFAULT_SIZES, 
     epoch, epochs)`` per epoch, then once with ``epoch`` "trained" (or "read back" where an
     earlier run's result was found) and ``epochs`` None.
     """
-    from swishbench.pipeline.bake.asset import joint_limits
-    from swishbench.pipeline.bake.job import bake_asset, bake_path
-
     sizes = sorted({int(s) for s in sizes})
     if not sizes or sizes[0] < 4:
         raise SwishbenchError(f"learning curve: sizes must be training-pose counts >= 4, got {sizes}")
@@ -287,27 +310,11 @@ def learning_curve(cfg: Config, asset: str, out_dir: Path, sizes=DEFAULT_SIZES, 
         raise SwishbenchError(f"learning curve: seeds must be >= 1, got {seeds}")
     out_dir = Path(out_dir)
     t0 = time.perf_counter()
-    base_report = bake_asset(cfg, asset, out_dir, resume=True,
-                             progress=(lambda d, t: bake_progress("bake", d, t)) if bake_progress else None)
-    base_bake = bake_path(out_dir, asset)
-    with open_bake(base_bake) as f:
-        base_train = int(np.count_nonzero((f["poses/split"][()] == 0) & (f["sim/flags"][()] == 0)))
-    setup_limits = joint_limits(cfg)
-    extra_count = max(int(np.ceil((sizes[-1] - base_train) * (1 + EXTRA_MARGIN))) + 8, 8)
+    base_report, extra_report, pool = curve_pool(cfg, asset, out_dir, sizes[-1], bake_progress)
+    base_bake, extra_bake = base_report.path, extra_report.path
+    base_train = int(np.count_nonzero(pool["origin"] == 0))
+    extra_count = int(extra_report.poses)
     work = out_dir / "learning_curve" / asset
-    work.mkdir(parents=True, exist_ok=True)
-    pose_file = (work / f"extra_poses_{extra_count}.csv").resolve()
-    write_pose_file(pose_file, extra_pose_angles(cfg, setup_limits, extra_count))
-    extra_cfg = extra_config(cfg, pose_file)
-    extra_dir = work / f"extra_{extra_count}"
-    extra_report = bake_asset(extra_cfg, asset, extra_dir, resume=True,
-                              progress=(lambda d, t: bake_progress("bake extra poses", d, t)) if bake_progress else None)
-    extra_bake = bake_path(extra_dir, asset)
-    pool = _pool(base_bake, extra_bake)
-    if len(pool["rotations"]) < sizes[-1]:
-        raise SwishbenchError(
-            f"learning curve: {len(pool['rotations'])} clean training poses baked ({base_train} in {base_bake}, the "
-            f"rest in {extra_bake}), fewer than the largest size {sizes[-1]}: too many poses were flagged")
     order = np.random.default_rng([order_seed, 11]).permutation(len(pool["rotations"]))
     test = load_eval_set(base_bake)
     if len(test["index"]) < 2:

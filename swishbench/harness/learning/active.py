@@ -33,9 +33,8 @@ import numpy as np
 from swishbench.config import Config
 from swishbench.errors import SwishbenchError
 from swishbench.harness.measure.accuracy import BOOTSTRAP_RESAMPLES
-from swishbench.pipeline.bake.poses import sample_poses
 from swishbench.pipeline.learn import fit as learn
-from swishbench.pipeline.learn.curve import (extra_config, figures, fit_and_evaluate, mean_run, training_rows,
+from swishbench.harness.learning.curve import (extra_config, figures, fit_and_evaluate, mean_run, training_rows,
                                              write_json, write_pose_file)
 from swishbench.pipeline.learn.evaluate import load_eval_set
 from swishbench.pipeline.learn.model import file_sha256
@@ -94,7 +93,7 @@ def _bake_poses(cfg: Config, asset: str, angles: np.ndarray, folder: Path, progr
     return rows
 
 
-def _paired_difference(a_sq: np.ndarray, b_sq: np.ndarray, n_vert: int, seed: int = 0) -> dict:
+def paired_difference(a_sq: np.ndarray, b_sq: np.ndarray, n_vert: int, seed: int = 0) -> dict:
     """RMSE(a) - RMSE(b) [mm] and its 95 % paired bootstrap interval over the test poses."""
     rmse = lambda sq, rows: 1e3 * np.sqrt(sq[rows].mean() / n_vert)  # noqa: E731
     every = np.arange(len(a_sq))
@@ -195,7 +194,7 @@ def active_poses(cfg: Config, asset: str, out_dir: Path, rounds: int = 4, batch:
             row[arm] = {"poses": runs[0]["poses"], **figures(mean, test, n_vert),
                         "rmse_seeds_mm": [figures(d, test, n_vert)["rmse_mm"] for d in runs],
                         "vertex_sq": np.asarray(mean["vertex_sq_m2"])}
-        row["difference"] = _paired_difference(row["active"].pop("vertex_sq"), row["sobol"].pop("vertex_sq"), n_vert)
+        row["difference"] = paired_difference(row["active"].pop("vertex_sq"), row["sobol"].pop("vertex_sq"), n_vert)
         rows.append(row)
     from swishbench.machine import machine_info
 
