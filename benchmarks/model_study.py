@@ -32,12 +32,12 @@ from swishbench.pipeline.learn.evaluate import load_eval_set
 
 VARIANTS = {
     "baseline": {},
-    "wider (256, 256)": {"hidden": [256, 256]},
-    "narrower (64, 64)": {"hidden": [64, 64]},
-    "deeper (128, 128, 128)": {"hidden": [128, 128, 128]},
+    "wider 256x2": {"hidden": [256, 256]},
+    "narrower 64x2": {"hidden": [64, 64]},
+    "deeper 128x3": {"hidden": [128, 128, 128]},
     "weight decay 1e-4": {"weight_decay": 1e-4},
     "learning rate 1e-3": {"learning_rate": 1e-3},
-    "patience 300, 3000 epochs": {"patience": 300, "epochs": 3000},
+    "patience 300 (3000 epochs)": {"patience": 300, "epochs": 3000},
     "tanh": {"activation": "tanh"},
 }
 
@@ -99,6 +99,9 @@ def main() -> None:
     n_vert = test["positions"].shape[1]
     order = np.random.default_rng([0, 11]).permutation(len(pool["rotations"]))
     names = [v for v in args.variants.split(",") if v]
+    unknown = [v for v in names if v not in VARIANTS]
+    if unknown:
+        raise SystemExit(f"--variants: unknown {unknown}; known: {', '.join(VARIANTS)}")
     rows, models = [], {}
     for n in sizes:
         idx = np.sort(order[:n])
