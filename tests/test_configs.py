@@ -3,6 +3,7 @@ found by their names alone; the paths from before the split load for one release
 warning; the gate finds a tree's accepted regressions in either layout."""
 
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -100,7 +101,7 @@ def test_bare_names_and_new_paths_resolve_without_a_warning(monkeypatch):
 
 
 def test_a_file_in_the_current_directory_comes_before_a_shipped_name(tmp_path, monkeypatch):
-    text = (SHIPPED / "assets" / "quick.toml").read_text().replace("batch = 32", "batch = 7")
+    text = re.sub(r"(?m)^batch = \d+", "batch = 7", (SHIPPED / "assets" / "quick.toml").read_text(), count=1)
     (tmp_path / "quick.toml").write_text(text)
     monkeypatch.chdir(tmp_path)
     assert load_config("quick.toml").bake.batch == 7
@@ -138,7 +139,7 @@ def test_an_old_path_into_another_tree_gets_that_trees_file(tmp_path):
     tree = tmp_path / "swishbench" / "bench_configs"
     (tree / "assets").mkdir(parents=True)
     (tree / "scenes").mkdir()
-    quick = (SHIPPED / "assets" / "quick.toml").read_text().replace("batch = 32", "batch = 5")
+    quick = re.sub(r"(?m)^batch = \d+", "batch = 5", (SHIPPED / "assets" / "quick.toml").read_text(), count=1)
     (tree / "assets" / "quick.toml").write_text(quick)
     shutil.copy(SHIPPED / "scenes" / "one_player.toml", tree / "scenes" / "one_player.toml")
     with pytest.warns(MovedSpecWarning, match=moved_message(tree / "quick.toml", tree / "assets" / "quick.toml")):

@@ -97,3 +97,11 @@ def test_the_learning_guide_bake_floor_is_its_record():
 
     record = _record("bake_floor_quick_dev-zen5-2core.json")
     assert _generated("docs/guide/learning.md", "bake-floor") == bake_floor.table(record).strip()
+
+
+def test_the_learning_guide_model_study_is_its_record():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import model_study
+
+    record = _record("model_study_quick_dev-zen5-2core.json")
+    assert _generated("docs/guide/learning.md", "model-study") == model_study.table(record).strip()
