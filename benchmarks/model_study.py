@@ -43,14 +43,15 @@ VARIANTS = {
 
 
 def inference_us(models: dict, players: int, rounds: int, calls: int) -> dict:
-    """Per player [us] of numba float32 inference for each model, interleaved over rounds."""
+    """Per player [us] of numba float32 inference (the runtime's stage alone, host wall clock)
+    for each model, interleaved over rounds."""
     rts = {}
     for name, model in models.items():
-        rt = build_runtime(model, "numba:cpu", players, "float32", layout=Layout(players, 0, 0))
+        rt = build_runtime(model, "numba:cpu", players, "float32", layout=Layout(players, players, 0))
         q = np.random.default_rng(0).normal(size=(players, 4, 4))
         rt.set_rotations(q / np.linalg.norm(q, axis=-1, keepdims=True))
         for _ in range(20):
-            rt.frame()
+            rt.inference()
         rts[name] = rt
     samples = {name: [] for name in models}
     for _ in range(rounds):
@@ -58,7 +59,7 @@ def inference_us(models: dict, players: int, rounds: int, calls: int) -> dict:
             times = []
             for _ in range(calls):
                 t0 = time.perf_counter()
-                rt.frame()
+                rt.inference()
                 times.append(time.perf_counter() - t0)
             samples[name].append(statistics.median(times) * 1e6 / players)
     return {name: {"median_us": statistics.median(v), "rounds_us": v} for name, v in samples.items()}
