@@ -39,6 +39,12 @@ VARIANTS = {
     "learning rate 1e-3": {"learning_rate": 1e-3},
     "patience 300 (3000 epochs)": {"patience": 300, "epochs": 3000},
     "tanh": {"activation": "tanh"},
+    "trajectory validation": {"val_split": "trajectory"},
+    "cosine schedule": {"schedule": "cosine"},
+    "standardized loss": {"loss": "standardized"},
+    "ensemble of 2": {"ensemble": 2},
+    "ensemble of 4": {"ensemble": 4},
+    "deeper 128x3 + decay 1e-4": {"hidden": [128, 128, 128], "weight_decay": 1e-4},
 }
 
 
@@ -112,7 +118,7 @@ def main() -> None:
             runs, nets = [], []
             for s in range(args.seeds):
                 done, (pca, net) = fit_and_evaluate(c, pool["rotations"][idx], pool["offsets"][idx], cfg.learn.seed + s,
-                                                    test, base_bake, asset)
+                                                    test, base_bake, asset, trajectory=pool["trajectory"][idx])
                 runs.append(done)
                 nets.append((pca, net))
             runs_of[name] = mean_run(runs)

@@ -192,6 +192,15 @@ class LearnConfig(Strict):
     weight_decay: NonNegFloat = 0.0
     batch: int = Field(64, ge=1)
     val_fraction: float = Field(0.15, gt=0.0, lt=0.9, description="training poses held out for early stopping")
+    val_split: Literal["pose", "trajectory"] = Field(
+        "pose", description="hold out single poses, or whole trajectories (an animation's frames together)")
+    schedule: Literal["plateau", "cosine"] = Field(
+        "plateau", description="learning rate: halved on a validation plateau, or cosine-annealed over the epochs")
+    loss: Literal["vertex", "standardized"] = Field(
+        "vertex", description="squared error in vertex space (one scale for every PCA weight), or on each weight "
+                              "standardised to unit variance (equal weight per component)")
+    ensemble: int = Field(1, ge=1, le=16, description="networks averaged, stored as one block-diagonal network "
+                                                      "(its inference costs as a network that many times wider)")
     seed: int = 0
     database_size: int = Field(128, ge=1, le=65536, description="normal maps kept in the database")
     vq_block: int = Field(4, ge=1, le=64, description="VQ block edge [texels]")

@@ -204,3 +204,58 @@ def test_wrong_shapes_and_slightly_off_norms(tiny_model):
         rt.inference(np.ones((3, 4)), model)
     q = random_rotations(np.random.default_rng(10), 4) * (1 + 5e-4)  # within tolerance: normalised
     np.testing.assert_allclose(rt.inference(q, model), rt.inference(q / (1 + 5e-4), model), atol=1e-12)
+
+
+@pytest.mark.parametrize("hidden,activation", [([8], "elu"), ([8, 6], "tanh"), ([5, 7, 4], "silu")])
+def test_an_ensemble_stored_block_diagonally_predicts_its_members_mean(hidden, activation):
+    rng = np.random.default_rng(len(hidden))
+    widths = [12, *hidden, 3]
+    members = [[rng.normal(size=(widths[k + 1], widths[k])) for k in range(len(widths) - 1)] for _ in range(3)]
+    biases = [[rng.normal(size=widths[k + 1]) for k in range(len(widths) - 1)] for _ in range(3)]
+    x = rng.normal(size=(17, 12))
+    w, b = learn.block_diagonal(members, biases)
+    assert [a.shape[0] for a in w[:-1]] == [3 * h for h in hidden]
+    mean = np.mean([rt.mlp(x, mw, mb, activation) for mw, mb in zip(members, biases)], axis=0)
+    np.testing.assert_allclose(rt.mlp(x, w, b, activation), mean, rtol=1e-12, atol=1e-12)
+
+
+def test_a_per_component_scale_folds_into_the_last_layer():
+    rng = np.random.default_rng(4)
+    w = [rng.normal(size=(6, 12)), rng.normal(size=(4, 6))]
+    b = [rng.normal(size=6), rng.normal(size=4)]
+    scale = np.array([0.5, 2.0, 1e-3, 0.25])
+    x = rng.normal(size=(9, 12))
+    fw, fb, s = learn.fold_output_scale(w, b, scale)
+    np.testing.assert_allclose(rt.mlp(x, fw, fb, "elu") * s, rt.mlp(x, w, b, "elu") * scale, rtol=1e-12)
+    same_w, same_b, s1 = learn.fold_output_scale(w, b, np.full(4, 0.3))
+    assert s1 == 0.3 and all(a is c for a, c in zip(same_w + same_b, w + b))
+
+
+def test_trajectory_validation_holds_out_whole_trajectories():
+    groups = np.repeat(np.arange(30), np.random.default_rng(5).integers(1, 9, 30))
+    cfg = LearnConfig(val_split="trajectory", val_fraction=0.2, seed=1)
+    val, train = learn.validation_split(len(groups), cfg, groups)
+    assert not set(groups[val]) & set(groups[train])
+    assert np.array_equal(np.sort(np.concatenate([val, train])), np.arange(len(groups)))
+    assert 0.2 * len(groups) <= len(val) < 0.2 * len(groups) + 8
+    with pytest.raises(Exception, match="trajectory ids"):
+        learn.validation_split(len(groups), cfg, None)
+    by_pose, _ = learn.validation_split(len(groups), cfg.model_copy(update={"val_split": "pose"}), groups)
+    assert set(groups[by_pose]) & set(groups[np.setdiff1d(np.arange(len(groups)), by_pose)])
+
+
+@pytest.mark.parametrize("update", [{"ensemble": 2}, {"loss": "standardized"}, {"schedule": "cosine"}])
+def test_each_learn_setting_trains_a_network_that_fits(update):
+    rng = np.random.default_rng(6)
+    q, y = synthetic(rng, 300)
+    y = y * np.array([1.0, 10.0, 0.1, 1.0, 3.0, 0.3])  # components of different spread
+    cfg = LearnConfig(hidden=[32, 32], epochs=150, patience=40, seed=2, batch=64)
+    base, net = learn.train_network(q, y, cfg), learn.train_network(q, y, cfg.model_copy(update=update))
+    q_test, y_test = synthetic(rng, 200)
+    y_test = y_test * np.array([1.0, 10.0, 0.1, 1.0, 3.0, 0.3])
+    pred = net.predict(q_test)
+    assert np.isfinite(pred).all()
+    assert np.sqrt(np.mean((pred - y_test) ** 2)) / y_test.std() < 0.1
+    assert not np.array_equal(pred, base.predict(q_test))  # the setting took effect
+    if "ensemble" in update:
+        assert net.net_weights[0].shape[0] == 2 * 32

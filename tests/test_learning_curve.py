@@ -212,3 +212,19 @@ def test_the_active_command_writes_its_table_json_and_plot(tmp_path):
     assert json.loads((tmp_path / "a.json").read_text())["schema"] == "swishbench.active_poses/1"
     assert (tmp_path / "a.png").read_bytes()[:4] == b"\x89PNG"
     assert "after 1 rounds of 4 poses" in res.output
+
+
+def test_joined_bakes_keep_their_trajectories_apart():
+    from swishbench.harness.learning.curve import join_rows
+
+    rng = np.random.default_rng(3)
+    parts = [{"rotations": rng.normal(size=(n, 4, 4)), "offsets": rng.normal(size=(n, 6)),
+              "trajectory": np.sort(rng.integers(0, t, n))} for n, t in ((10, 4), (7, 3), (5, 5))]
+    joined = join_rows(parts)
+    starts = np.cumsum([0] + [len(p["trajectory"]) for p in parts])
+    ids = [set(joined["trajectory"][a:b]) for a, b in zip(starts[:-1], starts[1:])]
+    assert not (ids[0] & ids[1]) and not (ids[0] & ids[2]) and not (ids[1] & ids[2])
+    for p, a, b in zip(parts, starts[:-1], starts[1:]):
+        np.testing.assert_array_equal(joined["offsets"][a:b], p["offsets"])
+        # the same grouping within a part
+        np.testing.assert_array_equal(np.diff(joined["trajectory"][a:b]) == 0, np.diff(p["trajectory"]) == 0)

@@ -52,7 +52,7 @@ def learn_table(report: dict) -> Table:
     table.title = f"Learning report: {report['asset']} ({report['training_poses']} training poses)"
     extra = [
         ("training vertex RMSE, SwishNet (mm)", f"{report['train_rmse_mm']:.3f}", ""),
-        ("validation vertex RMSE, SwishNet (mm)", f"{report['val_rmse_mm']:.3f}", ""),
+        ("validation vertex RMSE, SwishNet (mm)", "-" if report["val_rmse_mm"] is None else f"{report['val_rmse_mm']:.3f}", ""),
         ("epochs (best)", f"{report['epochs']} ({report['best_epoch']})", ""),
         ("explained variance at K = " + ", ".join(report["explained_variance"]),
          ", ".join(f"{100 * v:.2f}" for v in report["explained_variance"].values()) + " %", ""),

@@ -34,7 +34,7 @@ from swishbench.config import Config
 from swishbench.errors import SwishbenchError
 from swishbench.harness.measure.accuracy import BOOTSTRAP_RESAMPLES
 from swishbench.pipeline.learn import fit as learn
-from swishbench.harness.learning.curve import (extra_config, figures, fit_and_evaluate, mean_run, training_rows,
+from swishbench.harness.learning.curve import (extra_config, figures, fit_and_evaluate, join_rows, mean_run, training_rows,
                                              write_json, write_pose_file)
 from swishbench.pipeline.learn.evaluate import load_eval_set
 from swishbench.pipeline.learn.model import file_sha256
@@ -149,7 +149,7 @@ def active_poses(cfg: Config, asset: str, out_dir: Path, rounds: int = 4, batch:
                         progress_of("bake Sobol poses"))
     # Active arm: candidates from the stream past the Sobol arm's points, fresh each round.
     first_candidate = rounds * batch
-    arms = {"active": {k: base[k] for k in ("rotations", "offsets")}, "sobol": None}
+    arms = {"active": base, "sobol": None}
     reports = [base_report, sobol["report"]]
     rows = []
     for r in range(rounds + 1):
@@ -162,7 +162,8 @@ def active_poses(cfg: Config, asset: str, out_dir: Path, rounds: int = 4, batch:
                 k = min(cfg.learn.components, len(current["rotations"]))
                 pca = learn.fit_pca(current["offsets"], k)
                 nets = [learn.train_network(current["rotations"], pca.project(current["offsets"]),
-                                            cfg.learn.model_copy(update={"components": k, "seed": cfg.learn.seed + 1000 + m}))
+                                            cfg.learn.model_copy(update={"components": k, "seed": cfg.learn.seed + 1000 + m}),
+                                            groups=current["trajectory"])
                         for m in range(members)]
                 say(f"round {r}: ensemble of {members} trained")
                 cand = sobol_stream(cfg, limits, first_candidate + (r - 1) * candidates * batch, candidates * batch)
@@ -174,9 +175,9 @@ def active_poses(cfg: Config, asset: str, out_dir: Path, rounds: int = 4, batch:
                     scores, [0.5, 0.9, 0.99]).tolist()})
             baked = _bake_poses(cfg, asset, picked, work / f"round_{r}", progress_of(f"bake round {r}"))
             reports.append(baked["report"])
-            arms["active"] = {k: np.concatenate([arms["active"][k], baked[k]]) for k in ("rotations", "offsets")}
+            arms["active"] = join_rows([arms["active"], baked])
         take = r * batch
-        arms["sobol"] = {k: np.concatenate([base[k], sobol[k][:take]]) for k in ("rotations", "offsets")}
+        arms["sobol"] = join_rows([base, {k: sobol[k][:take] for k in ("rotations", "offsets", "trajectory")}])
         row = {"round": r}
         for arm in ("active", "sobol"):
             runs = []
@@ -186,7 +187,7 @@ def active_poses(cfg: Config, asset: str, out_dir: Path, rounds: int = 4, batch:
                     done = json.loads(path.read_text())
                 else:
                     done, _ = fit_and_evaluate(cfg, arms[arm]["rotations"], arms[arm]["offsets"], cfg.learn.seed + seed,
-                                               test, base_bake, asset)
+                                               test, base_bake, asset, trajectory=arms[arm]["trajectory"])
                     write_json(path, done)
                 runs.append(done)
             say(f"round {r}: {arm} evaluated")

@@ -130,19 +130,29 @@ def bootstrap_fit(sizes: np.ndarray, vertex_sq: np.ndarray, n_vert: int, budget_
 
 
 def training_rows(path: Path) -> dict:
-    """A bake's clean training poses: rotations (T, 4, 4) and offsets (T, 3N), float64."""
+    """A bake's clean training poses: rotations (T, 4, 4) and offsets (T, 3N), float64, and
+    their trajectory ids (T,)."""
     with open_bake(path) as f:
         idx = np.flatnonzero((f["poses/split"][()] == 0) & (f["sim/flags"][()] == 0))
         return {"rotations": read_rows(f["poses/rotations"], idx).astype(np.float64),
-                "offsets": read_rows(f["game/offsets"], idx).astype(np.float64).reshape(len(idx), -1)}
+                "offsets": read_rows(f["game/offsets"], idx).astype(np.float64).reshape(len(idx), -1),
+                "trajectory": read_rows(f["poses/trajectory"], idx).astype(np.int64)}
+
+
+def join_rows(parts: list[dict]) -> dict:
+    """Training rows of several bakes as one set; each bake's trajectory ids moved past the
+    previous bakes', so trajectories of different bakes stay apart."""
+    shift = np.cumsum([0] + [int(p["trajectory"].max(initial=-1)) + 1 for p in parts[:-1]])
+    return {"rotations": np.concatenate([p["rotations"] for p in parts]),
+            "offsets": np.concatenate([p["offsets"] for p in parts]),
+            "trajectory": np.concatenate([p["trajectory"] + d for p, d in zip(parts, shift)])}
 
 
 def training_pool(base_bake: Path, extra_bake: Path) -> dict:
     """Clean training poses of both bakes, and where each came from (0 the asset's bake, 1
     the extra one)."""
     parts = [training_rows(base_bake), training_rows(extra_bake)]
-    return {"rotations": np.concatenate([p["rotations"] for p in parts]),
-            "offsets": np.concatenate([p["offsets"] for p in parts]),
+    return {**join_rows(parts),
             "origin": np.concatenate([np.full(len(p["rotations"]), k, dtype=np.int8) for k, p in enumerate(parts)])}
 
 
@@ -166,17 +176,19 @@ def _vertex_errors(positions: np.ndarray, truth: np.ndarray) -> tuple[list, list
 
 
 def fit_and_evaluate(cfg: Config, rotations: np.ndarray, offsets: np.ndarray, seed: int, test: dict,
-                     base_bake: Path, asset: str, progress: Callable | None = None) -> tuple[dict, tuple]:
-    """PCA (K capped at the poses) and SwishNet on these training poses, with the config's
-    learn settings and ``seed``; their per-pose errors on ``test`` (network and PCA floor),
-    and (pca, network)."""
+                     base_bake: Path, asset: str, progress: Callable | None = None,
+                     trajectory: np.ndarray | None = None) -> tuple[dict, tuple]:
+    """PCA (K capped at the poses) and SwishNet on these training poses (``trajectory``:
+    their trajectory ids, for ``val_split = "trajectory"``), with the config's learn settings
+    and ``seed``; their per-pose errors on ``test`` (network and PCA floor), and (pca, network)."""
     n = len(rotations)
     k = min(cfg.learn.components, n)
     lc = cfg.learn.model_copy(update={"components": k, "seed": seed})
     t0 = time.perf_counter()
     pca = learn.fit_pca(offsets, k)
     net = learn.train_network(rotations, pca.project(offsets), lc,
-                              progress=(lambda e, tr, va: progress(e, lc.epochs)) if progress else None)
+                              progress=(lambda e, tr, va: progress(e, lc.epochs)) if progress else None,
+                              groups=trajectory)
     train_s = time.perf_counter() - t0
     model = mesh_model(base_bake, pca, net, asset, float(cfg.rig.top))
     q = test["rotations"]
@@ -193,7 +205,7 @@ def train_size(cfg: Config, pool: dict, order: np.ndarray, n: int, seed: int, te
     """Train on the first ``n`` poses of ``order`` and evaluate on ``test``."""
     rows = np.sort(order[:n])
     result, _ = fit_and_evaluate(cfg, pool["rotations"][rows], pool["offsets"][rows], seed, test, base_bake, asset,
-                                 progress)
+                                 progress, pool["trajectory"][rows])
     return {**result, "from_extra_bake": int(np.count_nonzero(pool["origin"][rows]))}
 
 

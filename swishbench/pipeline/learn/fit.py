@@ -67,30 +67,107 @@ def _torch_activation(name: str):
     return {"elu": nn.ELU, "relu": nn.ReLU, "gelu": nn.GELU, "tanh": nn.Tanh, "silu": nn.SiLU}[name]()
 
 
-def train_network(rotations: np.ndarray, targets: np.ndarray, cfg: LearnConfig, progress=None) -> Network:
-    """Fit SwishNet: rotations (T, 4, 4) -> targets (T, K), early-stopped on a validation split.
+def validation_split(n: int, cfg: LearnConfig, groups: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(validation, training) row indices of ``n`` training poses.
 
-    The targets are scaled by one global factor (not per component), so the loss stays
-    proportional to the vertex error: with an orthonormal basis, |dw|^2 = |d offsets|^2.
-    ``progress(epoch, train_loss, val_loss)`` is called every epoch.
+    ``val_split = "pose"`` holds out ``val_fraction`` of the poses at random. ``"trajectory"``
+    holds out whole trajectories (``groups``: one id per pose; an animation's frames share
+    one) until ``val_fraction`` of the poses are held out, so early stopping is judged on
+    motions the network has not seen, as the test set is.
     """
+    rng = np.random.default_rng([cfg.seed, 2])
+    n_val = max(1, int(round(cfg.val_fraction * n)))
+    if cfg.val_split == "trajectory":
+        if groups is None:
+            raise SwishbenchError('learn.val_split = "trajectory" needs the training poses\' trajectory ids')
+        groups = np.asarray(groups)
+        if groups.shape != (n,):
+            raise SwishbenchError(f"learn: {groups.shape} trajectory ids for {n} training poses")
+        held = np.zeros(n, dtype=bool)
+        for g in rng.permutation(np.unique(groups)):
+            if held.sum() >= n_val:
+                break
+            held |= groups == g
+        val, train = np.flatnonzero(held), np.flatnonzero(~held)
+    else:
+        order = rng.permutation(n)
+        val, train = order[:n_val], order[n_val:]
+    if len(train) < 2:
+        raise SwishbenchError(f"learn: {n} training poses are too few to hold out a validation split")
+    return val, train
+
+
+def train_network(rotations: np.ndarray, targets: np.ndarray, cfg: LearnConfig, progress=None,
+                  groups: np.ndarray | None = None) -> Network:
+    """Fit SwishNet: rotations (T, 4, 4) -> targets (T, K), early-stopped on a validation split
+    (:func:`validation_split`; ``groups`` are the poses' trajectory ids).
+
+    With ``loss = "vertex"`` the targets are scaled by one global factor (not per component),
+    so the loss stays proportional to the vertex error: with an orthonormal basis,
+    |dw|^2 = |d offsets|^2. ``"standardized"`` scales each component to unit variance, and the
+    per-component scale is folded into the last layer, so inference is unchanged. An
+    ``ensemble`` of m networks (one split, m initialisations and batch orders) is stored as
+    one network whose layers are the members' stacked block-diagonally and whose output is
+    their mean. ``progress(epoch, train_loss, val_loss)`` is called every epoch.
+    """
+    feats = features(rotations)
+    val, train = validation_split(len(feats), cfg, groups)
+    f_mean, f_std = feats[train].mean(0), np.maximum(feats[train].std(0), 1e-6)
+    if cfg.loss == "standardized":
+        component_scale = np.maximum(targets[train].std(0), 1e-12)
+    else:
+        component_scale = np.full(targets.shape[1], max(targets[train].std(), 1e-12))
+    x = (feats - f_mean) / f_std
+    y = targets / component_scale
+    members = [_fit_member(x, y, train, val, cfg, cfg.seed + 7919 * m, progress) for m in range(cfg.ensemble)]
+    weights, biases = block_diagonal([m[0] for m in members], [m[1] for m in members])
+    weights, biases, scale = fold_output_scale(weights, biases, component_scale)
+    first = members[0]
+    return Network(net_weights=weights, net_biases=biases, activation=cfg.activation, weight_scale=scale,
+                   feature_mean=f_mean, feature_std=f_std, feature_min=feats.min(0), feature_max=feats.max(0),
+                   epochs_run=max(m[2] for m in members), best_epoch=first[3], history=first[4])
+
+
+def fold_output_scale(weights: list[np.ndarray], biases: list[np.ndarray], component_scale: np.ndarray):
+    """(weights, biases, scale) of the network whose outputs x ``scale`` equal the given
+    network's outputs x ``component_scale`` (K,): the per-component part is folded into the
+    last layer, so the runtime keeps one scalar ``weight_scale``. One scale for every
+    component leaves the layers untouched."""
+    scale = float(component_scale.max())
+    ratio = component_scale / scale
+    if np.all(ratio == 1.0):
+        return list(weights), list(biases), scale
+    return [*weights[:-1], weights[-1] * ratio[:, None]], [*biases[:-1], biases[-1] * ratio], scale
+
+
+def block_diagonal(weights: list[list[np.ndarray]], biases: list[list[np.ndarray]]):
+    """The members' networks as one: the first layer's rows stacked, the hidden layers
+    block-diagonal, the last layer's columns side by side and averaged."""
+    import scipy.linalg
+
+    m = len(weights)
+    if m == 1:
+        return list(weights[0]), list(biases[0])
+    layers = len(weights[0])
+    out_w, out_b = [np.concatenate([w[0] for w in weights], axis=0)], [np.concatenate([b[0] for b in biases])]
+    for k in range(1, layers - 1):
+        out_w.append(scipy.linalg.block_diag(*[w[k] for w in weights]))
+        out_b.append(np.concatenate([b[k] for b in biases]))
+    out_w.append(np.concatenate([w[-1] for w in weights], axis=1) / m)
+    out_b.append(np.mean([b[-1] for b in biases], axis=0))
+    return out_w, out_b
+
+
+def _fit_member(x: np.ndarray, y: np.ndarray, train: np.ndarray, val: np.ndarray, cfg: LearnConfig, seed: int,
+                progress=None):
+    """One network trained with Adam on rows ``train`` of (x, y), the best state on ``val``
+    kept: (weights, biases, epochs run, best epoch, history), float64."""
     import torch
 
-    torch.manual_seed(cfg.seed)
+    torch.manual_seed(seed)
     torch.use_deterministic_algorithms(True)
-    feats = features(rotations)
-    n = len(feats)
-    order = np.random.default_rng([cfg.seed, 2]).permutation(n)
-    n_val = max(1, int(round(cfg.val_fraction * n)))
-    if n - n_val < 2:
-        raise SwishbenchError(f"learn: {n} training poses are too few to hold out a validation split")
-    val, train = order[:n_val], order[n_val:]
-    f_mean, f_std = feats[train].mean(0), np.maximum(feats[train].std(0), 1e-6)
-    scale = float(max(targets[train].std(), 1e-12))
-    x = torch.as_tensor((feats - f_mean) / f_std, dtype=torch.float32)
-    y = torch.as_tensor(targets / scale, dtype=torch.float32)
-
-    widths = [feats.shape[1], *cfg.hidden, targets.shape[1]]
+    xt, yt = torch.as_tensor(x, dtype=torch.float32), torch.as_tensor(y, dtype=torch.float32)
+    widths = [x.shape[1], *cfg.hidden, y.shape[1]]
     layers = []
     for k in range(len(widths) - 1):
         layers.append(torch.nn.Linear(widths[k], widths[k + 1]))
@@ -98,8 +175,11 @@ def train_network(rotations: np.ndarray, targets: np.ndarray, cfg: LearnConfig, 
             layers.append(_torch_activation(cfg.activation))
     net = torch.nn.Sequential(*layers)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.learning_rate, weight_decay=cfg.weight_decay)
-    sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5, patience=max(1, cfg.patience // 4))
-    gen = torch.Generator().manual_seed(cfg.seed)
+    if cfg.schedule == "cosine":
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs)
+    else:
+        sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5, patience=max(1, cfg.patience // 4))
+    gen = torch.Generator().manual_seed(seed)
     train_t, val_t = torch.as_tensor(train), torch.as_tensor(val)
     best, best_state, best_epoch, history = float("inf"), None, 0, []
     epoch = 0
@@ -110,14 +190,14 @@ def train_network(rotations: np.ndarray, targets: np.ndarray, cfg: LearnConfig, 
         for lo in range(0, len(perm), cfg.batch):
             idx = perm[lo:lo + cfg.batch]
             opt.zero_grad()
-            loss = torch.mean((net(x[idx]) - y[idx]) ** 2)
+            loss = torch.mean((net(xt[idx]) - yt[idx]) ** 2)
             loss.backward()
             opt.step()
             total += float(loss.detach()) * len(idx)
         net.eval()
         with torch.no_grad():
-            val_loss = float(torch.mean((net(x[val_t]) - y[val_t]) ** 2))
-        sched.step(val_loss)
+            val_loss = float(torch.mean((net(xt[val_t]) - yt[val_t]) ** 2))
+        sched.step(val_loss) if cfg.schedule == "plateau" else sched.step()
         history.append((total / len(train), val_loss))
         if progress:
             progress(epoch, history[-1][0], val_loss)
@@ -128,13 +208,8 @@ def train_network(rotations: np.ndarray, targets: np.ndarray, cfg: LearnConfig, 
             break
     net.load_state_dict(best_state)
     linears = [m for m in net if isinstance(m, torch.nn.Linear)]
-    return Network(
-        net_weights=[m.weight.detach().double().numpy().copy() for m in linears],
-        net_biases=[m.bias.detach().double().numpy().copy() for m in linears],
-        activation=cfg.activation, weight_scale=scale, feature_mean=f_mean, feature_std=f_std,
-        feature_min=feats.min(0), feature_max=feats.max(0), epochs_run=epoch, best_epoch=best_epoch,
-        history=history,
-    )
+    return ([m.weight.detach().double().numpy().copy() for m in linears],
+            [m.bias.detach().double().numpy().copy() for m in linears], epoch, best_epoch, history)
 
 
 # ----------------------------------------------------------------------------- normal maps

@@ -27,6 +27,7 @@ def _training_set(path: Path) -> dict:
         idx = np.flatnonzero(keep)
         return {
             "index": idx,
+            "trajectory": read_rows(f["poses/trajectory"], idx),
             "rotations": read_rows(f["poses/rotations"], idx).astype(np.float64),
             "offsets": read_rows(f["game/offsets"], idx).astype(np.float64).reshape(len(idx), -1),
             "rest": f["game/rest"][()].astype(np.float64),
@@ -41,7 +42,7 @@ def _training_set(path: Path) -> dict:
 # The learning settings the network depends on (the database and VQ settings do not: a
 # sweep over those reuses one trained network).
 NETWORK_KEYS = ("components", "hidden", "activation", "epochs", "patience", "learning_rate", "weight_decay", "batch",
-                "val_fraction", "seed")
+                "val_fraction", "seed", "val_split", "schedule", "loss", "ensemble")
 NETWORK_FORMAT, NETWORK_VERSION = "swishbench.network", 1
 
 
@@ -122,6 +123,7 @@ def train_asset(cfg: Config, asset: str, out_dir: Path, progress=None, bake_prog
         net = learn.train_network(
             data["rotations"], true_w, lc,
             progress=(lambda e, tr, va: progress(e, lc.epochs, tr, va)) if progress else None,
+            groups=data["trajectory"],
         )
         save_network(net, net_path)
     train_s = time.perf_counter() - t_learn
@@ -162,8 +164,11 @@ def train_asset(cfg: Config, asset: str, out_dir: Path, progress=None, bake_prog
     return report
 
 
-def _val_rmse_mm(net, lc, n_vert) -> float:
-    """Validation RMSE [mm] from the best validation loss (loss is in scaled weight units)."""
+def _val_rmse_mm(net, lc, n_vert) -> float | None:
+    """Validation RMSE [mm] from the best validation loss (loss is in scaled weight units);
+    None where the loss is not in vertex space (``loss = "standardized"``)."""
+    if lc.loss != "vertex":
+        return None
     return float(1e3 * np.sqrt(min(v for _, v in net.history) * net.weight_scale ** 2 * lc.components / n_vert))
 
 
