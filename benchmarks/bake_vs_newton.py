@@ -13,7 +13,8 @@ listed in the JSON ("differences"). Writes results/bake_vs_newton_<host>_<device
 
 Sides: ``swishbench`` (the warp solver's recorded frame on device-resident state, the
 like-for-like figure; also ``swishbench_frame``, the same solver through ``frame()`` with the
-host copies of x and v that the bake makes every frame), ``newton`` (SolverXPBD, float32),
+host copies of x and v that the bake makes every frame), ``swishbench_f32`` (the same solver's
+kernels in float32, device-resident: the figure at Newton's precision), ``newton`` (SolverXPBD, float32),
 ``numba`` (CPU only: the numba solver on one thread and on all of numba's threads).
 """
 
@@ -38,7 +39,7 @@ from swishbench.pipeline.bake.poses import sample_poses
 from swishbench.pipeline.bake.simulate import run_protocol
 
 SCHEMA = "swishbench.bake_vs_newton/1"
-SIDES = ("swishbench", "newton", "numba")
+SIDES = ("swishbench", "swishbench_f32", "newton", "numba")
 # Newton's XPBD projects all springs at once (Jacobi: corrections summed atomically, no
 # averaging), which diverges once a spring's compliance/dt^2 falls below a few times the inverse
 # masses it joins. In "stable" mode every spring's compliance is raised to this factor times
@@ -177,18 +178,17 @@ class SwishbenchWarp(Side):
     kinematics are uploaded), as the Newton side runs; otherwise through ``frame()``, which
     copies x and v host<->device every frame."""
 
-    precision = "f64"
-
-    def __init__(self, setup, kin, device, resident: bool):
+    def __init__(self, setup, kin, device, resident: bool, precision: str = "float64"):
         super().__init__(setup, kin, device)
-        self.resident = resident
-        self.name = "swishbench" if resident else "swishbench_frame"
+        self.resident, self.solver_precision = resident, precision
+        self.precision = {"float64": "f64", "float32": "f32"}[precision]
+        self.name = ("swishbench" if resident else "swishbench_frame") + ("_f32" if precision == "float32" else "")
         self.label = ("WarpClothSolver begin/step/end (device-resident x, v, as the bake)" if resident
-                      else "WarpClothSolver.frame() (host x, v every frame)")
+                      else "WarpClothSolver.frame() (host x, v every frame)") + f", {precision}"
 
     def prepare(self):
         t0 = time.perf_counter()
-        self.solver = get_backend("warp").cloth_solver(self.setup.model, self.device)
+        self.solver = get_backend("warp").cloth_solver(self.setup.model, self.device, precision=self.solver_precision)
         self.build_s = time.perf_counter() - t0 - self.solver.compile_seconds
         self.reset_host()
         kin, damping = self.kin_at(0)
@@ -515,6 +515,8 @@ def make_sides(names, setup, kin, args) -> list[Side]:
     if "swishbench" in names:
         sides += [SwishbenchWarp(setup, kin, args.device, resident=True),
                   SwishbenchWarp(setup, kin, args.device, resident=False)]
+    if "swishbench_f32" in names:
+        sides.append(SwishbenchWarp(setup, kin, args.device, resident=True, precision="float32"))
     if "newton" in names:
         sides.append(NewtonXPBD(setup, kin, args.device, args.newton_stiffness, args.newton_graph == "on"))
     if "numba" in names:
@@ -567,7 +569,8 @@ def differences(setup: AssetSetup, rows: list[dict], kin: list) -> list[str]:
     m = setup.model
     newton_row = next((r for r in rows if r["side"] == "newton"), None)
     out = [
-        "precision: swishbench's solvers are float64; Newton's XPBD kernels are float32",
+        "precision: swishbench's solvers are float64 ('swishbench_f32': the same kernels in float32); Newton's "
+        "XPBD kernels are float32",
         f"constraint solve: swishbench sweeps the {len(m.constraints)} distance constraints Gauss-Seidel over "
         f"{m.n_colours} graph colours (one launch per colour and iteration); Newton projects all springs in one "
         "launch per iteration (Jacobi: corrections summed with atomics, applied once per iteration)",

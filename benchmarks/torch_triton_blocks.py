@@ -55,10 +55,11 @@ def main():
             rows.append({"players": p, "plan": plan, **measure(model, p, opts)})
             print(rows[-1], flush=True)
         for pair in args.blocks.split(","):
-            tk.BLOCK_PLAYERS, tk.BLOCK_VERTS, tk.DEFORM_WARPS = (int(x) for x in pair.split(":"))
+            block_players, verts, warps = (int(x) for x in pair.split(":"))
+            tk.BLOCK_PLAYERS = block_players  # the deform tile goes by the runtime's option
             for fork in (False, True):
                 rows.append({"players": p, "plan": f"triton {pair}{' forked' if fork else ''}",
-                             **measure(model, p, {"triton": True, "fork": fork})})
+                             **measure(model, p, {"triton": True, "fork": fork, "triton_tile": f"{verts}:{warps}"})})
                 print(rows[-1], flush=True)
     json.dump({"device": torch.cuda.get_device_name(), "rows": rows}, open(args.out, "w"), indent=1)
 

@@ -124,6 +124,26 @@ def test_half_runtimes_say_the_kernels_compute_in_float32():
     assert precision["deform"].startswith("float32") and "triton" in precision["inference"], precision
 
 
+TILE_CASES = [c for tile in ("16:2", "64:8", "8:1")
+              for c in conformance_cases("torch", devices=(DEVICE,), dtypes=("float32",), sizes=((21, "tiny"), (3, "1k")),
+                                         layouts=(), options={"triton": True, "triton_tile": tile})
+              if c.stage == "deform"]
+
+
+@pytest.mark.parametrize("case", TILE_CASES, ids=[f"{c.id}-{json.loads(c.options)['triton_tile']}" for c in TILE_CASES])
+def test_deform_matches_reference_at_every_tile(case):
+    """The deform tile (option triton_tile) changes the programs, not the result: vertex counts
+    that no tile divides, players fewer than a block."""
+    check_stage(case)
+
+
+def test_a_bad_tile_is_refused_with_the_option_named():
+    model = random_model("tiny", seed=0)
+    for bad in ("16", "12:2", "16:3", "a:b"):
+        with pytest.raises(SwishbenchError, match="triton deform tile.*VERTS:WARPS"):
+            _runtime(model, 2, options={"triton_tile": bad})
+
+
 def test_bad_options_are_refused_with_the_stage_named():
     model = random_model("tiny", seed=0)
     with pytest.raises(SwishbenchError, match="deform.*both options triton and compile"):

@@ -54,6 +54,39 @@ def test_warp_solver_batch_independent(warp_backend):
     assert np.array_equal(single[0], full[1])
 
 
+# float32 rounding is amplified by contact and friction decisions over 20 frames of 4
+# substeps: 0.007-0.19 mm seen per case on 12 seeds and sweeps (Warp CPU); the bound is
+# 0.5 mm per pose, 0.1 % of the garment's 0.5 m, and velocities x dt likewise.
+WARP_FLOAT32_TOL_M = 5e-4
+
+
+def test_the_float32_kernels_keep_no_float64_kind():
+    import re
+
+    from swishbench.kernels import warp_xpbd_float32
+
+    src = warp_xpbd_float32.source()
+    assert not re.search(r"wp\.(float64|vec\d+d|mat\d+d|quatd|transformd)\b", src)
+    assert src.count("wp.float32") >= 40  # the replacement happened
+
+
+@pytest.mark.parametrize("seed,iterations", [(1, 1), (4, 2), (9, 1)])
+def test_warp_float32_solver_matches_numpy_within_float32_rounding(warp_backend, seed, iterations):
+    model, kin, x0 = collider_case(batch=4, seed=seed, iterations=iterations)
+    want_x, want_v = run_frames(get_backend("numpy").cloth_solver(model), kin, x0)
+    solver = warp_backend.cloth_solver(model, "cpu", precision="float32")
+    assert solver.precision == "float32"
+    x, v = run_frames(solver, kin, x0)
+    assert np.isfinite(x).all() and x.dtype == np.float64
+    diff = np.abs(x - want_x).max(axis=(1, 2))
+    assert (diff <= WARP_FLOAT32_TOL_M).all(), diff
+    assert np.abs(v - want_v).max() * model.dt <= WARP_FLOAT32_TOL_M
+    assert diff.max() > 0.0  # float32, not float64 in disguise
+    assert np.abs(want_x - x0).max() > 1e-3
+    with pytest.raises(Exception, match="precision"):
+        warp_backend.cloth_solver(model, "cpu", precision="float16")
+
+
 # ----------------------------------------------------------------------------- runtime
 def _frame_errors(rt, model, rotations, textures, drama, decay):
     weights = ref.inference(rotations, model, drama)

@@ -48,6 +48,8 @@ OPTIONS = {
               "math, results stored in the runtime dtype) instead of torch ops: True (all four), False "
               "(default) or a list of stage names; cuda only (on the CPU under Triton's interpreter, "
               "TRITON_INTERPRET=1, for tests); not with compile on the same stage",
+    "triton_tile": "the Triton deform's tile as 'VERTS:WARPS' (vertices a program of 16 players, and its "
+                   "warps; default '32:4'; benchmarks/torch_triton_blocks.py measures the choices)",
 }
 
 # The constants each stage reads (keys of Constants.groups / TritonConstants.groups).
@@ -278,7 +280,11 @@ class TorchRuntime(Runtime):
         if self.triton_stages:
             tk = _triton_kernels(device)
             centre, edge_scale = kern.local_frame(model, torch.float32)  # the kernels deform in float32
-            self.tconst = tc = tk.upload(model, device, self.torch_dtype, centre, edge_scale)
+            try:
+                tile = tk.deform_tile(self.options.get("triton_tile"))
+            except ValueError as e:
+                raise SwishbenchError(f"torch runtime: option {e}") from None
+            self.tconst = tc = tk.upload(model, device, self.torch_dtype, centre, edge_scale, tile)
         n = len(model.rest)
         h, w = model.map_shape
         shapes = buffer_shapes(n, (h, w), model.components)

@@ -778,7 +778,10 @@ class WarpRuntime(Runtime):
 
 # ----------------------------------------------------------------------------- bake
 class WarpClothSolver(ClothSolver):
-    """The XPBD frame as float64 Warp kernels (same order of operations as numba).
+    """The XPBD frame as Warp kernels (same order of operations as numba), in float64 or,
+    with ``precision="float32"``, the same kernels in float32
+    (:mod:`swishbench.kernels.warp_xpbd_float32`: Newton's precision, for a comparison at
+    equal work; its state differs from float64's by float32 rounding).
 
     Device buffers are sized by the batch of the first frame (and re-made when the batch
     or the kinematics' shapes change). A simulation (``begin``, ``step`` a frame, ``end``:
@@ -789,12 +792,23 @@ class WarpClothSolver(ClothSolver):
     ``cuda_graph``, default True).
     """
 
-    def __init__(self, model, device="cpu", cuda_graph=True):
+    precisions = ("float64", "float32")
+
+    def __init__(self, model, device="cpu", cuda_graph=True, precision="float64"):
         super().__init__(model, device)
+        if precision not in self.precisions:
+            raise SwishbenchError(f"warp cloth solver: precision {precision!r} is not one of {self.precisions}")
         wp = _warp()
-        from swishbench.kernels import warp_xpbd as kx
+        if precision == "float32":
+            from swishbench.kernels import warp_xpbd_float32
+
+            kx = warp_xpbd_float32.load()
+        else:
+            from swishbench.kernels import warp_xpbd as kx
 
         self._wp, self._kx = wp, kx
+        self.precision = precision
+        self._S, self._np = (wp.float32, np.float32) if precision == "float32" else (wp.float64, np.float64)
         self._dev = wp.get_device(device)
         self.cuda_graph = bool(cuda_graph) and self._dev.is_cuda
         self.compile_seconds = _load(wp, kx.integrate_pin.module, self._dev)
@@ -803,8 +817,9 @@ class WarpClothSolver(ClothSolver):
         slot[np.asarray(m.pinned, dtype=np.int64)] = np.arange(len(m.pinned), dtype=np.int32)
         dt = m.dt
 
-        def const(a, dtype=wp.float64):
-            return wp.array(np.ascontiguousarray(a), dtype=dtype, device=dev)
+        def const(a, dtype=self._S):
+            return wp.array(np.ascontiguousarray(a, dtype=None if dtype is wp.int32 else self._np), dtype=dtype,
+                            device=dev)
 
         self._const = {
             "inv_mass": const(m.inv_mass), "pin_slot": const(slot, wp.int32),
@@ -812,7 +827,7 @@ class WarpClothSolver(ClothSolver):
             "rest_length": const(m.rest_length), "alpha_tilde": const(m.compliance / (dt * dt)),
             "capsule_radii": const(m.capsule_radii), "box_half": const(np.asarray(m.box_half).reshape(-1, 3)),
         }
-        self._damping = wp.zeros(1, dtype=wp.float64, device=dev)
+        self._damping = wp.zeros(1, dtype=self._S, device=dev)
         self._shape_key = None
         self._host_state, self._resident = None, False  # begin() .. end()
         self._graph = None
@@ -820,15 +835,16 @@ class WarpClothSolver(ClothSolver):
     def _allocate(self, key):
         wp, dev = self._wp, self._dev
         (bsz, n), pins, caps, boxc, boxr = key
-        self._x = wp.zeros((bsz, n, 3), dtype=wp.float64, device=dev)
-        self._v = wp.zeros((bsz, n, 3), dtype=wp.float64, device=dev)
-        self._xp = wp.zeros((bsz, n, 3), dtype=wp.float64, device=dev)
-        self._lam = wp.zeros((bsz, max(len(self.model.rest_length), 1)), dtype=wp.float64, device=dev)
+        S = self._S
+        self._x = wp.zeros((bsz, n, 3), dtype=S, device=dev)
+        self._v = wp.zeros((bsz, n, 3), dtype=S, device=dev)
+        self._xp = wp.zeros((bsz, n, 3), dtype=S, device=dev)
+        self._lam = wp.zeros((bsz, max(len(self.model.rest_length), 1)), dtype=S, device=dev)
         self._kin = {
-            "pins": wp.zeros(pins, dtype=wp.float64, device=dev),
-            "capsules": wp.zeros(caps, dtype=wp.float64, device=dev),
-            "box_centers": wp.zeros(boxc, dtype=wp.float64, device=dev),
-            "box_rot": wp.zeros(boxr, dtype=wp.float64, device=dev),
+            "pins": wp.zeros(pins, dtype=S, device=dev),
+            "capsules": wp.zeros(caps, dtype=S, device=dev),
+            "box_centers": wp.zeros(boxc, dtype=S, device=dev),
+            "box_rot": wp.zeros(boxr, dtype=S, device=dev),
         }
         self._steps = self._record(bsz, n, pins[0] - 1)
         self._shape_key, self._graph = key, None
@@ -836,7 +852,7 @@ class WarpClothSolver(ClothSolver):
     def _record(self, bsz, n, substeps):
         wp, kx, c, m, dev = self._wp, self._kx, self._const, self.model, self._dev
         s = m.settings
-        f64 = wp.float64
+        f64 = self._S  # the solver's scalar type (float64 unless precision="float32")
         dt = m.dt
         g = [f64(a) for a in s.gravity]
         k = self._kin
@@ -880,17 +896,17 @@ class WarpClothSolver(ClothSolver):
             self._allocate(key)
         if not self._resident:
             x, v = self._host_state
-            self._x.assign(np.ascontiguousarray(x, dtype=np.float64))
-            self._v.assign(np.ascontiguousarray(v, dtype=np.float64))
+            self._x.assign(np.ascontiguousarray(x, dtype=self._np))
+            self._v.assign(np.ascontiguousarray(v, dtype=self._np))
             self._resident = True
         for name, arr in self._kin.items():
             if arr.size:
-                arr.assign(np.ascontiguousarray(kin[name]))
-        self._damping.assign(np.array([max(0.0, 1.0 - damping * self.model.dt)]))
+                arr.assign(np.ascontiguousarray(kin[name], dtype=self._np))
+        self._damping.assign(np.array([max(0.0, 1.0 - damping * self.model.dt)], dtype=self._np))
         self._launch()
 
     def positions(self):
-        return self._x.numpy().copy() if self._resident else self._host_state[0].copy()
+        return self._x.numpy().astype(np.float64) if self._resident else self._host_state[0].copy()
 
     def end(self):
         self._download()
@@ -952,7 +968,7 @@ class WarpBackend(Backend):
         wp = _warp()
         return ("cpu", "cuda") if wp.get_cuda_device_count() > 0 else ("cpu",)
 
-    def cloth_solver(self, model, device="cpu"):
+    def cloth_solver(self, model, device="cpu", precision="float64"):
         self.require("cloth_step", device)
-        return WarpClothSolver(model, device)
+        return WarpClothSolver(model, device, precision=precision)
 

@@ -404,6 +404,9 @@ class TritonConstants:
     map_shape: tuple
     block: int
     components: int
+    # deform's tile: vertices a program (x BLOCK_PLAYERS players) and its warps
+    block_verts: int = BLOCK_VERTS
+    deform_warps: int = DEFORM_WARPS
 
     def groups(self) -> dict[str, list[torch.Tensor]]:
         return {"db": [self.codebook, self.vq_indices], "keys": [self.keys_t, self.keys_sq],
@@ -413,9 +416,25 @@ class TritonConstants:
                 "mesh": [self.rest, self.skin_weights, self.heights, self.weld, self.adjacency]}
 
 
-def upload(model, device, dtype: torch.dtype, centre: np.ndarray, edge_scale: float) -> TritonConstants:
+def deform_tile(text: str | None) -> tuple[int, int]:
+    """(vertices, warps) of a deform program from "VERTS:WARPS" (None: the default)."""
+    if text is None:
+        return BLOCK_VERTS, DEFORM_WARPS
+    try:
+        verts, warps = (int(x) for x in str(text).split(":"))
+    except ValueError:
+        verts = warps = -1
+    if verts not in (8, 16, 32, 64, 128) or warps not in (1, 2, 4, 8):
+        raise ValueError(f"triton deform tile {text!r}: expected VERTS:WARPS with VERTS in 8, 16, 32, 64, 128 and "
+                         "WARPS in 1, 2, 4, 8 (e.g. '16:2')")
+    return verts, warps
+
+
+def upload(model, device, dtype: torch.dtype, centre: np.ndarray, edge_scale: float,
+           tile: tuple[int, int] = (BLOCK_VERTS, DEFORM_WARPS)) -> TritonConstants:
     """The constants of ``model`` for these kernels; ``centre`` and ``edge_scale`` are the
-    torch stages' (torch_runtime.upload), so both paths deform in the same local frame."""
+    torch stages' (torch_runtime.upload), so both paths deform in the same local frame;
+    ``tile``: deform's (vertices, warps) a program (:func:`deform_tile`)."""
     weights = model.net_weights
     if len(weights) < 2:
         raise ValueError(f"the triton inference kernel needs at least one hidden layer; this SwishNet has "
@@ -449,6 +468,7 @@ def upload(model, device, dtype: torch.dtype, centre: np.ndarray, edge_scale: fl
         codebook=put(np.asarray(model.vq_codebook, dtype=np.float64) / 127.5 - 1.0),
         vq_indices=put(np.asarray(model.vq_indices, dtype=np.int64), torch.int32),
         map_shape=(int(h), int(w)), block=int(model.vq_codebook.shape[1]), components=k,
+        block_verts=int(tile[0]), deform_warps=int(tile[1]),
     )
 
 
@@ -476,14 +496,14 @@ def deform(offsets, positions, normals, weights, rotations, c: TritonConstants) 
     p, n = positions.shape[0], positions.shape[1]
     if p == 0:
         return
-    grid = (triton.cdiv(n, BLOCK_VERTS), triton.cdiv(p, BLOCK_PLAYERS))
+    grid = (triton.cdiv(n, c.block_verts), triton.cdiv(p, BLOCK_PLAYERS))
     cx, cy, cz = c.centre
     _skin_kernel[grid](weights, rotations, c.basis, c.mean, c.rest, c.skin_weights, c.heights, offsets, positions,
-                       p, n, cx, cy, cz, K=c.components, BLOCK_P=BLOCK_PLAYERS, BLOCK_V=BLOCK_VERTS,
-                       num_warps=DEFORM_WARPS)
+                       p, n, cx, cy, cz, K=c.components, BLOCK_P=BLOCK_PLAYERS, BLOCK_V=c.block_verts,
+                       num_warps=c.deform_warps)
     _normals_kernel[grid](positions, c.weld, c.adjacency, normals, p, n, c.edge_scale,
-                          MAXF=int(c.adjacency.shape[1]), BLOCK_P=BLOCK_PLAYERS, BLOCK_V=BLOCK_VERTS,
-                          num_warps=DEFORM_WARPS)
+                          MAXF=int(c.adjacency.shape[1]), BLOCK_P=BLOCK_PLAYERS, BLOCK_V=c.block_verts,
+                          num_warps=c.deform_warps)
 
 
 def select(index, weights, c: TritonConstants) -> None:
