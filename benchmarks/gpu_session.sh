@@ -48,7 +48,7 @@ if has scale; then
   # trains the quick asset first, into /tmp/swcache).
   timeout "${SCALE_TIMEOUT:-500}" python -m swishbench run swish93.toml --artifacts /tmp/swcache \
     --players "${SCALE_PLAYERS:-1,93,1024,4096,16384}" \
-    --columns "${SCALE_COLUMNS:-warp cuda fused forked,torch cuda triton forked,torch cuda triton forked 16:2}" \
+    --columns "${SCALE_COLUMNS:-warp cuda fused forked,torch cuda triton,torch cuda triton forked,torch cuda triton forked 32:4}" \
     --json "$out/scale.json" --markdown "$out/scale.md" > "$out/scale.txt" 2>&1
   grep -E "^## |Whole frame|[Ee]rror" "$out/scale.md" "$out/scale.txt" | cut -c1-220 | head -40
 fi

@@ -49,7 +49,7 @@ OPTIONS = {
               "(default) or a list of stage names; cuda only (on the CPU under Triton's interpreter, "
               "TRITON_INTERPRET=1, for tests); not with compile on the same stage",
     "triton_tile": "the Triton deform's tile as 'VERTS:WARPS' (vertices a program of 16 players, and its "
-                   "warps; default '32:4'; benchmarks/torch_triton_blocks.py measures the choices)",
+                   "warps; default '8:1'; benchmarks/torch_triton_blocks.py measures the choices)",
 }
 
 # The constants each stage reads (keys of Constants.groups / TritonConstants.groups).

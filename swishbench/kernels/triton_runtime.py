@@ -49,11 +49,13 @@ import triton.language as tl  # noqa: E402
 from swishbench.kernels.numpy_fused_layout import padded_adjacency, padded_mlp  # noqa: E402
 
 BLOCK_PLAYERS = 16  # players a program (tl.dot needs >= 16 rows)
-BLOCK_VERTS = 32  # vertices a deform program
+BLOCK_VERTS = 8  # vertices a deform program
 # Warps a deform program: 4 elements of its (players x vertices) tile a thread. At 8 (16 x 64
 # tiles on 4 warps) ptxas (sm_90a, Triton 3.9) gives skin 255 registers and spills; at 4,
-# 128 registers and no spill (benchmarks/triton_check.py).
-DEFORM_WARPS = 4
+# 128 registers and no spill (benchmarks/triton_check.py). Of the tiles 16 x 8, 16, 32, 64,
+# the smallest was fastest at 93, 1024 and 16384 players on an H100
+# (results/gpu-h100-2026-12-25/torch_triton_blocks.json); the option triton_tile picks another.
+DEFORM_WARPS = 1
 BLOCK_KEYS = 64  # keys a select chunk
 BLOCK_N = 32  # output units a dense-layer chunk
 BLOCK_TEXELS = 256  # texels an unpack program
