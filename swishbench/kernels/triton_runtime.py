@@ -49,6 +49,10 @@ import triton.language as tl  # noqa: E402
 from swishbench.kernels.numpy_fused_layout import padded_adjacency, padded_mlp  # noqa: E402
 
 BLOCK_PLAYERS = 16  # players a program (tl.dot needs >= 16 rows)
+# The player count only bounds the masks, so the kernels taking it are not specialised on it
+# (do_not_specialize): Triton would otherwise compile each kernel again for a count of 1 and
+# for a multiple of 16 (about 14 s a deform on an H100), in a sweep over players and in
+# the CUDA tests (111 of them took 302 s there with the specialisation).
 BLOCK_VERTS = 8  # vertices a deform program
 # Warps a deform program: 4 elements of its (players x vertices) tile a thread. At 8 (16 x 64
 # tiles on 4 warps) ptxas (sm_90a, Triton 3.9) gives skin 255 registers and spills; at 4,
@@ -132,7 +136,7 @@ def _dense(src, dst, w, b, rows, rmask, scale, IN: tl.constexpr, OUT: tl.constex
 
 
 # ----------------------------------------------------------------------------- 1 infer
-@triton.jit
+@triton.jit(do_not_specialize=["players"])
 def _infer_kernel(rot, fmin, fmax, fmean, fstd, w_in, b_in, w_hid, b_hid, w_out, b_out, scratch_a, scratch_b, out,
                   players, drama, scale, K, N_HID: tl.constexpr, H: tl.constexpr, KP: tl.constexpr,
                   BLOCK_P: tl.constexpr, BN: tl.constexpr, ACT: tl.constexpr):
@@ -220,7 +224,7 @@ def _skin_joint(px, py, pz, x, y, z, wj, r0, r1, r2, r3, r4, r5, r6, r7, r8, tx,
     return px, py, pz
 
 
-@triton.jit
+@triton.jit(do_not_specialize=["players"])
 def _skin_kernel(weights, rot, basis, mean, rest, skin_w, heights, offsets, positions, players, n_verts,
                  cx, cy, cz, K: tl.constexpr, BLOCK_P: tl.constexpr, BLOCK_V: tl.constexpr):
     """offsets = mean + weights . basis; positions = blended LBS of rest + offsets (the
@@ -285,7 +289,7 @@ def _corner(positions, p, i, m, n_verts):
             tl.load(at + 2, mask=m, other=0.0).to(tl.float32))
 
 
-@triton.jit
+@triton.jit(do_not_specialize=["players"])
 def _normals_kernel(positions, weld, adj, normals, players, n_verts, edge_scale,
                     MAXF: tl.constexpr, BLOCK_P: tl.constexpr, BLOCK_V: tl.constexpr):
     """Unit normal of (player, vertex): the summed area-weighted normals of the faces of its
@@ -319,7 +323,7 @@ def _normals_kernel(positions, weld, adj, normals, players, n_verts, edge_scale,
 
 
 # ----------------------------------------------------------------------------- 3 select
-@triton.jit
+@triton.jit(do_not_specialize=["players"])
 def _select_kernel(weights, keys_t, keys_sq, index, players, n_keys, K, KP: tl.constexpr, BLOCK_P: tl.constexpr,
                    BLOCK_M: tl.constexpr):
     """index[p] = argmin_k |key_k|^2 - 2 w_p . key_k (|w_p|^2 is the same for every key),
