@@ -213,6 +213,14 @@ class BakeConfig(Strict):
                                               "cloth_step stage (built-in or plugin)")
     device: Literal["cpu", "cuda"] = "cpu"
     batch: int = Field(64, ge=1, le=65536, description="poses per solver launch")
+    precision: Literal["float64", "float32"] = Field(
+        "float64", description="the cloth step's floating point (float32: where the backend offers it, warp; "
+                               "its bake differs from float64's by float32 rounding)")
+
+    @property
+    def solver_label(self) -> str:
+        """backend:device, with the precision where it is not float64 (a bake's identity)."""
+        return f"{self.backend}:{self.device}" + ("" if self.precision == "float64" else f":{self.precision}")
 
     @field_validator("backend")
     @classmethod
@@ -496,7 +504,7 @@ def asset_identity(cfg: Config, name: str) -> tuple[str, str]:
     """
     body, equipment = resolve_asset(cfg, name)
     payload = cfg.model_dump(mode="json", exclude={"bodies", "equipment", "assets", "bake", "learn"})
-    payload["backend"] = f"{cfg.bake.backend}:{cfg.bake.device}"
+    payload["backend"] = cfg.bake.solver_label
     payload["asset"] = {
         "name": name,
         "body": body.model_dump(mode="json"),

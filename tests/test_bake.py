@@ -8,7 +8,7 @@ import pytest
 
 from conftest import tiny_config
 from swishbench.backends import get_backend
-from swishbench.errors import BakeFileError
+from swishbench.errors import BakeFileError, SwishbenchError
 from swishbench.pipeline.bake.asset import AssetSetup
 from swishbench.pipeline.bake.job import bake_asset
 from swishbench.pipeline.bake.bakefile import open_bake
@@ -216,3 +216,29 @@ def test_compiled_push_out_is_numpy_bit_for_bit(asset):
     if len(setup.colliders.box_half):
         inside_box = signed_distance(points, setup.colliders, posed) < 0
         assert inside_box.any()
+
+
+# A float32 bake's rounding, amplified by contacts over the protocol's frames: 8.6 um seen
+# on the tiny asset (Warp CPU); the bound is 0.1 mm per pose.
+FLOAT32_BAKE_TOL_M = 1e-4
+
+
+def test_a_float32_bake_is_its_own_identity_and_near_the_reference(numpy_reference_bake, tmp_path):
+    from swishbench.backends.registry import probe
+    from swishbench.config import asset_identity
+
+    single, double = tiny_config(bake={"backend": "warp", "precision": "float32"}), tiny_config(bake={"backend": "warp"})
+    assert asset_identity(single, "default_body")[0] != asset_identity(double, "default_body")[0]
+    assert double.bake.solver_label == "warp:cpu" and single.bake.solver_label == "warp:cpu:float32"
+    with pytest.raises(SwishbenchError, match=r"bake.precision = 'float32': the numba cloth solver offers float64"):
+        bake_asset(tiny_config(bake={"precision": "float32"}), "default_body", tmp_path / "numba")
+    if not probe("warp").available:
+        pytest.skip(f"warp unavailable: {probe('warp').reason}")
+    path = bake_asset(single, "default_body", tmp_path / "warp32").path
+    with open_bake(path) as fa, open_bake(numpy_reference_bake) as fb:
+        assert fa.attrs["backend"] == "warp:cpu:float32"
+        clean = (fa["sim/flags"][()] == 0) & (fb["sim/flags"][()] == 0)
+        a, b = fa["sim/positions"][()][clean], fb["sim/positions"][()][clean]
+        per_pose = np.abs(a.astype(np.float64) - b).max(axis=(1, 2))
+        assert clean.mean() > 0.9 and (per_pose <= FLOAT32_BAKE_TOL_M).all(), per_pose
+        assert per_pose.max() > 0.0  # float32 rounding, not the float64 kernels

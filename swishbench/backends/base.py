@@ -624,6 +624,10 @@ class Backend(ABC):
                 f"supported dtypes: {', '.join(self.dtypes)}"
             )
 
+    # The precisions ``cloth_solver(..., precision=...)`` takes beyond its float64 default
+    # (config key bake.precision); a backend that lists only float64 is never passed one.
+    cloth_precisions: tuple[str, ...] = ("float64",)
+
     def cloth_solver(self, model, device: str = "cpu") -> ClothSolver:
         """A solver for ``model`` (a :class:`swishbench.pipeline.bake.cloth.ClothModel`)."""
         raise CapabilityError(f"backend '{self.name}' has no stage 'cloth_step'")

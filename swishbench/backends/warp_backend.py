@@ -956,6 +956,7 @@ class WarpBackend(Backend):
              "single-core); dense layers and PCA decode use wp.tile_matmul, CUDA frames replay a CUDA graph. "
              "float16 buffers compute in float32; the cloth step is float64.")
     runtime_class = WarpRuntime
+    cloth_precisions = ("float64", "float32")  # bake.precision this backend's cloth_solver takes
     xfail: dict = {}
 
     @classmethod

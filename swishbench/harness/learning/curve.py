@@ -256,7 +256,7 @@ def seconds_per_pose(cfg: Config, asset: str, reports, pool_angles: np.ndarray |
 
     setup = AssetSetup.build(cfg, asset)
     angles = sample_poses(cfg.poses, setup.limits).angles[: cfg.bake.batch]
-    solver = build_solver(setup, cfg.bake.backend, cfg.bake.device)
+    solver = build_solver(setup, cfg.bake.backend, cfg.bake.device, cfg.bake.precision)
     run_protocol(setup, solver, angles[:1])  # compiled, off the clock
     t0 = time.perf_counter()
     run_protocol(setup, solver, angles)

@@ -80,7 +80,7 @@ def _solve(key: tuple, setup: AssetSetup, angles: np.ndarray):
     if key not in _SOLVERS:
         for stale in [k for k in _SOLVERS if k not in _ASSETS]:
             del _SOLVERS[stale]
-        _SOLVERS[key] = build_solver(setup, key[1], key[2])
+        _SOLVERS[key] = build_solver(setup, key[1], key[2], key[3])
     clock = {}
     t0 = time.perf_counter()
     x, v = run_protocol(setup, _SOLVERS[key], angles, clock=clock)
@@ -116,14 +116,15 @@ def environment(fft: str, backend: str | None = None) -> dict:
 
 
 def spec_key(spec: dict) -> tuple:
-    return spec["asset_hash"], spec["backend"], spec["device"]
+    return spec["asset_hash"], spec["backend"], spec["device"], spec.get("precision", "float64")
 
 
 def task_spec(job: BakeJob) -> dict:
     """Everything a worker needs to rebuild the asset and its solver (JSON-safe)."""
     bake = job.cfg.bake
     return {"config_json": job.cfg.model_dump_json(), "asset": job.asset, "asset_hash": job.asset_hash,
-            "backend": bake.backend, "device": bake.device, "fft": job.cfg.normal_map.fft}
+            "backend": bake.backend, "device": bake.device, "precision": bake.precision,
+            "fft": job.cfg.normal_map.fft}
 
 
 def worker_label(name) -> str:

@@ -97,9 +97,17 @@ def batch_ranges_from(lo: int, hi: int, size: int) -> list[tuple[int, int]]:
     return [(a, min(a + size, hi)) for a in range(lo, hi, size)]
 
 
-def build_solver(setup: AssetSetup, backend: str, device: str):
-    """The cloth solver step of ``backend`` on ``device`` for one asset."""
-    return get_backend(backend).cloth_solver(setup.model, device)
+def build_solver(setup: AssetSetup, backend: str, device: str, precision: str = "float64"):
+    """The cloth solver step of ``backend`` on ``device`` for one asset, in ``precision``
+    (float64, or float32 where the backend lists it in ``cloth_precisions``)."""
+    b = get_backend(backend)
+    if precision == "float64":
+        return b.cloth_solver(setup.model, device)
+    offered = tuple(getattr(b, "cloth_precisions", ("float64",)))
+    if precision not in offered:
+        raise SwishbenchError(f"bake.precision = {precision!r}: the {backend} cloth solver offers "
+                              f"{', '.join(offered)}")
+    return b.cloth_solver(setup.model, device, precision=precision)
 
 
 def submit_targets(pool: ThreadPoolExecutor, setup: AssetSetup, angles: np.ndarray, x: np.ndarray, v: np.ndarray):
@@ -160,7 +168,7 @@ class BakeJob:
 
     @property
     def backend_label(self) -> str:
-        return f"{self.cfg.bake.backend}:{self.cfg.bake.device}"
+        return self.cfg.bake.solver_label
 
     @property
     def missing(self) -> list[int]:
@@ -231,7 +239,7 @@ def prepare_job(cfg: Config, asset: str, out_dir: Path, resume: bool = False, fo
     parts = final.with_name(final.name + ".parts")
     t0 = time.perf_counter()
     if final.exists() and not force:
-        cached = _cached_report(final, asset_hash, f"{backend}:{device}")
+        cached = _cached_report(final, asset_hash, cfg.bake.solver_label)
         if cached is not None:
             return cached
         raise SwishbenchError(f"{final}: exists from another configuration; use --force to bake it again")
@@ -270,7 +278,7 @@ class LocalExecutor:
     @staticmethod
     def _bake_job(job: BakeJob) -> None:
         setup, angles = job.setup, job.poses.angles
-        solver = build_solver(setup, job.cfg.bake.backend, job.cfg.bake.device)
+        solver = build_solver(setup, job.cfg.bake.backend, job.cfg.bake.device, job.cfg.bake.precision)
         # The targets (offsets, normal maps, checks) of batch i run on a thread pool (numpy and
         # FFTW release the GIL) while the solver simulates batch i+1; shards are committed in
         # batch order once their targets are done.
