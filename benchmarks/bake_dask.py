@@ -90,7 +90,7 @@ def warm_up_local_solver(cfg, asset: str) -> None:
     """Compile (or load) the solver and start its threads in this process before any cluster
     exists, so no local round pays for it and it starts with this process's own settings."""
     setup = AssetSetup.build(cfg, asset)
-    run_protocol(setup, build_solver(setup, cfg.bake.backend, cfg.bake.device), np.zeros((1, 4, 2)))
+    run_protocol(setup, build_solver(setup, cfg.bake.backend, cfg.bake.device, cfg.bake.precision), np.zeros((1, 4, 2)))
 
 
 def median_row(runs: list[dict]) -> dict:
@@ -177,7 +177,7 @@ def main() -> None:
         raise SystemExit("the executors baked different bytes")
     result = {
         "schema": "swishbench.bake_dask/1", "machine": machine,
-        "config": args.config, "asset": asset, "backend": f"{cfg.bake.backend}:{cfg.bake.device}",
+        "config": args.config, "asset": asset, "backend": cfg.bake.solver_label,
         "poses": report.poses, "batch": cfg.bake.batch, "batches": batches, "poses_override": args.poses,
         "repeats": args.repeats, "sim_vertices": report.sim_vertices, "game_vertices": report.game_vertices,
         "substeps_per_pose": report.substeps_per_pose, "sha256": hashes.pop(), "identical_bytes": identical,

@@ -40,7 +40,7 @@ VARIANTS = {
     "patience 300 (3000 epochs)": {"patience": 300, "epochs": 3000},
     "tanh": {"activation": "tanh"},
     "trajectory validation": {"val_split": "trajectory"},
-    "cosine schedule": {"schedule": "cosine"},
+    "cosine schedule (600 epochs)": {"schedule": "cosine", "epochs": 600},
     "standardized loss": {"loss": "standardized"},
     "ensemble of 2": {"ensemble": 2},
     "ensemble of 4": {"ensemble": 4},

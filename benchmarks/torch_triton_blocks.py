@@ -43,7 +43,7 @@ def measure(model, players, options):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--players", default="93,1024,16384")
-    ap.add_argument("--blocks", default="16:32:4,16:64:8,32:32:8,16:16:2",
+    ap.add_argument("--blocks", default="16:8:1,16:16:2,16:32:4,16:64:8,32:32:8",
                     help="BLOCK_PLAYERS:BLOCK_VERTS:DEFORM_WARPS (deform tiles and their warps, 4 tile elements a "
                          "thread keeps ptxas from spilling; BLOCK_PLAYERS also sets inference and select)")
     ap.add_argument("--out", default="torch_triton_blocks.json")

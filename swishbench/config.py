@@ -195,7 +195,8 @@ class LearnConfig(Strict):
     val_split: Literal["pose", "trajectory"] = Field(
         "pose", description="hold out single poses, or whole trajectories (an animation's frames together)")
     schedule: Literal["plateau", "cosine"] = Field(
-        "plateau", description="learning rate: halved on a validation plateau, or cosine-annealed over the epochs")
+        "plateau", description="learning rate: halved on a validation plateau, or cosine-annealed to zero over "
+                               "the epochs (then all epochs run: no patience stop)")
     loss: Literal["vertex", "standardized"] = Field(
         "vertex", description="squared error in vertex space (one scale for every PCA weight), or on each weight "
                               "standardised to unit variance (equal weight per component)")

@@ -206,7 +206,7 @@ def test_wrong_shapes_and_slightly_off_norms(tiny_model):
     np.testing.assert_allclose(rt.inference(q, model), rt.inference(q / (1 + 5e-4), model), atol=1e-12)
 
 
-@pytest.mark.parametrize("hidden,activation", [([8], "elu"), ([8, 6], "tanh"), ([5, 7, 4], "silu")])
+@pytest.mark.parametrize("hidden,activation", [([], "elu"), ([8], "elu"), ([8, 6], "tanh"), ([5, 7, 4], "silu")])
 def test_an_ensemble_stored_block_diagonally_predicts_its_members_mean(hidden, activation):
     rng = np.random.default_rng(len(hidden))
     widths = [12, *hidden, 3]
@@ -259,3 +259,7 @@ def test_each_learn_setting_trains_a_network_that_fits(update):
     assert not np.array_equal(pred, base.predict(q_test))  # the setting took effect
     if "ensemble" in update:
         assert net.net_weights[0].shape[0] == 2 * 32
+    if "schedule" in update:  # annealed to zero over every epoch: no patience stop
+        impatient = cfg.model_copy(update={"patience": 2, "epochs": 60})
+        assert learn.train_network(q, y, impatient.model_copy(update=update)).epochs_run == 60
+        assert learn.train_network(q, y, impatient).epochs_run < 60

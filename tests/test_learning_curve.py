@@ -52,6 +52,14 @@ def test_extra_poses_are_new_within_the_limits_and_in_the_training_mix():
     n_anim = int(round(60 * share / 6)) * 6
     # the Sobol part continues the bake's own sequence
     np.testing.assert_allclose(extra[n_anim:], sobol_samples(limits, 8 + 60 - n_anim, cfg.poses.seed)[8:], atol=1e-15)
+    # an animation's frames share a trajectory id (consecutive frames move little); each
+    # Sobol pose is its own
+    angles, ids = curve.extra_poses(cfg, limits, 60)
+    np.testing.assert_array_equal(angles, extra)
+    assert n_anim >= 12 and np.array_equal(ids[:n_anim], np.repeat(np.arange(n_anim // 6), 6))
+    assert len(set(ids[n_anim:])) == 60 - n_anim and not set(ids[n_anim:]) & set(ids[:n_anim])
+    step = np.abs(np.diff(angles[:6], axis=0)).max()
+    assert step < np.abs(angles[0] - angles[6:12]).max()  # frames of one animation, not independent
 
 
 @pytest.fixture(scope="module")

@@ -134,6 +134,9 @@ TILE_CASES = [c for tile in ("16:2", "64:8", "8:1")
 def test_deform_matches_reference_at_every_tile(case):
     """The deform tile (option triton_tile) changes the programs, not the result: vertex counts
     that no tile divides, players fewer than a block."""
+    tile = json.loads(case.options)["triton_tile"]
+    rt = _runtime(random_model(case.mesh, seed=0), case.players, options=json.loads(case.options))
+    assert f"{rt.tconst.block_verts}:{rt.tconst.deform_warps}" == tile  # the option reached the kernels
     check_stage(case)
 
 

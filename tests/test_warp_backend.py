@@ -66,7 +66,8 @@ def test_the_float32_kernels_keep_no_float64_kind():
     from swishbench.kernels import warp_xpbd_float32
 
     src = warp_xpbd_float32.source()
-    assert not re.search(r"wp\.(float64|vec\d+d|mat\d+d|quatd|transformd)\b", src)
+    assert not re.search(r"wp\.(float64|vec\d+d|mat\d+d|quatd|transformd|spatial_\w+d)\b", src)
+    assert "float64" not in src and "64" not in src  # no float64 kind under any spelling
     assert src.count("wp.float32") >= 40  # the replacement happened
 
 

@@ -954,7 +954,7 @@ class WarpBackend(Backend):
     dtypes = ("float64", "float32", "float16")
     notes = ("NVIDIA Warp kernels. Warp's CPU device runs kernels on one thread (timings there are "
              "single-core); dense layers and PCA decode use wp.tile_matmul, CUDA frames replay a CUDA graph. "
-             "float16 buffers compute in float32; the cloth step is float64.")
+             "float16 buffers compute in float32; the cloth step is float64, or float32 with bake.precision.")
     runtime_class = WarpRuntime
     cloth_precisions = ("float64", "float32")  # bake.precision this backend's cloth_solver takes
     xfail: dict = {}

@@ -13,6 +13,8 @@ import hashlib
 import importlib.util
 import os
 import sys
+import tempfile
+import threading
 from pathlib import Path
 
 from swishbench.kernels import warp_xpbd as _float64
@@ -35,20 +37,28 @@ def _cache_dir() -> Path:
     return Path(base) / "swishbench" / "kernels"
 
 
+_LOCK = threading.Lock()  # one thread of a process writes and imports the module
+
+
 def load():
     """The float32 kernels' module (written to the cache once per source, then imported)."""
     text = source()
     name = f"swishbench_warp_xpbd_float32_{hashlib.sha256(text.encode()).hexdigest()[:12]}"
-    if name in sys.modules:
-        return sys.modules[name]
-    path = _cache_dir() / f"{name}.py"
-    if not path.is_file() or path.read_text(encoding="utf-8") != text:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, path)  # atomic: a concurrent process reads the old file or this one
-    spec = importlib.util.spec_from_file_location(name, path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    spec.loader.exec_module(module)
-    return module
+    with _LOCK:
+        if name in sys.modules:
+            return sys.modules[name]
+        path = _cache_dir() / f"{name}.py"
+        if not path.is_file() or path.read_text(encoding="utf-8") != text:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            # A temporary file of its own (several processes or hosts may share the cache),
+            # moved into place atomically: a reader sees a whole file, this one or another's
+            # of the same text (the name is the text's hash).
+            fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{name}.", suffix=".tmp")
+            with os.fdopen(fd, "w", encoding="utf-8") as f:
+                f.write(text)
+            os.replace(tmp, path)
+        spec = importlib.util.spec_from_file_location(name, path)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        sys.modules[name] = module
+        return module

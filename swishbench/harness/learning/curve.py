@@ -44,12 +44,20 @@ SCHEMA_ID = "swishbench.learning_curve/1"
 DEFAULT_SIZES = (25, 50, 100, 200, 400, 800, 1600)
 # Extra poses baked beyond the largest size's need: room for poses the bake flags (unsettled).
 EXTRA_MARGIN = 0.05
-RESULT_VERSION = 1
+RESULT_VERSION = 2  # 2: the extra bake's poses carry their animation's trajectory id
 
 
 def extra_pose_angles(cfg: Config, limits, count: int) -> np.ndarray:
     """``count`` training poses (count, 4, 2) [rad] beyond the bake's, in its training mix of
-    animation frames and Sobol samples."""
+    animation frames and Sobol samples (:func:`extra_poses` without the trajectories)."""
+    return extra_poses(cfg, limits, count)[0]
+
+
+def extra_poses(cfg: Config, limits, count: int) -> tuple[np.ndarray, np.ndarray]:
+    """``count`` training poses (count, 4, 2) [rad] beyond the bake's, in its training mix of
+    animation frames and Sobol samples, and their trajectory ids (count,): an animation's
+    frames share one, each Sobol pose has its own. The bake of their pose file sees single
+    poses, so these ids are what trajectory-split validation needs."""
     from scipy.stats import qmc
 
     from swishbench.rig import N_SPINE, learning_animations
@@ -70,7 +78,8 @@ def extra_pose_angles(cfg: Config, limits, count: int) -> np.ndarray:
         unit = sampler.random(n_sobol)
     low, high = limits.low.ravel(), limits.high.ravel()
     sobol = (low + unit * (high - low)).reshape(n_sobol, N_SPINE, 2)
-    return np.concatenate([anim, sobol])[:count]
+    trajectory = np.concatenate([np.repeat(np.arange(n_anim), frames), n_anim + np.arange(n_sobol)])
+    return np.concatenate([anim, sobol])[:count], trajectory[:count].astype(np.int64)
 
 
 def write_pose_file(path: Path, angles: np.ndarray) -> None:
@@ -129,14 +138,18 @@ def bootstrap_fit(sizes: np.ndarray, vertex_sq: np.ndarray, n_vert: int, budget_
     return out
 
 
-def training_rows(path: Path) -> dict:
+def training_rows(path: Path, trajectory: np.ndarray | None = None) -> dict:
     """A bake's clean training poses: rotations (T, 4, 4) and offsets (T, 3N), float64, and
-    their trajectory ids (T,)."""
+    their trajectory ids (T,): the bake's own, or ``trajectory`` (one id per pose of the
+    bake, e.g. :func:`extra_poses`' for a bake of its pose file)."""
     with open_bake(path) as f:
         idx = np.flatnonzero((f["poses/split"][()] == 0) & (f["sim/flags"][()] == 0))
+        if trajectory is not None and len(trajectory) != len(f["poses/split"]):
+            raise SwishbenchError(f"{path}: {len(f['poses/split'])} poses, {len(trajectory)} trajectory ids")
+        ids = read_rows(f["poses/trajectory"], idx) if trajectory is None else np.asarray(trajectory)[idx]
         return {"rotations": read_rows(f["poses/rotations"], idx).astype(np.float64),
                 "offsets": read_rows(f["game/offsets"], idx).astype(np.float64).reshape(len(idx), -1),
-                "trajectory": read_rows(f["poses/trajectory"], idx).astype(np.int64)}
+                "trajectory": np.asarray(ids, dtype=np.int64)}
 
 
 def join_rows(parts: list[dict]) -> dict:
@@ -148,10 +161,10 @@ def join_rows(parts: list[dict]) -> dict:
             "trajectory": np.concatenate([p["trajectory"] + d for p, d in zip(parts, shift)])}
 
 
-def training_pool(base_bake: Path, extra_bake: Path) -> dict:
+def training_pool(base_bake: Path, extra_bake: Path, extra_trajectory: np.ndarray | None = None) -> dict:
     """Clean training poses of both bakes, and where each came from (0 the asset's bake, 1
-    the extra one)."""
-    parts = [training_rows(base_bake), training_rows(extra_bake)]
+    the extra one); ``extra_trajectory``: the extra bake's trajectory ids (see training_rows)."""
+    parts = [training_rows(base_bake), training_rows(extra_bake, extra_trajectory)]
     return {**join_rows(parts),
             "origin": np.concatenate([np.full(len(p["rotations"]), k, dtype=np.int8) for k, p in enumerate(parts)])}
 
@@ -295,10 +308,11 @@ def curve_pool(cfg: Config, asset: str, out_dir: Path, largest: int, bake_progre
     work = Path(out_dir) / "learning_curve" / asset
     work.mkdir(parents=True, exist_ok=True)
     pose_file = (work / f"extra_poses_{extra_count}.csv").resolve()
-    write_pose_file(pose_file, extra_pose_angles(cfg, joint_limits(cfg), extra_count))
+    extra_angles, extra_trajectory = extra_poses(cfg, joint_limits(cfg), extra_count)
+    write_pose_file(pose_file, extra_angles)
     extra_report = bake_asset(extra_config(cfg, pose_file), asset, work / f"extra_{extra_count}", resume=True,
                               progress=(lambda d, t: bake_progress("bake extra poses", d, t)) if bake_progress else None)
-    pool = training_pool(base_bake, bake_path(work / f"extra_{extra_count}", asset))
+    pool = training_pool(base_bake, bake_path(work / f"extra_{extra_count}", asset), extra_trajectory)
     if len(pool["rotations"]) < largest:
         raise SwishbenchError(
             f"learning curve: {len(pool['rotations'])} clean training poses baked ({base_train} in {base_bake}, the "

@@ -108,7 +108,10 @@ def train_network(rotations: np.ndarray, targets: np.ndarray, cfg: LearnConfig, 
     per-component scale is folded into the last layer, so inference is unchanged. An
     ``ensemble`` of m networks (one split, m initialisations and batch orders) is stored as
     one network whose layers are the members' stacked block-diagonally and whose output is
-    their mean. ``progress(epoch, train_loss, val_loss)`` is called every epoch.
+    their mean; its ``history`` and ``best_epoch`` are the first member's, ``epochs_run`` the
+    most any member ran. ``schedule = "cosine"`` anneals the rate to zero over ``epochs`` and
+    so runs them all (no patience stop), keeping the best state. ``progress(epoch,
+    train_loss, val_loss)`` is called every epoch of every member.
     """
     feats = features(rotations)
     val, train = validation_split(len(feats), cfg, groups)
@@ -149,6 +152,8 @@ def block_diagonal(weights: list[list[np.ndarray]], biases: list[list[np.ndarray
     if m == 1:
         return list(weights[0]), list(biases[0])
     layers = len(weights[0])
+    if layers == 1:  # no hidden layer: the mean of linear maps is one linear map
+        return [np.mean([w[0] for w in weights], axis=0)], [np.mean([b[0] for b in biases], axis=0)]
     out_w, out_b = [np.concatenate([w[0] for w in weights], axis=0)], [np.concatenate([b[0] for b in biases])]
     for k in range(1, layers - 1):
         out_w.append(scipy.linalg.block_diag(*[w[k] for w in weights]))
@@ -175,7 +180,7 @@ def _fit_member(x: np.ndarray, y: np.ndarray, train: np.ndarray, val: np.ndarray
             layers.append(_torch_activation(cfg.activation))
     net = torch.nn.Sequential(*layers)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.learning_rate, weight_decay=cfg.weight_decay)
-    if cfg.schedule == "cosine":
+    if cfg.schedule == "cosine":  # annealed to zero at the last epoch: no early stop (the best state is kept)
         sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs)
     else:
         sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5, patience=max(1, cfg.patience // 4))
@@ -204,7 +209,7 @@ def _fit_member(x: np.ndarray, y: np.ndarray, train: np.ndarray, val: np.ndarray
         if val_loss < best:
             best, best_epoch = val_loss, epoch
             best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
-        elif epoch - best_epoch >= cfg.patience:
+        elif epoch - best_epoch >= cfg.patience and cfg.schedule != "cosine":
             break
     net.load_state_dict(best_state)
     linears = [m for m in net if isinstance(m, torch.nn.Linear)]

@@ -166,8 +166,9 @@ def train_asset(cfg: Config, asset: str, out_dir: Path, progress=None, bake_prog
 
 def _val_rmse_mm(net, lc, n_vert) -> float | None:
     """Validation RMSE [mm] from the best validation loss (loss is in scaled weight units);
-    None where the loss is not in vertex space (``loss = "standardized"``)."""
-    if lc.loss != "vertex":
+    None where the loss is not in vertex space (``loss = "standardized"``) or the history is
+    one member's of an ensemble."""
+    if lc.loss != "vertex" or lc.ensemble > 1:
         return None
     return float(1e3 * np.sqrt(min(v for _, v in net.history) * net.weight_scale ** 2 * lc.components / n_vert))
 
