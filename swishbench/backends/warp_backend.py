@@ -852,9 +852,9 @@ class WarpClothSolver(ClothSolver):
     def _record(self, bsz, n, substeps):
         wp, kx, c, m, dev = self._wp, self._kx, self._const, self.model, self._dev
         s = m.settings
-        f64 = self._S  # the solver's scalar type (float64 unless precision="float32")
+        real = self._S  # the solver's scalar type (float64 unless precision="float32")
         dt = m.dt
-        g = [f64(a) for a in s.gravity]
+        g = [real(a) for a in s.gravity]
         k = self._kin
         steps = []
 
@@ -864,7 +864,7 @@ class WarpClothSolver(ClothSolver):
         offsets = np.asarray(m.colour_offsets)
         for step in range(1, substeps + 1):
             launch(kx.integrate_pin, (bsz, n), [self._x, self._v, self._xp, c["pin_slot"], k["pins"], step,
-                                                self._damping, f64(dt), *g])
+                                                self._damping, real(dt), *g])
             for it in range(s.iterations):
                 for colour in range(m.n_colours):
                     lo, hi = int(offsets[colour]), int(offsets[colour + 1])
@@ -874,7 +874,7 @@ class WarpClothSolver(ClothSolver):
                             c["alpha_tilde"], int(it == 0), lo])
             launch(kx.collide_velocity, (bsz, n), [
                 self._x, self._v, self._xp, c["inv_mass"], c["capsule_radii"], k["capsules"], c["box_half"],
-                k["box_centers"], k["box_rot"], step, f64(dt), f64(s.thickness), f64(s.friction)])
+                k["box_centers"], k["box_rot"], step, real(dt), real(s.thickness), real(s.friction)])
         return steps
 
     def frame(self, x, v, kinematics, damping):
@@ -956,7 +956,7 @@ class WarpBackend(Backend):
              "single-core); dense layers and PCA decode use wp.tile_matmul, CUDA frames replay a CUDA graph. "
              "float16 buffers compute in float32; the cloth step is float64, or float32 with bake.precision.")
     runtime_class = WarpRuntime
-    cloth_precisions = ("float64", "float32")  # bake.precision this backend's cloth_solver takes
+    cloth_precisions = WarpClothSolver.precisions  # bake.precision this backend's cloth_solver takes
     xfail: dict = {}
 
     @classmethod

@@ -202,7 +202,10 @@ def _fit_member(x: np.ndarray, y: np.ndarray, train: np.ndarray, val: np.ndarray
         net.eval()
         with torch.no_grad():
             val_loss = float(torch.mean((net(xt[val_t]) - yt[val_t]) ** 2))
-        sched.step(val_loss) if cfg.schedule == "plateau" else sched.step()
+        if cfg.schedule == "plateau":
+            sched.step(val_loss)
+        else:
+            sched.step()
         history.append((total / len(train), val_loss))
         if progress:
             progress(epoch, history[-1][0], val_loss)
