@@ -125,8 +125,7 @@ def targets(setup: AssetSetup, angles: np.ndarray, x: np.ndarray, v: np.ndarray,
     flags[~(speed <= proto.settle_speed)] |= FLAG_NOT_SETTLED
     flags[penetration > proto.penetration_tolerance] |= FLAG_PENETRATING
     flags[~finite] |= FLAG_NOT_FINITE
-    game_pos = x[:, setup.sim.game_to_sim]
-    offsets = unskin(game_pos, setup.game_weights, R, t) - setup.game.rest
+    game_pos, offsets = game_offsets(setup, x, R, t)
     maps = normal_maps(setup, x, game_pos, fft)
     return BatchResult(
         rotations=angles_to_quats(angles).astype(np.float32),
@@ -137,6 +136,13 @@ def targets(setup: AssetSetup, angles: np.ndarray, x: np.ndarray, v: np.ndarray,
         offsets=offsets.astype(np.float32),
         maps=maps.astype(np.float16),
     )
+
+
+def game_offsets(setup: AssetSetup, x: np.ndarray, R: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The in-game vertices of sim positions x (B, Nsim, 3) and their offsets in the rest
+    frame (B, N, 3) [m], unskinned by the poses' joint transforms (R, t)."""
+    game_pos = x[:, setup.sim.game_to_sim]
+    return game_pos, unskin(game_pos, setup.game_weights, R, t) - setup.game.rest
 
 
 def detail_heights(setup: AssetSetup, x: np.ndarray, game_pos: np.ndarray) -> np.ndarray:
