@@ -157,6 +157,25 @@ class ProtocolConfig(Strict):
     )
 
 
+class DynamicsConfig(Strict):
+    """Animations baked dynamically: played at the protocol's frame rate, the cloth's state
+    carried from frame to frame (pipeline/bake/dynamic.py), into the bake file's /dynamic."""
+
+    animations: int = Field(0, ge=0, le=4096, description="animations baked dynamically (0: none, and no "
+                                                         "/dynamic group)")
+    seconds: PositiveFloat = Field(4.0, le=600.0, description="length of each animation [s]")
+    hz: tuple[PositiveFloat, PositiveFloat] = Field((0.5, 2.0), description="band of the joints' motion "
+                                                                             "frequencies [Hz]")
+    test_fraction: float = Field(0.25, ge=0.0, lt=1.0, description="animations held out whole for testing")
+    seed: int = 1
+
+    @model_validator(mode="after")
+    def _band(self):
+        if self.hz[0] > self.hz[1]:
+            raise ValueError(f"hz: the band's low end {self.hz[0]} is above its high end {self.hz[1]}")
+        return self
+
+
 class PoseConfig(Strict):
     seed: int = 0
     animations: int = Field(8, ge=0, description="procedural learning animations")
@@ -243,6 +262,7 @@ class Config(Strict):
     solver: SolverConfig = SolverConfig()
     protocol: ProtocolConfig = ProtocolConfig()
     poses: PoseConfig = PoseConfig()
+    dynamics: DynamicsConfig = DynamicsConfig()
     normal_map: NormalMapConfig = NormalMapConfig()
     learn: LearnConfig = LearnConfig()
     bodies: dict[str, Body] = {}
@@ -505,6 +525,8 @@ def asset_identity(cfg: Config, name: str) -> tuple[str, str]:
     """
     body, equipment = resolve_asset(cfg, name)
     payload = cfg.model_dump(mode="json", exclude={"bodies", "equipment", "assets", "bake", "learn"})
+    if cfg.dynamics.animations == 0:  # no dynamic bake: the identity of a file without /dynamic, as before
+        payload.pop("dynamics")
     payload["backend"] = cfg.bake.solver_label
     payload["asset"] = {
         "name": name,

@@ -39,8 +39,11 @@ def commit(tmp: Path, final: Path) -> None:
     os.replace(tmp, final)
 
 
-def open_checked(path: str | Path, fmt: str, version: int, error: type[Exception], what: str) -> h5py.File:
-    """Open ``path`` read-only, checking its ``format`` and ``format_version`` attributes."""
+def open_checked(path: str | Path, fmt: str, version: int | tuple[int, ...], error: type[Exception],
+                 what: str) -> h5py.File:
+    """Open ``path`` read-only, checking its ``format`` and ``format_version`` attributes
+    (``version``: the one version, or the versions, this reader reads)."""
+    versions = (version,) if isinstance(version, int) else tuple(version)
     path = Path(path)
     if not path.is_file():
         raise error(f"{path}: no such {what} file")
@@ -52,7 +55,8 @@ def open_checked(path: str | Path, fmt: str, version: int, error: type[Exception
         f.close()
         raise error(f"{path}: not a swishbench {what} file (attribute 'format' != {fmt!r})")
     found = int(f.attrs.get("format_version", -1))
-    if found != version:
+    if found not in versions:
         f.close()
-        raise error(f"{path}: {what} format version {found}; this swishbench reads version {version}")
+        readable = " or ".join(str(v) for v in versions)
+        raise error(f"{path}: {what} format version {found}; this swishbench reads version {readable}")
     return f

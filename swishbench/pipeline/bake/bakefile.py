@@ -23,7 +23,8 @@ from swishbench.h5io import commit, dataset, group, open_checked
 from swishbench.rig import JointLimits
 
 FORMAT = "swishbench.bake"
-FORMAT_VERSION = 2  # 2: /poses/trajectory, /poses/frame, /rig/limits; split by trajectory
+FORMAT_VERSION = 3  # 3: /dynamic (animations baked dynamically; present when [dynamics] asks for them)
+READ_VERSIONS = (2, 3)  # 2: /poses/trajectory, /poses/frame, /rig/limits; split by trajectory
 @dataclass
 class BatchResult:
     rotations: np.ndarray  # (B, 4, 4) float32 quaternions
@@ -82,9 +83,66 @@ def read_shard(path: Path) -> BatchResult | None:
         return None
 
 
+# ----------------------------------------------------------------------------- dynamic shards
+# The /dynamic group's per-animation datasets, in a dynamic shard and in the final file,
+# with their units (A animations, T frames).
+DYNAMIC_LAYOUT = {
+    "angles": ("(A, T, 4, 2) float32", "rad (twist, side) per spine joint, per frame"),
+    "rotations": ("(A, T, 4, 4) float32", "quaternion (w, x, y, z) per spine joint, per frame"),
+    "offsets": ("(A, T, N, 3) float32", "m, rest frame, per frame"),
+    "flags": ("(A,) uint8", "bit 4: a frame not finite; 0 = good"),
+}
+
+
+def dynamic_shard_path(parts: Path, index: int) -> Path:
+    return parts / f"dynamic_{index:06d}.h5"
+
+
+def write_dynamic_shard(parts: Path, index: int, result: dict) -> None:
+    """Commit one chunk of dynamic animations atomically (as :func:`write_shard`)."""
+    final = dynamic_shard_path(parts, index)
+    tmp = final.with_suffix(".tmp")
+    with h5py.File(tmp, "w", track_order=False) as f:
+        for name in DYNAMIC_LAYOUT:
+            dataset(f, name, data=result[name])
+        f.attrs["complete"] = True
+    commit(tmp, final)
+
+
+def read_dynamic_shard(path: Path) -> dict | None:
+    """A committed dynamic shard, or None if it is unreadable (then it is baked again)."""
+    try:
+        with h5py.File(path, "r") as f:
+            if not f.attrs.get("complete", False):
+                return None
+            return {name: f[name][()] for name in DYNAMIC_LAYOUT}
+    except (OSError, KeyError):
+        return None
+
+
+def _write_dynamic(f: h5py.File, dynamic: dict, parts: Path, final: Path) -> None:
+    """The /dynamic group from the dynamic shards (``dynamic``: split, batches, fps, seconds, hz)."""
+    g = group(f, "dynamic")
+    chunks = []
+    for index in range(len(dynamic["batches"])):
+        shard = read_dynamic_shard(dynamic_shard_path(parts, index))
+        if shard is None:
+            raise BakeFileError(f"{dynamic_shard_path(parts, index)}: dynamic animations missing while assembling "
+                                f"{final}")
+        chunks.append(shard)
+    for name, (_, unit) in DYNAMIC_LAYOUT.items():
+        data = np.concatenate([c[name] for c in chunks])
+        dataset(g, name, data=data, unit=unit, chunk_rows=1 if data.ndim > 1 else 0)
+    dataset(g, "split", data=np.asarray(dynamic["split"], dtype=np.uint8), unit="0 train, 1 test (whole animations)")
+    g.attrs.update(fps=float(dynamic["fps"]), seconds=float(dynamic["seconds"]), hz=list(dynamic["hz"]),
+                   protocol="frame 0 settled by the bake's protocol, then one solver frame a frame, the state carried")
+
+
 # ----------------------------------------------------------------------------- final file
-def assemble(final: Path, setup, poses, batches: list[tuple[int, int]], parts: Path, attrs: dict) -> None:
-    """Write the asset's bake file from its shards, in pose order, then rename into place."""
+def assemble(final: Path, setup, poses, batches: list[tuple[int, int]], parts: Path, attrs: dict,
+             dynamic: dict | None = None) -> None:
+    """Write the asset's bake file from its shards, in pose order, then rename into place;
+    ``dynamic`` (split, batches, fps, seconds, hz): the /dynamic group from its shards."""
     n_pose = len(poses)
     tmp = final.with_name(final.name + ".tmp")
     nm = setup.config.normal_map
@@ -131,6 +189,8 @@ def assemble(final: Path, setup, poses, batches: list[tuple[int, int]], parts: P
         dataset(f["colliders"], "box_centers", data=setup.colliders.box_centers, unit="m, rest")
         dataset(f["colliders"], "box_half_extents", data=setup.colliders.box_half, unit="m")
         dataset(f["colliders"], "joint_heights", data=setup.skeleton.joint_heights, unit="m, pelvis, spine_0..3")
+        if dynamic is not None:
+            _write_dynamic(f, dynamic, parts, final)
         for key, value in attrs.items():
             f.attrs[key] = value
     commit(tmp, final)
@@ -174,5 +234,6 @@ def read_limits(path: str | Path) -> JointLimits:
 
 
 def open_bake(path: str | Path) -> h5py.File:
-    """Open a bake file read-only, checking its format and version."""
-    return open_checked(path, FORMAT, FORMAT_VERSION, BakeFileError, "bake")
+    """Open a bake file read-only, checking its format and version (2 or 3: a version 2
+    file is a version 3 file without /dynamic)."""
+    return open_checked(path, FORMAT, READ_VERSIONS, BakeFileError, "bake")

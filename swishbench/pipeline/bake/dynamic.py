@@ -11,6 +11,8 @@ model has to learn (Holden et al. 2019, learned in the PCA subspace).
   later frame one solver frame, the joints moving linearly from the previous frame's pose
   over its substeps; the same solver and damping as the bake, no settling between frames.
 - :func:`trajectory_offsets`: each frame's in-game offsets in the rest frame, as the bake's.
+- :func:`dynamic_poses`: a config's ``[dynamics]`` animations and their train/test split
+  (whole animations), which the bake writes into its file's ``/dynamic`` group.
 """
 
 from __future__ import annotations
@@ -42,6 +44,19 @@ def dynamic_animations(limits, count: int, frames: int, fps: float, hz: tuple[fl
     unit = np.tanh(1.2 * wave / np.sqrt(3.0))  # (count, frames, 4, 2) in (-1, 1)
     mid, half = 0.5 * (limits.high + limits.low), 0.5 * (limits.high - limits.low)
     return mid + half * unit
+
+
+def dynamic_poses(cfg, limits) -> tuple[np.ndarray, np.ndarray]:
+    """The ``[dynamics]`` animations of ``cfg`` (A, T, 4, 2) [rad], T = seconds x fps frames,
+    and their split (A,) uint8 (0 train, 1 test: ``test_fraction`` of the animations, whole),
+    both drawn from ``dynamics.seed``."""
+    d = cfg.dynamics
+    frames = max(2, int(round(d.seconds * cfg.solver.fps)))
+    rng = np.random.default_rng([d.seed, 36])
+    angles = dynamic_animations(limits, d.animations, frames, cfg.solver.fps, d.hz, rng)
+    split = np.zeros(d.animations, dtype=np.uint8)
+    split[rng.permutation(d.animations)[:int(round(d.test_fraction * d.animations))]] = 1
+    return angles, split
 
 
 def run_trajectories(setup, solver, angles: np.ndarray, clock: dict | None = None) -> np.ndarray:

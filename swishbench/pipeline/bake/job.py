@@ -30,6 +30,7 @@ from swishbench.pipeline.bake import bakefile
 from swishbench.pipeline.bake.bakefile import bake_path
 from swishbench.pipeline.bake.asset import AssetSetup
 from swishbench.pipeline.bake.poses import PoseSet, sample_poses
+from swishbench.rig import angles_to_quats
 from swishbench.pipeline.bake.simulate import (FLAG_NOT_FINITE, FLAG_NOT_SETTLED, FLAG_PENETRATING, BatchResult,
                                           PROTOCOL_CLOCK, concat_results, run_protocol, targets)
 
@@ -208,13 +209,46 @@ class BakeJob:
             self.finish()
         return True
 
+    def bake_dynamic(self) -> dict | None:
+        """The dynamic animations ([dynamics]) chunk by chunk, each committed as its shard
+        (a resumed bake bakes only the missing chunks), on a solver built here; the /dynamic
+        group's description for :func:`bakefile.assemble`, or None where none are asked for."""
+        from swishbench.pipeline.bake.dynamic import dynamic_poses, run_trajectories, trajectory_offsets
+
+        d = self.cfg.dynamics
+        if d.animations == 0:
+            return None
+        angles, split = dynamic_poses(self.cfg, self.setup.limits)
+        chunks = batch_ranges(len(angles), self.cfg.bake.batch)
+        missing = [i for i in range(len(chunks))
+                   if bakefile.read_dynamic_shard(bakefile.dynamic_shard_path(self.parts, i)) is None]
+        if missing:
+            b = self.cfg.bake
+            solver = build_solver(self.setup, b.backend, b.device, b.precision)
+            for index in missing:
+                lo, hi = chunks[index]
+                t_sim = time.perf_counter()
+                x = run_trajectories(self.setup, solver, angles[lo:hi])
+                self.timing["solver_s"] += time.perf_counter() - t_sim
+                finite = np.isfinite(x).all(axis=(1, 2, 3))
+                x = np.where(finite[:, None, None, None], x, self.setup.sim.rest)  # flagged below
+                offsets = trajectory_offsets(self.setup, angles[lo:hi], x)
+                bakefile.write_dynamic_shard(self.parts, index, {
+                    "angles": angles[lo:hi].astype(np.float32),
+                    "rotations": angles_to_quats(angles[lo:hi]).astype(np.float32),
+                    "offsets": offsets.astype(np.float32),
+                    "flags": np.where(finite, 0, FLAG_NOT_FINITE).astype(np.uint8)})
+        return {"split": split, "batches": chunks, "fps": self.cfg.solver.fps, "seconds": d.seconds, "hz": d.hz}
+
     def finish(self) -> BakeReport:
-        """Assemble the shards into the final file and report (all batches must be in)."""
+        """Bake the dynamic animations (if any), assemble the shards into the final file and
+        report (all batches must be in)."""
+        dynamic = self.bake_dynamic()
         t_assemble = time.perf_counter()
         backend = self.cfg.bake.backend
         version = self.backend_version or probe(backend).version
         attrs = bakefile.file_attrs(self.setup, self.identity_json, self.asset_hash, self.backend_label, version)
-        bakefile.assemble(self.final, self.setup, self.poses, self.batches, self.parts, attrs)
+        bakefile.assemble(self.final, self.setup, self.poses, self.batches, self.parts, attrs, dynamic)
         shutil.rmtree(self.parts)
         report = _report_from_file(self.final, self.backend_label)
         self.timing["write_s"] += time.perf_counter() - t_assemble
