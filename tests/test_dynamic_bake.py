@@ -91,3 +91,80 @@ def test_bad_animations_are_refused_by_shape_and_limits(setup):
     wild = np.full((1, 2, 4, 2), 10.0)  # radians, far outside any joint limit
     with pytest.raises(Exception, match="dynamic animations"):
         dyn.run_trajectories(setup, solver, wild)
+
+
+# ----------------------------------------------------------------------------- the bake file's /dynamic
+def test_the_bake_file_holds_the_dynamic_animations(tmp_path):
+    from swishbench.config import asset_identity
+    from swishbench.pipeline.bake.bakefile import open_bake
+    from swishbench.pipeline.bake.job import bake_asset
+
+    plain = tiny_config(protocol={"settle_frames": 30})
+    cfg = tiny_config(protocol={"settle_frames": 30}, dynamics={"animations": 3, "seconds": 0.25, "test_fraction": 0.34})
+    with_default = tiny_config(protocol={"settle_frames": 30}, dynamics={"seconds": 9.0})  # animations = 0
+    assert asset_identity(with_default, "default_body") == asset_identity(plain, "default_body")
+    assert asset_identity(cfg, "default_body")[0] != asset_identity(plain, "default_body")[0]
+    path = bake_asset(cfg, "default_body", tmp_path).path
+    setup = AssetSetup.build(cfg, "default_body")
+    angles, split = dyn.dynamic_poses(cfg, setup.limits)
+    with open_bake(path) as f:
+        assert f.attrs["format_version"] == 3 and f["dynamic"].attrs["fps"] == cfg.solver.fps
+        g = f["dynamic"]
+        assert g["angles"].shape == (3, 15, 4, 2) and g["offsets"].shape == (3, 15, len(setup.game.rest), 3)
+        np.testing.assert_array_equal(g["split"][()], split)
+        assert split.sum() == 1 and (g["flags"][()] == 0).all()
+        np.testing.assert_allclose(g["angles"][()], angles, atol=1e-6)
+        x = dyn.run_trajectories(setup, get_backend("numba").cloth_solver(setup.model), angles)
+        np.testing.assert_allclose(g["offsets"][()], dyn.trajectory_offsets(setup, angles, x), atol=1e-6)
+        assert "unit" in g["offsets"].attrs and "poses/rotations" in f  # the per-pose bake is all there too
+    plain_path = bake_asset(plain, "default_body", tmp_path / "plain").path
+    with open_bake(plain_path) as f:
+        assert "dynamic" not in f
+
+
+def test_a_version_2_file_is_still_read_and_another_is_refused(tiny_bake, tmp_path):
+    import shutil
+
+    import h5py
+
+    from swishbench.errors import BakeFileError
+    from swishbench.pipeline.bake.bakefile import open_bake
+
+    _, path = tiny_bake
+    for version, readable in ((2, True), (3, True), (1, False), (4, False)):
+        copy = tmp_path / f"v{version}.h5"
+        shutil.copy(path, copy)
+        with h5py.File(copy, "a") as f:
+            f.attrs["format_version"] = version
+        if readable:
+            with open_bake(copy) as f:
+                assert f["poses/rotations"].shape[0] > 0
+        else:
+            with pytest.raises(BakeFileError, match=f"format version {version}; this swishbench reads version 2 or 3"):
+                open_bake(copy)
+
+
+def test_an_interrupted_dynamic_bake_resumes_from_its_committed_chunks(tmp_path, monkeypatch):
+    from swishbench.pipeline.bake import job as bake_job
+    from swishbench.pipeline.bake.bakefile import open_bake
+
+    cfg = tiny_config(protocol={"settle_frames": 30}, dynamics={"animations": 3, "seconds": 0.1},
+                      bake={"batch": 2})  # two chunks of animations: 2 + 1
+    real = bake_job.bakefile.write_dynamic_shard
+    calls = []
+
+    def stop_after_first(parts, index, result):
+        real(parts, index, result)
+        calls.append(index)
+        if index == 0:
+            raise KeyboardInterrupt  # killed after the first chunk was committed
+
+    monkeypatch.setattr(bake_job.bakefile, "write_dynamic_shard", stop_after_first)
+    with pytest.raises(KeyboardInterrupt):
+        bake_job.bake_asset(cfg, "default_body", tmp_path)
+    monkeypatch.setattr(bake_job.bakefile, "write_dynamic_shard", lambda *a: (calls.append(a[1]), real(*a)))
+    path = bake_job.bake_asset(cfg, "default_body", tmp_path, resume=True).path
+    assert calls == [0, 1]  # the second run baked only the missing chunk
+    fresh = bake_job.bake_asset(cfg, "default_body", tmp_path / "fresh").path
+    with open_bake(path) as a, open_bake(fresh) as b:
+        np.testing.assert_array_equal(a["dynamic/offsets"][()], b["dynamic/offsets"][()])
