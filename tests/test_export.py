@@ -138,8 +138,8 @@ def test_bad_mesh_format(bake, tmp_path):
 def test_wrong_file(tmp_path):
     with pytest.raises(BakeFileError, match="not a swishbench bake"):
         export_bake(write_bake(tmp_path / "other.h5", fmt="something.else"), tmp_path)
-    with pytest.raises(BakeFileError, match="version 3"):
-        export_bake(write_bake(tmp_path / "v3.h5", version=3), tmp_path)
+    with pytest.raises(BakeFileError, match="version 4; this swishbench reads version 2 or 3"):
+        export_bake(write_bake(tmp_path / "v4.h5", version=4), tmp_path)
     with pytest.raises(BakeFileError):
         export_bake(tmp_path / "missing.h5", tmp_path)
     (tmp_path / "junk.h5").write_bytes(b"not hdf5 at all")
