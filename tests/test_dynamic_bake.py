@@ -168,3 +168,25 @@ def test_an_interrupted_dynamic_bake_resumes_from_its_committed_chunks(tmp_path,
     fresh = bake_job.bake_asset(cfg, "default_body", tmp_path / "fresh").path
     with open_bake(path) as a, open_bake(fresh) as b:
         np.testing.assert_array_equal(a["dynamic/offsets"][()], b["dynamic/offsets"][()])
+
+
+def test_the_dynamic_against_static_benchmark_writes_its_record(tmp_path):
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    import conftest
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "dynamic_vs_static.py"
+    spec = importlib.util.spec_from_file_location("dynamic_vs_static", script)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    cfg_path = tmp_path / "tiny_long_settle.toml"
+    cfg_path.write_text(conftest.TINY.read_text().replace("settle_frames = 6", "settle_frames = 60"))
+    out = tmp_path / "record.json"
+    record = module.main(["--config", str(cfg_path), "--animations", "2", "--seconds", "0.5", "--hz", "2,3",
+                          "--every", "5", "--skip-s", "0.2", "--out", str(out)])
+    written = json.loads(out.read_text())
+    assert written["schema"] == "swishbench.dynamic_vs_static/1" and written["machine"]["cpu_id"]
+    assert written["compared_frames"] == [12, 17, 22, 27] and len(written["per_animation_rms_mm"]) == 2
+    assert written["all"]["rms_mm"] == record["all"]["rms_mm"] > 1.0  # 2-3 Hz moves the cloth off its rest
