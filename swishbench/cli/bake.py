@@ -88,6 +88,9 @@ def bake_table(reports) -> Table:
         "  not finite": [str(r.flagged["not_finite"]) for r in reports],
         "max penetration (mm)": [f"{1e3 * r.max_penetration_m:.3f}" for r in reports],
         "max residual (m/s)": [f"{r.max_residual_mps:.4f}" for r in reports],
+        "dynamic animations x frames (flagged)": [
+            f"{r.dynamic_shape[0]} x {r.dynamic_shape[1]} ({r.dynamic_flagged})" if r.dynamic_shape else "-"
+            for r in reports],
         "wall time (s)": [f"{r.wall_s:.1f}" for r in reports],
         "  solver / targets / write (s)": ["-" if r.cached else f"{r.solver_s:.1f} / {r.targets_s:.1f} / {r.write_s:.1f}" for r in reports],
         "    kinematics computed / waited for (s)": [_split(r, "kinematics_s", "kinematics_wait_s") for r in reports],

@@ -59,12 +59,14 @@ def dynamic_poses(cfg, limits) -> tuple[np.ndarray, np.ndarray]:
     return angles, split
 
 
-def run_trajectories(setup, solver, angles: np.ndarray, clock: dict | None = None) -> np.ndarray:
+def run_trajectories(setup, solver, angles: np.ndarray, clock: dict | None = None,
+                     progress=None) -> np.ndarray:
     """Sim positions (A, T, Nsim, 3) [m] of animations ``angles`` (A, T, 4, 2) played at the
     protocol's frame rate: frame 0 settled by :func:`run_protocol` (neutral to the first
     pose, then settled), each later frame one solver frame with the joints moving linearly
     from the previous frame's pose over its substeps, at the solver's base damping.
-    ``clock``: run_protocol's split of the first frame's time (see there)."""
+    ``clock``: run_protocol's split of the first frame's time (see there); ``progress(frames
+    done, frames)`` after each frame."""
     angles = np.asarray(angles, dtype=np.float64)
     if angles.ndim != 4 or angles.shape[2:] != (N_SPINE, 2) or angles.shape[1] < 1:
         raise SwishbenchError(f"dynamic bake: animations must be (A, T >= 1, {N_SPINE}, 2) joint angles, "
@@ -83,6 +85,8 @@ def run_trajectories(setup, solver, angles: np.ndarray, clock: dict | None = Non
             moving = (1.0 - frac) * angles[None, :, f - 1] + frac * angles[None, :, f]  # (S + 1, A, 4, 2)
             solver.step(setup.kinematics(moving), damping)
             out[:, f] = solver.positions()
+            if progress:
+                progress(f + 1, frames)
     finally:
         solver.end()
     return out

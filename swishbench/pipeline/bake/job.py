@@ -62,6 +62,8 @@ class BakeReport:
     write_s: float = 0.0  # shards and the final file
     executor: str = "local"
     worker_poses: dict = field(default_factory=dict)  # dask: poses baked by each worker in this call
+    dynamic_shape: tuple = ()  # (animations, frames) of the file's /dynamic group; () where it has none
+    dynamic_flagged: int = 0  # dynamic animations with a frame not finite
 
     @property
     def poses_per_s(self) -> float:
@@ -225,10 +227,16 @@ class BakeJob:
         if missing:
             b = self.cfg.bake
             solver = build_solver(self.setup, b.backend, b.device, b.precision)
+            frames = angles.shape[1]
+            label = f"{self.asset} dynamic animations"  # the bar counts their frames, a pose each
+            done = sum(hi - lo for i, (lo, hi) in enumerate(chunks) if i not in missing) * frames
             for index in missing:
                 lo, hi = chunks[index]
                 t_sim = time.perf_counter()
-                x = run_trajectories(self.setup, solver, angles[lo:hi])
+                tick = (lambda f, _t, lo=lo, hi=hi, base=done: self.progress(
+                    label, base + (hi - lo) * f, len(angles) * frames, {})) if self.progress else None
+                x = run_trajectories(self.setup, solver, angles[lo:hi], progress=tick)
+                done += (hi - lo) * frames
                 self.timing["solver_s"] += time.perf_counter() - t_sim
                 finite = np.isfinite(x).all(axis=(1, 2, 3))
                 x = np.where(finite[:, None, None, None], x, self.setup.sim.rest)  # flagged below
@@ -411,4 +419,6 @@ def _report_from_file(path: Path, backend: str) -> BakeReport:
             },
             max_penetration_m=float(np.max(pen)) if len(pen) else 0.0,
             max_residual_mps=float(np.max(residual)) if len(residual) else 0.0,
+            dynamic_shape=tuple(int(n) for n in f["dynamic/angles"].shape[:2]) if "dynamic" in f else (),
+            dynamic_flagged=int(np.count_nonzero(f["dynamic/flags"][()])) if "dynamic" in f else 0,
         )
