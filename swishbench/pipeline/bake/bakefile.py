@@ -61,26 +61,37 @@ def shard_path(parts: Path, index: int) -> Path:
     return parts / f"batch_{index:06d}.h5"
 
 
-def write_shard(parts: Path, index: int, result: BatchResult) -> None:
-    """Commit one batch atomically: write a temporary file, fsync, rename."""
-    final = shard_path(parts, index)
+def _commit_fields(final: Path, fields: dict) -> None:
+    """Write named arrays as one shard atomically: a temporary file, fsync, rename; marked
+    complete last, so a reader never takes a torn shard for a whole one."""
     tmp = final.with_suffix(".tmp")
     with h5py.File(tmp, "w", track_order=False) as f:
-        for name in SHARD_FIELDS:
-            dataset(f, name, data=getattr(result, name))
+        for name, data in fields.items():
+            dataset(f, name, data=data)
         f.attrs["complete"] = True
     commit(tmp, final)
 
 
-def read_shard(path: Path) -> BatchResult | None:
-    """A committed shard, or None if it is unreadable (then it is baked again)."""
+def _read_fields(path: Path, names) -> dict | None:
+    """A committed shard's arrays by name, or None if it is unreadable or incomplete."""
     try:
         with h5py.File(path, "r") as f:
             if not f.attrs.get("complete", False):
                 return None
-            return BatchResult(**{name: f[name][()] for name in SHARD_FIELDS})
+            return {name: f[name][()] for name in names}
     except (OSError, KeyError):
         return None
+
+
+def write_shard(parts: Path, index: int, result: BatchResult) -> None:
+    """Commit one batch atomically."""
+    _commit_fields(shard_path(parts, index), {name: getattr(result, name) for name in SHARD_FIELDS})
+
+
+def read_shard(path: Path) -> BatchResult | None:
+    """A committed shard, or None if it is unreadable (then it is baked again)."""
+    fields = _read_fields(path, SHARD_FIELDS)
+    return None if fields is None else BatchResult(**fields)
 
 
 # ----------------------------------------------------------------------------- dynamic shards
@@ -100,24 +111,12 @@ def dynamic_shard_path(parts: Path, index: int) -> Path:
 
 def write_dynamic_shard(parts: Path, index: int, result: dict) -> None:
     """Commit one chunk of dynamic animations atomically (as :func:`write_shard`)."""
-    final = dynamic_shard_path(parts, index)
-    tmp = final.with_suffix(".tmp")
-    with h5py.File(tmp, "w", track_order=False) as f:
-        for name in DYNAMIC_LAYOUT:
-            dataset(f, name, data=result[name])
-        f.attrs["complete"] = True
-    commit(tmp, final)
+    _commit_fields(dynamic_shard_path(parts, index), {name: result[name] for name in DYNAMIC_LAYOUT})
 
 
 def read_dynamic_shard(path: Path) -> dict | None:
     """A committed dynamic shard, or None if it is unreadable (then it is baked again)."""
-    try:
-        with h5py.File(path, "r") as f:
-            if not f.attrs.get("complete", False):
-                return None
-            return {name: f[name][()] for name in DYNAMIC_LAYOUT}
-    except (OSError, KeyError):
-        return None
+    return _read_fields(path, DYNAMIC_LAYOUT)
 
 
 def _write_dynamic(f: h5py.File, dynamic: dict, parts: Path, final: Path) -> None:
