@@ -218,20 +218,27 @@ def unskin(posed: np.ndarray, weights: np.ndarray, R: np.ndarray, t: np.ndarray)
     return np.linalg.solve(A, (posed - b)[..., None])[..., 0]
 
 
-def learning_animations(limits: JointLimits, count: int, frames: int, rng: np.random.Generator) -> np.ndarray:
-    """Smooth random trajectories inside the limits, sampled at ``frames`` instants each.
+def sinusoid_animations(limits: JointLimits, count: int, t: np.ndarray, band: tuple[float, float],
+                        rng: np.random.Generator) -> np.ndarray:
+    """Smooth random trajectories inside the limits at the instants ``t`` (count, len(t), 4, 2).
 
-    Each DOF is a sum of three sinusoids of random frequency (0.2 to 1.5 cycles over the
-    animation) and phase, mapped into its limit interval through tanh, so trajectories are
-    smooth and never leave the limits.
+    Each DOF is a sum of three sinusoids of random frequency in ``band`` (per unit of ``t``)
+    and phase, mapped into its limit interval through tanh, so trajectories are smooth and
+    never leave the limits.
     """
-    if count == 0:
-        return np.zeros((0, N_SPINE, 2))
-    t = np.linspace(0.0, 1.0, frames)
-    freq = rng.uniform(0.2, 1.5, size=(count, N_SPINE, 2, 3))
+    freq = rng.uniform(band[0], band[1], size=(count, N_SPINE, 2, 3))
     phase = rng.uniform(0.0, 2 * np.pi, size=(count, N_SPINE, 2, 3))
     amp = rng.uniform(0.3, 1.0, size=(count, N_SPINE, 2, 3))
     wave = np.sum(amp[:, None] * np.sin(2 * np.pi * freq[:, None] * t[None, :, None, None, None] + phase[:, None]), -1)
     unit = np.tanh(1.2 * wave / np.sqrt(3.0))  # in (-1, 1)
     mid, half = 0.5 * (limits.high + limits.low), 0.5 * (limits.high - limits.low)
-    return (mid + half * unit).reshape(count * frames, N_SPINE, 2)
+    return mid + half * unit
+
+
+def learning_animations(limits: JointLimits, count: int, frames: int, rng: np.random.Generator) -> np.ndarray:
+    """Smooth random trajectories inside the limits, sampled at ``frames`` instants each
+    (count x frames, 4, 2): :func:`sinusoid_animations` at 0.2 to 1.5 cycles over the animation."""
+    if count == 0:
+        return np.zeros((0, N_SPINE, 2))
+    return sinusoid_animations(limits, count, np.linspace(0.0, 1.0, frames), (0.2, 1.5), rng).reshape(
+        count * frames, N_SPINE, 2)

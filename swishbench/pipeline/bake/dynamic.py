@@ -21,29 +21,19 @@ import numpy as np
 
 from swishbench.errors import SwishbenchError
 from swishbench.pipeline.bake.simulate import game_offsets, run_protocol
-from swishbench.rig import N_SPINE
+from swishbench.rig import N_SPINE, sinusoid_animations
 
 
 def dynamic_animations(limits, count: int, frames: int, fps: float, hz: tuple[float, float],
                        rng: np.random.Generator) -> np.ndarray:
-    """``count`` animations of ``frames`` frames at ``fps`` (count, frames, 4, 2) [rad].
-
-    Each degree of freedom is a sum of three sinusoids of random frequency in ``hz`` and
-    random phase, mapped into its limit interval through tanh: smooth, within the limits,
-    and moving at the chosen rates whatever the animation's length.
-    """
+    """``count`` animations of ``frames`` frames at ``fps`` (count, frames, 4, 2) [rad]:
+    :func:`swishbench.rig.sinusoid_animations` with frequencies in ``hz`` over seconds, so
+    they move at the chosen rates whatever the animation's length."""
     low, high = float(hz[0]), float(hz[1])
     if not (0.0 < low <= high) or frames < 2 or fps <= 0:
         raise SwishbenchError(f"dynamic animations: need 0 < hz[0] <= hz[1], >= 2 frames and fps > 0; got hz "
                               f"{hz}, {frames} frames, {fps} fps")
-    t = np.arange(frames) / fps
-    freq = rng.uniform(low, high, size=(count, N_SPINE, 2, 3))
-    phase = rng.uniform(0.0, 2 * np.pi, size=(count, N_SPINE, 2, 3))
-    amp = rng.uniform(0.3, 1.0, size=(count, N_SPINE, 2, 3))
-    wave = np.sum(amp[:, None] * np.sin(2 * np.pi * freq[:, None] * t[None, :, None, None, None] + phase[:, None]), -1)
-    unit = np.tanh(1.2 * wave / np.sqrt(3.0))  # (count, frames, 4, 2) in (-1, 1)
-    mid, half = 0.5 * (limits.high + limits.low), 0.5 * (limits.high - limits.low)
-    return mid + half * unit
+    return sinusoid_animations(limits, count, np.arange(frames) / fps, (low, high), rng)
 
 
 def dynamic_poses(cfg, limits) -> tuple[np.ndarray, np.ndarray]:
