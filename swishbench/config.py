@@ -199,8 +199,26 @@ class NormalMapConfig(Strict):
     fft: Literal["auto", "pyfftw", "numpy"] = "auto"
 
 
+class DynamicsLearnConfig(Strict):
+    """The secondary-motion model of the ``dynamics`` stage, learned where the bake has
+    training animations in its /dynamic group (``[dynamics] animations > 0``)."""
+
+    hidden: list[Annotated[int, Field(ge=1, le=4096)]] = Field([64, 64], description="widths of the recurrent "
+                                                                                      "model's nonlinear part")
+    iterations: int = Field(600, ge=1, le=100000, description="full-batch rollout training steps (Adam)")
+    learning_rate: PositiveFloat = 3e-3
+    static_weight: PositiveFloat = Field(16.0, description="weight of each per-pose offset against a dynamic frame "
+                                                           "in the PCA fit (the basis spans both)")
+    pca_every: int = Field(2, ge=1, description="every n-th dynamic training frame enters the PCA fit")
+    teleport_factor: PositiveFloat = Field(4.0, description="a feature jump over this many times the largest "
+                                                            "trained per-frame step restarts the player's state")
+    limit_margin: PositiveFloat = Field(1.5, description="velocity and residual clamps: the trained range x this")
+    seed: int = 0
+
+
 class LearnConfig(Strict):
-    """The learning phase: PCA, SwishNet, normal-map database, VQ."""
+    """The learning phase: PCA, SwishNet, normal-map database, VQ; the dynamics model where
+    the bake has dynamic animations."""
 
     components: int = Field(32, ge=1, le=4096, description="PCA basis size K")
     hidden: list[Annotated[int, Field(ge=1, le=8192)]] = Field([128, 128], description="MLP hidden widths")
@@ -225,6 +243,7 @@ class LearnConfig(Strict):
     database_size: int = Field(128, ge=1, le=65536, description="normal maps kept in the database")
     vq_block: int = Field(4, ge=1, le=64, description="VQ block edge [texels]")
     vq_codebook: int = Field(512, ge=2, le=65536, description="VQ codebook entries per asset")
+    dynamics: DynamicsLearnConfig = Field(default_factory=DynamicsLearnConfig)
 
 
 class BakeConfig(Strict):

@@ -72,3 +72,34 @@ def evaluate(model, bake_path, database_maps: np.ndarray | None = None) -> dict:
         "normal_selected_vq_max_deg": float(err_vq.max()),
         "normal_flat_mean_deg": float(angular_error_deg(zero, data["maps"]).mean()),  # a flat map, for scale
     }
+
+
+def evaluate_dynamics(model, bake_path, skip_frames: int = 0) -> dict:
+    """Vertex error [mm] of the stateless deformer and of stateless + ``dynamics`` against the
+    dynamic bake's held-out animations (split 1), each animation rolled out from a cold start
+    as the runtime runs it (kernels/numpy_dynamics.py): RMSE over the frames after
+    ``skip_frames``, per frame (mean over animations), and per animation. {} where the model
+    has no dynamics or the bake no held-out animation."""
+    from swishbench.kernels.numpy_dynamics import rollout
+    from swishbench.pipeline.learn.dynamics import dynamic_set
+
+    test = dynamic_set(bake_path, split=1) if model.dynamics is not None else None
+    if test is None:
+        return {}
+    rot, a, t = test["rotations"], *test["rotations"].shape[:2]
+    sq = {"stateless": np.empty((a, t)), "dynamics": np.empty((a, t))}
+    for i in range(a):
+        w = rt.inference(rot[i], model)
+        r = rollout(rot[i][:, None], w[:, None], model.dynamics)[:, 0]
+        truth, _ = rt.deform(w, rot[i], model, offsets=test["offsets"][i].reshape(t, -1, 3))
+        for name, weights in (("stateless", w), ("dynamics", w + r)):
+            pos, _ = rt.deform(weights, rot[i], model)
+            sq[name][i] = np.mean(np.sum((pos - truth) ** 2, axis=-1), axis=-1)
+    keep = slice(skip_frames, None)
+    out = {"test_animations": int(a), "frames": int(t), "skip_frames": int(skip_frames)}
+    for name, e in sq.items():
+        out[name] = {"rmse_mm": float(1e3 * np.sqrt(e[:, keep].mean())),
+                     "per_animation_mm": (1e3 * np.sqrt(e[:, keep].mean(axis=1))).tolist(),
+                     "per_frame_mm": (1e3 * np.sqrt(e.mean(axis=0))).tolist()}
+    out["ratio"] = out["dynamics"]["rmse_mm"] / max(out["stateless"]["rmse_mm"], 1e-300)
+    return out

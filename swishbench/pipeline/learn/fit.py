@@ -33,8 +33,9 @@ class PCA:
         return self.mean + w @ self.basis
 
 
-def fit_pca(x: np.ndarray, components: int) -> PCA:
-    """PCA of rows x (T, D) by SVD; each basis row's largest entry is made positive."""
+def fit_pca(x: np.ndarray, components: int, row_weights: np.ndarray | None = None) -> PCA:
+    """PCA of rows x (T, D) by SVD; each basis row's largest entry is made positive.
+    ``row_weights`` (T,): each row counted that many times (mean and variance weighted)."""
     t, d = x.shape
     rank_limit = min(t, d)
     if components > rank_limit:
@@ -42,8 +43,14 @@ def fit_pca(x: np.ndarray, components: int) -> PCA:
             f"learn.components = {components} exceeds what {t} training poses of {d} values allow "
             f"(at most {rank_limit})"
         )
-    mean = x.mean(axis=0)
-    _, s, vt = np.linalg.svd(x - mean, full_matrices=False)
+    if row_weights is None:
+        mean = x.mean(axis=0)
+        centred = x - mean
+    else:
+        w = np.asarray(row_weights, dtype=np.float64)
+        mean = (w @ x) / w.sum()
+        centred = (x - mean) * np.sqrt(w)[:, None]
+    _, s, vt = np.linalg.svd(centred, full_matrices=False)
     var = s * s
     explained = np.cumsum(var) / max(var.sum(), 1e-300)
     basis = vt[:components]

@@ -11,6 +11,10 @@ Loading needs numpy and h5py only (no torch, no pickle). Layout:
 - ``/vq/codebook`` (C, b, b, 2) uint8 (RG8), ``/vq/indices`` (m, H/b, W/b) uint8 or uint16
 - ``/mesh/rest`` (N, 3), ``/mesh/faces``, ``/mesh/weld`` (N,), ``/mesh/skin_weights`` (N, 5),
   ``/mesh/joint_heights`` (5,), attr ``top`` [m]
+- ``/dynamics`` (optional, format version 2): the recurrent secondary-motion model of the
+  ``dynamics`` stage (:class:`DynamicsWeights`; kernels/numpy_dynamics.py): ``weight_k``,
+  ``bias_k``, ``skip_weight``, ``skip_bias``, normalisations and limits, attrs ``fps``,
+  ``activation``, ``layers``, ``residual_scale``, ``teleport_rad``. Absent: a stateless model.
 - attrs: ``format``, ``format_version``, ``asset``, ``asset_hash``, ``learn_json``,
   ``bake_sha256``, versions, ``units``, ``map_height``, ``map_width``.
 """
@@ -36,7 +40,8 @@ if TYPE_CHECKING:
     from swishbench.config import Config
 
 FORMAT = "swishbench.model"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+READ_VERSIONS = (1, 2)  # 1: no /dynamics group (a stateless model), read as such
 
 
 class ModelFileError(SwishbenchError):
@@ -69,6 +74,42 @@ class NetworkWeights:
 
 
 @dataclass
+class DynamicsWeights:
+    """The ``dynamics`` stage's recurrent model (kernels/numpy_dynamics.py defines its step).
+
+    ``skip_weight`` (K, D) and ``skip_bias`` (K,): the linear part; ``net_weights`` /
+    ``net_biases`` (out, in): the nonlinear part, ``activation`` between its layers; D =
+    2K + 36 inputs. Normalisation: ``residual_scale`` [m], ``velocity_std`` (12,) [rad/s],
+    ``feature_mean`` / ``feature_std`` (12,) [rad]. Limits: ``velocity_limit`` (12,) [rad/s],
+    ``residual_limit`` (K,) [m], ``teleport_rad`` (a feature's largest jump in one frame
+    still read as motion). ``fps``: the frame rate it was trained at."""
+
+    fps: float
+    residual_scale: float
+    velocity_std: np.ndarray
+    feature_mean: np.ndarray
+    feature_std: np.ndarray
+    velocity_limit: np.ndarray
+    residual_limit: np.ndarray
+    teleport_rad: float
+    skip_weight: np.ndarray
+    skip_bias: np.ndarray
+    net_weights: list[np.ndarray]
+    net_biases: list[np.ndarray]
+    activation: str = "elu"
+
+    ARRAYS = ("velocity_std", "feature_mean", "feature_std", "velocity_limit", "residual_limit", "skip_weight",
+              "skip_bias")
+
+    @property
+    def components(self) -> int:
+        return self.skip_weight.shape[0]
+
+    def parameter_count(self) -> int:
+        return int(self.skip_weight.size + self.skip_bias.size + sum(a.size for a in self.net_weights + self.net_biases))
+
+
+@dataclass
 class SwishModel(NetworkWeights):
     """Everything the runtime needs of one asset: the network, the PCA basis, the normal-map
     database and its VQ, the in-game mesh and its skinning."""
@@ -89,6 +130,7 @@ class SwishModel(NetworkWeights):
     joint_heights: np.ndarray
     top: float
     meta: dict = field(default_factory=dict)
+    dynamics: DynamicsWeights | None = None  # the secondary-motion model, where one was learned
 
     @property
     def components(self) -> int:
@@ -139,6 +181,8 @@ def save_model(model: SwishModel, path: str | Path) -> None:
         dataset(mesh, "skin_weights", model.skin_weights)
         dataset(mesh, "joint_heights", model.joint_heights, unit="m")
         mesh.attrs["top"] = model.top
+        if model.dynamics is not None:
+            _save_dynamics(f.create_group("dynamics"), model.dynamics)
         fixed = dict(format=FORMAT, format_version=FORMAT_VERSION, asset=model.asset, swishbench_version=__version__,
                      units="lengths m, angles rad", map_height=model.map_shape[0], map_width=model.map_shape[1])
         f.attrs.update({**{k: _attr(v) for k, v in model.meta.items()}, **fixed})
@@ -154,7 +198,7 @@ def _attr(value):
 
 
 def load_model(path: str | Path) -> SwishModel:
-    with open_checked(path, FORMAT, FORMAT_VERSION, ModelFileError, "model") as f:
+    with open_checked(path, FORMAT, READ_VERSIONS, ModelFileError, "model") as f:
         try:
             n_layers = int(f["net"].attrs["layers"])
             meta_keys = set(f.attrs) - {"format", "format_version", "asset", "map_height", "map_width",
@@ -173,9 +217,32 @@ def load_model(path: str | Path) -> SwishModel:
                 rest=f["mesh/rest"][()], faces=f["mesh/faces"][()], weld=f["mesh/weld"][()],
                 skin_weights=f["mesh/skin_weights"][()], joint_heights=f["mesh/joint_heights"][()],
                 top=float(f["mesh"].attrs["top"]), meta={k: f.attrs[k] for k in meta_keys},
+                dynamics=_load_dynamics(f["dynamics"]) if "dynamics" in f else None,
             )
         except (KeyError, OSError) as e:
             raise ModelFileError(f"{path}: incomplete model file ({e})") from None
+
+
+def _save_dynamics(g, dyn: DynamicsWeights) -> None:
+    units = {"velocity_std": "rad/s", "feature_mean": "rad", "feature_std": "rad", "velocity_limit": "rad/s",
+             "residual_limit": "m (PCA weights)", "skip_weight": "per unit input", "skip_bias": "per residual_scale"}
+    for name in DynamicsWeights.ARRAYS:
+        dataset(g, name, getattr(dyn, name), unit=units[name])
+    for k, (W, b) in enumerate(zip(dyn.net_weights, dyn.net_biases)):
+        dataset(g, f"weight_{k}", W)
+        dataset(g, f"bias_{k}", b)
+    g.attrs.update(fps=float(dyn.fps), residual_scale=float(dyn.residual_scale), teleport_rad=float(dyn.teleport_rad),
+                   activation=dyn.activation, layers=len(dyn.net_weights),
+                   units="residual_scale m; teleport_rad rad per frame; fps 1/s")
+
+
+def _load_dynamics(g) -> DynamicsWeights:
+    n = int(g.attrs["layers"])
+    return DynamicsWeights(
+        fps=float(g.attrs["fps"]), residual_scale=float(g.attrs["residual_scale"]),
+        teleport_rad=float(g.attrs["teleport_rad"]), activation=str(g.attrs["activation"]),
+        net_weights=[g[f"weight_{k}"][()] for k in range(n)], net_biases=[g[f"bias_{k}"][()] for k in range(n)],
+        **{name: g[name][()] for name in DynamicsWeights.ARRAYS})
 
 
 # What made a model file: its learning settings and its bake (the model cache's key).

@@ -13,7 +13,8 @@ from swishbench.errors import SwishbenchError
 from swishbench.pipeline.learn import fit as learn
 from swishbench.pipeline.bake.job import bake_asset, bake_path
 from swishbench.pipeline.bake.bakefile import open_bake, read_rows
-from swishbench.pipeline.learn.evaluate import evaluate
+from swishbench.pipeline.learn.dynamics import dynamic_set, fit_dynamics, pca_rows
+from swishbench.pipeline.learn.evaluate import evaluate, evaluate_dynamics
 from swishbench.pipeline.learn.model import SwishModel, cached_model, file_sha256, learn_json, save_model  # noqa: F401
 
 
@@ -46,12 +47,15 @@ NETWORK_KEYS = ("components", "hidden", "activation", "epochs", "patience", "lea
 NETWORK_FORMAT, NETWORK_VERSION = "swishbench.network", 1
 
 
-def network_file(out_dir: Path, asset: str, cfg: Config, bake_sha256: str) -> Path:
-    """Where the network trained from this bake with these network settings is cached."""
+def network_file(out_dir: Path, asset: str, cfg: Config, bake_sha256: str, dynamic_pca: bool = False) -> Path:
+    """Where the network trained from this bake with these network settings is cached
+    (``dynamic_pca``: its basis also spans the bake's dynamic frames, learn.dynamics' PCA keys)."""
     import hashlib
 
-    key = json.dumps({"bake_sha256": bake_sha256, **{k: getattr(cfg.learn, k) for k in NETWORK_KEYS}},
-                     sort_keys=True, default=list)
+    keys = {"bake_sha256": bake_sha256, **{k: getattr(cfg.learn, k) for k in NETWORK_KEYS}}
+    if dynamic_pca:
+        keys["dynamic_pca"] = {k: getattr(cfg.learn.dynamics, k) for k in ("static_weight", "pca_every")}
+    key = json.dumps(keys, sort_keys=True, default=list)
     return Path(out_dir) / f"{asset}.net-{hashlib.sha256(key.encode()).hexdigest()[:12]}.h5"
 
 
@@ -99,9 +103,11 @@ def load_network(path: Path) -> learn.Network | None:
 
 
 def train_asset(cfg: Config, asset: str, out_dir: Path, progress=None, bake_progress=None,
-                model_file: Path | None = None) -> dict:
+                model_file: Path | None = None, dynamics_progress=None) -> dict:
     """Train one asset's model into ``model_file`` (default ``out_dir/<asset>.model.h5``);
-    returns the report. ``progress(epoch, total, train_loss, val_loss)`` per epoch.
+    returns the report. ``progress(epoch, total, train_loss, val_loss)`` per epoch;
+    ``dynamics_progress(step, steps, loss)`` per step of the dynamics model's training (where
+    the bake has dynamic training animations: its PCA then spans them too).
     """
     out_dir = Path(out_dir)
     lc = cfg.learn
@@ -112,11 +118,14 @@ def train_asset(cfg: Config, asset: str, out_dir: Path, progress=None, bake_prog
     n_train = len(data["index"])
     if n_train < 4:
         raise SwishbenchError(f"{bpath}: only {n_train} clean training poses; bake more poses")
-    pca = learn.fit_pca(data["offsets"], lc.components)
+    dynamic = dynamic_set(bpath)  # the dynamic training animations, where the bake has them
+    rows, row_weights = pca_rows(data["offsets"], dynamic, lc.dynamics)
+    pca = learn.fit_pca(rows, lc.components, row_weights)
+    del rows
     true_w = pca.project(data["offsets"])
     t_learn = time.perf_counter()
     bake_sha = file_sha256(bpath)
-    net_path = network_file(out_dir, asset, cfg, bake_sha)
+    net_path = network_file(out_dir, asset, cfg, bake_sha, dynamic_pca=dynamic is not None)
     net = load_network(net_path)  # trained before with the same bake and network settings
     network_cached = net is not None
     if net is None:
@@ -127,6 +136,13 @@ def train_asset(cfg: Config, asset: str, out_dir: Path, progress=None, bake_prog
         )
         save_network(net, net_path)
     train_s = time.perf_counter() - t_learn
+    dynamics, dynamics_report = None, None
+    if dynamic is not None:
+        t_dyn = time.perf_counter()
+        dynamics, dynamics_report = fit_dynamics(
+            net.predict, pca.project, dynamic, lc.dynamics,
+            progress=(lambda i, n, loss: dynamics_progress(i, n, loss)) if dynamics_progress else None)
+        dynamics_report["train_s"] = time.perf_counter() - t_dyn
     db_rows = learn.choose_database(true_w, lc.database_size, lc.seed)
     with open_bake(bpath) as f:
         db_maps = read_rows(f["normals/maps"], data["index"][db_rows]).astype(np.float64)  # db_rows sorted
@@ -144,6 +160,7 @@ def train_asset(cfg: Config, asset: str, out_dir: Path, progress=None, bake_prog
             "bake_sha256": bake_sha, "bake_file": bpath.name, "training_poses": n_train,
             "torch_version": _torch_version(),
         },
+        dynamics=dynamics,
     )
     mpath = Path(model_file) if model_file else model_path(out_dir, asset)
     save_model(model, mpath)
@@ -160,6 +177,8 @@ def train_asset(cfg: Config, asset: str, out_dir: Path, progress=None, bake_prog
         "vq": vq.report, "database_size": int(len(db_rows)),
         "test": evaluate(model, bpath, db_maps), "wall_s": time.perf_counter() - t0,
     }
+    if dynamics_report is not None:
+        report["dynamics"] = {**dynamics_report, **evaluate_dynamics(model, bpath)}
     report["val_rmse_mm"] = _val_rmse_mm(net, lc, n_vert)
     return report
 
