@@ -9,7 +9,9 @@ A backend is a small class whose framework is imported only when the backend is 
 
 Arrays cross the contract as numpy arrays on the host; inside a runtime they live on its
 device ("device arrays" below are whatever the framework uses). Stage names are the same
-on every backend: ``cloth_step``, ``inference``, ``deform``, ``select``, ``unpack``.
+on every backend: ``cloth_step``, ``inference``, ``deform``, ``select``, ``unpack``, and
+``dynamics`` (the secondary-motion stage, between inference and deform, for the players that
+opt in; kernels/numpy_dynamics.py).
 """
 
 from __future__ import annotations
@@ -24,11 +26,18 @@ import numpy as np
 
 from swishbench.backends.aligned import Arena
 from swishbench.errors import PoseError, SwishbenchError
+from swishbench.kernels.numpy_dynamics import state_width
 from swishbench.kernels.numpy_runtime import UNIT_NORM2, validate_rotations
 from swishbench.rig import SPINE_JOINTS
 
-STAGES = ("cloth_step", "inference", "deform", "select", "unpack")
+STAGES = ("cloth_step", "inference", "dynamics", "deform", "select", "unpack")
+# Swish's four stages: every runtime has them, and a placement places them.
 RUNTIME_STAGES = ("inference", "deform", "select", "unpack")
+# The secondary-motion stage: it adds the dynamic residual to the weights of the players that
+# opt in (Layout.dynamic), after inference and before anything reads the weights; it runs
+# where inference runs. A runtime of a backend without it is built only for layouts without it.
+DYNAMICS = "dynamics"
+FRAME_STAGES = ("inference", DYNAMICS, "deform", "select", "unpack")  # a frame's order
 DTYPES = ("float64", "float32", "float16", "bfloat16")
 # The names every runtime gives its buffers, so the harness can line backends up; the
 # first three are the paper's Major Allocations.
@@ -41,6 +50,8 @@ ALLOCATION_NAMES = {
     "rotations": "Rotations (per player)",
     "weights": "PCA weights (per player)",
     "index": "Selected map index (per player)",
+    "state": "Dynamics state (per dynamic player)",
+    "dynamics": "Dynamics model weights + normalisation",
     "basis": "PCA mean + basis",
     "mlp": "SwishNet weights + normalisation",
     "keys": "Normal map DB keys",
@@ -56,7 +67,10 @@ ALLOCATION_NAMES = {
 # the input rotations (a bfloat16 quaternion is ~0.2 deg off, compounding over 4 joints).
 # Everything else fits its dtype: rest-frame offsets (mm to cm), unit normals, weights,
 # textures in [-1, 1].
-WIDE_BUFFERS = ("rotations", "positions")
+# The dynamics state holds the last frames' features, whose differences are the bones'
+# velocities: in float16 a feature near 1 rad is 0.5 mrad coarse, 0.03 rad/s at 60 fps, so
+# it is kept in float32 too.
+WIDE_BUFFERS = ("rotations", "positions", "state")
 HALF_DTYPES = ("float16", "bfloat16")
 # The temporal filter's state is the texture itself: each frame adds (1 - decay) x the
 # change. Stored in a half type, an increment below half a unit in the last place of the
@@ -78,7 +92,7 @@ def buffer_shapes(vertices: int, map_shape: tuple[int, int], components: int) ->
     allocates these, and the memory model counts them."""
     h, w = map_shape
     return {"rotations": (4, 4), "weights": (components,), "offsets": (vertices, 3), "positions": (vertices, 3),
-            "normals": (vertices, 3), "index": (), "textures": (h, w, 2)}
+            "normals": (vertices, 3), "index": (), "textures": (h, w, 2), "state": (state_width(components),)}
 
 
 def buffer_dtype(name: str, dtype: str, decay: float = 0.0) -> str:
@@ -186,15 +200,18 @@ class Layout:
     Players are ordered so that every stage works on one contiguous range: the first
     ``mesh`` players need mesh deformation, the last ``normals`` need normal maps (a
     "full" player is in both ranges, so ``mesh + normals >= players``). Inference runs
-    for all. A stage with no players does not run, and a buffer no stage of
-    ``stages`` writes or reads is not allocated: a runtime models only what its players
-    use. Mixed placements give each part the stages it runs (``stages``).
+    for all. ``dynamic`` players from ``dynamic_start`` (inside the mesh range) run the
+    ``dynamics`` stage (default none). A stage with no players does not run, and a buffer
+    no stage of ``stages`` writes or reads is not allocated: a runtime models only what its
+    players use. Mixed placements give each part the stages it runs (``stages``).
     """
 
     players: int
     mesh: int
     normals: int
-    stages: tuple[str, ...] = RUNTIME_STAGES
+    stages: tuple[str, ...] = FRAME_STAGES
+    dynamic: int = 0
+    dynamic_start: int = 0
 
     @classmethod
     def full(cls, players: int) -> "Layout":
@@ -207,20 +224,26 @@ class Layout:
         if not (0 <= m <= p and 0 <= n <= p and m + n >= p):
             raise SwishbenchError(f"runtime layout: mesh players ({m}) and normal-map players ({n}) must each be "
                                   f"in [0, {p}] and together cover all {p} players")
-        bad = [s for s in self.stages if s not in RUNTIME_STAGES]
+        d, d0 = self.dynamic, self.dynamic_start
+        if not (d >= 0 and d0 >= 0 and d0 + d <= m):
+            raise SwishbenchError(f"runtime layout: the {d} dynamic players from row {d0} must lie among the {m} mesh "
+                                  "players (dynamics changes the mesh; a normals-only player has none)")
+        bad = [s for s in self.stages if s not in FRAME_STAGES]
         if bad:
-            raise SwishbenchError(f"runtime layout: unknown stage(s) {', '.join(bad)}; stages: {', '.join(RUNTIME_STAGES)}")
+            raise SwishbenchError(f"runtime layout: unknown stage(s) {', '.join(bad)}; stages: {', '.join(FRAME_STAGES)}")
         # Stages without players are dropped; the order is always the frame's.
-        object.__setattr__(self, "stages", tuple(s for s in RUNTIME_STAGES if s in self.stages and self.count(s) > 0))
+        object.__setattr__(self, "stages", tuple(s for s in FRAME_STAGES if s in self.stages and self.count(s) > 0))
 
     def count(self, stage: str) -> int:
         """Players a stage works on."""
-        return {"inference": self.players, "deform": self.mesh}.get(stage, self.normals)
+        return {"inference": self.players, "deform": self.mesh, DYNAMICS: self.dynamic}.get(stage, self.normals)
 
     def span(self, stage: str) -> slice:
         """The players (rows of ``rotations``/``weights``) a stage reads."""
         if stage == "deform":
             return slice(0, self.mesh)
+        if stage == DYNAMICS:
+            return slice(self.dynamic_start, self.dynamic_start + self.dynamic)
         if stage in ("select", "unpack"):
             return slice(self.players - self.normals, self.players)
         return slice(0, self.players)
@@ -232,19 +255,21 @@ class Layout:
         """Buffer name -> players it holds, for the buffers this layout needs."""
         runs = self.runs
         need = {
-            "rotations": (runs("inference") or runs("deform"), self.players),
-            "weights": (runs("inference") or runs("deform") or runs("select"), self.players),
+            "rotations": (runs("inference") or runs("deform") or runs(DYNAMICS), self.players),
+            "weights": (runs("inference") or runs("deform") or runs("select") or runs(DYNAMICS), self.players),
             "offsets": (runs("deform"), self.mesh),
             "positions": (runs("deform"), self.mesh),
             "normals": (runs("deform"), self.mesh),
             "index": (runs("select") or runs("unpack"), self.normals),
             "textures": (runs("unpack"), self.normals),
+            "state": (runs(DYNAMICS), self.dynamic),
         }
         return {name: count for name, (needed, count) in need.items() if needed}
 
     def constants(self) -> set[str]:
         """The model's constant groups this layout needs (keys of ALLOCATION_NAMES)."""
-        groups = {"inference": ("mlp",), "deform": ("basis", "mesh"), "select": ("keys",), "unpack": ("db",)}
+        groups = {"inference": ("mlp",), "deform": ("basis", "mesh"), "select": ("keys",), "unpack": ("db",),
+                  DYNAMICS: ("dynamics",)}
         return {g for s in self.stages for g in groups[s]}
 
 
@@ -380,9 +405,13 @@ class Runtime(ABC):
         problem = self.unknown_options(self.options)
         if problem:
             raise SwishbenchError(f"{getattr(backend, 'name', type(self).__name__)} runtime: {problem}")
+        if layout.runs(DYNAMICS) and getattr(model, "dynamics", None) is None:
+            raise SwishbenchError(f"runtime: {layout.dynamic} players run the dynamics stage, but the model of asset "
+                                  f"'{getattr(model, 'asset', '?')}' has no dynamics model (it is learned from a bake "
+                                  "with [dynamics] animations > 0)")
         cls = type(self)
-        if cls._run is Runtime._run:  # no _run: every stage method must be the runtime's own
-            missing = [s for s in RUNTIME_STAGES if s not in cls.stage_overrides()]
+        if cls._run is Runtime._run:  # no _run: every stage method the layout runs must be the runtime's own
+            missing = [s for s in layout.stages if s not in cls.stage_overrides()]
             if missing:
                 raise TypeError(f"{cls.__name__} implements neither {missing[0]}() nor _run(stage)")
         self.allocations = AllocationTracker()
@@ -487,6 +516,11 @@ class Runtime(ABC):
         """Fill ``weights`` from ``rotations``."""
         self._run("inference")
 
+    def dynamics(self) -> None:
+        """Add the dynamic residual to the ``weights`` of the dynamic players, advancing their
+        ``state`` (kernels/numpy_dynamics.py)."""
+        self._run(DYNAMICS)
+
     def deform(self) -> None:
         """Fill ``offsets``, ``positions`` and ``normals`` of the mesh players."""
         self._run("deform")
@@ -506,7 +540,7 @@ class Runtime(ABC):
 
     @classmethod
     def stage_overrides(cls) -> tuple[str, ...]:
-        """The stage methods (of RUNTIME_STAGES) ``cls`` or a base below :class:`Runtime`
+        """The stage methods (of FRAME_STAGES) ``cls`` or a base below :class:`Runtime`
         defines instead of the default ``_run(stage)`` dispatch.
 
         A runtime with fast paths that run its stages without their methods (numba's
@@ -514,7 +548,7 @@ class Runtime(ABC):
         stages through their methods instead, so that a subclass's override is what its
         frame and its :meth:`stage_sequence` steps run, and timed; the stages not
         overridden keep the fast paths."""
-        return tuple(s for s in RUNTIME_STAGES if getattr(cls, s) is not getattr(Runtime, s))
+        return tuple(s for s in FRAME_STAGES if getattr(cls, s) is not getattr(Runtime, s))
 
     def _stage_runner(self) -> Callable[[str], None]:
         """``run(stage)`` for a frame's eager steps: ``self._run`` itself where no stage
@@ -524,8 +558,23 @@ class Runtime(ABC):
             return self._run
         return lambda stage: getattr(self, stage)()
 
+    def reset_dynamics(self, start: int = 0, stop: int | None = None) -> None:
+        """Mark dynamic players ``start:stop`` (rows of ``state``: player ``dynamic_start + i``)
+        cold: their next frame restarts their history as if they had stood still in that
+        pose (a player who appears mid-game, or respawns). A new runtime starts all cold."""
+        if not self.has_buffer("state"):
+            raise self.missing_buffer("state")
+        stop = self.layout.dynamic if stop is None else stop
+        if not 0 <= start <= stop <= self.layout.dynamic:
+            raise SwishbenchError(f"reset_dynamics: rows {start}:{stop} are outside the {self.layout.dynamic} "
+                                  "dynamic players")
+        if stop > start:
+            width = state_width(self.model.components)
+            self.write_rows("state", start, np.zeros((stop - start, width)))
+
     def frame(self) -> None:
-        """The whole runtime frame: inference -> deform -> select -> unpack (the layout's stages)."""
+        """The whole runtime frame: inference -> dynamics -> deform -> select -> unpack (the
+        layout's stages)."""
         for _, run in self.stage_sequence():
             run()
 
@@ -686,6 +735,7 @@ class HostRuntime(Runtime):
             "keys": lambda: m.db_keys.size * size,
             "basis": lambda: (m.pca_basis.size + m.pca_mean.size) * size,
             "mlp": lambda: sum(a.size for a in m.net_weights + m.net_biases) * size,
+            "dynamics": lambda: m.dynamics.parameter_count() * size,
             "mesh": lambda: m.rest.nbytes + m.faces.nbytes + m.weld.nbytes + m.skin_weights.nbytes,
         }
         for key in constants:  # in a fixed order
@@ -724,3 +774,9 @@ class HostRuntime(Runtime):
         """The rows of rotations and weights that ``stage`` reads (views)."""
         span = self.layout.span(stage)
         return self.buffer("rotations")[span] if stage != "select" else None, self.buffer("weights")[span]
+
+    def dynamics_rows(self):
+        """What the dynamics stage reads and writes: the dynamic players' rotations and
+        weights (views), and the state."""
+        rotations, weights = self.inputs(DYNAMICS)
+        return rotations, weights, self.buffer("state")

@@ -7,7 +7,7 @@ import time
 
 import numpy as np
 
-from swishbench.backends.base import Backend, ClothSolver, HostRuntime, compiled_normaliser
+from swishbench.backends.base import DYNAMICS, RUNTIME_STAGES, Backend, ClothSolver, HostRuntime, compiled_normaliser
 from swishbench.errors import SwishbenchError
 from swishbench.kernels import numpy_runtime as ref
 
@@ -111,7 +111,7 @@ OPTIONS = {
 }
 
 
-KERNELS = ("inference", "pca_decode", "skin_normals", "select", "unpack")
+KERNELS = ("inference", "pca_decode", "skin_normals", "select", "unpack", "dynamics")
 
 
 def kernel_flops(model, layout, name: str) -> float:
@@ -124,9 +124,10 @@ def kernel_flops(model, layout, name: str) -> float:
         "skin_normals": 141.0 * n + 30.0 * n_faces,
         "select": 3.0 * model.db_keys.size,
         "unpack": 3.0 * 2 * model.map_shape[0] * model.map_shape[1],
+        "dynamics": 2.0 * model.dynamics.parameter_count() if getattr(model, "dynamics", None) else 0.0,
     }[name]
     players = {"inference": layout.players, "pca_decode": layout.mesh, "skin_normals": layout.mesh,
-               "select": layout.normals, "unpack": layout.normals}[name]
+               "select": layout.normals, "unpack": layout.normals, "dynamics": layout.dynamic}[name]
     return per_player * players
 
 
@@ -282,6 +283,8 @@ class NumbaRuntime(HostRuntime):
             self._keys = self._arena.copy(m.db_keys, dt)
         if runs("unpack"):
             self._setup_unpack()
+        if runs(DYNAMICS):
+            self._setup_dynamics()
         # A small full batch (every kernel serial, every player every stage) runs its frame
         # as one compiled call (numba_runtime.frame_serial): the same kernels, one dispatch.
         # Not for a subclass that overrides a stage method: frame_serial would run numba's
@@ -289,7 +292,7 @@ class NumbaRuntime(HostRuntime):
         lay = self.layout
         overrides = self.stage_overrides()
         self._one_call_frame = (self._serial.issuperset(KERNELS) and lay.mesh == lay.normals == self.players
-                                and set(lay.stages) == set(self.STAGE_KERNELS) and not overrides)
+                                and set(lay.stages) == set(RUNTIME_STAGES) and not overrides)
         self._frame_args = None
         self.compile_times: dict[str, float] = {}
         self._warm_up()
@@ -299,7 +302,8 @@ class NumbaRuntime(HostRuntime):
             self.inputs("deform") if "deform" in stages else None, getattr(self, "_offsets_flat", None),
             b.get("offsets"), b.get("positions"), b.get("normals"), getattr(self, "_deform_scratch", None),
             self.inputs("select")[1] if "select" in stages else None, b.get("index"),
-            getattr(self, "_textures_rows", None))
+            getattr(self, "_textures_rows", None),
+            self.dynamics_rows() + (self._dyn_scratch,) if DYNAMICS in stages else None)
         self._stage_calls = self._stage_callables(kernel_calls)
         if self._one_call_frame:
             self._frame_args = self._k.frame_args(*self._frame_arguments(kernel_calls))
@@ -372,6 +376,21 @@ class NumbaRuntime(HostRuntime):
                                     self._arena.zeros((chunks, 5, 3)))
         track("deform scratch (per thread)", sum(a[0].nbytes for a in self._deform_scratch), chunks, "deform")
 
+    def _setup_dynamics(self):
+        """The recurrent model in the runtime dtype, transposed (in, out); a scratch row set per
+        dynamic player."""
+        d, dt = self.model.dynamics, self.np_dtype
+        self._dyn_wts = tuple(self._arena.copy(w.T, dt) for w in d.net_weights)
+        self._dyn_biases = tuple(self._arena.copy(b, dt) for b in d.net_biases)
+        self._dyn_skip = (self._arena.copy(d.skip_weight.T, dt), self._arena.copy(d.skip_bias, dt))
+        self._dyn_norm = tuple(self._arena.copy(getattr(d, n), np.float64) for n in
+                               ("velocity_std", "feature_mean", "feature_std", "velocity_limit"))
+        self._dyn_rlim = self._arena.copy(d.residual_limit, dt)
+        width = max([d.skip_weight.shape[1], d.components] + [w.shape[0] for w in d.net_weights])
+        self._dyn_scratch = self._arena.zeros((self.layout.dynamic, 3, 1, width), dt)
+        self.allocations.record("dynamics scratch (per dynamic player)", self._dyn_scratch[0].nbytes,
+                                self.layout.dynamic, DYNAMICS)
+
     def _setup_unpack(self):
         m, dt = self.model, self.np_dtype
         codes, bh, bw = m.vq_codebook.shape[:3]  # dequantised exactly as the reference, then rounded
@@ -394,12 +413,21 @@ class NumbaRuntime(HostRuntime):
             set_num_threads(before)
 
     def _bind_kernels(self, rotations, weights, scratch, z, deform_inputs, offsets_flat, offsets, positions, normals,
-                      deform_scratch, select_weights, index, texture_rows) -> dict:
+                      deform_scratch, select_weights, index, texture_rows, dynamics_inputs=None) -> dict:
         """The kernels of the layout's stages as callables with their arguments bound, on the
         runtime's buffers or (warm-up) on one dummy player's: kernel name -> functools.partial.
         ``deform_inputs``: the (rotations, weights) rows the deform reads; ``select_weights``:
-        those select reads."""
+        those select reads; ``dynamics_inputs``: the dynamics stage's (rotations, weights,
+        state, scratch)."""
         k, stages, calls = self._kernels, self.layout.stages, {}
+        if DYNAMICS in stages:
+            d = self.model.dynamics
+            rot, w, state, scratch_d = dynamics_inputs
+            vstd, fmean, fstd, vlim = self._dyn_norm
+            calls["dynamics"] = functools.partial(
+                k["dynamics"], rot, w, state, float(d.fps), float(d.residual_scale), vstd, fmean, fstd, vlim,
+                self._dyn_rlim, float(d.teleport_rad), *self._dyn_skip, self._dyn_wts, self._dyn_biases,
+                self._k.activation_code(d.activation), scratch_d)
         if "inference" in stages:
             name = self._stage_kernels["inference"][0]
             calls[name] = functools.partial(
@@ -500,7 +528,8 @@ class NumbaRuntime(HostRuntime):
         kernel_calls = self._bind_kernels(rot, weights, scratch, np.zeros((1, 12)), (rot, weights),
                                           offsets.reshape(1, -1), offsets, np.zeros_like(offsets),
                                           np.zeros_like(offsets), deform_scratch, weights, np.zeros(1, np.int64),
-                                          textures.reshape(1, textures.shape[1], -1))
+                                          textures.reshape(1, textures.shape[1], -1),
+                                          self._dummy_dynamics(rot, weights))
         for stage, call in self._stage_callables(kernel_calls).items():
             t0 = time.perf_counter()
             call()
@@ -511,6 +540,14 @@ class NumbaRuntime(HostRuntime):
             self._k.frame_serial(dummy)
             self._k.stage_serial(dummy, 0)
             self.compile_times["frame"] = time.perf_counter() - t0
+
+    def _dummy_dynamics(self, rot, weights):
+        """The dynamics stage's inputs for one dummy player (warm-up), or None."""
+        if not self.layout.runs(DYNAMICS):
+            return None
+        from swishbench.kernels.numpy_dynamics import state_width
+
+        return rot, weights, np.zeros((1, state_width(self.model.components)), self.np_dtype), self._dyn_scratch[:1].copy()
 
     def set_rotations(self, rotations):
         # The common case (float64, this runtime's shape, every quaternion near unit, w != 0)
@@ -528,7 +565,7 @@ class NumbaRuntime(HostRuntime):
         return float(sum(self.compile_times.values()))
 
     STAGE_KERNELS = {"inference": ("inference",), "deform": ("pca_decode", "skin_normals"), "select": ("select",),
-                     "unpack": ("unpack",)}
+                     "unpack": ("unpack",), DYNAMICS: ("dynamics",)}
 
     def stage_kernels(self, stage) -> tuple[str, ...]:
         """The kernels a stage runs, in order (the deform: pca_decode and skin_normals, or
@@ -554,6 +591,8 @@ class NumbaRuntime(HostRuntime):
             out["deform"] = f"{dt} PCA decode, skinning, normals; float64 FK"
         if "inference" in out and dt != "float64":
             out["inference"] = f"{dt} network; float64 features"
+        if DYNAMICS in out and dt != "float64":
+            out[DYNAMICS] = f"{dt} network; float64 features and velocities"
         return out
 
     # -- stages (the stage methods: Runtime's defaults, which call _run) -----------------
@@ -561,7 +600,7 @@ class NumbaRuntime(HostRuntime):
         call = self._stage_calls.get(stage)
         if call is None:  # not in this layout: the buffer it would write is missing
             raise self.missing_buffer({"inference": "weights", "deform": "positions", "select": "index",
-                                       "unpack": "textures"}[stage])
+                                       "unpack": "textures", DYNAMICS: "state"}[stage])
         call()
 
     def stage_sequence(self):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from swishbench.backends.base import Backend, ClothSolver, HostRuntime, row_blocks  # noqa: F401 (HostRuntime: once imported from here)
+from swishbench.kernels import numpy_dynamics as ref_dynamics
 from swishbench.kernels import numpy_runtime as ref
 from swishbench.kernels import numpy_xpbd
 
@@ -32,6 +33,11 @@ class NumpyRuntime(HostRuntime):
         b, out = self.buffers, self.buffer("weights")
         for r in row_blocks(len(out), ROWS):
             out[r] = ref.inference(b["rotations"][r], self.model, self.drama)
+
+    def dynamics(self):
+        rotations, weights, state = self.dynamics_rows()
+        for r in row_blocks(len(weights), ROWS):
+            weights[r], state[r] = ref_dynamics.dynamics(rotations[r], weights[r], state[r], self.model.dynamics)
 
     def deform(self):
         b, m = self.buffers, self.model

@@ -19,7 +19,7 @@ from typing import Mapping
 
 import numpy as np
 
-from swishbench.backends.base import RUNTIME_STAGES, Layout, Runtime
+from swishbench.backends.base import DYNAMICS, RUNTIME_STAGES, Layout, Runtime
 from swishbench.backends.registry import get_backend
 from swishbench.errors import SwishbenchError
 
@@ -44,6 +44,10 @@ class MixedRuntime(Runtime):
         missing = [s for s in RUNTIME_STAGES if s not in placement]
         if missing:
             raise SwishbenchError(f"placement: no backend:device for stage(s) {', '.join(missing)}")
+        if layout is not None and layout.runs(DYNAMICS):
+            raise SwishbenchError(f"placement: {layout.dynamic} players run the dynamics stage, which runs only in a "
+                                  "runtime of one placement so far; give the scene one placement (e.g. "
+                                  "placement = 'numba:cpu')")
         first = parse_placement(placement["inference"])
         super().__init__(get_backend(first[0]), model, first[1], dtypes[placement["inference"]], players,
                          drama=drama, decay=decay, options=options, layout=layout)

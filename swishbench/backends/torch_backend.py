@@ -16,6 +16,7 @@ import numpy as np
 
 from swishbench.backends.base import (
     ALLOCATION_NAMES,
+    DYNAMICS,
     RUNTIME_STAGES,
     Backend,
     ClothSolver,
@@ -315,6 +316,11 @@ class TorchRuntime(Runtime):
 
         b = self.buffers
         mesh, tail = lay.span("deform"), lay.span("select")  # rows of rotations/weights the stages read
+        self.dconst = None
+        if lay.runs(DYNAMICS):
+            self.dconst = kern.upload_dynamics(model.dynamics, device, self.torch_dtype, b["state"].dtype)
+            self.allocations.record("dynamics", sum(kern.nbytes(t) for t in self.dconst.tensors()))
+        dyn = lay.span(DYNAMICS)
         calls = {  # stage -> (kernel, its arguments); the tensors are (views of) the persistent ones
             "inference": lambda: (kern.inference, (b["weights"], b["rotations"], c, self.drama)),
             # eager on the CPU: a block of players at a time (the workspace holds one block)
@@ -322,6 +328,7 @@ class TorchRuntime(Runtime):
                                (b["offsets"], b["positions"], b["normals"], b["weights"][mesh],
                                 b["rotations"][mesh], c, ws_for("deform"))),
             "select": lambda: (kern.select, (b["index"], b["weights"][tail], c)),
+            DYNAMICS: lambda: (kern.dynamics, (b["weights"][dyn], b["rotations"][dyn], b["state"], self.dconst)),
             "unpack": lambda: (kern.unpack_blocks if ws_for("unpack") else kern.unpack,
                                (b["textures"], b["index"], c, self.decay, ws_for("unpack"))),
         }
@@ -536,6 +543,8 @@ class TorchRuntime(Runtime):
             self._side = torch.cuda.Stream(device=self.torch_device)
         if self.layout.runs("inference"):
             run("inference")
+        if self.layout.runs(DYNAMICS):  # select reads the weights dynamics changes
+            run(DYNAMICS)
         self._side.wait_stream(main)
         with torch.cuda.stream(self._side):
             run("select")
@@ -564,7 +573,8 @@ class TorchRuntime(Runtime):
         before = self._compile_s
         torch.cuda.synchronize(self.torch_device)
         t0 = time.perf_counter()
-        saved = self.buffers["textures"].clone() if "textures" in self.buffers else None
+        # the stateful buffers: the textures (blended in place) and the dynamics state
+        saved = {n: self.buffers[n].clone() for n in ("textures", "state") if n in self.buffers}
         try:
             side = torch.cuda.Stream(device=self.torch_device)
             side.wait_stream(torch.cuda.current_stream(self.torch_device))
@@ -589,8 +599,8 @@ class TorchRuntime(Runtime):
             warnings.warn(f"torch runtime: CUDA graph capture failed, frames run eager: {self.graph_error}",
                           stacklevel=3)
         finally:
-            if saved is not None:
-                self.buffers["textures"].copy_(saved)
+            for name, value in saved.items():
+                self.buffers[name].copy_(value)
             del saved
             torch.cuda.synchronize(self.torch_device)
             self._compile_s = before + (time.perf_counter() - t0)

@@ -19,6 +19,7 @@ import warnings
 import numpy as np
 
 from swishbench.backends.base import (
+    DYNAMICS,
     Backend,
     ClothSolver,
     Runtime,
@@ -312,6 +313,9 @@ class WarpRuntime(Runtime):
         self.cuda_graph = bool(self.options.get("cuda_graph", True)) and self._dev.is_cuda
         self.tiles = bool(self.options.get("tiles", True))
         self.fused = bool(self.options.get("fused", False))
+        if self.fused and self.layout.runs(DYNAMICS):
+            raise SwishbenchError("warp runtime: option fused has no dynamics stage yet; run the dynamic players "
+                                  "with fused = false (the per-stage launches)")
         if self.options.get("fork") and not self.fused:
             raise SwishbenchError("warp runtime: option fork needs fused = true (it forks the fused plan's frame)")
         self._side = wp.Stream(self._dev) if self.options.get("fork") and self._dev.is_cuda else None
@@ -411,6 +415,8 @@ class WarpRuntime(Runtime):
             dist = wp.zeros((p, len(m.db_keys)), dtype=C, device=dev)  # squared distances to the keys
             per_player("workspace", dist.capacity, p, stage="select")
             self._scratch.update(key_distances=dist)
+        if lay.runs(DYNAMICS):
+            self._init_dynamics(const)
 
         # -- compile (or load from the kernel cache) -----------------------------------
         self._compile += _load(wp, k.module, dev)
@@ -442,6 +448,24 @@ class WarpRuntime(Runtime):
         self._frame_plan = plan.frame
         return dict(plan.stages)
 
+    def _init_dynamics(self, const):
+        """The dynamics model's constants (network in S, normalisation in C) and scratch."""
+        wp, k, d, dev, p = self._wp, self._k, self.model.dynamics, self._dev, self.layout.dynamic
+        C = k.C
+        self._dyn = {"wt": [const(W.T) for W in d.net_weights], "bias": [const(b) for b in d.net_biases],
+                     "skip_t": const(d.skip_weight.T), "skip_b": const(d.skip_bias),
+                     **{n: const(getattr(d, n), C) for n in ("velocity_std", "feature_mean", "feature_std",
+                                                             "velocity_limit", "residual_limit")}}
+        self.allocations.record("dynamics", sum(a.capacity for v in self._dyn.values()
+                                                for a in (v if isinstance(v, list) else [v])))
+        x = wp.zeros((p, d.skip_weight.shape[1]), dtype=C, device=dev)
+        feat = wp.zeros((p, 12), dtype=C, device=dev)
+        cold = wp.zeros(p, dtype=wp.int32, device=dev)
+        hidden = [wp.zeros((p, W.shape[0]), dtype=C, device=dev) for W in d.net_weights[:-1]]
+        self.allocations.record_per_player("workspace", x.capacity + feat.capacity + cold.capacity
+                                           + sum(a.capacity for a in hidden), p, stage=DYNAMICS)
+        self._scratch.update(dyn_x=x, dyn_feat=feat, dyn_cold=cold, dyn_hidden=hidden)
+
     # -- kernels and launch commands ---------------------------------------------------
     def _tile_kernels(self):
         kr, dt = self._kr, self.dtype
@@ -469,11 +493,11 @@ class WarpRuntime(Runtime):
         stage's own recorder below."""
         p, span = self.layout.count(stage), self.layout.span(stage)
         b = dict(self.buffers)
-        if stage in ("deform", "select"):
+        if stage in ("deform", "select", DYNAMICS):
             b["weights"] = b["weights"][span]
-        if stage == "deform":
+        if stage in ("deform", DYNAMICS):
             b["rotations"] = b["rotations"][span]
-        if stage not in ("inference", "deform", "select", "unpack"):
+        if stage not in ("inference", "deform", "select", "unpack", DYNAMICS):
             raise ValueError(stage)
         return getattr(self, f"_record_{stage}")(b, p)
 
@@ -497,6 +521,22 @@ class WarpRuntime(Runtime):
             else:
                 steps.append(self._launch(k.dense_hidden, (p, width), [x, wt, bias, out, kr.ACTIVATIONS[m.activation]]))
             x = out
+        return steps
+
+    def _record_dynamics(self, b, p):
+        k, kr, d, s, C = self._k, self._kr, self.model.dynamics, self._scratch, self._k.C
+        dc = self._dyn
+        comps = d.components
+        steps = [self._launch(k.dynamics_input, p, [
+            b["rotations"], b["state"], comps, C(d.fps), C(d.residual_scale), dc["velocity_std"], dc["feature_mean"],
+            dc["feature_std"], dc["velocity_limit"], C(d.teleport_rad), s["dyn_x"], s["dyn_feat"], s["dyn_cold"]])]
+        x = s["dyn_x"]
+        for wt, bias, out in zip(dc["wt"][:-1], dc["bias"][:-1], s["dyn_hidden"]):
+            steps.append(self._launch(k.dense_hidden, out.shape, [x, wt, bias, out, kr.ACTIVATIONS[d.activation]]))
+            x = out
+        steps.append(self._launch(k.dynamics_output, (p, comps), [
+            x, dc["wt"][-1], dc["bias"][-1], s["dyn_x"], dc["skip_t"], dc["skip_b"], C(d.residual_scale),
+            dc["residual_limit"], s["dyn_feat"], s["dyn_cold"], b["weights"], b["state"]]))
         return steps
 
     def _record_deform(self, b, p):
@@ -726,6 +766,8 @@ class WarpRuntime(Runtime):
         main = wp.get_stream(self._dev)
         if lay.runs("inference"):
             run("inference")
+        if lay.runs(DYNAMICS):  # select reads the weights dynamics changes
+            run(DYNAMICS)
         self._side.wait_stream(main)
         with wp.ScopedStream(self._side, sync_enter=False):
             for stage in ("select", "unpack"):

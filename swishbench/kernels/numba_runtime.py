@@ -1177,6 +1177,65 @@ def unpack(index, decoded, vq_indices, decay, textures):
     return -1
 
 
+# ----------------------------------------------------------------------------- dynamics
+@njit(cache=True, parallel=True, fastmath=_CONTRACT, error_model="numpy")
+def dynamics(rot, weights, state, fps, rscale, vstd, fmean, fstd, vlim, rlim, teleport, skip_t, skip_b, wts, biases,
+             act, scratch):
+    """The dynamics stage (kernels/numpy_dynamics.py) of players rot (P, 4, 4): adds the
+    residual to weights (P, K) and advances state (P, 2K + 25), one player a task.
+
+    Features, velocities and the restart test in float64; the network (``skip_t`` (D, K) and
+    ``wts`` (in, out), transposed) in weights' dtype; ``scratch`` (P, 3, 1, widest layer) of
+    that dtype: a player's input, and two activation rows."""
+    p_total, k = weights.shape
+    nf = 12
+    layers = len(wts)
+    for p in prange(p_total):
+        st = state[p]
+        f = np.empty(nf)
+        for j in range(4):
+            w, x, y, z = _unit(rot[p], j)
+            rx, ry, rz = _quat_log(w, x, y, z)
+            f[3 * j], f[3 * j + 1], f[3 * j + 2] = rx, ry, rz
+        cold = st[2 * k + 2 * nf] == 0.0
+        for c in range(nf):
+            f1 = float(st[2 * k + c])
+            if not (abs(f[c] - f1) <= teleport):  # a jump, or a state that is not finite
+                cold = True
+        xin = scratch[p, 0]
+        for c in range(k):
+            xin[0, c] = 0.0 if cold else st[c] / rscale
+            xin[0, k + c] = 0.0 if cold else st[k + c] / rscale
+        for c in range(nf):
+            f1 = f[c] if cold else float(st[2 * k + c])
+            f2 = f[c] if cold else float(st[2 * k + nf + c])
+            v0 = min(max((f[c] - f1) * fps, -vlim[c]), vlim[c])
+            v1 = min(max((f1 - f2) * fps, -vlim[c]), vlim[c])
+            xin[0, 2 * k + c] = v0 / vstd[c]
+            xin[0, 2 * k + nf + c] = v1 / vstd[c]
+            xin[0, 2 * k + 2 * nf + c] = (f[c] - fmean[c]) / fstd[c]
+        src, dst = xin, scratch[p, 1]
+        for i in range(layers):
+            _layer(src, dst, wts[i], biases[i], 1)
+            if i < layers - 1:
+                _activate(dst, 1, wts[i].shape[1], act)
+            src, dst = dst, (scratch[p, 2] if i == 0 else src)
+        out = scratch[p, 2] if layers % 2 == 0 else scratch[p, 1]  # the last layer's output row
+        skip = scratch[p, 1] if layers % 2 == 0 else scratch[p, 2]
+        _layer(xin, skip, skip_t, skip_b, 1)
+        for c in range(k):
+            r = min(max(rscale * (out[0, c] + skip[0, c]), -rlim[c]), rlim[c])
+            r1 = 0.0 if cold else st[c]
+            weights[p, c] = weights[p, c] + r
+            st[k + c] = r1
+            st[c] = r
+        for c in range(nf):
+            f1 = f[c] if cold else float(st[2 * k + c])
+            st[2 * k + nf + c] = f1
+            st[2 * k + c] = f[c]
+        st[2 * k + 2 * nf] = 1.0
+
+
 # ----------------------------------------------------------------------------- serial twins
 def _serial_twin(kernel):
     """``kernel``'s Python body compiled without ``parallel``, under its own name.
@@ -1198,6 +1257,7 @@ pca_decode_serial = _serial_twin(pca_decode)
 skin_normals_serial = _serial_twin(skin_normals)
 select_serial = _serial_twin(select)
 unpack_serial = _serial_twin(unpack)
+dynamics_serial = _serial_twin(dynamics)
 
 
 #: frame_serial's inputs, in stage order (each kernel's arguments, less the leading array it
@@ -1277,7 +1337,7 @@ def stage_serial(a, stage):
 #: kernel name -> (parallel kernel, serial twin)
 SERIAL = {"inference": (inference, inference_serial), "pca_decode": (pca_decode, pca_decode_serial),
           "skin_normals": (skin_normals, skin_normals_serial), "select": (select, select_serial),
-          "unpack": (unpack, unpack_serial)}
+          "unpack": (unpack, unpack_serial), "dynamics": (dynamics, dynamics_serial)}
 
 
 def thread_count() -> int:

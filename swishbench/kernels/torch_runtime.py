@@ -451,3 +451,73 @@ def unpack(textures: torch.Tensor, index: torch.Tensor, c: Constants, decay: flo
 
 __all__ = ["TORCH_DTYPES", "Constants", "local_frame", "upload", "workspace", "incidence_table", "inference", "deform", "select",
            "unpack", "quat_log", "quat_exp", "quat_to_matrix", "skinning_matrices", "nbytes"]
+
+
+# ----------------------------------------------------------------------------- dynamics
+@dataclass
+class DynamicsConstants:
+    """A model's dynamics stage on one device: the network in the runtime dtype, the
+    normalisation and limits in the state's (features') dtype."""
+
+    net_weights: list  # (out, in)
+    net_biases: list
+    skip_weight: torch.Tensor  # (K, D)
+    skip_bias: torch.Tensor
+    activation: str
+    residual_limit: torch.Tensor  # (K,), runtime dtype
+    velocity_std: torch.Tensor  # (12,), state dtype from here on
+    feature_mean: torch.Tensor
+    feature_std: torch.Tensor
+    velocity_limit: torch.Tensor
+    fps: float
+    residual_scale: float
+    teleport_rad: float
+
+    def tensors(self) -> list[torch.Tensor]:
+        return [*self.net_weights, *self.net_biases, self.skip_weight, self.skip_bias, self.residual_limit,
+                self.velocity_std, self.feature_mean, self.feature_std, self.velocity_limit]
+
+
+def upload_dynamics(dyn, device: str, dtype: torch.dtype, state_dtype: torch.dtype) -> DynamicsConstants:
+    def put(a, dt=dtype):
+        return torch.as_tensor(np.ascontiguousarray(a)).to(device=device, dtype=dt)
+
+    return DynamicsConstants(
+        net_weights=[put(W) for W in dyn.net_weights], net_biases=[put(b) for b in dyn.net_biases],
+        skip_weight=put(dyn.skip_weight), skip_bias=put(dyn.skip_bias), activation=str(dyn.activation),
+        residual_limit=put(dyn.residual_limit), velocity_std=put(dyn.velocity_std, state_dtype),
+        feature_mean=put(dyn.feature_mean, state_dtype), feature_std=put(dyn.feature_std, state_dtype),
+        velocity_limit=put(dyn.velocity_limit, state_dtype), fps=float(dyn.fps),
+        residual_scale=float(dyn.residual_scale), teleport_rad=float(dyn.teleport_rad))
+
+
+def dynamics(weights: torch.Tensor, rotations: torch.Tensor, state: torch.Tensor, d: DynamicsConstants) -> None:
+    """The dynamics stage (kernels/numpy_dynamics.py), in place on weights (P, K) and state
+    (P, 2K + 25): features, velocities and the restart test in the state's dtype (float32 for
+    half runtimes), the network in the weights'. No host synchronisation (a CUDA graph
+    captures it): the restart is a select, not a branch."""
+    p, k = weights.shape
+    nf = 12
+    f = quat_log(rotations.to(state.dtype)).reshape(p, nf)
+    r1, r2 = state[:, :k], state[:, k:2 * k]
+    f1, f2, warm = state[:, 2 * k:2 * k + nf], state[:, 2 * k + nf:2 * k + 2 * nf], state[:, 2 * k + 2 * nf:]
+    moved = torch.abs(f - f1) <= d.teleport_rad  # False for a jump, and for a state that is not finite
+    cold = (warm == 0.0) | ~torch.all(moved, dim=1, keepdim=True)
+    zero = torch.zeros((), dtype=state.dtype, device=state.device)
+    r1, r2 = torch.where(cold, zero, r1), torch.where(cold, zero, r2)
+    f1, f2 = torch.where(cold, f, f1), torch.where(cold, f, f2)
+    v0 = torch.clamp((f - f1) * d.fps, -d.velocity_limit, d.velocity_limit)
+    v1 = torch.clamp((f1 - f2) * d.fps, -d.velocity_limit, d.velocity_limit)
+    s = d.residual_scale
+    x = torch.cat([r1 / s, r2 / s, v0 / d.velocity_std, v1 / d.velocity_std, (f - d.feature_mean) / d.feature_std],
+                  dim=1).to(weights.dtype)
+    h = x
+    last = len(d.net_weights) - 1
+    for i, (W, b) in enumerate(zip(d.net_weights, d.net_biases)):
+        h = torch.addmm(b, h, W.t())
+        if i < last:
+            h = activation(d.activation, h)
+    y = h + torch.addmm(d.skip_bias, x, d.skip_weight.t())
+    r = torch.clamp(y * s, -d.residual_limit, d.residual_limit)
+    weights.add_(r)
+    state.copy_(torch.cat([r.to(state.dtype), r1, f, f1, torch.ones_like(warm)], dim=1))

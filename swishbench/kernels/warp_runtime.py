@@ -199,10 +199,94 @@ def _build_runtime_kernels(dtype):
     module = module_name(dtype)
     h = rotation_helpers(C, module)
     kernels = {}
-    for build in (_inference_kernels, _deform_kernels, _select_kernels, _unpack_kernels):
+    for build in (_inference_kernels, _deform_kernels, _select_kernels, _unpack_kernels, _dynamics_kernels):
         kernels.update(build(S, C, module, h))
     return SimpleNamespace(dtype=dtype, S=S, C=C, V3=h.V3, M33=h.M33, module=kernels["features"].module,
                            activate=h.activate, **kernels)
+
+
+def _dynamics_kernels(S, C, module, h):
+    """The dynamics stage (kernels/numpy_dynamics.py): ``dynamics_input`` (one thread a
+    player: features, the restart test, the network's input x), the hidden layers as
+    inference's ``dense_hidden``, then ``dynamics_output`` (one thread per (player,
+    component): the last layer plus the linear part, clamped, added to the weights, the
+    state advanced). The state and features are in C (float32 for float16 storage)."""
+    load_quat, quat_log = h.load_quat, h.quat_log
+
+    @wp.func(module=module)
+    def linear_value(x: wp.array2d(dtype=C), wt: wp.array2d(dtype=S), b: wp.array(dtype=S), p: int, o: int):
+        acc = C(0.0)
+        for i in range(wt.shape[0]):
+            acc += x[p, i] * C(wt[i, o])
+        return acc + C(b[o])
+
+    @wp.kernel(enable_backward=False, module=module)
+    def dynamics_input(
+        rot: wp.array3d(dtype=C), state: wp.array2d(dtype=C), k: int, fps: C, rscale: C,
+        v_std: wp.array(dtype=C), f_mean: wp.array(dtype=C), f_std: wp.array(dtype=C), v_lim: wp.array(dtype=C),
+        teleport: C, x: wp.array2d(dtype=C), feat: wp.array2d(dtype=C), cold: wp.array(dtype=wp.int32),
+    ):  # fmt: skip
+        p = wp.tid()
+        nf = 3 * N_SPINE
+        restart = int(state[p, 2 * k + 2 * nf] == C(0.0))
+        for j in range(N_SPINE):
+            rv = quat_log(load_quat(rot, p, j))
+            for c in range(3):
+                feat[p, 3 * j + c] = rv[c]
+                if not (wp.abs(rv[c] - state[p, 2 * k + 3 * j + c]) <= teleport):  # a jump, or not finite
+                    restart = 1
+        cold[p] = restart
+        for c in range(k):
+            r1 = C(0.0)
+            r2 = C(0.0)
+            if restart == 0:
+                r1 = state[p, c]
+                r2 = state[p, k + c]
+            x[p, c] = r1 / rscale
+            x[p, k + c] = r2 / rscale
+        for c in range(nf):
+            f = C(feat[p, c])
+            f1 = f
+            f2 = f
+            if restart == 0:
+                f1 = state[p, 2 * k + c]
+                f2 = state[p, 2 * k + nf + c]
+            v0 = wp.min(wp.max((f - f1) * fps, -v_lim[c]), v_lim[c])
+            v1 = wp.min(wp.max((f1 - f2) * fps, -v_lim[c]), v_lim[c])
+            x[p, 2 * k + c] = v0 / v_std[c]
+            x[p, 2 * k + nf + c] = v1 / v_std[c]
+            x[p, 2 * k + 2 * nf + c] = (f - f_mean[c]) / f_std[c]
+
+    @wp.kernel(enable_backward=False, module=module)
+    def dynamics_output(
+        hidden: wp.array2d(dtype=C), wt: wp.array2d(dtype=S), b: wp.array(dtype=S), x: wp.array2d(dtype=C),
+        skip_t: wp.array2d(dtype=S), skip_b: wp.array(dtype=S), rscale: C, r_lim: wp.array(dtype=C),
+        feat: wp.array2d(dtype=C), cold: wp.array(dtype=wp.int32), weights: wp.array2d(dtype=S),
+        state: wp.array2d(dtype=C),
+    ):  # fmt: skip
+        p, o = wp.tid()
+        k = weights.shape[1]
+        nf = 3 * N_SPINE
+        y = linear_value(hidden, wt, b, p, o) + linear_value(x, skip_t, skip_b, p, o)
+        r = wp.min(wp.max(rscale * y, -r_lim[o]), r_lim[o])
+        weights[p, o] = S(C(weights[p, o]) + r)
+        r1 = C(0.0)
+        if cold[p] == 0:
+            r1 = state[p, o]
+        state[p, k + o] = r1
+        state[p, o] = r
+        c = o
+        while c < nf:  # the features: component o, o + K, ... of them
+            f1 = feat[p, c]
+            if cold[p] == 0:
+                f1 = state[p, 2 * k + c]
+            state[p, 2 * k + nf + c] = f1
+            state[p, 2 * k + c] = feat[p, c]
+            c += k
+        if o == 0:
+            state[p, 2 * k + 2 * nf] = C(1.0)
+
+    return {"dynamics_input": dynamics_input, "dynamics_output": dynamics_output}
 
 
 def _inference_kernels(S, C, module, h):
