@@ -12,7 +12,9 @@ Plugin authors run it against their own backend::
 Each case builds a fresh random model and inputs (seeded by the case), poisons the
 runtime's outputs (NaN, index -1), feeds the stage the reference inputs, and compares
 what it wrote with the reference, within the tolerance of its dtype (:data:`TOLERANCES`).
-A backend may list known failures in its ``xfail`` mapping, ``{(stage, device, dtype):
+The ``dynamics`` stage (the players that opt in to secondary motion) is checked from a random
+state of moving, cold and teleported players, its weights and its next state; a backend
+without it (not in its ``stages``) has those cases skipped, with that reason. A backend may list known failures in its ``xfail`` mapping, ``{(stage, device, dtype):
 reason}``: they become ``xfail`` marks with that reason.
 """
 
@@ -24,42 +26,54 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from swishbench.backends.base import RUNTIME_STAGES
+from swishbench.backends.base import DYNAMICS, RUNTIME_STAGES
+from swishbench.kernels import numpy_dynamics as ref_dynamics
 from swishbench.kernels import numpy_runtime as ref
-from swishbench.testing.models import random_model, random_rotations, random_textures
+from swishbench.testing.models import random_dynamics_state, random_model, random_rotations, random_textures
 
 # (players, mesh) pairs: 1, 93 and 1024 players; tiny (28) and ~4000-vertex meshes.
 SIZES = ((1, "tiny"), (93, "tiny"), (1024, "tiny"), (1, "4k"), (93, "4k"))
 # Partial layouts (mesh players, normal-map players) of 93 tiny players, run as whole
 # frames: full players overlapping both ranges, mesh only, normals only.
-LAYOUTS = ((60, 50), (93, 0), (0, 93))
+# A layout with dynamic players (mesh, normals, dynamic, first dynamic row): 30 of the 60
+# mesh players from row 20, run as a frame from a random state.
+LAYOUTS = ((60, 50), (93, 0), (0, 93), (60, 50, 30, 20))
 DRAMA, DECAY = 1.3, 0.25
 
 # Per dtype: weights relative to their largest magnitude; positions [m]; normals (unit
 # vectors) and textures (in [-1, 1]) absolute; select: slack on the squared distance of
-# the chosen key, relative to the squared key scale (near-ties may pick either key).
+# the chosen key, relative to the squared key scale (near-ties may pick either key);
+# state: the dynamics state relative to its largest magnitude (features [rad] ~0.5, residuals
+# ~0.03 m: the residual part is held to the weights' tolerance through the weights).
 TOLERANCES = {
-    "float64": {"weights": 1e-9, "positions": 1e-9, "normals": 1e-8, "textures": 1e-12, "select": 1e-9},
-    "float32": {"weights": 2e-4, "positions": 2e-5, "normals": 5e-4, "textures": 1e-6, "select": 1e-4},
-    "float16": {"weights": 3e-2, "positions": 4e-3, "normals": 4e-2, "textures": 2e-3, "select": 2e-2},
-    "bfloat16": {"weights": 1e-1, "positions": 3e-2, "normals": 1.5e-1, "textures": 1.6e-2, "select": 1e-1},
+    "float64": {"weights": 1e-9, "positions": 1e-9, "normals": 1e-8, "textures": 1e-12, "select": 1e-9,
+                "state": 1e-9},
+    "float32": {"weights": 2e-4, "positions": 2e-5, "normals": 5e-4, "textures": 1e-6, "select": 1e-4,
+                "state": 1e-5},
+    "float16": {"weights": 3e-2, "positions": 4e-3, "normals": 4e-2, "textures": 2e-3, "select": 2e-2,
+                "state": 1e-3},
+    "bfloat16": {"weights": 1e-1, "positions": 3e-2, "normals": 1.5e-1, "textures": 1.6e-2, "select": 1e-1,
+                 "state": 1e-2},
 }
 
 
 @dataclass(frozen=True)
 class Case:
     backend: str
-    stage: str  # one of RUNTIME_STAGES or "frame"
+    stage: str  # one of RUNTIME_STAGES, "dynamics" or "frame"
     device: str
     dtype: str
     players: int
     mesh: str
-    layout: tuple[int, int] | None = None  # (mesh players, normal-map players); None: all players use all
+    # (mesh players, normal-map players[, dynamic players, first dynamic row]); None: all use all
+    layout: tuple[int, ...] | None = None
     options: str = ""  # the runtime's options as JSON (e.g. '{"triton": true}'); "" for none
 
     @property
     def id(self) -> str:
         tail = "" if self.layout is None else f"-mesh{self.layout[0]}-normals{self.layout[1]}"
+        if self.layout is not None and len(self.layout) > 2:
+            tail += f"-dynamic{self.layout[2]}-from{self.layout[3]}"
         if self.options:
             tail += "-" + "-".join(f"{k}={v}" for k, v in json.loads(self.options).items()).replace(" ", "")
         return f"{self.stage}-{self.backend}-{self.device}-{self.dtype}-P{self.players}-{self.mesh}{tail}"
@@ -76,7 +90,8 @@ class Case:
 def conformance_cases(backend: str, devices=None, dtypes=None, sizes=SIZES, layouts=LAYOUTS,
                       options: dict | None = None) -> list[Case]:
     """Every stage and the frame at each size, and the frame of each partial layout (93
-    players), per device and dtype; ``options``: the runtime's (a JSON-able dict)."""
+    players), per device and dtype; ``options``: the runtime's (a JSON-able dict). The
+    dynamics cases are listed for every backend (:func:`unsupported` says which it lacks)."""
     from swishbench.backends import get_backend
 
     b = get_backend(backend)
@@ -85,9 +100,9 @@ def conformance_cases(backend: str, devices=None, dtypes=None, sizes=SIZES, layo
         Case(backend, stage, device, dtype, p, mesh, options=opts)
         for device in (devices or b.devices())
         for dtype in (dtypes or b.dtypes)
-        for stage in (*RUNTIME_STAGES, "frame")
+        for stage in (*RUNTIME_STAGES, DYNAMICS, "frame")
         for p, mesh in sizes
-        if stage == "frame" or stage in b.stages
+        if stage in ("frame", DYNAMICS) or stage in b.stages
     ] + [
         Case(backend, "frame", device, dtype, 93, "tiny", layout, options=opts)
         for device in (devices or b.devices())
@@ -96,17 +111,30 @@ def conformance_cases(backend: str, devices=None, dtypes=None, sizes=SIZES, layo
     ]
 
 
+def unsupported(case: Case, backend) -> str | None:
+    """Why ``backend`` cannot run ``case`` (a dynamics case of a backend without the stage), or None."""
+    dynamic = case.stage == DYNAMICS or (case.layout is not None and len(case.layout) > 2)
+    if dynamic and DYNAMICS not in backend.stages:
+        return f"backend '{backend.name}' has no dynamics stage (its stages: {', '.join(backend.stages)})"
+    return None
+
+
 def conformance_params(backend: str, **kwargs):
-    """``pytest.param`` per case, with ids and the backend's xfail marks."""
+    """``pytest.param`` per case, with ids, the backend's xfail marks, and skip marks for the
+    cases of a stage it does not have."""
     import pytest
 
     from swishbench.backends import get_backend
 
-    xfail = getattr(get_backend(backend), "xfail", {})
+    b = get_backend(backend)
+    xfail = getattr(b, "xfail", {})
     params = []
     for case in conformance_cases(backend, **kwargs):
         reason = xfail.get((case.stage, case.device, case.dtype))
         marks = [pytest.mark.xfail(reason=reason, strict=False)] if reason else []
+        missing = unsupported(case, b)
+        if missing:
+            marks = [pytest.mark.skip(reason=missing)]
         params.append(pytest.param(case, id=case.id, marks=marks))
     return params
 
@@ -158,6 +186,12 @@ def check_stage(case: Case) -> None:
     textures = random_textures(case.players, model, rng)
     want = _reference(model, rotations, textures)
     backend = get_backend(case.backend)
+    missing = unsupported(case, backend)
+    if missing:
+        raise AssertionError(f"{missing} [{case.id}]")
+    if case.stage == DYNAMICS:
+        _check_dynamics(case, backend, model, rotations, want, rng)
+        return
     if case.layout is not None:
         _check_layout(case, backend, model, rotations, textures, want)
         return
@@ -227,19 +261,50 @@ def _check_rows(case: Case, rt) -> None:
     assert np.array_equal(after[keep], before[keep]), f"write_rows('textures', {start}) wrote other rows [{case.id}]"
 
 
+def _check_dynamics(case: Case, backend, model, rotations, want, rng) -> None:
+    """The dynamics stage alone, every player dynamic: from the reference's weights and a
+    random state, the weights and the next state match the reference's step."""
+    from swishbench.backends.base import Layout
+
+    p = case.players
+    rt = backend.runtime(model, case.device, case.dtype, p, drama=DRAMA, decay=DECAY, options=case.runtime_options,
+                         layout=Layout(p, p, p, dynamic=p))
+    state = random_dynamics_state(rotations, model.dynamics, rng)
+    rt.poison()
+    rt.set_rotations(rotations)
+    rt.write("weights", want["weights"])
+    rt.write("state", state)
+    state = rt.read("state")  # as stored (a float32 state rounds its features)
+    weights_in = rt.read("weights")
+    rt.dynamics()
+    rt.synchronize()
+    w_want, s_want = ref_dynamics.dynamics(rt.read("rotations"), weights_in, state, model.dynamics)
+    _compare(case, "weights", rt.read("weights"), w_want, float(np.abs(w_want).max()))
+    _compare(case, "state", rt.read("state"), s_want, float(np.abs(s_want).max()))
+
+
 def _check_layout(case: Case, backend, model, rotations, textures, want) -> None:
     """A frame of a partial layout: only the buffers it needs exist, each stage works on
     its players' rows, and what it writes matches the reference for those players."""
     from swishbench.backends.base import Layout
 
-    mesh, normals = case.layout
-    layout = Layout(case.players, mesh, normals)
+    mesh, normals, dynamic, start = (*case.layout, 0, 0)[:4]
+    layout = Layout(case.players, mesh, normals, dynamic=dynamic, dynamic_start=start)
     rt = backend.runtime(model, case.device, case.dtype, case.players, drama=DRAMA, decay=DECAY, layout=layout,
                          options=case.runtime_options)
-    have = {name for name in ("rotations", *rt.OUTPUTS, "offsets") if rt.has_buffer(name)}
+    have = {name for name in ("rotations", *rt.OUTPUTS, "offsets", "state") if rt.has_buffer(name)}
     assert have == set(layout.buffers()), f"buffers {sorted(have)}, but should be {sorted(layout.buffers())} [{case.id}]"
     rt.poison()
     rt.set_rotations(rotations)
+    if dynamic:  # the reference frame with the dynamic players' step, from the state as stored
+        rows = layout.span(DYNAMICS)
+        rt.write("state", random_dynamics_state(rotations[rows], model.dynamics, rng=np.random.default_rng(case.seed)))
+        stored = rt.read("state")
+        want = dict(want, weights=want["weights"].copy())
+        want["weights"][rows], state_want = ref_dynamics.dynamics(rotations[rows], want["weights"][rows], stored,
+                                                                  model.dynamics)
+        want["positions"], want["normals"] = ref.deform(want["weights"], rotations, model)
+        want["index"] = ref.select(want["weights"], model.db_keys)
     if normals:
         rt.write("textures", textures[case.players - normals:])
     rt.frame()
@@ -255,3 +320,5 @@ def _check_layout(case: Case, backend, model, rotations, textures, want) -> None
         index = rt.read("index")
         _check_index(case, model, want["weights"][tail], index, want["index"][tail])
         _compare(case, "textures", rt.read("textures"), ref.unpack(index, model, textures[tail], DECAY))
+    if dynamic:
+        _compare(case, "state", rt.read("state"), state_want, float(np.abs(state_want).max()))

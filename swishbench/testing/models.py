@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from swishbench.pipeline.learn.model import SwishModel
+from swishbench.kernels.numpy_dynamics import N_FEATURES, input_width, state_width
+from swishbench.kernels.numpy_runtime import features
+from swishbench.pipeline.learn.model import DynamicsWeights, SwishModel
 from swishbench.rig import Skeleton, angles_to_quats, skin_weights
 
 MESHES = {"tiny": (6, 4), "1k": (40, 25), "4k": (80, 49)}  # (around, rings): 28, 1025, 3969 vertices
@@ -56,7 +58,42 @@ def random_model(mesh: str = "tiny", components: int = 32, database: int = 128, 
         vq_indices=rng.integers(0, codebook, size=(database, nby, nbx)).astype(np.uint8 if codebook <= 256 else np.uint16),
         map_shape=(h, w), rest=rest, faces=faces, weld=weld, skin_weights=skin_weights(rest[:, 1], SKELETON),
         joint_heights=SKELETON.joint_heights.copy(), top=SKELETON.top,
+        dynamics=random_dynamics(k, rng, activation=activation),
     )
+
+
+def random_dynamics(components: int, rng: np.random.Generator, hidden=(32, 32), activation: str = "elu",
+                    fps: float = 60.0) -> DynamicsWeights:
+    """A random dynamics model of a ``components`` basis: its residuals are O(1 cm), its
+    limits wide enough that random states stay mostly inside them (some clamp)."""
+    d = input_width(components)
+    widths = [d, *hidden, components]
+    weights = [rng.normal(0.0, 1.0 / np.sqrt(widths[i]), size=(widths[i + 1], widths[i])) for i in range(len(widths) - 1)]
+    biases = [rng.normal(0.0, 0.1, size=widths[i + 1]) for i in range(len(widths) - 1)]
+    return DynamicsWeights(
+        fps=fps, residual_scale=0.01, velocity_std=rng.uniform(0.5, 2.0, size=N_FEATURES),
+        feature_mean=rng.normal(0.0, 0.02, size=N_FEATURES), feature_std=rng.uniform(0.05, 0.2, size=N_FEATURES),
+        velocity_limit=rng.uniform(2.0, 4.0, size=N_FEATURES), residual_limit=rng.uniform(0.02, 0.04, size=components),
+        teleport_rad=0.2, skip_weight=rng.normal(0.0, 0.3 / np.sqrt(d), size=(components, d)),
+        skip_bias=rng.normal(0.0, 0.1, size=components), net_weights=weights, net_biases=biases,
+        activation=activation)
+
+
+def random_dynamics_state(rotations: np.ndarray, dyn: DynamicsWeights, rng: np.random.Generator) -> np.ndarray:
+    """A state (P, 2K + 25) of players who were moving into ``rotations``: residuals inside
+    the limits, the last two frames' features a few hundredths of a radian away (some past
+    the velocity limit). About one player in eight is cold, one in eight jumped (a teleport)."""
+    p, k = len(rotations), dyn.components
+    f = features(rotations)
+    f1 = f - rng.normal(0.0, 0.03, size=f.shape)
+    f2 = f1 - rng.normal(0.0, 0.03, size=f.shape)
+    jumped = rng.random(p) < 0.125
+    f1[jumped] += 2.0 * dyn.teleport_rad
+    r = rng.uniform(-1.0, 1.0, size=(p, 2, k)) * dyn.residual_limit
+    warm = (rng.random(p) >= 0.125).astype(np.float64)
+    state = np.concatenate([r[:, 0], r[:, 1], f1, f2, warm[:, None]], axis=1)
+    assert state.shape == (p, state_width(k))
+    return state
 
 
 def random_rotations(players: int, rng: np.random.Generator, limit_deg: float = 15.0) -> np.ndarray:
