@@ -453,7 +453,10 @@ def test_prepare_compiles_what_the_runtime_will_pick():
     assert "select" in picked and "skin_normals" not in picked
     seconds = get_backend("numba").prepare(model, "cpu", "float32", 300, decay=0.25, layout=layout)
     assert seconds >= 0.0
-    for name, (par, ser) in K.SERIAL.items():
+    from swishbench.backends.numba_backend import layout_kernels
+
+    for name in layout_kernels(layout):
+        par, ser = K.SERIAL[name]
         assert (ser if name in picked else par).signatures, f"{name}: not compiled by prepare"
     rt = numba_runtime(model, "float32", 300, decay=0.25, layout=layout)
     assert sorted(rt.serial_kernels()) == sorted(picked)

@@ -111,7 +111,16 @@ OPTIONS = {
 }
 
 
-KERNELS = ("inference", "pca_decode", "skin_normals", "select", "unpack", "dynamics")
+# The one-call frame's kernels, in its order (numba_runtime.frame_serial), and all of them.
+FRAME_KERNELS = ("inference", "pca_decode", "skin_normals", "select", "unpack")
+KERNELS = (*FRAME_KERNELS, "dynamics")
+KERNEL_STAGE = {"inference": "inference", "pca_decode": "deform", "skin_normals": "deform", "select": "select",
+                "unpack": "unpack", "dynamics": DYNAMICS}
+
+
+def layout_kernels(layout) -> list[str]:
+    """The kernels of the stages ``layout`` runs (before lanes replace any)."""
+    return [k for k in KERNELS if layout.runs(KERNEL_STAGE[k])]
 
 
 def kernel_flops(model, layout, name: str) -> float:
@@ -139,13 +148,14 @@ def serial_kernels(model, layout, serial, below_flops: float, below_flops_woken:
     the pool); else the frame wakes the pool for its big kernels anyway, and only those
     under ``below_flops_woken`` stay serial (a woken pool's region costs ~1.5 us, not the
     50-80 us of a wake-up)."""
+    used = layout_kernels(layout)
     if serial == "auto":
-        flops = {k: kernel_flops(model, layout, k) for k in KERNELS}
+        flops = {k: kernel_flops(model, layout, k) for k in used}
         if all(f < below_flops for f in flops.values()):
-            return list(KERNELS)
+            return used
         return [k for k, f in flops.items() if f < below_flops_woken]
     if serial is True or serial is False:
-        return list(KERNELS) if serial else []
+        return used if serial else []
     if isinstance(serial, (list, tuple)) and set(serial) <= set(KERNELS):
         return list(serial)
     raise SwishbenchError(f"numba runtime: option serial must be 'auto', true, false or a list of kernels "
@@ -291,7 +301,7 @@ class NumbaRuntime(HostRuntime):
         # stage, not the override; its frame runs stage by stage (Runtime.stage_overrides).
         lay = self.layout
         overrides = self.stage_overrides()
-        self._one_call_frame = (self._serial.issuperset(KERNELS) and lay.mesh == lay.normals == self.players
+        self._one_call_frame = (self._serial.issuperset(FRAME_KERNELS) and lay.mesh == lay.normals == self.players
                                 and set(lay.stages) == set(RUNTIME_STAGES) and not overrides)
         self._frame_args = None
         self.compile_times: dict[str, float] = {}
@@ -501,7 +511,7 @@ class NumbaRuntime(HostRuntime):
         """frame_serial's inputs (numba_runtime.FRAME_FIELDS, for frame_args): the bound
         kernels' arguments in stage order, each after the first without its leading array
         (the rotations or weights or index the previous one took)."""
-        first, *rest = KERNELS  # stage order
+        first, *rest = FRAME_KERNELS  # stage order
         args = kernel_calls[first].args + sum((kernel_calls[name].args[1:] for name in rest), ())
         assert len(args) == len(self._k.FRAME_FIELDS), "frame_serial's fields and the kernels' arguments differ"
         return args
@@ -641,6 +651,7 @@ class NumbaBackend(Backend):
         from swishbench.kernels.numba_runtime import LANES
 
         opts["lanes"] = sorted(lanes_stages(opts.get("lanes", "auto"), opts["serial"], lay, LANES))
-        small = Layout(1, int(lay.mesh > 0), int(lay.normals > 0))
+        mesh = int(lay.mesh > 0)
+        small = Layout(1, mesh, int(lay.normals > 0), dynamic=int(lay.dynamic > 0 and mesh))
         return cls(self, model, device, dtype, 1, drama=drama, decay=decay, options=opts,
                    layout=small).compile_seconds()

@@ -51,13 +51,15 @@ def texel_bytes(fmt: str, precision: str) -> int:
 
 
 def player_counts(scene: Scene) -> dict[str, dict[str, int]]:
-    """Per asset: players, those that need mesh deformation, those that need normal maps."""
+    """Per asset: players, those that need mesh deformation, those that need normal maps,
+    those that run the dynamics stage."""
     out: dict[str, dict[str, int]] = {}
     for g in scene.players:
-        c = out.setdefault(g.asset, {"players": 0, "mesh": 0, "normals": 0})
+        c = out.setdefault(g.asset, {"players": 0, "mesh": 0, "normals": 0, "dynamic": 0})
         c["players"] += g.size
         c["mesh"] += g.size * NEEDS_MESH[g.features]
         c["normals"] += g.size * NEEDS_NORMALS[g.features]
+        c["dynamic"] += g.size * g.dynamics
     return out
 
 
@@ -113,7 +115,8 @@ def memory_model(scene: Scene, dims: Config | dict[str, AssetDims], precision: s
         if count:
             rows.setdefault((key, int(single)), [0])[0] += int(count)
 
-    users = {"offsets": "mesh", "positions": "mesh", "normals": "mesh", "rotations": "players", "weights": "players"}
+    users = {"offsets": "mesh", "positions": "mesh", "normals": "mesh", "rotations": "players", "weights": "players",
+             "state": "dynamic"}
     decay = scene.runtime.decay
     for asset, c in counts.items():
         d = dims[asset]
@@ -123,11 +126,11 @@ def memory_model(scene: Scene, dims: Config | dict[str, AssetDims], precision: s
         add("textures", textures, c["normals"])
         for key in ("offsets",) if major_only else tuple(users):
             add(key, per_player_bytes(key, d, precision, decay), c[users[key]])
-    order = ["db", "textures", "offsets", "positions", "normals", "rotations", "weights"]
+    order = ["db", "textures", "offsets", "positions", "normals", "rotations", "weights", "state"]
     return [AllocationRow(key, ALLOCATION_NAMES[key], single, count[0])
             for (key, single), count in sorted(rows.items(), key=lambda kv: (order.index(kv[0][0]), kv[0][1]))]
 
-PER_PLAYER_KEYS = ("textures", "offsets", "positions", "normals", "rotations", "weights")
+PER_PLAYER_KEYS = ("textures", "offsets", "positions", "normals", "rotations", "weights", "state")
 
 
 def per_player_bytes(key: str, d: AssetDims, precision: str, decay: float = 0.0) -> int:

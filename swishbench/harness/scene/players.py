@@ -12,8 +12,15 @@ from swishbench.errors import SwishbenchError
 from swishbench.harness.scene.spec import PlayerGroup, Scene
 
 # Mesh-only players first, full players in the middle, normals-only last: deform then
-# reads rows [0, mesh) and select/unpack rows [players - normals, players).
-_ORDER = {"mesh_only": 0, "full": 1, "normals_only": 2}
+# reads rows [0, mesh) and select/unpack rows [players - normals, players). The dynamic
+# players (mesh-only or full) meet in the middle, mesh-only last and full first, so the
+# dynamics stage reads one contiguous range too.
+_ORDER = {("mesh_only", False): 0, ("mesh_only", True): 1, ("full", True): 2, ("full", False): 3,
+          ("normals_only", False): 4}
+
+
+def _order(g: PlayerGroup) -> int:
+    return _ORDER[(g.features, g.dynamics)]
 
 
 @dataclass(frozen=True)
@@ -37,19 +44,24 @@ class AssetPlayers:
 def asset_players(scene: Scene) -> list[AssetPlayers]:
     out = []
     for asset in scene.assets():
-        groups = tuple(sorted(scene.groups_of(asset), key=lambda g: _ORDER[g.features]))
+        groups = tuple(sorted(scene.groups_of(asset), key=_order))
         n = sum(g.size for g in groups)
         mesh = sum(g.size for g in groups if g.features != "normals_only")
         normals = sum(g.size for g in groups if g.features != "mesh_only")
-        out.append(AssetPlayers(asset, groups, Layout(n, mesh, normals)))
+        dynamic = sum(g.size for g in groups if g.dynamics)
+        start = sum(g.size for g in groups if _order(g) < _ORDER[("mesh_only", True)])
+        out.append(AssetPlayers(asset, groups, Layout(n, mesh, normals, dynamic=dynamic, dynamic_start=start)))
     return out
 
 
 def stage_players(players: list[AssetPlayers]) -> dict[str, int]:
     """Players that use each stage, over the scene (per-player cost divides by these)."""
-    from swishbench.backends.base import RUNTIME_STAGES
+    from swishbench.backends.base import FRAME_STAGES
 
-    return {s: sum(a.layout.count(s) for a in players if a.layout.runs(s)) for s in RUNTIME_STAGES}
+    counts = {s: sum(a.layout.count(s) for a in players if a.layout.runs(s)) for s in FRAME_STAGES}
+    if not counts["dynamics"]:  # a scene without dynamic players has no such stage
+        del counts["dynamics"]
+    return counts
 
 
 def pose_frames(ap: AssetPlayers, test_rotations: np.ndarray, limits, frames: int, seed: int) -> list[np.ndarray]:

@@ -50,11 +50,15 @@ class PlayerGroup(Strict):
     names: list[str] | None = Field(None, min_length=1, description="explicit players, one per name")
     poses: Literal["test", "animation"] = Field("test", description="test split of the bake, or a procedural animation")
     drama: float | None = Field(None, ge=0.0, le=10.0, description="drama factor (default: runtime.drama)")
+    dynamics: bool = Field(False, description="run the dynamics stage (learned secondary motion) for these players; "
+                                              "their asset's model must have one")
 
     @model_validator(mode="after")
     def _count_or_names(self):
         if (self.count is None) == (self.names is None):
             raise ValueError("a player group needs exactly one of 'count' or 'names'")
+        if self.dynamics and self.features == "normals_only":
+            raise ValueError("dynamics = true needs the mesh: a normals_only group has none (use full or mesh_only)")
         return self
 
     @property
