@@ -394,7 +394,8 @@ class NumbaRuntime(HostRuntime):
         self._dyn_biases = tuple(self._arena.copy(b, dt) for b in d.net_biases)
         self._dyn_skip = (self._arena.copy(d.skip_weight.T, dt), self._arena.copy(d.skip_bias, dt))
         self._dyn_norm = tuple(self._arena.copy(getattr(d, n), np.float64) for n in
-                               ("velocity_std", "feature_mean", "feature_std", "velocity_limit"))
+                               ("velocity_std", "feature_mean", "feature_std", "feature_min", "feature_max",
+                                "velocity_limit"))
         self._dyn_rlim = self._arena.copy(d.residual_limit, dt)
         width = max([d.skip_weight.shape[1], d.components] + [w.shape[0] for w in d.net_weights])
         self._dyn_scratch = self._arena.zeros((self.layout.dynamic, 3, 1, width), dt)
@@ -433,9 +434,8 @@ class NumbaRuntime(HostRuntime):
         if DYNAMICS in stages:
             d = self.model.dynamics
             rot, w, state, scratch_d = dynamics_inputs
-            vstd, fmean, fstd, vlim = self._dyn_norm
             calls["dynamics"] = functools.partial(
-                k["dynamics"], rot, w, state, float(d.fps), float(d.residual_scale), vstd, fmean, fstd, vlim,
+                k["dynamics"], rot, w, state, float(d.fps), float(d.residual_scale), *self._dyn_norm,
                 self._dyn_rlim, float(d.teleport_rad), *self._dyn_skip, self._dyn_wts, self._dyn_biases,
                 self._k.activation_code(d.activation), scratch_d)
         if "inference" in stages:

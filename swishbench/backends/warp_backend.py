@@ -455,7 +455,8 @@ class WarpRuntime(Runtime):
         self._dyn = {"wt": [const(W.T) for W in d.net_weights], "bias": [const(b) for b in d.net_biases],
                      "skip_t": const(d.skip_weight.T), "skip_b": const(d.skip_bias),
                      **{n: const(getattr(d, n), C) for n in ("velocity_std", "feature_mean", "feature_std",
-                                                             "velocity_limit", "residual_limit")}}
+                                                             "feature_min", "feature_max", "velocity_limit",
+                                                             "residual_limit")}}
         self.allocations.record("dynamics", sum(a.capacity for v in self._dyn.values()
                                                 for a in (v if isinstance(v, list) else [v])))
         x = wp.zeros((p, d.skip_weight.shape[1]), dtype=C, device=dev)
@@ -529,7 +530,7 @@ class WarpRuntime(Runtime):
         comps = d.components
         steps = [self._launch(k.dynamics_input, p, [
             b["rotations"], b["state"], comps, C(d.fps), C(d.residual_scale), dc["velocity_std"], dc["feature_mean"],
-            dc["feature_std"], dc["velocity_limit"], C(d.teleport_rad), s["dyn_x"], s["dyn_feat"], s["dyn_cold"]])]
+            dc["feature_std"], dc["feature_min"], dc["feature_max"], dc["velocity_limit"], C(d.teleport_rad), s["dyn_x"], s["dyn_feat"], s["dyn_cold"]])]
         x = s["dyn_x"]
         for wt, bias, out in zip(dc["wt"][:-1], dc["bias"][:-1], s["dyn_hidden"]):
             steps.append(self._launch(k.dense_hidden, out.shape, [x, wt, bias, out, kr.ACTIVATIONS[d.activation]]))

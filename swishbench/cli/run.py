@@ -96,7 +96,14 @@ def ensure_with_progress(prepared) -> dict:
                 tasks[key] = bar.add_task(f"train {asset} (epochs)", total=total)
             bar.update(tasks[key], completed=epoch, total=total)
 
-        arts = session.ensure_artifacts(prepared, bake_progress=on_bake, train_progress=on_train)
+        def on_dynamics(asset, step, total):
+            key = ("dynamics", asset)
+            if key not in tasks:
+                tasks[key] = bar.add_task(f"train {asset} (dynamics steps)", total=total)
+            bar.update(tasks[key], completed=step, total=total)
+
+        arts = session.ensure_artifacts(prepared, bake_progress=on_bake, train_progress=on_train,
+                                        dynamics_progress=on_dynamics)
         for key, t in tasks.items():
             if key[0] == "train":
                 bar.update(t, completed=bar.tasks[t].total)  # early stopping ends before the epoch limit

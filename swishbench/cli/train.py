@@ -38,7 +38,15 @@ def train(
             def on_epoch(epoch, total, train_loss, val_loss):
                 bar.update(task, completed=epoch, description=f"train {name} (val loss {val_loss:.2e})")
 
-            report = train_asset(cfg, name, out_dir, progress=on_epoch, bake_progress=on_bake)
+            dyn_task = []
+
+            def on_dynamics(step, total, loss):
+                if not dyn_task:
+                    dyn_task.append(bar.add_task(f"dynamics {name}", total=total))
+                bar.update(dyn_task[0], completed=step, description=f"dynamics {name} (rollout loss {loss:.3f})")
+
+            report = train_asset(cfg, name, out_dir, progress=on_epoch, bake_progress=on_bake,
+                                 dynamics_progress=on_dynamics)
             bar.update(task, completed=cfg.learn.epochs, total=cfg.learn.epochs)
         reports.append(report)
         out.print(learn_table(report))
@@ -64,6 +72,15 @@ def learn_table(report: dict) -> Table:
         ("VQ error energy above 0.25 cycles/texel", f"{100 * vq['error_energy_above_quarter_cycle']:.1f} %", ""),
         ("wall time (s)", f"{report['wall_s']:.1f}", ""),
     ]
+    dyn = report.get("dynamics")
+    if dyn and "stateless" in dyn:  # held-out dynamic animations, rolled out from a cold start
+        extra += [
+            (f"dynamic held-out RMSE, stateless (mm, {dyn['test_animations']} animations)",
+             f"{dyn['stateless']['rmse_mm']:.3f}", ""),
+            ("dynamic held-out RMSE, stateless + dynamics (mm)", f"{dyn['dynamics']['rmse_mm']:.3f}",
+             f"<= {dyn['stateless']['rmse_mm'] / 2:.3f} (half)"),
+            ("dynamics model: parameters, training steps (s)", f"{dyn['parameters']}, {dyn['train_s']:.1f}", ""),
+        ]
     for r in extra:
         table.add_row(*r)
     return table

@@ -112,12 +112,15 @@ def prepare(scene: Scene, source: Path, only: list[str] | None = None, root: Pat
     return Prepared(scene, source, cfg, specs, root)
 
 
-def ensure_artifacts(p: Prepared, bake_progress=None, train_progress=None) -> dict[str, artifacts.AssetArtifacts]:
+def ensure_artifacts(p: Prepared, bake_progress=None, train_progress=None,
+                     dynamics_progress=None) -> dict[str, artifacts.AssetArtifacts]:
     out = {}
     for asset in p.scene.assets():
-        out[asset] = artifacts.ensure(p.cfg, asset, p.root,
-                                      bake_progress=(lambda d, t, a=asset: bake_progress(a, d, t)) if bake_progress else None,
-                                      train_progress=(lambda e, t, tr, va, a=asset: train_progress(a, e, t)) if train_progress else None)
+        out[asset] = artifacts.ensure(
+            p.cfg, asset, p.root,
+            bake_progress=(lambda d, t, a=asset: bake_progress(a, d, t)) if bake_progress else None,
+            train_progress=(lambda e, t, tr, va, a=asset: train_progress(a, e, t)) if train_progress else None,
+            dynamics_progress=(lambda i, n, loss, a=asset: dynamics_progress(a, i, n)) if dynamics_progress else None)
     return out
 
 

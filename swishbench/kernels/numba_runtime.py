@@ -1179,8 +1179,8 @@ def unpack(index, decoded, vq_indices, decay, textures):
 
 # ----------------------------------------------------------------------------- dynamics
 @njit(cache=True, parallel=True, fastmath=_CONTRACT, error_model="numpy")
-def dynamics(rot, weights, state, fps, rscale, vstd, fmean, fstd, vlim, rlim, teleport, skip_t, skip_b, wts, biases,
-             act, scratch):
+def dynamics(rot, weights, state, fps, rscale, vstd, fmean, fstd, fmin, fmax, vlim, rlim, teleport, skip_t, skip_b,
+             wts, biases, act, scratch):
     """The dynamics stage (kernels/numpy_dynamics.py) of players rot (P, 4, 4): adds the
     residual to weights (P, K) and advances state (P, 2K + 25), one player a task.
 
@@ -1213,7 +1213,7 @@ def dynamics(rot, weights, state, fps, rscale, vstd, fmean, fstd, vlim, rlim, te
             v1 = min(max((f1 - f2) * fps, -vlim[c]), vlim[c])
             xin[0, 2 * k + c] = v0 / vstd[c]
             xin[0, 2 * k + nf + c] = v1 / vstd[c]
-            xin[0, 2 * k + 2 * nf + c] = (f[c] - fmean[c]) / fstd[c]
+            xin[0, 2 * k + 2 * nf + c] = (min(max(f[c], fmin[c]), fmax[c]) - fmean[c]) / fstd[c]
         src, dst = xin, scratch[p, 1]
         for i in range(layers):
             _layer(src, dst, wts[i], biases[i], 1)

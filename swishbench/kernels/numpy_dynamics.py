@@ -20,7 +20,8 @@ One frame, per player (inputs: rotations, the stateless weights w):
    +-``velocity_limit`` (the trained range: a 10x speed-up is read as the fastest motion
    trained on, never extrapolated).
 3. x = [r(t-1) / s, r(t-2) / s, v0 / velocity_std, v1 / velocity_std,
-   (f - feature_mean) / feature_std], s = ``residual_scale``.
+   (clamp(f, feature_min, feature_max) - feature_mean) / feature_std], s = ``residual_scale``:
+   a pose past the trained ones is read at the edge of the trained box, as inference reads it.
 4. r = clamp(s (skip . x + skip_bias + mlp(x)), +-``residual_limit``): a linear
    (damped-oscillator) part and a nonlinear correction; the clamp bounds the state whatever
    the input, so no rollout can grow without limit.
@@ -62,8 +63,9 @@ def model_input(r1, r2, f, f1, f2, dyn) -> np.ndarray:
     v0 = np.clip((f - f1) * dyn.fps, -lim, lim)
     v1 = np.clip((f1 - f2) * dyn.fps, -lim, lim)
     s = dyn.residual_scale
+    pose = np.clip(f, dyn.feature_min, dyn.feature_max)
     return np.concatenate([r1 / s, r2 / s, v0 / dyn.velocity_std, v1 / dyn.velocity_std,
-                           (f - dyn.feature_mean) / dyn.feature_std], axis=1)
+                           (pose - dyn.feature_mean) / dyn.feature_std], axis=1)
 
 
 def residual(x: np.ndarray, dyn) -> np.ndarray:

@@ -468,6 +468,8 @@ class DynamicsConstants:
     velocity_std: torch.Tensor  # (12,), state dtype from here on
     feature_mean: torch.Tensor
     feature_std: torch.Tensor
+    feature_min: torch.Tensor
+    feature_max: torch.Tensor
     velocity_limit: torch.Tensor
     fps: float
     residual_scale: float
@@ -475,7 +477,8 @@ class DynamicsConstants:
 
     def tensors(self) -> list[torch.Tensor]:
         return [*self.net_weights, *self.net_biases, self.skip_weight, self.skip_bias, self.residual_limit,
-                self.velocity_std, self.feature_mean, self.feature_std, self.velocity_limit]
+                self.velocity_std, self.feature_mean, self.feature_std, self.feature_min, self.feature_max,
+                self.velocity_limit]
 
 
 def upload_dynamics(dyn, device: str, dtype: torch.dtype, state_dtype: torch.dtype) -> DynamicsConstants:
@@ -487,6 +490,7 @@ def upload_dynamics(dyn, device: str, dtype: torch.dtype, state_dtype: torch.dty
         skip_weight=put(dyn.skip_weight), skip_bias=put(dyn.skip_bias), activation=str(dyn.activation),
         residual_limit=put(dyn.residual_limit), velocity_std=put(dyn.velocity_std, state_dtype),
         feature_mean=put(dyn.feature_mean, state_dtype), feature_std=put(dyn.feature_std, state_dtype),
+        feature_min=put(dyn.feature_min, state_dtype), feature_max=put(dyn.feature_max, state_dtype),
         velocity_limit=put(dyn.velocity_limit, state_dtype), fps=float(dyn.fps),
         residual_scale=float(dyn.residual_scale), teleport_rad=float(dyn.teleport_rad))
 
@@ -509,7 +513,8 @@ def dynamics(weights: torch.Tensor, rotations: torch.Tensor, state: torch.Tensor
     v0 = torch.clamp((f - f1) * d.fps, -d.velocity_limit, d.velocity_limit)
     v1 = torch.clamp((f1 - f2) * d.fps, -d.velocity_limit, d.velocity_limit)
     s = d.residual_scale
-    x = torch.cat([r1 / s, r2 / s, v0 / d.velocity_std, v1 / d.velocity_std, (f - d.feature_mean) / d.feature_std],
+    pose = torch.clamp(f, d.feature_min, d.feature_max)
+    x = torch.cat([r1 / s, r2 / s, v0 / d.velocity_std, v1 / d.velocity_std, (pose - d.feature_mean) / d.feature_std],
                   dim=1).to(weights.dtype)
     h = x
     last = len(d.net_weights) - 1

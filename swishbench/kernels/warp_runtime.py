@@ -223,8 +223,8 @@ def _dynamics_kernels(S, C, module, h):
     @wp.kernel(enable_backward=False, module=module)
     def dynamics_input(
         rot: wp.array3d(dtype=C), state: wp.array2d(dtype=C), k: int, fps: C, rscale: C,
-        v_std: wp.array(dtype=C), f_mean: wp.array(dtype=C), f_std: wp.array(dtype=C), v_lim: wp.array(dtype=C),
-        teleport: C, x: wp.array2d(dtype=C), feat: wp.array2d(dtype=C), cold: wp.array(dtype=wp.int32),
+        v_std: wp.array(dtype=C), f_mean: wp.array(dtype=C), f_std: wp.array(dtype=C), f_min: wp.array(dtype=C),
+        f_max: wp.array(dtype=C), v_lim: wp.array(dtype=C), teleport: C, x: wp.array2d(dtype=C), feat: wp.array2d(dtype=C), cold: wp.array(dtype=wp.int32),
     ):  # fmt: skip
         p = wp.tid()
         nf = 3 * N_SPINE
@@ -255,7 +255,7 @@ def _dynamics_kernels(S, C, module, h):
             v1 = wp.min(wp.max((f1 - f2) * fps, -v_lim[c]), v_lim[c])
             x[p, 2 * k + c] = v0 / v_std[c]
             x[p, 2 * k + nf + c] = v1 / v_std[c]
-            x[p, 2 * k + 2 * nf + c] = (f - f_mean[c]) / f_std[c]
+            x[p, 2 * k + 2 * nf + c] = (wp.min(wp.max(f, f_min[c]), f_max[c]) - f_mean[c]) / f_std[c]
 
     @wp.kernel(enable_backward=False, module=module)
     def dynamics_output(

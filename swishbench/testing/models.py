@@ -73,6 +73,7 @@ def random_dynamics(components: int, rng: np.random.Generator, hidden=(32, 32), 
     return DynamicsWeights(
         fps=fps, residual_scale=0.01, velocity_std=rng.uniform(0.5, 2.0, size=N_FEATURES),
         feature_mean=rng.normal(0.0, 0.02, size=N_FEATURES), feature_std=rng.uniform(0.05, 0.2, size=N_FEATURES),
+        feature_min=-rng.uniform(0.15, 0.3, size=N_FEATURES), feature_max=rng.uniform(0.15, 0.3, size=N_FEATURES),
         velocity_limit=rng.uniform(2.0, 4.0, size=N_FEATURES), residual_limit=rng.uniform(0.02, 0.04, size=components),
         teleport_rad=0.2, skip_weight=rng.normal(0.0, 0.3 / np.sqrt(d), size=(components, d)),
         skip_bias=rng.normal(0.0, 0.1, size=components), net_weights=weights, net_biases=biases,

@@ -121,10 +121,12 @@ def game_vertices(cfg: Config, found: AssetArtifacts) -> int:
     return len(load_user_mesh(cfg.garment.mesh).rest)
 
 
-def ensure(cfg: Config, asset: str, root: Path, bake_progress=None, train_progress=None, note=None) -> AssetArtifacts:
+def ensure(cfg: Config, asset: str, root: Path, bake_progress=None, train_progress=None, note=None,
+           dynamics_progress=None) -> AssetArtifacts:
     """Bake and train ``asset`` unless cached; returns where its artifacts are. A cached
     asset needs only its two files: the bake and learn phases are imported only to build.
-    ``note``: where to say that this process waits for another (default: stderr)."""
+    ``note``: where to say that this process waits for another (default: stderr);
+    ``dynamics_progress(step, steps, loss)``: the dynamics model's training, where it has one."""
     found = locate(cfg, asset, root)
     if found.model_cached:
         return found
@@ -156,7 +158,8 @@ def ensure(cfg: Config, asset: str, root: Path, bake_progress=None, train_progre
             bake_asset(cfg, asset, found.directory, progress=bake_progress, resume=True)
             found.bake_s = time.perf_counter() - t0
         t1 = time.perf_counter()
-        train_asset(cfg, asset, found.directory, progress=train_progress, model_file=found.model)
+        train_asset(cfg, asset, found.directory, progress=train_progress, model_file=found.model,
+                    dynamics_progress=dynamics_progress)
         found.train_s = time.perf_counter() - t1
         return found
     finally:

@@ -78,6 +78,7 @@ def fit_dynamics(predict, project, dynamic: dict, cfg: DynamicsLearnConfig, prog
         velocity_std=np.maximum(velocity.reshape(-1, N_FEATURES).std(0), 1e-6),
         feature_mean=feats.reshape(-1, N_FEATURES).mean(0),
         feature_std=np.maximum(feats.reshape(-1, N_FEATURES).std(0), 1e-6),
+        feature_min=feats.reshape(-1, N_FEATURES).min(0), feature_max=feats.reshape(-1, N_FEATURES).max(0),
         velocity_limit=np.maximum(v_lim, 1e-6), residual_limit=np.maximum(r_lim, 1e-9),
         teleport_rad=float(cfg.teleport_factor * np.abs(step).max()),
         skip_weight=np.zeros((k, input_width(k))), skip_bias=np.zeros(k), net_weights=[], net_biases=[])
@@ -98,8 +99,8 @@ def fit_dynamics(predict, project, dynamic: dict, cfg: DynamicsLearnConfig, prog
     tensor = lambda x: torch.as_tensor(np.asarray(x), dtype=dt)  # noqa: E731
     s = dyn.residual_scale
     f_all, target = tensor(feats), tensor(residual)
-    fm, fs, vs, vl, rl = (tensor(getattr(dyn, n)) for n in
-                          ("feature_mean", "feature_std", "velocity_std", "velocity_limit", "residual_limit"))
+    fm, fs, vs, vl, rl, f_lo, f_hi = (tensor(getattr(dyn, n)) for n in (
+        "feature_mean", "feature_std", "velocity_std", "velocity_limit", "residual_limit", "feature_min", "feature_max"))
 
     def net(x):
         h = x
@@ -118,7 +119,7 @@ def fit_dynamics(predict, project, dynamic: dict, cfg: DynamicsLearnConfig, prog
             f = f_all[:, i]
             v0 = torch.clamp((f - f1) * fps, -vl, vl)
             v1 = torch.clamp((f1 - f2) * fps, -vl, vl)
-            x = torch.cat([r1 / s, r2 / s, v0 / vs, v1 / vs, (f - fm) / fs], dim=1)
+            x = torch.cat([r1 / s, r2 / s, v0 / vs, v1 / vs, (torch.clamp(f, f_lo, f_hi) - fm) / fs], dim=1)
             r = torch.clamp(s * net(x), -rl, rl)
             out.append(r)
             r1, r2, f1, f2 = r, r1, f, f1

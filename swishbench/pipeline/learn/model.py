@@ -80,7 +80,8 @@ class DynamicsWeights:
     ``skip_weight`` (K, D) and ``skip_bias`` (K,): the linear part; ``net_weights`` /
     ``net_biases`` (out, in): the nonlinear part, ``activation`` between its layers; D =
     2K + 36 inputs. Normalisation: ``residual_scale`` [m], ``velocity_std`` (12,) [rad/s],
-    ``feature_mean`` / ``feature_std`` (12,) [rad]. Limits: ``velocity_limit`` (12,) [rad/s],
+    ``feature_mean`` / ``feature_std`` (12,) [rad]. Limits: ``feature_min`` / ``feature_max``
+    (12,) [rad] (the pose input's clamp box), ``velocity_limit`` (12,) [rad/s],
     ``residual_limit`` (K,) [m], ``teleport_rad`` (a feature's largest jump in one frame
     still read as motion). ``fps``: the frame rate it was trained at."""
 
@@ -89,6 +90,8 @@ class DynamicsWeights:
     velocity_std: np.ndarray
     feature_mean: np.ndarray
     feature_std: np.ndarray
+    feature_min: np.ndarray
+    feature_max: np.ndarray
     velocity_limit: np.ndarray
     residual_limit: np.ndarray
     teleport_rad: float
@@ -98,8 +101,8 @@ class DynamicsWeights:
     net_biases: list[np.ndarray]
     activation: str = "elu"
 
-    ARRAYS = ("velocity_std", "feature_mean", "feature_std", "velocity_limit", "residual_limit", "skip_weight",
-              "skip_bias")
+    ARRAYS = ("velocity_std", "feature_mean", "feature_std", "feature_min", "feature_max", "velocity_limit",
+              "residual_limit", "skip_weight", "skip_bias")
 
     @property
     def components(self) -> int:
@@ -224,7 +227,8 @@ def load_model(path: str | Path) -> SwishModel:
 
 
 def _save_dynamics(g, dyn: DynamicsWeights) -> None:
-    units = {"velocity_std": "rad/s", "feature_mean": "rad", "feature_std": "rad", "velocity_limit": "rad/s",
+    units = {"velocity_std": "rad/s", "feature_mean": "rad", "feature_std": "rad", "feature_min": "rad",
+             "feature_max": "rad", "velocity_limit": "rad/s",
              "residual_limit": "m (PCA weights)", "skip_weight": "per unit input", "skip_bias": "per residual_scale"}
     for name in DynamicsWeights.ARRAYS:
         dataset(g, name, getattr(dyn, name), unit=units[name])
