@@ -1,0 +1,307 @@
+"""The dynamics stage: its reference step's rules (restart, clamps, drama), a learned model's
+1000-frame rollout on every backend and dtype, the runtime's state buffer, reset and opt-in,
+the model file, and training from a bake with dynamic animations."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from conftest import tiny_config
+
+from swishbench.backends import get_backend
+from swishbench.backends.base import Layout
+from swishbench.config import DynamicsLearnConfig
+from swishbench.errors import SwishbenchError
+from swishbench.kernels import numpy_dynamics as nd
+from swishbench.kernels import numpy_runtime as ref
+from swishbench.testing import random_rotations
+from swishbench.testing.models import random_dynamics_state, random_model
+
+# Every backend and dtype with the stage here (warp runs on the CPU, single-threaded).
+TARGETS = [("numpy", "float64"), ("numba", "float64"), ("numba", "float32"), ("torch", "float32"),
+           ("torch", "float16"), ("torch", "bfloat16"), ("warp", "float64"), ("warp", "float32"), ("warp", "float16")]
+
+
+def _available(name):
+    try:
+        get_backend(name).framework_version()
+        return True
+    except Exception:  # noqa: BLE001 - a framework that is not installed
+        return False
+
+
+TARGETS = [pytest.param(b, d, id=f"{b}-{d}") for b, d in TARGETS if _available(b)]
+
+
+@pytest.fixture(scope="module")
+def model():
+    return random_model("tiny", components=8, seed=11)
+
+
+def _step(model, rotations, state, weights=None):
+    w = np.zeros((len(rotations), model.components)) if weights is None else weights
+    return nd.dynamics(rotations, w, state, model.dynamics)
+
+
+# ----------------------------------------------------------------------------- the reference's rules
+def test_a_cold_or_teleported_player_restarts_as_if_it_had_stood_still(model):
+    rng = np.random.default_rng(0)
+    q = ref.validate_rotations(random_rotations(6, rng))  # as the stage reads them
+    moving = random_dynamics_state(q, model.dynamics, rng)
+    moving[:, -1] = 1.0
+    still = moving.copy()
+    k = model.components
+    still[:, :2 * k] = 0.0
+    still[:, 2 * k:2 * k + 12] = still[:, 2 * k + 12:2 * k + 24] = ref.features(q)
+    cold = moving.copy()
+    cold[:, -1] = 0.0
+    teleported = moving.copy()
+    teleported[:, 2 * k:2 * k + 12] += 3.0 * model.dynamics.teleport_rad
+    broken = moving.copy()
+    broken[:, 0] = np.nan  # a state that is not finite restarts too, never spreads
+    broken[:, 2 * k] = np.nan
+    want, want_state = _step(model, q, still)
+    for state in (cold, teleported, broken):  # (the test's features round apart from the stage's own: 1e-17)
+        got, got_state = _step(model, q, state)
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(got_state, want_state, rtol=0, atol=1e-15)
+    moved, _ = _step(model, q, moving)
+    assert np.abs(moved - want).max() > 1e-4  # a warm player's history does change its residual
+
+
+def test_velocities_and_poses_past_the_trained_range_are_read_at_its_edge(model):
+    d = model.dynamics
+    rng = np.random.default_rng(1)
+    q = ref.validate_rotations(random_rotations(4, rng, limit_deg=5.0))
+    k = model.components
+    f = ref.features(q)
+    state = np.zeros((4, nd.state_width(k)))
+    state[:, -1] = 1.0
+
+    def with_velocity(v):  # f(t-1) = f - v / fps, f(t-2) = f(t-1): a constant push
+        s = state.copy()
+        s[:, 2 * k:2 * k + 12] = f - v / d.fps
+        s[:, 2 * k + 12:2 * k + 24] = f - v / d.fps
+        return s
+
+    at_limit = _step(model, q, with_velocity(1.2 * d.velocity_limit))[0]  # just past it: read as the limit
+    ten_x = _step(model, q, with_velocity(np.minimum(10 * d.velocity_limit, 0.9 * d.teleport_rad * d.fps)))[0]
+    np.testing.assert_array_equal(ten_x, at_limit)
+    big = dataclasses.replace(d, feature_min=d.feature_min - 1.0, feature_max=d.feature_max + 1.0)
+    x_in = nd.model_input(*np.split(np.zeros((4, 2 * k)), 2, axis=1), f + 2.0, f + 2.0, f + 2.0, d)
+    x_edge = nd.model_input(*np.split(np.zeros((4, 2 * k)), 2, axis=1), d.feature_max + 0 * f, d.feature_max + 0 * f,
+                            d.feature_max + 0 * f, d)
+    np.testing.assert_array_equal(x_in[:, -12:], x_edge[:, -12:])
+    assert not np.array_equal(nd.model_input(*np.split(np.zeros((4, 2 * k)), 2, axis=1), f + 2.0, f + 2.0, f + 2.0,
+                                             big)[:, -12:], x_in[:, -12:])
+
+
+def test_the_residual_stays_inside_its_limits_whatever_the_input(model):
+    rng = np.random.default_rng(2)
+    q = random_rotations(64, rng, limit_deg=170.0)
+    state = random_dynamics_state(q, model.dynamics, rng)
+    state[:, :2 * model.components] *= 50.0  # a history far outside anything trained
+    w, _ = _step(model, q, state)
+    assert np.isfinite(w).all() and (np.abs(w) <= model.dynamics.residual_limit + 1e-15).all()
+
+
+def test_the_drama_factor_scales_the_stateless_weights_only(model):
+    rng = np.random.default_rng(3)
+    q = random_rotations(5, rng)
+    lay = Layout(5, 5, 5, dynamic=5)
+    residuals = []
+    for drama in (1.0, 1.7):
+        rt = get_backend("numpy").runtime(model, players=5, drama=drama, layout=lay)
+        rt.set_rotations(q)
+        rt.inference()
+        stateless = rt.read("weights")
+        rt.dynamics()
+        residuals.append(rt.read("weights") - stateless)
+    np.testing.assert_allclose(residuals[1], residuals[0], atol=1e-15)
+
+
+# ----------------------------------------------------------------------------- a learned model's rollout
+def _oscillator(animations, frames, rng, k=4, fps=60.0):
+    """Joint motions (A, T, 4, 4) and the residual a damped oscillator driven by the bones'
+    velocities gives them (A, T, k): r(t) = 1.6 r(t-1) - 0.7 r(t-2) + B v(t) (poles 0.84)."""
+    from swishbench.rig import angles_to_quats
+
+    t = np.arange(frames) / fps
+    hz = rng.uniform(0.5, 2.0, size=(animations, 1, 4, 2))
+    phase = rng.uniform(0, 2 * np.pi, size=(animations, 1, 4, 2))
+    angles = 0.2 * np.sin(2 * np.pi * hz * t[None, :, None, None] + phase)
+    q = angles_to_quats(angles)
+    f = np.stack([ref.features(q[a]) for a in range(animations)])
+    v = np.diff(f, axis=1, prepend=f[:, :1]) * fps
+    b = np.random.default_rng(7).normal(0.0, 2e-3, size=(12, k))
+    r = np.zeros((animations, frames, k))
+    for i in range(2, frames):
+        r[:, i] = 1.6 * r[:, i - 1] - 0.7 * r[:, i - 2] + v[:, i] @ b
+    return q, r
+
+
+@pytest.fixture(scope="module")
+def learned():
+    """A dynamics model trained on 12 rollouts of 4 s of the oscillator, and 3 held-out
+    animations of 1000 frames (16.7 s at 60 fps) with their true residuals."""
+    from swishbench.pipeline.learn.dynamics import fit_dynamics
+
+    rng = np.random.default_rng(5)
+    q, r = _oscillator(12, 240, rng)
+    cfg = DynamicsLearnConfig(hidden=[16], iterations=150, learning_rate=1e-2)
+    dyn, report = fit_dynamics(lambda rot: np.zeros((len(rot), 4)), lambda o: o,
+                               {"rotations": q, "offsets": r, "fps": 60.0}, cfg)
+    test_q, test_r = _oscillator(3, 1000, np.random.default_rng(6))
+    base = random_model("tiny", components=4, seed=3)
+    return dataclasses.replace(base, dynamics=dyn), test_q, test_r, report
+
+
+def _rollout(backend, dtype, model, q):
+    """The stage alone, frame by frame, from a cold start: residuals (T, P, K)."""
+    p = q.shape[0]
+    rt = get_backend(backend).runtime(model, "cpu", dtype, p, layout=Layout(p, p, p, dynamic=p))
+    zeros = np.zeros((p, model.components))
+    out = np.empty((q.shape[1], p, model.components))
+    for i in range(q.shape[1]):
+        rt.set_rotations(q[:, i])
+        rt.write("weights", zeros)
+        rt.dynamics()
+        out[i] = rt.read("weights")
+    return out
+
+
+def test_a_learned_model_halves_the_error_and_is_as_good_after_1000_frames(learned):
+    model, q, r, report = learned
+    got = np.swapaxes(nd.rollout(np.swapaxes(q, 0, 1), np.zeros((q.shape[1], 3, 4)), model.dynamics), 0, 1)
+    err = np.sqrt(np.mean((got - r) ** 2, axis=(0, 2)))  # per frame
+    stateless = np.sqrt(np.mean(r[:, 100:] ** 2))
+    assert np.sqrt(np.mean(err[100:] ** 2)) < 0.5 * stateless, report
+    assert np.sqrt(np.mean(err[900:] ** 2)) <= 1.5 * np.sqrt(np.mean(err[:100] ** 2))
+
+
+@pytest.mark.parametrize("backend, dtype", TARGETS)
+def test_the_1000_frame_rollout_holds_on_every_backend_and_dtype(learned, backend, dtype):
+    model, q, r, _ = learned
+    got = _rollout(backend, dtype, model, q)
+    assert np.isfinite(got).all(), f"{backend} {dtype}: a rollout frame is not finite"
+    err = np.sqrt(np.mean((np.swapaxes(got, 0, 1) - r) ** 2, axis=(0, 2)))
+    early, late = np.sqrt(np.mean(err[:100] ** 2)), np.sqrt(np.mean(err[900:] ** 2))
+    assert late <= 1.5 * early, f"{backend} {dtype}: frames 901-1000 {late:.3g} against frames 1-100 {early:.3g}"
+
+
+# ----------------------------------------------------------------------------- the runtime
+def test_a_layout_without_dynamic_players_pays_nothing(model):
+    rt = get_backend("numpy").runtime(model, players=4)
+    assert "dynamics" not in rt.layout.stages and not rt.has_buffer("state")
+    names = {a.name for a in rt.allocations.entries}
+    assert not any("ynamics" in n for n in names)
+    dyn = get_backend("numpy").runtime(model, players=4, layout=Layout(4, 4, 4, dynamic=3, dynamic_start=1))
+    state = [a for a in dyn.allocations.entries if a.name.startswith("Dynamics state")]
+    assert [(a.count, a.single_bytes) for a in state] == [(3, 8 * nd.state_width(model.components))]
+    assert dyn.layout.stages == ("inference", "dynamics", "deform", "select", "unpack")
+
+
+@pytest.mark.parametrize("backend, dtype", TARGETS)
+def test_reset_makes_a_player_start_again_as_a_new_one(model, backend, dtype):
+    from swishbench.rig import angles_to_quats
+
+    rng = np.random.default_rng(4)
+    start, step = rng.uniform(-0.1, 0.1, size=(3, 4, 2)), rng.uniform(-0.02, 0.02, size=(3, 4, 2))
+    frames = [angles_to_quats(start + i * step) for i in range(4)]  # moving, well below a teleport
+    lay = Layout(3, 3, 3, dynamic=3)
+    rt = get_backend(backend).runtime(model, "cpu", dtype, 3, layout=lay)
+    for q in frames[:3]:
+        rt.set_rotations(q)
+        rt.frame()
+    rt.reset_dynamics(1, 2)
+    rt.set_rotations(frames[3])
+    rt.frame()
+    fresh = get_backend(backend).runtime(model, "cpu", dtype, 3, layout=lay)
+    fresh.set_rotations(frames[3])
+    fresh.frame()
+    np.testing.assert_allclose(rt.read("weights")[1], fresh.read("weights")[1], rtol=0, atol=1e-12)
+    assert np.abs(rt.read("weights")[0] - fresh.read("weights")[0]).max() > 1e-5  # the others keep their history
+    with pytest.raises(SwishbenchError, match="outside the 3 dynamic players"):
+        rt.reset_dynamics(2, 5)
+
+
+def test_a_dynamic_layout_needs_a_model_with_dynamics_and_the_mesh():
+    stateless = dataclasses.replace(random_model("tiny"), dynamics=None)
+    with pytest.raises(SwishbenchError, match="has no dynamics model"):
+        get_backend("numpy").runtime(stateless, players=2, layout=Layout(2, 2, 2, dynamic=2))
+    with pytest.raises(SwishbenchError, match="must lie among the 1 mesh players"):
+        Layout(3, 1, 3, dynamic=2)
+    from swishbench.backends.placement import MixedRuntime
+
+    with pytest.raises(SwishbenchError, match="one placement"):
+        MixedRuntime(random_model("tiny"), {"inference": "numpy:cpu", "deform": "numba:cpu", "select": "numpy:cpu",
+                                            "unpack": "numpy:cpu"}, {"numpy:cpu": "float64", "numba:cpu": "float32"},
+                     2, layout=Layout(2, 2, 2, dynamic=1))
+
+
+def test_a_plugin_without_the_stage_refuses_a_dynamic_layout(model):
+    from swishbench.backends.base import CapabilityError
+
+    with pytest.raises(CapabilityError, match="has no stage 'dynamics'"):
+        get_backend("example").runtime(model, players=2, layout=Layout(2, 2, 2, dynamic=2))
+
+
+def test_scene_groups_opt_in_and_meet_in_one_range():
+    from swishbench.harness.scene.players import asset_players
+    from swishbench.harness.scene.spec import Scene
+
+    base = {"scene": {"name": "t", "assets_config": "quick.toml"}, "backends": [{"placement": "numpy:cpu"}]}
+    groups = [{"asset": "default_body", "features": "full", "count": 5},
+              {"asset": "default_body", "features": "mesh_only", "count": 2, "dynamics": True},
+              {"asset": "default_body", "features": "normals_only", "count": 3},
+              {"asset": "default_body", "features": "mesh_only", "count": 4},
+              {"asset": "default_body", "features": "full", "count": 6, "dynamics": True}]
+    (ap,) = asset_players(Scene.model_validate({**base, "players": groups}))
+    lay = ap.layout
+    assert (lay.players, lay.mesh, lay.normals, lay.dynamic, lay.dynamic_start) == (20, 17, 14, 8, 4)
+    for g, rows in ap.group_rows():
+        inside = lay.dynamic_start <= rows.start and rows.stop <= lay.dynamic_start + lay.dynamic
+        assert inside == g.dynamics
+    (plain,) = asset_players(Scene.model_validate({**base, "players": groups[:1]}))
+    assert "dynamics" not in plain.layout.stages
+    with pytest.raises(ValueError, match="normals_only group has none"):
+        Scene.model_validate({**base, "players": [{"asset": "default_body", "features": "normals_only", "count": 1,
+                                                   "dynamics": True}]})
+
+
+# ----------------------------------------------------------------------------- model file and training
+def test_the_model_file_keeps_the_dynamics_and_reads_a_version_1_file(tmp_path, model):
+    import h5py
+
+    from swishbench.pipeline.learn.model import load_model, save_model
+
+    path = tmp_path / "m.h5"
+    save_model(model, path)
+    back = load_model(path)
+    for name in ("skip_weight", "residual_limit", "feature_max"):
+        np.testing.assert_array_equal(getattr(back.dynamics, name), getattr(model.dynamics, name))
+    assert back.dynamics.teleport_rad == model.dynamics.teleport_rad
+    with h5py.File(path, "a") as f:
+        del f["dynamics"]
+        f.attrs["format_version"] = 1
+    assert load_model(path).dynamics is None
+
+
+def test_training_from_a_bake_with_dynamic_animations_learns_the_stage(tmp_path):
+    from swishbench.pipeline.learn.model import load_model
+    from swishbench.pipeline.learn.train import train_asset
+
+    cfg = tiny_config(protocol={"settle_frames": 30}, dynamics={"animations": 4, "seconds": 0.3, "test_fraction": 0.25},
+                      learn={"dynamics": {"iterations": 30, "hidden": [8]}})
+    steps = []
+    report = train_asset(cfg, "default_body", tmp_path, dynamics_progress=lambda i, n, loss: steps.append(i))
+    assert steps == list(range(1, 31))
+    model = load_model(report["model"])
+    d = report["dynamics"]
+    assert model.dynamics is not None and d["animations"] == 3 and d["test_animations"] == 1
+    assert d["loss_last"] < d["loss_first"] and np.isfinite(d["dynamics"]["rmse_mm"])
+    assert len(d["dynamics"]["per_frame_mm"]) == d["frames"] == 18
+    rt = get_backend("numba").runtime(model, "cpu", "float32", 2, layout=Layout(2, 2, 2, dynamic=2))
+    rt.set_rotations(random_rotations(2, np.random.default_rng(0), limit_deg=5.0))
+    rt.frame()
+    assert np.isfinite(rt.read("positions")).all()
