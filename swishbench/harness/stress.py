@@ -17,7 +17,13 @@ Defined behaviour at the discontinuities (identical on every backend, tested):
   side (the log map is continuous below 180 deg; at 180 deg the canonical sign decides);
 - the drama factor scales the rotation vector itself (never re-wrapped through a
   quaternion) and the network's input is clamped to the trained feature box: a joint
-  pushed past what the model was trained on gets the prediction at the box's edge.
+  pushed past what the model was trained on gets the prediction at the box's edge;
+- the dynamics stage (its cases: ``dynamics_*``, every player dynamic, frames played in
+  order) reads velocities past the trained ones at their limit, a jump over its teleport
+  threshold as a restart (the player stands still in the new pose), and clamps its residual
+  to the trained range (kernels/numpy_dynamics.py). Each frame's weights are compared with
+  the numpy reference's, stepped alongside; a model without dynamics, or a backend without
+  the stage, skips these cases and says so.
 """
 
 from __future__ import annotations
@@ -42,6 +48,7 @@ class CaseInput:
     model: object | None = None  # a modified model for this case
     ordinary: bool = False  # inside the trained range: the per-dtype bounds apply
     discontinuity: bool = False  # at 180 deg: must land on the reference's side (weights within bound)
+    dynamic: bool = False  # frames through the dynamics stage (every player dynamic), against the reference's
 
 
 @dataclass(frozen=True)
@@ -127,6 +134,67 @@ def _temporal(eval_set, decay, frames=1000, players=4):
     return CaseInput(seq[0], decay=decay, frames=seq)
 
 
+# ----------------------------------------------------------------------------- dynamics cases
+# A rollout of the recurrent stage accumulates its rounding over the frames of a case, the
+# network being contracting (bounded by the residual clamp): the weights may drift this many
+# times a single frame's bound from the reference stepped alongside.
+DYNAMIC_DRIFT = 4.0
+
+
+def _fps(m) -> float:
+    return m.dynamics.fps if getattr(m, "dynamics", None) is not None else 60.0
+
+
+def _frames_of(angles) -> list:
+    """Rotations per frame of animations ``angles`` (P, T, 4, 2): a list of T arrays (P, 4, 4)."""
+    return list(_quats(np.swapaxes(angles, 0, 1)))
+
+
+def _dynamic_turn(m, lim, players=8):
+    """Every joint's twist from one limit to the other in 0.1 s, then held for 1 s: the
+    widest turn the rig has, at a rate past the trained ones."""
+    fps = _fps(m)
+    ramp = np.clip(np.arange(int(1.1 * fps)) / (0.1 * fps), 0.0, 1.0)
+    lo, hi = lim[:, 0, 0], lim[:, 0, 1]
+    sign = np.where(np.arange(players) % 2 == 0, 1.0, -1.0)
+    angles = np.zeros((players, len(ramp), 4, 2))
+    start = np.where(sign[:, None] > 0, lo, hi)
+    end = np.where(sign[:, None] > 0, hi, lo)
+    angles[..., 0] = start[:, None] + ramp[None, :, None] * (end - start)[:, None]
+    return CaseInput(np.zeros((players, 4, 4)), frames=_frames_of(angles), dynamic=True)
+
+
+def _dynamic_animation(m, lim, rng, players, seconds, speed=1.0):
+    """Smooth animations inside the limits at 1-3 Hz, played ``speed`` times faster."""
+    from swishbench.rig import JointLimits, sinusoid_animations
+
+    fps = _fps(m)
+    t = np.arange(int(seconds * fps)) / fps
+    angles = sinusoid_animations(JointLimits(np.asarray(lim)), players, speed * t, (1.0, 3.0), rng)
+    return CaseInput(np.zeros((players, 4, 4)), frames=_frames_of(angles), dynamic=True)
+
+
+def _dynamic_teleport(m, lim, rng, players=8):
+    """Each player holds a pose for 0.5 s, jumps to another in one frame, holds it 0.5 s."""
+    n = int(0.5 * _fps(m))
+    a = lim[..., 0] + rng.random((players, 4, 2)) * (lim[..., 1] - lim[..., 0])
+    b = lim[..., 0] + rng.random((players, 4, 2)) * (lim[..., 1] - lim[..., 0])
+    angles = np.concatenate([np.repeat(a[:, None], n, 1), np.repeat(b[:, None], n, 1)], axis=1)
+    return CaseInput(np.zeros((players, 4, 4)), frames=_frames_of(angles), dynamic=True)
+
+
+DYNAMIC_CASES = [
+    StressCase("dynamics_turn", "dynamics: every joint's twist limit to limit in 0.1 s, then held 1 s",
+               lambda m, e, lim, rng: _dynamic_turn(m, lim)),
+    StressCase("dynamics_speed_10x", "dynamics: a 1-3 Hz animation played 10x faster for 2 s",
+               lambda m, e, lim, rng: _dynamic_animation(m, lim, rng, 8, 2.0, speed=10.0)),
+    StressCase("dynamics_teleport", "dynamics: a jump between two poses in one frame (a restart)",
+               lambda m, e, lim, rng: _dynamic_teleport(m, lim, rng)),
+    StressCase("dynamics_1000", "dynamics: 1000 frames of a 1-3 Hz animation (the rollout's drift)",
+               lambda m, e, lim, rng: _dynamic_animation(m, lim, rng, 4, 1000 / _fps(m))),
+]
+
+
 CASES = [
     StressCase("limits", "every joint at its limit at once (the 256 corners)",
                lambda m, e, lim, rng: CaseInput(_corners(lim, 1.0))),
@@ -159,6 +227,7 @@ CASES = [
                lambda m, e, lim, rng: CaseInput(_test(e, 16)[0], model=_scaled_model(m, 0.5))),
     StressCase("range_over", "a model whose activations can reach 4x float16's largest value (float16 refuses)",
                lambda m, e, lim, rng: CaseInput(_test(e, 16)[0], model=_scaled_model(m, 4.0))),
+    *DYNAMIC_CASES,
 ]
 CASE_NAMES = [c.name for c in CASES]
 
@@ -248,6 +317,8 @@ def run_case(case: StressCase, target: Target, model, eval_set, limits, seed: in
 
     inp = case.build(model, eval_set, limits, np.random.default_rng(seed))
     m = inp.model or model
+    if inp.dynamic:
+        return run_dynamic_case(case, target, m, inp)
     q = inp.rotations
     p = len(q)
     out = {"case": case.name, "target": target.label, "players": p}
@@ -296,6 +367,51 @@ def run_case(case: StressCase, target: Target, model, eval_set, limits, seed: in
             out["over_bounds"] = over
     if inp.frames:
         out["within_bounds"] = out["textures_deg"] <= TEMPORAL_DRIFT_DEG[target.dtype] + BOUNDS[target.dtype]["textures_deg"]
+    return out
+
+
+def run_dynamic_case(case: StressCase, target: Target, m, inp: CaseInput) -> dict:
+    """A dynamics case: every frame through the stage (every player dynamic, a cold start),
+    its weights against the numpy reference's stepped alongside; the last frame's mesh too."""
+    from swishbench.backends import get_backend
+    from swishbench.backends.base import DYNAMICS, Layout
+    from swishbench.kernels import numpy_runtime as ref
+
+    p = len(inp.frames[0])
+    out = {"case": case.name, "target": target.label, "players": p, "frames": len(inp.frames)}
+    backend = get_backend(target.backend)
+    if m.dynamics is None:
+        out.update(status="skipped (no dynamics model)", agrees=True, seconds=0.0)
+        return out
+    if DYNAMICS not in backend.stages:
+        out.update(status="skipped (no dynamics stage)", agrees=True, seconds=0.0)
+        return out
+    t0 = time.perf_counter()
+    lay = Layout(p, p, 0, stages=("inference", DYNAMICS), dynamic=p)
+    rt = backend.runtime(m, target.device, target.dtype, p, layout=lay)
+    oracle = get_backend("numpy").runtime(m, "cpu", "float64", p, layout=lay)
+    worst, scale, finite = 0.0, 0.0, True
+    for rot in inp.frames:
+        for r in (rt, oracle):
+            r.set_rotations(rot)
+            r.frame()
+        rt.synchronize()
+        got, want = rt.read("weights"), oracle.read("weights")
+        finite = finite and bool(np.isfinite(got).all())
+        worst = _worst(worst, float(np.abs(got - want).max()))
+        scale = max(scale, float(np.abs(want).max()))
+    last = inp.frames[-1]
+    pos_ref, nrm_ref = ref.deform(want, last, m)
+    pos, nrm = ref.deform(np.nan_to_num(got), last, m)
+    rel = worst / max(scale, 1e-30)
+    out.update(status="ok" if finite else "not finite", finite=finite, agrees=finite, weights_rel=rel,
+               positions_mm=float(1e3 * np.linalg.norm(pos - pos_ref, axis=-1).max()),
+               normals_deg=float(_angle_deg(nrm, nrm_ref).max()), textures_deg=0.0, select_agreement=1.0,
+               residual_max_mm=float(1e3 * np.abs(want - ref.inference(last, m)).max()),
+               within_bounds=bool(finite and rel <= DYNAMIC_DRIFT * BOUNDS[target.dtype]["weights_rel"]),
+               seconds=time.perf_counter() - t0)
+    if not out["within_bounds"]:
+        out["over_bounds"] = ["weights_rel"]
     return out
 
 
