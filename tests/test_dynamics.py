@@ -305,3 +305,26 @@ def test_training_from_a_bake_with_dynamic_animations_learns_the_stage(tmp_path)
     rt.set_rotations(random_rotations(2, np.random.default_rng(0), limit_deg=5.0))
     rt.frame()
     assert np.isfinite(rt.read("positions")).all()
+
+
+# ----------------------------------------------------------------------------- stress
+@pytest.mark.parametrize("backend, dtype", TARGETS)
+def test_the_stress_cases_of_the_stage_hold_their_defined_behaviour(model, backend, dtype):
+    from swishbench.harness.stress import DYNAMIC_CASES, Target, run_case
+
+    limits = np.broadcast_to(np.radians([-15.0, 15.0]), (4, 2, 2)).copy()
+    for case in DYNAMIC_CASES:
+        cell = run_case(case, Target(backend, "cpu", dtype), model, {"rotations": None}, limits)
+        assert cell["status"] == "ok" and cell["finite"] and cell["within_bounds"], cell
+        assert cell["residual_max_mm"] > 0.0  # the stage did move the mesh
+
+
+def test_a_stress_case_of_the_stage_is_skipped_without_a_model_or_a_stage(model):
+    from swishbench.harness.stress import DYNAMIC_CASES, Target, run_case
+
+    limits = np.broadcast_to(np.radians([-15.0, 15.0]), (4, 2, 2)).copy()
+    stateless = dataclasses.replace(model, dynamics=None)
+    cell = run_case(DYNAMIC_CASES[0], Target("numpy", "cpu", "float64"), stateless, {"rotations": None}, limits)
+    assert cell["status"] == "skipped (no dynamics model)" and cell["agrees"]
+    cell = run_case(DYNAMIC_CASES[0], Target("example", "cpu", "float32"), model, {"rotations": None}, limits)
+    assert cell["status"] == "skipped (no dynamics stage)" and cell["agrees"]

@@ -390,7 +390,8 @@ def run_dynamic_case(case: StressCase, target: Target, m, inp: CaseInput) -> dic
     lay = Layout(p, p, 0, stages=("inference", DYNAMICS), dynamic=p)
     rt = backend.runtime(m, target.device, target.dtype, p, layout=lay)
     oracle = get_backend("numpy").runtime(m, "cpu", "float64", p, layout=lay)
-    worst, scale, finite = 0.0, 0.0, True
+    worst, scale, finite, swing = 0.0, 0.0, True, 0.0
+    basis = m.pca_basis.reshape(m.components, -1, 3)
     for rot in inp.frames:
         for r in (rt, oracle):
             r.set_rotations(rot)
@@ -400,6 +401,8 @@ def run_dynamic_case(case: StressCase, target: Target, m, inp: CaseInput) -> dic
         finite = finite and bool(np.isfinite(got).all())
         worst = _worst(worst, float(np.abs(got - want).max()))
         scale = max(scale, float(np.abs(want).max()))
+        residual = want - ref.inference(rot, m)  # the reference's secondary motion, as vertex displacements
+        swing = max(swing, float(np.linalg.norm(np.einsum("pk,kvc->pvc", residual, basis), axis=-1).max()))
     last = inp.frames[-1]
     pos_ref, nrm_ref = ref.deform(want, last, m)
     pos, nrm = ref.deform(np.nan_to_num(got), last, m)
@@ -407,7 +410,7 @@ def run_dynamic_case(case: StressCase, target: Target, m, inp: CaseInput) -> dic
     out.update(status="ok" if finite else "not finite", finite=finite, agrees=finite, weights_rel=rel,
                positions_mm=float(1e3 * np.linalg.norm(pos - pos_ref, axis=-1).max()),
                normals_deg=float(_angle_deg(nrm, nrm_ref).max()), textures_deg=0.0, select_agreement=1.0,
-               residual_max_mm=float(1e3 * np.abs(want - ref.inference(last, m)).max()),
+               residual_max_mm=1e3 * swing,
                within_bounds=bool(finite and rel <= DYNAMIC_DRIFT * BOUNDS[target.dtype]["weights_rel"]),
                seconds=time.perf_counter() - t0)
     if not out["within_bounds"]:

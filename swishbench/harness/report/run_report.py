@@ -16,6 +16,7 @@ STAGE_WORDS = {"upload": "Upload rotations", "inference": "Neural network infere
                "select": "Select normal map", "unpack": "Unpack normal maps", "frame": "Whole frame (with upload)"}
 TIMER_WORDS = {"cuda-events": "CUDA events, queue full", "wall": "wall clock"}
 MAJOR_NAMES = tuple(ALLOCATION_NAMES[k] for k in MAJOR)
+OPT_IN_NAMES = (ALLOCATION_NAMES["state"],)
 
 
 def stage_label(step: str) -> str:
@@ -67,7 +68,12 @@ def major_allocations(b: dict) -> list[list[str]]:
             rows.append([a["name"], human_bytes(a["single_bytes"]), str(a["count"]), human_bytes(a["total_bytes"])])
             total += a["total_bytes"]
     rows.append(["Total", "", "", human_bytes(total)])
-    other = sum(a["total_bytes"] for a in b["allocations"]) - total
+    shown = total
+    for a in b["allocations"]:  # what a scene's opt-in adds per player (the dynamics state), where it has it
+        if a["name"].split(" [")[0] in OPT_IN_NAMES:
+            rows.append([a["name"], human_bytes(a["single_bytes"]), str(a["count"]), human_bytes(a["total_bytes"])])
+            shown += a["total_bytes"]
+    other = sum(a["total_bytes"] for a in b["allocations"]) - shown
     rows.append(["(all other tracked buffers)", "", "", human_bytes(other)])
     return rows
 
@@ -160,14 +166,15 @@ def side_by_side(result: dict) -> list[Table]:
                                           for b in backends])
     alloc = _per_backend_table("Major Allocations: Single Alloc x Count = Total Alloc (tracked by each backend)",
                                "Major Allocations", backends)
-    for name in MAJOR_NAMES:
+    present = {a["name"].split(" [")[0] for b in backends for a in b["allocations"]}
+    for name in (*MAJOR_NAMES, *[n for n in OPT_IN_NAMES if n in present]):
         cells = []
         for b in backends:
             rows_ = [a for a in b["allocations"] if a["name"].split(" [")[0] == name]
             cells.append(" + ".join(f"{human_bytes(a['single_bytes'])} x {a['count']} = {human_bytes(a['total_bytes'])}"
                                     for a in rows_) or "-")
         alloc.add_row(name, *cells)
-    alloc.add_row("Total (major)", *[major_allocations(b)[-2][3] for b in backends])
+    alloc.add_row("Total (major)", *[next(r[3] for r in major_allocations(b) if r[0] == "Total") for b in backends])
     alloc.add_row("All tracked", *[human_bytes(sum(a["total_bytes"] for a in b["allocations"])) for b in backends])
     alloc.add_row("Device memory of the column (own delta)", *[device_memory_text(b) for b in backends])
     alloc.add_row("per-player buffers = memory model", *[memory_check_text(b) for b in backends])
