@@ -54,6 +54,7 @@ nav:
       - History: guide/history.md
       - The bake: guide/bake.md
       - Learning: guide/learning.md
+      - Dynamics: guide/dynamics.md
       - Backends and plugins: guide/backends.md
       - The pytest plugin: guide/pytest-plugin.md
       - The GPU: guide/gpu.md
