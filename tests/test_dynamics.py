@@ -328,3 +328,32 @@ def test_a_stress_case_of_the_stage_is_skipped_without_a_model_or_a_stage(model)
     assert cell["status"] == "skipped (no dynamics model)" and cell["agrees"]
     cell = run_case(DYNAMIC_CASES[0], Target("example", "cpu", "float32"), model, {"rotations": None}, limits)
     assert cell["status"] == "skipped (no dynamics stage)" and cell["agrees"]
+
+
+def test_the_rollout_benchmark_writes_its_record(tmp_path):
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    import conftest
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "dynamics_rollout.py"
+    spec = importlib.util.spec_from_file_location("dynamics_rollout", script)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    cfg_path = tmp_path / "tiny_dynamic.toml"
+    cfg_path.write_text(conftest.TINY.read_text().replace("settle_frames = 6", "settle_frames = 30")
+                        + "\n[dynamics]\nanimations = 4\nseconds = 0.3\ntest_fraction = 0.25\n"
+                        + "\n[learn.dynamics]\niterations = 20\nhidden = [8]\n")
+    out = tmp_path / "record.json"
+    record = module.main(["--config", str(cfg_path), "--artifacts", str(tmp_path / "cache"), "--long", "2",
+                          "--frames", "40", "--targets", "numpy:float64,numba:float32,example:float32",
+                          "--skip-s", "0.1", "--out", str(out)])
+    written = json.loads(out.read_text())
+    assert written["schema"] == "swishbench.dynamics_rollout/1" and written["machine"]["cpu_id"]
+    figures = written["held_out"]["figures"]
+    assert set(figures) == {"stateless", "dynamics", "linear"} and figures["stateless"]["ratio_to_stateless"] == 1.0
+    targets = written["long"]["targets"]
+    assert targets["numpy:float64"]["finite"] and len(targets["numba:float32"]["per_frame_mm"]) == 40
+    assert "no stage 'dynamics'" in targets["example:float32"]["error"]  # a plugin without the stage, reported
+    assert record["long"]["frames"] == 40 and out.with_suffix(".png").stat().st_size > 0
