@@ -58,7 +58,7 @@ def test_each_kind_of_file_in_its_folder():
     layout = {p.name: p.parent.name for p in SHIPPED.glob("*/*.toml")}
     # every file that lay in bench_configs/ before the split is in the table, in its folder;
     # files shipped since (gate_reference.toml) never had an old path
-        since_split = {"gate_reference.toml", "loose_hem.toml", "cpu93_dynamics.toml"}
+    since_split = {"gate_reference.toml", "loose_hem.toml", "cpu93_dynamics.toml"}
     assert MOVED == {name: folder for name, folder in layout.items() if name not in since_split}
     assert since_split <= set(layout)
 
