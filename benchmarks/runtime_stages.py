@@ -9,6 +9,10 @@ median, IQR and p95 in microseconds, and per player.
 
     python benchmarks/runtime_stages.py --runs numpy:cpu:float64,numba:cpu:float32 --players 1,93,1024
     python benchmarks/runtime_stages.py --runs "mixed=inference@numba:cpu:float32+rest@torch:cuda:float32"
+    python benchmarks/runtime_stages.py --model M.h5 --runs numba:cpu:float32 --players 93 --dynamic 0.97
+
+``--dynamic F``: the first round(F x players) players run the dynamics stage (the model must
+have one); 0, the default, runs Swish's four stages alone.
 """
 
 from __future__ import annotations
@@ -21,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from swishbench.backends.base import RUNTIME_STAGES
+from swishbench.backends.base import RUNTIME_STAGES, Layout
 from swishbench.backends.placement import build_runtime
 from swishbench.backends.registry import probe
 from swishbench.machine import machine_info
@@ -78,6 +82,7 @@ def main() -> None:
     ap.add_argument("--mesh", default="1k", help="synthetic model size: tiny, 1k, 4k")
     ap.add_argument("--model", default=None, help="a trained model file instead of a synthetic one")
     ap.add_argument("--reps", type=int, default=50)
+    ap.add_argument("--dynamic", type=float, default=0.0, help="share of the players that run the dynamics stage")
     ap.add_argument("--options", default="{}", help="JSON runtime options per backend, e.g. '{\"torch\": {\"compile\": true}}'")
     ap.add_argument("--torch-threads", type=int, default=0,
                     help="torch.set_num_threads for CPU torch runs (0: torch's default); recorded")
@@ -102,7 +107,9 @@ def main() -> None:
             pool = [random_rotations(players, rng) for _ in range(8)]
             t0 = time.perf_counter()
             try:
-                rt = build_runtime(model, placement, players, dtype=dtypes, options=options)
+                dynamic = int(round(args.dynamic * players))
+                layout = Layout(players, players, players, dynamic=dynamic) if dynamic else None
+                rt = build_runtime(model, placement, players, dtype=dtypes, options=options, layout=layout)
                 rt.set_rotations(pool[0])
                 rt.frame()
                 rt.synchronize()
@@ -114,7 +121,7 @@ def main() -> None:
                 rows.append({"run": label, "players": players, "error": f"{type(e).__name__}: {e}"})
                 print(f"{label:>28} P={players:<5} ERROR {type(e).__name__}: {e}", flush=True)
                 continue
-            row = {"run": label, "players": players, "setup_and_first_frame_s": first,
+            row = {"run": label, "players": players, "dynamic_players": dynamic, "setup_and_first_frame_s": first,
                    "compile_s": rt.compile_seconds(), **result,
                    "allocations": [{"name": a.name, "single_bytes": a.single_bytes, "count": a.count,
                                     "total_bytes": a.total_bytes} for a in rt.allocations.entries]}

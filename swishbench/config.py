@@ -210,8 +210,9 @@ class DynamicsLearnConfig(Strict):
     static_weight: PositiveFloat = Field(16.0, description="weight of each per-pose offset against a dynamic frame "
                                                            "in the PCA fit (the basis spans both)")
     pca_every: int = Field(2, ge=1, description="every n-th dynamic training frame enters the PCA fit")
-    teleport_factor: PositiveFloat = Field(4.0, description="a feature jump over this many times the largest "
-                                                            "trained per-frame step restarts the player's state")
+    teleport_factor: float = Field(4.0, ge=1.0, description="a feature jump over this many times the largest "
+                                                             "trained per-frame step restarts the player's state "
+                                                             "(>= 1: no trained frame restarts, as in training)")
     limit_margin: PositiveFloat = Field(1.5, description="velocity and residual clamps: the trained range x this")
     seed: int = 0
 

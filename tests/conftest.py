@@ -29,3 +29,14 @@ def tiny_bake(tmp_path_factory):
     out = tmp_path_factory.mktemp("tiny_bake")
     report = bake_asset(cfg, "default_body", out)
     return cfg, report.path
+
+
+def benchmark_module(name: str):
+    """benchmarks/<name>.py imported as a module (its main(argv) runs it in the test)."""
+    import importlib.util
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, script)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module

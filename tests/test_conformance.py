@@ -46,6 +46,11 @@ def test_the_subclass_plugin_is_in_the_suite():
     collected (every stage, the frame, the partial layouts) whenever it is installed."""
     if "subclass-example" not in AVAILABLE:
         pytest.skip("subclass example plugin not installed (pip install -e plugins/swishbench-subclass-example)")
-    cases = [p.values[0] for p in params() if p.values[0].backend == "subclass-example"]
-    assert {c.stage for c in cases} == {"inference", "deform", "select", "unpack", "frame"}
+    mine = [p for p in params() if p.values[0].backend == "subclass-example"]
+    cases = [p.values[0] for p in mine]
+    assert {c.stage for c in cases} == {"inference", "dynamics", "deform", "select", "unpack", "frame"}
     assert any(c.layout is not None for c in cases)
+    # it lists no dynamics stage: those cases are there, skipped with the reason
+    dynamic = [p for p in mine if p.values[0].stage == "dynamics" or len(p.values[0].layout or ()) > 2]
+    assert dynamic and all(m.name == "skip" and "no dynamics stage" in m.kwargs["reason"] for p in dynamic
+                           for m in p.marks)

@@ -171,16 +171,11 @@ def test_an_interrupted_dynamic_bake_resumes_from_its_committed_chunks(tmp_path,
 
 
 def test_the_dynamic_against_static_benchmark_writes_its_record(tmp_path):
-    import importlib.util
     import json
-    from pathlib import Path
 
     import conftest
 
-    script = Path(__file__).resolve().parents[1] / "benchmarks" / "dynamic_vs_static.py"
-    spec = importlib.util.spec_from_file_location("dynamic_vs_static", script)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = conftest.benchmark_module("dynamic_vs_static")
     cfg_path = tmp_path / "tiny_long_settle.toml"
     cfg_path.write_text(conftest.TINY.read_text().replace("settle_frames = 6", "settle_frames = 60"))
     out = tmp_path / "record.json"

@@ -3,6 +3,7 @@
 the model file, and training from a bake with dynamic animations."""
 
 import dataclasses
+import os
 
 import numpy as np
 import pytest
@@ -17,20 +18,22 @@ from swishbench.kernels import numpy_runtime as ref
 from swishbench.testing import random_rotations
 from swishbench.testing.models import random_dynamics_state, random_model
 
-# Every backend and dtype with the stage here (warp runs on the CPU, single-threaded).
+# Every backend and dtype with the stage here (warp runs on the CPU, single-threaded);
+# SWISHBENCH_DEVICES=cuda runs the device-parametrised ones on the GPU (torch, warp).
 TARGETS = [("numpy", "float64"), ("numba", "float64"), ("numba", "float32"), ("torch", "float32"),
            ("torch", "float16"), ("torch", "bfloat16"), ("warp", "float64"), ("warp", "float32"), ("warp", "float16")]
+DEVICES = tuple(os.environ.get("SWISHBENCH_DEVICES", "cpu").split(","))
 
 
-def _available(name):
+def _devices(name):
     try:
         get_backend(name).framework_version()
-        return True
+        return [d for d in DEVICES if d in get_backend(name).devices()]
     except Exception:  # noqa: BLE001 - a framework that is not installed
-        return False
+        return []
 
 
-TARGETS = [pytest.param(b, d, id=f"{b}-{d}") for b, d in TARGETS if _available(b)]
+TARGETS = [pytest.param(b, d, dev, id=f"{b}-{dev}-{d}") for b, d in TARGETS for dev in _devices(b)]
 
 
 @pytest.fixture(scope="module")
@@ -57,11 +60,12 @@ def test_a_cold_or_teleported_player_restarts_as_if_it_had_stood_still(model):
     cold[:, -1] = 0.0
     teleported = moving.copy()
     teleported[:, 2 * k:2 * k + 12] += 3.0 * model.dynamics.teleport_rad
-    broken = moving.copy()
-    broken[:, 0] = np.nan  # a state that is not finite restarts too, never spreads
-    broken[:, 2 * k] = np.nan
+    broken_r = moving.copy()
+    broken_r[:, 0] = np.nan  # a state that is not finite restarts too: a NaN never persists
+    broken_f2 = moving.copy()
+    broken_f2[:, 2 * k + 12] = np.inf  # (its f(t-1) finite: the jump test alone would not see it)
     want, want_state = _step(model, q, still)
-    for state in (cold, teleported, broken):  # (the test's features round apart from the stage's own: 1e-17)
+    for state in (cold, teleported, broken_r, broken_f2):  # (the test's features round apart from the stage's own: 1e-17)
         got, got_state = _step(model, q, state)
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-15)
         np.testing.assert_allclose(got_state, want_state, rtol=0, atol=1e-15)
@@ -156,10 +160,10 @@ def learned():
     return dataclasses.replace(base, dynamics=dyn), test_q, test_r, report
 
 
-def _rollout(backend, dtype, model, q):
+def _rollout(backend, dtype, device, model, q):
     """The stage alone, frame by frame, from a cold start: residuals (T, P, K)."""
     p = q.shape[0]
-    rt = get_backend(backend).runtime(model, "cpu", dtype, p, layout=Layout(p, p, p, dynamic=p))
+    rt = get_backend(backend).runtime(model, device, dtype, p, layout=Layout(p, p, p, dynamic=p))
     zeros = np.zeros((p, model.components))
     out = np.empty((q.shape[1], p, model.components))
     for i in range(q.shape[1]):
@@ -179,11 +183,17 @@ def test_a_learned_model_halves_the_error_and_is_as_good_after_1000_frames(learn
     assert np.sqrt(np.mean(err[900:] ** 2)) <= 1.5 * np.sqrt(np.mean(err[:100] ** 2))
 
 
-@pytest.mark.parametrize("backend, dtype", TARGETS)
-def test_the_1000_frame_rollout_holds_on_every_backend_and_dtype(learned, backend, dtype):
+@pytest.mark.parametrize("backend, dtype, device", TARGETS)
+def test_the_1000_frame_rollout_holds_on_every_backend_and_dtype(learned, backend, dtype, device):
+    from swishbench.harness.measure.dtype_bounds import BOUNDS
+    from swishbench.harness.stress import DYNAMIC_DRIFT
+
     model, q, r, _ = learned
-    got = _rollout(backend, dtype, model, q)
+    got = _rollout(backend, dtype, device, model, q)
     assert np.isfinite(got).all(), f"{backend} {dtype}: a rollout frame is not finite"
+    want = nd.rollout(np.swapaxes(q, 0, 1), np.zeros((q.shape[1], 3, 4)), model.dynamics)  # the reference's own
+    drift = np.abs(got - want).max() / np.abs(want).max()
+    assert drift <= DYNAMIC_DRIFT * BOUNDS[dtype]["weights_rel"], f"{backend} {dtype}: {drift:.3g} from the reference"
     err = np.sqrt(np.mean((np.swapaxes(got, 0, 1) - r) ** 2, axis=(0, 2)))
     early, late = np.sqrt(np.mean(err[:100] ** 2)), np.sqrt(np.mean(err[900:] ** 2))
     assert late <= 1.5 * early, f"{backend} {dtype}: frames 901-1000 {late:.3g} against frames 1-100 {early:.3g}"
@@ -201,22 +211,22 @@ def test_a_layout_without_dynamic_players_pays_nothing(model):
     assert dyn.layout.stages == ("inference", "dynamics", "deform", "select", "unpack")
 
 
-@pytest.mark.parametrize("backend, dtype", TARGETS)
-def test_reset_makes_a_player_start_again_as_a_new_one(model, backend, dtype):
+@pytest.mark.parametrize("backend, dtype, device", TARGETS)
+def test_reset_makes_a_player_start_again_as_a_new_one(model, backend, dtype, device):
     from swishbench.rig import angles_to_quats
 
     rng = np.random.default_rng(4)
     start, step = rng.uniform(-0.1, 0.1, size=(3, 4, 2)), rng.uniform(-0.02, 0.02, size=(3, 4, 2))
     frames = [angles_to_quats(start + i * step) for i in range(4)]  # moving, well below a teleport
     lay = Layout(3, 3, 3, dynamic=3)
-    rt = get_backend(backend).runtime(model, "cpu", dtype, 3, layout=lay)
+    rt = get_backend(backend).runtime(model, device, dtype, 3, layout=lay)
     for q in frames[:3]:
         rt.set_rotations(q)
         rt.frame()
     rt.reset_dynamics(1, 2)
     rt.set_rotations(frames[3])
     rt.frame()
-    fresh = get_backend(backend).runtime(model, "cpu", dtype, 3, layout=lay)
+    fresh = get_backend(backend).runtime(model, device, dtype, 3, layout=lay)
     fresh.set_rotations(frames[3])
     fresh.frame()
     np.testing.assert_allclose(rt.read("weights")[1], fresh.read("weights")[1], rtol=0, atol=1e-12)
@@ -308,13 +318,13 @@ def test_training_from_a_bake_with_dynamic_animations_learns_the_stage(tmp_path)
 
 
 # ----------------------------------------------------------------------------- stress
-@pytest.mark.parametrize("backend, dtype", TARGETS)
-def test_the_stress_cases_of_the_stage_hold_their_defined_behaviour(model, backend, dtype):
+@pytest.mark.parametrize("backend, dtype, device", TARGETS)
+def test_the_stress_cases_of_the_stage_hold_their_defined_behaviour(model, backend, dtype, device):
     from swishbench.harness.stress import DYNAMIC_CASES, Target, run_case
 
     limits = np.broadcast_to(np.radians([-15.0, 15.0]), (4, 2, 2)).copy()
     for case in DYNAMIC_CASES:
-        cell = run_case(case, Target(backend, "cpu", dtype), model, {"rotations": None}, limits)
+        cell = run_case(case, Target(backend, device, dtype), model, {"rotations": None}, limits)
         assert cell["status"] == "ok" and cell["finite"] and cell["within_bounds"], cell
         assert cell["residual_max_mm"] > 0.0  # the stage did move the mesh
 
@@ -331,16 +341,11 @@ def test_a_stress_case_of_the_stage_is_skipped_without_a_model_or_a_stage(model)
 
 
 def test_the_rollout_benchmark_writes_its_record(tmp_path):
-    import importlib.util
     import json
-    from pathlib import Path
 
     import conftest
 
-    script = Path(__file__).resolve().parents[1] / "benchmarks" / "dynamics_rollout.py"
-    spec = importlib.util.spec_from_file_location("dynamics_rollout", script)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = conftest.benchmark_module("dynamics_rollout")
     cfg_path = tmp_path / "tiny_dynamic.toml"
     cfg_path.write_text(conftest.TINY.read_text().replace("settle_frames = 6", "settle_frames = 30")
                         + "\n[dynamics]\nanimations = 4\nseconds = 0.3\ntest_fraction = 0.25\n"

@@ -122,7 +122,8 @@ def test_buffers_allocations_and_io():
         assert value.dtype == (np.int64 if name == "index" else np.float64)
         assert tuple(rt.buffers[name].shape) == shape
     names = {a.name for a in rt.allocations.entries}
-    assert {ALLOCATION_NAMES[k] for k in ALLOCATION_NAMES if k != "graph"} <= names  # graph pool: CUDA only
+    # graph pool: CUDA only; the dynamics state and model: a layout with dynamic players only
+    assert {ALLOCATION_NAMES[k] for k in ALLOCATION_NAMES if k not in ("graph", "state", "dynamics")} <= names
     per_player = {a.name: a for a in rt.allocations.entries}
     assert per_player[ALLOCATION_NAMES["textures"]].total_bytes == p * h * w * 2 * 2  # float16
     assert per_player[ALLOCATION_NAMES["index"]].total_bytes == p * 8

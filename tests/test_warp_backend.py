@@ -141,7 +141,8 @@ def test_warp_allocations_and_compile_time(warp_backend):
     model = random_model("tiny", seed=2)
     rt = warp_backend.runtime(model, "cpu", "float16", 7)
     names = {a.name for a in rt.allocations.entries}
-    assert {v for k, v in ALLOCATION_NAMES.items() if k != "graph"} <= names  # no CUDA graph on cpu
+    # no CUDA graph on cpu; the dynamics state and model: a layout with dynamic players only
+    assert {v for k, v in ALLOCATION_NAMES.items() if k not in ("graph", "state", "dynamics")} <= names
     per_player = {a.name: a for a in rt.allocations.entries if a.count == 7}
     n = len(model.rest)
     assert per_player[ALLOCATION_NAMES["positions"]].single_bytes == n * 3 * 4  # world space: float32 (WIDE_BUFFERS)

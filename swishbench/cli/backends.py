@@ -21,8 +21,8 @@ def backends() -> None:
 
     def stage_text(stages):
         if set(stages) == set(STAGES):
-            return "all (bake + runtime)"
-        return "runtime" if set(stages) == set(RUNTIME_STAGES) else ", ".join(stages)
+            return "all (bake + runtime + dynamics)"
+        return "runtime (no dynamics)" if set(stages) == set(RUNTIME_STAGES) else ", ".join(stages)
 
     for info in infos:
         row = [info.name, info.version, ", ".join(info.devices), ", ".join(info.dtypes), stage_text(info.stages),

@@ -401,7 +401,7 @@ def run_dynamic_case(case: StressCase, target: Target, m, inp: CaseInput) -> dic
         finite = finite and bool(np.isfinite(got).all())
         worst = _worst(worst, float(np.abs(got - want).max()))
         scale = max(scale, float(np.abs(want).max()))
-        residual = want - ref.inference(rot, m)  # the reference's secondary motion, as vertex displacements
+        residual = np.nan_to_num(got) - ref.inference(rot, m)  # the backend's secondary motion, as displacements
         swing = max(swing, float(np.linalg.norm(np.einsum("pk,kvc->pvc", residual, basis), axis=-1).max()))
     last = inp.frames[-1]
     pos_ref, nrm_ref = ref.deform(want, last, m)

@@ -1200,7 +1200,10 @@ def dynamics(rot, weights, state, fps, rscale, vstd, fmean, fstd, fmin, fmax, vl
         cold = st[2 * k + 2 * nf] == 0.0
         for c in range(nf):
             f1 = float(st[2 * k + c])
-            if not (abs(f[c] - f1) <= teleport):  # a jump, or a state that is not finite
+            if not (abs(f[c] - f1) <= teleport):  # a jump (or a NaN)
+                cold = True
+        for c in range(2 * k + 2 * nf + 1):  # a state that is not all finite restarts: a NaN never persists
+            if not math.isfinite(st[c]):
                 cold = True
         xin = scratch[p, 0]
         for c in range(k):

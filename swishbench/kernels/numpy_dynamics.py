@@ -13,8 +13,9 @@ history is unknown (new, reset or teleported), 1 after its first frame.
 
 One frame, per player (inputs: rotations, the stateless weights w):
 
-1. f = features(rotations). A cold player (warm = 0), or one whose features moved more than
-   ``teleport_rad`` in one frame (a teleport, a cut), restarts: f(t-1) = f(t-2) = f and
+1. f = features(rotations). A cold player (warm = 0), one whose features moved more than
+   ``teleport_rad`` in one frame (a teleport, a cut), or one whose state is not all finite,
+   restarts: f(t-1) = f(t-2) = f and
    r(t-1) = r(t-2) = 0, as if it had stood still in this pose (the warm-start rule).
 2. v0 = (f - f(t-1)) fps, v1 = (f(t-1) - f(t-2)) fps [rad/s], each clamped to
    +-``velocity_limit`` (the trained range: a 10x speed-up is read as the fastest motion
@@ -74,11 +75,14 @@ def residual(x: np.ndarray, dyn) -> np.ndarray:
     return np.clip(dyn.residual_scale * y, -dyn.residual_limit, dyn.residual_limit)
 
 
-def restart(f: np.ndarray, f1: np.ndarray, warm: np.ndarray, teleport_rad: float) -> np.ndarray:
-    """Which players restart this frame (P,) bool: cold, or moved more than ``teleport_rad``."""
+def restart(f: np.ndarray, state: np.ndarray, teleport_rad: float) -> np.ndarray:
+    """Which players restart this frame (P,) bool: cold, moved more than ``teleport_rad``
+    (any feature), or with a state that is not all finite (so a NaN never persists)."""
+    k = (state.shape[1] - 2 * N_FEATURES - 1) // 2
+    f1, warm = state[:, 2 * k:2 * k + N_FEATURES], state[:, -1]
     with np.errstate(invalid="ignore"):
-        jump = np.max(np.abs(f - f1), axis=1) > teleport_rad
-    return (warm == 0.0) | jump | ~np.isfinite(f1).all(axis=1)
+        moved = np.all(np.abs(f - f1) <= teleport_rad, axis=1)  # False for a jump and for a NaN
+    return (warm == 0.0) | ~moved | ~np.isfinite(state).all(axis=1)
 
 
 def dynamics(rotations: np.ndarray, weights: np.ndarray, state: np.ndarray, dyn) -> tuple[np.ndarray, np.ndarray]:
@@ -90,7 +94,7 @@ def dynamics(rotations: np.ndarray, weights: np.ndarray, state: np.ndarray, dyn)
         raise ValueError(f"dynamics: state must be (players, {state_width(k)}), got {state.shape}")
     f = features(q)
     r1, r2, f1, f2, warm = (np.array(a, dtype=np.float64) for a in split_state(state, k))
-    cold = restart(f, f1, warm, dyn.teleport_rad)
+    cold = restart(f, state, dyn.teleport_rad)
     r1[cold], r2[cold], f1[cold], f2[cold] = 0.0, 0.0, f[cold], f[cold]
     r = residual(model_input(r1, r2, f, f1, f2, dyn), dyn)
     new_state = np.concatenate([r, r1, f, f1, np.ones((len(q), 1))], axis=1)

@@ -505,8 +505,9 @@ def dynamics(weights: torch.Tensor, rotations: torch.Tensor, state: torch.Tensor
     f = quat_log(rotations.to(state.dtype)).reshape(p, nf)
     r1, r2 = state[:, :k], state[:, k:2 * k]
     f1, f2, warm = state[:, 2 * k:2 * k + nf], state[:, 2 * k + nf:2 * k + 2 * nf], state[:, 2 * k + 2 * nf:]
-    moved = torch.abs(f - f1) <= d.teleport_rad  # False for a jump, and for a state that is not finite
-    cold = (warm == 0.0) | ~torch.all(moved, dim=1, keepdim=True)
+    moved = torch.abs(f - f1) <= d.teleport_rad  # False for a jump (and a NaN)
+    finite = torch.all(torch.isfinite(state), dim=1, keepdim=True)  # a NaN in the state never persists
+    cold = (warm == 0.0) | ~torch.all(moved, dim=1, keepdim=True) | ~finite
     zero = torch.zeros((), dtype=state.dtype, device=state.device)
     r1, r2 = torch.where(cold, zero, r1), torch.where(cold, zero, r2)
     f1, f2 = torch.where(cold, f, f1), torch.where(cold, f, f2)

@@ -198,6 +198,7 @@ def _build_runtime_kernels(dtype):
     S, C = DTYPES[dtype]
     module = module_name(dtype)
     h = rotation_helpers(C, module)
+    h.dense_value = _dense_value(S, C, module)
     kernels = {}
     for build in (_inference_kernels, _deform_kernels, _select_kernels, _unpack_kernels, _dynamics_kernels):
         kernels.update(build(S, C, module, h))
@@ -211,14 +212,7 @@ def _dynamics_kernels(S, C, module, h):
     inference's ``dense_hidden``, then ``dynamics_output`` (one thread per (player,
     component): the last layer plus the linear part, clamped, added to the weights, the
     state advanced). The state and features are in C (float32 for float16 storage)."""
-    load_quat, quat_log = h.load_quat, h.quat_log
-
-    @wp.func(module=module)
-    def linear_value(x: wp.array2d(dtype=C), wt: wp.array2d(dtype=S), b: wp.array(dtype=S), p: int, o: int):
-        acc = C(0.0)
-        for i in range(wt.shape[0]):
-            acc += x[p, i] * C(wt[i, o])
-        return acc + C(b[o])
+    load_quat, quat_log, linear_value = h.load_quat, h.quat_log, h.dense_value
 
     @wp.kernel(enable_backward=False, module=module)
     def dynamics_input(
@@ -233,8 +227,11 @@ def _dynamics_kernels(S, C, module, h):
             rv = quat_log(load_quat(rot, p, j))
             for c in range(3):
                 feat[p, 3 * j + c] = rv[c]
-                if not (wp.abs(rv[c] - state[p, 2 * k + 3 * j + c]) <= teleport):  # a jump, or not finite
+                if not (wp.abs(rv[c] - state[p, 2 * k + 3 * j + c]) <= teleport):  # a jump (or a NaN)
                     restart = 1
+        for c in range(2 * k + 2 * nf + 1):  # a state that is not all finite restarts: a NaN never persists
+            if not wp.isfinite(state[p, c]):
+                restart = 1
         cold[p] = restart
         for c in range(k):
             r1 = C(0.0)
@@ -289,10 +286,9 @@ def _dynamics_kernels(S, C, module, h):
     return {"dynamics_input": dynamics_input, "dynamics_output": dynamics_output}
 
 
-def _inference_kernels(S, C, module, h):
-    """features (rotations -> normalised rotation vectors) and the dense layers, one
-    thread per (player, unit)."""
-    load_quat, quat_log, activate = h.load_quat, h.quat_log, h.activate
+def _dense_value(S, C, module):
+    """``dense_value(x, wt, b, p, o)``: output o of player p of a dense layer, x (P, in) in C,
+    wt (in, out) and b in S, accumulated in C (inference's layers and the dynamics stage's)."""
 
     @wp.func(module=module)
     def dense_value(x: wp.array2d(dtype=C), wt: wp.array2d(dtype=S), b: wp.array(dtype=S), p: int, o: int):
@@ -300,6 +296,14 @@ def _inference_kernels(S, C, module, h):
         for i in range(wt.shape[0]):
             acc += x[p, i] * C(wt[i, o])
         return acc + C(b[o])
+
+    return dense_value
+
+
+def _inference_kernels(S, C, module, h):
+    """features (rotations -> normalised rotation vectors) and the dense layers, one
+    thread per (player, unit)."""
+    load_quat, quat_log, activate, dense_value = h.load_quat, h.quat_log, h.activate, h.dense_value
 
     @wp.kernel(enable_backward=False, module=module)
     def features(

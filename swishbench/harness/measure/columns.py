@@ -74,12 +74,18 @@ class BackendColumn:
         return any(parse_placement(w)[1] != "cpu" for w in self.placement.values())
 
     def steps(self) -> list[str]:
-        """upload, the steps of the frame (stages and transfers) over all assets in order, frame."""
+        """upload, the steps of the frame (stages and transfers) over all assets in order, frame.
+        A stage only some assets' runtimes run (dynamics) keeps its place in the frame's order."""
+        from swishbench.backends.base import DYNAMICS
+
         names: list[str] = []
         for rt in self.runtimes.values():
             for name, _ in rt.stage_sequence():
                 if name not in names:
                     names.append(name)
+        if DYNAMICS in names and "inference" in names:
+            names.remove(DYNAMICS)
+            names.insert(names.index("inference") + 1, DYNAMICS)
         return [UPLOAD] + names + [FRAME]
 
     @property

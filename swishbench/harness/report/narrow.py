@@ -23,7 +23,8 @@ from swishbench.harness.report.run_report import (
     merged_steps,
 )
 
-SHORT_STAGES = {"upload": "upload", "inference": "inference", "deform": "deform", "select": "select",
+SHORT_STAGES = {"upload": "upload", "inference": "inference", "dynamics": "dynamics", "deform": "deform",
+                "select": "select",
                 "unpack": "unpack", "frame": "frame"}
 LABEL_WIDTH = 13  # the stage column: the longest short stage name, or a transfer's, cut at this
 CELL_WIDTH = 8  # a cost cell ("0.0678", "1,234") or a short column name

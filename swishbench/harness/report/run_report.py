@@ -12,7 +12,8 @@ from swishbench.harness.measure.memory_model import MAJOR, PAPER_ALLOCATIONS, PA
 from swishbench.harness.report.tables import markdown_table
 from swishbench.machine import cpu_label
 
-STAGE_WORDS = {"upload": "Upload rotations", "inference": "Neural network inference", "deform": "Mesh deform",
+STAGE_WORDS = {"upload": "Upload rotations", "inference": "Neural network inference",
+               "dynamics": "Dynamics (secondary motion)", "deform": "Mesh deform",
                "select": "Select normal map", "unpack": "Unpack normal maps", "frame": "Whole frame (with upload)"}
 TIMER_WORDS = {"cuda-events": "CUDA events, queue full", "wall": "wall clock"}
 MAJOR_NAMES = tuple(ALLOCATION_NAMES[k] for k in MAJOR)

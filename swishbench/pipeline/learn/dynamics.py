@@ -147,8 +147,10 @@ def fit_dynamics(predict, project, dynamic: dict, cfg: DynamicsLearnConfig, prog
 
 def linear_radius(dyn: DynamicsWeights) -> float:
     """Spectral radius of the linear part's recurrence r(t) = A1 r(t-1) + A2 r(t-2) (its
-    companion matrix): below 1, the linear oscillator decays on its own."""
+    companion matrix): below 1, the linear oscillator decays on its own. A model without
+    hidden layers is linear whole: its one layer adds to the skip."""
     k = dyn.components
-    a1, a2 = dyn.skip_weight[:, :k], dyn.skip_weight[:, k:2 * k]
+    linear = dyn.skip_weight + (dyn.net_weights[0] if len(dyn.net_weights) == 1 else 0.0)
+    a1, a2 = linear[:, :k], linear[:, k:2 * k]
     companion = np.block([[a1, a2], [np.eye(k), np.zeros((k, k))]])
     return float(np.abs(np.linalg.eigvals(companion)).max())
