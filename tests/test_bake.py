@@ -242,3 +242,32 @@ def test_a_float32_bake_is_its_own_identity_and_near_the_reference(numpy_referen
         per_pose = np.abs(a.astype(np.float64) - b).max(axis=(1, 2))
         assert clean.mean() > 0.9 and (per_pose <= FLOAT32_BAKE_TOL_M).all(), per_pose
         assert per_pose.max() > 0.0  # float32 rounding, not the float64 kernels
+
+
+def test_a_failed_shard_write_stops_the_bake_and_the_resume_completes_it(tiny_bake, tmp_path, monkeypatch):
+    """The local executor commits on a thread behind the solver: a commit's error reaches
+    the caller (no hang, no lost batch), and the shards before it are kept for --resume."""
+    from swishbench.pipeline.bake import bakefile
+
+    cfg, path = tiny_bake
+    write = bakefile.write_shard
+    calls = []
+
+    def failing(parts, index, result):
+        calls.append(index)
+        if index == 2:
+            raise OSError(28, "No space left on device")
+        write(parts, index, result)
+
+    monkeypatch.setattr(bakefile, "write_shard", failing)
+    out = tmp_path / "full_disk"
+    with pytest.raises(OSError, match="No space left"):
+        bake_asset(cfg, "default_body", out)
+    parts = out / "default_body.h5.parts"
+    assert sorted(p.name for p in parts.glob("batch_*.h5")) == ["batch_000000.h5", "batch_000001.h5"]
+    assert not (out / "default_body.h5").exists()
+    monkeypatch.setattr(bakefile, "write_shard", write)
+    report = bake_asset(cfg, "default_body", out, resume=True)
+    assert report.baked_poses < report.poses  # only the missing batches
+    assert filecmp.cmp(report.path, path, shallow=False)
+    assert report.commit_wait_s is not None and report.commit_wait_s >= 0.0

@@ -150,6 +150,21 @@ class ClothSolver(ABC):
         """Advance the simulation begun by :meth:`begin` by one frame (as :meth:`frame`)."""
         self.frame(*self._state, kinematics, damping)
 
+    # The protocol's kinematics computed by the solver on its device (run_protocol asks
+    # bind_kinematics first): pose_targets(angles (B, 4, 2)) after begin(), then
+    # step_blend(blend (S+1,), damping) a frame, whose kinematic state at substep boundary
+    # s is that of the poses angles * blend[s] (AssetSetup.kinematics, pins pushed out).
+    def bind_kinematics(self, setup) -> bool:
+        """Whether this solver poses the kinematics itself, bound to ``setup``'s rig and
+        colliders (False: the host computes each frame's, and :meth:`step` takes them)."""
+        return False
+
+    def pose_targets(self, angles: np.ndarray) -> None:
+        raise NotImplementedError(f"{type(self).__name__} does not pose kinematics on its device")
+
+    def step_blend(self, blend: np.ndarray, damping: float) -> None:
+        raise NotImplementedError(f"{type(self).__name__} does not pose kinematics on its device")
+
     def positions(self) -> np.ndarray:
         """A host copy of the current positions (B, N, 3)."""
         return self._state[0].copy()

@@ -837,7 +837,7 @@ class WarpClothSolver(ClothSolver):
 
     precisions = ("float64", "float32")
 
-    def __init__(self, model, device="cpu", cuda_graph=True, precision="float64"):
+    def __init__(self, model, device="cpu", cuda_graph=True, precision="float64", device_kinematics=None):
         super().__init__(model, device)
         if precision not in self.precisions:
             raise SwishbenchError(f"warp cloth solver: precision {precision!r} is not one of {self.precisions}")
@@ -854,6 +854,10 @@ class WarpClothSolver(ClothSolver):
         self._S, self._np = (wp.float32, np.float32) if precision == "float32" else (wp.float64, np.float64)
         self._dev = wp.get_device(device)
         self.cuda_graph = bool(cuda_graph) and self._dev.is_cuda
+        # The protocol's kinematics on the device (default on CUDA, where the host's would
+        # make the solver wait; on the CPU device warp runs them on one thread).
+        self.on_device_kinematics = self._dev.is_cuda if device_kinematics is None else bool(device_kinematics)
+        self._rig = None  # the bound rig and colliders (bind_kinematics)
         self.compile_seconds = _load(wp, kx.integrate_pin.module, self._dev)
         m, dev = model, self._dev
         slot = np.full(m.n_particles, -1, dtype=np.int32)
@@ -877,7 +881,7 @@ class WarpClothSolver(ClothSolver):
 
     def _allocate(self, key):
         wp, dev = self._wp, self._dev
-        (bsz, n), pins, caps, boxc, boxr = key
+        (bsz, n), pins, caps, boxc, boxr, on_device = key
         S = self._S
         self._x = wp.zeros((bsz, n, 3), dtype=S, device=dev)
         self._v = wp.zeros((bsz, n, 3), dtype=S, device=dev)
@@ -890,7 +894,22 @@ class WarpClothSolver(ClothSolver):
             "box_rot": wp.zeros(boxr, dtype=S, device=dev),
         }
         self._steps = self._record(bsz, n, pins[0] - 1)
+        if on_device:
+            self._blend = wp.zeros(pins[0], dtype=S, device=dev)
+            self._targets = wp.zeros((bsz, 8), dtype=S, device=dev)
+            self._steps[:0] = self._record_kinematics(bsz, pins[0])
         self._shape_key, self._graph = key, None
+
+    def _record_kinematics(self, bsz, states):
+        """The launches that pose a frame's S+1 kinematic states on the device."""
+        wp, kx, c, k, r = self._wp, self._kx, self._const, self._kin, self._rig
+        return [wp.launch(kx.pose_kinematics, dim=(states, bsz, r["points"].shape[0]), inputs=[
+                    self._targets, self._blend, r["heights"], r["points"], r["weights"], r["n_pins"],
+                    r["n_cap_points"], k["pins"], k["capsules"], k["box_centers"], k["box_rot"]],
+                    device=self._dev, record_cmd=True).launch,
+                wp.launch(kx.push_out_pins, dim=(states, bsz, r["n_pins"]), inputs=[
+                    k["pins"], c["capsule_radii"], k["capsules"], c["box_half"], k["box_centers"], k["box_rot"],
+                    self._S(self.model.settings.thickness)], device=self._dev, record_cmd=True).launch]
 
     def _record(self, bsz, n, substeps):
         wp, kx, c, m, dev = self._wp, self._kx, self._const, self.model, self._dev
@@ -932,8 +951,17 @@ class WarpClothSolver(ClothSolver):
 
     def step(self, kinematics, damping):
         kin = self._kinematics(kinematics)
-        key = (self._host_state[0].shape[:2], *(kin[name].shape for name in ("pins", "capsules", "box_centers",
-                                                                             "box_rot")))
+        self._prepare((*(kin[name].shape for name in ("pins", "capsules", "box_centers", "box_rot")), False))
+        for name, arr in self._kin.items():
+            if arr.size:
+                arr.assign(np.ascontiguousarray(kin[name], dtype=self._np))
+        self._damping.assign(np.array([max(0.0, 1.0 - damping * self.model.dt)], dtype=self._np))
+        self._launch()
+
+    def _prepare(self, shapes):
+        """Buffers for the begun state and the kinematics' ``shapes`` (their graph too);
+        the state on the device."""
+        key = (self._host_state[0].shape[:2], *shapes)
         if key != self._shape_key:
             self._download()  # a new shape re-makes the buffers: the state goes through the host
             self._allocate(key)
@@ -942,9 +970,41 @@ class WarpClothSolver(ClothSolver):
             self._x.assign(np.ascontiguousarray(x, dtype=self._np))
             self._v.assign(np.ascontiguousarray(v, dtype=self._np))
             self._resident = True
-        for name, arr in self._kin.items():
-            if arr.size:
-                arr.assign(np.ascontiguousarray(kin[name], dtype=self._np))
+
+    # The protocol's kinematics on the device (ClothSolver.bind_kinematics): the host
+    # uploads the batch's target poses once and a frame's S+1 blend factors.
+    def bind_kinematics(self, setup) -> bool:
+        if not self.on_device_kinematics:
+            return False
+        if setup.model is not self.model:  # its colliders would not be the model's
+            raise SwishbenchError(f"warp cloth solver: asset {setup.name!r}'s kinematics bound to another "
+                                  f"asset's cloth model; build the solver from this asset's setup")
+        if self._rig is None or self._rig["setup"] is not setup:
+            heights, pin_rest, pin_w, cap_rest, cap_w, box_rest, box_w = setup._kinematics_constants
+            wp, S = self._wp, self._S
+
+            def const(a):
+                return wp.array(np.ascontiguousarray(a, dtype=self._np), dtype=S, device=self._dev)
+
+            self._rig = {"setup": setup, "heights": const(heights),
+                         "points": const(np.concatenate([pin_rest, cap_rest, box_rest]).reshape(-1, 3)),
+                         "weights": const(np.concatenate([pin_w, cap_w, box_w]).reshape(-1, pin_w.shape[1])),
+                         "n_pins": len(pin_rest), "n_cap_points": len(cap_rest), "n_boxes": len(box_rest)}
+            self._shape_key = None  # the graph reads the rig's buffers: record it again
+        return True
+
+    def pose_targets(self, angles):
+        self._poses = np.ascontiguousarray(np.asarray(angles, dtype=self._np).reshape(len(angles), 8))
+        self._poses_sent = False
+
+    def step_blend(self, blend, damping):
+        r, bsz, states = self._rig, len(self._poses), len(blend)
+        self._prepare(((states, bsz, r["n_pins"], 3), (states, bsz, r["n_cap_points"] // 2, 6),
+                       (states, bsz, r["n_boxes"], 3), (states, bsz, r["n_boxes"], 9), True))
+        if not self._poses_sent:  # the batch's targets, once (the graph reads the buffer)
+            self._targets.assign(self._poses)
+            self._poses_sent = True
+        self._blend.assign(np.ascontiguousarray(blend, dtype=self._np))
         self._damping.assign(np.array([max(0.0, 1.0 - damping * self.model.dt)], dtype=self._np))
         self._launch()
 

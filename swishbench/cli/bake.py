@@ -93,6 +93,8 @@ def bake_table(reports) -> Table:
             for r in reports],
         "wall time (s)": [f"{r.wall_s:.1f}" for r in reports],
         "  solver / targets / write (s)": ["-" if r.cached else f"{r.solver_s:.1f} / {r.targets_s:.1f} / {r.write_s:.1f}" for r in reports],
+        "    targets + shard waited for (s)": [
+            "-" if r.cached or r.commit_wait_s is None else f"{r.commit_wait_s:.1f}" for r in reports],
         "    kinematics computed / waited for (s)": [_split(r, "kinematics_s", "kinematics_wait_s") for r in reports],
         "    solver frames / state copies (s)": [_split(r, "steps_s", "state_s") for r in reports],
         "poses/s": ["-" if r.cached else f"{r.poses_per_s:.2f}" for r in reports],

@@ -320,3 +320,184 @@ def collide_velocity(
     v[b, i, 0] = (p[0] - q_prev[0]) / dt
     v[b, i, 1] = (p[1] - q_prev[1]) / dt
     v[b, i, 2] = (p[2] - q_prev[2]) / dt
+
+
+# ----------------------------------------------------------------------------- kinematics
+# The bake protocol's kinematics on the device (WarpClothSolver with device_kinematics):
+# the host then uploads a frame's S+1 blend factors instead of its posed pins and
+# colliders. The operations follow kernels/numba_kinematics.py (the host path) term by
+# term; sin, cos and the boxes' SVD are the device's, so the two paths agree to rounding.
+HALF = wp.constant(wp.float64(0.5))
+TWO = wp.constant(wp.float64(2.0))
+
+
+@wp.func
+def spine_rotation(twist: wp.float64, side: wp.float64):
+    """The rotation of q_side(side) * q_twist(twist) (rig.angles_to_quats, then the
+    quaternion's matrix as numba_kinematics._transforms writes it)."""
+    ht = HALF * twist
+    hs = HALF * side
+    tw = wp.cos(ht)
+    ty = wp.sin(ht)
+    sw = wp.cos(hs)
+    sz = wp.sin(hs)
+    w = sw * tw - ZERO * ZERO - ZERO * ty - sz * ZERO
+    x = sw * ZERO + ZERO * tw + ZERO * ZERO - sz * ty
+    y = sw * ty - ZERO * ZERO + ZERO * tw + sz * ZERO
+    z = sw * ZERO + ZERO * ty - ZERO * ZERO + sz * tw
+    return wp.mat33d(
+        ONE - TWO * (y * y + z * z), TWO * (x * y - w * z), TWO * (x * z + w * y),
+        TWO * (x * y + w * z), ONE - TWO * (x * x + z * z), TWO * (y * z - w * x),
+        TWO * (x * z - w * y), TWO * (y * z + w * x), ONE - TWO * (x * x + y * y),
+    )  # fmt: skip
+
+
+@wp.func
+def chain(P: wp.mat33d, L: wp.mat33d):
+    """P L, summed in the host path's order."""
+    return wp.mat33d(
+        (P[0, 0] * L[0, 0] + P[0, 1] * L[1, 0]) + P[0, 2] * L[2, 0],
+        (P[0, 0] * L[0, 1] + P[0, 1] * L[1, 1]) + P[0, 2] * L[2, 1],
+        (P[0, 0] * L[0, 2] + P[0, 1] * L[1, 2]) + P[0, 2] * L[2, 2],
+        (P[1, 0] * L[0, 0] + P[1, 1] * L[1, 0]) + P[1, 2] * L[2, 0],
+        (P[1, 0] * L[0, 1] + P[1, 1] * L[1, 1]) + P[1, 2] * L[2, 1],
+        (P[1, 0] * L[0, 2] + P[1, 1] * L[1, 2]) + P[1, 2] * L[2, 2],
+        (P[2, 0] * L[0, 0] + P[2, 1] * L[1, 0]) + P[2, 2] * L[2, 0],
+        (P[2, 0] * L[0, 1] + P[2, 1] * L[1, 1]) + P[2, 2] * L[2, 1],
+        (P[2, 0] * L[0, 2] + P[2, 1] * L[1, 2]) + P[2, 2] * L[2, 2],
+    )  # fmt: skip
+
+
+@wp.kernel
+def pose_kinematics(
+    targets: wp.array2d(dtype=wp.float64),
+    blend: wp.array(dtype=wp.float64),
+    heights: wp.array(dtype=wp.float64),
+    rest: wp.array2d(dtype=wp.float64),
+    weights: wp.array2d(dtype=wp.float64),
+    n_pins: int,
+    n_cap_points: int,
+    pins: wp.array4d(dtype=wp.float64),
+    capsules: wp.array4d(dtype=wp.float64),
+    box_centers: wp.array4d(dtype=wp.float64),
+    box_rot: wp.array4d(dtype=wp.float64),
+):
+    """One skinned point of pose b at substep boundary s: the pose is targets[b] (B, 4 x
+    (twist, side)) [rad] scaled by blend[s]; the point is row n of ``rest`` (pins, then the
+    capsules' end points, then the box centres) with its five bone ``weights``. Pins and
+    capsule ends go to their arrays; a box centre also writes its box's rotation, the
+    polar factor of the blended skinning matrix. The pins are pushed out afterwards
+    (push_out_pins), once every collider of the pose is posed."""
+    s, b, n = wp.tid()
+    f = blend[s]
+    # Forward kinematics of the 5-joint chain (pelvis fixed), blending the skinning
+    # matrix A = sum_j w_j R_j and offset c = sum_j w_j t_j as each joint is reached.
+    R = wp.mat33d(ONE, ZERO, ZERO, ZERO, ONE, ZERO, ZERO, ZERO, ONE)
+    pos = wp.vec3d(ZERO, heights[0], ZERO)
+    w = weights[n, 0]
+    A = wp.mat33d(w * ONE, w * ZERO, w * ZERO, w * ZERO, w * ONE, w * ZERO, w * ZERO, w * ZERO, w * ONE)
+    c = wp.vec3d(w * ZERO, w * ZERO, w * ZERO)
+    for j in range(1, 5):
+        L = spine_rotation(f * targets[b, 2 * (j - 1)], f * targets[b, 2 * (j - 1) + 1])
+        d = heights[j] - heights[j - 1]
+        pos = wp.vec3d(pos[0] + ((R[0, 0] * ZERO + R[0, 1] * d) + R[0, 2] * ZERO),
+                       pos[1] + ((R[1, 0] * ZERO + R[1, 1] * d) + R[1, 2] * ZERO),
+                       pos[2] + ((R[2, 0] * ZERO + R[2, 1] * d) + R[2, 2] * ZERO))
+        R = chain(R, L)
+        h = heights[j]
+        t = wp.vec3d(pos[0] - ((R[0, 0] * ZERO + R[0, 1] * h) + R[0, 2] * ZERO),
+                     pos[1] - ((R[1, 0] * ZERO + R[1, 1] * h) + R[1, 2] * ZERO),
+                     pos[2] - ((R[2, 0] * ZERO + R[2, 1] * h) + R[2, 2] * ZERO))
+        w = weights[n, j]
+        A = A + w * R
+        c = c + w * t
+    r = wp.vec3d(rest[n, 0], rest[n, 1], rest[n, 2])
+    p = rotate(A, r) + c
+    if n < n_pins:
+        for k in range(3):
+            pins[s, b, n, k] = p[k]
+    elif n < n_pins + n_cap_points:
+        m = n - n_pins
+        for k in range(3):
+            capsules[s, b, m // 2, 3 * (m % 2) + k] = p[k]
+    else:
+        m = n - n_pins - n_cap_points
+        for k in range(3):
+            box_centers[s, b, m, k] = p[k]
+        U = wp.mat33d()
+        sigma = wp.vec3d()
+        V = wp.mat33d()
+        wp.svd3(A, U, sigma, V)
+        Q = U * wp.transpose(V)
+        for k in range(9):
+            box_rot[s, b, m, k] = Q[k // 3, k % 3]
+
+
+@wp.func
+def push_capsule(p: wp.vec3d, capsules: wp.array4d(dtype=wp.float64), radius: wp.float64,
+                 s: int, b: int, k: int, thickness: wp.float64):
+    """p out of capsule k of pose b at state s to ``thickness`` off its surface, without
+    friction (collide_capsule's contact)."""
+    a = capsule_point(capsules, s, b, k, 0)
+    ab = capsule_point(capsules, s, b, k, 3) - a
+    ab2 = wp.max(wp.dot(ab, ab), MIN_AXIS2)
+    reach = radius + thickness
+    u = wp.min(wp.max(wp.dot(p - a, ab) / ab2, ZERO), ONE)
+    dvec = p - (a + u * ab)
+    dist = wp.sqrt(wp.dot(dvec, dvec))
+    if dist < reach:
+        n = wp.vec3d(ONE, ZERO, ZERO)
+        if dist > MIN_LENGTH:
+            n = dvec / wp.max(dist, MIN_LENGTH)
+        return p + (reach - dist) * n
+    return p
+
+
+@wp.func
+def push_box(p: wp.vec3d, box_half: wp.array2d(dtype=wp.float64), box_centers: wp.array4d(dtype=wp.float64),
+             box_rot: wp.array4d(dtype=wp.float64), s: int, b: int, k: int, thickness: wp.float64):
+    """p out of box k of pose b at state s to ``thickness`` off its surface, without
+    friction (collide_box's contact)."""
+    hx = box_half[k, 0]
+    hy = box_half[k, 1]
+    hz = box_half[k, 2]
+    c = box_center(box_centers, s, b, k)
+    R = box_frame(box_rot, s, b, k)
+    l = to_box(p, c, R)
+    o = wp.vec3d(l[0] - wp.min(wp.max(l[0], -hx), hx), l[1] - wp.min(wp.max(l[1], -hy), hy),
+                 l[2] - wp.min(wp.max(l[2], -hz), hz))
+    out_dist = wp.sqrt(o[0] * o[0] + o[1] * o[1] + o[2] * o[2])
+    n = wp.vec3d(ZERO, ZERO, ZERO)
+    depth = ZERO
+    if out_dist <= ZERO:
+        leave = box_exit(l[0], l[1], l[2], hx, hy, hz, thickness)
+        n = wp.vec3d(leave[0], leave[1], leave[2])
+        depth = leave[3]
+    else:
+        n = o / wp.max(out_dist, MIN_DIST)
+        depth = thickness - out_dist
+    if depth > ZERO:
+        return p + depth * rotate(R, n)
+    return p
+
+
+@wp.kernel
+def push_out_pins(
+    pins: wp.array4d(dtype=wp.float64),
+    capsule_radii: wp.array(dtype=wp.float64),
+    capsules: wp.array4d(dtype=wp.float64),
+    box_half: wp.array2d(dtype=wp.float64),
+    box_centers: wp.array4d(dtype=wp.float64),
+    box_rot: wp.array4d(dtype=wp.float64),
+    thickness: wp.float64,
+):
+    """Pin i of pose b at state s lifted out of the posed capsules, then boxes, in order
+    (colliders.push_out: skinning can pull the attached ring into a bending body)."""
+    s, b, i = wp.tid()
+    p = wp.vec3d(pins[s, b, i, 0], pins[s, b, i, 1], pins[s, b, i, 2])
+    for k in range(capsule_radii.shape[0]):
+        p = push_capsule(p, capsules, capsule_radii[k], s, b, k, thickness)
+    for k in range(box_half.shape[0]):
+        p = push_box(p, box_half, box_centers, box_rot, s, b, k, thickness)
+    for k in range(3):
+        pins[s, b, i, k] = p[k]

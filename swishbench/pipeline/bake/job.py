@@ -58,8 +58,11 @@ class BakeReport:
     # the protocol's split (simulate.PROTOCOL_CLOCK): kinematics computed (mostly hidden behind
     # the steps), the part waited for, the solver's frames, the state's copies
     solver_split: dict = field(default_factory=dict)
-    targets_s: float = 0.0  # offsets, normal maps, checks; local: the part not hidden behind the next solve
-    write_s: float = 0.0  # shards and the final file
+    targets_s: float = 0.0  # offsets, normal maps, checks (local: waited for on the commit thread)
+    write_s: float = 0.0  # shards and the final file (local: the shards on the commit thread)
+    # local: the solver's wait for the commit thread (targets and shard of the previous
+    # batch); the rest of targets_s and the shards' write_s ran behind the solver
+    commit_wait_s: float | None = None
     executor: str = "local"
     worker_poses: dict = field(default_factory=dict)  # dask: poses baked by each worker in this call
     dynamic_shape: tuple = ()  # (animations, frames) of the file's /dynamic group; () where it has none
@@ -185,8 +188,10 @@ class BakeJob:
         if self.progress:
             self.progress(self.asset, self.poses_done, len(self.poses), dict(self.worker_poses))
 
-    def commit(self, index: int, result: BatchResult, worker: str = "") -> bool:
+    def commit(self, index: int, result: BatchResult, worker: str = "", finish: bool = True) -> bool:
         """Write batch ``index`` as its shard; False (and nothing written) if it is already in.
+        With ``finish`` (the default), the last batch's commit also assembles the file
+        (:meth:`finish`); the local executor commits on a thread and finishes in its own.
 
         A second result for a committed batch (a task run twice after a worker loss) is
         identical by construction, so it is dropped rather than written again.
@@ -207,7 +212,7 @@ class BakeJob:
         if worker:
             self.worker_poses[worker] = self.worker_poses.get(worker, 0) + hi - lo
         self.notify()
-        if not self.missing:
+        if finish and not self.missing:
             self.finish()
         return True
 
@@ -262,8 +267,9 @@ class BakeJob:
         self.timing["write_s"] += time.perf_counter() - t_assemble
         report.wall_s = time.perf_counter() - self.t0
         report.baked_poses = self.baked
-        for name in ("solver_s", "targets_s", "write_s"):
-            setattr(report, name, self.timing[name])
+        for name in ("solver_s", "targets_s", "write_s", "commit_wait_s"):
+            if name in self.timing:
+                setattr(report, name, self.timing[name])
         report.solver_split = {k: self.timing[k] for k in PROTOCOL_CLOCK if k in self.timing}
         report.executor, report.worker_poses = self.executor, dict(self.worker_poses)
         self.report = report
@@ -320,30 +326,46 @@ class LocalExecutor:
     @staticmethod
     def _bake_job(job: BakeJob) -> None:
         setup, angles = job.setup, job.poses.angles
+        # The numba kinematics compile (seconds on a cold cache) runs while the solver loads
+        # its kernels; the first frame waits for it only if it is not done.
+        warm = ThreadPoolExecutor(max_workers=1, thread_name_prefix="kinematics-warm")
+        warming = warm.submit(setup.warm_kinematics)
+        warm.shutdown(wait=False)
         solver = build_solver(setup, job.cfg.bake.backend, job.cfg.bake.device, job.cfg.bake.precision)
-        # The targets (offsets, normal maps, checks) of batch i run on a thread pool (numpy and
-        # FFTW release the GIL) while the solver simulates batch i+1; shards are committed in
-        # batch order once their targets are done.
-        pending = None  # (index, futures) of the batch whose targets run
+        warming.result()
+        # While the solver simulates batch i+1, the targets of batch i (offsets, normal maps,
+        # checks) run on a thread pool (numpy, FFTW and h5py release the GIL) and one commit
+        # thread waits for them and writes the shard, so the solver waits for neither. At
+        # most one commit is outstanding: the host holds two batches' results at most.
+        committing = None  # the commit thread's future for the previous batch
 
-        def commit_pending():
-            index, futures = pending
+        def commit_batch(index, futures):
             t_wait = time.perf_counter()
             result = concat_results([f.result() for f in futures])
-            job.timing["targets_s"] += time.perf_counter() - t_wait  # the part not hidden behind the next solve
-            job.commit(index, result)
+            job.timing["targets_s"] += time.perf_counter() - t_wait
+            job.commit(index, result, finish=False)
 
-        with ThreadPoolExecutor(max_workers=target_workers(), thread_name_prefix="targets") as pool:
+        def wait_commit():
+            t_wait = time.perf_counter()
+            committing.result()  # re-raises the commit's error here, in the solver's thread
+            job.timing["commit_wait_s"] += time.perf_counter() - t_wait
+
+        job.timing.setdefault("commit_wait_s", 0.0)
+        with ThreadPoolExecutor(max_workers=target_workers(), thread_name_prefix="targets") as pool, \
+                ThreadPoolExecutor(max_workers=1, thread_name_prefix="commit") as writer:
             for index in job.missing:
                 lo, hi = job.batches[index]
                 t_sim = time.perf_counter()
                 x, v = run_protocol(setup, solver, angles[lo:hi], clock=job.timing)
                 job.timing["solver_s"] += time.perf_counter() - t_sim
-                if pending is not None:
-                    commit_pending()
-                pending = (index, submit_targets(pool, setup, angles[lo:hi], x, v))
-            if pending is not None:
-                commit_pending()
+                futures = submit_targets(pool, setup, angles[lo:hi], x, v)
+                if committing is not None:
+                    wait_commit()
+                committing = writer.submit(commit_batch, index, futures)
+            if committing is not None:
+                wait_commit()
+        if not job.missing:
+            job.finish()
 
 
 def bake_assets(cfg: Config, assets: list[str], out_dir: Path, backend: str | None = None, resume: bool = False,

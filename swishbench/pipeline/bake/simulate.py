@@ -48,7 +48,9 @@ def run_protocol(setup: AssetSetup, solver, angles: np.ndarray,
     unless waited for), ``kinematics_wait_s`` the part the solver waited for, ``steps_s``
     the solver's frames (a device solver's copies of the kinematics, its launches and the
     waits for its device), ``state_s`` the state's copies in and out (begin, the positions
-    before the last frame, end).
+    before the last frame, end). A solver that poses the kinematics on its device
+    (``bind_kinematics``: warp on CUDA) gets the frame's blend factors instead; its
+    kinematics are then inside ``steps_s`` and the host's stay 0.
     """
     proto, n_sub = setup.config.protocol, setup.config.solver.substeps
     batch = len(angles)
@@ -64,6 +66,15 @@ def run_protocol(setup: AssetSetup, solver, angles: np.ndarray,
         clock.setdefault(key, 0.0)
     computed = []  # seconds of each kinematics_of call (appended on the ahead thread)
 
+    def blend_of(frame):
+        """(blend (S+1,), damping) of one frame: the targets' share at its substep boundaries."""
+        if frame < proto.transition_frames:
+            return smoothstep((frame + frac) / proto.transition_frames), base
+        # Ramp the damping up while settling: it kills slow limit cycles of contact and
+        # bending without moving the equilibrium (damping does no work at rest).
+        ramp = (frame - proto.transition_frames + 1) / proto.settle_frames
+        return np.ones(n_sub + 1), base + ramp * (settle - base)
+
     def kinematics_of(frame):
         t0 = time.perf_counter()
         try:
@@ -73,18 +84,13 @@ def run_protocol(setup: AssetSetup, solver, angles: np.ndarray,
 
     def kinematics_at(frame):
         """(kinematics, damping) of one frame: computed on the host, ahead of the solver."""
+        blend, damping = blend_of(frame)
         if frame < proto.transition_frames:
-            blend = smoothstep((frame + frac) / proto.transition_frames)  # (S+1,)
-            return setup.kinematics(blend[:, None, None, None] * angles[None]), base
+            return setup.kinematics(blend[:, None, None, None] * angles[None]), damping
         if not held:  # the target pose, constant while settling
             held.append(setup.kinematics(np.broadcast_to(angles[None], (n_sub + 1,) + angles.shape)))
-        # Ramp the damping up while settling: it kills slow limit cycles of contact and
-        # bending without moving the equilibrium (damping does no work at rest).
-        ramp = (frame - proto.transition_frames + 1) / proto.settle_frames
-        return held[0], base + ramp * (settle - base)
+        return held[0], damping
 
-    # The next frame's kinematics are computed while the solver runs this one (a GPU
-    # solver waits on its device with the GIL released).
     # A device solver keeps x, v on its device from begin() to end(); the host sees them
     # before the last frame (for the velocity) and at the end.
     def lap(key):  # the time since the previous lap goes to clock[key]
@@ -92,6 +98,23 @@ def run_protocol(setup: AssetSetup, solver, angles: np.ndarray,
         clock[key] += now - last[0]
         last[0] = now
 
+    if solver.bind_kinematics(setup):  # the solver poses the kinematics on its device
+        last = [time.perf_counter()]
+        solver.begin(x, v)
+        solver.pose_targets(angles)
+        lap("state_s")
+        for frame in range(frames):
+            if frame == frames - 1:
+                x_before = solver.positions()
+                lap("state_s")
+            solver.step_blend(*blend_of(frame))
+            lap("steps_s")
+        x, v = solver.end()
+        lap("state_s")
+        return x, (x - x_before) * setup.config.solver.fps
+
+    # Otherwise the next frame's kinematics are computed while the solver runs this one (a
+    # GPU solver waits on its device with the GIL released).
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="kinematics-ahead") as ahead:
         upcoming = ahead.submit(kinematics_of, 0)
         last = [time.perf_counter()]
