@@ -92,11 +92,14 @@ def bake_table(reports) -> Table:
             f"{r.dynamic_shape[0]} x {r.dynamic_shape[1]} ({r.dynamic_flagged})" if r.dynamic_shape else "-"
             for r in reports],
         "wall time (s)": [f"{r.wall_s:.1f}" for r in reports],
+        "  setup / solver load (s)": [
+            "-" if r.cached or r.setup_s is None else f"{r.setup_s:.1f} / " + ("-" if r.load_s is None else f"{r.load_s:.1f}")
+            for r in reports],
         "  solver / targets / write (s)": ["-" if r.cached else f"{r.solver_s:.1f} / {r.targets_s:.1f} / {r.write_s:.1f}" for r in reports],
-        "    targets + shard waited for (s)": [
-            "-" if r.cached or r.commit_wait_s is None else f"{r.commit_wait_s:.1f}" for r in reports],
         "    kinematics computed / waited for (s)": [_split(r, "kinematics_s", "kinematics_wait_s") for r in reports],
         "    solver frames / state copies (s)": [_split(r, "steps_s", "state_s") for r in reports],
+        "    waited for targets + shard (s)": [
+            "-" if r.cached or r.commit_wait_s is None else f"{r.commit_wait_s:.1f}" for r in reports],
         "poses/s": ["-" if r.cached else f"{r.poses_per_s:.2f}" for r in reports],
         "pose x vertex x substep /s": ["-" if r.cached else f"{r.throughput:.3g}" for r in reports],
         "file": [str(r.path) for r in reports],

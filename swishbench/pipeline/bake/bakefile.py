@@ -11,6 +11,7 @@ object timestamps are off and every write is deterministic.
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass, fields
 from pathlib import Path
 
@@ -138,35 +139,53 @@ def _write_dynamic(f: h5py.File, dynamic: dict, parts: Path, final: Path) -> Non
 
 
 # ----------------------------------------------------------------------------- final file
-def assemble(final: Path, setup, poses, batches: list[tuple[int, int]], parts: Path, attrs: dict,
-             dynamic: dict | None = None) -> None:
-    """Write the asset's bake file from its shards, in pose order, then rename into place;
-    ``dynamic`` (split, batches, fps, seconds, hz): the /dynamic group from its shards."""
-    n_pose = len(poses)
-    tmp = final.with_name(final.name + ".tmp")
-    nm = setup.config.normal_map
-    shapes = {
-        "rotations": ((n_pose, 4, 4), np.float32),
-        "positions": ((n_pose, setup.model.n_particles, 3), np.float32),
-        "residual": ((n_pose,), np.float32),
-        "penetration": ((n_pose,), np.float32),
-        "flags": ((n_pose,), np.uint8),
-        "offsets": ((n_pose, len(setup.game.rest), 3), np.float32),
-        "maps": ((n_pose, nm.height, nm.width, 2), np.float16),
-    }
-    with h5py.File(tmp, "w", track_order=False) as f:
+class Assembler:
+    """The asset's bake file written batch by batch, in pose order, to a temporary name;
+    :meth:`close` adds what every pose shares and renames it into place.
+
+    :func:`assemble` runs it over the committed shards in one go; the local executor feeds
+    it each batch as the batch is committed (rows in batch order, on its commit thread),
+    so little is left to write when the last batch is in. Both make the same HDF5 calls
+    in the same order, hence the same bytes.
+    """
+
+    def __init__(self, final: Path, setup, n_pose: int):
+        self.final, self.n_pose = Path(final), n_pose
+        self.tmp = self.final.with_name(self.final.name + ".tmp")
+        nm = setup.config.normal_map
+        shapes = {
+            "rotations": ((n_pose, 4, 4), np.float32),
+            "positions": ((n_pose, setup.model.n_particles, 3), np.float32),
+            "residual": ((n_pose,), np.float32),
+            "penetration": ((n_pose,), np.float32),
+            "flags": ((n_pose,), np.uint8),
+            "offsets": ((n_pose, len(setup.game.rest), 3), np.float32),
+            "maps": ((n_pose, nm.height, nm.width, 2), np.float16),
+        }
+        self.file = h5py.File(self.tmp, "w", track_order=False)
         for g in ("poses", "sim", "game", "normals", "colliders", "rig"):
-            group(f, g)
-        out = {}
+            group(self.file, g)
+        self.out = {}
         for name, (path, unit) in LAYOUT.items():
             shape, dtype = shapes[name]
-            out[name] = dataset(f, path, shape=shape, dtype=dtype, chunk_rows=min(16, n_pose), unit=unit)
-        for index, (lo, hi) in enumerate(batches):
-            shard = read_shard(shard_path(parts, index))
-            if shard is None:
-                raise BakeFileError(f"{shard_path(parts, index)}: batch missing while assembling {final}")
-            for name in SHARD_FIELDS:
-                out[name][lo:hi] = getattr(shard, name)
+            self.out[name] = dataset(self.file, path, shape=shape, dtype=dtype, chunk_rows=min(16, n_pose), unit=unit)
+
+    def write(self, lo: int, hi: int, result: BatchResult) -> None:
+        """Poses lo..hi-1 (the caller writes batches in pose order)."""
+        for name in SHARD_FIELDS:
+            self.out[name][lo:hi] = getattr(result, name)
+
+    def sync(self) -> None:
+        """Push the rows written so far to the disk (the raw pages only: HDF5's own state
+        is untouched, so the bytes do not depend on when this runs), so :meth:`close` has
+        little left to make durable."""
+        os.fsync(self.file.id.get_vfd_handle())
+
+    def close(self, setup, poses, attrs: dict, parts: Path, dynamic: dict | None = None) -> None:
+        """What every pose shares (poses, rig, meshes, colliders), the /dynamic group from
+        its shards (``dynamic``: split, batches, fps, seconds, hz), the attributes; then
+        the file is made durable and renamed into place."""
+        f = self.file
         dataset(f["poses"], "split", data=poses.split, unit="0 train, 1 test")
         dataset(f["poses"], "source", data=poses.source, unit="0 animation, 1 sobol, 2 file")
         dataset(f["poses"], "angles", data=poses.angles.astype(np.float32), unit="rad (twist, side) per spine joint")
@@ -189,10 +208,35 @@ def assemble(final: Path, setup, poses, batches: list[tuple[int, int]], parts: P
         dataset(f["colliders"], "box_half_extents", data=setup.colliders.box_half, unit="m")
         dataset(f["colliders"], "joint_heights", data=setup.skeleton.joint_heights, unit="m, pelvis, spine_0..3")
         if dynamic is not None:
-            _write_dynamic(f, dynamic, parts, final)
+            _write_dynamic(f, dynamic, parts, self.final)
         for key, value in attrs.items():
             f.attrs[key] = value
-    commit(tmp, final)
+        f.close()
+        commit(self.tmp, self.final)
+
+    def abort(self) -> None:
+        """Drop the partial file (a failed or interrupted bake resumes from its shards)."""
+        try:
+            self.file.close()
+        finally:
+            self.tmp.unlink(missing_ok=True)
+
+
+def assemble(final: Path, setup, poses, batches: list[tuple[int, int]], parts: Path, attrs: dict,
+             dynamic: dict | None = None) -> None:
+    """Write the asset's bake file from its shards, in pose order, then rename into place;
+    ``dynamic`` (split, batches, fps, seconds, hz): the /dynamic group from its shards."""
+    out = Assembler(final, setup, len(poses))
+    try:
+        for index, (lo, hi) in enumerate(batches):
+            shard = read_shard(shard_path(parts, index))
+            if shard is None:
+                raise BakeFileError(f"{shard_path(parts, index)}: batch missing while assembling {final}")
+            out.write(lo, hi, shard)
+        out.close(setup, poses, attrs, parts, dynamic)
+    except BaseException:
+        out.abort()
+        raise
 
 
 def file_attrs(setup, config_json: str, asset_hash: str, backend: str, backend_version: str) -> dict:

@@ -63,6 +63,8 @@ class BakeReport:
     # local: the solver's wait for the commit thread (targets and shard of the previous
     # batch); the rest of targets_s and the shards' write_s ran behind the solver
     commit_wait_s: float | None = None
+    setup_s: float | None = None  # the asset's cloth, rig and poses built (before any batch)
+    load_s: float | None = None  # local: the solver built and its kernels loaded (compiled on a cold cache)
     executor: str = "local"
     worker_poses: dict = field(default_factory=dict)  # dask: poses baked by each worker in this call
     dynamic_shape: tuple = ()  # (animations, frames) of the file's /dynamic group; () where it has none
@@ -171,6 +173,10 @@ class BakeJob:
     worker_poses: dict = field(default_factory=dict)
     backend_version: str = ""  # set by the executor when the solver runs elsewhere (dask workers)
     report: BakeReport | None = None
+    # The final file fed batch by batch as batches commit (open_assembly; the local
+    # executor), else None and finish() assembles it from the shards.
+    assembly: bakefile.Assembler | None = None
+    assembled: int = 0  # batches written into ``assembly``, in batch order
 
     @property
     def backend_label(self) -> str:
@@ -206,8 +212,10 @@ class BakeJob:
                                       f"expected {hi - lo} (poses {lo}..{hi - 1})")
         t_write = time.perf_counter()
         bakefile.write_shard(self.parts, index, result)
-        self.timing["write_s"] += time.perf_counter() - t_write
         self.committed.add(index)
+        if self.assembly is not None:
+            self._feed_assembly(index, result)
+        self.timing["write_s"] += time.perf_counter() - t_write
         self.baked += hi - lo
         if worker:
             self.worker_poses[worker] = self.worker_poses.get(worker, 0) + hi - lo
@@ -215,6 +223,27 @@ class BakeJob:
         if finish and not self.missing:
             self.finish()
         return True
+
+    def open_assembly(self) -> None:
+        """Write the final file as batches commit (in batch order: the batches committed
+        before are read back from their shards when their turn comes)."""
+        self.assembly, self.assembled = bakefile.Assembler(self.final, self.setup, len(self.poses)), 0
+
+    def abort_assembly(self) -> None:
+        if self.assembly is not None:
+            self.assembly.abort()
+            self.assembly = None
+
+    def _feed_assembly(self, index: int, result: BatchResult) -> None:
+        while self.assembled < len(self.batches) and self.assembled in self.committed:
+            i = self.assembled
+            shard = result if i == index else bakefile.read_shard(bakefile.shard_path(self.parts, i))
+            if shard is None:
+                raise ExecutorError(f"{bakefile.shard_path(self.parts, i)}: committed batch unreadable while "
+                                    f"writing {self.final}")
+            self.assembly.write(*self.batches[i], shard)
+            self.assembled += 1
+        self.assembly.sync()
 
     def bake_dynamic(self) -> dict | None:
         """The dynamic animations ([dynamics]) chunk by chunk, each committed as its shard
@@ -261,13 +290,22 @@ class BakeJob:
         backend = self.cfg.bake.backend
         version = self.backend_version or probe(backend).version
         attrs = bakefile.file_attrs(self.setup, self.identity_json, self.asset_hash, self.backend_label, version)
-        bakefile.assemble(self.final, self.setup, self.poses, self.batches, self.parts, attrs, dynamic)
+        if self.assembly is not None and self.assembled == len(self.batches):
+            try:
+                self.assembly.close(self.setup, self.poses, attrs, self.parts, dynamic)
+            except BaseException:
+                self.abort_assembly()
+                raise
+            self.assembly = None
+        else:
+            self.abort_assembly()
+            bakefile.assemble(self.final, self.setup, self.poses, self.batches, self.parts, attrs, dynamic)
         shutil.rmtree(self.parts)
         report = _report_from_file(self.final, self.backend_label)
         self.timing["write_s"] += time.perf_counter() - t_assemble
         report.wall_s = time.perf_counter() - self.t0
         report.baked_poses = self.baked
-        for name in ("solver_s", "targets_s", "write_s", "commit_wait_s"):
+        for name in ("solver_s", "targets_s", "write_s", "commit_wait_s", "setup_s", "load_s"):
             if name in self.timing:
                 setattr(report, name, self.timing[name])
         report.solver_split = {k: self.timing[k] for k in PROTOCOL_CLOCK if k in self.timing}
@@ -302,9 +340,11 @@ def prepare_job(cfg: Config, asset: str, out_dir: Path, resume: bool = False, fo
     parts.mkdir(exist_ok=True)
     (parts / "manifest.json").write_text(json.dumps(manifest))
     committed = {i for i in range(len(batches)) if bakefile.read_shard(bakefile.shard_path(parts, i)) is not None}
-    return BakeJob(cfg=cfg, asset=asset, asset_hash=asset_hash, identity_json=identity_json, setup=setup,
-                   poses=poses, batches=batches, final=final, parts=parts, committed=committed, t0=t0,
-                   progress=progress, executor=executor)
+    job = BakeJob(cfg=cfg, asset=asset, asset_hash=asset_hash, identity_json=identity_json, setup=setup,
+                  poses=poses, batches=batches, final=final, parts=parts, committed=committed, t0=t0,
+                  progress=progress, executor=executor)
+    job.timing["setup_s"] = time.perf_counter() - t0
+    return job
 
 
 class LocalExecutor:
@@ -328,11 +368,13 @@ class LocalExecutor:
         setup, angles = job.setup, job.poses.angles
         # The numba kinematics compile (seconds on a cold cache) runs while the solver loads
         # its kernels; the first frame waits for it only if it is not done.
+        t_load = time.perf_counter()
         warm = ThreadPoolExecutor(max_workers=1, thread_name_prefix="kinematics-warm")
         warming = warm.submit(setup.warm_kinematics)
         warm.shutdown(wait=False)
         solver = build_solver(setup, job.cfg.bake.backend, job.cfg.bake.device, job.cfg.bake.precision)
         warming.result()
+        job.timing["load_s"] = time.perf_counter() - t_load
         # While the solver simulates batch i+1, the targets of batch i (offsets, normal maps,
         # checks) run on a thread pool (numpy, FFTW and h5py release the GIL) and one commit
         # thread waits for them and writes the shard, so the solver waits for neither. At
@@ -351,21 +393,26 @@ class LocalExecutor:
             job.timing["commit_wait_s"] += time.perf_counter() - t_wait
 
         job.timing.setdefault("commit_wait_s", 0.0)
-        with ThreadPoolExecutor(max_workers=target_workers(), thread_name_prefix="targets") as pool, \
-                ThreadPoolExecutor(max_workers=1, thread_name_prefix="commit") as writer:
-            for index in job.missing:
-                lo, hi = job.batches[index]
-                t_sim = time.perf_counter()
-                x, v = run_protocol(setup, solver, angles[lo:hi], clock=job.timing)
-                job.timing["solver_s"] += time.perf_counter() - t_sim
-                futures = submit_targets(pool, setup, angles[lo:hi], x, v)
+        job.open_assembly()
+        try:
+            with ThreadPoolExecutor(max_workers=target_workers(), thread_name_prefix="targets") as pool, \
+                    ThreadPoolExecutor(max_workers=1, thread_name_prefix="commit") as writer:
+                for index in job.missing:
+                    lo, hi = job.batches[index]
+                    t_sim = time.perf_counter()
+                    x, v = run_protocol(setup, solver, angles[lo:hi], clock=job.timing)
+                    job.timing["solver_s"] += time.perf_counter() - t_sim
+                    futures = submit_targets(pool, setup, angles[lo:hi], x, v)
+                    if committing is not None:
+                        wait_commit()
+                    committing = writer.submit(commit_batch, index, futures)
                 if committing is not None:
                     wait_commit()
-                committing = writer.submit(commit_batch, index, futures)
-            if committing is not None:
-                wait_commit()
-        if not job.missing:
-            job.finish()
+            if not job.missing:
+                job.finish()
+        except BaseException:
+            job.abort_assembly()  # the shards stay: --resume continues from them
+            raise
 
 
 def bake_assets(cfg: Config, assets: list[str], out_dir: Path, backend: str | None = None, resume: bool = False,
