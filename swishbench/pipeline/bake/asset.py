@@ -102,11 +102,6 @@ class AssetSetup:
         return {k: np.ascontiguousarray(np.concatenate([p[k] for p in parts]).reshape(*lead, *parts[0][k].shape[1:]))
                 for k in parts[0]}
 
-    def warm_kinematics(self) -> None:
-        """Compile (or load from numba's cache) the kinematics' kernels, by the kinematics
-        of one neutral pose: a bake calls it on a thread while its solver loads."""
-        self.kinematics(np.zeros((1, 1, len(self.skeleton.joint_heights) - 1, 2)))
-
     def _kinematics_flat(self, angles: np.ndarray) -> dict[str, np.ndarray]:
         """The kinematics of poses (P, 4, 2) in numpy: the reference of the compiled path."""
         R, t = self.transforms(angles)

@@ -366,14 +366,8 @@ class LocalExecutor:
     @staticmethod
     def _bake_job(job: BakeJob) -> None:
         setup, angles = job.setup, job.poses.angles
-        # The numba kinematics compile (seconds on a cold cache) runs while the solver loads
-        # its kernels; the first frame waits for it only if it is not done.
         t_load = time.perf_counter()
-        warm = ThreadPoolExecutor(max_workers=1, thread_name_prefix="kinematics-warm")
-        warming = warm.submit(setup.warm_kinematics)
-        warm.shutdown(wait=False)
         solver = build_solver(setup, job.cfg.bake.backend, job.cfg.bake.device, job.cfg.bake.precision)
-        warming.result()
         job.timing["load_s"] = time.perf_counter() - t_load
         # While the solver simulates batch i+1, the targets of batch i (offsets, normal maps,
         # checks) run on a thread pool (numpy, FFTW and h5py release the GIL) and one commit
