@@ -313,7 +313,7 @@ class NumbaRuntime(HostRuntime):
             b.get("offsets"), b.get("positions"), b.get("normals"), getattr(self, "_deform_scratch", None),
             self.inputs("select")[1] if "select" in stages else None, b.get("index"),
             getattr(self, "_textures_rows", None),
-            self.dynamics_rows() + (self._dyn_scratch,) if DYNAMICS in stages else None)
+            self.dynamics_rows() + (self._dyn_scratch, self._dyn_features) if DYNAMICS in stages else None)
         self._stage_calls = self._stage_callables(kernel_calls)
         if self._one_call_frame:
             self._frame_args = self._k.frame_args(*self._frame_arguments(kernel_calls))
@@ -399,8 +399,9 @@ class NumbaRuntime(HostRuntime):
         self._dyn_rlim = self._arena.copy(d.residual_limit, dt)
         width = max([d.skip_weight.shape[1], d.components] + [w.shape[0] for w in d.net_weights])
         self._dyn_scratch = self._arena.zeros((self.layout.dynamic, 3, 1, width), dt)
-        self.allocations.record("dynamics scratch (per dynamic player)", self._dyn_scratch[0].nbytes,
-                                self.layout.dynamic, DYNAMICS)
+        self._dyn_features = self._arena.zeros((self.layout.dynamic, 12), np.float64)
+        self.allocations.record("dynamics scratch (per dynamic player)",
+                                self._dyn_scratch[0].nbytes + self._dyn_features[0].nbytes, self.layout.dynamic, DYNAMICS)
 
     def _setup_unpack(self):
         m, dt = self.model, self.np_dtype
@@ -429,15 +430,15 @@ class NumbaRuntime(HostRuntime):
         runtime's buffers or (warm-up) on one dummy player's: kernel name -> functools.partial.
         ``deform_inputs``: the (rotations, weights) rows the deform reads; ``select_weights``:
         those select reads; ``dynamics_inputs``: the dynamics stage's (rotations, weights,
-        state, scratch)."""
+        state, scratch, features)."""
         k, stages, calls = self._kernels, self.layout.stages, {}
         if DYNAMICS in stages:
             d = self.model.dynamics
-            rot, w, state, scratch_d = dynamics_inputs
+            rot, w, state, scratch_d, features_d = dynamics_inputs
             calls["dynamics"] = functools.partial(
                 k["dynamics"], rot, w, state, float(d.fps), float(d.residual_scale), *self._dyn_norm,
                 self._dyn_rlim, float(d.teleport_rad), *self._dyn_skip, self._dyn_wts, self._dyn_biases,
-                self._k.activation_code(d.activation), scratch_d)
+                self._k.activation_code(d.activation), scratch_d, features_d)
         if "inference" in stages:
             name = self._stage_kernels["inference"][0]
             calls[name] = functools.partial(
@@ -557,7 +558,8 @@ class NumbaRuntime(HostRuntime):
             return None
         from swishbench.kernels.numpy_dynamics import state_width
 
-        return rot, weights, np.zeros((1, state_width(self.model.components)), self.np_dtype), self._dyn_scratch[:1].copy()
+        return (rot, weights, np.zeros((1, state_width(self.model.components)), self.np_dtype),
+                self._dyn_scratch[:1].copy(), self._dyn_features[:1].copy())
 
     def set_rotations(self, rotations):
         # The common case (float64, this runtime's shape, every quaternion near unit, w != 0)

@@ -1180,19 +1180,20 @@ def unpack(index, decoded, vq_indices, decay, textures):
 # ----------------------------------------------------------------------------- dynamics
 @njit(cache=True, parallel=True, fastmath=_CONTRACT, error_model="numpy")
 def dynamics(rot, weights, state, fps, rscale, vstd, fmean, fstd, fmin, fmax, vlim, rlim, teleport, skip_t, skip_b,
-             wts, biases, act, scratch):
+             wts, biases, act, scratch, features):
     """The dynamics stage (kernels/numpy_dynamics.py) of players rot (P, 4, 4): adds the
     residual to weights (P, K) and advances state (P, 2K + 25), one player a task.
 
-    Features, velocities and the restart test in float64; the network (``skip_t`` (D, K) and
-    ``wts`` (in, out), transposed) in weights' dtype; ``scratch`` (P, 3, 1, widest layer) of
-    that dtype: a player's input, and two activation rows."""
+    Features, velocities and the restart test in float64 (``features`` (P, 12) float64: a
+    player's pose features, a row each so that no task allocates); the network (``skip_t``
+    (D, K) and ``wts`` (in, out), transposed) in weights' dtype; ``scratch`` (P, 3, 1,
+    widest layer) of that dtype: a player's input, and two activation rows."""
     p_total, k = weights.shape
     nf = 12
     layers = len(wts)
     for p in prange(p_total):
         st = state[p]
-        f = np.empty(nf)
+        f = features[p]
         for j in range(4):
             w, x, y, z = _unit(rot[p], j)
             rx, ry, rz = _quat_log(w, x, y, z)
