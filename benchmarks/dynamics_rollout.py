@@ -22,7 +22,6 @@ Writes results/dynamics_rollout_<config>_<label>.json and a PNG of the per-frame
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import socket
 import time
@@ -34,20 +33,12 @@ from swishbench.backends.base import Layout
 from swishbench.config import load_config
 from swishbench.harness.measure.accuracy import BOOTSTRAP_RESAMPLES
 from swishbench.kernels import numpy_runtime as ref
-from swishbench.kernels.numpy_dynamics import rollout
+from swishbench.pipeline.learn.evaluate import dynamic_frame_errors, frame_sq_errors
 from swishbench.machine import machine_info
 
 SCHEMA = "swishbench.dynamics_rollout/1"
 TARGETS = ("numpy:float64", "numba:float64", "numba:float32", "torch:float32", "torch:float16", "torch:bfloat16",
            "warp:float64", "warp:float32", "warp:float16")
-
-
-def frame_sq_errors(model, rotations: np.ndarray, weights: np.ndarray, truth_offsets: np.ndarray) -> np.ndarray:
-    """Mean squared vertex error [m^2] per frame (T,) of one animation: the runtime's mesh of
-    ``weights`` (T, K) against the same skinning of the simulated offsets (T, N, 3)."""
-    truth, _ = ref.deform(weights, rotations, model, offsets=truth_offsets)
-    pos, _ = ref.deform(weights, rotations, model)
-    return np.mean(np.sum((pos - truth) ** 2, axis=-1), axis=-1)
 
 
 def rms_mm(sq: np.ndarray) -> float:
@@ -73,16 +64,7 @@ def bootstrap(per_anim_sq: dict[str, np.ndarray], seed: int = 0) -> dict:
 def held_out(model, test: dict, skip: int, arms: dict) -> dict:
     """Per arm (stateless, and each dynamics model of ``arms``) the per-animation mean squared
     error over the frames after ``skip`` (A,), and the per-frame RMSE [mm] (T,)."""
-    rot, offs = test["rotations"], test["offsets"]
-    a, t = rot.shape[:2]
-    sq = {name: np.empty((a, t)) for name in ("stateless", *arms)}
-    for i in range(a):
-        w = ref.inference(rot[i], model)
-        truth = offs[i].reshape(t, -1, 3)
-        sq["stateless"][i] = frame_sq_errors(model, rot[i], w, truth)
-        for name, dyn in arms.items():
-            r = rollout(rot[i][:, None], w[:, None], dyn)[:, 0]
-            sq[name][i] = frame_sq_errors(model, rot[i], w + r, truth)
+    sq = dynamic_frame_errors(model, test, arms)
     per_anim = {k: v[:, skip:].mean(axis=1) for k, v in sq.items()}
     return {"figures": bootstrap(per_anim), "per_frame_mm": {k: (1e3 * np.sqrt(v.mean(axis=0))).tolist()
                                                              for k, v in sq.items()},

@@ -74,27 +74,46 @@ def evaluate(model, bake_path, database_maps: np.ndarray | None = None) -> dict:
     }
 
 
+def frame_sq_errors(model, rotations: np.ndarray, weights: np.ndarray, truth_offsets: np.ndarray) -> np.ndarray:
+    """Mean squared vertex error [m^2] per frame (T,) of one animation: the runtime's mesh of
+    ``weights`` (T, K) against the same skinning of the simulated offsets (T, N, 3)."""
+    truth, _ = rt.deform(weights, rotations, model, offsets=truth_offsets)
+    pos, _ = rt.deform(weights, rotations, model)
+    return np.mean(np.sum((pos - truth) ** 2, axis=-1), axis=-1)
+
+
+def dynamic_frame_errors(model, test: dict, arms: dict) -> dict:
+    """Mean squared vertex error [m^2] per animation and frame (A, T) of the stateless
+    deformer ('stateless') and of stateless + each dynamics model of ``arms`` (name ->
+    DynamicsWeights), on animations ``test`` (rotations (A, T, 4, 4), rest-frame offsets
+    (A, T, N x 3)), each rolled out from a cold start as the runtime runs it
+    (kernels/numpy_dynamics.py); the truth is the same skinning of the simulated offsets."""
+    from swishbench.kernels.numpy_dynamics import rollout
+
+    rot, a, t = test["rotations"], *test["rotations"].shape[:2]
+    sq = {name: np.empty((a, t)) for name in ("stateless", *arms)}
+    for i in range(a):
+        w = rt.inference(rot[i], model)
+        truth = test["offsets"][i].reshape(t, -1, 3)
+        for name in sq:
+            weights = w if name == "stateless" else w + rollout(rot[i][:, None], w[:, None], arms[name])[:, 0]
+            sq[name][i] = frame_sq_errors(model, rot[i], weights, truth)
+    return sq
+
+
 def evaluate_dynamics(model, bake_path, skip_frames: int = 0) -> dict:
     """Vertex error [mm] of the stateless deformer and of stateless + ``dynamics`` against the
     dynamic bake's held-out animations (split 1), each animation rolled out from a cold start
     as the runtime runs it (kernels/numpy_dynamics.py): RMSE over the frames after
     ``skip_frames``, per frame (mean over animations), and per animation. {} where the model
     has no dynamics or the bake no held-out animation."""
-    from swishbench.kernels.numpy_dynamics import rollout
     from swishbench.pipeline.learn.dynamics import dynamic_set
 
     test = dynamic_set(bake_path, split=1) if model.dynamics is not None else None
     if test is None:
         return {}
-    rot, a, t = test["rotations"], *test["rotations"].shape[:2]
-    sq = {"stateless": np.empty((a, t)), "dynamics": np.empty((a, t))}
-    for i in range(a):
-        w = rt.inference(rot[i], model)
-        r = rollout(rot[i][:, None], w[:, None], model.dynamics)[:, 0]
-        truth, _ = rt.deform(w, rot[i], model, offsets=test["offsets"][i].reshape(t, -1, 3))
-        for name, weights in (("stateless", w), ("dynamics", w + r)):
-            pos, _ = rt.deform(weights, rot[i], model)
-            sq[name][i] = np.mean(np.sum((pos - truth) ** 2, axis=-1), axis=-1)
+    a, t = test["rotations"].shape[:2]
+    sq = dynamic_frame_errors(model, test, {"dynamics": model.dynamics})
     keep = slice(skip_frames, None)
     out = {"test_animations": int(a), "frames": int(t), "skip_frames": int(skip_frames)}
     for name, e in sq.items():
