@@ -249,19 +249,13 @@ def rotate(R: wp.mat33d, v: wp.vec3d):
 
 
 @wp.func
-def collide_box(
-    p: wp.vec3d, q_prev: wp.vec3d,
-    box_half: wp.array2d(dtype=wp.float64), box_centers: wp.array4d(dtype=wp.float64),
-    box_rot: wp.array4d(dtype=wp.float64),
-    step: int, b: int, k: int, thickness: wp.float64, mu: wp.float64,
-):  # fmt: skip
-    """Push p out of box k of pose b (posed at kinematic state ``step``) to ``thickness``
-    off its surface, with friction against the box's motion since ``step - 1``."""
+def box_contact(p: wp.vec3d, c: wp.vec3d, R: wp.mat33d, box_half: wp.array2d(dtype=wp.float64), k: int,
+                thickness: wp.float64):
+    """(world normal, depth) of p against box k centred at c, rotated by R, to ``thickness``
+    off its surface: out through the nearest face from inside; depth <= 0: no contact."""
     hx = box_half[k, 0]
     hy = box_half[k, 1]
     hz = box_half[k, 2]
-    c = box_center(box_centers, step, b, k)
-    R = box_frame(box_rot, step, b, k)
     l = to_box(p, c, R)
     o = wp.vec3d(l[0] - wp.min(wp.max(l[0], -hx), hx), l[1] - wp.min(wp.max(l[1], -hy), hy),
                  l[2] - wp.min(wp.max(l[2], -hz), hz))
@@ -275,8 +269,25 @@ def collide_box(
     else:
         n = o / wp.max(out_dist, MIN_DIST)
         depth = thickness - out_dist
+    nw = rotate(R, n)
+    return wp.vec4d(nw[0], nw[1], nw[2], depth)
+
+
+@wp.func
+def collide_box(
+    p: wp.vec3d, q_prev: wp.vec3d,
+    box_half: wp.array2d(dtype=wp.float64), box_centers: wp.array4d(dtype=wp.float64),
+    box_rot: wp.array4d(dtype=wp.float64),
+    step: int, b: int, k: int, thickness: wp.float64, mu: wp.float64,
+):  # fmt: skip
+    """Push p out of box k of pose b (posed at kinematic state ``step``) to ``thickness``
+    off its surface, with friction against the box's motion since ``step - 1``."""
+    c = box_center(box_centers, step, b, k)
+    R = box_frame(box_rot, step, b, k)
+    contact = box_contact(p, c, R, box_half, k, thickness)
+    depth = contact[3]
     if depth > ZERO:
-        nw = rotate(R, n)
+        nw = wp.vec3d(contact[0], contact[1], contact[2])
         moved = p + depth * nw
         # Where the contact point was a substep ago, carried by the box's motion.
         kp = box_center(box_centers, step - 1, b, k) + rotate(box_frame(box_rot, step - 1, b, k), to_box(moved, c, R))
@@ -458,26 +469,10 @@ def push_box(p: wp.vec3d, box_half: wp.array2d(dtype=wp.float64), box_centers: w
              box_rot: wp.array4d(dtype=wp.float64), s: int, b: int, k: int, thickness: wp.float64):
     """p out of box k of pose b at state s to ``thickness`` off its surface, without
     friction (collide_box's contact)."""
-    hx = box_half[k, 0]
-    hy = box_half[k, 1]
-    hz = box_half[k, 2]
-    c = box_center(box_centers, s, b, k)
-    R = box_frame(box_rot, s, b, k)
-    l = to_box(p, c, R)
-    o = wp.vec3d(l[0] - wp.min(wp.max(l[0], -hx), hx), l[1] - wp.min(wp.max(l[1], -hy), hy),
-                 l[2] - wp.min(wp.max(l[2], -hz), hz))
-    out_dist = wp.sqrt(o[0] * o[0] + o[1] * o[1] + o[2] * o[2])
-    n = wp.vec3d(ZERO, ZERO, ZERO)
-    depth = ZERO
-    if out_dist <= ZERO:
-        leave = box_exit(l[0], l[1], l[2], hx, hy, hz, thickness)
-        n = wp.vec3d(leave[0], leave[1], leave[2])
-        depth = leave[3]
-    else:
-        n = o / wp.max(out_dist, MIN_DIST)
-        depth = thickness - out_dist
+    contact = box_contact(p, box_center(box_centers, s, b, k), box_frame(box_rot, s, b, k), box_half, k, thickness)
+    depth = contact[3]
     if depth > ZERO:
-        return p + depth * rotate(R, n)
+        return p + depth * wp.vec3d(contact[0], contact[1], contact[2])
     return p
 
 
