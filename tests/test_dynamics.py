@@ -10,7 +10,7 @@ import pytest
 from conftest import tiny_config
 
 from swishbench.backends import get_backend
-from swishbench.backends.base import Layout
+from swishbench.backends.base import FRAME_STAGES, Layout
 from swishbench.config import DynamicsLearnConfig
 from swishbench.errors import SwishbenchError
 from swishbench.kernels import numpy_dynamics as nd
@@ -362,3 +362,42 @@ def test_the_rollout_benchmark_writes_its_record(tmp_path):
     assert targets["numpy:float64"]["finite"] and len(targets["numba:float32"]["per_frame_mm"]) == 40
     assert "no stage 'dynamics'" in targets["example:float32"]["error"]  # a plugin without the stage, reported
     assert record["long"]["frames"] == 40 and out.with_suffix(".png").stat().st_size > 0
+
+
+def test_the_runs_dynamic_accuracy_plays_the_held_out_animations_through_the_column(tmp_path):
+    """`swishbench run`'s dynamic figure: the column's own frame over the bake's held-out
+    dynamic animations. The numpy float64 column equals the learning report's figures (the
+    reference rollout, an independent path through kernels/numpy_dynamics.rollout) on the
+    same frames; numba float32 agrees to rounding; the report shows both rows."""
+    from swishbench.harness.measure.accuracy import combine, dynamic_accuracy
+    from swishbench.harness.report.run_report import accuracy_rows
+    from swishbench.pipeline.bake.bakefile import bake_path
+    from swishbench.pipeline.learn.dynamics import dynamic_set
+    from swishbench.pipeline.learn.evaluate import evaluate_dynamics
+    from swishbench.pipeline.learn.model import load_model
+    from swishbench.pipeline.learn.train import train_asset
+
+    cfg = tiny_config(protocol={"settle_frames": 30}, dynamics={"animations": 4, "seconds": 0.6, "test_fraction": 0.5},
+                      learn={"dynamics": {"iterations": 30, "hidden": [8]}})
+    report = train_asset(cfg, "default_body", tmp_path)
+    model, bake = load_model(report["model"]), bake_path(tmp_path, "default_body")
+    test = dynamic_set(bake, split=1)
+    ref64 = dynamic_accuracy(model, test, {s: "numpy:cpu" for s in FRAME_STAGES}, {"numpy:cpu": "float64"}, {})
+    skip = ref64["skip_frames"]
+    assert ref64["animations"] == 2 and 0 < skip < ref64["frames"]
+    want = evaluate_dynamics(model, bake, skip_frames=skip)
+    assert ref64["rmse_mm"] == pytest.approx(want["dynamics"]["rmse_mm"], rel=1e-9)
+    assert ref64["stateless_rmse_mm"] == pytest.approx(want["stateless"]["rmse_mm"], rel=1e-9)
+    assert ref64["ratio"] == pytest.approx(want["ratio"], rel=1e-9)
+    assert abs(ref64["ratio"] - 1.0) > 1e-3  # the stage moves the mesh: a column that skipped it would fail
+    lo, hi = ref64["rmse_ci_mm"]
+    assert lo <= ref64["rmse_mm"] <= hi
+    f32 = dynamic_accuracy(model, test, {s: "numba:cpu" for s in FRAME_STAGES}, {"numba:cpu": "float32"}, {})
+    assert f32["rmse_mm"] == pytest.approx(ref64["rmse_mm"], rel=1e-3, abs=1e-3)
+    assert f32["rmse_mm"] != ref64["rmse_mm"]  # float32, not the float64 path again
+    part = {"poses": 0, "source": np.zeros(0, int), "dynamic": f32}
+    combined = combine([part])
+    assert combined["dynamic"]["rmse_mm"] == f32["rmse_mm"] and "_sq" not in combined["dynamic"]
+    rows = dict(accuracy_rows({"accuracy": combined}))
+    label = f"dynamic: 2 held-out animations x {f32['frames'] - skip} frames, vertex RMSE (mm) [95% CI]"
+    assert rows[label].startswith(f"{f32['rmse_mm']:.3g} [")

@@ -421,3 +421,70 @@ def test_wide_textures_where_the_filter_needs_them(wp, fused):
     assert case.buffers["textures"].dtype == wp.float32 and case.buffers["rotations"].dtype == wp.float32
     case.plan.run_frame()
     case.check_frame()
+
+
+# ----------------------------------------------------------------------------- dynamics
+def _dynamic_cases():
+    """The conformance suite's dynamics cases (the stage alone at 1, 93 and 1024 players from
+    random states of moving, cold and teleported players; a dynamic layout's whole frame) on
+    the warp runtime with the fused plan, in order and forked."""
+    from swishbench.testing import conformance_params
+
+    out = []
+    for options in ({"fused": True}, {"fused": True, "fork": True}):
+        for p in conformance_params("warp", devices=(DEVICE,), dtypes=("float32", "float16"), options=options):
+            case = p.values[0]
+            if case.stage == "dynamics" or (case.layout is not None and len(case.layout) > 2):
+                out.append(p)
+    return out
+
+
+@pytest.mark.parametrize("case", _dynamic_cases())
+def test_fused_plan_runs_the_dynamics_stage_as_the_reference(case):
+    from swishbench.testing import check_stage
+
+    check_stage(case)
+
+
+def test_fused_dynamic_frames_forked_or_not_carry_the_state_as_the_per_stage_plan(wp):
+    """A scene's dynamic players in the fused plan, frame after frame (graph replays on
+    CUDA, the state carried): forked (after the dynamics stage) writes the in-order fused
+    frame's bits (on Warp's CPU device fork runs in order); both stay within float32's
+    tolerance of the per-stage plan (whose inference sums in another order), weights, state
+    and positions; and the mesh moves with the state (not a stateless frame of its pose)."""
+    from swishbench.backends import get_backend
+    from swishbench.testing.models import random_dynamics_state
+
+    backend = get_backend("warp")
+    model = random_model("tiny", seed=77)
+    rng = np.random.default_rng(77)
+    players = 40
+    layout = Layout(players, 30, 20, dynamic=20, dynamic_start=5)
+    poses = [random_rotations(players, rng, limit_deg=20.0) for _ in range(3)]
+    state = random_dynamics_state(poses[0][5:25], model.dynamics, rng)
+    tex = random_textures(20, model, rng)
+    runs = {}
+    for name, options in (("stages", {}), ("fused", {"fused": True}), ("forked", {"fused": True, "fork": True})):
+        rt = backend.runtime(model, DEVICE, "float32", players, decay=0.25, options=options, layout=layout)
+        rt.poison()
+        rt.write("state", state)
+        rt.write("textures", tex)
+        out = []
+        for q in poses:
+            rt.set_rotations(q)
+            rt.frame()
+            rt.synchronize()
+            out.append({n: rt.read(n) for n in ("weights", "state", "positions", "index", "textures")})
+        runs[name] = out
+    tol = TOLERANCES["float32"]
+    for k in range(len(poses)):
+        fused, forked, stages = runs["fused"][k], runs["forked"][k], runs["stages"][k]
+        for name in fused:
+            np.testing.assert_array_equal(forked[name], fused[name], err_msg=f"frame {k}: {name}")
+        w = stages["weights"]
+        assert np.abs(fused["weights"] - w).max() <= tol["weights"] * np.abs(w).max(), f"frame {k}"
+        assert np.abs(fused["positions"] - stages["positions"]).max() <= tol["positions"], f"frame {k}"
+        assert np.abs(fused["state"] - stages["state"]).max() <= tol["weights"] * np.abs(stages["state"]).max()
+        assert np.isfinite(fused["textures"]).all()
+    stateless = ref.deform(ref.inference(poses[2], model), poses[2], model)[0]
+    assert np.abs(runs["fused"][2]["positions"][5:25] - stateless[5:25]).max() > 1e-4

@@ -313,9 +313,6 @@ class WarpRuntime(Runtime):
         self.cuda_graph = bool(self.options.get("cuda_graph", True)) and self._dev.is_cuda
         self.tiles = bool(self.options.get("tiles", True))
         self.fused = bool(self.options.get("fused", False))
-        if self.fused and self.layout.runs(DYNAMICS):
-            raise SwishbenchError("warp runtime: option fused has no dynamics stage yet; run the dynamic players "
-                                  "with fused = false (the per-stage launches)")
         if self.options.get("fork") and not self.fused:
             raise SwishbenchError("warp runtime: option fork needs fused = true (it forks the fused plan's frame)")
         self._side = wp.Stream(self._dev) if self.options.get("fork") and self._dev.is_cuda else None
@@ -436,8 +433,9 @@ class WarpRuntime(Runtime):
         constants in its own layouts, recorded here."""
         from swishbench.kernels.warp_fused import FusedPlan
 
+        dynamics = self._init_dynamics_launches() if self.layout.runs(DYNAMICS) else None
         plan = FusedPlan(self._wp, self._dev, self.dtype, self.model, self.layout, self.buffers, drama=self.drama,
-                         decay=self.decay)
+                         decay=self.decay, dynamics=dynamics)
         self._compile += plan.compile_seconds
         for key, size in plan.allocations.items():
             if key in plan.per_player:
@@ -447,6 +445,15 @@ class WarpRuntime(Runtime):
         self._plan = plan
         self._frame_plan = plan.frame
         return dict(plan.stages)
+
+    def _init_dynamics_launches(self):
+        """The dynamics stage's per-stage launches for the fused plan (which has no kernel of
+        its own for it): its constants and scratch, the runtime kernels' module loaded."""
+        wp, dev = self._wp, self._dev
+        self._scratch = {}
+        self._init_dynamics(lambda a, dt=self._k.S: wp.array(np.ascontiguousarray(a), dtype=dt, device=dev))
+        self._compile += _load(wp, self._k.module, dev)
+        return self._record(DYNAMICS)
 
     def _init_dynamics(self, const):
         """The dynamics model's constants (network in S, normalisation in C) and scratch."""

@@ -142,6 +142,7 @@ def load_scene_data(p: Prepared, arts: dict, rates: dict | None = None) -> Scene
     """Models, held-out poses and dimensions of the scene's assets; ``rates``: the machine
     rates measured already (a sweep measures them once), else measured here."""
     from swishbench.pipeline.bake.bakefile import read_limits
+    from swishbench.pipeline.learn.dynamics import dynamic_set
     from swishbench.pipeline.learn.evaluate import load_eval_set
     from swishbench.pipeline.learn.model import load_model
 
@@ -152,7 +153,10 @@ def load_scene_data(p: Prepared, arts: dict, rates: dict | None = None) -> Scene
     if not skip_rates() and "cuda" not in rates and any(parse_placement(w)[1] == "cuda" for spec in p.specs
                                    for w in spec.stage_placement().values()):
         rates["cuda"] = roofline.cuda_rates()  # before any column, so its memory is in none of them
-    return SceneData(models, {a: load_eval_set(arts[a].bake) for a in assets},
+    evals = {a: load_eval_set(arts[a].bake) for a in assets}
+    for a in dict.fromkeys(g.asset for g in p.scene.players if g.dynamics):  # for the dynamic accuracy
+        evals[a]["dynamic"] = dynamic_set(arts[a].bake, split=1) if models[a].dynamics is not None else None
+    return SceneData(models, evals,
                      {a: memory_model.AssetDims.from_model(m) for a, m in models.items()},
                      read_limits(arts[assets[0]].bake) if animated else None, rates, {})
 
@@ -160,10 +164,16 @@ def load_scene_data(p: Prepared, arts: dict, rates: dict | None = None) -> Scene
 def _accuracy(data: SceneData, col, ap, decay: float) -> dict:
     """One asset's accuracy for a column: it does not depend on the player count, so a
     sweep computes it once per (column, asset, outputs the scene uses, decay)."""
-    key = (col.name, tuple(sorted(col.dtypes.items())), ap.asset, ap.layout.mesh > 0, ap.layout.normals > 0, decay)
+    dynamic = ap.layout.dynamic > 0 and data.evals[ap.asset].get("dynamic") is not None
+    key = (col.name, tuple(sorted(col.dtypes.items())), ap.asset, ap.layout.mesh > 0, ap.layout.normals > 0, decay,
+           dynamic)
     if key not in data.accuracy:
-        data.accuracy[key] = acc_mod.asset_accuracy(data.models[ap.asset], data.evals[ap.asset], col.placement,
-                                                    col.dtypes, col.spec.options, key[2], key[3], decay)
+        model, evals = data.models[ap.asset], data.evals[ap.asset]
+        acc = acc_mod.asset_accuracy(model, evals, col.placement, col.dtypes, col.spec.options, key[3], key[4], decay)
+        if dynamic:
+            acc["dynamic"] = acc_mod.dynamic_accuracy(model, evals["dynamic"], col.placement, col.dtypes,
+                                                      col.spec.options)
+        data.accuracy[key] = acc
     return data.accuracy[key]
 
 

@@ -581,10 +581,17 @@ class FusedPlan:
     ``mlp_parts`` parts of its hidden sums (:func:`mlp_parts`),
     ``deform_ppt`` players a deform block (a thread, split) (:func:`deform_ppt`),
     ``players_fast`` the split skinning grid order, ``unpack_texels`` texels a thread.
+
+    A layout with dynamic players takes the ``dynamics`` stage's launches from the caller
+    (the runtime's per-stage launches: the stage's state and network are the runtime's);
+    they run after inference and before everything that reads the weights.
     """
 
     def __init__(self, wp, device, dtype, model, layout, buffers, drama=1.0, decay=0.0, block_dim=None,
-                 mlp_rows=None, deform_ppt=None, players_fast=True, unpack_texels=UNPACK_TEXELS, mlp_parts=None):
+                 mlp_rows=None, deform_ppt=None, players_fast=True, unpack_texels=UNPACK_TEXELS, mlp_parts=None,
+                 dynamics=None):
+        if layout.runs("dynamics") and dynamics is None:
+            raise ValueError("warp fused plan: a layout with dynamic players needs the dynamics stage's launches")
         if dtype not in DTYPES:
             raise ValueError(f"warp fused plan: dtype '{dtype}' is not supported; dtypes: {', '.join(DTYPES)}")
         if model.activation not in ACTIVATIONS or model.activation == "linear":
@@ -615,7 +622,7 @@ class FusedPlan:
         for stage, kernels in self.k.items():
             wp.load_module(kernels.module, device=self.dev, block_dim=self.block_dims[stage])
         # Recording loads any other block_dim variant a launch needs (normals in the deform module).
-        self.stages = {stage: self._record(stage) for stage in layout.stages}
+        self.stages = {stage: list(dynamics) if stage == "dynamics" else self._record(stage) for stage in layout.stages}
         self.compile_seconds = time.perf_counter() - t0
         self.frame = [(stage, self.stages[stage]) for stage in layout.stages]
 
@@ -728,14 +735,15 @@ class FusedPlan:
                 launch()
 
     def run_frame_forked(self, side):
-        """The frame as its dependency graph, on CUDA: inference, then deform on the
-        current stream beside select + unpack on stream ``side``, joined before returning.
-        Captured in a CUDA graph, the two branches overlap; the frame's critical path is
-        then inference -> deform."""
+        """The frame as its dependency graph, on CUDA: inference (and dynamics), then deform
+        on the current stream beside select + unpack on stream ``side``, joined before
+        returning. Captured in a CUDA graph, the two branches overlap; the frame's critical
+        path is then inference -> (dynamics ->) deform."""
         wp, steps = self._wp, dict(self.frame)
         main = wp.get_stream(self.dev)
-        for launch in steps.get("inference", []):
-            launch()
+        for stage in ("inference", "dynamics"):  # select reads the weights dynamics changes
+            for launch in steps.get(stage, []):
+                launch()
         side.wait_stream(main)
         with wp.ScopedStream(side, sync_enter=False):
             for stage in ("select", "unpack"):

@@ -11,6 +11,10 @@ per pose source (animation frames, Sobol samples) with 95 % bootstrap confidence
 intervals over poses, since a test set of ~100 poses leaves the mean uncertain and the
 maximum noisy.
 
+The **dynamic** figure (scenes whose players run the learned dynamics stage) plays the
+bake's held-out dynamic animations through the column's frame, each from a cold start,
+against the simulated frames, beside the stateless float64 deformer on the same frames.
+
 The **temporal** figure plays the test animations frame by frame at the scene's decay
 (what a game sees: the filter blends the previous frame's texture in) and compares each
 frame's texture with that frame's baked map, beside the same frames at decay 0: the
@@ -114,6 +118,60 @@ def temporal_accuracy(model, eval_set: dict, placement, dtypes, options, decay: 
             "normal_mean_deg": out[decay], "normal_mean_decay0_deg": out[0.0]}
 
 
+DYNAMIC_SKIP_S = 0.5  # the dynamic figure leaves out each animation's first half second (its cold start)
+
+
+def dynamic_accuracy(model, test: dict, placement, dtypes, options) -> dict:
+    """Vertex error [mm] of the column's own frame (inference, dynamics, deform) over the
+    bake's held-out dynamic animations ``test`` (pipeline.learn.dynamics.dynamic_set), every
+    animation a player played from a cold start as a game plays it, against the simulated
+    frames (the skinning of the baked offsets); beside it the stateless float64 reference on
+    the same frames. RMSE over the frames after DYNAMIC_SKIP_S, with a 95 % bootstrap
+    interval over animations for the column and for its ratio to the stateless figure."""
+    rot, offsets = test["rotations"][:MAX_POSES], test["offsets"][:MAX_POSES]
+    a, t = rot.shape[:2]
+    skip = min(int(round(DYNAMIC_SKIP_S * test["fps"])), t - 1)
+    layout = Layout(a, a, 0, stages=("inference", "dynamics", "deform"), dynamic=a)
+    rt = build_runtime(model, placement, a, dtype=dtypes, decay=0.0, options=options, layout=layout)
+    sq, sq0 = np.empty((a, t)), np.empty((a, t))
+    for f in range(t):
+        q = rot[:, f]
+        rt.set_rotations(q)
+        rt.frame()
+        rt.synchronize()
+        w = ref.inference(q, model)
+        truth, _ = ref.deform(w, q, model, offsets=offsets[:, f].reshape(a, -1, 3))
+        sq[:, f] = np.mean(np.sum((rt.read("positions") - truth) ** 2, axis=-1), axis=-1)
+        sq0[:, f] = np.mean(np.sum((ref.deform(w, q, model)[0] - truth) ** 2, axis=-1), axis=-1)
+    per, per0 = sq[:, skip:].mean(axis=1), sq0[:, skip:].mean(axis=1)
+    rmse = lambda rows: 1e3 * np.sqrt(per[rows].mean())  # noqa: E731
+    ratio = lambda rows: np.sqrt(per[rows].mean() / per0[rows].mean())  # noqa: E731
+    every = np.arange(a)
+    return {"animations": int(a), "frames": int(t), "skip_frames": int(skip),
+            "rmse_mm": float(rmse(every)), "rmse_ci_mm": _bootstrap_ci(rmse, a, 2),
+            "stateless_rmse_mm": float(1e3 * np.sqrt(per0.mean())),
+            "ratio": float(ratio(every)), "ratio_ci": _bootstrap_ci(ratio, a, 2),
+            "_sq": per, "_sq0": per0}
+
+
+def _combine_dynamic(parts: list[dict]) -> dict | None:
+    """The dynamic figure over every asset with one (animations pooled)."""
+    dyn = [d for d in parts if d]
+    if not dyn:
+        return None
+    if len(dyn) == 1:
+        return {k: v for k, v in dyn[0].items() if not k.startswith("_")}
+    per, per0 = np.concatenate([d["_sq"] for d in dyn]), np.concatenate([d["_sq0"] for d in dyn])
+    rmse = lambda rows: 1e3 * np.sqrt(per[rows].mean())  # noqa: E731
+    ratio = lambda rows: np.sqrt(per[rows].mean() / per0[rows].mean())  # noqa: E731
+    every = np.arange(len(per))
+    return {"animations": int(len(per)), "frames": min(d["frames"] for d in dyn),
+            "skip_frames": max(d["skip_frames"] for d in dyn),
+            "rmse_mm": float(rmse(every)), "rmse_ci_mm": _bootstrap_ci(rmse, len(per), 2),
+            "stateless_rmse_mm": float(1e3 * np.sqrt(per0.mean())),
+            "ratio": float(ratio(every)), "ratio_ci": _bootstrap_ci(ratio, len(per), 2)}
+
+
 def _bootstrap_ci(stat, n: int, seed: int = 0) -> list[float]:
     """95 % percentile bootstrap interval of ``stat(rows)`` over ``n`` poses."""
     if n < 2:
@@ -168,6 +226,7 @@ def combine(parts: list[dict]) -> dict:
         "normal_mean_deg": overall.get("normal_mean_deg"), "normal_mean_ci_deg": overall.get("normal_mean_ci_deg"),
         "normal_max_deg": overall.get("normal_max_deg"),
         "by_source": by_source,
+        "dynamic": _combine_dynamic([a.get("dynamic") for a in parts]),
         "temporal": temporal[0] if len(temporal) == 1 else (
             {"decay": temporal[0]["decay"], "animations": sum(t["animations"] for t in temporal),
              "frames": temporal[0]["frames"],

@@ -174,6 +174,10 @@ def _split_rows(rows: list[list[str]]) -> list[list[str]]:
 def _short_label(label: str) -> str:
     if label in SHORT_LABELS:
         return SHORT_LABELS[label]
+    if label.startswith("dynamic: ") and label.endswith("vertex RMSE (mm) [95% CI]"):
+        return "dynamic: vertex RMSE mm [95% CI]"
+    if label.startswith("dynamic: stateless"):
+        return "dynamic: stateless mm; ratio"
     if label.startswith("normal mean over ") and " at decay " in label:  # the temporal filter's row
         decay = label.split(" at decay ", 1)[1].split(" ", 1)[0]
         return f"temporal: normal mean deg, decay {decay} (0)"

@@ -107,6 +107,12 @@ def accuracy_rows(b: dict) -> list[list[str]]:
     if t:
         rows.append([f"normal mean over {t['animations']} test animations x {t['frames']} frames at decay "
                      f"{t['decay']:g} (decay 0) (deg)", f"{_fmt(t['normal_mean_deg'])} ({_fmt(t['normal_mean_decay0_deg'])})"])
+    d = a.get("dynamic")
+    if d:
+        rows.append([f"dynamic: {d['animations']} held-out animations x {d['frames'] - d['skip_frames']} frames, "
+                     "vertex RMSE (mm) [95% CI]", _ci(d["rmse_mm"], d.get("rmse_ci_mm"))])
+        rows.append(["dynamic: stateless on the same frames (mm); ratio [95% CI]",
+                     f"{_fmt(d['stateless_rmse_mm'])}; {_ci(d['ratio'], d.get('ratio_ci'), 3)}"])
     rows += [
         ["vs float64 reference: vertex max (mm)", _fmt(dev["vertex_max_mm"])],
         ["vs float64 reference: normal mean / max (deg)", f"{_fmt(dev['normal_mean_deg'])} / {_fmt(dev['normal_max_deg'])}"],
