@@ -15,7 +15,7 @@ from swishbench.config import DynamicsLearnConfig
 from swishbench.errors import SwishbenchError
 from swishbench.kernels import numpy_dynamics as nd
 from swishbench.kernels import numpy_runtime as ref
-from swishbench.testing import random_rotations
+from swishbench.testing import TOLERANCES, random_rotations
 from swishbench.testing.models import random_dynamics_state, random_model
 
 # Every backend and dtype with the stage here (warp runs on the CPU, single-threaded);
@@ -241,12 +241,49 @@ def test_a_dynamic_layout_needs_a_model_with_dynamics_and_the_mesh():
         get_backend("numpy").runtime(stateless, players=2, layout=Layout(2, 2, 2, dynamic=2))
     with pytest.raises(SwishbenchError, match="must lie among the 1 mesh players"):
         Layout(3, 1, 3, dynamic=2)
-    from swishbench.backends.placement import MixedRuntime
 
-    with pytest.raises(SwishbenchError, match="one placement"):
-        MixedRuntime(random_model("tiny"), {"inference": "numpy:cpu", "deform": "numba:cpu", "select": "numpy:cpu",
-                                            "unpack": "numpy:cpu"}, {"numpy:cpu": "float64", "numba:cpu": "float32"},
-                     2, layout=Layout(2, 2, 2, dynamic=1))
+
+@pytest.mark.parametrize("rest", ["numpy:cpu", "warp:cpu"])
+@pytest.mark.parametrize("overlap", [False, True])
+def test_a_mixed_placement_runs_the_stage_with_inference_and_overlaps_it(model, rest, overlap):
+    """Swish's placement with dynamic players: the stage runs on inference's part (numba
+    CPU), the weights leave after it. In order, every frame equals the single-placement
+    runtime's (the state carried, a reset honoured); overlapped, the device outputs are one
+    frame late and the state advances once a pose (the frame that fills the pipeline too)."""
+    from swishbench.backends.placement import build_runtime
+
+    if rest.startswith("warp"):
+        pytest.importorskip("warp")
+    rng = np.random.default_rng(21)
+    players = 12
+    layout = Layout(players, 10, 6, dynamic=6, dynamic_start=2)
+    poses = [random_rotations(players, rng, limit_deg=20.0) for _ in range(5)]
+    state = random_dynamics_state(poses[0][2:8], model.dynamics, rng)
+    single = build_runtime(model, "numba:cpu", players, "float64", layout=layout)
+    mixed = build_runtime(model, {"inference": "numba:cpu", "deform": rest, "select": rest, "unpack": rest}, players,
+                          {"numba:cpu": "float64", rest: "float64" if rest == "numpy:cpu" else "float32"},
+                          layout=layout, overlap=overlap)
+    assert mixed.step_mode("dynamics") == single.step_mode("dynamics")
+    want, got = [], []
+    for rt, out in ((single, want), (mixed, got)):
+        rt.write("state", state)
+        for i, q in enumerate(poses):
+            if i == 3:
+                rt.reset_dynamics(1, 3)
+            rt.set_rotations(q)
+            rt.frame()
+            rt.synchronize()
+            out.append({"positions": rt.read("positions"), "state": rt.read("state")})
+    tol = 1e-9 if rest == "numpy:cpu" else TOLERANCES["float32"]["positions"]
+    late = 1 if overlap else 0
+    for i in range(len(poses)):
+        j = max(i - late, 0)
+        assert np.abs(got[i]["positions"] - want[j]["positions"]).max() <= tol, f"frame {i}"
+    # The state lives with the host inference: overlapped too, it has stepped every pose once.
+    for i in range(len(poses)):
+        np.testing.assert_allclose(got[i]["state"], want[i]["state"], rtol=0, atol=1e-9, err_msg=f"frame {i}")
+    moved = np.abs(want[2]["positions"][2:8] - ref.deform(ref.inference(poses[2], model), poses[2], model)[0][2:8])
+    assert moved.max() > 1e-4  # the stage moved the dynamic players' mesh
 
 
 def test_a_plugin_without_the_stage_refuses_a_dynamic_layout(model):

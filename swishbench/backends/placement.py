@@ -23,9 +23,11 @@ from swishbench.backends.base import DYNAMICS, RUNTIME_STAGES, Layout, Runtime
 from swishbench.backends.registry import get_backend
 from swishbench.errors import SwishbenchError
 
-# What each stage reads that another stage (or the host) produced.
-STAGE_INPUTS = {"inference": (), "deform": ("weights",), "select": ("weights",), "unpack": ("index",)}
-PRODUCER = {"weights": "inference", "index": "select"}
+# What each stage reads that another stage (or the host) produced. The dynamics stage runs
+# on inference's placement (it adds its residual to the weights inference just wrote, and
+# keeps its players' state there), so the weights leave that part after it.
+STAGE_INPUTS = {"inference": (), DYNAMICS: (), "deform": ("weights",), "select": ("weights",), "unpack": ("index",)}
+PRODUCER = {"weights": "inference", "index": "select", "state": DYNAMICS}
 
 
 def parse_placement(text: str) -> tuple[str, str]:
@@ -44,19 +46,17 @@ class MixedRuntime(Runtime):
         missing = [s for s in RUNTIME_STAGES if s not in placement]
         if missing:
             raise SwishbenchError(f"placement: no backend:device for stage(s) {', '.join(missing)}")
-        if layout is not None and layout.runs(DYNAMICS):
-            raise SwishbenchError(f"placement: {layout.dynamic} players run the dynamics stage, which runs only in a "
-                                  "runtime of one placement so far; give the scene one placement (e.g. "
-                                  "placement = 'numba:cpu')")
         first = parse_placement(placement["inference"])
         super().__init__(get_backend(first[0]), model, first[1], dtypes[placement["inference"]], players,
                          drama=drama, decay=decay, options=options, layout=layout)
-        self.placement = dict(placement)
+        self.placement = {**placement, DYNAMICS: placement["inference"]}
         self.parts: dict[str, Runtime] = {}
         lay = self.layout
-        for where in dict.fromkeys(placement[s] for s in lay.stages):
+        for where in dict.fromkeys(self.placement[s] for s in lay.stages):
             backend, device = parse_placement(where)
-            part_layout = Layout(players, lay.mesh, lay.normals, tuple(s for s in lay.stages if placement[s] == where))
+            stages = tuple(s for s in lay.stages if self.placement[s] == where)
+            dynamic = (lay.dynamic, lay.dynamic_start) if DYNAMICS in stages else (0, 0)
+            part_layout = Layout(players, lay.mesh, lay.normals, stages, *dynamic)
             part = get_backend(backend).runtime(model, device, dtypes[where], players, drama=drama, decay=decay,
                                                 options=backend_options(options, backend), layout=part_layout)
             self.parts[where] = part
@@ -74,7 +74,7 @@ class MixedRuntime(Runtime):
         """Check that the placement can overlap (inference alone on a host part) and hold the
         two poses in flight: the one just set, and the one the host's weights belong to."""
         host_at = self.placement["inference"]
-        others = [s for s in self.layout.stages if s != "inference" and self.placement[s] == host_at]
+        others = [s for s in self.layout.stages if s not in ("inference", DYNAMICS) and self.placement[s] == host_at]
         host = self.parts[host_at]
         if host.host_view("weights") is None or host.host_view("rotations") is None:
             raise SwishbenchError(f"overlap: inference runs on '{host_at}', which keeps no host buffers; overlap needs "
@@ -86,10 +86,18 @@ class MixedRuntime(Runtime):
         self._host_at = host_at
         pose = host.host_view("rotations")
         self._pose_set, self._pose_inferred = np.empty_like(pose), np.empty_like(pose)
-        self._pose_fresh, self._primed = False, False
+        self._pose_fresh, self._primed, self._just_primed = False, False, False
+
+    def _overlap_dynamics(self):
+        """The host dynamics after the host inference (never twice for one pose: its state
+        would advance twice)."""
+        if not self._just_primed:
+            self.parts[self._host_at].dynamics()
 
     def _overlap_infer(self):
         """The host inference of the pose last set; its pose is what the next transfer sends."""
+        if self._just_primed:  # the frame that filled the pipeline inferred this pose already
+            return
         self.parts[self._host_at].inference()
         if self._pose_fresh:
             self._pose_set, self._pose_inferred = self._pose_inferred, self._pose_set
@@ -149,6 +157,9 @@ class MixedRuntime(Runtime):
     def inference(self):
         self._part("inference").inference()
 
+    def dynamics(self):
+        self._part(DYNAMICS).dynamics()
+
     def deform(self):
         self._part("deform").deform()
 
@@ -202,7 +213,9 @@ class MixedRuntime(Runtime):
                     what = "rotations+weights" if self.overlap and src == self._host_at else name
                     steps.append((f"transfer {what} {src} -> {dst}", None, self._transfer(name, src, dst, send)))
                     done.add((name, dst))
-            run = self._overlap_infer if self.overlap and stage == "inference" else own[dst][stage]
+            run = own[dst][stage]
+            if self.overlap and stage in ("inference", DYNAMICS):
+                run = self._overlap_infer if stage == "inference" else self._overlap_dynamics
             steps.append((stage, dst, run))
         return steps
 
@@ -215,24 +228,30 @@ class MixedRuntime(Runtime):
         With ``overlap``: the device work first (asynchronous), then the host inference."""
         if not hasattr(self, "_frame_calls"):
             plan = self._plan(send=False)
-            if self.overlap:
-                plan = [step for step in plan if step[0] != "inference"] + [p for p in plan if p[0] == "inference"]
+            if self.overlap:  # the host stages last: they run under the device's frame
+                host = ("inference", DYNAMICS)
+                plan = [step for step in plan if step[0] not in host] + [p for p in plan if p[0] in host]
             runs = [where for i, (_, where, _) in enumerate(plan)
                     if where is not None and (i == 0 or plan[i - 1][1] != where)]
             whole = len(runs) == len(set(runs))
             calls, last = [], None
             for _, where, run in plan:
-                if where is None or not whole:
+                if where is None or not whole or (self.overlap and where == self._host_at):
                     calls.append(run)
                 elif where != last:
-                    host_infers = self.overlap and where == self._host_at
-                    calls.append(self._overlap_infer if host_infers else self.parts[where].frame)
+                    calls.append(self.parts[where].frame)
                 last = where
             self._frame_calls = calls
-        if self.overlap and not self._primed:
-            self._overlap_infer()  # the first frame fills the pipeline: its outputs are this pose's
-        for call in self._frame_calls:
-            call()
+        if self.overlap and not self._primed:  # the first frame fills the pipeline: its outputs are this pose's
+            self._overlap_infer()
+            if self.layout.runs(DYNAMICS):
+                self._overlap_dynamics()
+            self._just_primed = True
+        try:
+            for call in self._frame_calls:
+                call()
+        finally:
+            self._just_primed = False
 
     # -- labels for the measurement ----------------------------------------------------
     def _where(self, step: str) -> str | None:
