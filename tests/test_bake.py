@@ -265,9 +265,25 @@ def test_a_failed_shard_write_stops_the_bake_and_the_resume_completes_it(tiny_ba
         bake_asset(cfg, "default_body", out)
     parts = out / "default_body.h5.parts"
     assert sorted(p.name for p in parts.glob("batch_*.h5")) == ["batch_000000.h5", "batch_000001.h5"]
-    assert not (out / "default_body.h5").exists()
+    assert not (out / "default_body.h5").exists() and not (out / "default_body.h5.tmp").exists()
     monkeypatch.setattr(bakefile, "write_shard", write)
     report = bake_asset(cfg, "default_body", out, resume=True)
     assert report.baked_poses < report.poses  # only the missing batches
     assert filecmp.cmp(report.path, path, shallow=False)
     assert report.commit_wait_s is not None and report.commit_wait_s >= 0.0
+
+
+@pytest.mark.parametrize("batch", [3, 5])
+def test_the_file_written_batch_by_batch_is_the_one_assembled_from_the_shards(tmp_path, monkeypatch, batch):
+    """The local executor writes the final file as batches commit; without that (the Dask
+    executor, a resume whose batches were all in) it is assembled from the shards after the
+    last batch: the same bytes, for batches that do not divide the files' 16-pose chunks."""
+    from swishbench.pipeline.bake.job import BakeJob
+
+    cfg = tiny_config(bake={"batch": batch}, poses={"sobol": 32})
+    incremental = bake_asset(cfg, "default_body", tmp_path / "incremental").path
+    monkeypatch.setattr(BakeJob, "open_assembly", lambda self: None)
+    from_shards = bake_asset(cfg, "default_body", tmp_path / "shards").path
+    with open_bake(incremental) as f:
+        assert len(f["poses/split"]) > 16  # more than one chunk of rows
+    assert filecmp.cmp(incremental, from_shards, shallow=False)

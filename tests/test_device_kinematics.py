@@ -89,17 +89,26 @@ def test_protocol_with_device_kinematics_matches_the_host_kinematics(setup, devi
     assert np.abs(x_host - setup.sim.rest).max() > 1e-2  # the poses moved the cloth
 
 
-def test_device_kinematics_follow_a_new_batch_and_refuse_another_assets_rig():
-    """A second batch of another size re-records the frame and equals a fresh solver's
-    run; a rig of another asset than the solver's cloth model is refused by name."""
+@pytest.mark.parametrize("device", DEVICES)
+def test_device_kinematics_follow_a_new_batch_and_refuse_another_assets_rig(device):
+    """A second batch of another size re-records the frame (and its CUDA graph) and equals a
+    fresh solver's run; host-kinematics frames (the dynamic bake's) on the same solver, then
+    device ones again, each equal a fresh solver's; a rig of another asset than the solver's
+    cloth model is refused by name."""
     from swishbench.errors import SwishbenchError
+    from swishbench.pipeline.bake.dynamic import run_trajectories
 
     a, b = (AssetSetup.build(tiny_config(), name) for name in ("default_body", "default_backplate"))
-    solver = _solver(a, "cpu", "float64", device_kinematics=True)
+    fresh = lambda: _solver(a, device, "float64", device_kinematics=True)  # noqa: E731
+    solver = fresh()
     assert run_protocol(a, solver, _poses(a, 3, 3))[0].shape[0] == 3
     second = run_protocol(a, solver, _poses(a, 2, 4))[0]
-    fresh = run_protocol(a, _solver(a, "cpu", "float64", device_kinematics=True), _poses(a, 2, 4))[0]
-    assert np.array_equal(second, fresh)
+    np.testing.assert_array_equal(second, run_protocol(a, fresh(), _poses(a, 2, 4))[0])
+    walk = np.linspace(_poses(a, 2, 5), _poses(a, 2, 6), 4, axis=1)  # (2 animations, 4 frames, 4, 2)
+    host = run_trajectories(a, solver, walk)
+    np.testing.assert_array_equal(host, run_trajectories(a, fresh(), walk))
+    third = run_protocol(a, solver, _poses(a, 2, 4))[0]
+    np.testing.assert_array_equal(third, second)
     with pytest.raises(SwishbenchError, match="default_backplate"):
         run_protocol(b, solver, _poses(b, 2, 5))
 

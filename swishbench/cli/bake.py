@@ -71,6 +71,10 @@ def _split(report, *keys) -> str:
     return " / ".join(f"{split[k]:.1f}" for k in keys)
 
 
+def _opt(value) -> str:
+    return "-" if value is None else f"{value:.1f}"
+
+
 def bake_table(reports) -> Table:
     """One column per asset, one row per figure (fits a narrow terminal)."""
     table = Table(title="Bake report")
@@ -92,14 +96,16 @@ def bake_table(reports) -> Table:
             f"{r.dynamic_shape[0]} x {r.dynamic_shape[1]} ({r.dynamic_flagged})" if r.dynamic_shape else "-"
             for r in reports],
         "wall time (s)": [f"{r.wall_s:.1f}" for r in reports],
+        # Local bakes: wall ~ setup + load + solver + waited + finish; targets and write run
+        # behind the solver (targets summed over the pool's tasks).
         "  setup / solver load (s)": [
-            "-" if r.cached or r.setup_s is None else f"{r.setup_s:.1f} / " + ("-" if r.load_s is None else f"{r.load_s:.1f}")
-            for r in reports],
-        "  solver / targets / write (s)": ["-" if r.cached else f"{r.solver_s:.1f} / {r.targets_s:.1f} / {r.write_s:.1f}" for r in reports],
+            "-" if r.cached or r.setup_s is None else f"{r.setup_s:.1f} / " + _opt(r.load_s) for r in reports],
+        "  solver / wait for commit / finish (s)": [
+            "-" if r.cached else f"{r.solver_s:.1f} / {_opt(r.commit_wait_s)} / {_opt(r.finish_s)}" for r in reports],
         "    kinematics computed / waited for (s)": [_split(r, "kinematics_s", "kinematics_wait_s") for r in reports],
         "    solver frames / state copies (s)": [_split(r, "steps_s", "state_s") for r in reports],
-        "    waited for targets + shard (s)": [
-            "-" if r.cached or r.commit_wait_s is None else f"{r.commit_wait_s:.1f}" for r in reports],
+        "  behind solver: targets / write (s)": [
+            "-" if r.cached else f"{r.targets_s:.1f} / {r.write_s:.1f}" for r in reports],
         "poses/s": ["-" if r.cached else f"{r.poses_per_s:.2f}" for r in reports],
         "pose x vertex x substep /s": ["-" if r.cached else f"{r.throughput:.3g}" for r in reports],
         "file": [str(r.path) for r in reports],

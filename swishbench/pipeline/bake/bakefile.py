@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+import threading
 from dataclasses import dataclass, fields
 from pathlib import Path
 
@@ -162,6 +163,9 @@ class Assembler:
             "offsets": ((n_pose, len(setup.game.rest), 3), np.float32),
             "maps": ((n_pose, nm.height, nm.width, 2), np.float16),
         }
+        # write() runs on a bake's commit thread; abort() may come from the solver's thread
+        # (an interrupt): it waits for the write in progress, and later writes are refused.
+        self._lock, self._aborted = threading.Lock(), False
         self.file = h5py.File(self.tmp, "w", track_order=False)
         for g in ("poses", "sim", "game", "normals", "colliders", "rig"):
             group(self.file, g)
@@ -172,14 +176,19 @@ class Assembler:
 
     def write(self, lo: int, hi: int, result: BatchResult) -> None:
         """Poses lo..hi-1 (the caller writes batches in pose order)."""
-        for name in SHARD_FIELDS:
-            self.out[name][lo:hi] = getattr(result, name)
+        with self._lock:
+            if self._aborted:
+                raise BakeFileError(f"{self.tmp}: the bake was stopped; its shards are kept for --resume")
+            for name in SHARD_FIELDS:
+                self.out[name][lo:hi] = getattr(result, name)
 
     def sync(self) -> None:
         """Push the rows written so far to the disk (the raw pages only: HDF5's own state
         is untouched, so the bytes do not depend on when this runs), so :meth:`close` has
         little left to make durable."""
-        os.fsync(self.file.id.get_vfd_handle())
+        with self._lock:
+            if not self._aborted:
+                os.fsync(self.file.id.get_vfd_handle())
 
     def close(self, setup, poses, attrs: dict, parts: Path, dynamic: dict | None = None) -> None:
         """What every pose shares (poses, rig, meshes, colliders), the /dynamic group from
@@ -216,10 +225,12 @@ class Assembler:
 
     def abort(self) -> None:
         """Drop the partial file (a failed or interrupted bake resumes from its shards)."""
-        try:
-            self.file.close()
-        finally:
-            self.tmp.unlink(missing_ok=True)
+        with self._lock:
+            self._aborted = True
+            try:
+                self.file.close()
+            finally:
+                self.tmp.unlink(missing_ok=True)
 
 
 def assemble(final: Path, setup, poses, batches: list[tuple[int, int]], parts: Path, attrs: dict,

@@ -38,9 +38,9 @@ from swishbench import __version__
 from swishbench.config import Config
 from swishbench.errors import ExecutorError, SwishbenchError
 from swishbench.pipeline.bake.asset import AssetSetup
-from swishbench.pipeline.bake.job import BakeJob, build_solver, submit_targets, target_workers
+from swishbench.pipeline.bake.job import BakeJob, build_solver, gather_targets, submit_targets, target_workers
 from swishbench.pipeline.bake.normalmap import fft_backend_name
-from swishbench.pipeline.bake.simulate import BatchResult, concat_results, run_protocol
+from swishbench.pipeline.bake.simulate import BatchResult, run_protocol
 
 CONNECT_TIMEOUT_S = 10.0
 WORKER_TIMEOUT_S = 120.0  # a scheduler without a worker for this long is an error, not a silent wait
@@ -77,7 +77,9 @@ def _asset(spec: dict) -> AssetSetup:
 
 def _solve(key: tuple, setup: AssetSetup, angles: np.ndarray):
     """Runs on the solver thread: the batch's protocol with the cached solver."""
-    if key not in _SOLVERS:
+    # A solver belongs to its setup's cloth model: an asset evicted and built again (more
+    # assets than _ASSET_CACHE_SIZE) gets a solver of the new model.
+    if key not in _SOLVERS or _SOLVERS[key].model is not setup.model:
         for stale in [k for k in _SOLVERS if k not in _ASSETS]:
             del _SOLVERS[stale]
         _SOLVERS[key] = build_solver(setup, key[1], key[2], key[3])
@@ -98,7 +100,7 @@ def bake_batch(spec: dict, index: int, lo: int, hi: int, angles: np.ndarray) -> 
     setup = _asset(spec)
     x, v, solve_s, clock = _pool("solver").submit(_solve, spec_key(spec), setup, angles).result()
     t0 = time.perf_counter()
-    result = concat_results([f.result() for f in submit_targets(_pool("targets"), setup, angles, x, v)])
+    result, _ = gather_targets(submit_targets(_pool("targets"), setup, angles, x, v))
     info = {"worker": worker_label(distributed.get_worker().name), "solve_s": solve_s, "clock": clock,
             "targets_s": time.perf_counter() - t0, "env": environment(spec["fft"], spec["backend"])}
     return result, info

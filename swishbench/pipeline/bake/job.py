@@ -58,12 +58,15 @@ class BakeReport:
     # the protocol's split (simulate.PROTOCOL_CLOCK): kinematics computed (mostly hidden behind
     # the steps), the part waited for, the solver's frames, the state's copies
     solver_split: dict = field(default_factory=dict)
-    targets_s: float = 0.0  # offsets, normal maps, checks (local: waited for on the commit thread)
-    write_s: float = 0.0  # shards and the final file (local: the shards on the commit thread)
-    # local: the solver's wait for the commit thread (targets and shard of the previous
-    # batch); the rest of targets_s and the shards' write_s ran behind the solver
+    # targets_s: offsets, normal maps, checks: the target tasks' own time, summed over the
+    # thread pool's tasks (local) or the workers (dask), so it may exceed wall_s
+    targets_s: float = 0.0
+    write_s: float = 0.0  # shards and the final file's rows (local: on the commit thread), the file's close
+    # local: the solver's wait for the commit thread (the previous batch's targets and
+    # write); the rest of targets_s and write_s ran behind the solver
     commit_wait_s: float | None = None
-    setup_s: float | None = None  # the asset's cloth, rig and poses built (before any batch)
+    finish_s: float | None = None  # after the last batch: the dynamic animations and the file's close
+    setup_s: float | None = None  # the asset's cloth, rig and poses built, committed shards checked
     load_s: float | None = None  # local: the solver built and its kernels loaded (compiled on a cold cache)
     executor: str = "local"
     worker_poses: dict = field(default_factory=dict)  # dask: poses baked by each worker in this call
@@ -119,10 +122,23 @@ def build_solver(setup: AssetSetup, backend: str, device: str, precision: str = 
 
 
 def submit_targets(pool: ThreadPoolExecutor, setup: AssetSetup, angles: np.ndarray, x: np.ndarray, v: np.ndarray):
-    """The targets of a solved batch as futures of TARGET_CHUNK poses each, in pose order."""
+    """The targets of a solved batch as futures of TARGET_CHUNK poses each, in pose order;
+    each gives (BatchResult, the task's own seconds)."""
     fft = setup.config.normal_map.fft
-    return [pool.submit(targets, setup, angles[a:b], x[a:b], v[a:b], fft)
+    return [pool.submit(_timed_targets, setup, angles[a:b], x[a:b], v[a:b], fft)
             for a, b in batch_ranges(len(angles), TARGET_CHUNK)]
+
+
+def _timed_targets(*args):
+    t0 = time.perf_counter()
+    result = targets(*args)
+    return result, time.perf_counter() - t0
+
+
+def gather_targets(futures) -> tuple[BatchResult, float]:
+    """One BatchResult of a batch's target futures (submit_targets), and their tasks' seconds."""
+    parts = [f.result() for f in futures]
+    return concat_results([r for r, _ in parts]), sum(t for _, t in parts)
 
 
 def _check_manifest(parts: Path, manifest: dict, resume: bool) -> None:
@@ -285,6 +301,7 @@ class BakeJob:
     def finish(self) -> BakeReport:
         """Bake the dynamic animations (if any), assemble the shards into the final file and
         report (all batches must be in)."""
+        t_finish = time.perf_counter()
         dynamic = self.bake_dynamic()
         t_assemble = time.perf_counter()
         backend = self.cfg.bake.backend
@@ -303,9 +320,10 @@ class BakeJob:
         shutil.rmtree(self.parts)
         report = _report_from_file(self.final, self.backend_label)
         self.timing["write_s"] += time.perf_counter() - t_assemble
+        self.timing["finish_s"] = time.perf_counter() - t_finish
         report.wall_s = time.perf_counter() - self.t0
         report.baked_poses = self.baked
-        for name in ("solver_s", "targets_s", "write_s", "commit_wait_s", "setup_s", "load_s"):
+        for name in ("solver_s", "targets_s", "write_s", "commit_wait_s", "finish_s", "setup_s", "load_s"):
             if name in self.timing:
                 setattr(report, name, self.timing[name])
         report.solver_split = {k: self.timing[k] for k in PROTOCOL_CLOCK if k in self.timing}
@@ -375,10 +393,9 @@ class LocalExecutor:
         # most one commit is outstanding: the host holds two batches' results at most.
         committing = None  # the commit thread's future for the previous batch
 
-        def commit_batch(index, futures):
-            t_wait = time.perf_counter()
-            result = concat_results([f.result() for f in futures])
-            job.timing["targets_s"] += time.perf_counter() - t_wait
+        def commit_batch(index, futures):  # on the commit thread: its own timing keys only
+            result, seconds = gather_targets(futures)
+            job.timing["targets_s"] += seconds
             job.commit(index, result, finish=False)
 
         def wait_commit():
@@ -447,7 +464,8 @@ def bake_asset(cfg: Config, asset: str, out_dir: Path, backend: str | None = Non
     """Bake one asset into ``out_dir/<asset>.h5``; returns the report.
 
     An existing complete file of the same asset hash is reused (``cached``) unless
-    ``force``. ``progress(done, total)`` is called after every committed batch.
+    ``force``. ``progress(done, total)`` is called after every committed batch (by the
+    local executor, from its commit thread).
     """
     tick = (lambda _asset, done, total, _workers: progress(done, total)) if progress else None
     return bake_assets(cfg, [asset], out_dir, backend, resume, force, tick, executor)[0]
