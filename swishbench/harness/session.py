@@ -142,8 +142,7 @@ def load_scene_data(p: Prepared, arts: dict, rates: dict | None = None) -> Scene
     """Models, held-out poses and dimensions of the scene's assets; ``rates``: the machine
     rates measured already (a sweep measures them once), else measured here."""
     from swishbench.pipeline.bake.bakefile import read_limits
-    from swishbench.pipeline.learn.dynamics import dynamic_set
-    from swishbench.pipeline.learn.evaluate import load_eval_set
+    from swishbench.pipeline.learn.evaluate import dynamic_set, load_eval_set
     from swishbench.pipeline.learn.model import load_model
 
     assets = p.scene.assets()

@@ -123,7 +123,7 @@ DYNAMIC_SKIP_S = 0.5  # the dynamic figure leaves out each animation's first hal
 
 def dynamic_accuracy(model, test: dict, placement, dtypes, options) -> dict:
     """Vertex error [mm] of the column's own frame (inference, dynamics, deform) over the
-    bake's held-out dynamic animations ``test`` (pipeline.learn.dynamics.dynamic_set), every
+    bake's held-out dynamic animations ``test`` (pipeline.learn.evaluate.dynamic_set), every
     animation a player played from a cold start as a game plays it, against the simulated
     frames (the skinning of the baked offsets); beside it the stateless float64 reference on
     the same frames. RMSE over the frames after DYNAMIC_SKIP_S, with a 95 % bootstrap

@@ -22,24 +22,8 @@ from swishbench.config import DynamicsLearnConfig
 from swishbench.errors import SwishbenchError
 from swishbench.kernels.numpy_dynamics import N_FEATURES, input_width
 from swishbench.kernels.numpy_runtime import features
-from swishbench.pipeline.bake.bakefile import open_bake
+from swishbench.pipeline.learn.evaluate import dynamic_set  # noqa: F401 (the training set's reader)
 from swishbench.pipeline.learn.model import DynamicsWeights
-
-
-def dynamic_set(bake_path, split: int = 0) -> dict | None:
-    """The clean animations of one split (0 train, 1 test) of a bake's /dynamic group:
-    rotations (A, T, 4, 4), offsets (A, T, N x 3) [m] float64, fps, the animations' indices;
-    None where the bake has no /dynamic group or no such animation."""
-    with open_bake(bake_path) as f:
-        if "dynamic" not in f:
-            return None
-        g = f["dynamic"]
-        idx = np.flatnonzero((g["split"][()] == split) & (g["flags"][()] == 0))
-        if len(idx) == 0:
-            return None
-        offsets = g["offsets"][idx].astype(np.float64)
-        return {"index": idx, "rotations": g["rotations"][idx].astype(np.float64),
-                "offsets": offsets.reshape(offsets.shape[0], offsets.shape[1], -1), "fps": float(g.attrs["fps"])}
 
 
 def pca_rows(static_offsets: np.ndarray, dynamic: dict | None, cfg: DynamicsLearnConfig):

@@ -33,6 +33,22 @@ def load_eval_set(bake_path, split: int = 1) -> dict:
         }
 
 
+def dynamic_set(bake_path, split: int = 0) -> dict | None:
+    """The clean animations of one split (0 train, 1 test) of a bake's /dynamic group:
+    rotations (A, T, 4, 4), offsets (A, T, N x 3) [m] float64, fps, the animations' indices;
+    None where the bake has no /dynamic group or no such animation."""
+    with open_bake(bake_path) as f:
+        if "dynamic" not in f:
+            return None
+        g = f["dynamic"]
+        idx = np.flatnonzero((g["split"][()] == split) & (g["flags"][()] == 0))
+        if len(idx) == 0:
+            return None
+        offsets = g["offsets"][idx].astype(np.float64)
+        return {"index": idx, "rotations": g["rotations"][idx].astype(np.float64),
+                "offsets": offsets.reshape(offsets.shape[0], offsets.shape[1], -1), "fps": float(g.attrs["fps"])}
+
+
 def vertex_errors_mm(predicted: np.ndarray, truth: np.ndarray) -> dict:
     d = np.linalg.norm(predicted - truth, axis=-1)
     return {"rmse_mm": float(1e3 * np.sqrt(np.mean(d * d))), "max_mm": float(1e3 * d.max()) if d.size else 0.0}
@@ -107,8 +123,6 @@ def evaluate_dynamics(model, bake_path, skip_frames: int = 0) -> dict:
     as the runtime runs it (kernels/numpy_dynamics.py): RMSE over the frames after
     ``skip_frames``, per frame (mean over animations), and per animation. {} where the model
     has no dynamics or the bake no held-out animation."""
-    from swishbench.pipeline.learn.dynamics import dynamic_set
-
     test = dynamic_set(bake_path, split=1) if model.dynamics is not None else None
     if test is None:
         return {}
