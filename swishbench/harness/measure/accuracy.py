@@ -143,15 +143,19 @@ def dynamic_accuracy(model, test: dict, placement, dtypes, options) -> dict:
         truth, _ = ref.deform(w, q, model, offsets=offsets[:, f].reshape(a, -1, 3))
         sq[:, f] = np.mean(np.sum((rt.read("positions") - truth) ** 2, axis=-1), axis=-1)
         sq0[:, f] = np.mean(np.sum((ref.deform(w, q, model)[0] - truth) ** 2, axis=-1), axis=-1)
-    per, per0 = sq[:, skip:].mean(axis=1), sq0[:, skip:].mean(axis=1)
+    per, per0 = sq[:, skip:].mean(axis=1), sq0[:, skip:].mean(axis=1)  # per animation, after the cold start
+    return {**_dynamic_figures(per, per0), "frames": int(t), "skip_frames": int(skip), "_sq": per, "_sq0": per0}
+
+
+def _dynamic_figures(per: np.ndarray, per0: np.ndarray) -> dict:
+    """RMSE [mm] of the animations' mean squared errors ``per`` (the column's) and ``per0``
+    (stateless), with 95 % bootstrap intervals over animations for the column and the ratio."""
     rmse = lambda rows: 1e3 * np.sqrt(per[rows].mean())  # noqa: E731
     ratio = lambda rows: np.sqrt(per[rows].mean() / per0[rows].mean())  # noqa: E731
-    every = np.arange(a)
-    return {"animations": int(a), "frames": int(t), "skip_frames": int(skip),
-            "rmse_mm": float(rmse(every)), "rmse_ci_mm": _bootstrap_ci(rmse, a, 2),
+    every = np.arange(len(per))
+    return {"animations": int(len(per)), "rmse_mm": float(rmse(every)), "rmse_ci_mm": _bootstrap_ci(rmse, len(per), 2),
             "stateless_rmse_mm": float(1e3 * np.sqrt(per0.mean())),
-            "ratio": float(ratio(every)), "ratio_ci": _bootstrap_ci(ratio, a, 2),
-            "_sq": per, "_sq0": per0}
+            "ratio": float(ratio(every)), "ratio_ci": _bootstrap_ci(ratio, len(per), 2)}
 
 
 def _combine_dynamic(parts: list[dict]) -> dict | None:
@@ -159,17 +163,8 @@ def _combine_dynamic(parts: list[dict]) -> dict | None:
     dyn = [d for d in parts if d]
     if not dyn:
         return None
-    if len(dyn) == 1:
-        return {k: v for k, v in dyn[0].items() if not k.startswith("_")}
-    per, per0 = np.concatenate([d["_sq"] for d in dyn]), np.concatenate([d["_sq0"] for d in dyn])
-    rmse = lambda rows: 1e3 * np.sqrt(per[rows].mean())  # noqa: E731
-    ratio = lambda rows: np.sqrt(per[rows].mean() / per0[rows].mean())  # noqa: E731
-    every = np.arange(len(per))
-    return {"animations": int(len(per)), "frames": min(d["frames"] for d in dyn),
-            "skip_frames": max(d["skip_frames"] for d in dyn),
-            "rmse_mm": float(rmse(every)), "rmse_ci_mm": _bootstrap_ci(rmse, len(per), 2),
-            "stateless_rmse_mm": float(1e3 * np.sqrt(per0.mean())),
-            "ratio": float(ratio(every)), "ratio_ci": _bootstrap_ci(ratio, len(per), 2)}
+    pooled = _dynamic_figures(np.concatenate([d["_sq"] for d in dyn]), np.concatenate([d["_sq0"] for d in dyn]))
+    return {**pooled, "frames": min(d["frames"] for d in dyn), "skip_frames": max(d["skip_frames"] for d in dyn)}
 
 
 def _bootstrap_ci(stat, n: int, seed: int = 0) -> list[float]:

@@ -98,42 +98,48 @@ def run_protocol(setup: AssetSetup, solver, angles: np.ndarray,
         clock[key] += now - last[0]
         last[0] = now
 
-    if solver.bind_kinematics(setup):  # the solver poses the kinematics on its device
-        last = [time.perf_counter()]
+    def simulate(advance):
+        """begin, each frame's ``advance(frame)`` (what it returns moves the solver a frame),
+        end: the final x and the velocity over the last frame."""
+        last[0] = time.perf_counter()
         solver.begin(x, v)
-        solver.pose_targets(angles)
         lap("state_s")
         for frame in range(frames):
+            step = advance(frame)
             if frame == frames - 1:
                 x_before = solver.positions()
                 lap("state_s")
-            solver.step_blend(*blend_of(frame))
+            step()
             lap("steps_s")
-        x, v = solver.end()
+        x_end, _ = solver.end()
         lap("state_s")
-        return x, (x - x_before) * setup.config.solver.fps
+        return x_end, (x_end - x_before) * setup.config.solver.fps
+
+    last = [0.0]
+    if solver.bind_kinematics(setup):  # the solver poses the kinematics on its device
+        def on_device(frame):
+            if frame == 0:
+                solver.pose_targets(angles)
+            blend, damping = blend_of(frame)
+            return lambda: solver.step_blend(blend, damping)
+
+        return simulate(on_device)
 
     # Otherwise the next frame's kinematics are computed while the solver runs this one (a
     # GPU solver waits on its device with the GIL released).
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="kinematics-ahead") as ahead:
-        upcoming = ahead.submit(kinematics_of, 0)
-        last = [time.perf_counter()]
-        solver.begin(x, v)
-        lap("state_s")
-        for frame in range(frames):
-            kin, damping = upcoming.result()
+        upcoming = [ahead.submit(kinematics_of, 0)]
+
+        def on_host(frame):
+            kin, damping = upcoming[0].result()
             lap("kinematics_wait_s")
             if frame + 1 < frames:
-                upcoming = ahead.submit(kinematics_of, frame + 1)
-            if frame == frames - 1:
-                x_before = solver.positions()
-                lap("state_s")
-            solver.step(kin, damping)
-            lap("steps_s")
-        x, v = solver.end()
-        lap("state_s")
+                upcoming[0] = ahead.submit(kinematics_of, frame + 1)
+            return lambda: solver.step(kin, damping)
+
+        out = simulate(on_host)
     clock["kinematics_s"] += sum(computed)
-    return x, (x - x_before) * setup.config.solver.fps
+    return out
 
 
 def targets(setup: AssetSetup, angles: np.ndarray, x: np.ndarray, v: np.ndarray, fft: str) -> BatchResult:
