@@ -125,7 +125,9 @@ def submit_targets(pool: ThreadPoolExecutor, setup: AssetSetup, angles: np.ndarr
     """The targets of a solved batch as futures of TARGET_CHUNK poses each, in pose order;
     each gives (BatchResult, the task's own seconds)."""
     fft = setup.config.normal_map.fft
-    return [pool.submit(_timed_targets, setup, angles[a:b], x[a:b], v[a:b], fft)
+    # One FFT thread a task: the pool already runs a task per core, and every task asking
+    # pyFFTW for every core oversubscribes the host (16 x 16 threads on a 16-core one).
+    return [pool.submit(_timed_targets, setup, angles[a:b], x[a:b], v[a:b], fft, 1)
             for a, b in batch_ranges(len(angles), TARGET_CHUNK)]
 
 

@@ -207,21 +207,23 @@ def _threads():
         return max(1, min(16, os.cpu_count() or 1))
 
 
-def fft_backend_name(backend: str = "auto") -> str:
+def fft_backend_name(backend: str = "auto", threads: int | None = None) -> str:
     """The FFT library that ``backend`` resolves to, for reports, e.g. 'pyfftw 0.15.1 (8 threads)'."""
     if _resolve_backend(backend) == "numpy":
         return f"numpy.fft {np.__version__} (pocketfft)"
     import pyfftw
-    return f"pyfftw {pyfftw.__version__} ({_threads()} threads)"
+    nt = threads or _threads()
+    return f"pyfftw {pyfftw.__version__} ({nt} thread{'s' if nt > 1 else ''})"
 
 
-def _fft_pair(backend):
+def _fft_pair(backend, threads: int | None = None):
+    """(rfft, irfft) of ``backend``; pyFFTW's run on ``threads`` (default: every core)."""
     if _resolve_backend(backend) == "numpy":
         return np.fft.rfft, np.fft.irfft
     import pyfftw.interfaces.cache
     import pyfftw.interfaces.numpy_fft as pf
     pyfftw.interfaces.cache.enable()
-    nt = _threads()
+    nt = threads or _threads()
     return (lambda a, n, axis: pf.rfft(a, n=n, axis=axis, threads=nt),
             lambda a, n, axis: pf.irfft(a, n=n, axis=axis, threads=nt))
 
@@ -283,7 +285,7 @@ def _check_field(field, name="field"):
     return field
 
 
-def spectral_gradient(field, periodic_u: bool = True, backend: str = "auto"):
+def spectral_gradient(field, periodic_u: bool = True, backend: str = "auto", threads: int | None = None):
     """Spectral (d/du, d/dv) of texel-centre samples over the unit UV square.
 
     field: (H, W) or (B, H, W).  Returns two float64 arrays of the same shape, per unit of u
@@ -291,9 +293,11 @@ def spectral_gradient(field, periodic_u: bool = True, backend: str = "auto"):
     like v: half-sample symmetric (DCT-II style) extension to length 2N, spectral
     derivative, crop.  The mirror forces d/dv -> 0 at the borders; fields with a non-zero
     normal derivative there show Gibbs ringing near the border.  backend: 'auto'|'numpy'|'pyfftw'.
+    threads: pyFFTW's threads per transform (default: every core; 1 where the caller already
+    runs one transform per core, as the bake's target pool does).
     """
     field = _check_field(field)
-    fft = _fft_pair(backend)
+    fft = _fft_pair(backend, threads)
     return _spectral_d(field, -1, periodic_u, fft), _spectral_d(field, -2, False, fft)
 
 
@@ -331,7 +335,7 @@ def _check_scale(scale, name, hw):
 
 
 def tangent_normals(height, scale_u, scale_v, periodic_u: bool = True, backend: str = "auto",
-                    dtype=np.float32):
+                    dtype=np.float32, threads: int | None = None):
     """Tangent-space XY normals of a detail height map.
 
     height: (H, W) or (B, H, W) [m].  scale_u, scale_v: scalars or arrays broadcastable to
@@ -339,13 +343,14 @@ def tangent_normals(height, scale_u, scale_v, periodic_u: bool = True, backend: 
     (float32 by default; float64 allowed for validation): X, Y of
     normalize(-dh/dx, -dh/dy, 1) with dh/dx = (dh/du)/scale_u, dh/dy = (dh/dv)/scale_v.
     Components lie in [-1, 1]; computed overflow-safe so the result is never NaN.
+    threads: pyFFTW's threads per transform (spectral_gradient).
     """
     if np.dtype(dtype) not in (np.float32, np.float64):
         raise SwishbenchError(f"dtype must be float32 or float64, got {dtype!r}")
     height = _check_field(height, "height")
     hw = height.shape[-2:]
     su, sv = _check_scale(scale_u, "scale_u", hw), _check_scale(scale_v, "scale_v", hw)
-    gu, gv = spectral_gradient(height, periodic_u, backend)
+    gu, gv = spectral_gradient(height, periodic_u, backend, threads)
     gx, gy = -gu / su, -gv / sv
     m = np.maximum(np.maximum(np.abs(gx), np.abs(gy)), 1.0)          # scale first: no overflow
     gx, gy, gz = gx / m, gy / m, 1.0 / m

@@ -142,7 +142,8 @@ def run_protocol(setup: AssetSetup, solver, angles: np.ndarray,
     return out
 
 
-def targets(setup: AssetSetup, angles: np.ndarray, x: np.ndarray, v: np.ndarray, fft: str) -> BatchResult:
+def targets(setup: AssetSetup, angles: np.ndarray, x: np.ndarray, v: np.ndarray, fft: str,
+            fft_threads: int | None = None) -> BatchResult:
     proto = setup.config.protocol
     R, t = setup.transforms(angles)
     finite = np.isfinite(x).all(axis=(1, 2)) & np.isfinite(v).all(axis=(1, 2))
@@ -155,7 +156,7 @@ def targets(setup: AssetSetup, angles: np.ndarray, x: np.ndarray, v: np.ndarray,
     flags[penetration > proto.penetration_tolerance] |= FLAG_PENETRATING
     flags[~finite] |= FLAG_NOT_FINITE
     game_pos, offsets = game_offsets(setup, x, R, t)
-    maps = normal_maps(setup, x, game_pos, fft)
+    maps = normal_maps(setup, x, game_pos, fft, fft_threads)
     return BatchResult(
         rotations=angles_to_quats(angles).astype(np.float32),
         positions=x.astype(np.float32),
@@ -187,7 +188,9 @@ def detail_heights(setup: AssetSetup, x: np.ndarray, game_pos: np.ndarray) -> np
     return np.sum((x[:, sim.fine_to_sim] - surface) * n_fine, axis=-1)
 
 
-def normal_maps(setup: AssetSetup, x: np.ndarray, game_pos: np.ndarray, fft: str) -> np.ndarray:
+def normal_maps(setup: AssetSetup, x: np.ndarray, game_pos: np.ndarray, fft: str,
+                fft_threads: int | None = None) -> np.ndarray:
     heights = setup.fine_raster.interpolate(detail_heights(setup, x, game_pos))
     scale_u, scale_v = setup.uv_scale
-    return tangent_normals(heights, scale_u, scale_v, periodic_u=setup.game.periodic_u, backend=fft)
+    return tangent_normals(heights, scale_u, scale_v, periodic_u=setup.game.periodic_u, backend=fft,
+                           threads=fft_threads)
