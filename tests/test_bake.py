@@ -287,3 +287,30 @@ def test_the_file_written_batch_by_batch_is_the_one_assembled_from_the_shards(tm
     with open_bake(incremental) as f:
         assert len(f["poses/split"]) > 16  # more than one chunk of rows
     assert filecmp.cmp(incremental, from_shards, shallow=False)
+
+
+@pytest.mark.parametrize("fft", ["numpy", "pyfftw"])
+def test_targets_do_not_depend_on_how_a_batch_is_split_into_tasks(fft):
+    """The bake's target tasks (job.TARGET_CHUNK poses each, one FFT thread) give the bytes
+    of the whole batch in one call, whatever the split: the chunk size is a speed knob only."""
+    if fft == "pyfftw":
+        pytest.importorskip("pyfftw")
+    from swishbench.pipeline.bake.job import TARGET_CHUNK
+    from swishbench.pipeline.bake.poses import sample_poses
+
+    cfg = tiny_config()
+    setup = AssetSetup.build(cfg, "default_body")
+    rng = np.random.default_rng()
+    batch = 2 * TARGET_CHUNK + 3  # a ragged last task
+    angles = sample_poses(cfg.poses, setup.limits).angles[:batch]
+    assert len(angles) == batch
+    x = setup.sim.rest[None] + rng.normal(0.0, 2e-3, (batch,) + setup.sim.rest.shape)
+    v = rng.normal(0.0, 1e-2, x.shape)
+    whole = targets(setup, angles, x, v, fft)  # every core's FFT threads, one call
+    for chunk in (1, TARGET_CHUNK, batch - 1):
+        parts = [targets(setup, angles[a:a + chunk], x[a:a + chunk], v[a:a + chunk], fft, 1)
+                 for a in range(0, batch, chunk)]
+        for name in ("offsets", "maps", "residual", "penetration", "flags", "positions"):
+            got = np.concatenate([getattr(p, name) for p in parts])
+            np.testing.assert_array_equal(got, getattr(whole, name), err_msg=f"{name}, {chunk} poses a task")
+    assert np.isfinite(whole.maps).all() and np.abs(whole.maps).max() > 1e-3  # not a flat map

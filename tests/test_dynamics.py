@@ -243,7 +243,7 @@ def test_a_dynamic_layout_needs_a_model_with_dynamics_and_the_mesh():
         Layout(3, 1, 3, dynamic=2)
 
 
-@pytest.mark.parametrize("rest", ["numpy:cpu", "warp:cpu"])
+@pytest.mark.parametrize("rest", ["numpy:cpu"] + [f"warp:{d}" for d in DEVICES])  # warp:cuda on the GPU
 @pytest.mark.parametrize("overlap", [False, True])
 def test_a_mixed_placement_runs_the_stage_with_inference_and_overlaps_it(model, rest, overlap):
     """Swish's placement with dynamic players: the stage runs on inference's part (numba

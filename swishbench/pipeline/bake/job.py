@@ -88,9 +88,14 @@ class BakeReport:
         return d
 
 
-# Poses per targets task: small enough to spread a batch over the cores, large enough
-# to amortise numpy's per-call cost. Results do not depend on it (each pose is independent).
-TARGET_CHUNK = 16
+# Poses per targets task: small enough to spread a batch over the cores and to keep a
+# task's normal-map arrays small (~2 MB a pose at production's 352 x 360 texels, float64
+# and complex): at 16 poses (~32 MB an array) they outgrow the caches and reach glibc's
+# mmap threshold, fresh pages faulted in every task (benchmarks/bake_targets.py --chunks compares task
+# sizes; its record is results/bake_targets_*.json); large enough to amortise numpy's
+# per-call cost.
+# Results do not depend on it (each pose is independent; tests/test_bake.py).
+TARGET_CHUNK = 4
 
 
 def target_workers() -> int:
