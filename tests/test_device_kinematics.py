@@ -113,9 +113,10 @@ def test_device_kinematics_follow_a_new_batch_and_refuse_another_assets_rig(devi
         run_protocol(b, solver, _poses(b, 2, 5))
 
 
-def test_device_kinematics_default_only_on_cuda_and_other_solvers_decline():
+@pytest.mark.parametrize("device", DEVICES)  # on the GPU machine warp's CPU device may not compile
+def test_device_kinematics_default_only_on_cuda_and_other_solvers_decline(device):
     from swishbench.backends import get_backend
 
     setup = AssetSetup.build(tiny_config(), "default_body")
-    assert not _solver(setup, "cpu", "float64").bind_kinematics(setup)
+    assert _solver(setup, device, "float64").bind_kinematics(setup) == device.startswith("cuda")
     assert not get_backend("numpy").cloth_solver(setup.model).bind_kinematics(setup)
