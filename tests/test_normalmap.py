@@ -460,3 +460,27 @@ def test_without_pyfftw_auto_falls_back_to_numpy(monkeypatch):
         np.testing.assert_array_equal(a, b)
     with pytest.raises(SwishbenchError, match="pyfftw"):
         spectral_gradient(field, backend="pyfftw")
+
+
+@pytest.mark.parametrize("backend", ["numpy"] + (["pyfftw"] if HAVE_PYFFTW else []))
+@pytest.mark.parametrize("shape", [(1, 1), (2, 3), (7, 4), (3, 33, 20), (2, 64, 64)])
+def test_the_mirrored_derivative_equals_the_explicit_extensions(backend, shape):
+    """The mirrored axes' derivative (DCT-II, sine series, DST-III) is the spectral derivative
+    of the half-sample symmetric extension to length 2N, built and differentiated by rfft."""
+    f = np.random.default_rng().normal(size=shape)
+
+    def extended(f, axis):
+        n = f.shape[axis]
+        g = np.concatenate([f, np.flip(f, axis=axis)], axis=axis)
+        mult = 1j * np.pi * np.arange(n + 1)
+        mult[-1] = 0.0  # the extension's Nyquist mode
+        k = [1] * f.ndim
+        k[axis] = -1
+        d = np.fft.irfft(np.fft.rfft(g, axis=axis) * mult.reshape(k), n=2 * n, axis=axis)
+        return np.take(d, np.arange(n), axis=axis)
+
+    gu, gv = spectral_gradient(f, periodic_u=False, backend=backend)
+    for got, axis in ((gu, -1), (gv, -2)):
+        want = extended(f, axis)
+        scale = max(np.abs(want).max(), 1.0)
+        assert np.abs(got - want).max() <= 1e-12 * scale, (axis, np.abs(got - want).max())

@@ -216,16 +216,24 @@ def fft_backend_name(backend: str = "auto", threads: int | None = None) -> str:
     return f"pyfftw {pyfftw.__version__} ({nt} thread{'s' if nt > 1 else ''})"
 
 
-def _fft_pair(backend, threads: int | None = None):
-    """(rfft, irfft) of ``backend``; pyFFTW's run on ``threads`` (default: every core)."""
+def _transforms(backend, threads: int | None = None):
+    """(rfft, irfft, dct, dst) on ``threads`` (default: every core for pyFFTW, one for numpy):
+    the FFTs of ``backend``; the DCT-II / DST-III always scipy.fft's (pocketfft, BSD), since
+    pyFFTW 0.15's r2r interface returned wrong results from its plan cache for an axis given
+    negatively after another (caught by tests/test_normalmap.py) and pocketfft's were faster
+    on one thread (benchmarks/bake_targets.py)."""
+    import scipy.fft
+
+    nt = 1 if _resolve_backend(backend) == "numpy" else threads or _threads()
+    dct = lambda a, axis: scipy.fft.dct(a, type=2, axis=axis, workers=nt)  # noqa: E731
+    dst = lambda a, axis: scipy.fft.dst(a, type=3, axis=axis, workers=nt)  # noqa: E731
     if _resolve_backend(backend) == "numpy":
-        return np.fft.rfft, np.fft.irfft
+        return np.fft.rfft, np.fft.irfft, dct, dst
     import pyfftw.interfaces.cache
     import pyfftw.interfaces.numpy_fft as pf
     pyfftw.interfaces.cache.enable()
-    nt = threads or _threads()
     return (lambda a, n, axis: pf.rfft(a, n=n, axis=axis, threads=nt),
-            lambda a, n, axis: pf.irfft(a, n=n, axis=axis, threads=nt))
+            lambda a, n, axis: pf.irfft(a, n=n, axis=axis, threads=nt), dct, dst)
 
 
 def fft2(a, backend: str = "auto"):
@@ -258,20 +266,31 @@ def radial_power_spectrum(field, bins: int = 16, backend: str = "auto"):
 
 
 def _spectral_d(f, axis, periodic, fft):
-    """d/dx over a unit interval along axis: periodic (period 1) or half-sample even extension."""
-    rfft, irfft = fft
+    """d/dx over a unit interval along axis: periodic (period 1), or the derivative of the
+    half-sample symmetric extension (period 2) without building it: a DCT-II gives the
+    extension's cosine series, its derivative is a sine series, and a DST-III sums it at the
+    samples. Both keep the highest mode out (no odd partner)."""
+    rfft, irfft, dct, dst = fft
     n = f.shape[axis]
-    if not periodic:
-        f = np.concatenate([f, np.flip(f, axis=axis)], axis=axis)      # period 2 in x, smooth mirror
-    n_ext = f.shape[axis]
-    period = 1.0 if periodic else 2.0
-    mult = 2j * np.pi * np.arange(n_ext // 2 + 1) / period
-    if n_ext % 2 == 0:
-        mult[-1] = 0.0                                                  # Nyquist mode has no odd partner
     shape = [1] * f.ndim
     shape[axis] = -1
-    d = irfft(rfft(f, n=n_ext, axis=axis) * mult.reshape(shape), n=n_ext, axis=axis)
-    return d if periodic else np.take(d, np.arange(n), axis=axis)
+    if periodic:
+        mult = 2j * np.pi * np.arange(n // 2 + 1)
+        if n % 2 == 0:
+            mult[-1] = 0.0                                              # Nyquist mode has no odd partner
+        return irfft(rfft(f, n=n, axis=axis) * mult.reshape(shape), n=n, axis=axis)
+    # f(x_j) = (c_0 + 2 sum_k c_k cos(pi k x_j)) / 2n at x_j = (j + 1/2) / n with c = DCT-II(f),
+    # so f'(x_j) = 2 sum_{k=1}^{n-1} (-pi k c_k) sin(pi k x_j) / 2n = DST-III(s)_j / 2n with
+    # s_{k-1} = -pi k c_k and s_{n-1} = 0 (mode n, the extension's Nyquist).
+    c = dct(f, axis)
+    s = np.empty_like(c)
+    head = [slice(None)] * f.ndim
+    tail = list(head)
+    head[axis], tail[axis] = slice(0, n - 1), slice(1, n)
+    np.multiply(np.asarray(c)[tuple(tail)], (-np.pi * np.arange(1, n)).reshape(shape), out=s[tuple(head)])
+    head[axis] = slice(n - 1, n)
+    s[tuple(head)] = 0.0
+    return dst(s, axis) / (2 * n)
 
 
 def _check_field(field, name="field"):
@@ -290,14 +309,14 @@ def spectral_gradient(field, periodic_u: bool = True, backend: str = "auto", thr
 
     field: (H, W) or (B, H, W).  Returns two float64 arrays of the same shape, per unit of u
     (axis -1) and per unit of v (axis -2).  u is periodic when ``periodic_u``, else treated
-    like v: half-sample symmetric (DCT-II style) extension to length 2N, spectral
-    derivative, crop.  The mirror forces d/dv -> 0 at the borders; fields with a non-zero
+    like v: the spectral derivative of the half-sample symmetric extension to length 2N
+    (through a DCT-II and a DST-III of length N).  The mirror forces d/dv -> 0 at the borders; fields with a non-zero
     normal derivative there show Gibbs ringing near the border.  backend: 'auto'|'numpy'|'pyfftw'.
     threads: pyFFTW's threads per transform (default: every core; 1 where the caller already
     runs one transform per core, as the bake's target pool does).
     """
     field = _check_field(field)
-    fft = _fft_pair(backend, threads)
+    fft = _transforms(backend, threads)
     return _spectral_d(field, -1, periodic_u, fft), _spectral_d(field, -2, False, fft)
 
 
@@ -350,10 +369,28 @@ def tangent_normals(height, scale_u, scale_v, periodic_u: bool = True, backend: 
     height = _check_field(height, "height")
     hw = height.shape[-2:]
     su, sv = _check_scale(scale_u, "scale_u", hw), _check_scale(scale_v, "scale_v", hw)
-    gu, gv = spectral_gradient(height, periodic_u, backend, threads)
-    gx, gy = -gu / su, -gv / sv
-    m = np.maximum(np.maximum(np.abs(gx), np.abs(gy)), 1.0)          # scale first: no overflow
-    gx, gy, gz = gx / m, gy / m, 1.0 / m
-    norm = np.sqrt(gx * gx + gy * gy + gz * gz)
-    out = np.stack([gx / norm, gy / norm], axis=-1)
-    return np.clip(out, -1.0, 1.0).astype(dtype)
+    gx, gy = spectral_gradient(height, periodic_u, backend, threads)
+    # In place on the gradients (fresh arrays): the bake's target tasks spend most of their
+    # time here, and each temporary is a pass over memory. The same operations in the same
+    # order as -gu/su, max(|gx|, |gy|, 1), g/m, sqrt(gx^2 + gy^2 + gz^2), so the same bits.
+    np.divide(gx, su, out=gx)
+    np.negative(gx, out=gx)
+    np.divide(gy, sv, out=gy)
+    np.negative(gy, out=gy)
+    m = np.abs(gx)
+    np.maximum(m, np.abs(gy), out=m)
+    np.maximum(m, 1.0, out=m)                                         # scale first: no overflow
+    np.divide(gx, m, out=gx)
+    np.divide(gy, m, out=gy)
+    np.reciprocal(m, out=m)                                           # gz = 1 / m
+    norm = gx * gx
+    norm += gy * gy
+    np.multiply(m, m, out=m)
+    norm += m
+    np.sqrt(norm, out=norm)
+    out = np.empty(gx.shape + (2,), dtype=dtype)
+    for k, g in enumerate((gx, gy)):
+        np.divide(g, norm, out=g)
+        np.clip(g, -1.0, 1.0, out=g)
+        out[..., k] = g
+    return out
