@@ -33,15 +33,7 @@ from swishbench.pipeline.bake.colliders import signed_distance
 from swishbench.pipeline.bake.job import TARGET_CHUNK, target_workers
 from swishbench.pipeline.bake.poses import sample_poses
 
-
-def timed(fn, reps):
-    fn()
-    out = []
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        fn()
-        out.append(time.perf_counter() - t0)
-    return {"median_ms": float(np.median(out) * 1e3), "best_ms": float(min(out) * 1e3), "reps": reps}
+from bake_kinematics import timed  # benchmarks/ is the script's folder: on sys.path
 
 
 def main() -> None:
