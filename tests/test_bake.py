@@ -14,8 +14,8 @@ from swishbench.pipeline.bake.job import bake_asset
 from swishbench.pipeline.bake.bakefile import open_bake
 from swishbench.pipeline.bake.colliders import signed_distance
 from swishbench.rig import angles_to_quats
-from swishbench.pipeline.bake.simulate import (FLAG_PENETRATING, PROTOCOL_CLOCK, detail_heights, run_protocol,
-                                              targets)
+from swishbench.pipeline.bake.simulate import (FLAG_PENETRATING, PROTOCOL_CLOCK, concat_results, detail_heights,
+                                              run_protocol, targets)
 
 # numba and numpy bakes of the same spec agree per pose to this [m] (see test_solver).
 BAKE_TOL_M = 1e-5
@@ -291,26 +291,34 @@ def test_the_file_written_batch_by_batch_is_the_one_assembled_from_the_shards(tm
 
 @pytest.mark.parametrize("fft", ["numpy", "pyfftw"])
 def test_targets_do_not_depend_on_how_a_batch_is_split_into_tasks(fft):
-    """The bake's target tasks (job.TARGET_CHUNK poses each, one FFT thread) give the bytes
-    of the whole batch in one call, whatever the split: the chunk size is a speed knob only."""
+    """The bake's target tasks (submit_targets: job.TARGET_CHUNK poses each, one FFT thread,
+    on a pool) give the bytes of the whole batch in one call, whatever the split: the chunk
+    size is a speed knob only."""
     if fft == "pyfftw":
         pytest.importorskip("pyfftw")
-    from swishbench.pipeline.bake.job import TARGET_CHUNK
+    from concurrent.futures import ThreadPoolExecutor
+
+    from swishbench.pipeline.bake import job
     from swishbench.pipeline.bake.poses import sample_poses
 
-    cfg = tiny_config()
+    cfg = tiny_config(normal_map={"fft": fft})
     setup = AssetSetup.build(cfg, "default_body")
-    rng = np.random.default_rng()
-    batch = 2 * TARGET_CHUNK + 3  # a ragged last task
+    seed = np.random.SeedSequence().entropy  # fresh states, the seed in any failure
+    rng = np.random.default_rng(seed)
+    batch = 2 * job.TARGET_CHUNK + 3  # a ragged last task
     angles = sample_poses(cfg.poses, setup.limits).angles[:batch]
     assert len(angles) == batch
     x = setup.sim.rest[None] + rng.normal(0.0, 2e-3, (batch,) + setup.sim.rest.shape)
     v = rng.normal(0.0, 1e-2, x.shape)
     whole = targets(setup, angles, x, v, fft)  # every core's FFT threads, one call
-    for chunk in (1, TARGET_CHUNK, batch - 1):
+    with ThreadPoolExecutor(max_workers=3) as pool:
+        pooled, _ = job.gather_targets(job.submit_targets(pool, setup, angles, x, v))
+    splits = {"pool": pooled}
+    for chunk in (1, batch - 1):
         parts = [targets(setup, angles[a:a + chunk], x[a:a + chunk], v[a:a + chunk], fft, 1)
                  for a in range(0, batch, chunk)]
-        for name in ("offsets", "maps", "residual", "penetration", "flags", "positions"):
-            got = np.concatenate([getattr(p, name) for p in parts])
-            np.testing.assert_array_equal(got, getattr(whole, name), err_msg=f"{name}, {chunk} poses a task")
+        splits[f"{chunk} poses a task"] = concat_results(parts)
+    for label, got in splits.items():
+        for name in ("offsets", "maps", "residual", "penetration", "flags", "positions", "rotations"):
+            np.testing.assert_array_equal(getattr(got, name), getattr(whole, name), err_msg=f"{name}, {label}, {seed}")
     assert np.isfinite(whole.maps).all() and np.abs(whole.maps).max() > 1e-3  # not a flat map

@@ -467,7 +467,8 @@ def test_without_pyfftw_auto_falls_back_to_numpy(monkeypatch):
 def test_the_mirrored_derivative_equals_the_explicit_extensions(backend, shape):
     """The mirrored axes' derivative (DCT-II, sine series, DST-III) is the spectral derivative
     of the half-sample symmetric extension to length 2N, built and differentiated by rfft."""
-    f = np.random.default_rng().normal(size=shape)
+    seed = np.random.SeedSequence().entropy  # fresh inputs, the seed in any failure
+    f = np.random.default_rng(seed).normal(size=shape)
 
     def extended(f, axis):
         n = f.shape[axis]
@@ -483,4 +484,45 @@ def test_the_mirrored_derivative_equals_the_explicit_extensions(backend, shape):
     for got, axis in ((gu, -1), (gv, -2)):
         want = extended(f, axis)
         scale = max(np.abs(want).max(), 1.0)
-        assert np.abs(got - want).max() <= 1e-12 * scale, (axis, np.abs(got - want).max())
+        assert np.abs(got - want).max() <= 1e-12 * scale, (seed, axis, np.abs(got - want).max())
+
+
+def _former_tangent_normals(height, su, sv, periodic_u, dtype):
+    """tangent_normals' normalisation as it was written before it went in place."""
+    gu, gv = spectral_gradient(height, periodic_u, "numpy")
+    gx, gy = -gu / su, -gv / sv
+    m = np.maximum(np.maximum(np.abs(gx), np.abs(gy)), 1.0)
+    gx, gy, gz = gx / m, gy / m, 1.0 / m
+    norm = np.sqrt(gx * gx + gy * gy + gz * gz)
+    return np.clip(np.stack([gx / norm, gy / norm], axis=-1), -1.0, 1.0).astype(dtype)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("shape, height_scale", [((24, 20), 1e-3), ((3, 17, 9), 1.0), ((2, 16, 16), 1e6)])
+def test_the_in_place_normalisation_keeps_the_former_bits(dtype, shape, height_scale):
+    """Bit for bit, for scalar and per-texel scales, gentle and overflowing slopes (1e6 m of
+    height: the max-scaling and the clip both matter)."""
+    seed = np.random.SeedSequence().entropy
+    rng = np.random.default_rng(seed)
+    h = rng.normal(size=shape) * height_scale
+    for su, sv in ((0.5, 0.7), (rng.uniform(0.2, 2.0, shape[-2:]), rng.uniform(0.2, 2.0, (shape[-2], 1)))):
+        for periodic_u in (True, False):
+            want = _former_tangent_normals(h, su, sv, periodic_u, dtype)
+            got = tangent_normals(h, su, sv, periodic_u, backend="numpy", dtype=dtype)
+            assert got.dtype == want.dtype and got.shape == want.shape
+            assert np.array_equal(got, want), (seed, periodic_u, np.abs(got.astype(float) - want).max())
+    assert np.abs(want).max() > (0.5 if height_scale >= 1 else 1e-3)  # not flat; steep where meant to be
+
+
+@pytest.mark.skipif(not HAVE_PYFFTW, reason="pyfftw not installed")
+def test_pyfftw_transforms_of_one_shape_along_two_axes_do_not_share_a_plan():
+    """pyFFTW's interface cache keys on hash(axes), and hash(-1) == hash(-2): given negative
+    axes, a square array's rfft along -2 then -1 came back with the first one's plan."""
+    from swishbench.pipeline.bake.normalmap import _transforms, fft2
+
+    rfft, irfft, _, _ = _transforms("pyfftw", 1)
+    a = np.random.default_rng().normal(size=(3, 12, 12))
+    for axis in (-2, -1, -2, 1, 2):
+        np.testing.assert_allclose(rfft(a, 12, axis), np.fft.rfft(a, axis=axis), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(irfft(np.fft.rfft(a, axis=axis), 12, axis), a, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(fft2(a, "pyfftw"), np.fft.fft2(a), rtol=0, atol=1e-11)

@@ -109,7 +109,10 @@ def bake_batch(spec: dict, index: int, lo: int, hi: int, angles: np.ndarray) -> 
 @functools.cache  # per process: probing a backend imports its framework
 def environment(fft: str, backend: str | None = None) -> dict:
     """What a batch's bytes depend on besides the spec (compared between client and workers)."""
-    env = {"swishbench": __version__, "numpy": np.__version__, "fft": fft_backend_name(fft).split(" (")[0]}
+    import scipy
+
+    env = {"swishbench": __version__, "numpy": np.__version__, "scipy": scipy.__version__,  # the maps' DCTs
+           "fft": fft_backend_name(fft).split(" (")[0]}
     if backend is not None:
         from swishbench.backends.registry import probe
 

@@ -30,6 +30,7 @@ from swishbench.pipeline.bake import bakefile
 from swishbench.pipeline.bake.bakefile import bake_path
 from swishbench.pipeline.bake.asset import AssetSetup
 from swishbench.pipeline.bake.poses import PoseSet, sample_poses
+from swishbench.pipeline.bake.normalmap import enable_fft_cache
 from swishbench.rig import angles_to_quats
 from swishbench.pipeline.bake.simulate import (FLAG_NOT_FINITE, FLAG_NOT_SETTLED, FLAG_PENETRATING, BatchResult,
                                           PROTOCOL_CLOCK, concat_results, run_protocol, targets)
@@ -88,12 +89,11 @@ class BakeReport:
         return d
 
 
-# Poses per targets task: small enough to spread a batch over the cores and to keep a
-# task's normal-map arrays small (~2 MB a pose at production's 352 x 360 texels, float64
-# and complex): at 16 poses (~32 MB an array) they outgrow the caches and reach glibc's
-# mmap threshold, fresh pages faulted in every task (benchmarks/bake_targets.py --chunks compares task
-# sizes; its record is results/bake_targets_*.json); large enough to amortise numpy's
-# per-call cost.
+# Poses per targets task: small, so a 256-pose batch is 64 tasks spread over up to 16
+# cores in several rounds and a task's arrays (about 1 MB each a pose at production's
+# 352 x 360 texels) stay in cache; 16 poses a task were no faster on the dev VM
+# (benchmarks/bake_targets.py --chunks; results/bake_targets_*.json); and large enough to
+# amortise numpy's per-call cost.
 # Results do not depend on it (each pose is independent; tests/test_bake.py).
 TARGET_CHUNK = 4
 
@@ -130,6 +130,7 @@ def submit_targets(pool: ThreadPoolExecutor, setup: AssetSetup, angles: np.ndarr
     """The targets of a solved batch as futures of TARGET_CHUNK poses each, in pose order;
     each gives (BatchResult, the task's own seconds)."""
     fft = setup.config.normal_map.fft
+    enable_fft_cache(fft)  # from this long-lived thread, not a pool worker
     # One FFT thread a task: the pool already runs a task per core, and every task asking
     # pyFFTW for every core oversubscribes the host (16 x 16 threads on a 16-core one).
     return [pool.submit(_timed_targets, setup, angles[a:b], x[a:b], v[a:b], fft, 1)

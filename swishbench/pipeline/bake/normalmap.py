@@ -26,7 +26,7 @@ from swishbench.errors import SwishbenchError
 from swishbench.kernels.numpy_mesh import angular_error_deg  # noqa: F401 (re-exported)
 
 __all__ = ["UVRasterizer", "spectral_gradient", "finite_difference_gradient", "tangent_normals",
-           "angular_error_deg", "fft_backend_name", "fft2", "radial_power_spectrum"]
+           "angular_error_deg", "enable_fft_cache", "fft_backend_name", "fft2", "radial_power_spectrum"]
 
 _UV_EPS = 1e-6          # tolerance on uv outside [0, 1]
 _INSIDE_EPS = 1e-12     # barycentric tolerance for "texel centre inside triangle"
@@ -216,12 +216,22 @@ def fft_backend_name(backend: str = "auto", threads: int | None = None) -> str:
     return f"pyfftw {pyfftw.__version__} ({nt} thread{'s' if nt > 1 else ''})"
 
 
+def enable_fft_cache(backend: str = "auto") -> None:
+    """Turn on pyFFTW's plan cache (where ``backend`` is pyFFTW) from this thread. Call it
+    from a thread that outlives the FFTs (the bake's solver thread): the cache's eviction
+    thread ends with the thread that first enabled it, and a pool worker's ends with its pool."""
+    if _resolve_backend(backend) == "pyfftw":
+        import pyfftw.interfaces.cache
+        pyfftw.interfaces.cache.enable()
+
+
 def _transforms(backend, threads: int | None = None):
     """(rfft, irfft, dct, dst) on ``threads`` (default: every core for pyFFTW, one for numpy):
-    the FFTs of ``backend``; the DCT-II / DST-III always scipy.fft's (pocketfft, BSD), since
-    pyFFTW 0.15's r2r interface returned wrong results from its plan cache for an axis given
-    negatively after another (caught by tests/test_normalmap.py) and pocketfft's were faster
-    on one thread (benchmarks/bake_targets.py)."""
+    the FFTs of ``backend``; the DCT-II / DST-III always scipy.fft's (pocketfft, BSD): pyFFTW's
+    scipy interface had no edge there in a check on one thread, and its plan cache keys on
+    ``hash(axes)``, where ``hash(-1) == hash(-2)`` in CPython, so one shape's transforms along
+    axes -1 and -2 shared a plan (wrong results: tests/test_normalmap.py). pyFFTW is given
+    non-negative axes for that reason."""
     import scipy.fft
 
     nt = 1 if _resolve_backend(backend) == "numpy" else threads or _threads()
@@ -229,21 +239,19 @@ def _transforms(backend, threads: int | None = None):
     dst = lambda a, axis: scipy.fft.dst(a, type=3, axis=axis, workers=nt)  # noqa: E731
     if _resolve_backend(backend) == "numpy":
         return np.fft.rfft, np.fft.irfft, dct, dst
-    import pyfftw.interfaces.cache
     import pyfftw.interfaces.numpy_fft as pf
-    pyfftw.interfaces.cache.enable()
-    return (lambda a, n, axis: pf.rfft(a, n=n, axis=axis, threads=nt),
-            lambda a, n, axis: pf.irfft(a, n=n, axis=axis, threads=nt), dct, dst)
+    enable_fft_cache(backend)  # a no-op once on
+    return (lambda a, n, axis: pf.rfft(a, n=n, axis=axis % a.ndim, threads=nt),
+            lambda a, n, axis: pf.irfft(a, n=n, axis=axis % a.ndim, threads=nt), dct, dst)
 
 
 def fft2(a, backend: str = "auto"):
     """2-D FFT over the last two axes with the chosen backend (pyFFTW or numpy.fft)."""
     if _resolve_backend(backend) == "numpy":
         return np.fft.fft2(a)
-    import pyfftw.interfaces.cache
     import pyfftw.interfaces.numpy_fft as pf
-    pyfftw.interfaces.cache.enable()
-    return pf.fft2(a, threads=_threads())
+    enable_fft_cache(backend)
+    return pf.fft2(a, axes=(a.ndim - 2, a.ndim - 1), threads=_threads())  # non-negative: see _transforms
 
 
 def radial_power_spectrum(field, bins: int = 16, backend: str = "auto"):
