@@ -111,6 +111,9 @@ d = np.abs(a['sim/positions'][()].astype(float) - b['sim/positions'][()]).max(ax
 fa, fb = a['sim/flags'][()], b['sim/flags'][()]
 print('head vs base warp bake, per-pose max |dx| [m]: max', d.max(), 'median', np.median(d),
       '| flagged', int((fa != 0).sum()), 'vs', int((fb != 0).sum()), '| poses', len(d))
+for k in ('normals/maps', 'game/offsets'):
+    x, y = a[k][()].astype(float), b[k][()].astype(float)
+    print(k, 'values differing:', int((x != y).sum()), 'of', x.size, '| max |d|', float(np.abs(x - y).max()))
 " > "$out/bakeab_compare.txt" 2>&1
   cat "$out/bakeab_compare.txt"
 fi
