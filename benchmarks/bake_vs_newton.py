@@ -12,8 +12,9 @@ listed in the JSON ("differences"). Writes results/bake_vs_newton_<host>_<device
     python benchmarks/bake_vs_newton.py [--device cuda] [--worlds 256] [--frames 140] [--sides swishbench,newton,numba]
 
 Sides: ``swishbench`` (the warp solver's recorded frame on device-resident state, the
-like-for-like figure; also ``swishbench_frame``, the same solver through ``frame()`` with the
-host copies of x and v that the bake makes every frame), ``swishbench_f32`` (the same solver's
+like-for-like figure; also ``swishbench_frame``, the same solver through ``frame()`` with
+host copies of x and v every frame, as the bake ran before its state stayed on the device;
+``--frame-side off`` leaves it out), ``swishbench_f32`` (the same solver's
 kernels in float32, device-resident: the figure at Newton's precision), ``newton`` (SolverXPBD, float32),
 ``numba`` (CPU only: the numba solver on one thread and on all of numba's threads).
 """
@@ -68,6 +69,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                     help="same: swishbench's compliances (Newton's Jacobi XPBD diverges); stable: raised to its bound")
     ap.add_argument("--newton-graph", choices=("on", "off"), default="on",
                     help="off: Newton's frame runs eagerly (Python launches) instead of as a captured graph")
+    ap.add_argument("--frame-side", choices=("on", "off"), default="on",
+                    help="off: no swishbench_frame beside swishbench (the bake curve's large sizes)")
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
     cuda = args.device.startswith("cuda")
@@ -513,8 +516,9 @@ class NewtonXPBD(Side):
 def make_sides(names, setup, kin, args) -> list[Side]:
     sides = []
     if "swishbench" in names:
-        sides += [SwishbenchWarp(setup, kin, args.device, resident=True),
-                  SwishbenchWarp(setup, kin, args.device, resident=False)]
+        sides.append(SwishbenchWarp(setup, kin, args.device, resident=True))
+        if args.frame_side == "on":
+            sides.append(SwishbenchWarp(setup, kin, args.device, resident=False))
     if "swishbench_f32" in names:
         sides.append(SwishbenchWarp(setup, kin, args.device, resident=True, precision="float32"))
     if "newton" in names:
@@ -591,8 +595,8 @@ def differences(setup: AssetSetup, rows: list[dict], kin: list) -> list[str]:
         "launches its rigid-contact kernels (shape-shape collision is off: no rigid contacts)",
         "kinematics: computed on the host before the clock for both sides, converted to each side's layout "
         "(float64 / float32) before the clock, uploaded every frame inside the clock by both",
-        "host copies: 'swishbench' and 'newton' keep x, v on the device; 'swishbench_frame' is swishbench's "
-        "frame() API as the bake calls it, copying x and v to and from the host every frame",
+        "host copies: 'swishbench' and 'newton' keep x, v on the device, as the bake does; 'swishbench_frame' is "
+        "swishbench's frame() API, copying x and v to and from the host every frame",
     ]
     if len(m.capsule_radii):
         out.append(f"capsules: Newton's are rigid at their rest length (posed from the skinned end points' "

@@ -154,7 +154,7 @@ if has bakecurve; then
   # names it: its warm-up is ~75 s a size).
   for w in ${BAKECURVE_WORLDS:-1 4 16 64 256 1024 4096 8192}; do
     timeout "${BAKECURVE_TIMEOUT:-120}" python benchmarks/bake_vs_newton.py --device cuda --worlds "$w" \
-      --frames "${BAKECURVE_FRAMES:-40}" --sides "${BAKECURVE_SIDES:-swishbench,swishbench_f32}" \
+      --frames "${BAKECURVE_FRAMES:-40}" --sides "${BAKECURVE_SIDES:-swishbench,swishbench_f32}" --frame-side off \
       --out "$out/bake_curve_$w.json" > "$out/bake_curve_$w.txt" 2>&1
     echo "== $w worlds"; grep -E "pose\*vertex\*substep/s \(" "$out/bake_curve_$w.txt" | cut -c1-160
   done
