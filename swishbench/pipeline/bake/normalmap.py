@@ -207,13 +207,12 @@ def _threads():
         return max(1, min(16, os.cpu_count() or 1))
 
 
-def fft_backend_name(backend: str = "auto", threads: int | None = None) -> str:
+def fft_backend_name(backend: str = "auto") -> str:
     """The FFT library that ``backend`` resolves to, for reports, e.g. 'pyfftw 0.15.1 (8 threads)'."""
     if _resolve_backend(backend) == "numpy":
         return f"numpy.fft {np.__version__} (pocketfft)"
     import pyfftw
-    nt = threads or _threads()
-    return f"pyfftw {pyfftw.__version__} ({nt} thread{'s' if nt > 1 else ''})"
+    return f"pyfftw {pyfftw.__version__} ({_threads()} threads)"
 
 
 def enable_fft_cache(backend: str = "auto") -> None:
@@ -234,10 +233,11 @@ def _transforms(backend, threads: int | None = None):
     non-negative axes for that reason."""
     import scipy.fft
 
-    nt = 1 if _resolve_backend(backend) == "numpy" else threads or _threads()
+    on_numpy = _resolve_backend(backend) == "numpy"
+    nt = 1 if on_numpy else threads or _threads()
     dct = lambda a, axis: scipy.fft.dct(a, type=2, axis=axis, workers=nt)  # noqa: E731
     dst = lambda a, axis: scipy.fft.dst(a, type=3, axis=axis, workers=nt)  # noqa: E731
-    if _resolve_backend(backend) == "numpy":
+    if on_numpy:
         return np.fft.rfft, np.fft.irfft, dct, dst
     import pyfftw.interfaces.numpy_fft as pf
     enable_fft_cache(backend)  # a no-op once on
