@@ -218,6 +218,38 @@ def test_compiled_push_out_is_numpy_bit_for_bit(asset):
         assert inside_box.any()
 
 
+@pytest.mark.parametrize("asset", ["default_body", "default_backplate", "default_flak"])
+def test_compiled_signed_distance_is_numpy_bit_for_bit(asset):
+    """The targets' signed distance (numba where installed) is numpy's, bit for bit: sim
+    vertices skinned to random poses and scattered 2 cm, inside and outside capsules and boxes."""
+    pytest.importorskip("numba")
+    from swishbench.pipeline.bake.colliders import signed_distance_numpy
+    from swishbench.pipeline.bake.poses import sample_poses
+    from swishbench.rig import skin
+
+    cfg = tiny_config(bake={"assets": [asset]})
+    setup = AssetSetup.build(cfg, asset)
+    angles = sample_poses(cfg.poses, setup.limits).angles[:5]
+    R, t = setup.transforms(angles)
+    posed = setup.collider_rig.pose(R, t)
+    rng = np.random.default_rng()
+    points = skin(setup.sim.rest, setup.sim_weights, R, t) + rng.normal(0.0, 0.02, (len(angles), len(setup.sim.rest), 3))
+    want = signed_distance_numpy(points, setup.colliders, posed)
+    got = signed_distance(points, setup.colliders, posed)
+    assert (want < 0).mean() > 0.05 and (want > 0).mean() > 0.05, "the case must have points on both sides"
+    np.testing.assert_array_equal(got, want)
+    if len(setup.colliders.box_half):  # the boxes decide some points' distance
+        import dataclasses
+
+        from swishbench.pipeline.bake.colliders import PosedColliders
+
+        rest = dataclasses.replace(setup.colliders, box_centers=setup.colliders.box_centers[:0],
+                                   box_half=setup.colliders.box_half[:0])
+        caps_only = signed_distance_numpy(points, rest, PosedColliders(posed.capsules, posed.box_centers[:, :0],
+                                                                       posed.box_rot[:, :0]))
+        assert (caps_only != want).mean() > 0.01
+
+
 # A float32 bake's rounding, amplified by contacts over the protocol's frames: 8.6 um seen
 # on the tiny asset (Warp CPU); the bound is 0.1 mm per pose.
 FLOAT32_BAKE_TOL_M = 1e-4
@@ -322,3 +354,40 @@ def test_targets_do_not_depend_on_how_a_batch_is_split_into_tasks(fft):
         for name in ("offsets", "maps", "residual", "penetration", "flags", "positions", "rotations"):
             np.testing.assert_array_equal(getattr(got, name), getattr(whole, name), err_msg=f"{name}, {label}, {seed}")
     assert np.isfinite(whole.maps).all() and np.abs(whole.maps).max() > 1e-3  # not a flat map
+
+
+def test_the_solver_loads_on_its_own_thread_during_setup_and_its_error_reaches_the_bake(tmp_path, monkeypatch):
+    """The local executor starts the backend's prepare_cloth_solver before the asset's setup, on
+    another thread; a failure there is the bake's error; a cached bake does not load a solver."""
+    import threading
+
+    from swishbench.backends.numba_backend import NumbaBackend
+    from swishbench.pipeline.bake import job as bake_job
+
+    seen, entered = [], threading.Event()
+    build = AssetSetup.build.__func__
+
+    def recording_build(cls, cfg, asset):  # the setup records whether the load had begun
+        seen.append(("setup", threading.current_thread().name, entered.wait(timeout=5)))
+        return build(cls, cfg, asset)
+
+    def prepare(self, device="cpu", precision="float64"):
+        entered.set()
+        seen.append(("prepare", threading.current_thread().name, device, precision))
+        raise SwishbenchError("no such device (prepare_cloth_solver)")
+
+    monkeypatch.setattr(bake_job.AssetSetup, "build", classmethod(recording_build))
+    monkeypatch.setattr(NumbaBackend, "prepare_cloth_solver", prepare)
+    cfg = tiny_config()
+    with pytest.raises(SwishbenchError, match=r"no such device \(prepare_cloth_solver\)"):
+        bake_asset(cfg, "default_body", tmp_path)
+    prepared = [s for s in seen if s[0] == "prepare"]
+    assert len(prepared) == 1 and prepared[0][1].startswith("solver-load") and prepared[0][2:] == ("cpu", "float64")
+    setup = [s for s in seen if s[0] == "setup"]
+    assert setup == [("setup", threading.current_thread().name, True)]  # the load began before the setup
+
+    monkeypatch.undo()
+    bake_asset(cfg, "default_body", tmp_path, force=True)
+    monkeypatch.setattr(NumbaBackend, "prepare_cloth_solver", prepare)
+    seen.clear()
+    assert bake_asset(cfg, "default_body", tmp_path).cached and not seen  # cached: nothing loaded

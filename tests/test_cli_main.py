@@ -30,3 +30,24 @@ def test_usage_errors_are_a_message_and_exit_2_not_a_traceback(monkeypatch, caps
     err = capsys.readouterr().err
     assert e.value.code == 2
     assert says in err and "Traceback" not in err, err
+
+
+@pytest.mark.parametrize("command", ["run", "sweep"])
+def test_a_json_record_that_cannot_be_validated_stops_the_command_before_it_measures(monkeypatch, capsys, tmp_path,
+                                                                                     command):
+    import sys
+
+    from swishbench.harness import session
+
+    def measured(*_a, **_k):
+        raise AssertionError("measured although its --json record could not have been written")
+
+    monkeypatch.setitem(sys.modules, "jsonschema", None)  # import jsonschema raises ImportError
+    monkeypatch.setattr(session, "prepare", measured)
+    out = tmp_path / "r.json"
+    monkeypatch.setattr("sys.argv", ["swishbench", command, "default_scene.toml", "--json", str(out)])
+    with pytest.raises(SystemExit) as e:
+        cli.main()
+    err = " ".join(capsys.readouterr().err.split())  # the console wraps long lines
+    assert e.value.code != 0 and not out.exists()
+    assert f"--json {out}" in err and "jsonschema" in err and "Traceback" not in err, err

@@ -497,11 +497,20 @@ def _former_tangent_normals(height, su, sv, periodic_u, dtype):
     return np.clip(np.stack([gx / norm, gy / norm], axis=-1), -1.0, 1.0).astype(dtype)
 
 
+@pytest.mark.parametrize("path", ["numpy", "numba"])
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
 @pytest.mark.parametrize("shape, height_scale", [((24, 20), 1e-3), ((3, 17, 9), 1.0), ((2, 16, 16), 1e6)])
-def test_the_in_place_normalisation_keeps_the_former_bits(dtype, shape, height_scale):
+def test_the_normalisation_keeps_the_former_bits(dtype, shape, height_scale, path, monkeypatch):
     """Bit for bit, for scalar and per-texel scales, gentle and overflowing slopes (1e6 m of
-    height: the max-scaling and the clip both matter)."""
+    height: the max-scaling and the clip both matter), on the in-place numpy path and the
+    compiled one (kernels/numba_normalmap.py)."""
+    from swishbench.pipeline.bake import normalmap
+
+    if path == "numba":
+        pytest.importorskip("numba")
+        assert normalmap._compiled_tail() is not None
+    else:
+        monkeypatch.setattr(normalmap._compiled_tail, "module", None, raising=False)
     seed = np.random.SeedSequence().entropy
     rng = np.random.default_rng(seed)
     h = rng.normal(size=shape) * height_scale

@@ -696,6 +696,11 @@ class Backend(ABC):
         """A solver for ``model`` (a :class:`swishbench.pipeline.bake.cloth.ClothModel`)."""
         raise CapabilityError(f"backend '{self.name}' has no stage 'cloth_step'")
 
+    def prepare_cloth_solver(self, device: str = "cpu", precision: str = "float64") -> None:
+        """Load what :meth:`cloth_solver` needs that is not the model's (the framework's runtime,
+        its kernels), so that a bake can do it on another thread while it builds the asset.
+        Called at most once before :meth:`cloth_solver`; optional. Default: nothing."""
+
     def runtime(self, model, device: str = "cpu", dtype: str | None = None, players: int = 1, drama: float = 1.0,
                 decay: float = 0.0, options: Mapping[str, Any] | None = None, layout: Layout | None = None) -> Runtime:
         """A :class:`Runtime` of ``model`` (a :class:`swishbench.pipeline.learn.model.SwishModel`)

@@ -1083,3 +1083,16 @@ class WarpBackend(Backend):
         self.require("cloth_step", device)
         return WarpClothSolver(model, device, precision=precision)
 
+    def prepare_cloth_solver(self, device="cpu", precision="float64"):
+        # warp's initialisation (on CUDA, its context) and the solver module's load: the part of
+        # the solver's load that does not need the model.
+        self.require("cloth_step", device)
+        wp = _warp()
+        if precision == "float32":
+            from swishbench.kernels import warp_xpbd_float32
+
+            kx = warp_xpbd_float32.load()
+        else:
+            from swishbench.kernels import warp_xpbd as kx
+        _load(wp, kx.integrate_pin.module, wp.get_device(device))
+

@@ -44,6 +44,18 @@ def accepted_default() -> Path:
     return accepted_regressions_path(presets_dir().parent)
 
 
+def check_json_output(path: Path | None) -> None:
+    """Before a long measurement: the ``--json`` record can be validated and written (its
+    validator is installed), so the run does not end, measured, without its record."""
+    if path is None:
+        return
+    try:
+        import jsonschema  # noqa: F401  (validate() needs it)
+    except ImportError:
+        raise ConfigError(f"--json {path}: the record is validated with jsonschema, which is not installed "
+                          "(pip install 'jsonschema>=4.18')") from None
+
+
 def write_json(path: Path, data: dict, schema: dict) -> None:
     """Validate ``data`` against ``schema``, then write it atomically (a temporary file renamed)."""
     from swishbench.harness.records.schema import validate

@@ -10,7 +10,7 @@ import typer
 
 from swishbench.cli.console import console, out, progress_bar
 from swishbench.cli.history import record_result
-from swishbench.cli.options import parse_players, scene_columns, write_json, write_text
+from swishbench.cli.options import check_json_output, parse_players, scene_columns, write_json, write_text
 from swishbench.thread_env import apply_thread_env
 
 COLUMNS_HELP = "comma-separated column labels of the scene's [[backends]] tables (default: all)"
@@ -34,6 +34,7 @@ def run(
 ) -> None:
     """Run a scene on every selected backend and print Swish's tables side by side, with accuracy."""
     thread_env = apply_thread_env()
+    check_json_output(json_path)
     from swishbench.harness import session
     from swishbench.harness.report.run_report import markdown, terminal
     from swishbench.harness.scene.spec import load_scene

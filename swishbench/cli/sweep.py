@@ -10,7 +10,7 @@ import typer
 
 from swishbench.cli.console import console, out, progress_bar
 from swishbench.cli.history import record_result
-from swishbench.cli.options import scene_columns, write_json, write_text
+from swishbench.cli.options import check_json_output, scene_columns, write_json, write_text
 from swishbench.cli.run import COLUMNS_HELP
 from swishbench.errors import ConfigError
 from swishbench.thread_env import apply_thread_env
@@ -38,6 +38,7 @@ def sweep(
 ) -> None:
     """Measure the speed/accuracy trade over the sweep's points; Pareto fronts and budget answers."""
     thread_env = apply_thread_env()
+    check_json_output(json_path)
     from swishbench.harness import session
     from swishbench.harness import sweep as sweep_mod
     from swishbench.harness.records.schema import SWEEP_SCHEMA

@@ -196,3 +196,34 @@ def push_out(points, radii, box_half, capsules, box_centers, box_rot, thickness)
         for k in range(box_half.shape[0]):
             _collide_box(x, before, free, box_centers[b, k], box_rot[b, k], box_centers[b, k], box_rot[b, k],
                          box_half[k], thickness, 0.0)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def signed_distance(points, radii, box_half, capsules, box_centers, box_rot, out):
+    """``colliders.signed_distance`` compiled: out (B, N) = the signed distance of points
+    (B, N, 3) to the union of the posed capsules (B, Cc, 2, 3) and boxes (centres (B, Cb, 3),
+    rotations (B, Cb, 3, 3), columns the box's axes) [m]; the same operations in numpy's order,
+    so its bits. Serial and ``nogil``: the bake's target tasks call it from their pool, where
+    numpy's per-collider passes over the points held the GIL."""
+    for b in range(points.shape[0]):
+        for n in range(points.shape[1]):
+            px, py, pz = points[b, n, 0], points[b, n, 1], points[b, n, 2]
+            best = np.inf
+            for c in range(radii.shape[0]):
+                ax, ay, az = capsules[b, c, 0, 0], capsules[b, c, 0, 1], capsules[b, c, 0, 2]
+                abx, aby, abz = capsules[b, c, 1, 0] - ax, capsules[b, c, 1, 1] - ay, capsules[b, c, 1, 2] - az
+                num = ((px - ax) * abx + (py - ay) * aby) + (pz - az) * abz
+                den = max((abx * abx + aby * aby) + abz * abz, 1e-30)
+                s = min(max(num / den, 0.0), 1.0)
+                qx, qy, qz = px - (ax + s * abx), py - (ay + s * aby), pz - (az + s * abz)
+                best = min(best, np.sqrt((qx * qx + qy * qy) + qz * qz) - radii[c])
+            for k in range(box_half.shape[0]):
+                dx, dy, dz = px - box_centers[b, k, 0], py - box_centers[b, k, 1], pz - box_centers[b, k, 2]
+                R = box_rot[b, k]
+                q0 = abs((R[0, 0] * dx + R[1, 0] * dy) + R[2, 0] * dz) - box_half[k, 0]
+                q1 = abs((R[0, 1] * dx + R[1, 1] * dy) + R[2, 1] * dz) - box_half[k, 1]
+                q2 = abs((R[0, 2] * dx + R[1, 2] * dy) + R[2, 2] * dz) - box_half[k, 2]
+                o0, o1, o2 = max(q0, 0.0), max(q1, 0.0), max(q2, 0.0)
+                outside = np.sqrt((o0 * o0 + o1 * o1) + o2 * o2)
+                best = min(best, outside + min(max(max(q0, q1), q2), 0.0))
+            out[b, n] = best

@@ -98,8 +98,40 @@ def nearest_rotations(blended: np.ndarray) -> np.ndarray:
     return u @ vt
 
 
+def _compiled():
+    """kernels.numba_xpbd where numba is installed (imported on first use), else None."""
+    if not hasattr(_compiled, "module"):
+        try:
+            from swishbench.kernels import numba_xpbd
+        except ImportError:
+            numba_xpbd = None
+        _compiled.module = numba_xpbd
+    return _compiled.module
+
+
+def _kernel_args(points: np.ndarray, rest: RestColliders, posed: PosedColliders) -> tuple:
+    """The compiled kernels' collider arguments: float64, C-contiguous, boxes as (B, Cb, ...)."""
+    b = len(points)
+    return (np.asarray(rest.radii, np.float64), np.asarray(rest.box_half, np.float64).reshape(-1, 3),
+            np.ascontiguousarray(posed.capsules, np.float64),
+            np.ascontiguousarray(posed.box_centers, np.float64).reshape(b, -1, 3),
+            np.ascontiguousarray(posed.box_rot, np.float64).reshape(b, -1, 3, 3))
+
+
 def signed_distance(points: np.ndarray, rest: RestColliders, posed: PosedColliders) -> np.ndarray:
-    """Signed distance (B, N) of points (B, N, 3) to the union of the posed colliders [m]."""
+    """Signed distance (B, N) of points (B, N, 3) to the union of the posed colliders [m].
+
+    Compiled (``numba_xpbd.signed_distance``, the same bits) where numba is installed, else numpy."""
+    compiled = _compiled()
+    if compiled is not None and points.dtype == np.float64:
+        out = np.empty(points.shape[:2])
+        compiled.signed_distance(np.ascontiguousarray(points), *_kernel_args(points, rest, posed), out)
+        return out
+    return signed_distance_numpy(points, rest, posed)
+
+
+def signed_distance_numpy(points: np.ndarray, rest: RestColliders, posed: PosedColliders) -> np.ndarray:
+    """:func:`signed_distance` in numpy (without numba, and the reference its kernel is tested against)."""
     best = np.full(points.shape[:2], np.inf)
     for c in range(len(rest.radii)):
         a = posed.capsules[:, c, 0][:, None, :]
@@ -120,15 +152,9 @@ def push_out(points: np.ndarray, rest: RestColliders, posed: PosedColliders, thi
     """Move points (B, N, 3) in place to at least ``thickness`` off every posed collider.
 
     Compiled (``numba_xpbd.push_out``, the same bits) where numba is installed, else numpy."""
-    try:
-        from swishbench.kernels import numba_xpbd
-    except ImportError:
-        numba_xpbd = None
-    if numba_xpbd is not None and points.dtype == np.float64:
-        numba_xpbd.push_out(points, np.asarray(rest.radii, np.float64), np.asarray(rest.box_half, np.float64).reshape(-1, 3),
-                            np.ascontiguousarray(posed.capsules, np.float64),
-                            np.ascontiguousarray(posed.box_centers, np.float64).reshape(len(points), -1, 3),
-                            np.ascontiguousarray(posed.box_rot, np.float64).reshape(len(points), -1, 3, 3), float(thickness))
+    compiled = _compiled()
+    if compiled is not None and points.dtype == np.float64:
+        compiled.push_out(points, *_kernel_args(points, rest, posed), float(thickness))
         return
     push_out_numpy(points, rest, posed, thickness)
 

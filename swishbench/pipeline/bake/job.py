@@ -18,6 +18,7 @@ import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -341,8 +342,10 @@ class BakeJob:
 
 
 def prepare_job(cfg: Config, asset: str, out_dir: Path, resume: bool = False, force: bool = False,
-                progress: Progress | None = None, executor: str = "local") -> BakeJob | BakeReport:
-    """The job of baking ``asset``, or the report of its complete file when it is cached."""
+                progress: Progress | None = None, executor: str = "local",
+                before_setup: Callable[[], None] | None = None) -> BakeJob | BakeReport:
+    """The job of baking ``asset``, or the report of its complete file when it is cached
+    (``before_setup`` is called once the asset is known to need baking, before its setup)."""
     backend, device = cfg.bake.backend, cfg.bake.device
     asset_hash, identity_json = asset_identity(cfg, asset)
     out_dir = Path(out_dir)
@@ -357,6 +360,8 @@ def prepare_job(cfg: Config, asset: str, out_dir: Path, resume: bool = False, fo
         raise SwishbenchError(f"{final}: exists from another configuration; use --force to bake it again")
     if force and parts.exists():
         shutil.rmtree(parts)
+    if before_setup is not None:
+        before_setup()
 
     setup = AssetSetup.build(cfg, asset)
     poses = sample_poses(cfg.poses, setup.limits)
@@ -379,20 +384,33 @@ class LocalExecutor:
     name = "local"
     concurrent_assets = False  # one asset after the other: each asset's wall time is its own
 
+    def __init__(self):
+        self._solver_loaded = None  # the future of the backend's prepare_cloth_solver, once started
+
     def __enter__(self):
         return self
 
     def __exit__(self, *exc):
         return False
 
+    def prepare_solver(self, cfg: Config) -> None:
+        """Start loading the solver's framework and kernels (once) on a thread of its own, so
+        that it overlaps the asset's setup (warp on CUDA: the context and the solver module)."""
+        if self._solver_loaded is None:
+            loader = ThreadPoolExecutor(max_workers=1, thread_name_prefix="solver-load")
+            self._solver_loaded = loader.submit(get_backend(cfg.bake.backend).prepare_cloth_solver,
+                                                cfg.bake.device, cfg.bake.precision)
+            loader.shutdown(wait=False)  # its one task runs on; the thread ends with it
+
     def bake(self, jobs: list[BakeJob]) -> None:
         for job in jobs:
             self._bake_job(job)
 
-    @staticmethod
-    def _bake_job(job: BakeJob) -> None:
+    def _bake_job(self, job: BakeJob) -> None:
         setup, angles = job.setup, job.poses.angles
         t_load = time.perf_counter()
+        if self._solver_loaded is not None:
+            self._solver_loaded.result()  # its error (e.g. no such device) is raised here
         solver = build_solver(setup, job.cfg.bake.backend, job.cfg.bake.device, job.cfg.bake.precision)
         job.timing["load_s"] = time.perf_counter() - t_load
         # While the solver simulates batch i+1, the targets of batch i (offsets, normal maps,
@@ -445,11 +463,13 @@ def bake_assets(cfg: Config, assets: list[str], out_dir: Path, backend: str | No
         cfg = cfg.model_copy(update={"bake": cfg.bake.model_copy(update={"backend": backend})})
     executor = executor or LocalExecutor()
     groups = [list(assets)] if executor.concurrent_assets else [[a] for a in assets]
+    prepare_solver = getattr(executor, "prepare_solver", None)  # an executor that solves in this process
     reports = {}
     for group in groups:
         jobs = []
         for asset in group:
-            item = prepare_job(cfg, asset, out_dir, resume, force, progress, executor.name)
+            item = prepare_job(cfg, asset, out_dir, resume, force, progress, executor.name,
+                               partial(prepare_solver, cfg) if prepare_solver else None)
             if isinstance(item, BakeReport):
                 reports[asset] = item
                 continue

@@ -361,6 +361,17 @@ def _check_scale(scale, name, hw):
     return s
 
 
+def _compiled_tail():
+    """kernels.numba_normalmap where numba is installed (imported on first use), else None."""
+    if not hasattr(_compiled_tail, "module"):
+        try:
+            from swishbench.kernels import numba_normalmap
+        except ImportError:
+            numba_normalmap = None
+        _compiled_tail.module = numba_normalmap
+    return _compiled_tail.module
+
+
 def tangent_normals(height, scale_u, scale_v, periodic_u: bool = True, backend: str = "auto",
                     dtype=np.float32, threads: int | None = None):
     """Tangent-space XY normals of a detail height map.
@@ -378,6 +389,13 @@ def tangent_normals(height, scale_u, scale_v, periodic_u: bool = True, backend: 
     hw = height.shape[-2:]
     su, sv = _check_scale(scale_u, "scale_u", hw), _check_scale(scale_v, "scale_v", hw)
     gx, gy = spectral_gradient(height, periodic_u, backend, threads)
+    compiled = _compiled_tail()
+    if compiled is not None:
+        texels = hw[0] * hw[1]
+        out = np.empty(gx.shape + (2,), dtype=dtype)
+        compiled.tangent_tail(gx.reshape(-1, texels), gy.reshape(-1, texels), np.ascontiguousarray(su).ravel(),
+                              np.ascontiguousarray(sv).ravel(), out.reshape(-1, 2 * texels))
+        return out
     # In place on the gradients (fresh arrays): the bake's target tasks spend most of their
     # time here, and each temporary is a pass over memory. The same operations in the same
     # order as -gu/su, max(|gx|, |gy|, 1), g/m, sqrt(gx^2 + gy^2 + gz^2), so the same bits.
