@@ -9,7 +9,8 @@ runs it; ``--fft-threads-auto`` adds the former every-core FFT at the largest co
 the pool's scaling on this host says whether the targets are bound by the cores, the GIL
 or memory; then, at the largest count, task sizes against the bake's (``--chunks``), in
 interleaved rounds (a paired design: each round's ratio is within one stretch of the host's
-state). States are the rest pose plus 1 mm noise (the work does not depend on the values).
+state); and, where numba is installed, the compiled steps (normalisation, signed distance)
+against numpy's, a task on one thread and the pool at the most workers, interleaved too. States are the rest pose plus 1 mm noise (the work does not depend on the values).
 
     python benchmarks/bake_targets.py --config production.toml --out results/bake_targets_<machine>.json
 """
@@ -17,6 +18,7 @@ state). States are the rest pose plus 1 mm noise (the work does not depend on th
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import time
@@ -27,13 +29,51 @@ import numpy as np
 
 from swishbench.config import load_config
 from swishbench.machine import machine_info
-from swishbench.pipeline.bake import simulate
+from swishbench.pipeline.bake import colliders, normalmap, simulate
 from swishbench.pipeline.bake.asset import AssetSetup
 from swishbench.pipeline.bake.colliders import signed_distance
 from swishbench.pipeline.bake.job import TARGET_CHUNK, target_workers
 from swishbench.pipeline.bake.poses import sample_poses
 
 from bake_kinematics import timed  # benchmarks/ is the script's folder: on sys.path
+
+
+@contextlib.contextmanager
+def numpy_only(on: bool):
+    """The targets' numpy steps instead of their compiled kernels while ``on``."""
+    saved = normalmap._compiled_tail(), colliders._compiled()
+    if on:
+        normalmap._compiled_tail.module = colliders._compiled.module = None
+    try:
+        yield
+    finally:
+        normalmap._compiled_tail.module, colliders._compiled.module = saved
+
+
+def table(record: dict) -> str:
+    """The record as the bake guide's Markdown table (generated, tested): one task's parts on
+    one thread, the pool's throughput at each worker count, the task sizes compared."""
+    m = record["machine"]
+    cpu = m.get("cpu_id", {})
+    lines = [f"{record['config']}, {record['chunk']} poses a task, on {m.get('cpu', '?')} (family {cpu.get('family')} "
+             f"model {cpu.get('model')}), {record['cores']} cores, commit {m['git']['commit'][:7]}:", "",
+             "| part | ms a task (median) |", "|---|---:|"]
+    lines += [f"| {name} | {r['median_ms']:.1f} |" for name, r in record["task_parts"].items()]
+    lines += ["", "| workers | FFT threads a task | poses/s |", "|---:|---|---:|"]
+    lines += [f"| {r['workers']} | {r['fft_threads']} | {r['poses_per_s']:.0f} |" for r in record["pool"]]
+    base = record["chunks_poses_per_s"].get(str(record["chunk"]))
+    for k, rates in record["chunks_poses_per_s"].items():
+        if base and k != str(record["chunk"]):
+            ratio = np.array(rates) / np.array(base)
+            lines += ["", f"{k} poses a task against {record['chunk']}: throughput ratio {np.median(ratio):.2f} "
+                      f"[{ratio.min():.2f}, {ratio.max():.2f}] over {len(ratio)} interleaved rounds."]
+    for key, what in (("task", "a task on one thread"), ("pool", f"the pool of {record['pool'][-1]['workers']} workers")):
+        pair = record.get("compiled_vs_numpy", {}).get(key)
+        if pair:
+            ratio = np.array(pair["compiled_s"]) / np.array(pair["numpy_s"])
+            lines += ["", f"Compiled normalisation and signed distance against numpy's, {what}: time ratio "
+                      f"{np.median(ratio):.2f} [{ratio.min():.2f}, {ratio.max():.2f}] over {len(ratio)} interleaved rounds."]
+    return "\n".join(lines)
 
 
 def main() -> None:
@@ -105,9 +145,38 @@ def main() -> None:
             ratio = np.array(chunks[k]) / np.array(chunks[c])
             print(f"[bake_targets] {most} workers, {k} poses a task against {c}: throughput ratio median "
                   f"{np.median(ratio):.3f} [{ratio.min():.3f}, {ratio.max():.3f}] over {args.rounds} rounds")
+    # The compiled steps (normalisation, signed distance) against numpy's, in one process:
+    # a task on one thread and the pool at the most workers, interleaved rounds (paired).
+    compiled = {"task": [], "pool": []}
+    if colliders._compiled() is not None and normalmap._compiled_tail() is not None:
+        with ThreadPoolExecutor(max_workers=most) as pool:
+            def task_s():
+                t0 = time.perf_counter()
+                simulate.targets(setup, a, xc, vc, fft, 1)
+                return time.perf_counter() - t0
+
+            def pool_s():
+                t0 = time.perf_counter()
+                list(pool.map(lambda lo: simulate.targets(setup, angles[lo:lo + c], x[lo:lo + c], v[lo:lo + c], fft, 1),
+                              range(0, len(angles), c)))
+                return time.perf_counter() - t0
+            for i in range(args.rounds):
+                for numpy_steps in ((False, True) if i % 2 == 0 else (True, False)):
+                    with numpy_only(numpy_steps):
+                        t, p = task_s(), pool_s()
+                    compiled["task"].append((numpy_steps, t))
+                    compiled["pool"].append((numpy_steps, p))
+        for key in compiled:
+            comp = np.array([t for n, t in compiled[key] if not n])
+            nump = np.array([t for n, t in compiled[key] if n])
+            ratio = comp / nump
+            compiled[key] = {"compiled_s": comp.tolist(), "numpy_s": nump.tolist()}
+            print(f"[bake_targets] compiled steps against numpy's, {key}: time ratio median {np.median(ratio):.3f} "
+                  f"[{ratio.min():.3f}, {ratio.max():.3f}] over {args.rounds} rounds")
     record = {"benchmark": "bake_targets", "config": args.config, "fft": fft, "chunk": c, "poses": len(angles),
               "cores": os.cpu_count(), "task_parts": parts, "pool": runs,
-              "chunks_poses_per_s": {str(k): r for k, r in chunks.items()}, "machine": machine_info()}
+              "chunks_poses_per_s": {str(k): r for k, r in chunks.items()}, "compiled_vs_numpy": compiled,
+              "machine": machine_info()}
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps(record, indent=1))

@@ -105,3 +105,13 @@ def test_the_learning_guide_model_study_is_its_record():
 
     record = _record("model_study_quick_dev-zen5-2core.json")
     assert _generated("docs/guide/learning.md", "model-study") == model_study.table(record).strip()
+
+
+def test_the_bake_guide_target_tasks_are_their_record():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import bake_targets
+
+    record = _record("bake_targets_dev-zen5-2core.json")
+    assert _generated("docs/guide/bake.md", "bake-targets") == bake_targets.table(record).strip(), (
+        "docs/guide/bake.md's bake-targets block differs from results/bake_targets_dev-zen5-2core.json: "
+        "regenerate it with benchmarks/bake_targets.py's table()")
