@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from swishbench import kernels
 from swishbench.config import load_config
 from swishbench.machine import machine_info
 from swishbench.pipeline.bake import asset as asset_module
@@ -50,15 +51,11 @@ def main() -> None:
     n_sub = cfg.solver.substeps
     frame = (0.5 * np.arange(n_sub + 1) / n_sub)[:, None, None, None] * angles[None]  # mid-transition
 
-    compiled = asset_module._compiled_kinematics()
+    compiled = kernels.compiled("numba_kinematics")
     runs = {}
-    saved = asset_module._compiled_kinematics.module
-    try:
-        asset_module._compiled_kinematics.module = None  # the numpy path, on its thread pool
+    with kernels.numpy_paths("numba_kinematics"):  # the numpy path, on its thread pool
         runs["numpy_pool"] = timed(lambda: setup.kinematics(frame), args.reps)
         want = setup.kinematics(frame)
-    finally:
-        asset_module._compiled_kinematics.module = saved
     if compiled is not None:
         runs["numba"] = timed(lambda: setup.kinematics(frame), args.reps)
         got = setup.kinematics(frame)

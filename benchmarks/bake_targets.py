@@ -9,8 +9,10 @@ runs it; ``--fft-threads-auto`` adds the former every-core FFT at the largest co
 the pool's scaling on this host says whether the targets are bound by the cores, the GIL
 or memory; then, at the largest count, task sizes against the bake's (``--chunks``), in
 interleaved rounds (a paired design: each round's ratio is within one stretch of the host's
-state); and, where numba is installed, the compiled steps (normalisation, signed distance)
-against numpy's, a task on one thread and the pool at the most workers, interleaved too. States are the rest pose plus 1 mm noise (the work does not depend on the values).
+state); and, where numba is installed, the compiled steps (normalisation with the float16
+cast, signed distance) against numpy's, a task on one thread and the pool at the most
+workers, interleaved too. States are the rest pose plus 1 mm noise (the work does not
+depend on the values).
 
     python benchmarks/bake_targets.py --config production.toml --out results/bake_targets_<machine>.json
 """
@@ -18,7 +20,6 @@ against numpy's, a task on one thread and the pool at the most workers, interlea
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import os
 import time
@@ -29,7 +30,8 @@ import numpy as np
 
 from swishbench.config import load_config
 from swishbench.machine import machine_info
-from swishbench.pipeline.bake import colliders, normalmap, simulate
+from swishbench import kernels
+from swishbench.pipeline.bake import simulate
 from swishbench.pipeline.bake.asset import AssetSetup
 from swishbench.pipeline.bake.colliders import signed_distance
 from swishbench.pipeline.bake.job import TARGET_CHUNK, target_workers
@@ -38,16 +40,7 @@ from swishbench.pipeline.bake.poses import sample_poses
 from bake_kinematics import timed  # benchmarks/ is the script's folder: on sys.path
 
 
-@contextlib.contextmanager
-def numpy_only(on: bool):
-    """The targets' numpy steps instead of their compiled kernels while ``on``."""
-    saved = normalmap._compiled_tail(), colliders._compiled()
-    if on:
-        normalmap._compiled_tail.module = colliders._compiled.module = None
-    try:
-        yield
-    finally:
-        normalmap._compiled_tail.module, colliders._compiled.module = saved
+COMPILED_STEPS = ("numba_xpbd", "numba_normalmap")  # the signed distance, the normalisation
 
 
 def table(record: dict) -> str:
@@ -56,7 +49,8 @@ def table(record: dict) -> str:
     m = record["machine"]
     cpu = m.get("cpu_id", {})
     lines = [f"{record['config']}, {record['chunk']} poses a task, on {m.get('cpu', '?')} (family {cpu.get('family')} "
-             f"model {cpu.get('model')}), {record['cores']} cores, commit {m['git']['commit'][:7]}:", "",
+             f"model {cpu.get('model')}), {record['cores']} cores, commit {m['git']['commit'][:7]}"
+             f"{' (with uncommitted changes)' if m['git'].get('dirty') else ''}:", "",
              "| part | ms a task (median) |", "|---|---:|"]
     lines += [f"| {name} | {r['median_ms']:.1f} |" for name, r in record["task_parts"].items()]
     lines += ["", "| workers | FFT threads a task | poses/s |", "|---:|---|---:|"]
@@ -67,11 +61,12 @@ def table(record: dict) -> str:
             ratio = np.array(rates) / np.array(base)
             lines += ["", f"{k} poses a task against {record['chunk']}: throughput ratio {np.median(ratio):.2f} "
                       f"[{ratio.min():.2f}, {ratio.max():.2f}] over {len(ratio)} interleaved rounds."]
-    for key, what in (("task", "a task on one thread"), ("pool", f"the pool of {record['pool'][-1]['workers']} workers")):
+    workers = max((r["workers"] for r in record["pool"]), default="?")
+    for key, what in (("task", "a task on one thread"), ("pool", f"the pool of {workers} workers")):
         pair = record.get("compiled_vs_numpy", {}).get(key)
         if pair:
             ratio = np.array(pair["compiled_s"]) / np.array(pair["numpy_s"])
-            lines += ["", f"Compiled normalisation and signed distance against numpy's, {what}: time ratio "
+            lines += ["", f"Compiled normalisation (with the float16 cast) and signed distance against numpy's, {what}: time ratio "
                       f"{np.median(ratio):.2f} [{ratio.min():.2f}, {ratio.max():.2f}] over {len(ratio)} interleaved rounds."]
     return "\n".join(lines)
 
@@ -147,8 +142,8 @@ def main() -> None:
                   f"{np.median(ratio):.3f} [{ratio.min():.3f}, {ratio.max():.3f}] over {args.rounds} rounds")
     # The compiled steps (normalisation, signed distance) against numpy's, in one process:
     # a task on one thread and the pool at the most workers, interleaved rounds (paired).
-    compiled = {"task": [], "pool": []}
-    if colliders._compiled() is not None and normalmap._compiled_tail() is not None:
+    compiled, pairs = {}, {"task": [], "pool": []}
+    if kernels.compiled("numba_xpbd") is not None and kernels.compiled("numba_normalmap") is not None:
         with ThreadPoolExecutor(max_workers=most) as pool:
             def task_s():
                 t0 = time.perf_counter()
@@ -162,13 +157,13 @@ def main() -> None:
                 return time.perf_counter() - t0
             for i in range(args.rounds):
                 for numpy_steps in ((False, True) if i % 2 == 0 else (True, False)):
-                    with numpy_only(numpy_steps):
+                    with kernels.numpy_paths(*(COMPILED_STEPS if numpy_steps else ())):
                         t, p = task_s(), pool_s()
-                    compiled["task"].append((numpy_steps, t))
-                    compiled["pool"].append((numpy_steps, p))
-        for key in compiled:
-            comp = np.array([t for n, t in compiled[key] if not n])
-            nump = np.array([t for n, t in compiled[key] if n])
+                    pairs["task"].append((numpy_steps, t))
+                    pairs["pool"].append((numpy_steps, p))
+        for key in pairs:
+            comp = np.array([t for n, t in pairs[key] if not n])
+            nump = np.array([t for n, t in pairs[key] if n])
             ratio = comp / nump
             compiled[key] = {"compiled_s": comp.tolist(), "numpy_s": nump.tolist()}
             print(f"[bake_targets] compiled steps against numpy's, {key}: time ratio median {np.median(ratio):.3f} "

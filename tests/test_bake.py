@@ -190,22 +190,29 @@ def test_a_protocol_kept_on_the_solver_writes_the_per_frame_bits(backend):
     assert np.abs(v).max() > 0 and np.isfinite(x).all()
 
 
+def _scattered_sim_vertices(asset, n_poses, seed=None):
+    """(config, setup, posed colliders, points): every sim vertex of ``asset`` skinned to
+    ``n_poses`` sampled poses, then scattered 2 cm (inside and outside the colliders)."""
+    from swishbench.pipeline.bake.poses import sample_poses
+    from swishbench.rig import skin
+
+    cfg = tiny_config(bake={"assets": [asset]})
+    setup = AssetSetup.build(cfg, asset)
+    angles = sample_poses(cfg.poses, setup.limits).angles[:n_poses]
+    R, t = setup.transforms(angles)
+    rng = np.random.default_rng(seed)
+    points = skin(setup.sim.rest, setup.sim_weights, R, t) + rng.normal(0.0, 0.02, (len(angles), len(setup.sim.rest), 3))
+    return cfg, setup, setup.collider_rig.pose(R, t), points
+
+
 @pytest.mark.parametrize("asset", ["default_body", "default_backplate", "default_flak"])
 def test_compiled_push_out_is_numpy_bit_for_bit(asset):
     """The kinematics' push-out (numba where installed) moves points exactly as numpy does:
     every sim vertex skinned to random poses, many inside capsules and boxes."""
     pytest.importorskip("numba")
     from swishbench.pipeline.bake.colliders import push_out, push_out_numpy
-    from swishbench.pipeline.bake.poses import sample_poses
-    from swishbench.rig import skin
 
-    cfg = tiny_config(bake={"assets": [asset]})
-    setup = AssetSetup.build(cfg, asset)
-    angles = sample_poses(cfg.poses, setup.limits).angles[:7]
-    R, t = setup.transforms(angles)
-    posed = setup.collider_rig.pose(R, t)
-    rng = np.random.default_rng(3)
-    points = skin(setup.sim.rest, setup.sim_weights, R, t) + rng.normal(0.0, 0.02, (len(angles), len(setup.sim.rest), 3))
+    cfg, setup, posed, points = _scattered_sim_vertices(asset, 7, seed=3)
     want, got = points.copy(), np.full_like(points, np.nan)
     got[...] = points
     push_out_numpy(want, setup.colliders, posed, cfg.solver.thickness)
@@ -223,21 +230,18 @@ def test_compiled_signed_distance_is_numpy_bit_for_bit(asset):
     """The targets' signed distance (numba where installed) is numpy's, bit for bit: sim
     vertices skinned to random poses and scattered 2 cm, inside and outside capsules and boxes."""
     pytest.importorskip("numba")
+    from swishbench import kernels
     from swishbench.pipeline.bake.colliders import signed_distance_numpy
-    from swishbench.pipeline.bake.poses import sample_poses
-    from swishbench.rig import skin
 
-    cfg = tiny_config(bake={"assets": [asset]})
-    setup = AssetSetup.build(cfg, asset)
-    angles = sample_poses(cfg.poses, setup.limits).angles[:5]
-    R, t = setup.transforms(angles)
-    posed = setup.collider_rig.pose(R, t)
-    rng = np.random.default_rng()
-    points = skin(setup.sim.rest, setup.sim_weights, R, t) + rng.normal(0.0, 0.02, (len(angles), len(setup.sim.rest), 3))
+    assert kernels.compiled("numba_xpbd") is not None  # else this compares numpy with numpy
+    seed = np.random.SeedSequence().entropy
+    _, setup, posed, points = _scattered_sim_vertices(asset, 5, seed)
+    points[1, 7] = np.nan  # a NaN point stays NaN, as np.minimum keeps it
     want = signed_distance_numpy(points, setup.colliders, posed)
     got = signed_distance(points, setup.colliders, posed)
     assert (want < 0).mean() > 0.05 and (want > 0).mean() > 0.05, "the case must have points on both sides"
-    np.testing.assert_array_equal(got, want)
+    assert np.isnan(want[1, 7]) and np.isnan(want).sum() == 1
+    np.testing.assert_array_equal(got, want, err_msg=f"seed {seed}")
     if len(setup.colliders.box_half):  # the boxes decide some points' distance
         import dataclasses
 
@@ -371,7 +375,7 @@ def test_the_solver_loads_on_its_own_thread_during_setup_and_its_error_reaches_t
         seen.append(("setup", threading.current_thread().name, entered.wait(timeout=5)))
         return build(cls, cfg, asset)
 
-    def prepare(self, device="cpu", precision="float64"):
+    def prepare(self, device, precision):
         entered.set()
         seen.append(("prepare", threading.current_thread().name, device, precision))
         raise SwishbenchError("no such device (prepare_cloth_solver)")
@@ -388,6 +392,6 @@ def test_the_solver_loads_on_its_own_thread_during_setup_and_its_error_reaches_t
 
     monkeypatch.undo()
     bake_asset(cfg, "default_body", tmp_path, force=True)
-    monkeypatch.setattr(NumbaBackend, "prepare_cloth_solver", prepare)
-    seen.clear()
-    assert bake_asset(cfg, "default_body", tmp_path).cached and not seen  # cached: nothing loaded
+    executor = bake_job.LocalExecutor()
+    assert bake_asset(cfg, "default_body", tmp_path, executor=executor).cached
+    assert executor._solver_loaded == {}  # a complete file: no load started

@@ -32,22 +32,24 @@ def test_usage_errors_are_a_message_and_exit_2_not_a_traceback(monkeypatch, caps
     assert says in err and "Traceback" not in err, err
 
 
-@pytest.mark.parametrize("command", ["run", "sweep"])
-def test_a_json_record_that_cannot_be_validated_stops_the_command_before_it_measures(monkeypatch, capsys, tmp_path,
-                                                                                     command):
+@pytest.mark.parametrize("command, target, says", [
+    (["run", "default_scene.toml"], "swishbench.harness.session.prepare", "--json {out}"),
+    (["sweep", "default_scene.toml"], "swishbench.harness.session.prepare", "--json {out}"),
+    (["learning-curve", "quick.toml"], "swishbench.harness.learning.curve.learning_curve", "learning-curve"),
+])
+def test_a_record_that_cannot_be_validated_stops_the_command_before_it_measures(monkeypatch, capsys, tmp_path,
+                                                                                command, target, says):
     import sys
 
-    from swishbench.harness import session
-
     def measured(*_a, **_k):
-        raise AssertionError("measured although its --json record could not have been written")
+        raise AssertionError("measured although its record could not have been validated")
 
     monkeypatch.setitem(sys.modules, "jsonschema", None)  # import jsonschema raises ImportError
-    monkeypatch.setattr(session, "prepare", measured)
+    monkeypatch.setattr(target, measured)
     out = tmp_path / "r.json"
-    monkeypatch.setattr("sys.argv", ["swishbench", command, "default_scene.toml", "--json", str(out)])
+    monkeypatch.setattr("sys.argv", ["swishbench", *command, "--json", str(out)])
     with pytest.raises(SystemExit) as e:
         cli.main()
     err = " ".join(capsys.readouterr().err.split())  # the console wraps long lines
     assert e.value.code != 0 and not out.exists()
-    assert f"--json {out}" in err and "jsonschema" in err and "Traceback" not in err, err
+    assert says.format(out=out) in err and "jsonschema, which is not installed" in err and "Traceback" not in err, err

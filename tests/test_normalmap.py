@@ -494,23 +494,25 @@ def _former_tangent_normals(height, su, sv, periodic_u, dtype):
     m = np.maximum(np.maximum(np.abs(gx), np.abs(gy)), 1.0)
     gx, gy, gz = gx / m, gy / m, 1.0 / m
     norm = np.sqrt(gx * gx + gy * gy + gz * gz)
-    return np.clip(np.stack([gx / norm, gy / norm], axis=-1), -1.0, 1.0).astype(dtype)
+    clipped = np.clip(np.stack([gx / norm, gy / norm], axis=-1), -1.0, 1.0)
+    # float16: the bake rounded its float32 maps to float16 (BatchResult.maps)
+    return clipped.astype(np.float32).astype(np.float16) if dtype == np.float16 else clipped.astype(dtype)
 
 
 @pytest.mark.parametrize("path", ["numpy", "numba"])
-@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("dtype", [np.float16, np.float32, np.float64])
 @pytest.mark.parametrize("shape, height_scale", [((24, 20), 1e-3), ((3, 17, 9), 1.0), ((2, 16, 16), 1e6)])
 def test_the_normalisation_keeps_the_former_bits(dtype, shape, height_scale, path, monkeypatch):
     """Bit for bit, for scalar and per-texel scales, gentle and overflowing slopes (1e6 m of
     height: the max-scaling and the clip both matter), on the in-place numpy path and the
     compiled one (kernels/numba_normalmap.py)."""
-    from swishbench.pipeline.bake import normalmap
+    from swishbench import kernels
 
     if path == "numba":
         pytest.importorskip("numba")
-        assert normalmap._compiled_tail() is not None
+        assert kernels.compiled("numba_normalmap") is not None
     else:
-        monkeypatch.setattr(normalmap._compiled_tail, "module", None, raising=False)
+        monkeypatch.setitem(kernels._loaded, "numba_normalmap", None)
     seed = np.random.SeedSequence().entropy
     rng = np.random.default_rng(seed)
     h = rng.normal(size=shape) * height_scale
@@ -535,3 +537,25 @@ def test_pyfftw_transforms_of_one_shape_along_two_axes_do_not_share_a_plan():
         np.testing.assert_allclose(rfft(a, 12, axis), np.fft.rfft(a, axis=axis), rtol=0, atol=1e-12)
         np.testing.assert_allclose(irfft(np.fft.rfft(a, axis=axis), 12, axis), a, rtol=0, atol=1e-12)
     np.testing.assert_allclose(fft2(a, "pyfftw"), np.fft.fft2(a), rtol=0, atol=1e-11)
+
+
+def test_the_compiled_float16_cast_is_numpys_for_every_kind_of_value():
+    """kernels/numba_normalmap.half_bits against numpy's float32 -> float16 cast, bit for bit:
+    random bit patterns over all of float32 (NaN payloads, infinities, overflow, subnormal halves,
+    zeros of both signs), values in [-1, 1] and near zero, and every float32 of 16 chosen low
+    halves (the ties and sticky bits of both roundings) under each of the 65536 high halves."""
+    numba_normalmap = pytest.importorskip("swishbench.kernels.numba_normalmap")
+    rng = np.random.default_rng()
+    high = np.arange(2 ** 16, dtype=np.uint32) << np.uint32(16)
+    low = np.array([0, 1, 0x7FF, 0x800, 0xFFF, 0x1000, 0x1001, 0x1FFF, 0x2000, 0x3000, 0x5000, 0x7FFF,
+                    0x8000, 0x9000, 0xF000, 0xFFFF], dtype=np.uint32)
+    cases = [rng.integers(0, 2 ** 32, 1_000_000, dtype=np.uint64).astype(np.uint32).view(np.float32),
+             rng.uniform(-1.0, 1.0, 200_000).astype(np.float32),
+             (rng.uniform(-1.0, 1.0, 200_000) * 1e-4).astype(np.float32),
+             (high[:, None] | low[None, :]).ravel().view(np.float32)]
+    for values in cases:
+        got = np.full(values.size, 0xFFFF, dtype=np.uint16)  # poisoned: a NaN's bits
+        numba_normalmap.half_bits(values, got)
+        with np.errstate(all="ignore"):
+            want = values.astype(np.float16).view(np.uint16)
+        assert np.array_equal(got, want), (values[got != want][:5], got[got != want][:5], want[got != want][:5])

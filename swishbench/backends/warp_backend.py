@@ -13,6 +13,7 @@ GEMMs (option ``tiles``: ``wp.tile_matmul`` over blocks of players).
 from __future__ import annotations
 
 import importlib
+import threading
 import time
 import warnings
 
@@ -38,16 +39,21 @@ GRAPH_UPLOAD_SLOTS = 32
 UPLOADED = ("rotations", "weights", "index")  # host -> device every frame: poses, and transfers between placements
 
 
+_WARP_INIT = threading.Lock()  # a bake loads its solver on a thread beside the main one
+
+
 def _warp():
-    """Import and initialise warp quietly (once)."""
+    """Import and initialise warp quietly (once, whichever thread asks first)."""
     import warp as wp
 
     if not getattr(_warp, "ready", False):
-        wp.config.quiet = True  # Warp < 1.10
-        if hasattr(wp, "LOG_WARNING"):
-            wp.config.log_level = max(wp.config.log_level, wp.LOG_WARNING)
-        wp.init()
-        _warp.ready = True
+        with _WARP_INIT:
+            if not getattr(_warp, "ready", False):
+                wp.config.quiet = True  # Warp < 1.10
+                if hasattr(wp, "LOG_WARNING"):
+                    wp.config.log_level = max(wp.config.log_level, wp.LOG_WARNING)
+                wp.init()
+                _warp.ready = True
     return wp
 
 

@@ -9,6 +9,7 @@ from typing import Optional
 import typer
 
 from swishbench.cli.console import out, progress_bar
+from swishbench.cli.options import check_validator
 
 
 def learning_curve(
@@ -42,6 +43,7 @@ def learning_curve(
     from swishbench.harness.report.learning_curve_report import curve_plot, curve_table, summary_lines
     from swishbench.harness.learning.curve import learning_curve as run_curve
 
+    check_validator("learning-curve")  # its result is validated, --json or not
     try:
         size_list = [int(s) for s in sizes.split(",") if s.strip()]
     except ValueError:

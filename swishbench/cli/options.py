@@ -44,16 +44,20 @@ def accepted_default() -> Path:
     return accepted_regressions_path(presets_dir().parent)
 
 
-def check_json_output(path: Path | None) -> None:
-    """Before a long measurement: the ``--json`` record can be validated and written (its
-    validator is installed), so the run does not end, measured, without its record."""
-    if path is None:
-        return
+def check_validator(record: str) -> None:
+    """Before a long measurement: the validator of ``record`` (jsonschema) is installed, so a
+    command does not end, measured, without its record for want of it."""
     try:
         import jsonschema  # noqa: F401  (validate() needs it)
     except ImportError:
-        raise ConfigError(f"--json {path}: the record is validated with jsonschema, which is not installed "
+        raise ConfigError(f"{record}: the record is validated with jsonschema, which is not installed "
                           "(pip install 'jsonschema>=4.18')") from None
+
+
+def check_json_output(path: Path | None) -> None:
+    """:func:`check_validator` for a ``--json`` record, when one is asked for."""
+    if path is not None:
+        check_validator(f"--json {path}")
 
 
 def write_json(path: Path, data: dict, schema: dict) -> None:

@@ -198,6 +198,12 @@ def push_out(points, radii, box_half, capsules, box_centers, box_rot, thickness)
                          box_half[k], thickness, 0.0)
 
 
+@njit(cache=True, inline="always")
+def _nan_min(a, b):
+    """np.minimum's scalar: NaN if either is (Python's min keeps ``a`` against a NaN ``b``)."""
+    return b if b < a or b != b else a
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def signed_distance(points, radii, box_half, capsules, box_centers, box_rot, out):
     """``colliders.signed_distance`` compiled: out (B, N) = the signed distance of points
@@ -216,7 +222,7 @@ def signed_distance(points, radii, box_half, capsules, box_centers, box_rot, out
                 den = max((abx * abx + aby * aby) + abz * abz, 1e-30)
                 s = min(max(num / den, 0.0), 1.0)
                 qx, qy, qz = px - (ax + s * abx), py - (ay + s * aby), pz - (az + s * abz)
-                best = min(best, np.sqrt((qx * qx + qy * qy) + qz * qz) - radii[c])
+                best = _nan_min(best, np.sqrt((qx * qx + qy * qy) + qz * qz) - radii[c])
             for k in range(box_half.shape[0]):
                 dx, dy, dz = px - box_centers[b, k, 0], py - box_centers[b, k, 1], pz - box_centers[b, k, 2]
                 R = box_rot[b, k]
@@ -225,5 +231,5 @@ def signed_distance(points, radii, box_half, capsules, box_centers, box_rot, out
                 q2 = abs((R[0, 2] * dx + R[1, 2] * dy) + R[2, 2] * dz) - box_half[k, 2]
                 o0, o1, o2 = max(q0, 0.0), max(q1, 0.0), max(q2, 0.0)
                 outside = np.sqrt((o0 * o0 + o1 * o1) + o2 * o2)
-                best = min(best, outside + min(max(max(q0, q1), q2), 0.0))
+                best = _nan_min(best, outside + min(max(max(q0, q1), q2), 0.0))
             out[b, n] = best

@@ -9,6 +9,7 @@ from functools import cached_property, partial
 
 import numpy as np
 
+from swishbench import kernels
 from swishbench.config import Config, resolve_asset
 from swishbench.pipeline.bake.cloth import ClothModel, build_cloth_model
 from swishbench.pipeline.bake.colliders import ColliderRig, PosedColliders, RestColliders, nearest_rotations, push_out
@@ -17,17 +18,6 @@ from swishbench.pipeline.bake.normalmap import UVRasterizer
 from swishbench.rig import JointLimits, Skeleton, angles_to_quats, skin, skin_weights
 
 KINEMATICS_CHUNK = 256  # poses per kinematics task
-
-
-def _compiled_kinematics():
-    """kernels.numba_kinematics where numba is installed (imported on first use), else None."""
-    if not hasattr(_compiled_kinematics, "module"):
-        try:
-            from swishbench.kernels import numba_kinematics
-        except ImportError:
-            numba_kinematics = None
-        _compiled_kinematics.module = numba_kinematics
-    return _compiled_kinematics.module
 
 
 def _pool() -> ThreadPoolExecutor:
@@ -95,7 +85,7 @@ class AssetSetup:
         """
         lead = angles.shape[:2]
         flat = angles.reshape(-1, *angles.shape[2:])
-        compiled = _compiled_kinematics()
+        compiled = kernels.compiled("numba_kinematics")
         one = self._kinematics_flat if compiled is None else partial(self._kinematics_compiled, compiled)
         chunks = [flat[i:i + KINEMATICS_CHUNK] for i in range(0, len(flat), KINEMATICS_CHUNK)]
         parts = list(_pool().map(one, chunks)) if len(chunks) > 1 else [one(flat)]

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from swishbench import kernels
 from swishbench.config import Body, Equipment
 from swishbench.rig import Skeleton, blend_transforms, skin_weights
 
@@ -98,36 +99,31 @@ def nearest_rotations(blended: np.ndarray) -> np.ndarray:
     return u @ vt
 
 
-def _compiled():
-    """kernels.numba_xpbd where numba is installed (imported on first use), else None."""
-    if not hasattr(_compiled, "module"):
-        try:
-            from swishbench.kernels import numba_xpbd
-        except ImportError:
-            numba_xpbd = None
-        _compiled.module = numba_xpbd
-    return _compiled.module
-
-
 def _kernel_args(points: np.ndarray, rest: RestColliders, posed: PosedColliders) -> tuple:
     """The compiled kernels' collider arguments: float64, C-contiguous, boxes as (B, Cb, ...)."""
     b = len(points)
     return (np.asarray(rest.radii, np.float64), np.asarray(rest.box_half, np.float64).reshape(-1, 3),
             np.ascontiguousarray(posed.capsules, np.float64),
-            np.ascontiguousarray(posed.box_centers, np.float64).reshape(b, -1, 3),
-            np.ascontiguousarray(posed.box_rot, np.float64).reshape(b, -1, 3, 3))
+            np.ascontiguousarray(posed.box_centers, np.float64).reshape(b, len(rest.box_half), 3),
+            np.ascontiguousarray(posed.box_rot, np.float64).reshape(b, len(rest.box_half), 3, 3))
 
 
 def signed_distance(points: np.ndarray, rest: RestColliders, posed: PosedColliders) -> np.ndarray:
     """Signed distance (B, N) of points (B, N, 3) to the union of the posed colliders [m].
 
     Compiled (``numba_xpbd.signed_distance``, the same bits) where numba is installed, else numpy."""
-    compiled = _compiled()
+    compiled = kernels.compiled("numba_xpbd")
     if compiled is not None and points.dtype == np.float64:
         out = np.empty(points.shape[:2])
         compiled.signed_distance(np.ascontiguousarray(points), *_kernel_args(points, rest, posed), out)
         return out
     return signed_distance_numpy(points, rest, posed)
+
+
+def _dot3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Sum of a * b over the last axis (3), added left to right: the compiled kernels' order on
+    every platform (np.sum and einsum leave theirs to the build)."""
+    return (a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1]) + a[..., 2] * b[..., 2]
 
 
 def signed_distance_numpy(points: np.ndarray, rest: RestColliders, posed: PosedColliders) -> np.ndarray:
@@ -136,15 +132,17 @@ def signed_distance_numpy(points: np.ndarray, rest: RestColliders, posed: PosedC
     for c in range(len(rest.radii)):
         a = posed.capsules[:, c, 0][:, None, :]
         ab = (posed.capsules[:, c, 1] - posed.capsules[:, c, 0])[:, None, :]
-        s = np.clip(np.sum((points - a) * ab, -1) / np.maximum(np.sum(ab * ab, -1), 1e-30), 0.0, 1.0)
-        d = np.linalg.norm(points - (a + s[..., None] * ab), axis=-1) - rest.radii[c]
-        best = np.minimum(best, d)
+        s = np.clip(_dot3(points - a, ab) / np.maximum(_dot3(ab, ab), 1e-30), 0.0, 1.0)
+        q = points - (a + s[..., None] * ab)
+        best = np.minimum(best, np.sqrt(_dot3(q, q)) - rest.radii[c])
     for k in range(len(rest.box_half)):
-        local = np.einsum("bji,bnj->bni", posed.box_rot[:, k], points - posed.box_centers[:, k][:, None])
+        d = points - posed.box_centers[:, k][:, None]
+        rot = posed.box_rot[:, k][:, None]  # (B, 1, 3, 3): local_i = sum_j R[j, i] d_j
+        local = np.stack([_dot3(rot[..., :, i], d) for i in range(3)], axis=-1)
         q = np.abs(local) - rest.box_half[k]
-        outside = np.linalg.norm(np.maximum(q, 0.0), axis=-1)
-        inside = np.minimum(np.max(q, axis=-1), 0.0)
-        best = np.minimum(best, outside + inside)
+        o = np.maximum(q, 0.0)
+        inside = np.minimum(np.maximum(np.maximum(q[..., 0], q[..., 1]), q[..., 2]), 0.0)
+        best = np.minimum(best, np.sqrt(_dot3(o, o)) + inside)
     return best
 
 
@@ -152,7 +150,7 @@ def push_out(points: np.ndarray, rest: RestColliders, posed: PosedColliders, thi
     """Move points (B, N, 3) in place to at least ``thickness`` off every posed collider.
 
     Compiled (``numba_xpbd.push_out``, the same bits) where numba is installed, else numpy."""
-    compiled = _compiled()
+    compiled = kernels.compiled("numba_xpbd")
     if compiled is not None and points.dtype == np.float64:
         compiled.push_out(points, *_kernel_args(points, rest, posed), float(thickness))
         return

@@ -385,7 +385,7 @@ class LocalExecutor:
     concurrent_assets = False  # one asset after the other: each asset's wall time is its own
 
     def __init__(self):
-        self._solver_loaded = None  # the future of the backend's prepare_cloth_solver, once started
+        self._solver_loaded = {}  # (backend, device, precision) -> the future of its prepare_cloth_solver
 
     def __enter__(self):
         return self
@@ -393,13 +393,19 @@ class LocalExecutor:
     def __exit__(self, *exc):
         return False
 
+    @staticmethod
+    def _solver_key(cfg: Config) -> tuple[str, str, str]:
+        return cfg.bake.backend, cfg.bake.device, cfg.bake.precision
+
     def prepare_solver(self, cfg: Config) -> None:
-        """Start loading the solver's framework and kernels (once) on a thread of its own, so
-        that it overlaps the asset's setup (warp on CUDA: the context and the solver module)."""
-        if self._solver_loaded is None:
+        """Start loading the solver's framework and kernels (once a solver) on a thread of its
+        own, so that it overlaps the asset's setup (warp on CUDA: the context and the solver
+        module). A job that is never baked (every batch already committed, or a setup that
+        failed) leaves its load unawaited: it only warms a cache."""
+        key = self._solver_key(cfg)
+        if key not in self._solver_loaded:
             loader = ThreadPoolExecutor(max_workers=1, thread_name_prefix="solver-load")
-            self._solver_loaded = loader.submit(get_backend(cfg.bake.backend).prepare_cloth_solver,
-                                                cfg.bake.device, cfg.bake.precision)
+            self._solver_loaded[key] = loader.submit(get_backend(key[0]).prepare_cloth_solver, key[1], key[2])
             loader.shutdown(wait=False)  # its one task runs on; the thread ends with it
 
     def bake(self, jobs: list[BakeJob]) -> None:
@@ -409,8 +415,9 @@ class LocalExecutor:
     def _bake_job(self, job: BakeJob) -> None:
         setup, angles = job.setup, job.poses.angles
         t_load = time.perf_counter()
-        if self._solver_loaded is not None:
-            self._solver_loaded.result()  # its error (e.g. no such device) is raised here
+        loading = self._solver_loaded.get(self._solver_key(job.cfg))
+        if loading is not None:
+            loading.result()  # its error (e.g. no such device) is raised here
         solver = build_solver(setup, job.cfg.bake.backend, job.cfg.bake.device, job.cfg.bake.precision)
         job.timing["load_s"] = time.perf_counter() - t_load
         # While the solver simulates batch i+1, the targets of batch i (offsets, normal maps,

@@ -22,6 +22,7 @@ import os
 import numpy as np
 import scipy.sparse as sp
 
+from swishbench import kernels
 from swishbench.errors import SwishbenchError
 from swishbench.kernels.numpy_mesh import angular_error_deg  # noqa: F401 (re-exported)
 
@@ -361,41 +362,35 @@ def _check_scale(scale, name, hw):
     return s
 
 
-def _compiled_tail():
-    """kernels.numba_normalmap where numba is installed (imported on first use), else None."""
-    if not hasattr(_compiled_tail, "module"):
-        try:
-            from swishbench.kernels import numba_normalmap
-        except ImportError:
-            numba_normalmap = None
-        _compiled_tail.module = numba_normalmap
-    return _compiled_tail.module
-
-
 def tangent_normals(height, scale_u, scale_v, periodic_u: bool = True, backend: str = "auto",
                     dtype=np.float32, threads: int | None = None):
     """Tangent-space XY normals of a detail height map.
 
     height: (H, W) or (B, H, W) [m].  scale_u, scale_v: scalars or arrays broadcastable to
     (H, W), metres of surface per unit of u / v.  Returns (..., H, W, 2) ``dtype``
-    (float32 by default; float64 allowed for validation): X, Y of
+    (float32 by default; float64 allowed for validation; float16, as the bake file stores
+    them, rounded by way of float32): X, Y of
     normalize(-dh/dx, -dh/dy, 1) with dh/dx = (dh/du)/scale_u, dh/dy = (dh/dv)/scale_v.
     Components lie in [-1, 1]; computed overflow-safe so the result is never NaN.
     threads: pyFFTW's threads per transform (spectral_gradient).
     """
-    if np.dtype(dtype) not in (np.float32, np.float64):
-        raise SwishbenchError(f"dtype must be float32 or float64, got {dtype!r}")
+    if np.dtype(dtype) not in (np.float16, np.float32, np.float64):
+        raise SwishbenchError(f"dtype must be float16, float32 or float64, got {dtype!r}")
+    half = np.dtype(dtype) == np.float16
     height = _check_field(height, "height")
     hw = height.shape[-2:]
     su, sv = _check_scale(scale_u, "scale_u", hw), _check_scale(scale_v, "scale_v", hw)
     gx, gy = spectral_gradient(height, periodic_u, backend, threads)
-    compiled = _compiled_tail()
+    compiled = kernels.compiled("numba_normalmap")
     if compiled is not None:
         texels = hw[0] * hw[1]
         out = np.empty(gx.shape + (2,), dtype=dtype)
-        compiled.tangent_tail(gx.reshape(-1, texels), gy.reshape(-1, texels), np.ascontiguousarray(su).ravel(),
-                              np.ascontiguousarray(sv).ravel(), out.reshape(-1, 2 * texels))
+        tail = compiled.tangent_tail_half if half else compiled.tangent_tail
+        tail(gx.reshape(-1, texels), gy.reshape(-1, texels), np.ascontiguousarray(su).ravel(),
+             np.ascontiguousarray(sv).ravel(), (out.view(np.uint16) if half else out).reshape(-1, 2 * texels))
         return out
+    if half:  # numpy's path: float32, then its cast
+        dtype = np.float32
     # In place on the gradients (fresh arrays): the bake's target tasks spend most of their
     # time here, and each temporary is a pass over memory. The same operations in the same
     # order as -gu/su, max(|gx|, |gy|, 1), g/m, sqrt(gx^2 + gy^2 + gz^2), so the same bits.
@@ -419,4 +414,4 @@ def tangent_normals(height, scale_u, scale_v, periodic_u: bool = True, backend: 
         np.divide(g, norm, out=g)
         np.clip(g, -1.0, 1.0, out=g)
         out[..., k] = g
-    return out
+    return out.astype(np.float16) if half else out

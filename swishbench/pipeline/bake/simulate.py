@@ -164,7 +164,7 @@ def targets(setup: AssetSetup, angles: np.ndarray, x: np.ndarray, v: np.ndarray,
         penetration=penetration.astype(np.float32),
         flags=flags,
         offsets=offsets.astype(np.float32),
-        maps=maps.astype(np.float16),
+        maps=maps,  # float16 already (normal_maps)
     )
 
 
@@ -190,7 +190,8 @@ def detail_heights(setup: AssetSetup, x: np.ndarray, game_pos: np.ndarray) -> np
 
 def normal_maps(setup: AssetSetup, x: np.ndarray, game_pos: np.ndarray, fft: str,
                 fft_threads: int | None = None) -> np.ndarray:
+    """The tangent-space normal maps (B, H, W, 2) of sim positions x, float16 as the bake file stores them."""
     heights = setup.fine_raster.interpolate(detail_heights(setup, x, game_pos))
     scale_u, scale_v = setup.uv_scale
-    return tangent_normals(heights, scale_u, scale_v, periodic_u=setup.game.periodic_u, backend=fft,
+    return tangent_normals(heights, scale_u, scale_v, periodic_u=setup.game.periodic_u, backend=fft, dtype=np.float16,
                            threads=fft_threads)
