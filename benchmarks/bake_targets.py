@@ -94,6 +94,13 @@ def main() -> None:
     c = TARGET_CHUNK
     a, xc, vc = angles[:c], x[:c], v[:c]
 
+    def through_pool(pool, k, fft_threads=1) -> float:
+        """Seconds for every pose's targets as tasks of ``k`` poses on ``pool``."""
+        t0 = time.perf_counter()
+        list(pool.map(lambda lo: simulate.targets(setup, angles[lo:lo + k], x[lo:lo + k], v[lo:lo + k], fft,
+                                                  fft_threads), range(0, len(angles), k)))
+        return time.perf_counter() - t0
+
     R, t = setup.transforms(a)
     game_pos, _ = simulate.game_offsets(setup, xc, R, t)
     parts = {
@@ -112,10 +119,7 @@ def main() -> None:
     runs = []
     for w, fft_threads in [(w, 1) for w in counts] + ([(most, None)] if args.fft_threads_auto else []):
         with ThreadPoolExecutor(max_workers=w) as pool:
-            def batch():
-                list(pool.map(lambda lo: simulate.targets(setup, angles[lo:lo + c], x[lo:lo + c], v[lo:lo + c],
-                                                          fft, fft_threads), range(0, len(angles), c)))
-            r = timed(batch, max(1, args.reps // 2))
+            r = timed(lambda: through_pool(pool, c, fft_threads), max(1, args.reps // 2))
         r.update(workers=w, fft_threads=fft_threads or "every core",
                  poses_per_s=len(angles) / (r["median_ms"] / 1e3))
         runs.append(r)
@@ -127,10 +131,7 @@ def main() -> None:
         chunks = {k: [] for k in sizes}
         with ThreadPoolExecutor(max_workers=most) as pool:
             def rate(k):
-                t0 = time.perf_counter()
-                list(pool.map(lambda lo: simulate.targets(setup, angles[lo:lo + k], x[lo:lo + k], v[lo:lo + k], fft, 1),
-                              range(0, len(angles), k)))
-                return len(angles) / (time.perf_counter() - t0)
+                return len(angles) / through_pool(pool, k)
             for k in sizes:
                 rate(k)  # warm: FFTW plans, heap
             for i in range(args.rounds):
@@ -151,10 +152,7 @@ def main() -> None:
                 return time.perf_counter() - t0
 
             def pool_s():
-                t0 = time.perf_counter()
-                list(pool.map(lambda lo: simulate.targets(setup, angles[lo:lo + c], x[lo:lo + c], v[lo:lo + c], fft, 1),
-                              range(0, len(angles), c)))
-                return time.perf_counter() - t0
+                return through_pool(pool, c)
             for i in range(args.rounds):
                 for numpy_steps in ((False, True) if i % 2 == 0 else (True, False)):
                     with kernels.numpy_paths(*(COMPILED_STEPS if numpy_steps else ())):

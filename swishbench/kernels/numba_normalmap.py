@@ -1,5 +1,5 @@
 """The tail of the bake's tangent normals in numba (CPU, serial, ``nogil``, cached): one pass
-over the texels instead of numpy's fifteen, and without the GIL.
+over the texels instead of numpy's twenty or so, and without the GIL.
 
 ``normalmap.tangent_normals`` turns the height map's spectral gradient into tangent-space
 XY normals: scale by the surface's metres per unit UV, normalise overflow-safe, clip. In
